@@ -1,0 +1,21 @@
+"""The ``gneva`` command line: a thin click shell over the library functions."""
+
+from __future__ import annotations
+
+import click
+
+from gneva_cli import data_commands, demo_commands, model_commands
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="gneva")
+def cli() -> None:
+    """gneva: goal-based motion prediction (Argoverse 1 / INTERACTION → cache → GNeVA)."""
+
+
+for _cmd in (*data_commands.COMMANDS, *model_commands.COMMANDS, *demo_commands.COMMANDS):
+    cli.add_command(_cmd)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    cli()

@@ -1,0 +1,90 @@
+"""The one exception hierarchy of gneva.
+
+Every error that gneva raises on purpose is a :class:`GnevaError`. Input errors say
+exactly what was wrong and where: file, line or case id, column, expected vs found.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class GnevaError(Exception):
+    """Base class of all gneva errors."""
+
+
+class InputError(GnevaError):
+    """A raw input file (CSV, XML, OSM) is malformed.
+
+    Args:
+        path: The offending file.
+        problem: What is wrong, in words.
+        line: 1-based line number in the file, if known.
+        column: Column / attribute / tag name, if relevant.
+        case: Case or scenario id, if relevant.
+        expected: What was expected.
+        found: What was found instead.
+    """
+
+    def __init__(
+        self,
+        path: str | Path | None,
+        problem: str,
+        *,
+        line: int | None = None,
+        column: str | None = None,
+        case: str | None = None,
+        expected: object = None,
+        found: object = None,
+    ) -> None:
+        self.path = None if path is None else Path(path)
+        self.problem = problem
+        self.line = line
+        self.column = column
+        self.case = case
+        self.expected = expected
+        self.found = found
+        super().__init__(self._format())
+
+    def _format(self) -> str:
+        where = [str(self.path) if self.path is not None else "<input>"]
+        if self.line is not None:
+            where.append(f"line {self.line}")
+        if self.case is not None:
+            where.append(f"case {self.case}")
+        if self.column is not None:
+            where.append(f"column {self.column!r}")
+        msg = f"{': '.join([', '.join(where), self.problem])}"
+        if self.expected is not None or self.found is not None:
+            msg += f" (expected {self.expected}, found {self.found})"
+        return msg
+
+
+class SchemaError(InputError):
+    """Header / columns of a tabular file do not match the format."""
+
+
+class MapError(InputError):
+    """A map file (Argoverse vector-map XML, Lanelet2 OSM) is malformed or unusable."""
+
+
+class SampleError(GnevaError):
+    """A :class:`~gneva_data.sample.Sample` violates its contract (shape, dtype, finiteness)."""
+
+
+class CacheError(GnevaError):
+    """A cache folder is missing, inconsistent, or was written by an incompatible version."""
+
+
+class CorruptShardError(CacheError):
+    """A cache shard is truncated or its content does not match its checksum."""
+
+    def __init__(self, shard: str | Path, problem: str, sample_id: str | None = None) -> None:
+        self.shard = str(shard)
+        self.sample_id = sample_id
+        where = f"shard {self.shard}" + (f", sample {sample_id}" if sample_id else "")
+        super().__init__(f"{where}: {problem}")
+
+
+class ConfigError(GnevaError):
+    """An option or configuration value is invalid."""

@@ -1,0 +1,182 @@
+"""A vectorised map in world coordinates, its spatial index, the radius crop and alignment check.
+
+Both map readers (Argoverse vector-map XML, Lanelet2 OSM) produce a :class:`VectorMap`:
+polylines in CSR layout, each belonging to a *map element* (an Argoverse lane, a Lanelet2
+lanelet, or a stand-alone way such as a stop line). Each element has a geometry used for
+the crop: for lanes the lane polygon (Argoverse: centreline buffered by half a lane width;
+Lanelet2: the polygon between the oriented left and right borders), for other elements
+the polyline itself. :class:`MapIndex` builds one STRtree over those geometries, once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from shapely import STRtree
+
+from gneva_data.types import MAP_ATTR_NAMES
+
+
+@dataclass
+class VectorMap:
+    """Polylines of one map in world coordinates.
+
+    Attributes:
+        name: Location / city name.
+        points_xy: (Npts, 2) float64 world metres.
+        offsets: (P + 1,) int64 CSR offsets into ``points_xy``.
+        types: (P,) uint8 :class:`~gneva_data.types.MapElementType` codes.
+        attrs: (P, len(MAP_ATTR_NAMES)) float32.
+        element_of_polyline: (P,) int64 index into the element arrays below.
+        polyline_ids: (P,) int64 raw id of the way/lane each polyline comes from.
+        element_ids: (E,) int64 raw ids (lane id, lanelet id, way id).
+        element_is_lane: (E,) bool: the element is a lane (polygon geometry).
+        element_geoms: (E,) object array of shapely geometries (world frame) for the crop.
+        skipped: Human-readable reasons for every map element that could not be built.
+        lane_successors / lane_predecessors / lane_neighbors: lane id → ids (Argoverse topology;
+            empty where the format has none).
+    """
+
+    name: str
+    points_xy: np.ndarray
+    offsets: np.ndarray
+    types: np.ndarray
+    attrs: np.ndarray
+    element_of_polyline: np.ndarray
+    polyline_ids: np.ndarray
+    element_ids: np.ndarray
+    element_is_lane: np.ndarray
+    element_geoms: np.ndarray
+    skipped: list[str] = field(default_factory=list)
+    lane_successors: dict[int, list[int]] = field(default_factory=dict)
+    lane_predecessors: dict[int, list[int]] = field(default_factory=dict)
+    lane_neighbors: dict[int, tuple[int | None, int | None]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        p = self.offsets.shape[0] - 1
+        assert self.types.shape == (p,), (self.types.shape, p)
+        assert self.attrs.shape == (p, len(MAP_ATTR_NAMES))
+        assert self.element_of_polyline.shape == (p,)
+        assert self.polyline_ids.shape == (p,)
+        e = self.element_ids.shape[0]
+        assert self.element_is_lane.shape == (e,) and self.element_geoms.shape == (e,)
+
+    @property
+    def num_polylines(self) -> int:
+        return int(self.offsets.shape[0] - 1)
+
+    @property
+    def num_elements(self) -> int:
+        return int(self.element_ids.shape[0])
+
+    def polyline(self, p: int) -> np.ndarray:
+        return self.points_xy[self.offsets[p] : self.offsets[p + 1]]
+
+
+@dataclass
+class MapCrop:
+    """Polylines of a :class:`VectorMap` selected by a crop (world frame)."""
+
+    points_xy: np.ndarray  # (Npts, 2) float64
+    offsets: np.ndarray  # (P + 1,) int32
+    types: np.ndarray  # (P,) uint8
+    attrs: np.ndarray  # (P, k) float32
+    polyline_ids: np.ndarray  # (P,) int64
+
+
+class MapIndex:
+    """Spatial index over the elements of one :class:`VectorMap`. Build once per map per process."""
+
+    def __init__(self, vector_map: VectorMap) -> None:
+        self.map = vector_map
+        self.tree = STRtree(vector_map.element_geoms)
+        # polylines of each element, CSR over elements
+        order = np.argsort(vector_map.element_of_polyline, kind="stable")
+        counts = np.bincount(vector_map.element_of_polyline, minlength=vector_map.num_elements)
+        self._poly_by_element = order
+        self._elem_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        lane_geoms = vector_map.element_geoms[vector_map.element_is_lane]
+        self.lane_tree = STRtree(lane_geoms) if len(lane_geoms) else None
+        self._lane_union = None
+
+    @property
+    def name(self) -> str:
+        return self.map.name
+
+    def elements_within(self, center_xy: np.ndarray, radius_m: float) -> np.ndarray:
+        """Sorted element indices whose geometry intersects the disc (center, radius)."""
+        if radius_m <= 0:
+            return np.zeros(0, dtype=np.int64)
+        circle = shapely.Point(float(center_xy[0]), float(center_xy[1])).buffer(radius_m, quad_segs=16)
+        hits = self.tree.query(circle, predicate="intersects")
+        return np.sort(hits.astype(np.int64))
+
+    def crop(self, center_xy: np.ndarray, radius_m: float) -> MapCrop:
+        """Whole polylines of every element intersecting the disc of ``radius_m`` around ``center_xy``.
+
+        ``radius_m == 0`` gives an empty crop. Polylines keep the map's order.
+        """
+        elems = self.elements_within(center_xy, radius_m)
+        if elems.size:
+            starts, ends = self._elem_offsets[elems], self._elem_offsets[elems + 1]
+            idx = np.concatenate([self._poly_by_element[s:e] for s, e in zip(starts, ends)])
+            polys = np.sort(idx)
+        else:
+            polys = np.zeros(0, dtype=np.int64)
+        m = self.map
+        lengths = (m.offsets[polys + 1] - m.offsets[polys]).astype(np.int64)
+        offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+        if polys.size:
+            point_idx = np.concatenate([np.arange(m.offsets[p], m.offsets[p + 1]) for p in polys])
+        else:
+            point_idx = np.zeros(0, dtype=np.int64)
+        return MapCrop(
+            points_xy=m.points_xy[point_idx],
+            offsets=offsets,
+            types=m.types[polys],
+            attrs=m.attrs[polys],
+            polyline_ids=m.polyline_ids[polys],
+        )
+
+    def lane_distance_m(self, xy_world: np.ndarray) -> np.ndarray:
+        """(N,) distance of each world point to the nearest lane polygon (0 inside). inf if no lanes."""
+        pts = shapely.points(np.asarray(xy_world, dtype=np.float64))
+        if self.lane_tree is None:
+            return np.full(len(pts), np.inf)
+        idx, dist = self.lane_tree.query_nearest(pts, return_distance=True, all_matches=False)
+        out = np.full(len(pts), np.inf)
+        out[idx[0]] = dist
+        return out
+
+
+@dataclass
+class AlignmentReport:
+    """Share of target positions on the lanes of a map (see :func:`alignment_report`)."""
+
+    map_name: str
+    num_points: int
+    share_inside: float
+    share_within_1m: float
+    median_distance_m: float
+
+    def ok(self, min_share: float = 0.9) -> bool:
+        return self.share_within_1m >= min_share
+
+
+def alignment_report(index: MapIndex, xy_world: np.ndarray, tolerance_m: float = 1.0) -> AlignmentReport:
+    """How well positions (N, 2) fit a map: share inside lane polygons and within ``tolerance_m``.
+
+    A scenario read with the wrong map (or a wrong projection) shows a low share.
+    """
+    xy = np.asarray(xy_world, dtype=np.float64).reshape(-1, 2)
+    d = index.lane_distance_m(xy)
+    n = len(d)
+    return AlignmentReport(
+        map_name=index.name,
+        num_points=n,
+        share_inside=float(np.mean(d <= 0.0)) if n else float("nan"),
+        share_within_1m=float(np.mean(d <= tolerance_m)) if n else float("nan"),
+        median_distance_m=float(np.median(d)) if n else float("nan"),
+    )

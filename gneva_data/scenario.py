@@ -1,0 +1,200 @@
+"""World-frame scenarios (what adapters read) and their conversion into target-centric Samples.
+
+An adapter reads raw files into :class:`Scenario` objects (all agents, all steps, world
+frame). :func:`build_sample` turns one target of a scenario into a :class:`Sample`: it
+orders agents (target first), converts to the target frame, splits history / future and
+crops the map. This is the one place where that logic lives, for every dataset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gneva_data.errors import SampleError
+from gneva_data.maps.vector_map import MapIndex
+from gneva_data.sample import FrameTransform, Sample
+from gneva_data.types import MAP_ATTR_NAMES, ScenarioLabel
+
+#: Below this speed (m/s) a heading "from motion" is not trusted and the last one is held.
+MIN_SPEED_FOR_HEADING_MPS = 0.5
+
+
+@dataclass
+class Scenario:
+    """All agents of one scenario / case in world coordinates.
+
+    Attributes:
+        dataset, split, location, scenario_id: identification (strings).
+        scenario_label: :class:`ScenarioLabel`.
+        track_ids: (A,) str.
+        agent_type: (A,) uint8 AgentType codes.
+        xy: (A, S, 2) float64 world positions (0 where invalid).
+        vel: (A, S, 2) float64 world velocities; NaN where the source gives none.
+        heading: (A, S) float64 world yaw; NaN where the source gives none.
+        valid: (A, S) bool.
+        size: (A, 2) float32 length, width; NaN where unknown.
+        timestamps_s: (S,) float64.
+        history_steps: H; steps ``[0, H)`` are history, ``[H, S)`` the future.
+        target_rows: (N,) int64 rows of ``track_ids`` that are prediction targets.
+        source: file the scenario was read from (for error messages / manifest).
+    """
+
+    dataset: str
+    split: str
+    location: str
+    scenario_id: str
+    scenario_label: ScenarioLabel
+    track_ids: np.ndarray
+    agent_type: np.ndarray
+    xy: np.ndarray
+    vel: np.ndarray
+    heading: np.ndarray
+    valid: np.ndarray
+    size: np.ndarray
+    timestamps_s: np.ndarray
+    history_steps: int
+    target_rows: np.ndarray
+    source: str = ""
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.xy.shape[1])
+
+    @property
+    def future_steps(self) -> int:
+        return self.num_steps - self.history_steps
+
+
+def _ffill_bfill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Forward- then backward-fill ``values`` (A, S) along axis 1 where ``known`` is False."""
+    a, s = values.shape
+    idx = np.where(known, np.arange(s)[None, :], -1)
+    np.maximum.accumulate(idx, axis=1, out=idx)
+    rows = np.arange(a)[:, None]
+    out = np.where(idx >= 0, values[rows, np.maximum(idx, 0)], np.nan)
+    # backward fill the leading gap with the first known value
+    first = np.argmax(known, axis=1)
+    has_any = known.any(axis=1)
+    lead = np.isnan(out) & has_any[:, None]
+    out = np.where(lead, values[np.arange(a), first][:, None], out)
+    return out
+
+
+def complete_kinematics(sc: Scenario) -> None:
+    """Fill missing velocities (finite differences) and headings (from motion) in place.
+
+    Velocities: backward difference between consecutive valid steps (forward difference at
+    an agent's first valid step). Headings: ``atan2(vy, vx)`` where speed exceeds
+    ``MIN_SPEED_FOR_HEADING_MPS``, otherwise the nearest trusted heading of the same agent
+    (held forward, then backward); 0 for an agent that never moves.
+    """
+    valid = sc.valid
+    need_vel = np.isnan(sc.vel).any(axis=2) & valid
+    if need_vel.any():
+        dt = np.diff(sc.timestamps_s)
+        dt = np.where(dt > 0, dt, np.nan)
+        d = np.diff(sc.xy, axis=1) / dt[None, :, None]
+        both = valid[:, 1:] & valid[:, :-1]
+        d[~both] = np.nan
+        back = np.concatenate([np.full_like(d[:, :1], np.nan), d], axis=1)
+        fwd = np.concatenate([d, np.full_like(d[:, :1], np.nan)], axis=1)
+        fd = np.where(np.isnan(back), fwd, back)
+        fd = np.where(np.isnan(fd), 0.0, fd)
+        sc.vel = np.where(need_vel[..., None], fd, sc.vel)
+    sc.vel = np.where(valid[..., None], np.nan_to_num(sc.vel), 0.0)
+    need_heading = np.isnan(sc.heading) & valid
+    if need_heading.any():
+        speed = np.hypot(sc.vel[..., 0], sc.vel[..., 1])
+        motion = np.arctan2(sc.vel[..., 1], sc.vel[..., 0])
+        trusted = valid & (speed > MIN_SPEED_FOR_HEADING_MPS)
+        filled = _ffill_bfill(np.where(trusted, motion, np.nan), trusted)
+        filled = np.where(np.isnan(filled), 0.0, filled)
+        sc.heading = np.where(need_heading, filled, sc.heading)
+    sc.heading = np.where(valid, np.nan_to_num(sc.heading), 0.0)
+
+
+def sample_id_for(dataset: str, split: str, location: str, scenario_id: str, track_id: str) -> str:
+    return f"{dataset}/{split}/{location}/{scenario_id}/{track_id}"
+
+
+def build_sample(sc: Scenario, target_row: int, index: MapIndex | None, radius_m: float) -> Sample:
+    """Target-centric :class:`Sample` for agent ``target_row`` of ``sc``.
+
+    Agents kept: the target (row 0), then every other agent observed at least once in the
+    history, in their scenario order. Call :func:`complete_kinematics` on ``sc`` first.
+
+    Raises:
+        SampleError: the target is not observed at the last history step.
+    """
+    h = sc.history_steps
+    if not sc.valid[target_row, h - 1]:
+        raise SampleError(
+            f"{sc.source}: scenario {sc.scenario_id}: target {sc.track_ids[target_row]} "
+            f"is not observed at the last history step {h}"
+        )
+    others = np.flatnonzero(sc.valid[:, :h].any(axis=1))
+    others = others[others != target_row]
+    rows = np.concatenate([[target_row], others]).astype(np.int64)
+    tf = FrameTransform(sc.xy[target_row, h - 1].astype(np.float64), float(sc.heading[target_row, h - 1]))
+    valid_h = sc.valid[rows, :h]
+    xy = np.where(valid_h[..., None], tf.points_to_target(sc.xy[rows, :h]), 0.0)
+    xy[0, -1] = 0.0  # exact origin (removes rounding noise)
+    vel = np.where(valid_h[..., None], tf.vectors_to_target(sc.vel[rows, :h]), 0.0)
+    heading = np.where(valid_h, tf.heading_to_target(sc.heading[rows, :h]), 0.0)
+
+    fut_xy = fut_vel = fut_heading = fut_valid = None
+    if sc.future_steps > 0:
+        fv = sc.valid[target_row, h:]
+        fut_xy = np.where(fv[:, None], tf.points_to_target(sc.xy[target_row, h:]), 0.0).astype(np.float32)
+        fut_vel = np.where(fv[:, None], tf.vectors_to_target(sc.vel[target_row, h:]), 0.0).astype(np.float32)
+        fut_heading = np.where(fv, tf.heading_to_target(sc.heading[target_row, h:]), 0.0).astype(np.float32)
+        fut_valid = fv.copy()
+
+    if index is not None and radius_m > 0:
+        crop = index.crop(tf.origin_xy, radius_m)
+        map_points = tf.points_to_target(crop.points_xy).astype(np.float32)
+        map_offsets, map_type, map_attrs, map_ids = crop.offsets, crop.types, crop.attrs, crop.polyline_ids
+    else:
+        map_points = np.zeros((0, 2), np.float32)
+        map_offsets = np.zeros(1, np.int32)
+        map_type = np.zeros(0, np.uint8)
+        map_attrs = np.zeros((0, len(MAP_ATTR_NAMES)), np.float32)
+        map_ids = np.zeros(0, np.int64)
+
+    track_id = str(sc.track_ids[target_row])
+    return Sample(
+        sample_id=sample_id_for(sc.dataset, sc.split, sc.location, sc.scenario_id, track_id),
+        dataset=sc.dataset,
+        split=sc.split,
+        location=sc.location,
+        scenario_id=sc.scenario_id,
+        scenario_label=sc.scenario_label,
+        agent_xy=xy.astype(np.float32),
+        agent_vel=vel.astype(np.float32),
+        agent_heading=heading.astype(np.float32),
+        agent_valid=valid_h.copy(),
+        agent_type=sc.agent_type[rows].astype(np.uint8),
+        agent_size=sc.size[rows].astype(np.float32),
+        agent_track_id=np.asarray(sc.track_ids[rows]).astype(str),
+        target_future_xy=fut_xy,
+        target_future_vel=fut_vel,
+        target_future_heading=fut_heading,
+        target_future_valid=fut_valid,
+        map_points=map_points,
+        map_offsets=map_offsets.astype(np.int32),
+        map_type=map_type.astype(np.uint8),
+        map_attrs=map_attrs.astype(np.float32),
+        map_element_id=map_ids.astype(np.int64),
+        origin_xy=tf.origin_xy,
+        heading_rad=tf.heading_rad,
+        map_radius_m=float(radius_m),
+        timestamps_s=sc.timestamps_s.astype(np.float64).copy(),
+    )
+
+
+def build_samples(sc: Scenario, index: MapIndex | None, radius_m: float) -> list[Sample]:
+    """One Sample per target of ``sc`` (after filling kinematics)."""
+    complete_kinematics(sc)
+    return [build_sample(sc, int(r), index, radius_m) for r in sc.target_rows]

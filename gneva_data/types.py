@@ -1,0 +1,107 @@
+"""Categories used across gneva, as str enums with stable integer codes.
+
+Arrays (Sample fields, cache payloads, batches) store the integer ``code`` of a
+member; the mapping is fixed here and documented in datasets.md. Never rely on
+list positions of ``list(Enum)``: use :meth:`CodedEnum.code` / :meth:`from_code`.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Self
+
+import numpy as np
+
+
+class CodedEnum(StrEnum):
+    """A str enum whose members also have a stable small integer code (declaration order)."""
+
+    @property
+    def code(self) -> int:
+        return type(self)._codes()[self]
+
+    @classmethod
+    def _codes(cls) -> dict[CodedEnum, int]:
+        return {m: i for i, m in enumerate(cls.__members__.values())}
+
+    @classmethod
+    def from_code(cls, code: int) -> Self:
+        return list(cls.__members__.values())[int(code)]
+
+    @classmethod
+    def decode(cls, codes: np.ndarray) -> list[Self]:
+        members = list(cls.__members__.values())
+        return [members[int(c)] for c in codes]
+
+
+class DatasetName(CodedEnum):
+    INTERACTION = "interaction"
+    ARGOVERSE1 = "argoverse1"
+    SYNTH = "synth"  # reserved; synthetic data is written in the real formats and read as those
+
+
+class Split(CodedEnum):
+    TRAIN = "train"
+    VAL = "val"
+    TEST = "test"
+
+
+class ScenarioLabel(CodedEnum):
+    INTERSECTION = "intersection"
+    ROUNDABOUT = "roundabout"
+    MERGING = "merging"
+    LANE_CHANGE = "lane_change"
+    URBAN = "urban"
+    UNKNOWN = "unknown"
+
+
+class AgentType(CodedEnum):
+    VEHICLE = "vehicle"
+    PEDESTRIAN = "pedestrian"
+    CYCLIST = "cyclist"
+    UNKNOWN = "unknown"
+
+
+class MapElementType(CodedEnum):
+    LANE_CENTERLINE = "lane_centerline"
+    LANE_BOUNDARY_SOLID = "lane_boundary_solid"
+    LANE_BOUNDARY_DASHED = "lane_boundary_dashed"
+    LANE_BOUNDARY_VIRTUAL = "lane_boundary_virtual"
+    CURB = "curb"
+    STOP_LINE = "stop_line"
+    CROSSWALK = "crosswalk"
+    OTHER = "other"
+
+
+class TurnDirection(CodedEnum):
+    NONE = "none"
+    LEFT = "left"
+    RIGHT = "right"
+
+
+#: Columns of ``Sample.map_attrs`` / ``VectorMap.attrs`` ([P, len(MAP_ATTR_NAMES)] float32).
+#: turn_left / turn_right: 1 for a centreline of a turning lane; is_intersection,
+#: has_traffic_control: 0/1 (Argoverse tags; 0 where the format does not say);
+#: is_lane: 1 for polylines that belong to a lane element (centreline or its borders).
+MAP_ATTR_NAMES: tuple[str, ...] = (
+    "turn_left",
+    "turn_right",
+    "is_intersection",
+    "has_traffic_control",
+    "is_lane",
+)
+
+
+def scenario_label_from_location(location: str) -> ScenarioLabel:
+    """Scenario label from an INTERACTION location name (``DR_DEU_Roundabout_OF`` → roundabout)."""
+    lowered = location.lower()
+    for key, label in (
+        ("roundabout", ScenarioLabel.ROUNDABOUT),
+        ("intersection", ScenarioLabel.INTERSECTION),
+        ("merging", ScenarioLabel.MERGING),
+        ("lanechange", ScenarioLabel.LANE_CHANGE),
+        ("lane_change", ScenarioLabel.LANE_CHANGE),
+    ):
+        if key in lowered:
+            return label
+    return ScenarioLabel.UNKNOWN

@@ -1,0 +1,30 @@
+"""Shared fixtures: the real sample data in ../shared/data (tests skip when it is absent)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def _require(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"real sample data not found at {path} (expected ../shared/data beside the repo)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    return _require(SHARED_DATA)
+
+
+@pytest.fixture(scope="session")
+def interaction_root(shared_data: Path) -> Path:
+    return _require(shared_data / "interaction")
+
+
+@pytest.fixture(scope="session")
+def argoverse1_root(shared_data: Path) -> Path:
+    return _require(shared_data / "argoverse1")
