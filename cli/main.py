@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import click
-
 from gneva_cli import data_commands, demo_commands, model_commands
 
 

@@ -35,9 +35,23 @@ Frame and ids:
 
 from __future__ import annotations
 
-AGENT_KEYS = ("agent_xy", "agent_vel", "agent_heading", "agent_valid", "agent_type", "agent_size", "agent_mask")
+AGENT_KEYS = (
+    "agent_xy",
+    "agent_vel",
+    "agent_heading",
+    "agent_valid",
+    "agent_type",
+    "agent_size",
+    "agent_mask",
+)
 MAP_KEYS = ("map_points", "map_point_valid", "map_type", "map_attrs", "map_mask")
-FUTURE_KEYS = ("target_future_xy", "target_future_vel", "target_future_heading", "target_future_valid", "has_future")
+FUTURE_KEYS = (
+    "target_future_xy",
+    "target_future_vel",
+    "target_future_heading",
+    "target_future_valid",
+    "has_future",
+)
 FRAME_KEYS = ("origin_xy", "heading_rad", "scenario_label", "index")
 STRING_KEYS = ("sample_id", "location")
 

@@ -46,7 +46,9 @@ class FrameTransform:
 
     def points_to_world(self, xy_target: np.ndarray) -> np.ndarray:
         """Target-frame points (..., 2) → world frame (..., 2), float64."""
-        return np.asarray(xy_target, dtype=np.float64) @ self._rot_world_to_target.T + self.origin_xy
+        return (
+            np.asarray(xy_target, dtype=np.float64) @ self._rot_world_to_target.T + self.origin_xy
+        )
 
     def vectors_to_target(self, v_world: np.ndarray) -> np.ndarray:
         """World vectors (velocities) (..., 2) → target frame; rotation only."""
@@ -178,13 +180,17 @@ class Sample:
         def fail(name: str, problem: str) -> None:
             raise SampleError(f"sample {sid}: field {name!r}: {problem}")
 
-        def check(name: str, arr: object, dtype: type | np.dtype, shape: tuple[int | None, ...]) -> None:
+        def check(
+            name: str, arr: object, dtype: type | np.dtype, shape: tuple[int | None, ...]
+        ) -> None:
             if not isinstance(arr, np.ndarray):
                 fail(name, f"expected numpy array, found {type(arr).__name__}")
             assert isinstance(arr, np.ndarray)
             if arr.dtype != np.dtype(dtype):
                 fail(name, f"expected dtype {np.dtype(dtype)}, found {arr.dtype}")
-            if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
+            if arr.ndim != len(shape) or any(
+                s is not None and s != d for s, d in zip(shape, arr.shape)
+            ):
                 fail(name, f"expected shape {shape}, found {arr.shape}")
 
         if not isinstance(self.scenario_label, ScenarioLabel):
@@ -209,7 +215,9 @@ class Sample:
         if not self.agent_valid[0, -1]:
             fail("agent_valid", "the target must be observed at the last history step")
         if np.abs(self.agent_xy[0, -1]).max() > 1e-3:
-            fail("agent_xy", f"target at step H must be at the origin, found {self.agent_xy[0, -1]}")
+            fail(
+                "agent_xy", f"target at step H must be at the origin, found {self.agent_xy[0, -1]}"
+            )
         if int(self.agent_type.max(initial=0)) >= len(AgentType):
             fail("agent_type", "unknown code")
         future = (
@@ -249,7 +257,10 @@ class Sample:
             fail("origin_xy/heading_rad", "non-finite frame")
         check("timestamps_s", self.timestamps_s, np.float64, (None,))
         if self.timestamps_s.shape[0] != h + self.future_steps:
-            fail("timestamps_s", f"expected {h + self.future_steps} steps, found {self.timestamps_s.shape[0]}")
+            fail(
+                "timestamps_s",
+                f"expected {h + self.future_steps} steps, found {self.timestamps_s.shape[0]}",
+            )
         if self.map_radius_m < 0:
             fail("map_radius_m", "must be >= 0")
         return self

@@ -137,7 +137,9 @@ def build_sample(sc: Scenario, target_row: int, index: MapIndex | None, radius_m
     others = np.flatnonzero(sc.valid[:, :h].any(axis=1))
     others = others[others != target_row]
     rows = np.concatenate([[target_row], others]).astype(np.int64)
-    tf = FrameTransform(sc.xy[target_row, h - 1].astype(np.float64), float(sc.heading[target_row, h - 1]))
+    tf = FrameTransform(
+        sc.xy[target_row, h - 1].astype(np.float64), float(sc.heading[target_row, h - 1])
+    )
     valid_h = sc.valid[rows, :h]
     xy = np.where(valid_h[..., None], tf.points_to_target(sc.xy[rows, :h]), 0.0)
     xy[0, -1] = 0.0  # exact origin (removes rounding noise)
@@ -147,15 +149,26 @@ def build_sample(sc: Scenario, target_row: int, index: MapIndex | None, radius_m
     fut_xy = fut_vel = fut_heading = fut_valid = None
     if sc.future_steps > 0:
         fv = sc.valid[target_row, h:]
-        fut_xy = np.where(fv[:, None], tf.points_to_target(sc.xy[target_row, h:]), 0.0).astype(np.float32)
-        fut_vel = np.where(fv[:, None], tf.vectors_to_target(sc.vel[target_row, h:]), 0.0).astype(np.float32)
-        fut_heading = np.where(fv, tf.heading_to_target(sc.heading[target_row, h:]), 0.0).astype(np.float32)
+        fut_xy = np.where(fv[:, None], tf.points_to_target(sc.xy[target_row, h:]), 0.0).astype(
+            np.float32
+        )
+        fut_vel = np.where(fv[:, None], tf.vectors_to_target(sc.vel[target_row, h:]), 0.0).astype(
+            np.float32
+        )
+        fut_heading = np.where(fv, tf.heading_to_target(sc.heading[target_row, h:]), 0.0).astype(
+            np.float32
+        )
         fut_valid = fv.copy()
 
     if index is not None and radius_m > 0:
         crop = index.crop(tf.origin_xy, radius_m)
         map_points = tf.points_to_target(crop.points_xy).astype(np.float32)
-        map_offsets, map_type, map_attrs, map_ids = crop.offsets, crop.types, crop.attrs, crop.polyline_ids
+        map_offsets, map_type, map_attrs, map_ids = (
+            crop.offsets,
+            crop.types,
+            crop.attrs,
+            crop.polyline_ids,
+        )
     else:
         map_points = np.zeros((0, 2), np.float32)
         map_offsets = np.zeros(1, np.int32)

@@ -46,7 +46,9 @@ def random_sample(
         agent_heading=heading,
         agent_valid=valid,
         agent_type=rng.integers(0, len(AgentType), size=a).astype(np.uint8),
-        agent_size=np.where(rng.random((a, 2)) > 0.1, rng.uniform(1, 5, (a, 2)), np.nan).astype(np.float32),
+        agent_size=np.where(rng.random((a, 2)) > 0.1, rng.uniform(1, 5, (a, 2)), np.nan).astype(
+            np.float32
+        ),
         agent_track_id=np.array([str(i + 1) for i in range(a)]),
         target_future_xy=None if fut is None else rng.normal(size=(fut, 2)).astype(np.float32) * 5,
         target_future_vel=None if fut is None else rng.normal(size=(fut, 2)).astype(np.float32),

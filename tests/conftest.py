@@ -11,7 +11,9 @@ SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 def _require(path: Path) -> Path:
     if not path.exists():
-        pytest.skip(f"real sample data not found at {path} (expected ../shared/data beside the repo)")
+        pytest.skip(
+            f"real sample data not found at {path} (expected ../shared/data beside the repo)"
+        )
     return path
 
 

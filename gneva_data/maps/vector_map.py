@@ -109,7 +109,9 @@ class MapIndex:
         """Sorted element indices whose geometry intersects the disc (center, radius)."""
         if radius_m <= 0:
             return np.zeros(0, dtype=np.int64)
-        circle = shapely.Point(float(center_xy[0]), float(center_xy[1])).buffer(radius_m, quad_segs=16)
+        circle = shapely.Point(float(center_xy[0]), float(center_xy[1])).buffer(
+            radius_m, quad_segs=16
+        )
         hits = self.tree.query(circle, predicate="intersects")
         return np.sort(hits.astype(np.int64))
 
@@ -165,7 +167,9 @@ class AlignmentReport:
         return self.share_within_1m >= min_share
 
 
-def alignment_report(index: MapIndex, xy_world: np.ndarray, tolerance_m: float = 1.0) -> AlignmentReport:
+def alignment_report(
+    index: MapIndex, xy_world: np.ndarray, tolerance_m: float = 1.0
+) -> AlignmentReport:
     """How well positions (N, 2) fit a map: share inside lane polygons and within ``tolerance_m``.
 
     A scenario read with the wrong map (or a wrong projection) shows a low share.
