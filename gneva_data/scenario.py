@@ -76,7 +76,7 @@ def _ffill_bfill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     out = np.where(idx >= 0, values[rows, np.maximum(idx, 0)], np.nan)
     # backward fill the leading gap with the first known value
     first = np.argmax(known, axis=1)
-    has_any = known.any(axis=1)
+    has_any: np.ndarray = np.asarray(known.any(axis=1))
     lead = np.isnan(out) & has_any[:, None]
     out = np.where(lead, values[np.arange(a), first][:, None], out)
     return out

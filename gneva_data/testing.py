@@ -33,7 +33,7 @@ def random_sample(
     lengths = rng.integers(2, 40, size=p)
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
     fut = None if future_steps is None else future_steps
-    sid = sample_id or f"interaction/train/DR_Test/{rng.integers(1e9)}/1"
+    sid = sample_id or f"interaction/train/DR_Test/{rng.integers(10**9)}/1"
     return Sample(
         sample_id=sid,
         dataset="interaction",
