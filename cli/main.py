@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import click
-from gneva_cli import data_commands, demo_commands, model_commands
+from gneva_cli import data_commands, demo_commands, eval_commands, model_commands
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -12,7 +12,12 @@ def cli() -> None:
     """gneva: goal-based motion prediction (Argoverse 1 / INTERACTION → cache → GNeVA)."""
 
 
-for _cmd in (*data_commands.COMMANDS, *model_commands.COMMANDS, *demo_commands.COMMANDS):
+for _cmd in (
+    *data_commands.COMMANDS,
+    *model_commands.COMMANDS,
+    *eval_commands.COMMANDS,
+    *demo_commands.COMMANDS,
+):
     cli.add_command(_cmd)
 
 
