@@ -1,0 +1,420 @@
+"""Argoverse 1.1 motion-forecasting adapter (CSV scenarios + vector-map XML).
+
+Expected layout (as the official tarballs extract)::
+
+    RAW_ROOT/train/data/*.csv        50 steps (H = 20 history, T = 30 future)
+    RAW_ROOT/val/data/*.csv          50 steps
+    RAW_ROOT/test_obs/data/*.csv     20 steps (history only)
+    RAW_ROOT/map_files/pruned_argoverse_{PIT_10314,MIA_10316}_vector_map.xml
+
+``map_files/`` may also sit beside ``RAW_ROOT`` (``RAW_ROOT/../map_files``). A flat folder of
+CSVs (``RAW_ROOT/*.csv`` or ``RAW_ROOT/data/*.csv``) is read as split ``default_split``.
+Each CSV is one scenario: ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME`` (extra columns are
+ignored, CRLF line endings are fine). Steps are the ranks of the distinct timestamps (the real
+files have irregular steps); the target is the ``AGENT`` track.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from gneva_data.errors import InputError, MapError, SchemaError
+from gneva_data.maps.argoverse_xml import (
+    DEFAULT_LANE_WIDTH_M,
+    city_of_map_file,
+    read_argoverse_vector_map,
+)
+from gneva_data.maps.vector_map import MapIndex
+from gneva_data.scenario import Scenario
+from gneva_data.sources.base import InputItem, Rejected
+from gneva_data.types import AgentType, ScenarioLabel
+
+#: Columns every Argoverse 1 forecasting CSV must have (any order; extra columns ignored).
+REQUIRED_COLUMNS: tuple[str, ...] = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
+#: OBJECT_TYPE values of the format.
+OBJECT_TYPES: tuple[str, ...] = ("AGENT", "AV", "OTHERS")
+#: Split name → folder name under the raw root.
+SPLIT_FOLDERS: dict[str, str] = {"train": "train", "val": "val", "test": "test_obs"}
+HISTORY_STEPS = 20
+FUTURE_STEPS = 30
+
+
+class Argoverse1Adapter:
+    """Reads Argoverse 1.1 forecasting CSVs into :class:`Scenario` objects (world/city frame).
+
+    Args:
+        raw_root: Folder with ``train/ val/ test_obs/`` (each ``data/*.csv``), or a flat folder
+            of CSVs (``*.csv`` or ``data/*.csv``).
+        map_dir: Folder with the ``pruned_argoverse_*_vector_map.xml`` files; default
+            ``raw_root/map_files``, else ``raw_root.parent/map_files`` (or one level higher).
+        lane_width_m: Lane width used for the lane polygons of the crop.
+        default_split: Split name given to the CSVs of a flat folder.
+    """
+
+    name = "argoverse1"
+    history_steps = HISTORY_STEPS
+    future_steps = FUTURE_STEPS
+
+    def __init__(
+        self,
+        raw_root: Path,
+        *,
+        map_dir: Path | None = None,
+        lane_width_m: float = DEFAULT_LANE_WIDTH_M,
+        default_split: str = "train",
+    ) -> None:
+        self.raw_root = Path(raw_root)
+        self._map_dir_option = None if map_dir is None else Path(map_dir)
+        self.lane_width_m = float(lane_width_m)
+        if default_split not in SPLIT_FOLDERS:
+            raise InputError(
+                None,
+                "unknown default_split",
+                column="default_split",
+                expected=sorted(SPLIT_FOLDERS),
+                found=default_split,
+            )
+        self.default_split = default_split
+        self._indexes: dict[str, MapIndex] = {}  # per-process cache, city → index
+
+    # pickling (prep sends one adapter to each worker): never ship built map indexes
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_indexes"] = {}
+        return state
+
+    # ------------------------------------------------------------------ discovery
+    def _is_split_layout(self) -> bool:
+        return any((self.raw_root / f).is_dir() for f in SPLIT_FOLDERS.values())
+
+    @staticmethod
+    def _csvs_in(folder: Path) -> list[Path]:
+        data = folder / "data"
+        base = data if data.is_dir() else folder
+        return sorted(p for p in base.glob("*.csv") if p.is_file())
+
+    def discover(self, splits: tuple[str, ...]) -> list[InputItem]:
+        """CSV files of ``splits`` (``train``, ``val``, ``test``), sorted by key.
+
+        Requested splits that have no folder are not listed; if none of them has any CSV,
+        that is an error.
+
+        Raises:
+            InputError: unknown split name, missing raw root, or no CSV found for ``splits``.
+        """
+        for s in splits:
+            if s not in SPLIT_FOLDERS:
+                raise InputError(
+                    self.raw_root, "unknown split", expected=sorted(SPLIT_FOLDERS), found=s
+                )
+        if not self.raw_root.is_dir():
+            raise InputError(self.raw_root, "raw root folder does not exist")
+        found: list[tuple[Path, str]] = []
+        if self._is_split_layout():
+            for s in splits:
+                folder = self.raw_root / SPLIT_FOLDERS[s]
+                if folder.is_dir():
+                    found.extend((p, s) for p in self._csvs_in(folder))
+        elif self.default_split in splits:
+            found.extend((p, self.default_split) for p in self._csvs_in(self.raw_root))
+        if not found:
+            wanted = ", ".join(f"{SPLIT_FOLDERS[s]}/data/*.csv" for s in splits)
+            raise InputError(
+                self.raw_root,
+                f"no Argoverse 1 CSV files for splits {list(splits)}",
+                expected=f"{wanted} (or a flat folder of *.csv read as split "
+                f"{self.default_split!r})",
+                found="none",
+            )
+        items = [
+            InputItem(
+                key=p.relative_to(self.raw_root).as_posix(),
+                path=p,
+                split=s,
+                kind="forecasting_csv",
+            )
+            for p, s in found
+        ]
+        return sorted(items, key=lambda it: it.key)
+
+    # ------------------------------------------------------------------ reading
+    def read(self, item: InputItem) -> Iterator[Scenario | Rejected]:
+        """The one scenario of a CSV, or a :class:`Rejected` if its AGENT is not observed at H.
+
+        Raises:
+            SchemaError: missing / renamed columns, non-numeric or missing values, unknown
+                OBJECT_TYPE, duplicate (TRACK_ID, TIMESTAMP) rows, empty file.
+            InputError: NaN coordinates, not exactly one AGENT, wrong number of time steps,
+                several cities.
+        """
+        sc = read_forecasting_csv(item.path, split=item.split)
+        h = sc.history_steps
+        agent_row = int(sc.target_rows[0])
+        if not sc.valid[agent_row, h - 1]:
+            yield Rejected(
+                key=f"{item.key}#{sc.scenario_id}",
+                reason=(
+                    f"{item.path}: AGENT {sc.track_ids[agent_row]} is not observed at the last "
+                    f"history step {h} (timestamp {sc.timestamps_s[h - 1]!r})"
+                ),
+            )
+            return
+        yield sc
+
+    # ------------------------------------------------------------------ maps
+    @property
+    def map_dir(self) -> Path:
+        """The folder holding the vector-map XML files.
+
+        Raises:
+            MapError: no candidate folder exists.
+        """
+        if self._map_dir_option is not None:
+            return self._map_dir_option
+        candidates = [
+            self.raw_root / "map_files",
+            self.raw_root.parent / "map_files",
+            self.raw_root.parent.parent / "map_files",
+        ]
+        for c in candidates:
+            if c.is_dir():
+                return c
+        raise MapError(
+            candidates[0],
+            "Argoverse map folder not found",
+            expected=" or ".join(str(c) for c in candidates[:2]),
+            found="none",
+        )
+
+    def map_file(self, city: str) -> Path:
+        """The vector-map XML of ``city`` (``PIT`` / ``MIA``).
+
+        Raises:
+            MapError: no ``pruned_argoverse_{city}_*_vector_map.xml`` in the map folder.
+        """
+        folder = self.map_dir
+        files = sorted(
+            p for p in folder.glob("pruned_argoverse_*_vector_map.xml") if city_of_map_file(p)
+        )
+        for p in files:
+            if city_of_map_file(p) == city:
+                return p
+        raise MapError(
+            folder,
+            f"no vector map for city {city!r}",
+            expected=f"pruned_argoverse_{city}_*_vector_map.xml",
+            found=[p.name for p in files] or "none",
+        )
+
+    def map_index(self, location: str) -> MapIndex:
+        """The map index of city ``location``, built on first use and kept on this adapter."""
+        index = self._indexes.get(location)
+        if index is None:
+            vm = read_argoverse_vector_map(
+                self.map_file(location), name=location, lane_width_m=self.lane_width_m
+            )
+            index = MapIndex(vm)
+            self._indexes[location] = index
+        return index
+
+
+# ---------------------------------------------------------------------- CSV reading
+def _expected_steps(split: str) -> int:
+    return HISTORY_STEPS if split == "test" else HISTORY_STEPS + FUTURE_STEPS
+
+
+def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
+    """One Argoverse 1 forecasting CSV → :class:`Scenario` (world frame; kinematics NaN).
+
+    Vectorised: rows are pivoted to (A, S) arrays by the ranks of tracks and timestamps.
+    Agent order: the AGENT first, then the AV, then the others in order of first appearance.
+
+    Raises:
+        SchemaError / InputError: see :meth:`Argoverse1Adapter.read`.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as e:
+        raise InputError(path, f"cannot read file: {e.strerror or e}") from None
+    if size == 0:
+        raise SchemaError(path, "empty file", expected="a CSV header and rows", found="0 bytes")
+    try:
+        df = pl.read_csv(path, infer_schema=False, has_header=True)
+    except (pl.exceptions.PolarsError, OSError, UnicodeDecodeError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise SchemaError(path, f"not a readable CSV: {first}") from None
+    header = [c.strip() for c in df.columns]
+    df.columns = header
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        unknown = [c for c in header if c not in REQUIRED_COLUMNS]
+        raise SchemaError(
+            path,
+            "missing column"
+            + ("s" if len(missing) > 1 else "")
+            + (f"; unexpected columns {unknown}" if unknown else ""),
+            line=1,
+            column=missing[0] if len(missing) == 1 else ",".join(missing),
+            expected=",".join(REQUIRED_COLUMNS),
+            found=",".join(header),
+        )
+    if df.height == 0:
+        raise SchemaError(path, "header only, no data rows", line=2, expected=">= 1 row", found=0)
+    df = df.select(REQUIRED_COLUMNS)
+
+    def line_of(row: int) -> int:
+        return int(row) + 2  # 1-based, after the header line
+
+    # ---- missing values
+    nulls = df.select(pl.all().is_null())
+    for c in REQUIRED_COLUMNS:
+        miss = np.flatnonzero(nulls[c].to_numpy())
+        if miss.size:
+            raise SchemaError(
+                path,
+                "missing value",
+                line=line_of(miss[0]),
+                column=c,
+                expected="a value",
+                found="empty",
+            )
+    # ---- numbers
+    numeric: dict[str, np.ndarray] = {}
+    for c in ("TIMESTAMP", "X", "Y"):
+        raw = df[c].str.strip_chars()
+        vals = raw.cast(pl.Float64, strict=False)
+        bad = np.flatnonzero(vals.is_null().to_numpy())
+        if bad.size:
+            raise SchemaError(
+                path,
+                "non-numeric value",
+                line=line_of(bad[0]),
+                column=c,
+                expected="a number",
+                found=repr(raw[int(bad[0])]),
+            )
+        arr = vals.to_numpy().astype(np.float64, copy=False)
+        nonfinite = np.flatnonzero(~np.isfinite(arr))
+        if nonfinite.size:
+            raise InputError(
+                path,
+                "non-finite value (NaN coordinate or timestamp)",
+                line=line_of(nonfinite[0]),
+                column=c,
+                expected="a finite number",
+                found=repr(raw[int(nonfinite[0])]),
+            )
+        numeric[c] = arr
+    track = df["TRACK_ID"].str.strip_chars().to_numpy().astype(str)
+    otype = df["OBJECT_TYPE"].str.strip_chars().to_numpy().astype(str)
+    city = df["CITY_NAME"].str.strip_chars().to_numpy().astype(str)
+
+    bad_type = np.flatnonzero(~np.isin(otype, OBJECT_TYPES))
+    if bad_type.size:
+        raise SchemaError(
+            path,
+            "unknown OBJECT_TYPE",
+            line=line_of(bad_type[0]),
+            column="OBJECT_TYPE",
+            expected="/".join(OBJECT_TYPES),
+            found=otype[bad_type[0]],
+        )
+    cities = np.unique(city)
+    if cities.size != 1:
+        first_other = int(np.flatnonzero(city != city[0])[0])
+        raise InputError(
+            path,
+            "more than one city in one scenario",
+            line=line_of(first_other),
+            column="CITY_NAME",
+            expected="one city",
+            found=cities.tolist(),
+        )
+
+    # ---- pivot to (A, S)
+    uniq_ts, step = np.unique(numeric["TIMESTAMP"], return_inverse=True)
+    want = _expected_steps(split)
+    if uniq_ts.size != want:
+        raise InputError(
+            path,
+            f"wrong number of distinct timestamps for split {split!r}",
+            column="TIMESTAMP",
+            expected=want,
+            found=int(uniq_ts.size),
+        )
+    uniq_tr, first_row, agent_of_row = np.unique(track, return_index=True, return_inverse=True)
+
+    # each track has one OBJECT_TYPE
+    types_of_track = otype[first_row]
+    inconsistent = np.flatnonzero(otype != types_of_track[agent_of_row])
+    if inconsistent.size:
+        r = int(inconsistent[0])
+        raise SchemaError(
+            path,
+            f"track {track[r]} changes OBJECT_TYPE",
+            line=line_of(r),
+            column="OBJECT_TYPE",
+            expected=types_of_track[agent_of_row[r]],
+            found=otype[r],
+        )
+    agents = np.flatnonzero(types_of_track == "AGENT")
+    if agents.size != 1:
+        raise InputError(
+            path,
+            "expected exactly one AGENT track",
+            column="OBJECT_TYPE",
+            expected=1,
+            found=f"{agents.size} ({uniq_tr[agents].tolist()})",
+        )
+
+    # row order: AGENT, AV, others by first appearance
+    rank_key = np.where(types_of_track == "AGENT", 0, np.where(types_of_track == "AV", 1, 2))
+    order = np.lexsort((first_row, rank_key))  # (A,) old track index in new order
+    new_of_old = np.empty_like(order)
+    new_of_old[order] = np.arange(order.size)
+    a_row = new_of_old[agent_of_row]
+    n_agents, n_steps = order.size, uniq_ts.size
+
+    flat = a_row * n_steps + step
+    counts = np.bincount(flat, minlength=n_agents * n_steps)
+    if counts.max() > 1:
+        dup_cell = int(np.argmax(counts > 1))
+        r = int(np.flatnonzero(flat == dup_cell)[1])
+        raise SchemaError(
+            path,
+            f"duplicate row for track {track[r]} at one timestamp",
+            line=line_of(r),
+            column="TIMESTAMP",
+            expected="one row per track and timestamp",
+            found=f"{int(counts[dup_cell])} rows",
+        )
+    xy = np.zeros((n_agents, n_steps, 2), dtype=np.float64)
+    xy[a_row, step, 0] = numeric["X"]
+    xy[a_row, step, 1] = numeric["Y"]
+    valid = np.zeros((n_agents, n_steps), dtype=bool)
+    valid[a_row, step] = True
+
+    return Scenario(
+        dataset=Argoverse1Adapter.name,
+        split=split,
+        location=str(cities[0]),
+        scenario_id=path.stem,
+        scenario_label=ScenarioLabel.URBAN,
+        track_ids=uniq_tr[order].astype(str),
+        agent_type=np.full(n_agents, AgentType.VEHICLE.code, dtype=np.uint8),
+        xy=xy,
+        vel=np.full((n_agents, n_steps, 2), np.nan),
+        heading=np.full((n_agents, n_steps), np.nan),
+        valid=valid,
+        size=np.full((n_agents, 2), np.nan, dtype=np.float32),
+        timestamps_s=uniq_ts.astype(np.float64),
+        history_steps=HISTORY_STEPS,
+        target_rows=np.array([0], dtype=np.int64),
+        source=str(path),
+    )
