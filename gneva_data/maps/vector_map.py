@@ -123,17 +123,18 @@ class MapIndex:
         elems = self.elements_within(center_xy, radius_m)
         if elems.size:
             starts, ends = self._elem_offsets[elems], self._elem_offsets[elems + 1]
-            idx = np.concatenate([self._poly_by_element[s:e] for s, e in zip(starts, ends)])
-            polys = np.sort(idx)
+            counts = ends - starts
+            first = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+            polys = np.sort(self._poly_by_element[first + np.arange(int(counts.sum()))])
         else:
             polys = np.zeros(0, dtype=np.int64)
         m = self.map
         lengths = (m.offsets[polys + 1] - m.offsets[polys]).astype(np.int64)
         offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
-        if polys.size:
-            point_idx = np.concatenate([np.arange(m.offsets[p], m.offsets[p + 1]) for p in polys])
-        else:
-            point_idx = np.zeros(0, dtype=np.int64)
+        # point indices of the selected polylines, without a Python loop over polylines
+        point_idx = np.repeat(m.offsets[polys] - offsets[:-1], lengths) + np.arange(
+            offsets[-1], dtype=np.int64
+        )
         return MapCrop(
             points_xy=m.points_xy[point_idx],
             offsets=offsets,
