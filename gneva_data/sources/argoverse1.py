@@ -247,11 +247,18 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
     try:
         df = pl.read_csv(path, infer_schema=False, has_header=True)
     except (pl.exceptions.PolarsError, OSError, UnicodeDecodeError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise SchemaError(path, f"not a readable CSV: {first}") from None
+        raise _unreadable_csv(path, e) from None
     header = [c.strip() for c in df.columns]
     df.columns = header
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if len(missing) == len(REQUIRED_COLUMNS):
+        raise SchemaError(
+            path,
+            "wrong header: the first line is not the Argoverse 1 CSV header",
+            line=1,
+            expected=",".join(REQUIRED_COLUMNS),
+            found=",".join(header),
+        )
     if missing:
         unknown = [c for c in header if c not in REQUIRED_COLUMNS]
         raise SchemaError(
@@ -418,3 +425,25 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
         target_rows=np.array([0], dtype=np.int64),
         source=str(path),
     )
+
+
+def _unreadable_csv(path: Path, err: Exception) -> SchemaError:
+    """A SchemaError for a CSV that polars cannot parse; names the first ragged line if any."""
+    try:
+        lines = np.array(path.read_text(errors="replace").splitlines())
+    except OSError:
+        lines = np.zeros(0, dtype=str)
+    if lines.size > 1:
+        n_fields = np.char.count(lines, ",") + 1
+        bad = np.flatnonzero(n_fields != n_fields[0])
+        if bad.size:
+            return SchemaError(
+                path,
+                "wrong number of fields",
+                line=int(bad[0]) + 1,
+                expected=f"{int(n_fields[0])} fields as in the header",
+                found=int(n_fields[bad[0]]),
+            )
+    text = str(err).strip()
+    first = text.splitlines()[0] if text else type(err).__name__
+    return SchemaError(path, f"not a readable CSV: {first}")
