@@ -1,7 +1,230 @@
-"""CLI commands (filled in by the owning package)."""
+"""Data commands: ``gneva prep``, ``gneva split``, ``gneva info``, ``gneva check``.
+
+Thin shells over :mod:`gneva_data.cache.prep`, :mod:`gneva_data.splits`,
+:mod:`gneva_data.cache.info` and :mod:`gneva_data.cache.check`.
+"""
 
 from __future__ import annotations
 
-import click
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
 
-COMMANDS: list[click.Command] = []
+import click
+from gneva_cli.errors import reports_errors
+
+#: Rejections printed in the prep summary (the rest are counted; all are in manifest.json).
+MAX_REJECTIONS_SHOWN = 20
+
+
+def _parse_shard(value: str | None) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    try:
+        i_s, n_s = value.split("/")
+        i, n = int(i_s), int(n_s)
+    except ValueError:
+        raise click.BadParameter(f"expected I/N (e.g. 0/4), found {value!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise click.BadParameter(f"expected 0 <= I < N, found {value!r}")
+    return i, n
+
+
+def _csv_list(value: str | None) -> list[str] | None:
+    if value is None:
+        return None
+    items = [v.strip() for v in value.split(",") if v.strip()]
+    return items or None
+
+
+def _print_summary(report: Any, strict: bool) -> None:
+    verb = "merged" if report.merged else "written by this shard job (not merged yet)"
+    click.echo(f"cache: {report.cache}")
+    click.echo(
+        f"samples: {report.samples_written} ({verb}); inputs written {report.inputs_written}, "
+        f"inputs rejected {report.inputs_rejected}, scenarios rejected "
+        f"{report.scenarios_rejected}"
+    )
+    click.echo(
+        f"units: {report.units_run} run, {report.units_skipped} resumed of {report.units_total}; "
+        f"{report.seconds:.1f} s, {report.samples_per_s:.0f} samples/s"
+    )
+    if report.rejections:
+        click.echo(f"rejected ({len(report.rejections)}):")
+        for key, reason in report.rejections[:MAX_REJECTIONS_SHOWN]:
+            click.echo(f"  {key}: {reason}")
+        more = len(report.rejections) - MAX_REJECTIONS_SHOWN
+        if more > 0:
+            click.echo(f"  … and {more} more (all listed in {report.cache}/manifest.json)")
+    if not report.merged:
+        click.echo(f"when every shard job is done: gneva prep --merge --out {report.cache}")
+    if report.samples_written == 0:
+        click.echo("error: no sample was written", err=True)
+    elif strict and report.anything_rejected:
+        click.echo("error: inputs were rejected and --strict is set", err=True)
+
+
+@click.command("prep")
+@click.option(
+    "--dataset",
+    type=click.Choice(["interaction", "argoverse", "argoverse1"], case_sensitive=False),
+    help="Raw dataset format.",
+)
+@click.option(
+    "--raw", "raw", type=click.Path(path_type=Path), help="Raw root folder (see datasets.md)."
+)
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True, help="Cache folder.")
+@click.option("--splits", default="train,val,test", show_default=True, help="Splits to read.")
+@click.option("--map-radius-m", type=float, default=50.0, show_default=True, help="Map crop r.")
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["mcap", "parquet"]),
+    default="mcap",
+    show_default=True,
+    help="Shard format.",
+)
+@click.option("--workers", type=int, default=None, help="Worker processes [default: all CPUs].")
+@click.option("--shard", "shard", default=None, help="Process only units I mod N (I/N, 0-based).")
+@click.option("--limit", type=int, default=None, help="Use only the first N input files.")
+@click.option("--items-per-unit", type=int, default=None, help="Input files per work unit.")
+@click.option("--strict", is_flag=True, help="Exit 1 if anything was rejected.")
+@click.option("--merge", "merge_only", is_flag=True, help="Only merge finished shard jobs.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@reports_errors
+def prep(
+    dataset: str | None,
+    raw: Path | None,
+    out: Path,
+    splits: str,
+    map_radius_m: float,
+    fmt: str,
+    workers: int | None,
+    shard: str | None,
+    limit: int | None,
+    items_per_unit: int | None,
+    strict: bool,
+    merge_only: bool,
+    no_progress: bool,
+) -> None:
+    """Turn raw dataset files into a cache (resumable: re-run the same command after a crash)."""
+    from gneva_data.cache import prep as prep_mod
+
+    if merge_only:
+        report = prep_mod.merge(out)
+    else:
+        if dataset is None or raw is None:
+            raise click.UsageError("--dataset and --raw are required (unless --merge)")
+        report = prep_mod.prep(
+            dataset,
+            raw,
+            out,
+            splits=tuple(_csv_list(splits) or ()),
+            map_radius_m=map_radius_m,
+            fmt=fmt,
+            workers=workers,
+            shard=_parse_shard(shard),
+            limit=limit,
+            strict=strict,
+            progress=not no_progress,
+            items_per_unit=items_per_unit,
+        )
+    _print_summary(report, strict)
+    code = report.exit_code(strict)
+    if code:
+        sys.exit(code)
+
+
+@click.command("split")
+@click.option("--cache", type=click.Path(path_type=Path), required=True, help="Cache folder.")
+@click.option("--scenario", default=None, help="Scenario label (roundabout, intersection, ...).")
+@click.option("--name", default=None, help="Split name [default: {scenario}_{from-split|all}].")
+@click.option("--from-split", default=None, help="Only samples of this split (train/val/test).")
+@click.option("--locations", default=None, help="Only these locations / cities (a,b).")
+@click.option("--exclude-locations", default=None, help="Drop these locations / cities (a,b).")
+@click.option(
+    "--protocol",
+    type=click.Choice(["cross-scenario"]),
+    default=None,
+    help="Write the cross-scenario protocol's splits for --scenario.",
+)
+@reports_errors
+def split(
+    cache: Path,
+    scenario: str | None,
+    name: str | None,
+    from_split: str | None,
+    locations: str | None,
+    exclude_locations: str | None,
+    protocol: str | None,
+) -> None:
+    """Write CACHE/splits/NAME.parquet: the sample ids of a selection."""
+    from gneva_data import splits as splits_mod
+
+    if protocol == "cross-scenario":
+        if scenario is None:
+            raise click.UsageError("--protocol cross-scenario needs --scenario (the train label)")
+        paths = splits_mod.cross_scenario_protocol(cache, scenario)
+        for key, path in paths.items():
+            n = splits_mod.read_split(path).height
+            click.echo(f"{key}: {path} ({n} samples)")
+        return
+    path = splits_mod.write_split(
+        cache,
+        name,
+        scenario=scenario,
+        from_split=from_split,
+        locations=_csv_list(locations),
+        exclude_locations=_csv_list(exclude_locations),
+    )
+    click.echo(f"{path} ({splits_mod.read_split(path).height} samples)")
+
+
+@click.command("info")
+@click.argument("cache", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@reports_errors
+def info(cache: Path, as_json: bool) -> None:
+    """Summarise a cache: samples per split / label / location, sizes, options."""
+    from gneva_data.cache.info import cache_info, format_info
+
+    data = cache_info(cache)
+    if as_json:
+        click.echo(json.dumps(data, indent=2, sort_keys=True, default=str))
+    else:
+        click.echo(format_info(data))
+
+
+def _report_dict(report: Any) -> dict[str, Any]:
+    if dataclasses.is_dataclass(report) and not isinstance(report, type):
+        return dataclasses.asdict(report)
+    return {"ok": bool(report.ok), "problems": [str(p) for p in report.problems]}
+
+
+@click.command("check")
+@click.argument("cache", type=click.Path(path_type=Path))
+@click.option("--quick", is_flag=True, help="Sizes and structure only (no checksums / decode).")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@reports_errors
+def check(cache: Path, quick: bool, as_json: bool) -> None:
+    """Verify a cache (index ↔ shards ↔ manifest, checksums); exit 1 if anything is wrong."""
+    from gneva_data.cache.check import check_cache
+
+    report = check_cache(cache, deep=not quick)
+    if as_json:
+        click.echo(json.dumps(_report_dict(report), indent=2, sort_keys=True, default=str))
+    else:
+        click.echo(f"{cache}: {report.summary()}")
+        for problem in report.problems:
+            click.echo(f"  problem: {problem}")
+        if report.problems_omitted:
+            click.echo(f"  … and {report.problems_omitted} more problem(s)")
+        for warning in report.warnings:
+            click.echo(f"  warning: {warning}")
+    if not report.ok:
+        sys.exit(1)
+
+
+COMMANDS: list[click.Command] = [prep, split, info, check]

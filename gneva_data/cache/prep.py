@@ -1,0 +1,742 @@
+"""``gneva prep``: raw dataset files → cache (shards + index.parquet + manifest.json).
+
+Orchestration only; reading is done by the dataset adapters, sample building by
+:func:`gneva_data.scenario.build_samples`, storage by :mod:`gneva_data.cache.shards` /
+:mod:`gneva_data.cache.layout`.
+
+How it works:
+
+* The adapter discovers the input items (files) under the raw root, sorted by key.
+  ``limit`` keeps the first N. The sorted items are grouped into *work units*
+  (:func:`plan_units`): up to ``ARGOVERSE_ITEMS_PER_UNIT`` Argoverse CSVs per unit, one
+  INTERACTION case file / recording per unit. A unit's name is a stable hash of its item
+  keys and the prep options, so a re-run maps every item to the same unit and shard name.
+* ``shard=(I, N)`` processes the units with ``unit_index % N == I`` (one of N machines).
+* Units run in a ``multiprocessing`` pool (fork) of ``workers`` processes; each worker
+  builds its adapter once (so each city / location map index is built once per worker)
+  and sends back only a small summary. ``workers=1`` runs in-process.
+* Crash safety: a unit writes its shard to a temporary name and renames it, then writes
+  its *sidecar* (``CACHE/prep_units/<unit>.json``: index rows, input entries, rejected
+  scenarios, shard size + sha256), also via a temporary name. A unit is complete iff its
+  sidecar exists and its shard has the recorded size; complete units are skipped on a
+  re-run, stray temporary files of the units to run are deleted.
+* :func:`merge` turns all sidecars into ``index.parquet`` (sorted by ``sample_id``) and
+  ``manifest.json``, both written atomically. The result does not depend on completion
+  order, worker count, sharding or interruptions.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import itertools
+import json
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gneva_data.cache.layout import CacheLayout, index_row, is_tmp_path, write_index
+from gneva_data.cache.manifest import (
+    STATUS_REJECTED,
+    STATUS_WRITTEN,
+    build_manifest,
+    write_json_atomic,
+    write_manifest,
+)
+from gneva_data.cache.shards import ShardFormat, open_shard_writer
+from gneva_data.errors import CacheError, ConfigError, InputError, SampleError
+from gneva_data.scenario import build_samples
+from gneva_data.sources import canonical_dataset, get_adapter
+from gneva_data.sources.base import InputItem, Rejected, SourceAdapter
+
+#: Argoverse CSVs (one scenario each) per work unit / shard.
+ARGOVERSE_ITEMS_PER_UNIT = 500
+#: Folder (inside the cache) holding one sidecar JSON per completed unit.
+UNITS_DIRNAME = "prep_units"
+#: Version of the sidecar layout (part of the options fingerprint).
+SIDECAR_VERSION = 1
+
+
+@dataclass(frozen=True)
+class WorkUnit:
+    """A group of input items processed together into one shard.
+
+    Attributes:
+        index: Position of the unit in the sorted plan (0-based); ``--shard I/N`` takes
+            ``index % N == I``.
+        name: Stable name (``u{index:05d}-{hash}``), also the shard's base name.
+        items: The input items, sorted by key.
+    """
+
+    index: int
+    name: str
+    items: tuple[InputItem, ...]
+
+
+@dataclass
+class PrepReport:
+    """What a prep (or merge) run did.
+
+    Attributes:
+        cache: The cache folder.
+        samples_written: Samples in the cache (for prep: including units done earlier).
+        inputs_written, inputs_rejected: Input files written / rejected as a whole.
+        scenarios_rejected: Scenarios rejected inside otherwise readable inputs.
+        seconds: Wall time of this run.
+        samples_per_s: Samples produced by this run per second (0 when nothing ran).
+        rejections: ``(key, reason)`` of every rejected input and scenario.
+        units_total, units_run, units_skipped: Work units planned (for this shard), run, resumed.
+        merged: Whether index.parquet + manifest.json were written by this run.
+    """
+
+    cache: Path
+    samples_written: int = 0
+    inputs_written: int = 0
+    inputs_rejected: int = 0
+    scenarios_rejected: int = 0
+    seconds: float = 0.0
+    samples_per_s: float = 0.0
+    rejections: list[tuple[str, str]] = field(default_factory=list)
+    units_total: int = 0
+    units_run: int = 0
+    units_skipped: int = 0
+    merged: bool = False
+
+    @property
+    def anything_rejected(self) -> bool:
+        return self.inputs_rejected > 0 or self.scenarios_rejected > 0
+
+    def exit_code(self, strict: bool = False) -> int:
+        """CLI exit policy: 1 when nothing was written, or anything was rejected and ``strict``."""
+        if self.samples_written == 0:
+            return 1
+        if strict and self.anything_rejected:
+            return 1
+        return 0
+
+
+# --------------------------------------------------------------------------- planning
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _stable_hash(obj: Any, n: int = 12) -> str:
+    blob = json.dumps(obj, sort_keys=True, default=_json_default).encode()
+    return hashlib.sha256(blob).hexdigest()[:n]
+
+
+def prep_options(
+    dataset: str,
+    raw: Path,
+    *,
+    splits: Sequence[str],
+    map_radius_m: float,
+    fmt: ShardFormat,
+    limit: int | None,
+    adapter_options: dict[str, Any] | None,
+    items_per_unit: int | None,
+) -> dict[str, Any]:
+    """The options recorded in the manifest (and, minus ``raw_root``, the unit-name fingerprint)."""
+    options = {
+        "dataset": canonical_dataset(dataset),
+        "raw_root": str(Path(raw).resolve()),
+        "splits": list(splits),
+        "map_radius_m": float(map_radius_m),
+        "format": ShardFormat(fmt).value,
+        "limit": limit,
+        "adapter_options": dict(sorted((adapter_options or {}).items())),
+        "items_per_unit": items_per_unit,
+        "sidecar_version": SIDECAR_VERSION,
+    }
+    # plain JSON values only (Paths → str), so the recorded options equal what a resume reads
+    loaded: dict[str, Any] = json.loads(json.dumps(options, default=_json_default))
+    return loaded
+
+
+def options_fingerprint(options: dict[str, Any]) -> str:
+    """Hash of the options that determine the cache content (the raw root's path excluded)."""
+    return _stable_hash({k: v for k, v in options.items() if k != "raw_root"}, 16)
+
+
+def _items_per_unit(item: InputItem, override: int | None) -> int:
+    if override is not None:
+        return max(1, int(override))
+    return ARGOVERSE_ITEMS_PER_UNIT if item.kind == "forecasting_csv" else 1
+
+
+def plan_units(
+    items: Sequence[InputItem], fingerprint: str, items_per_unit: int | None = None
+) -> list[WorkUnit]:
+    """Group sorted ``items`` into work units (deterministic; never mixes splits or kinds).
+
+    Args:
+        items: Input items sorted by key.
+        fingerprint: :func:`options_fingerprint`, mixed into every unit name.
+        items_per_unit: Items per unit; default ``ARGOVERSE_ITEMS_PER_UNIT`` for Argoverse
+            CSVs and 1 for everything else.
+    """
+    groups: list[list[InputItem]] = []
+    for item in items:
+        last = groups[-1] if groups else None
+        if (
+            last is not None
+            and last[0].split == item.split
+            and last[0].kind == item.kind
+            and len(last) < _items_per_unit(item, items_per_unit)
+        ):
+            last.append(item)
+        else:
+            groups.append([item])
+    units = []
+    for i, group in enumerate(groups):
+        digest = _stable_hash({"keys": [it.key for it in group], "fp": fingerprint})
+        units.append(WorkUnit(index=i, name=f"u{i:05d}-{digest}", items=tuple(group)))
+    return units
+
+
+# --------------------------------------------------------------------------- unit work
+
+
+def units_dir(out: Path) -> Path:
+    return Path(out) / UNITS_DIRNAME
+
+
+def sidecar_path(out: Path, unit_name: str) -> Path:
+    return units_dir(out) / f"{unit_name}.json"
+
+
+def _shard_file_name(unit: WorkUnit, fmt: ShardFormat) -> str:
+    return f"{unit.name}.{ShardFormat(fmt).value}"
+
+
+def _file_digest(path: Path) -> tuple[int, str]:
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+            size += len(chunk)
+    return size, h.hexdigest()
+
+
+def _remove(path: Path) -> None:
+    with contextlib.suppress(FileNotFoundError):
+        path.unlink()
+
+
+@dataclass
+class _UnitContext:
+    """Everything a worker needs besides the unit itself (picklable)."""
+
+    out: Path
+    dataset: str
+    raw: Path
+    adapter_options: dict[str, Any]
+    map_radius_m: float
+    fmt: ShardFormat
+    fingerprint: str
+    units_total: int
+
+
+def _read_item(
+    adapter: SourceAdapter, item: InputItem, radius_m: float
+) -> Iterator[tuple[str, Any]]:
+    """Yield ``("sample", Sample)`` and ``("rejected", {"key", "reason"})`` for one item."""
+    for obj in adapter.read(item):
+        if isinstance(obj, Rejected):
+            yield "rejected", {"key": obj.key, "reason": obj.reason}
+            continue
+        try:
+            index = adapter.map_index(obj.location) if radius_m > 0 else None
+            samples = build_samples(obj, index, radius_m)
+            for s in samples:
+                s.validate()
+        except SampleError as exc:
+            yield "rejected", {"key": f"{item.key}#{obj.scenario_id}", "reason": str(exc)}
+            continue
+        for s in samples:
+            yield "sample", s
+
+
+def _run_unit_once(
+    adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext, skip: dict[str, str]
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """Write the unit's shard (tmp → final) and return its sidecar dict.
+
+    Returns ``(sidecar, newly_failed)``; when an input fails with :class:`InputError` after
+    some of its samples were already written, the shard is discarded and the caller re-runs
+    the unit with that input in ``skip`` (so no orphan sample is ever left in a shard).
+    """
+    layout = CacheLayout(ctx.out)
+    shard_name = _shard_file_name(unit, ctx.fmt)
+    final = layout.shard_path(shard_name)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = layout.tmp_path_for(final)
+    _remove(tmp)
+    writer = open_shard_writer(tmp, ctx.fmt)
+    rows: list[dict[str, Any]] = []
+    inputs: list[dict[str, Any]] = []
+    sources: list[dict[str, Any]] = []
+    closed = False
+    try:
+        for item in unit.items:
+            size, sha = _file_digest(item.path)
+            sources.append({"key": item.key, "bytes": size, "sha256": sha})
+            entry: dict[str, Any] = {
+                "key": item.key,
+                "split": item.split,
+                "status": STATUS_WRITTEN,
+                "samples": 0,
+                "reason": "",
+                "rejected_scenarios": [],
+            }
+            if item.key in skip:
+                entry.update(status=STATUS_REJECTED, reason=skip[item.key])
+                inputs.append(entry)
+                continue
+            n_before = len(rows)
+            try:
+                for kind, obj in _read_item(adapter, item, ctx.map_radius_m):
+                    if kind == "rejected":
+                        entry["rejected_scenarios"].append(obj)
+                    else:
+                        pos = writer.write(obj)
+                        rows.append(
+                            index_row(obj, shard_name, pos, payload_bytes=writer.last_payload_bytes)
+                        )
+            except InputError as exc:
+                if len(rows) > n_before:
+                    writer.close()
+                    closed = True
+                    _remove(tmp)
+                    return {}, {item.key: str(exc)}
+                entry.update(status=STATUS_REJECTED, reason=str(exc), rejected_scenarios=[])
+            else:
+                entry["samples"] = len(rows) - n_before
+                if entry["samples"] == 0:
+                    n_rej = len(entry["rejected_scenarios"])
+                    entry.update(
+                        status=STATUS_REJECTED,
+                        reason=f"no usable scenario in this input ({n_rej} rejected)",
+                    )
+            inputs.append(entry)
+        writer.close()
+        closed = True
+    finally:
+        if not closed:
+            with contextlib.suppress(Exception):
+                writer.close()
+            _remove(tmp)
+    shard_entry: dict[str, Any] | None = None
+    if rows:
+        nbytes, sha = _file_digest(tmp)
+        os.replace(tmp, final)
+        shard_entry = {
+            "name": shard_name,
+            "format": ShardFormat(ctx.fmt).value,
+            "samples": len(rows),
+            "bytes": nbytes,
+            "sha256": sha,
+        }
+    else:
+        _remove(tmp)
+        _remove(final)
+    sidecar = {
+        "sidecar_version": SIDECAR_VERSION,
+        "fingerprint": ctx.fingerprint,
+        "dataset": ctx.dataset,
+        "unit": unit.name,
+        "unit_index": unit.index,
+        "units_total": ctx.units_total,
+        "items": [it.key for it in unit.items],
+        "shard": shard_entry,
+        "index_rows": rows,
+        "inputs": inputs,
+        "sources": sources,
+    }
+    return sidecar, {}
+
+
+def run_unit(adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext) -> dict[str, Any]:
+    """Process one unit completely (shard, then sidecar) and return a small summary."""
+    skip: dict[str, str] = {}
+    while True:
+        sidecar, failed = _run_unit_once(adapter, unit, ctx, skip)
+        if not failed:
+            break
+        skip.update(failed)
+    # JSON round trip before writing so the in-memory summary equals what a resume reads.
+    blob = json.dumps(sidecar, sort_keys=True, default=_json_default, allow_nan=True)
+    sidecar = json.loads(blob)
+    write_json_atomic(sidecar, sidecar_path(ctx.out, unit.name))
+    return _summary(sidecar)
+
+
+def _summary(sidecar: dict[str, Any]) -> dict[str, Any]:
+    rej: list[tuple[str, str]] = []
+    for entry in sidecar["inputs"]:
+        if entry["status"] == STATUS_REJECTED:
+            rej.append((entry["key"], entry["reason"]))
+        rej.extend((r["key"], r["reason"]) for r in entry["rejected_scenarios"])
+    return {
+        "unit": sidecar["unit"],
+        "items": len(sidecar["items"]),
+        "samples": len(sidecar["index_rows"]),
+        "rejections": rej,
+    }
+
+
+# Per-process state of a pool worker: the adapter built once by the pool initializer.
+# Only ever set inside worker processes (never in the parent).
+_WORKER_STATE: dict[str, Any] = {}
+
+
+def _worker_init(ctx: _UnitContext) -> None:
+    _WORKER_STATE["ctx"] = ctx
+    _WORKER_STATE["adapter"] = get_adapter(ctx.dataset, ctx.raw, **ctx.adapter_options)
+
+
+def _worker_run(unit: WorkUnit) -> dict[str, Any]:
+    return run_unit(_WORKER_STATE["adapter"], unit, _WORKER_STATE["ctx"])
+
+
+def _load_sidecar(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _unit_complete(out: Path, unit: WorkUnit, fingerprint: str) -> dict[str, Any] | None:
+    """The unit's sidecar if the unit is complete (sidecar + shard of the recorded size)."""
+    sc = _load_sidecar(sidecar_path(out, unit.name))
+    if sc is None or sc.get("fingerprint") != fingerprint or sc.get("unit") != unit.name:
+        return None
+    shard = sc.get("shard")
+    if shard is not None:
+        path = CacheLayout(out).shard_path(shard["name"])
+        if not path.is_file() or path.stat().st_size != shard["bytes"]:
+            return None
+    return sc
+
+
+def _clean_unit(out: Path, unit: WorkUnit, fmt: ShardFormat) -> None:
+    """Delete what an interrupted run of ``unit`` left behind: tmp files, an unconfirmed shard."""
+    layout = CacheLayout(out)
+    final = layout.shard_path(_shard_file_name(unit, fmt))
+    side = sidecar_path(out, unit.name)
+    _remove(final)
+    _remove(side)
+    for folder, name in ((final.parent, final.name), (side.parent, side.name)):
+        if folder.is_dir():
+            for stray in folder.glob(f"{name}.tmp-*"):
+                if is_tmp_path(stray):
+                    _remove(stray)
+
+
+def _check_existing(out: Path, fingerprint: str) -> None:
+    """Refuse to mix two option sets in one cache folder."""
+    folder = units_dir(out)
+    if not folder.is_dir():
+        return
+    recorded = _load_sidecar(folder / "options.json")
+    if recorded is not None:
+        other = options_fingerprint(recorded)
+    else:
+        first = next(iter(sorted(folder.glob("u*.json"))), None)
+        sc = _load_sidecar(first) if first is not None else None
+        if sc is None:
+            return
+        other = str(sc.get("fingerprint"))
+    if other != fingerprint:
+        raise ConfigError(
+            f"{out} already holds a cache prepared with other options ({folder / 'options.json'}); "
+            "use a new --out folder, or delete this one to start over"
+        )
+
+
+def prep(
+    dataset: str,
+    raw: Path,
+    out: Path,
+    *,
+    splits: Sequence[str] = ("train", "val", "test"),
+    map_radius_m: float = 50.0,
+    fmt: ShardFormat | str = ShardFormat.MCAP,
+    workers: int | None = None,
+    shard: tuple[int, int] | None = None,
+    limit: int | None = None,
+    strict: bool = False,
+    progress: bool = True,
+    adapter_options: dict[str, Any] | None = None,
+    merge_after: bool = True,
+    items_per_unit: int | None = None,
+) -> PrepReport:
+    """Prepare (or resume preparing) a cache from raw dataset files.
+
+    Args:
+        dataset: ``interaction``, ``argoverse`` or ``argoverse1``.
+        raw: Raw root folder, laid out as the adapter expects (see datasets.md).
+        out: Cache folder (created if needed).
+        splits: Splits to read.
+        map_radius_m: Map crop radius r in metres (0 keeps no map).
+        fmt: Shard format.
+        workers: Worker processes (default ``os.cpu_count()``); 1 runs in-process.
+        shard: ``(I, N)``: process only the units with ``unit_index % N == I`` (0-based).
+        limit: Use only the first ``limit`` input items (sorted by key), for quick runs.
+        strict: Only recorded in the report's exit policy (see :meth:`PrepReport.exit_code`).
+        progress: Show a tqdm progress bar.
+        adapter_options: Extra keyword arguments for the adapter.
+        merge_after: Merge sidecars into index + manifest when done (only when not sharded,
+            or ``N == 1``).
+        items_per_unit: Override the number of input items per work unit.
+
+    Returns:
+        The :class:`PrepReport`; counts cover the whole cache when merged, else this run.
+
+    Raises:
+        ConfigError: bad option, or ``out`` holds a cache made with other options.
+        InputError: the raw root does not have the layout the adapter expects.
+    """
+    del strict  # the exit policy is applied by the caller via PrepReport.exit_code
+    t0 = time.perf_counter()
+    fmt = ShardFormat(fmt)
+    if map_radius_m < 0:
+        raise ConfigError(f"map radius must be >= 0 m, found {map_radius_m}")
+    if limit is not None and limit < 1:
+        raise ConfigError(f"limit must be >= 1, found {limit}")
+    if shard is not None:
+        i, n = shard
+        if n < 1 or not 0 <= i < n:
+            raise ConfigError(f"--shard I/N needs 0 <= I < N, found {i}/{n}")
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    if n_workers < 1:
+        raise ConfigError(f"workers must be >= 1, found {n_workers}")
+    raw = Path(raw)
+    out = Path(out)
+    canonical = canonical_dataset(dataset)
+    adapter_options = dict(adapter_options or {})
+    adapter = get_adapter(canonical, raw, **adapter_options)
+    items = sorted(adapter.discover(tuple(splits)), key=lambda it: it.key)
+    if limit is not None:
+        items = items[:limit]
+    options = prep_options(
+        canonical,
+        raw,
+        splits=splits,
+        map_radius_m=map_radius_m,
+        fmt=fmt,
+        limit=limit,
+        adapter_options=adapter_options,
+        items_per_unit=items_per_unit,
+    )
+    fp = options_fingerprint(options)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_existing(out, fp)
+    CacheLayout(out).shards_dir.mkdir(parents=True, exist_ok=True)
+    units_dir(out).mkdir(parents=True, exist_ok=True)
+    write_json_atomic(options, units_dir(out) / "options.json")
+
+    units = plan_units(items, fp, items_per_unit)
+    mine = [u for u in units if shard is None or u.index % shard[1] == shard[0]]
+    todo: list[WorkUnit] = []
+    report = PrepReport(cache=out, units_total=len(mine))
+    for unit in mine:
+        if _unit_complete(out, unit, fp) is not None:
+            report.units_skipped += 1
+        else:
+            _clean_unit(out, unit, fmt)
+            todo.append(unit)
+    report.units_run = len(todo)
+
+    ctx = _UnitContext(
+        out=out,
+        dataset=canonical,
+        raw=raw,
+        adapter_options=adapter_options,
+        map_radius_m=float(map_radius_m),
+        fmt=fmt,
+        fingerprint=fp,
+        units_total=len(units),
+    )
+    new_samples = 0
+    bar = _progress_bar(sum(len(u.items) for u in todo), progress)
+    t_run = time.perf_counter()
+    try:
+        for summary in _run_units(todo, ctx, adapter, n_workers):
+            new_samples += summary["samples"]
+            report.rejections.extend(summary["rejections"])
+            if bar is not None:
+                rate = new_samples / max(time.perf_counter() - t_run, 1e-9)
+                bar.update(summary["items"])
+                bar.set_postfix(samples=new_samples, samples_per_s=f"{rate:.0f}")
+    finally:
+        if bar is not None:
+            bar.close()
+    run_s = time.perf_counter() - t_run
+
+    do_merge = merge_after and (shard is None or shard[1] == 1)
+    if do_merge:
+        merged = merge(out)
+        report.samples_written = merged.samples_written
+        report.inputs_written = merged.inputs_written
+        report.inputs_rejected = merged.inputs_rejected
+        report.scenarios_rejected = merged.scenarios_rejected
+        report.rejections = merged.rejections
+        report.merged = True
+    else:
+        _fill_counts_from_sidecars(report, out, [u.name for u in mine])
+    report.seconds = time.perf_counter() - t0
+    report.samples_per_s = new_samples / run_s if new_samples and run_s > 0 else 0.0
+    return report
+
+
+def _progress_bar(total: int, enabled: bool) -> Any:
+    if not enabled or total == 0:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="input", desc="gneva prep", dynamic_ncols=True)
+
+
+def _run_units(
+    todo: list[WorkUnit], ctx: _UnitContext, adapter: SourceAdapter, n_workers: int
+) -> Iterator[dict[str, Any]]:
+    if not todo:
+        return
+    if n_workers == 1 or len(todo) == 1:
+        for unit in todo:
+            yield run_unit(adapter, unit, ctx)
+        return
+    pool_ctx = mp.get_context("fork")
+    with pool_ctx.Pool(
+        processes=min(n_workers, len(todo)), initializer=_worker_init, initargs=(ctx,)
+    ) as pool:
+        yield from pool.imap_unordered(_worker_run, todo, chunksize=1)
+
+
+def _fill_counts_from_sidecars(report: PrepReport, out: Path, names: list[str]) -> None:
+    report.rejections = []
+    for name in names:
+        sc = _load_sidecar(sidecar_path(out, name))
+        if sc is None:
+            continue
+        s = _summary(sc)
+        report.samples_written += s["samples"]
+        report.rejections.extend(s["rejections"])
+        for entry in sc["inputs"]:
+            if entry["status"] == STATUS_WRITTEN:
+                report.inputs_written += 1
+            else:
+                report.inputs_rejected += 1
+            report.scenarios_rejected += len(entry["rejected_scenarios"])
+
+
+# --------------------------------------------------------------------------- merge
+
+
+def merge(out: Path) -> PrepReport:
+    """Merge the per-unit sidecars of ``out`` into ``index.parquet`` and ``manifest.json``.
+
+    Raises:
+        CacheError: no sidecars, sidecars of different option sets, missing units (a
+            ``--shard`` job did not finish), a shard missing or of the wrong size, or a
+            sample id present twice.
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    layout = CacheLayout(out)
+    opts_path = units_dir(out) / "options.json"
+    try:
+        options = json.loads(opts_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        raise CacheError(
+            f"{out}: no prep state found ({opts_path} missing); run `gneva prep` first"
+        ) from None
+    fp = options_fingerprint(options)
+    sidecars: dict[int, dict[str, Any]] = {}
+    total: int | None = None
+    for path in sorted(units_dir(out).glob("u*.json")):
+        sc = _load_sidecar(path)
+        if sc is None:
+            raise CacheError(f"{path}: unit sidecar is not readable JSON")
+        if sc.get("fingerprint") != fp:
+            raise CacheError(
+                f"{path}: unit was prepared with other options than {opts_path}; "
+                "prepare into a fresh folder"
+            )
+        sidecars[int(sc["unit_index"])] = sc
+        total = int(sc["units_total"])
+    if total is None:
+        raise CacheError(f"{out}: no completed prep units to merge (no input was found?)")
+    missing = sorted(set(range(total)) - set(sidecars))
+    if missing:
+        shown = ", ".join(str(m) for m in missing[:20])
+        raise CacheError(
+            f"{out}: {len(missing)} of {total} prep units are not complete (units {shown}"
+            f"{' …' if len(missing) > 20 else ''}); run the missing `gneva prep --shard` jobs "
+            "(they resume) before merging"
+        )
+    rows: list[dict[str, Any]] = []
+    inputs: list[dict[str, Any]] = []
+    sources: list[dict[str, Any]] = []
+    shards: list[dict[str, Any]] = []
+    for idx in sorted(sidecars):
+        sc = sidecars[idx]
+        rows.extend(sc["index_rows"])
+        inputs.extend(sc["inputs"])
+        sources.extend(sc["sources"])
+        if sc["shard"] is not None:
+            shard = sc["shard"]
+            path = layout.shard_path(shard["name"])
+            if not path.is_file() or path.stat().st_size != shard["bytes"]:
+                found = path.stat().st_size if path.is_file() else "missing"
+                raise CacheError(
+                    f"shard {shard['name']}: expected {shard['bytes']} bytes, found {found}; "
+                    "re-run `gneva prep` (it redoes that unit)"
+                )
+            shards.append(shard)
+    rows.sort(key=lambda r: r["sample_id"])
+    for a, b in itertools.pairwise(rows):
+        if a["sample_id"] == b["sample_id"]:
+            raise CacheError(
+                f"sample id {a['sample_id']} appears twice (shards {a.get('shard')} and "
+                f"{b.get('shard')}); two inputs describe the same scenario"
+            )
+    manifest = build_manifest(
+        dataset=options["dataset"],
+        options={k: v for k, v in options.items() if k != "sidecar_version"},
+        sources=sources,
+        inputs=inputs,
+        shards=shards,
+    )
+    write_index(rows, layout.index_path)  # tmp + rename inside
+    write_manifest(manifest, layout.manifest_path)
+
+    report = PrepReport(cache=out, units_total=total, merged=True)
+    counts = manifest["counts"]
+    report.samples_written = counts["samples"]
+    report.inputs_written = counts["inputs_written"]
+    report.inputs_rejected = counts["inputs_rejected"]
+    report.scenarios_rejected = counts["scenarios_rejected"]
+    for entry in manifest["inputs"]:
+        if entry["status"] == STATUS_REJECTED:
+            report.rejections.append((entry["key"], entry["reason"]))
+        report.rejections.extend((r["key"], r["reason"]) for r in entry["rejected_scenarios"])
+    report.seconds = time.perf_counter() - t0
+    return report

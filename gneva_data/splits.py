@@ -1,0 +1,307 @@
+"""Split files (named subsets of a cache) and the evaluation protocols of the paper.
+
+A split file is ``CACHE/splits/<NAME>.parquet`` with one row per selected sample, sorted by
+``sample_id``: columns ``sample_id`` (what :class:`~gneva_data.dataset.GnevaDataset` reads)
+plus ``split``, ``location`` and ``scenario_label`` for readability. Selections are
+deterministic: the same cache and arguments always give the same file. See docs/splits.md.
+
+Protocols:
+
+* cross-scenario (paper: train on one scenario label, validate on every label):
+  :func:`cross_scenario_protocol`.
+* cross-dataset (train on one dataset's cache, test on the other's validation split):
+  :func:`cross_dataset_protocol`. INTERACTION has H = 10 history steps, Argoverse 1 H = 20;
+  evaluate with ``history_steps`` = the smaller one (10), which the Dataset cuts to.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import polars as pl
+
+from gneva_data.cache.layout import CacheLayout, read_index
+from gneva_data.errors import ConfigError
+from gneva_data.types import ScenarioLabel
+
+#: History steps H of each dataset's samples (DESIGN: INTERACTION 10, Argoverse 1 20).
+HISTORY_STEPS: dict[str, int] = {"interaction": 10, "argoverse1": 20}
+
+#: Columns written to a split file.
+SPLIT_COLUMNS: tuple[str, ...] = ("sample_id", "split", "location", "scenario_label")
+
+
+def _as_list(values: str | Iterable[str] | None) -> list[str] | None:
+    if values is None:
+        return None
+    if isinstance(values, str):
+        values = values.split(",")
+    out = [v.strip() for v in values if v.strip()]
+    return out or None
+
+
+def _available(df: pl.DataFrame, column: str) -> list[str]:
+    if column not in df.columns or df.height == 0:
+        return []
+    return sorted(str(v) for v in df.get_column(column).unique().to_list())
+
+
+def _label_value(label: str | ScenarioLabel) -> str:
+    return str(label.value if isinstance(label, ScenarioLabel) else label).strip().lower()
+
+
+def select_samples(
+    index: pl.DataFrame,
+    *,
+    scenario: str | ScenarioLabel | None = None,
+    from_split: str | None = None,
+    locations: str | Sequence[str] | None = None,
+    exclude_locations: str | Sequence[str] | None = None,
+    dataset: str | None = None,
+    where: str = "cache",
+) -> pl.DataFrame:
+    """Rows of ``index`` matching every given filter, sorted by ``sample_id`` (split columns).
+
+    Raises:
+        ConfigError: an unknown label / split / location / dataset (the available ones are
+            listed), or an empty selection.
+    """
+    df = index
+    missing = [c for c in SPLIT_COLUMNS if c not in df.columns]
+    if missing:
+        raise ConfigError(f"{where}: index has no column(s) {missing}; found {df.columns}")
+
+    def narrow(column: str, wanted: list[str], what: str) -> pl.DataFrame:
+        available = _available(df, column)
+        unknown = [w for w in wanted if w not in available]
+        if unknown:
+            raise ConfigError(
+                f"{where}: unknown {what} {unknown if len(unknown) > 1 else unknown[0]!r}; "
+                f"available: {', '.join(available) or 'none'}"
+            )
+        return df.filter(pl.col(column).cast(pl.Utf8).is_in(wanted))
+
+    if dataset is not None:
+        df = narrow("dataset", [dataset], "dataset")
+    if from_split is not None:
+        df = narrow("split", [from_split], "split")
+    if scenario is not None:
+        label = _label_value(scenario)
+        valid_labels = [m.value for m in ScenarioLabel]
+        if label not in valid_labels:
+            raise ConfigError(
+                f"unknown scenario label {label!r}; labels: {', '.join(valid_labels)} "
+                f"(present in {where}: {', '.join(_available(index, 'scenario_label')) or 'none'})"
+            )
+        df = narrow("scenario_label", [label], "scenario label")
+    locs = _as_list(locations)
+    if locs is not None:
+        df = narrow("location", locs, "location")
+    excl = _as_list(exclude_locations)
+    if excl is not None:
+        available = _available(df, "location")
+        unknown = [e for e in excl if e not in _available(index, "location")]
+        if unknown:
+            raise ConfigError(
+                f"{where}: unknown location(s) to exclude {unknown}; "
+                f"available: {', '.join(available) or 'none'}"
+            )
+        df = df.filter(~pl.col("location").cast(pl.Utf8).is_in(excl))
+    if df.height == 0:
+        raise ConfigError(
+            f"{where}: the selection is empty (scenario={scenario}, from_split={from_split}, "
+            f"locations={locs}, exclude_locations={excl}, dataset={dataset}); "
+            f"labels in the cache: {', '.join(_available(index, 'scenario_label')) or 'none'}; "
+            f"locations: {', '.join(_available(index, 'location')) or 'none'}"
+        )
+    return (
+        df.select([pl.col(c).cast(pl.Utf8) for c in SPLIT_COLUMNS])
+        .sort("sample_id")
+        .unique(subset="sample_id", keep="first", maintain_order=True)
+    )
+
+
+def default_split_name(scenario: str | ScenarioLabel | None, from_split: str | None) -> str:
+    """``{scenario}_{from_split or 'all'}`` (``all_{...}`` without a scenario)."""
+    label = _label_value(scenario) if scenario is not None else "all"
+    return f"{label}_{from_split or 'all'}"
+
+
+def _check_name(name: str) -> str:
+    if not name or "/" in name or "\\" in name or name.startswith(".") or name != name.strip():
+        raise ConfigError(f"invalid split name {name!r}: use letters, digits, '_', '-', '.'")
+    return name
+
+
+def write_split_frame(cache: Path, name: str, frame: pl.DataFrame) -> Path:
+    """Write ``frame`` (split columns) as ``CACHE/splits/NAME.parquet`` atomically."""
+    layout = CacheLayout(Path(cache))
+    path = layout.splits_dir / f"{_check_name(name)}.parquet"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = CacheLayout.tmp_path_for(path)
+    frame.write_parquet(tmp)
+    tmp.replace(path)
+    return path
+
+
+def write_split(
+    cache: Path,
+    name: str | None = None,
+    *,
+    scenario: str | ScenarioLabel | None = None,
+    from_split: str | None = None,
+    locations: str | Sequence[str] | None = None,
+    exclude_locations: str | Sequence[str] | None = None,
+    dataset: str | None = None,
+) -> Path:
+    """Select samples of ``cache`` and write them as split ``name``.
+
+    Args:
+        cache: Cache folder (with index.parquet).
+        name: Split name; default :func:`default_split_name` (e.g. ``roundabout_train``).
+        scenario: Scenario label to keep (``intersection``, ``roundabout``, ...).
+        from_split: Keep only samples of this data split (``train``, ``val``, ``test``).
+        locations: Keep only these locations / cities (list or comma-separated).
+        exclude_locations: Drop these locations / cities.
+        dataset: Keep only this dataset (``interaction``, ``argoverse1``).
+
+    Returns:
+        Path of the written ``CACHE/splits/NAME.parquet``.
+
+    Raises:
+        ConfigError: unknown label / location / split, or an empty selection.
+    """
+    cache = Path(cache)
+    frame = select_samples(
+        read_index(cache),
+        scenario=scenario,
+        from_split=from_split,
+        locations=locations,
+        exclude_locations=exclude_locations,
+        dataset=dataset,
+        where=str(cache),
+    )
+    return write_split_frame(cache, name or default_split_name(scenario, from_split), frame)
+
+
+def read_split(path: Path) -> pl.DataFrame:
+    """A split file's rows (columns :data:`SPLIT_COLUMNS`).
+
+    Raises:
+        ConfigError: the file does not exist or has no ``sample_id`` column.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"split file {path} not found")
+    df = pl.read_parquet(path)
+    if "sample_id" not in df.columns:
+        raise ConfigError(f"split file {path} has no 'sample_id' column (found {df.columns})")
+    return df
+
+
+def cross_scenario_protocol(
+    cache: Path,
+    train_label: str | ScenarioLabel,
+    *,
+    train_split: str = "train",
+    val_split: str = "val",
+) -> dict[str, Path]:
+    """Cross-scenario protocol: train on one scenario label, validate on each label.
+
+    Writes ``{train_label}_{train_split}`` (the training set) and, for every label present
+    in ``val_split``, ``{label}_{val_split}``.
+
+    Returns:
+        ``{"train": path, "val_<label>": path, ...}``.
+
+    Raises:
+        ConfigError: ``train_label`` is not present in ``train_split`` (available labels listed).
+    """
+    cache = Path(cache)
+    index = read_index(cache)
+    label = _label_value(train_label)
+    out = {
+        "train": write_split_frame(
+            cache,
+            default_split_name(label, train_split),
+            select_samples(index, scenario=label, from_split=train_split, where=str(cache)),
+        )
+    }
+    val = select_samples(index, from_split=val_split, where=str(cache))
+    for present in _available(val, "scenario_label"):
+        frame = val.filter(pl.col("scenario_label") == present)
+        out[f"val_{present}"] = write_split_frame(
+            cache, default_split_name(present, val_split), frame
+        )
+    return out
+
+
+@dataclass(frozen=True)
+class CrossDatasetProtocol:
+    """Result of :func:`cross_dataset_protocol`.
+
+    Attributes:
+        train_split_file: Split file in the training cache.
+        test_split_file: Split file in the test cache.
+        history_steps: History length to evaluate with (the smaller H of the two datasets);
+            pass it as ``GnevaDataset(..., history_steps=...)`` for training and testing.
+        train_dataset, test_dataset: Dataset names of the two caches.
+    """
+
+    train_split_file: Path
+    test_split_file: Path
+    history_steps: int
+    train_dataset: str
+    test_dataset: str
+
+
+def _only_dataset(index: pl.DataFrame, where: str) -> str:
+    names = _available(index, "dataset")
+    if len(names) != 1:
+        raise ConfigError(f"{where}: expected a cache of one dataset, found {names or 'none'}")
+    return names[0]
+
+
+def cross_dataset_protocol(
+    train_cache: Path,
+    test_cache: Path,
+    *,
+    train_split: str = "train",
+    test_split: str = "val",
+    name: str = "cross_dataset",
+) -> CrossDatasetProtocol:
+    """Cross-dataset protocol: train on one cache's ``train_split``, test on the other's ``val``.
+
+    Writes ``{name}_train`` into ``train_cache`` and ``{name}_test`` into ``test_cache``.
+    INTERACTION samples have H = 10, Argoverse 1 H = 20: both sides must use
+    ``history_steps`` = min(H) (10), returned in the result.
+
+    Raises:
+        ConfigError: a cache mixes datasets, both caches are the same dataset, or a split
+            is missing / empty.
+    """
+    train_cache, test_cache = Path(train_cache), Path(test_cache)
+    train_index, test_index = read_index(train_cache), read_index(test_cache)
+    train_ds = _only_dataset(train_index, str(train_cache))
+    test_ds = _only_dataset(test_index, str(test_cache))
+    if train_ds == test_ds:
+        raise ConfigError(
+            f"cross-dataset protocol needs two different datasets, both caches hold {train_ds!r}"
+        )
+    train_frame = select_samples(train_index, from_split=train_split, where=str(train_cache))
+    test_frame = select_samples(test_index, from_split=test_split, where=str(test_cache))
+    try:
+        h = min(HISTORY_STEPS[train_ds], HISTORY_STEPS[test_ds])
+    except KeyError as exc:
+        raise ConfigError(
+            f"no known history length for dataset {exc.args[0]!r}; known: {sorted(HISTORY_STEPS)}"
+        ) from None
+    return CrossDatasetProtocol(
+        train_split_file=write_split_frame(train_cache, f"{name}_train", train_frame),
+        test_split_file=write_split_frame(test_cache, f"{name}_test", test_frame),
+        history_steps=h,
+        train_dataset=train_ds,
+        test_dataset=test_ds,
+    )
