@@ -1,0 +1,473 @@
+"""Evaluation of GNeVA and the constant-velocity baselines on a cached dataset.
+
+:func:`evaluate` runs every model over a :class:`~gneva_data.dataset.GnevaDataset`, computes
+per-sample metrics with :func:`gneva_model.metrics.compute_metrics` and aggregates them per
+group (``"all"`` plus each scenario label or location). :class:`EvalResult` renders the tables
+as JSON and markdown. :func:`cross_scenario_matrix` builds the paper's Table 3 (train sets ×
+validation scenario labels).
+
+Model outputs are read duck-typed from a *predictor*: a callable ``batch -> output`` where the
+output has ``trajectories`` (B, K, T, 2) target frame, ``goal_confidence`` (B, K) and optionally
+``goal_nll`` (B,) (``None`` when not available) — :class:`gneva_model.predict.Prediction` fits.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from gneva_data.errors import GnevaError
+from gneva_data.types import ScenarioLabel
+
+#: Table names of the metrics in the order of the table columns.
+ALL_METRICS: tuple[str, ...] = (
+    "minADE6",
+    "ADE_of_minFDE6",
+    "minFDE6",
+    "MR6_argoverse",
+    "MR6_interaction",
+    "brier-minFDE6",
+    "goalNLL",
+)
+METRIC_SETS: dict[str, tuple[str, ...]] = {
+    "interaction": ("minADE6", "minFDE6", "MR6_interaction", "brier-minFDE6", "goalNLL"),
+    "argoverse": ("ADE_of_minFDE6", "minFDE6", "MR6_argoverse", "brier-minFDE6", "goalNLL"),
+    "all": ALL_METRICS,
+}
+GROUP_BY = ("label", "location")
+GNEVA = "gneva"
+CV = "constant_velocity"
+CV_K = "constant_velocity_k6"
+#: Caption attached to every markdown table.
+CAPTION = (
+    f"`{CV}` predicts a single mode (confidence 1): its minK metrics degenerate to that mode's "
+    f"ADE/FDE/miss and brier-minFDE6 equals its FDE. `{CV_K}` varies heading and speed "
+    "(K = 6 modes). goalNLL (nats, −ln p(g_gt) under the posterior predictive) exists only "
+    "for gneva. Means over samples with a ground-truth future."
+)
+
+Batch = dict[str, Any]
+
+
+class ModelOutput(Protocol):
+    """What a predictor returns (``gneva_model.predict.Prediction`` satisfies it)."""
+
+    @property
+    def trajectories(self) -> Any: ...  # (B, K, T, 2) target frame, metres
+
+    @property
+    def goal_confidence(self) -> Any: ...  # (B, K)
+
+
+Predictor = Callable[[Batch], Any]
+
+
+@dataclass
+class SimpleOutput:
+    """A plain model output (used for the baselines).
+
+    Attributes:
+        trajectories: (B, K, T, 2) target frame, metres.
+        goal_confidence: (B, K), rows sum to 1.
+        goal_nll: (B,) or None.
+    """
+
+    trajectories: np.ndarray
+    goal_confidence: np.ndarray
+    goal_nll: np.ndarray | None = None
+
+
+def _np(x: Any) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def _to_device(batch: Batch, device: torch.device) -> Batch:
+    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
+def gneva_predictor(
+    model: torch.nn.Module, *, k: int = 6, radius_m: float = 2.0, iou_threshold: float = 0.0
+) -> Predictor:
+    """Predictor that runs :func:`gneva_model.predict.predict` on the model's device."""
+    from gneva_model.predict import predict
+
+    device = next(model.parameters()).device
+
+    def run(batch: Batch) -> Any:
+        return predict(
+            model,  # type: ignore[arg-type]
+            _to_device(batch, device),
+            k=k,
+            radius_m=radius_m,
+            iou_threshold=iou_threshold,
+        )
+
+    return run
+
+
+def baseline_predictors(k: int = 6) -> dict[str, Predictor]:
+    """The constant-velocity baselines: single mode and K heading/speed variants."""
+    from gneva_model import baselines
+
+    def cv(batch: Batch) -> SimpleOutput:
+        t = int(batch["target_future_xy"].shape[1])
+        traj = _np(baselines.constant_velocity(batch, t))
+        return SimpleOutput(traj, np.ones(traj.shape[:2], dtype=np.float32))
+
+    def cv_k(batch: Batch) -> SimpleOutput:
+        t = int(batch["target_future_xy"].shape[1])
+        traj, conf = baselines.constant_velocity_k(batch, t, k=k)
+        return SimpleOutput(_np(traj), _np(conf))
+
+    return {CV: cv, CV_K: cv_k}
+
+
+@dataclass
+class EvalResult:
+    """Aggregated metrics.
+
+    Attributes:
+        models: model name → group → metric name → mean value; each group also has ``count``.
+        by: Grouping (``"label"``, ``"location"``) or None (only ``"all"``).
+        split: Split name the dataset was opened with (free text).
+        num_samples: Samples in the dataset.
+        num_without_future: Samples skipped because they have no ground-truth future.
+        metric_names: Metric columns in table order.
+        per_sample: model name → metric name → (N_eval,) values (in dataset order).
+        sample_ids: (N_eval,) ids of the evaluated samples.
+    """
+
+    models: dict[str, dict[str, dict[str, float]]]
+    by: str | None
+    split: str | None
+    num_samples: int
+    num_without_future: int
+    metric_names: tuple[str, ...]
+    per_sample: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
+    sample_ids: list[str] = field(default_factory=list, repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-serialisable dict (NaN → None)."""
+
+        def clean(v: float) -> float | int | None:
+            if isinstance(v, int):
+                return v
+            return None if not math.isfinite(v) else float(v)
+
+        return {
+            "models": {
+                m: {g: {k: clean(v) for k, v in d.items()} for g, d in groups.items()}
+                for m, groups in self.models.items()
+            },
+            "by": self.by,
+            "split": self.split,
+            "num_samples": self.num_samples,
+            "num_without_future": self.num_without_future,
+            "metrics": list(self.metric_names),
+        }
+
+    def groups(self) -> list[str]:
+        """Group names: ``all`` first, then sorted."""
+        names: set[str] = set()
+        for groups in self.models.values():
+            names.update(groups)
+        return ["all", *sorted(names - {"all"})]
+
+    def to_markdown(self) -> str:
+        """One markdown table per group; rows = models, columns = metrics."""
+        out: list[str] = []
+        for g in self.groups():
+            count = next(
+                (int(gr[g]["count"]) for gr in self.models.values() if g in gr),
+                0,
+            )
+            title = "all samples" if g == "all" else f"{self.by} = {g}"
+            split = f", split {self.split}" if self.split else ""
+            out.append(f"### {title} (n = {count}{split})\n")
+            out.append("| model | " + " | ".join(self.metric_names) + " |")
+            out.append("|---|" + "---:|" * len(self.metric_names))
+            for m, groups in self.models.items():
+                row = groups.get(g)
+                if row is None:
+                    continue
+                cells = [_fmt(row.get(name, float("nan"))) for name in self.metric_names]
+                out.append(f"| {m} | " + " | ".join(cells) + " |")
+            out.append("")
+        out.append(CAPTION)
+        return "\n".join(out) + "\n"
+
+
+def _fmt(v: float) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v:.3f}"
+
+
+def _group_keys(batch: Batch, by: str | None) -> list[str]:
+    n = len(batch["sample_id"])
+    if by is None:
+        return ["all"] * n
+    if by == "label":
+        codes = _np(batch["scenario_label"]).astype(np.int64)
+        return [ScenarioLabel.from_code(int(c)).value for c in codes]
+    return [str(loc) for loc in batch["location"]]
+
+
+def _check_options(by: str | None, metrics: str) -> tuple[str, ...]:
+    if by is not None and by not in GROUP_BY:
+        raise GnevaError(f"evaluate: unknown grouping by={by!r} (expected one of {GROUP_BY})")
+    if metrics not in METRIC_SETS:
+        raise GnevaError(
+            f"evaluate: unknown metric set {metrics!r} (expected one of {tuple(METRIC_SETS)})"
+        )
+    return METRIC_SETS[metrics]
+
+
+def evaluate(
+    model_or_none: torch.nn.Module | None,
+    dataset: Any,
+    *,
+    batch_size: int = 64,
+    by: str | None = None,
+    metrics: str = "all",
+    k: int = 6,
+    radius_m: float = 2.0,
+    iou_threshold: float = 0.0,
+    progress: bool = True,
+    split: str | None = None,
+    predictor: Predictor | None = None,
+    baselines: Mapping[str, Predictor] | None = None,
+    collate_fn: Callable[[list[Any]], Batch] | None = None,
+    batches: Iterable[Batch] | None = None,
+) -> EvalResult:
+    """Evaluate GNeVA (if given) and the constant-velocity baselines.
+
+    Args:
+        model_or_none: A GNeVA model, or None for baselines only.
+        dataset: A ``GnevaDataset`` (``__len__``/``__getitem__``); batched with ``collate_fn``.
+        batch_size: Samples per batch.
+        by: ``"label"`` (scenario label), ``"location"`` or None (only the ``all`` group).
+        metrics: ``"interaction"``, ``"argoverse"`` or ``"all"`` (the column set).
+        k: Number of goals (K) for GNeVA and the K-mode baseline.
+        radius_m: NMS circle radius (m).
+        iou_threshold: NMS IoU threshold γ.
+        progress: Show a tqdm progress bar.
+        split: Split name recorded in the result.
+        predictor: Overrides the GNeVA predictor (``batch -> output``), e.g. a fake in tests;
+            used even when ``model_or_none`` is None.
+        baselines: name → predictor; default :func:`baseline_predictors`.
+        collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
+        batches: Pre-made batches (then ``dataset`` is only used for its length).
+
+    Returns:
+        The aggregated :class:`EvalResult`.
+    """
+    from tqdm import tqdm
+
+    from gneva_model.metrics import compute_metrics
+
+    names = _check_options(by, metrics)
+    models: dict[str, Predictor] = {}
+    if predictor is not None:
+        models[GNEVA] = predictor
+    elif model_or_none is not None:
+        model_or_none.eval()
+        models[GNEVA] = gneva_predictor(
+            model_or_none, k=k, radius_m=radius_m, iou_threshold=iou_threshold
+        )
+    models.update(baseline_predictors(k) if baselines is None else dict(baselines))
+
+    num_samples = len(dataset)
+    if num_samples == 0:
+        raise GnevaError("evaluate: the dataset is empty (check the split / scenario filter)")
+    if batches is None:
+        if collate_fn is None:
+            from gneva_data.dataset import collate
+
+            collate_fn = collate
+        loader: Iterable[Batch] = torch.utils.data.DataLoader(
+            dataset, batch_size=batch_size, shuffle=False, collate_fn=collate_fn
+        )
+    else:
+        loader = batches
+
+    values: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in models}
+    keys: list[str] = []
+    ids: list[str] = []
+    skipped = 0
+    total = math.ceil(num_samples / batch_size)
+    for batch in tqdm(loader, total=total, disable=not progress, desc="eval", unit="batch"):
+        has_future = _np(batch["has_future"]).astype(bool)
+        skipped += int((~has_future).sum())
+        if not has_future.any():
+            continue
+        keys.extend(k_ for k_, h in zip(_group_keys(batch, by), has_future) if h)
+        ids.extend(s for s, h in zip(batch["sample_id"], has_future) if h)
+        for name, pred_fn in models.items():
+            out = pred_fn(batch)
+            traj = _np(out.trajectories).astype(np.float64)
+            conf = _np(out.goal_confidence).astype(np.float64)
+            nll = getattr(out, "goal_nll", None)
+            mode_valid = getattr(out, "goal_valid", None)
+            per = compute_metrics(
+                traj,
+                conf,
+                batch,
+                goal_nll=None if nll is None else _np(nll).astype(np.float64),
+                mode_valid=None if mode_valid is None else _np(mode_valid).astype(bool),
+            )
+            if nll is None:
+                per.pop("goalNLL", None)
+            for metric, arr in per.items():
+                if metric in names:
+                    values[name].setdefault(metric, []).append(
+                        np.asarray(arr, np.float64)[has_future]
+                    )
+
+    per_sample = {
+        m: {metric: np.concatenate(chunks) for metric, chunks in d.items()}
+        for m, d in values.items()
+    }
+    result = EvalResult(
+        models={m: aggregate(per_sample[m], keys, names) for m in models},
+        by=by,
+        split=split,
+        num_samples=num_samples,
+        num_without_future=skipped,
+        metric_names=names,
+        per_sample=per_sample,
+        sample_ids=ids,
+    )
+    if not keys:
+        raise GnevaError(
+            f"evaluate: none of the {num_samples} samples has a ground-truth future "
+            "(test split?); use --submission to write predictions instead"
+        )
+    return result
+
+
+def aggregate(
+    per_sample: Mapping[str, np.ndarray], keys: list[str], names: Iterable[str]
+) -> dict[str, dict[str, float]]:
+    """Mean of each metric over ``all`` and over each group key.
+
+    Args:
+        per_sample: metric name → (N,) per-sample values (NaN values are ignored in means).
+        keys: (N,) group key per sample.
+        names: Metric names to report (missing ones are NaN).
+
+    Returns:
+        group → metric → mean, plus ``count`` (samples in the group).
+    """
+    keys_arr = np.asarray(keys, dtype=object)
+    groups: dict[str, np.ndarray] = {"all": np.ones(len(keys_arr), dtype=bool)}
+    for g in sorted(set(keys) - {"all"}):
+        groups[g] = keys_arr == g
+    out: dict[str, dict[str, float]] = {}
+    for g, mask in groups.items():
+        row: dict[str, float] = {}
+        for name in names:
+            arr = per_sample.get(name)
+            if arr is None or not np.isfinite(arr[mask]).any():
+                row[name] = float("nan")
+            else:
+                row[name] = float(np.nanmean(arr[mask]))
+        row["count"] = int(mask.sum())
+        out[g] = row
+    return out
+
+
+def cross_scenario_matrix(
+    runs: Mapping[str, Path],
+    cache: Path,
+    val_splits: Mapping[str, str],
+    metric: str = "minFDE6",
+    *,
+    batch_size: int = 64,
+    history_steps: int | None = None,
+    progress: bool = False,
+    load: Callable[[Path], Any] | None = None,
+    open_split: Callable[[Path, str], Any] | None = None,
+    make_predictor: Callable[[Any], Predictor] | None = None,
+    collate_fn: Callable[[list[Any]], Batch] | None = None,
+) -> tuple[str, dict[str, dict[str, float]]]:
+    """Paper Table 3: each trained run (rows) evaluated on each validation split (columns).
+
+    Args:
+        runs: training-set name → run dir.
+        cache: Cache dir.
+        val_splits: column name (e.g. scenario label) → split name or split file in the cache.
+        metric: Metric shown in the cells.
+        batch_size: Samples per batch.
+        history_steps: Cut histories (cross-dataset).
+        progress: Progress bars.
+        load: run dir → model; default :func:`gneva_model.checkpoint.load_run`.
+        open_split: (cache, split) → dataset; default :func:`open_dataset`.
+        make_predictor: model → predictor; default :func:`gneva_predictor`.
+        collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
+
+    Returns:
+        (markdown table, {run name: {column: value}}).
+    """
+    if metric not in ALL_METRICS:
+        raise GnevaError(f"unknown metric {metric!r} (expected one of {ALL_METRICS})")
+    if load is None:
+        from gneva_model.checkpoint import load_run
+
+        def load(p: Path) -> Any:
+            return load_run(p)[0]
+
+    if open_split is None:
+
+        def open_split(c: Path, s: str) -> Any:
+            return open_dataset(c, s, history_steps=history_steps)
+
+    datasets = {col: open_split(Path(cache), s) for col, s in val_splits.items()}
+    table: dict[str, dict[str, float]] = {}
+    for run_name, run_dir in runs.items():
+        model = load(Path(run_dir))
+        pred_fn = gneva_predictor(model) if make_predictor is None else make_predictor(model)
+        table[run_name] = {}
+        for col, ds in datasets.items():
+            res = evaluate(
+                None,
+                ds,
+                batch_size=batch_size,
+                predictor=pred_fn,
+                baselines={},
+                progress=progress,
+                split=col,
+                collate_fn=collate_fn,
+            )
+            table[run_name][col] = res.models[GNEVA]["all"][metric]
+    cols = list(val_splits)
+    lines = [
+        f"| train \\ val ({metric}) | " + " | ".join(cols) + " |",
+        "|---|" + "---:|" * len(cols),
+    ]
+    for run_name, row in table.items():
+        lines.append(f"| {run_name} | " + " | ".join(_fmt(row[c]) for c in cols) + " |")
+    return "\n".join(lines) + "\n", table
+
+
+def open_dataset(
+    cache: Path,
+    split: str | None = None,
+    *,
+    scenario: str | None = None,
+    history_steps: int | None = None,
+) -> Any:
+    """Open ``GnevaDataset`` on a split name (``train``/``val``/``test``) or a split file.
+
+    A split that is not a known split name is looked up as ``CACHE/splits/<split>.parquet``.
+    ``scenario`` keeps only samples with that scenario label.
+    """
+    from gneva_data.dataset import GnevaDataset
+
+    return GnevaDataset(cache, split=split, scenario=scenario, history_steps=history_steps)  # type: ignore[call-arg]
