@@ -1,0 +1,350 @@
+"""The probabilistic core of GNeVA: Normal-Wishart expectations, KL terms, ELBO, posterior predictive.
+
+Everything follows the formulas in ``DESIGN.md`` ("GNeVA"), which correct the typos of the
+paper's appendix. D = 2 (goal points in the target frame, metres). Shapes: B batch, C mixture
+components, N query points. All functions are batched, differentiable and dtype-agnostic
+(float32 / float64).
+
+Parameterisation (Bishop, PRML §10.2): the Wishart W(Λ | V, ν) has mean ν V; V is given by its
+lower Cholesky factor ``V_tril`` (L, V = L Lᵀ) with a *positive* diagonal.
+
+Numerics: log-determinants as 2 Σ log diag(L), quadratic forms as ‖Lᵀ d‖², traces via triangular
+solves, log-domain mixture sums (logsumexp); no explicit matrix inverses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+from torch import Tensor
+
+#: Dimension of the goal space (x, y).
+D = 2
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+class SpatialParams(Protocol):
+    """Anything with the attributes of ``gneva_model.model.SpatialOutput`` (see MODEL_API.md)."""
+
+    @property
+    def eta(self) -> Tensor: ...  # (B, C, 2)
+    @property
+    def beta(self) -> Tensor: ...  # (B, C)
+    @property
+    def V_tril(self) -> Tensor: ...  # (B, C, 2, 2)
+    @property
+    def nu(self) -> Tensor: ...  # (B, C)
+    @property
+    def z_logits(self) -> Tensor: ...  # (B, C)
+
+
+class PriorParams(Protocol):
+    """Anything with the attributes of ``gneva_model.model.NormalWishartPrior``."""
+
+    @property
+    def eta0(self) -> Tensor: ...  # (2,)
+    @property
+    def beta0(self) -> Tensor: ...  # ()
+    @property
+    def V0_tril(self) -> Tensor: ...  # (2, 2)
+    @property
+    def nu0(self) -> Tensor: ...  # ()
+    @property
+    def log_pi(self) -> Tensor: ...  # (C,)
+
+
+# --------------------------------------------------------------------------- special functions
+def multivariate_digamma(x: Tensor, d: int = D) -> Tensor:
+    """ψ_d(x) = Σ_{i=1..d} ψ(x + (1 − i)/2), the derivative of ln Γ_d(x)."""
+    return sum((torch.digamma(x - 0.5 * i) for i in range(d)), torch.zeros_like(x))
+
+
+def multivariate_lgamma(x: Tensor, d: int = D) -> Tensor:
+    """ln Γ_d(x) (torch.mvlgamma; needs x > (d − 1)/2)."""
+    return torch.mvlgamma(x, p=d)
+
+
+def tril_logdet(tril: Tensor) -> Tensor:
+    """ln |L Lᵀ| = 2 Σ ln diag(L) for lower-triangular L (..., D, D) with positive diagonal."""
+    return 2.0 * torch.log(torch.diagonal(tril, dim1=-2, dim2=-1)).sum(-1)
+
+
+def _quad_tril_t(tril: Tensor, d: Tensor) -> Tensor:
+    """dᵀ (L Lᵀ) d = ‖Lᵀ d‖² for L (..., D, D), d (..., D) (broadcasting)."""
+    lt_d = torch.einsum("...ji,...j->...i", tril, d)
+    return lt_d.pow(2).sum(-1)
+
+
+def _solve_tril_2d(tril: Tensor, d: Tensor) -> Tensor:
+    """y = L⁻¹ d for 2×2 lower-triangular L (..., 2, 2) and d (..., 2), broadcasting.
+
+    Closed form forward substitution (D = 2), cheaper than a batched LAPACK call and free of the
+    batch-shape restrictions of ``torch.linalg.solve_triangular``.
+    """
+    a, b, c = tril[..., 0, 0], tril[..., 1, 0], tril[..., 1, 1]
+    y0 = d[..., 0] / a
+    y1 = (d[..., 1] - b * y0) / c
+    return torch.stack([y0, y1], dim=-1)
+
+
+def inverse_cholesky_2d(tril: Tensor) -> Tensor:
+    """Lower Cholesky factor of (L Lᵀ)⁻¹ for 2×2 lower-triangular L (..., 2, 2), positive diagonal.
+
+    With L = [[a, 0], [b, c]] and r = hypot(b, c): chol((L Lᵀ)⁻¹) = [[r/(a c), 0], [−b/(c r), 1/r]]
+    (expand (L Lᵀ)⁻¹ = L⁻ᵀ L⁻¹ and factor; no subtraction, so no cancellation).
+    """
+    a, b, c = tril[..., 0, 0], tril[..., 1, 0], tril[..., 1, 1]
+    r = torch.hypot(b, c)
+    zero = torch.zeros_like(a)
+    row0 = torch.stack([r / (a * c), zero], dim=-1)
+    row1 = torch.stack([-b / (c * r), 1.0 / r], dim=-1)
+    return torch.stack([row0, row1], dim=-2)
+
+
+# --------------------------------------------------------------------------- expectations
+def wishart_expected_logdet(V_tril: Tensor, nu: Tensor) -> Tensor:
+    """E_W(Λ|V,ν)[ln |Λ|] = Σ_{i=1..D} ψ((ν + 1 − i)/2) + D ln 2 + ln |V|.
+
+    Args:
+        V_tril: (..., D, D) Cholesky factor of V.
+        nu: (...) degrees of freedom, ν > D − 1.
+
+    Returns:
+        (...) expected log-determinant.
+    """
+    return multivariate_digamma(0.5 * nu, D) + D * math.log(2.0) + tril_logdet(V_tril)
+
+
+def expected_log_gaussian(
+    g: Tensor, eta: Tensor, beta: Tensor, V_tril: Tensor, nu: Tensor
+) -> Tensor:
+    """E_q[ln N(g | μ_c, Λ_c⁻¹)] under q(μ, Λ) = N(μ | η, (βΛ)⁻¹) W(Λ | V, ν).
+
+    = ½ E[ln|Λ|] − (D/2) ln 2π − ½ (D/β + ν (g − η)ᵀ V (g − η)).
+
+    Args:
+        g: (B, 2) goal, target frame, metres.
+        eta: (B, C, 2); beta: (B, C); V_tril: (B, C, 2, 2); nu: (B, C).
+
+    Returns:
+        (B, C) expected log-likelihood per component (nats).
+    """
+    diff = g.unsqueeze(-2) - eta
+    quad = _quad_tril_t(V_tril, diff)
+    e_logdet = wishart_expected_logdet(V_tril, nu)
+    return 0.5 * e_logdet - 0.5 * D * _LOG_2PI - 0.5 * (D / beta + nu * quad)
+
+
+def kl_normal_wishart(
+    eta: Tensor,
+    beta: Tensor,
+    V_tril: Tensor,
+    nu: Tensor,
+    eta0: Tensor,
+    beta0: Tensor,
+    V0_tril: Tensor,
+    nu0: Tensor,
+) -> Tensor:
+    """KL( NW(η, β, V, ν) ‖ NW(η0, β0, V0, ν0) ) per component (DESIGN.md, exactly).
+
+    KL = ½ (D β0/β − D − D ln(β0/β) + β0 ν (η − η0)ᵀ V (η − η0))
+       + (ν0/2)(ln|V0| − ln|V|) + (ν/2)(tr(V0⁻¹ V) − D)
+       + ln Γ_D(ν0/2) − ln Γ_D(ν/2) + ((ν − ν0)/2) ψ_D(ν/2)
+
+    Args:
+        eta (B, C, 2), beta (B, C), V_tril (B, C, 2, 2), nu (B, C): posterior.
+        eta0 (2,), beta0 (), V0_tril (2, 2), nu0 (): prior (broadcast against the posterior).
+
+    Returns:
+        (B, C) KL divergences (nats, ≥ 0).
+    """
+    ratio = beta0 / beta
+    gauss = 0.5 * (
+        D * ratio - D - D * torch.log(ratio) + beta0 * nu * _quad_tril_t(V_tril, eta - eta0)
+    )
+    logdet_v = tril_logdet(V_tril)
+    logdet_v0 = tril_logdet(V0_tril)
+    # tr(V0⁻¹ V) = ‖L0⁻¹ L‖_F²
+    l0 = V0_tril.expand(V_tril.shape)
+    trace = torch.linalg.solve_triangular(l0, V_tril, upper=False).pow(2).sum((-2, -1))
+    wish = (
+        0.5 * nu0 * (logdet_v0 - logdet_v)
+        + 0.5 * nu * (trace - D)
+        + multivariate_lgamma(0.5 * nu0 * torch.ones_like(nu), D)
+        - multivariate_lgamma(0.5 * nu, D)
+        + 0.5 * (nu - nu0) * multivariate_digamma(0.5 * nu, D)
+    )
+    return gauss + wish
+
+
+def responsibilities(log_pi: Tensor, e_log_n: Tensor) -> Tensor:
+    """q(z = c) = softmax_c(ln π_c + E[ln N(g | μ_c, Λ_c⁻¹)]); log_pi (C,), e_log_n (B, C) → (B, C)."""
+    return torch.softmax(log_pi + e_log_n, dim=-1)
+
+
+def kl_categorical(log_q: Tensor, log_pi: Tensor) -> Tensor:
+    """KL(q(z) ‖ Cat(π)) = Σ_c q_c (ln q_c − ln π_c); log_q (B, C), log_pi (C,) → (B,)."""
+    q = log_q.exp()
+    return (q * (log_q - log_pi)).sum(-1)
+
+
+@dataclass
+class ElboTerms:
+    """Per-sample ELBO pieces (nats).
+
+    Attributes:
+        elbo: (B,) Σ_c q_c E[ln N_c] − Σ_c KL_NW,c − KL(q(z) ‖ π).
+        resp: (B, C) responsibilities q(z = c).
+        expected_ll: (B,) Σ_c q_c E[ln N_c].
+        kl_nw: (B,) Σ_c KL_NW,c.
+        kl_z: (B,) KL(q(z) ‖ Cat(π)).
+    """
+
+    elbo: Tensor
+    resp: Tensor
+    expected_ll: Tensor
+    kl_nw: Tensor
+    kl_z: Tensor
+
+
+def elbo_terms(goal: Tensor, out: SpatialParams, prior: PriorParams) -> ElboTerms:
+    """ELBO of goal (B, 2) (target frame, metres) under the posterior ``out`` and the prior."""
+    e_log_n = expected_log_gaussian(goal, out.eta, out.beta, out.V_tril, out.nu)
+    log_pi = prior.log_pi
+    log_q = torch.log_softmax(log_pi + e_log_n, dim=-1)
+    resp = log_q.exp()
+    expected_ll = (resp * e_log_n).sum(-1)
+    kl_nw = kl_normal_wishart(
+        out.eta, out.beta, out.V_tril, out.nu, prior.eta0, prior.beta0, prior.V0_tril, prior.nu0
+    ).sum(-1)
+    kl_z = kl_categorical(log_q, log_pi)
+    return ElboTerms(
+        elbo=expected_ll - kl_nw - kl_z,
+        resp=resp,
+        expected_ll=expected_ll,
+        kl_nw=kl_nw,
+        kl_z=kl_z,
+    )
+
+
+def spatial_loss(
+    goal: Tensor, out: SpatialParams, prior: PriorParams, valid: Tensor | None = None
+) -> tuple[Tensor, dict[str, float]]:
+    """Loss = −ELBO + CE(q(z) detached, z-proxy p̃(z | x, s)), averaged over valid samples.
+
+    Args:
+        goal: (B, 2) ground-truth goal, target frame, metres.
+        out: the model's spatial output; prior: the Normal-Wishart prior.
+        valid: (B,) bool, samples that have a goal (None: all). With no valid sample the loss is
+            a zero that still depends on the parameters (so ``backward`` works).
+
+    Returns:
+        (scalar loss, floats for logging: loss, elbo, expected_ll, kl_nw, kl_z, ce_z).
+    """
+    if valid is not None:
+        # zero the goals of invalid samples first: NaN padding would poison the gradients
+        goal = torch.where(valid.unsqueeze(-1), goal, torch.zeros_like(goal))
+    terms = elbo_terms(goal, out, prior)
+    ce = -(terms.resp.detach() * torch.log_softmax(out.z_logits, dim=-1)).sum(-1)
+    per_sample = -terms.elbo + ce
+    if valid is None:
+        valid = torch.ones_like(per_sample, dtype=torch.bool)
+    w = valid.to(per_sample.dtype)
+    n = w.sum().clamp_min(1.0)
+    # where() keeps NaNs of invalid (e.g. padded) samples out of the sum and its gradient
+    safe = torch.where(valid, per_sample, torch.zeros_like(per_sample))
+    loss = (safe * w).sum() / n
+
+    def mean(x: Tensor) -> float:
+        return float((torch.where(valid, x, torch.zeros_like(x)) * w).sum().detach() / n)
+
+    logs = {
+        "loss": float(loss.detach()),
+        "elbo": mean(terms.elbo),
+        "expected_ll": mean(terms.expected_ll),
+        "kl_nw": mean(terms.kl_nw),
+        "kl_z": mean(terms.kl_z),
+        "ce_z": mean(ce),
+    }
+    return loss, logs
+
+
+# --------------------------------------------------------------------------- posterior predictive
+def student_t_log_prob(x: Tensor, loc: Tensor, scale_tril: Tensor, dof: Tensor) -> Tensor:
+    """ln St(x | loc, Σ = S Sᵀ, dof) for D = 2 (broadcasting over leading dims).
+
+    ln Γ((ν+D)/2) − ln Γ(ν/2) − (D/2) ln(νπ) − ½ ln|Σ| − ((ν+D)/2) ln(1 + δ²/ν),
+    δ² = ‖S⁻¹ (x − loc)‖².
+
+    Args:
+        x: (..., 2); loc: (..., 2); scale_tril: (..., 2, 2); dof: (...), all broadcastable.
+    """
+    y = _solve_tril_2d(scale_tril, x - loc)
+    maha = y.pow(2).sum(-1)
+    half_logdet = torch.log(torch.diagonal(scale_tril, dim1=-2, dim2=-1)).sum(-1)
+    return (
+        torch.lgamma(0.5 * (dof + D))
+        - torch.lgamma(0.5 * dof)
+        - 0.5 * D * torch.log(dof * math.pi)
+        - half_logdet
+        - 0.5 * (dof + D) * torch.log1p(maha / dof)
+    )
+
+
+@dataclass
+class StudentTMixture:
+    """p(g*) = Σ_c w_c St(g* | loc_c, S_c S_cᵀ, dof_c), target frame, metres.
+
+    Attributes:
+        log_weights: (B, C) log mixture weights (log_softmax of the z-proxy logits).
+        loc: (B, C, 2) component locations η_c.
+        scale_tril: (B, C, 2, 2) Cholesky factor of the scale matrix Σ_c.
+        dof: (B, C) degrees of freedom ν_c + 1 − D.
+    """
+
+    log_weights: Tensor
+    loc: Tensor
+    scale_tril: Tensor
+    dof: Tensor
+
+    def component_log_prob(self, x: Tensor) -> Tensor:
+        """x (B, N, 2) → (B, N, C) ln St_c(x) (without the weights)."""
+        return student_t_log_prob(
+            x.unsqueeze(-2),
+            self.loc.unsqueeze(-3),
+            self.scale_tril.unsqueeze(-4),
+            self.dof.unsqueeze(-2),
+        )
+
+    def log_prob(self, x: Tensor) -> Tensor:
+        """x (B, N, 2) → (B, N) ln p(x), logsumexp over components."""
+        return torch.logsumexp(self.component_log_prob(x) + self.log_weights.unsqueeze(-2), dim=-1)
+
+
+def predictive_params(
+    eta: Tensor, beta: Tensor, V_tril: Tensor, nu: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Student-t parameters of ∫ N(g | μ, Λ⁻¹) NW(μ, Λ) dμ dΛ, per component.
+
+    Returns:
+        (loc η (…, 2), scale_tril chol(Σ) (…, 2, 2), dof ν + 1 − D (…)) with
+        Σ = (1 + β) / (β (ν + 1 − D)) V⁻¹.
+    """
+    dof = nu + 1 - D
+    scale = (1.0 + beta) / (beta * dof)
+    scale_tril = inverse_cholesky_2d(V_tril) * scale.sqrt()[..., None, None]
+    return eta, scale_tril, dof
+
+
+def posterior_predictive(out: SpatialParams) -> StudentTMixture:
+    """The posterior predictive mixture, weighted by the z-proxy p̃(z | x, s) = softmax(z_logits)."""
+    loc, scale_tril, dof = predictive_params(out.eta, out.beta, out.V_tril, out.nu)
+    return StudentTMixture(
+        log_weights=torch.log_softmax(out.z_logits, dim=-1),
+        loc=loc,
+        scale_tril=scale_tril,
+        dof=dof,
+    )

@@ -1,0 +1,163 @@
+"""Inference glue: posterior predictive → candidate goals → NMS → trajectories (+ goal NLL).
+
+Frames: everything the model sees and returns is in the target frame (metres);
+:func:`to_world` maps it back with the batch's ``origin_xy`` / ``heading_rad``, the same maths as
+``gneva_data.sample.FrameTransform.points_to_world``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import torch
+from torch import Tensor
+
+from gneva_model.distributions import SpatialParams, StudentTMixture, posterior_predictive
+from gneva_model.sampling import candidate_goals, nms_select
+
+
+class SpatialWithContext(SpatialParams, Protocol):
+    @property
+    def context(self) -> Tensor: ...  # (B, F)
+
+
+class GoalModel(Protocol):
+    """What :func:`predict` needs of ``gneva_model.model.GNeVA``."""
+
+    training: bool
+
+    def __call__(self, batch: Any) -> Any: ...  # -> SpatialOutput
+    def trajectory(self, context: Tensor, goals: Tensor) -> Tensor: ...  # (B, K, T, 2)
+    def train(self, mode: bool = True) -> Any: ...
+
+
+@dataclass
+class Prediction:
+    """K predicted goals and trajectories per sample (target frame, metres).
+
+    Attributes:
+        goals: (B, K, 2) NMS-selected goals.
+        goal_confidence: (B, K) mixture density of each goal normalised over the K (0 for invalid
+            slots, which only occur when fewer than K candidates survive NMS).
+        goal_valid: (B, K) bool.
+        trajectories: (B, K, T, 2) from ``model.trajectory(context, goals)``.
+        goal_nll: (B,) −ln p(g_gt) (nats) at the last valid future step, NaN for samples without a
+            valid future; None when the batch has no futures at all.
+        mixture: the posterior predictive.
+    """
+
+    goals: Tensor
+    goal_confidence: Tensor
+    goal_valid: Tensor
+    trajectories: Tensor
+    goal_nll: Tensor | None
+    mixture: StudentTMixture
+
+
+def last_valid_future(batch: Mapping[str, Any]) -> tuple[Tensor, Tensor, Tensor]:
+    """Ground-truth goal = the last valid future step.
+
+    Returns:
+        goal_xy (B, 2) target frame (0 where none), step index (B,) int64 (0 where none),
+        has_goal (B,) bool (has_future and at least one valid future step).
+    """
+    valid = batch["target_future_valid"].bool()  # (B, T)
+    xy = batch["target_future_xy"]
+    t = valid.shape[1]
+    steps = torch.arange(t, device=valid.device).expand_as(valid)
+    idx = torch.where(valid, steps, torch.full_like(steps, -1)).amax(1)
+    has = idx >= 0
+    if "has_future" in batch:
+        has = has & batch["has_future"].bool()
+    idx = idx.clamp_min(0)
+    goal = xy[torch.arange(xy.shape[0], device=xy.device), idx]
+    goal = torch.where(has.unsqueeze(-1), goal, torch.zeros_like(goal))
+    return goal, idx, has
+
+
+def goal_nll(mixture: StudentTMixture, goal_xy: Tensor, has_goal: Tensor) -> Tensor:
+    """−ln p(g_gt) (B,) under the mixture; NaN where ``has_goal`` is False."""
+    nll = -mixture.log_prob(goal_xy.to(mixture.loc.dtype).unsqueeze(1))[:, 0]
+    return torch.where(has_goal, nll, torch.full_like(nll, float("nan")))
+
+
+@torch.no_grad()
+def select_goals(
+    mixture: StudentTMixture,
+    *,
+    k: int = 6,
+    radius_m: float = 2.0,
+    iou_threshold: float = 0.0,
+    **candidate_kwargs: Any,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Candidates → mixture log density → NMS → confidences.
+
+    Returns:
+        goals (B, K, 2), goal_confidence (B, K) (softmax of the chosen log densities, 0 for
+        invalid slots), valid (B, K).
+    """
+    cands = candidate_goals(mixture, **candidate_kwargs)
+    lp = mixture.log_prob(cands)
+    goals, glp, valid = nms_select(cands, lp, k=k, radius_m=radius_m, iou_threshold=iou_threshold)
+    conf = torch.softmax(glp, dim=-1)  # invalid slots have −inf → weight 0
+    return goals, conf, valid
+
+
+@torch.no_grad()
+def predict(
+    model: GoalModel,
+    batch: Mapping[str, Any],
+    *,
+    k: int = 6,
+    radius_m: float = 2.0,
+    iou_threshold: float = 0.0,
+    **candidate_kwargs: Any,
+) -> Prediction:
+    """Run the model in eval mode without gradients and pick K goals by NMS.
+
+    ``candidate_kwargs`` go to :func:`gneva_model.sampling.candidate_goals`. The model's
+    train/eval mode is restored afterwards.
+    """
+    was_training = model.training
+    model.train(False)
+    try:
+        out = model(batch)
+        mixture = posterior_predictive(out)
+        goals, conf, valid = select_goals(
+            mixture, k=k, radius_m=radius_m, iou_threshold=iou_threshold, **candidate_kwargs
+        )
+        traj = model.trajectory(out.context, goals.to(out.context.dtype))
+        nll: Tensor | None = None
+        if "target_future_xy" in batch and bool(batch.get("has_future", torch.ones(1)).any()):
+            goal_xy, _, has = last_valid_future(batch)
+            nll = goal_nll(mixture, goal_xy, has)
+    finally:
+        model.train(was_training)
+    return Prediction(
+        goals=goals,
+        goal_confidence=conf,
+        goal_valid=valid,
+        trajectories=traj,
+        goal_nll=nll,
+        mixture=mixture,
+    )
+
+
+def to_world(xy_target: Tensor, batch: Mapping[str, Any]) -> Tensor:
+    """Target-frame points (B, ..., 2) → world/city frame (B, ..., 2) float64.
+
+    world = p Rᵀ + origin, R = [[cos h, −sin h], [sin h, cos h]], h = ``heading_rad`` (B,),
+    origin = ``origin_xy`` (B, 2) — ``FrameTransform.points_to_world`` batched.
+    """
+    p = xy_target.to(torch.float64)
+    h = batch["heading_rad"].to(torch.float64)
+    o = batch["origin_xy"].to(torch.float64)
+    extra = p.dim() - 2
+    shape = (p.shape[0],) + (1,) * extra
+    c, s = torch.cos(h).reshape(shape), torch.sin(h).reshape(shape)
+    x, y = p[..., 0], p[..., 1]
+    wx = c * x - s * y + o[:, 0].reshape(shape)
+    wy = s * x + c * y + o[:, 1].reshape(shape)
+    return torch.stack([wx, wy], dim=-1)

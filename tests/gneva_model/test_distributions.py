@@ -1,0 +1,302 @@
+"""The Normal-Wishart maths of DESIGN.md checked against Monte Carlo and torch.distributions."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from torch.distributions import Categorical, Chi2, MultivariateNormal, Wishart, kl_divergence
+
+from gneva_model import distributions as dist
+
+N_MC = 200_000
+F64 = torch.float64
+
+
+@dataclass
+class NW:
+    eta: torch.Tensor  # (2,)
+    beta: torch.Tensor  # ()
+    V_tril: torch.Tensor  # (2, 2)
+    nu: torch.Tensor  # ()
+
+
+def random_nw(seed: int, nu_range: tuple[float, float] = (1.5, 8.0)) -> NW:
+    rng = np.random.default_rng(seed)
+    a, c = rng.uniform(0.3, 2.0, size=2)
+    b = rng.uniform(-1.0, 1.0)
+    return NW(
+        eta=torch.tensor(rng.normal(size=2) * 3, dtype=F64),
+        beta=torch.tensor(rng.uniform(0.2, 5.0), dtype=F64),
+        V_tril=torch.tensor([[a, 0.0], [b, c]], dtype=F64),
+        nu=torch.tensor(rng.uniform(*nu_range), dtype=F64),
+    )
+
+
+def sample_nw(p: NW, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """μ (n, 2), Λ (n, 2, 2) from N(μ | η, (βΛ)⁻¹) W(Λ | V, ν) (torch.distributions)."""
+    torch.manual_seed(seed)
+    # Bartlett: Λ = L A Aᵀ Lᵀ, A = [[√χ²(ν), 0], [N(0, 1), √χ²(ν − 1)]]
+    a = torch.zeros(n, 2, 2, dtype=F64)
+    a[:, 0, 0] = Chi2(p.nu).sample((n,)).sqrt()
+    a[:, 1, 1] = Chi2(p.nu - 1).sample((n,)).sqrt()
+    a[:, 1, 0] = torch.randn(n, dtype=F64)
+    la = p.V_tril @ a
+    lam = la @ la.transpose(-1, -2)
+    mu = MultivariateNormal(p.eta.expand(n, 2), precision_matrix=p.beta * lam).sample()
+    return mu, lam
+
+
+def log_nw(p: NW, mu: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
+    """ln N(μ | η, (βΛ)⁻¹) + ln W(Λ | V, ν) from torch.distributions."""
+    ln_n = MultivariateNormal(p.eta.expand_as(mu), precision_matrix=p.beta * lam).log_prob(mu)
+    return ln_n + Wishart(df=p.nu, scale_tril=p.V_tril).log_prob(lam)
+
+
+def within_3se(samples: torch.Tensor, analytic: float) -> tuple[bool, str]:
+    mean = float(samples.mean())
+    se = float(samples.std()) / math.sqrt(samples.numel())
+    return abs(mean - analytic) < 3 * se, f"MC {mean:.5f} ± {se:.5f} vs analytic {analytic:.5f}"
+
+
+SEEDS = [pytest.param(s, id=f"params{s}") for s in (1, 2, 3, 4, 5)]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_expected_logdet_matches_monte_carlo(seed: int) -> None:
+    p = random_nw(seed)
+    _, lam = sample_nw(p, N_MC, seed + 100)
+    mc = torch.logdet(lam)
+    ok, msg = within_3se(mc, float(dist.wishart_expected_logdet(p.V_tril, p.nu)))
+    assert ok, msg
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_expected_log_gaussian_matches_monte_carlo(seed: int) -> None:
+    p = random_nw(seed)
+    mu, lam = sample_nw(p, N_MC, seed + 200)
+    g = p.eta + torch.tensor(np.random.default_rng(seed).normal(size=2), dtype=F64)
+    cov_inv_samples = MultivariateNormal(mu, precision_matrix=lam).log_prob(g.expand_as(mu))
+    analytic = dist.expected_log_gaussian(
+        g[None], p.eta[None, None], p.beta[None, None], p.V_tril[None, None], p.nu[None, None]
+    )
+    assert analytic.shape == (1, 1)
+    ok, msg = within_3se(cov_inv_samples, float(analytic[0, 0]))
+    assert ok, msg
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_kl_normal_wishart_matches_monte_carlo(seed: int) -> None:
+    q = random_nw(seed, nu_range=(3.0, 10.0))
+    p0 = random_nw(seed + 1000, nu_range=(3.0, 10.0))
+    mu, lam = sample_nw(q, N_MC, seed + 300)
+    mc = log_nw(q, mu, lam) - log_nw(p0, mu, lam)
+    analytic = dist.kl_normal_wishart(
+        q.eta[None, None],
+        q.beta[None, None],
+        q.V_tril[None, None],
+        q.nu[None, None],
+        p0.eta,
+        p0.beta,
+        p0.V_tril,
+        p0.nu,
+    )
+    ok, msg = within_3se(mc, float(analytic[0, 0]))
+    assert ok, msg
+
+
+def test_kl_normal_wishart_zero_for_identical_and_positive_otherwise() -> None:
+    q = random_nw(7)
+    same = dist.kl_normal_wishart(
+        q.eta[None, None], q.beta[None, None], q.V_tril[None, None], q.nu[None, None],
+        q.eta, q.beta, q.V_tril, q.nu,
+    )  # fmt: skip
+    assert abs(float(same)) < 1e-12
+    p0 = random_nw(8)
+    other = dist.kl_normal_wishart(
+        q.eta[None, None], q.beta[None, None], q.V_tril[None, None], q.nu[None, None],
+        p0.eta, p0.beta, p0.V_tril, p0.nu,
+    )  # fmt: skip
+    assert float(other) > 0
+
+
+def test_bartlett_sampler_matches_wishart_moments() -> None:
+    p = random_nw(9)
+    _, lam = sample_nw(p, N_MC, 9)
+    v = p.V_tril @ p.V_tril.T
+    se = lam.std(0) / math.sqrt(N_MC)
+    assert torch.all((lam.mean(0) - p.nu * v).abs() < 4 * se)
+
+
+def test_multivariate_digamma_is_derivative_of_mvlgamma() -> None:
+    x = torch.tensor([0.8, 1.3, 4.0, 11.0], dtype=F64, requires_grad=True)
+    (grad,) = torch.autograd.grad(torch.mvlgamma(x, p=2).sum(), x)
+    assert torch.allclose(dist.multivariate_digamma(x.detach(), 2), grad, atol=1e-12)
+
+
+def random_batch(seed: int, b: int = 4, c: int = 3) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    diag = torch.rand(b, c, 2, generator=g, dtype=F64) * 1.5 + 0.3
+    off = torch.randn(b, c, generator=g, dtype=F64) * 0.5
+    tril = torch.diag_embed(diag)
+    tril[..., 1, 0] = off
+    return {
+        "eta": torch.randn(b, c, 2, generator=g, dtype=F64) * 4,
+        "beta": torch.rand(b, c, generator=g, dtype=F64) * 3 + 0.3,
+        "V_tril": tril,
+        "nu": torch.rand(b, c, generator=g, dtype=F64) * 8 + 3.0,
+        "z_logits": torch.randn(b, c, generator=g, dtype=F64),
+    }
+
+
+@dataclass
+class FakeOut:
+    eta: torch.Tensor
+    beta: torch.Tensor
+    V_tril: torch.Tensor
+    nu: torch.Tensor
+    z_logits: torch.Tensor
+
+
+@dataclass
+class FakePrior:
+    eta0: torch.Tensor
+    beta0: torch.Tensor
+    V0_tril: torch.Tensor
+    nu0: torch.Tensor
+    log_pi: torch.Tensor
+
+
+def fake_prior(c: int = 3) -> FakePrior:
+    return FakePrior(
+        eta0=torch.tensor([5.0, 0.0], dtype=F64),
+        beta0=torch.tensor(0.5, dtype=F64),
+        V0_tril=torch.tensor([[0.7, 0.0], [0.2, 0.9]], dtype=F64),
+        nu0=torch.tensor(4.0, dtype=F64),
+        log_pi=torch.log_softmax(torch.arange(c, dtype=F64) * 0.3, 0),
+    )
+
+
+def test_kl_categorical_exact() -> None:
+    out = FakeOut(**random_batch(0))
+    prior = fake_prior()
+    goal = torch.randn(4, 2, dtype=F64)
+    terms = dist.elbo_terms(goal, out, prior)
+    ref = kl_divergence(Categorical(probs=terms.resp), Categorical(logits=prior.log_pi))
+    assert torch.allclose(terms.kl_z, ref, atol=1e-12)
+
+
+def test_elbo_is_sum_of_its_terms_and_responsibilities_maximise_it() -> None:
+    out = FakeOut(**random_batch(1))
+    prior = fake_prior()
+    goal = torch.randn(4, 2, dtype=F64) * 3
+    t = dist.elbo_terms(goal, out, prior)
+    e = dist.expected_log_gaussian(goal, out.eta, out.beta, out.V_tril, out.nu)
+    kl = dist.kl_normal_wishart(
+        out.eta, out.beta, out.V_tril, out.nu, prior.eta0, prior.beta0, prior.V0_tril, prior.nu0
+    )
+    assert torch.allclose(t.elbo, (t.resp * e).sum(-1) - kl.sum(-1) - t.kl_z, atol=1e-10)
+
+    # the ELBO as a function of q(z) is maximised by the responsibilities
+    def elbo_of(q: torch.Tensor) -> torch.Tensor:
+        return (q * e).sum(-1) - kl.sum(-1) - (q * (q.log() - prior.log_pi)).sum(-1)
+
+    g = torch.Generator().manual_seed(5)
+    for _ in range(20):
+        other = torch.softmax(torch.randn(4, 3, generator=g, dtype=F64) * 2, -1)
+        assert bool((elbo_of(other) <= t.elbo + 1e-10).all())
+
+
+def test_spatial_loss_masks_invalid_and_backpropagates() -> None:
+    params = {k: v.clone().requires_grad_(True) for k, v in random_batch(2).items()}
+    out = FakeOut(**params)
+    prior = fake_prior()
+    goal = torch.randn(4, 2, dtype=F64)
+    goal[3] = float("nan")  # a padded sample
+    valid = torch.tensor([True, True, True, False])
+    loss, logs = dist.spatial_loss(goal, out, prior, valid)
+    t = dist.elbo_terms(goal[:3], FakeOut(**{k: v[:3] for k, v in params.items()}), prior)
+    ce = -(t.resp * torch.log_softmax(params["z_logits"][:3], -1)).sum(-1)
+    assert torch.isclose(loss, (-t.elbo + ce).mean())
+    assert logs["loss"] == pytest.approx(float(loss.detach()))
+    loss.backward()
+    for v in params.values():
+        assert v.grad is not None and torch.isfinite(v.grad).all()
+    # the CE term uses q(z) detached: its gradient w.r.t. z_logits is softmax − resp
+    zl = params["z_logits"].grad
+    assert zl is not None
+    expected = (torch.softmax(params["z_logits"][:3], -1) - t.resp).detach() / 3
+    assert torch.allclose(zl[:3], expected, atol=1e-10)
+    assert torch.all(zl[3] == 0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    e=hnp.arrays(np.float64, (3, 5), elements=st.floats(-200, 50)),
+    pi_logits=hnp.arrays(np.float64, (5,), elements=st.floats(-10, 10)),
+)
+def test_responsibilities_sum_to_one(e: np.ndarray, pi_logits: np.ndarray) -> None:
+    log_pi = torch.log_softmax(torch.from_numpy(pi_logits), 0)
+    r = dist.responsibilities(log_pi, torch.from_numpy(e))
+    assert torch.all(r >= 0)
+    assert torch.allclose(r.sum(-1), torch.ones(3, dtype=F64), atol=1e-12)
+
+
+def test_inverse_cholesky_matches_linalg() -> None:
+    tril = random_batch(3)["V_tril"]
+    v = tril @ tril.transpose(-1, -2)
+    ref = torch.linalg.cholesky(torch.linalg.inv(v))
+    assert torch.allclose(dist.inverse_cholesky_2d(tril), ref, atol=1e-12)
+
+
+def test_student_t_log_prob_matches_closed_form_reference() -> None:
+    g = torch.Generator().manual_seed(4)
+    tril = random_batch(4)["V_tril"]
+    loc = torch.randn(4, 3, 2, generator=g, dtype=F64)
+    dof = torch.rand(4, 3, generator=g, dtype=F64) * 5 + 1
+    x = torch.randn(4, 3, 2, generator=g, dtype=F64) * 2
+    cov = tril @ tril.transpose(-1, -2)
+    d = (x - loc).unsqueeze(-1)
+    maha = (d.transpose(-1, -2) @ torch.linalg.solve(cov, d))[..., 0, 0]
+    ref = (
+        torch.lgamma((dof + 2) / 2)
+        - torch.lgamma(dof / 2)
+        - torch.log(dof * math.pi)
+        - 0.5 * torch.logdet(cov)
+        - (dof + 2) / 2 * torch.log(1 + maha / dof)
+    )
+    assert torch.allclose(dist.student_t_log_prob(x, loc, tril, dof), ref, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [pytest.param(s, id=f"mixture{s}") for s in (10, 11, 12)])
+def test_student_t_mixture_integrates_to_one(seed: int) -> None:
+    params = random_batch(seed, b=1, c=3)
+    params["nu"] = params["nu"].clamp(5.0, 12.0)  # dof 4..11: tails fit the grid
+    mix = dist.posterior_predictive(FakeOut(**params))
+    step, half = 0.1, 60.0
+    lin = torch.arange(-half, half + step / 2, step, dtype=F64)
+    gx, gy = torch.meshgrid(lin, lin, indexing="ij")
+    pts = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)[None]
+    mass = float(mix.log_prob(pts).exp().sum() * step * step)
+    assert mass == pytest.approx(1.0, abs=0.01)
+
+
+@pytest.mark.parametrize("seed", [pytest.param(s, id=f"component{s}") for s in (21, 22, 23)])
+def test_posterior_predictive_is_monte_carlo_marginal(seed: int) -> None:
+    p = random_nw(seed, nu_range=(2.0, 9.0))
+    mu, lam = sample_nw(p, N_MC, seed + 400)
+    loc, scale_tril, dof = dist.predictive_params(p.eta, p.beta, p.V_tril, p.nu)
+    rng = np.random.default_rng(seed)
+    sd = torch.linalg.cholesky(torch.linalg.inv(p.V_tril @ p.V_tril.T)).diagonal().max()
+    for _ in range(4):
+        g = p.eta + torch.tensor(rng.normal(size=2), dtype=F64) * sd
+        dens = MultivariateNormal(mu, precision_matrix=lam).log_prob(g.expand_as(mu)).exp()
+        analytic = float(dist.student_t_log_prob(g, loc, scale_tril, dof).exp())
+        ok, msg = within_3se(dens, analytic)
+        assert ok, msg
