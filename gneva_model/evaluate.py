@@ -209,6 +209,16 @@ def _fmt(v: float) -> str:
     return "—" if v is None or not math.isfinite(v) else f"{v:.3f}"
 
 
+def default_collate(dataset: Any) -> Callable[[list[Any]], Batch]:
+    """The dataset's own ``collate_fn`` if it has one, else :func:`gneva_data.dataset.collate`."""
+    fn = getattr(dataset, "collate_fn", None)
+    if callable(fn):
+        return fn  # type: ignore[no-any-return]
+    from gneva_data.dataset import collate
+
+    return collate
+
+
 def _group_keys(batch: Batch, by: str | None) -> list[str]:
     n = len(batch["sample_id"])
     if by is None:
@@ -288,9 +298,7 @@ def evaluate(
         raise GnevaError("evaluate: the dataset is empty (check the split / scenario filter)")
     if batches is None:
         if collate_fn is None:
-            from gneva_data.dataset import collate
-
-            collate_fn = collate
+            collate_fn = default_collate(dataset)
         loader: Iterable[Batch] = torch.utils.data.DataLoader(
             dataset, batch_size=batch_size, shuffle=False, collate_fn=collate_fn
         )
@@ -463,11 +471,29 @@ def open_dataset(
     scenario: str | None = None,
     history_steps: int | None = None,
 ) -> Any:
-    """Open ``GnevaDataset`` on a split name (``train``/``val``/``test``) or a split file.
+    """Open a ``GnevaDataset`` on a split, optionally keeping one scenario label.
 
-    A split that is not a known split name is looked up as ``CACHE/splits/<split>.parquet``.
-    ``scenario`` keeps only samples with that scenario label.
+    Args:
+        cache: Cache folder.
+        split: A named split (``CACHE/splits/<split>.parquet``) or train / val / test.
+        scenario: Keep only samples with this :class:`ScenarioLabel` value.
+        history_steps: Cut histories to the last N steps.
+
+    Raises:
+        GnevaError: Unknown scenario label, or nothing left after the filter.
     """
     from gneva_data.dataset import GnevaDataset
 
-    return GnevaDataset(cache, split=split, scenario=scenario, history_steps=history_steps)  # type: ignore[call-arg]
+    ds = GnevaDataset(cache, split, history_steps=history_steps)
+    if scenario is None:
+        return ds
+    labels = [m.value for m in ScenarioLabel]
+    if scenario not in labels:
+        raise GnevaError(f"unknown scenario label {scenario!r} (expected one of {labels})")
+    ids = ds.index.filter(ds.index["scenario_label"] == scenario)["sample_id"].to_list()
+    if not ids:
+        found = sorted(set(ds.index["scenario_label"].to_list()))
+        raise GnevaError(
+            f"split {split!r} of {cache} has no {scenario!r} samples (labels present: {found})"
+        )
+    return GnevaDataset(cache, split, sample_ids=ids, history_steps=history_steps)
