@@ -1,0 +1,178 @@
+"""Sample.validate() and FrameTransform: contract checks and geometry properties."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gneva_data.errors import SampleError
+from gneva_data.sample import FrameTransform, Sample, wrap_angle
+from gneva_data.testing import random_sample
+from gneva_data.types import AgentType, MapElementType
+
+finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
+angles = st.floats(-20.0, 20.0, allow_nan=False)
+
+
+def _sample(seed: int = 0, **kw: object) -> Sample:
+    return random_sample(np.random.default_rng(seed), **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", [pytest.param(s, id=f"seed{s}") for s in range(20)])
+def test_random_samples_are_valid(seed: int) -> None:
+    s = _sample(seed)
+    assert s.validate() is s
+    assert s.num_agents == s.agent_xy.shape[0]
+    assert s.num_polylines == s.map_type.shape[0]
+    total = sum(s.polyline(p).shape[0] for p in range(s.num_polylines))
+    assert total == s.map_points.shape[0]
+    assert len(s.agent_types()) == s.num_agents
+    assert all(isinstance(t, AgentType) for t in s.agent_types())
+    assert all(isinstance(t, MapElementType) for t in s.map_types())
+
+
+def test_test_split_sample_is_valid() -> None:
+    s = _sample(3, future_steps=None)
+    s.validate()
+    assert not s.has_future and s.future_steps == 0
+    assert s.timestamps_s.shape == (s.history_steps,)
+
+
+def _set(name: str, value: Callable[[Sample], object]) -> Callable[[Sample], Sample]:
+    def f(s: Sample) -> Sample:
+        return dataclasses.replace(s, **{name: value(s)})
+
+    return f
+
+
+def _invalid_nonzero(s: Sample) -> Sample:
+    s.agent_valid[1, 0] = False
+    s.agent_xy[1, 0] = (1.0, 1.0)
+    return s
+
+
+def _target_not_valid(s: Sample) -> Sample:
+    s.agent_valid[0, -1] = False
+    s.agent_xy[0, -1] = 0
+    s.agent_vel[0, -1] = 0
+    s.agent_heading[0, -1] = 0
+    return s
+
+
+BROKEN = [
+    pytest.param(_set("agent_xy", lambda s: s.agent_xy.astype(np.float64)), "agent_xy", id="dtype"),
+    pytest.param(_set("agent_vel", lambda s: s.agent_vel[:, :-1]), "agent_vel", id="shape"),
+    pytest.param(
+        _set("agent_heading", lambda s: np.where(s.agent_valid, np.nan, 0).astype(np.float32)),
+        "agent_heading",
+        id="nan_heading",
+    ),
+    pytest.param(_invalid_nonzero, "agent_xy", id="invalid_entries_nonzero"),
+    pytest.param(_target_not_valid, "agent_valid", id="target_not_observed_at_H"),
+    pytest.param(
+        _set("agent_xy", lambda s: s.agent_xy + np.float32(1.0)), "agent_xy", id="target_off_origin"
+    ),
+    pytest.param(_set("target_future_vel", lambda s: None), "target_future", id="partial_future"),
+    pytest.param(
+        _set("map_offsets", lambda s: (s.map_offsets + 1).astype(np.int32)),
+        "map_offsets",
+        id="offsets_start",
+    ),
+    pytest.param(
+        _set("map_type", lambda s: np.full_like(s.map_type, len(MapElementType))),
+        "map_type",
+        id="unknown_map_type",
+    ),
+    pytest.param(
+        _set("agent_type", lambda s: np.full_like(s.agent_type, 200)), "agent_type", id="bad_type"
+    ),
+    pytest.param(
+        _set("timestamps_s", lambda s: s.timestamps_s[:-1]), "timestamps_s", id="timestamps"
+    ),
+    pytest.param(_set("map_radius_m", lambda s: -1.0), "map_radius_m", id="negative_radius"),
+    pytest.param(
+        _set("origin_xy", lambda s: np.array([np.nan, 0.0])), "origin_xy", id="nan_origin"
+    ),
+    pytest.param(_set("scenario_label", lambda s: "urban"), "scenario_label", id="label_str"),
+    pytest.param(
+        _set("map_points", lambda s: np.full_like(s.map_points, np.inf)), "map_points", id="inf_pts"
+    ),
+]
+
+
+@pytest.mark.parametrize(("breaker", "field_name"), BROKEN)
+def test_validate_names_the_field(breaker: Callable[[Sample], Sample], field_name: str) -> None:
+    s = breaker(_sample(7, num_agents=4, num_polylines=5))
+    with pytest.raises(SampleError) as info:
+        s.validate()
+    assert field_name in str(info.value)
+    assert s.sample_id in str(info.value)
+
+
+def test_equals() -> None:
+    a, b = _sample(1), _sample(1)
+    assert a.equals(b)
+    b.agent_xy[0, 0, 0] += 1e-4
+    assert not a.equals(b)
+    assert a.equals(b, atol=1e-3)
+    assert not a.equals(_sample(2))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    ox=finite,
+    oy=finite,
+    heading=angles,
+    pts=st.lists(st.tuples(finite, finite), min_size=1, max_size=16),
+)
+def test_points_round_trip(ox: float, oy: float, heading: float, pts: list) -> None:
+    tf = FrameTransform(np.array([ox, oy]), heading)
+    xy = np.array(pts)
+    assert np.abs(tf.points_to_world(tf.points_to_target(xy)) - xy).max() < 1e-6
+    assert np.abs(tf.points_to_target(tf.points_to_world(xy)) - xy).max() < 1e-6
+
+
+@settings(max_examples=200, deadline=None)
+@given(heading=angles, speed=st.floats(0.1, 50.0), yaw=angles)
+def test_heading_direction_maps_to_plus_x(heading: float, speed: float, yaw: float) -> None:
+    """A vector along the frame's heading becomes +x; yaws shift by the heading."""
+    tf = FrameTransform(np.zeros(2), heading)
+    v = speed * np.array([math.cos(heading), math.sin(heading)])
+    local = tf.vectors_to_target(v)
+    assert local[0] == pytest.approx(speed, rel=1e-9)
+    assert local[1] == pytest.approx(0.0, abs=1e-9 * speed)
+    assert float(tf.heading_to_target(np.array(heading))) == pytest.approx(0.0, abs=1e-9)
+    back = float(tf.heading_to_world(tf.heading_to_target(np.array(yaw))))
+    assert math.cos(back - yaw) == pytest.approx(1.0, abs=1e-12)
+    # rotating a vector and rotating its yaw agree
+    u = np.array([math.cos(yaw), math.sin(yaw)])
+    lu = tf.vectors_to_target(u)
+    assert (
+        math.atan2(lu[1], lu[0])
+        == pytest.approx(float(tf.heading_to_target(np.array(yaw))), abs=1e-9)
+        or abs(abs(math.atan2(lu[1], lu[0])) - math.pi) < 1e-9
+    )
+
+
+@settings(max_examples=100, deadline=None)
+@given(a=st.floats(-100.0, 100.0))
+def test_wrap_angle_range(a: float) -> None:
+    w = float(wrap_angle(a))
+    assert -math.pi <= w < math.pi
+    assert math.cos(w) == pytest.approx(math.cos(a), abs=1e-9)
+    assert math.sin(w) == pytest.approx(math.sin(a), abs=1e-9)
+
+
+def test_sample_transform_property_matches_fields() -> None:
+    s = _sample(5)
+    tf = s.transform
+    np.testing.assert_array_equal(tf.origin_xy, s.origin_xy)
+    assert tf.heading_rad == s.heading_rad
+    # the target frame origin is the world origin_xy
+    np.testing.assert_allclose(tf.points_to_world(np.zeros(2)), s.origin_xy)
