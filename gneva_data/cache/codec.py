@@ -1,0 +1,237 @@
+"""The on-disk encoding of one :class:`~gneva_data.sample.Sample` (``gneva-ndarray-v1``).
+
+Byte layout of one encoded sample (all integers little-endian)::
+
+    offset  size  content
+    0       4     magic b"GNS1"
+    4       4     u32 header_len: length of the JSON header in bytes
+    8       hl    UTF-8 JSON header (object, see below)
+    8+hl    pad   0x00 bytes up to the next multiple of 8 -> data_start
+    ...           array data; every array at data_start + its "offset" (8-byte aligned),
+                  C order, little-endian, exactly prod(shape) * itemsize bytes
+
+JSON header keys: ``v`` (= :data:`SCHEMA_VERSION`), the scalar fields (``sample_id``,
+``dataset``, ``split``, ``location``, ``scenario_id``, ``scenario_label`` as its str value,
+``heading_rad``, ``map_radius_m``), ``extras`` (str -> str), ``agent_track_id`` (list of
+str) with ``agent_track_id_dtype`` (numpy dtype str of the original array, e.g. ``<U3``),
+``data_bytes`` (bytes after data_start, so the payload is exactly data_start + data_bytes
+long) and ``arrays``: a list of ``[name, dtype, shape, offset, nbytes]`` with dtype one of
+``<f4 <f8 <i4 <i8 |u1 |b1``. The ``target_future_*`` arrays are absent on test samples
+(their fields decode to None). :func:`schema_json` describes every field; it is stored as
+the MCAP schema so that shards are self-describing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from typing import Any
+
+import numpy as np
+
+from gneva_data.errors import CacheError
+from gneva_data.sample import Sample
+from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType, ScenarioLabel
+
+SCHEMA_NAME = "gneva.Sample"
+SCHEMA_VERSION = 1
+MESSAGE_ENCODING = "gneva-ndarray-v1"
+#: Encoding string of the MCAP schema record (its data is :func:`schema_json`).
+SCHEMA_ENCODING = "gneva-schema-json"
+MAGIC = b"GNS1"
+_PREFIX = struct.Struct("<4sI")
+_ALIGN = 8
+
+#: name -> (dtype str, shape with symbols, optional, meaning). Order = order in the payload.
+ARRAY_FIELDS: dict[str, tuple[str, tuple[str | int, ...], bool, str]] = {
+    "agent_xy": ("<f4", ("A", "H", 2), False, "history positions, target frame, metres"),
+    "agent_vel": ("<f4", ("A", "H", 2), False, "history velocities, target frame, m/s"),
+    "agent_heading": ("<f4", ("A", "H"), False, "history yaw, target frame, radians"),
+    "agent_valid": ("|b1", ("A", "H"), False, "observed at that step"),
+    "agent_type": ("|u1", ("A",), False, "AgentType codes"),
+    "agent_size": ("<f4", ("A", 2), False, "length, width in metres; NaN where unknown"),
+    "target_future_xy": ("<f4", ("T", 2), True, "target ground-truth positions, target frame"),
+    "target_future_vel": ("<f4", ("T", 2), True, "target ground-truth velocities, m/s"),
+    "target_future_heading": ("<f4", ("T",), True, "target ground-truth yaw, radians"),
+    "target_future_valid": ("|b1", ("T",), True, "ground truth available at that step"),
+    "map_points": ("<f4", ("Npts", 2), False, "all polyline points (CSR), target frame"),
+    "map_offsets": ("<i4", ("P+1",), False, "polyline p = map_points[off[p]:off[p+1]]"),
+    "map_type": ("|u1", ("P",), False, "MapElementType codes"),
+    "map_attrs": ("<f4", ("P", len(MAP_ATTR_NAMES)), False, "columns MAP_ATTR_NAMES"),
+    "map_element_id": ("<i8", ("P",), False, "id of the lane / way of the polyline"),
+    "origin_xy": ("<f8", (2,), False, "world position of the target at step H"),
+    "timestamps_s": ("<f8", ("H+T",), False, "step times in seconds (H only on test)"),
+}
+
+_SCALARS = ("sample_id", "dataset", "split", "location", "scenario_id")
+_FLOATS = ("heading_rad", "map_radius_m")
+_DTYPES = {name: np.dtype(spec[0]) for name, spec in ARRAY_FIELDS.items()}
+_LABELS = {m.value: m for m in ScenarioLabel}
+
+
+class SampleDecodeError(CacheError):
+    """An encoded sample payload is truncated or malformed (the shard reader adds the shard)."""
+
+
+def schema_json() -> bytes:
+    """JSON description of the payload (fields, dtypes, symbolic shapes, enum code tables)."""
+
+    def table(enum: Any) -> dict[str, int]:
+        return {m.value: m.code for m in enum}
+
+    doc = {
+        "schema": SCHEMA_NAME,
+        "schema_version": SCHEMA_VERSION,
+        "message_encoding": MESSAGE_ENCODING,
+        "byte_layout": (
+            "magic 'GNS1' (4 bytes), u32 LE header_len, UTF-8 JSON header, zero padding to a "
+            "multiple of 8 (= data_start), then each array at data_start + offset, C order, "
+            "little-endian; header 'arrays' = [[name, dtype, shape, offset, nbytes], ...]"
+        ),
+        "shape_symbols": {
+            "A": "agents (row 0 = target)",
+            "H": "history steps",
+            "T": "future steps",
+            "P": "map polylines",
+            "Npts": "map points",
+        },
+        "frame": "target frame: origin at the target at step H, +x along its heading at H",
+        "scalars": {
+            "sample_id": "str {dataset}/{split}/{location}/{scenario_id}/{target_track_id}",
+            "dataset": "str",
+            "split": "str train|val|test",
+            "location": "str",
+            "scenario_id": "str",
+            "scenario_label": "str, a ScenarioLabel value",
+            "heading_rad": "float, world yaw of the target at step H",
+            "map_radius_m": "float, map crop radius",
+            "extras": "object str -> str",
+            "agent_track_id": "list of str (A,), raw track ids; dtype in agent_track_id_dtype",
+        },
+        "arrays": [
+            {"name": n, "dtype": d, "shape": list(s), "optional": o, "meaning": m}
+            for n, (d, s, o, m) in ARRAY_FIELDS.items()
+        ],
+        "map_attr_names": list(MAP_ATTR_NAMES),
+        "enums": {
+            "AgentType": table(AgentType),
+            "MapElementType": table(MapElementType),
+            "ScenarioLabel": table(ScenarioLabel),
+        },
+    }
+    return json.dumps(doc, indent=1).encode()
+
+
+def encode_sample(s: Sample) -> bytes:
+    """Encode ``s`` as ``gneva-ndarray-v1`` bytes (see the module docstring)."""
+    arrays: list[list[Any]] = []
+    blobs: list[bytes] = []
+    offset = 0
+    for name, dt in _DTYPES.items():
+        value = getattr(s, name)
+        if value is None:
+            if not ARRAY_FIELDS[name][2]:
+                raise SampleDecodeError(f"sample {s.sample_id}: field {name!r} is None")
+            continue
+        arr = np.ascontiguousarray(value, dtype=dt)
+        raw = arr.tobytes()
+        arrays.append([name, dt.str, list(arr.shape), offset, len(raw)])
+        blobs.append(raw)
+        pad = -len(raw) % _ALIGN
+        if pad:
+            blobs.append(b"\0" * pad)
+        offset += len(raw) + pad
+    label = s.scenario_label
+    header = {
+        "v": SCHEMA_VERSION,
+        **{k: str(getattr(s, k)) for k in _SCALARS},
+        "scenario_label": str(label.value if isinstance(label, ScenarioLabel) else label),
+        "heading_rad": float(s.heading_rad),
+        "map_radius_m": float(s.map_radius_m),
+        "extras": {str(k): str(v) for k, v in s.extras.items()},
+        "agent_track_id": [str(t) for t in s.agent_track_id.tolist()],
+        "agent_track_id_dtype": s.agent_track_id.dtype.str,
+        "arrays": arrays,
+        "data_bytes": offset,
+    }
+    hb = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+    pad = -(len(hb) + _PREFIX.size) % _ALIGN
+    return b"".join([_PREFIX.pack(MAGIC, len(hb)), hb, b"\0" * pad, *blobs])
+
+
+def decode_sample(b: bytes | bytearray | memoryview) -> Sample:
+    """Decode bytes written by :func:`encode_sample`.
+
+    Arrays are writable and own a private copy of the payload.
+
+    Raises:
+        SampleDecodeError: Bad magic, truncated payload, malformed header or array table.
+    """
+    buf = bytearray(b)
+    n = len(buf)
+    if n < _PREFIX.size:
+        raise SampleDecodeError(f"payload truncated: {n} bytes, need at least {_PREFIX.size}")
+    magic, hlen = _PREFIX.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise SampleDecodeError(f"bad payload magic (expected {MAGIC!r}, found {bytes(magic)!r})")
+    hend = _PREFIX.size + hlen
+    if hend > n:
+        raise SampleDecodeError(f"payload truncated: header needs {hend} bytes, found {n}")
+    try:
+        h = json.loads(buf[_PREFIX.size : hend])
+        if h["v"] != SCHEMA_VERSION:
+            raise SampleDecodeError(
+                f"payload schema version {h['v']}, this gneva reads {SCHEMA_VERSION}"
+            )
+        data_start = hend + (-hend % _ALIGN)
+        if data_start + h["data_bytes"] != n:
+            raise SampleDecodeError(
+                f"payload is {n} bytes, header says {data_start + h['data_bytes']} (truncated?)"
+            )
+        out: dict[str, Any] = dict.fromkeys(ARRAY_FIELDS)
+        for name, dts, shape, off, nbytes in h["arrays"]:
+            dt = _DTYPES[name]
+            if dts != dt.str:
+                raise SampleDecodeError(f"array {name!r}: dtype {dts}, expected {dt.str}")
+            count = math.prod(shape)
+            start = data_start + off
+            if count * dt.itemsize != nbytes or off < 0 or start + nbytes > n:
+                raise SampleDecodeError(
+                    f"array {name!r}: shape {shape} / {nbytes} bytes at offset {off} "
+                    f"do not fit the {n}-byte payload"
+                )
+            out[name] = np.frombuffer(buf, dt, count, start).reshape(shape)
+        for name, (_, _, optional, _) in ARRAY_FIELDS.items():
+            if out[name] is None and not optional:
+                raise SampleDecodeError(f"array {name!r} missing from payload")
+        return Sample(
+            sample_id=h["sample_id"],
+            dataset=h["dataset"],
+            split=h["split"],
+            location=h["location"],
+            scenario_id=h["scenario_id"],
+            scenario_label=_LABELS[h["scenario_label"]],
+            agent_track_id=np.array(h["agent_track_id"], dtype=h["agent_track_id_dtype"]),
+            heading_rad=h["heading_rad"],
+            map_radius_m=h["map_radius_m"],
+            extras=h["extras"],
+            **out,
+        )
+    except SampleDecodeError:
+        raise
+    except (ValueError, KeyError, TypeError, IndexError) as e:
+        raise SampleDecodeError(f"malformed payload header: {type(e).__name__}: {e}") from e
+
+
+def peek_sample_id(b: bytes | bytearray | memoryview) -> str:
+    """The ``sample_id`` of an encoded payload without decoding its arrays."""
+    if len(b) < _PREFIX.size:
+        raise SampleDecodeError("payload truncated")
+    magic, hlen = _PREFIX.unpack_from(b, 0)
+    if magic != MAGIC or _PREFIX.size + hlen > len(b):
+        raise SampleDecodeError("bad payload magic or truncated header")
+    try:
+        return str(json.loads(bytes(b[_PREFIX.size : _PREFIX.size + hlen]))["sample_id"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise SampleDecodeError(f"malformed payload header: {e}") from e

@@ -1,0 +1,141 @@
+"""``gneva info``: what a cache holds (counts per label, shard sizes, prep options)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from gneva_data.cache.layout import CacheLayout, read_index, read_manifest
+
+#: Index columns that ``cache_info`` counts samples by.
+GROUP_COLUMNS = ("dataset", "split", "location", "scenario_label")
+
+
+def cache_info(root: str | Path) -> dict[str, Any]:
+    """Summary of the cache at ``root`` as plain JSON-able data.
+
+    Keys: ``root``, ``format_version``, ``gneva_version``, ``created_utc``, ``dataset``,
+    ``samples``, ``counts_by`` ({column: [{value, samples}]} for :data:`GROUP_COLUMNS`),
+    ``history_steps`` / ``future_steps`` ({steps: samples}), ``has_future``,
+    ``shards`` ({count, bytes, by_format: {fmt: {count, samples, bytes, bytes_per_sample}}}),
+    ``bytes_per_sample`` (shard bytes / samples), ``payload_bytes_mean`` (uncompressed),
+    ``mean_agents``, ``mean_polylines``, ``options``, ``rejected``
+    ({inputs, scenarios, reasons: {reason: count}}), ``counts`` (the manifest's).
+
+    Raises:
+        CacheError: Index or manifest missing or invalid.
+    """
+    layout = CacheLayout(Path(root))
+    manifest = read_manifest(layout.root)
+    index = read_index(layout.root)
+    n = index.height
+
+    counts_by = {
+        col: [
+            {"value": v, "samples": c}
+            for v, c in index.group_by(col)
+            .len()
+            .sort(["len", col], descending=[True, False])
+            .rows()
+        ]
+        for col in GROUP_COLUMNS
+    }
+
+    def steps(col: str) -> dict[str, int]:
+        return {str(k): int(v) for k, v in index.group_by(col).len().sort(col).rows()}
+
+    by_format: dict[str, dict[str, Any]] = {}
+    for s in manifest["shards"]:
+        f = by_format.setdefault(str(s["format"]), {"count": 0, "samples": 0, "bytes": 0})
+        f["count"] += 1
+        f["samples"] += int(s["samples"])
+        f["bytes"] += int(s["bytes"])
+    for f in by_format.values():
+        f["bytes_per_sample"] = f["bytes"] / f["samples"] if f["samples"] else None
+    shard_bytes = sum(f["bytes"] for f in by_format.values())
+
+    reasons: Counter[str] = Counter()
+    rejected_scenarios = 0
+    for item in manifest.get("inputs", []):
+        if item.get("status") == "rejected":
+            reasons[str(item.get("reason"))] += 1
+        for r in item.get("rejected_scenarios") or []:
+            reasons[str(r.get("reason"))] += 1
+            rejected_scenarios += 1
+    counts = manifest["counts"]
+
+    def mean(col: str) -> float | None:
+        return float(index[col].mean()) if n else None  # type: ignore[arg-type]
+
+    return {
+        "root": str(layout.root),
+        "format_version": manifest["format_version"],
+        "gneva_version": manifest.get("gneva_version"),
+        "created_utc": manifest.get("created_utc"),
+        "dataset": manifest["dataset"],
+        "samples": n,
+        "counts_by": counts_by,
+        "history_steps": steps("history_steps"),
+        "future_steps": steps("future_steps"),
+        "has_future": int(index["has_future"].sum()),
+        "shards": {"count": len(manifest["shards"]), "bytes": shard_bytes, "by_format": by_format},
+        "bytes_per_sample": shard_bytes / n if n else None,
+        "payload_bytes_mean": mean("payload_bytes"),
+        "mean_agents": mean("num_agents"),
+        "mean_polylines": mean("num_polylines"),
+        "options": manifest["options"],
+        "rejected": {
+            "inputs": int(counts.get("inputs_rejected", 0)),
+            "scenarios": int(counts.get("scenarios_rejected", rejected_scenarios)),
+            "reasons": dict(reasons.most_common()),
+        },
+        "counts": counts,
+    }
+
+
+def _table(headers: list[str], rows: list[list[Any]]) -> str:
+    cells = [headers] + [[_fmt(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:,.1f}"
+    if isinstance(v, int) and not isinstance(v, bool):
+        return f"{v:,}"
+    return str(v)
+
+
+def format_info(info: dict[str, Any]) -> str:
+    """Human-readable tables of a :func:`cache_info` result."""
+    out = [
+        f"cache {info['root']}  (format v{info['format_version']}, gneva "
+        f"{info.get('gneva_version')}, created {info.get('created_utc')})",
+        f"dataset {info['dataset']}: {info['samples']:,} samples "
+        f"({info['has_future']:,} with future), history steps {info['history_steps']}, "
+        f"future steps {info['future_steps']}",
+        "",
+    ]
+    for col, rows in info["counts_by"].items():
+        out += [_table([col, "samples"], [[r["value"], r["samples"]] for r in rows]), ""]
+    sh = info["shards"]
+    rows = [
+        [fmt, f["count"], f["samples"], f["bytes"], f["bytes_per_sample"]]
+        for fmt, f in sh["by_format"].items()
+    ]
+    out += [_table(["format", "shards", "samples", "bytes", "bytes/sample"], rows), ""]
+    out.append(
+        f"payload (uncompressed) mean {_fmt(info['payload_bytes_mean'])} bytes; mean agents "
+        f"{_fmt(info['mean_agents'])}, mean polylines {_fmt(info['mean_polylines'])}"
+    )
+    rej = info["rejected"]
+    out.append(f"rejected: {rej['inputs']:,} inputs, {rej['scenarios']:,} scenarios")
+    if rej["reasons"]:
+        out += ["", _table(["reason", "count"], [[k, v] for k, v in rej["reasons"].items()])]
+    if info["options"]:
+        out += ["", _table(["option", "value"], [[k, v] for k, v in info["options"].items()])]
+    return "\n".join(out)

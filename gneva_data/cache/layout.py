@@ -1,0 +1,230 @@
+"""The cache folder layout, the Parquet index (one row per sample) and the manifest reader.
+
+::
+
+    CACHE/index.parquet     one row per sample, columns INDEX_COLUMNS
+    CACHE/manifest.json     format version, prep options, sources, inputs, shards, counts
+    CACHE/shards/<name>     sample shards (.mcap or .parquet)
+    CACHE/splits/<name>.parquet   named sample-id selections (column sample_id)
+
+Files are written to ``<final name>.tmp-<pid>`` and renamed when complete; names matching
+:data:`TMP_PATTERN` are never read as valid data.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from gneva_data.errors import CacheError
+from gneva_data.sample import Sample
+
+FORMAT_VERSION = 1
+TMP_PATTERN = re.compile(r"\.tmp-\d+$")
+
+#: Index columns and their polars dtypes, in order.
+INDEX_SCHEMA: dict[str, Any] = {
+    "sample_id": pl.String,
+    "dataset": pl.String,
+    "split": pl.String,
+    "location": pl.String,
+    "scenario_label": pl.String,
+    "scenario_id": pl.String,
+    "target_track_id": pl.String,
+    "shard": pl.String,
+    "position": pl.Int64,
+    "num_agents": pl.Int32,
+    "num_polylines": pl.Int32,
+    "num_map_points": pl.Int32,
+    "history_steps": pl.Int32,
+    "future_steps": pl.Int32,
+    "has_future": pl.Boolean,
+    "origin_x": pl.Float64,
+    "origin_y": pl.Float64,
+    "heading_rad": pl.Float64,
+    "map_radius_m": pl.Float64,
+    "payload_bytes": pl.Int64,
+}
+INDEX_COLUMNS: tuple[str, ...] = tuple(INDEX_SCHEMA)
+
+MANIFEST_KEYS = ("format_version", "dataset", "options", "sources", "inputs", "shards", "counts")
+MANIFEST_SHARD_KEYS = ("name", "format", "samples", "bytes", "sha256")
+MANIFEST_COUNT_KEYS = ("inputs", "inputs_written", "inputs_rejected", "samples")
+
+
+def is_tmp_path(path: str | Path) -> bool:
+    """True for temporary (incomplete) files, ``*.tmp-<pid>``."""
+    return TMP_PATTERN.search(Path(path).name) is not None
+
+
+@dataclass(frozen=True)
+class CacheLayout:
+    """Paths inside one cache folder."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def index_path(self) -> Path:
+        return self.root / "index.parquet"
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.root / "manifest.json"
+
+    @property
+    def shards_dir(self) -> Path:
+        return self.root / "shards"
+
+    @property
+    def splits_dir(self) -> Path:
+        return self.root / "splits"
+
+    def shard_path(self, name: str) -> Path:
+        """Path of shard ``name`` (a file name relative to :attr:`shards_dir`)."""
+        return self.shards_dir / name
+
+    def split_path(self, name: str) -> Path:
+        return self.splits_dir / f"{name}.parquet"
+
+    @staticmethod
+    def tmp_path_for(final: Path) -> Path:
+        """Temporary sibling of ``final`` for this process (``name.tmp-<pid>``)."""
+        final = Path(final)
+        return final.with_name(f"{final.name}.tmp-{os.getpid()}")
+
+    def stray_tmp_files(self) -> list[Path]:
+        """Leftover temporary files anywhere in the cache (from an interrupted prep)."""
+        if not self.root.is_dir():
+            return []
+        return sorted(p for p in self.root.rglob("*") if p.is_file() and is_tmp_path(p))
+
+
+def index_row(
+    sample: Sample, shard: str, position: int, *, payload_bytes: int | None = None
+) -> dict[str, Any]:
+    """The index row of ``sample`` stored at ``position`` in shard ``shard``.
+
+    Args:
+        sample: The sample.
+        shard: Shard file name relative to ``shards_dir``.
+        position: Position of the sample in the shard.
+        payload_bytes: Encoded size (``ShardWriter.last_payload_bytes``); encoded here if None.
+    """
+    if payload_bytes is None:
+        from gneva_data.cache.codec import encode_sample
+
+        payload_bytes = len(encode_sample(sample))
+    label = sample.scenario_label
+    return {
+        "sample_id": sample.sample_id,
+        "dataset": sample.dataset,
+        "split": sample.split,
+        "location": sample.location,
+        "scenario_label": str(getattr(label, "value", label)),
+        "scenario_id": sample.scenario_id,
+        "target_track_id": sample.target_track_id,
+        "shard": str(shard),
+        "position": int(position),
+        "num_agents": sample.num_agents,
+        "num_polylines": sample.num_polylines,
+        "num_map_points": int(sample.map_points.shape[0]),
+        "history_steps": sample.history_steps,
+        "future_steps": sample.future_steps,
+        "has_future": sample.has_future,
+        "origin_x": float(sample.origin_xy[0]),
+        "origin_y": float(sample.origin_xy[1]),
+        "heading_rad": float(sample.heading_rad),
+        "map_radius_m": float(sample.map_radius_m),
+        "payload_bytes": int(payload_bytes),
+    }
+
+
+def write_index(rows: list[dict[str, Any]] | pl.DataFrame, path: Path) -> None:
+    """Write the index (atomically: temporary file, then rename)."""
+    path = Path(path)
+    if isinstance(rows, pl.DataFrame):
+        missing = [c for c in INDEX_COLUMNS if c not in rows.columns]
+        if missing:
+            raise CacheError(f"{path}: index rows lack columns {missing}")
+        df = rows.select([pl.col(c).cast(t) for c, t in INDEX_SCHEMA.items()])
+    else:
+        missing = sorted({c for r in rows[:1] for c in INDEX_COLUMNS if c not in r})
+        if missing:
+            raise CacheError(f"{path}: index rows lack columns {missing}")
+        df = pl.from_dicts(rows, schema=INDEX_SCHEMA) if rows else pl.DataFrame(schema=INDEX_SCHEMA)
+    tmp = CacheLayout.tmp_path_for(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    df.write_parquet(tmp, compression="zstd")
+    os.replace(tmp, path)
+
+
+def read_index(root: str | Path) -> pl.DataFrame:
+    """The index of the cache at ``root``.
+
+    Raises:
+        CacheError: Index missing, unreadable, or lacking columns (naming the path).
+    """
+    path = CacheLayout(Path(root)).index_path
+    if not path.is_file():
+        raise CacheError(f"{path}: cache index not found (is {root} a gneva cache? run gneva prep)")
+    try:
+        df = pl.read_parquet(path)
+    except Exception as e:  # polars raises several unrelated types for a bad file
+        raise CacheError(f"{path}: unreadable index: {e}") from e
+    missing = [c for c in INDEX_COLUMNS if c not in df.columns]
+    if missing:
+        raise CacheError(f"{path}: index lacks columns {missing} (found {df.columns})")
+    return df
+
+
+def read_manifest(root: str | Path) -> dict[str, Any]:
+    """The manifest of the cache at ``root``, with its required keys checked.
+
+    Raises:
+        CacheError: Missing / invalid JSON / missing keys / unsupported format version.
+    """
+    path = CacheLayout(Path(root)).manifest_path
+    if not path.is_file():
+        raise CacheError(f"{path}: cache manifest not found")
+    try:
+        m = json.loads(path.read_text())
+    except (ValueError, OSError) as e:
+        raise CacheError(f"{path}: invalid manifest JSON: {e}") from e
+    if not isinstance(m, dict):
+        raise CacheError(f"{path}: manifest must be a JSON object, found {type(m).__name__}")
+    missing = [k for k in MANIFEST_KEYS if k not in m]
+    if missing:
+        raise CacheError(f"{path}: manifest lacks keys {missing}")
+    if m["format_version"] != FORMAT_VERSION:
+        raise CacheError(
+            f"{path}: cache format version {m['format_version']}, this gneva reads {FORMAT_VERSION}"
+        )
+    if not isinstance(m["shards"], list) or not isinstance(m["counts"], dict):
+        raise CacheError(f"{path}: manifest 'shards' must be a list and 'counts' an object")
+    for i, s in enumerate(m["shards"]):
+        lack = [k for k in MANIFEST_SHARD_KEYS if not isinstance(s, dict) or k not in s]
+        if lack:
+            raise CacheError(f"{path}: manifest shards[{i}] lacks keys {lack}")
+    lack = [k for k in MANIFEST_COUNT_KEYS if k not in m["counts"]]
+    if lack:
+        raise CacheError(f"{path}: manifest 'counts' lacks keys {lack}")
+    return m
+
+
+def file_sha256(path: Path, block_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file, read in blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(block_bytes):
+            h.update(block)
+    return h.hexdigest()

@@ -1,0 +1,466 @@
+"""Shard files: many encoded samples in one MCAP or Parquet file, with random access.
+
+MCAP shards (the default): schema ``gneva.Sample`` (data = :func:`codec.schema_json`), one
+channel ``/gneva/sample`` with message encoding ``gneva-ndarray-v1``, one message per sample
+with ``log_time = publish_time = sequence = position`` (0, 1, 2, ...), zstd-compressed chunks
+of about :data:`MCAP_CHUNK_BYTES` uncompressed bytes, and a summary with chunk + message
+indexes. The reader finds the chunk covering ``log_time = position`` from the summary's chunk
+indexes, reads and decompresses only that chunk (checking its CRC) and keeps a small LRU of
+decompressed chunks.
+
+Parquet shards: one row per sample, columns ``sample_id`` (string) and ``payload`` (binary,
+the same bytes), zstd, row groups of :data:`PARQUET_ROW_GROUP_ROWS` rows, page checksums on;
+file key-value metadata holds the schema name / version / encoding and the schema JSON.
+
+Writers write exactly the path they are given; callers write to
+:meth:`CacheLayout.tmp_path_for` and rename when complete.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import struct
+import zlib
+from collections import OrderedDict
+from collections.abc import Iterable, Iterator
+from enum import StrEnum
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.writer import CompressionType, IndexType, Writer
+
+from gneva_data.cache.codec import (
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    SCHEMA_NAME,
+    SCHEMA_VERSION,
+    SampleDecodeError,
+    decode_sample,
+    encode_sample,
+    peek_sample_id,
+    schema_json,
+)
+from gneva_data.errors import CacheError, CorruptShardError
+from gneva_data.sample import Sample
+
+TOPIC = "/gneva/sample"
+#: Uncompressed chunk size target of MCAP shards (small chunks keep random access cheap).
+MCAP_CHUNK_BYTES = 32 * 1024
+#: Rows per Parquet row group.
+PARQUET_ROW_GROUP_ROWS = 64
+#: Decompressed chunks / row groups kept per reader.
+CACHE_CHUNKS = 4
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_OP_CHUNK = 0x06
+_OP_MESSAGE = 0x05
+_FOOTER = struct.Struct("<BQQQI")  # opcode, record length, summary_start, summary_offset, crc
+_U64 = struct.Struct("<Q")
+_CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, length, start, end, uncompressed size, crc
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish
+
+
+class ShardFormat(StrEnum):
+    MCAP = "mcap"
+    PARQUET = "parquet"
+
+
+def format_from_path(path: Path) -> ShardFormat:
+    """Shard format from the file suffix (``.mcap`` / ``.parquet``)."""
+    suffix = Path(path).suffix.lstrip(".")
+    try:
+        return ShardFormat(suffix)
+    except ValueError:
+        raise CacheError(
+            f"{path}: unknown shard suffix {suffix!r} (expected .mcap or .parquet; "
+            "temporary files are never read as shards)"
+        ) from None
+
+
+# ---------------------------------------------------------------------------- writers
+class ShardWriter:
+    """Appends samples to one shard; ``write`` returns the sample's position (0, 1, ...).
+
+    Attributes:
+        path: The file being written.
+        samples: Number of samples written so far.
+        last_payload_bytes: Encoded size of the last written sample.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.samples = 0
+        self.last_payload_bytes = 0
+        self._closed = False
+
+    def write(self, sample: Sample) -> int:
+        if self._closed:
+            raise CacheError(f"{self.path}: shard writer is closed")
+        payload = encode_sample(sample)
+        self._write_payload(sample.sample_id, payload)
+        self.last_payload_bytes = len(payload)
+        self.samples += 1
+        return self.samples - 1
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._finish()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _write_payload(self, sample_id: str, payload: bytes) -> None:
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        raise NotImplementedError
+
+
+class McapShardWriter(ShardWriter):
+    def __init__(self, path: Path, chunk_bytes: int = MCAP_CHUNK_BYTES) -> None:
+        super().__init__(path)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(
+            self._file,
+            chunk_size=chunk_bytes,
+            compression=CompressionType.ZSTD,
+            index_types=IndexType.ALL,
+        )
+        self._writer.start(profile="", library="gneva")
+        schema_id = self._writer.register_schema(SCHEMA_NAME, SCHEMA_ENCODING, schema_json())
+        self._channel = self._writer.register_channel(
+            TOPIC, MESSAGE_ENCODING, schema_id, metadata={"schema_version": str(SCHEMA_VERSION)}
+        )
+
+    def _write_payload(self, sample_id: str, payload: bytes) -> None:
+        p = self.samples
+        self._writer.add_message(
+            self._channel, log_time=p, data=payload, publish_time=p, sequence=p
+        )
+
+    def _finish(self) -> None:
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+
+_PARQUET_SCHEMA = pa.schema(
+    [("sample_id", pa.string()), ("payload", pa.binary())],
+    metadata={
+        "gneva.schema_name": SCHEMA_NAME,
+        "gneva.schema_version": str(SCHEMA_VERSION),
+        "gneva.message_encoding": MESSAGE_ENCODING,
+        "gneva.schema_json": schema_json().decode(),
+    },
+)
+
+
+class ParquetShardWriter(ShardWriter):
+    def __init__(self, path: Path, row_group_rows: int = PARQUET_ROW_GROUP_ROWS) -> None:
+        super().__init__(path)
+        self._rows = row_group_rows
+        self._ids: list[str] = []
+        self._payloads: list[bytes] = []
+        self._writer = pq.ParquetWriter(
+            str(self.path), _PARQUET_SCHEMA, compression="zstd", write_page_checksum=True
+        )
+
+    def _write_payload(self, sample_id: str, payload: bytes) -> None:
+        self._ids.append(sample_id)
+        self._payloads.append(payload)
+        if len(self._ids) >= self._rows:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._ids:
+            table = pa.table([self._ids, self._payloads], schema=_PARQUET_SCHEMA)
+            self._writer.write_table(table, row_group_size=self._rows)
+            self._ids, self._payloads = [], []
+
+    def _finish(self) -> None:
+        try:
+            self._flush()
+        finally:
+            self._writer.close()
+
+
+def open_shard_writer(path: Path, fmt: ShardFormat) -> ShardWriter:
+    """A writer for a new shard at ``path`` (overwritten if it exists)."""
+    if ShardFormat(fmt) is ShardFormat.MCAP:
+        return McapShardWriter(Path(path))
+    return ParquetShardWriter(Path(path))
+
+
+# ---------------------------------------------------------------------------- readers
+class _McapIndex:
+    """Chunk table of an MCAP shard, from its summary (validated)."""
+
+    def __init__(self, f: io.BufferedReader, name: str) -> None:
+        def bad(problem: str) -> CorruptShardError:
+            return CorruptShardError(name, problem)
+
+        size = f.seek(0, io.SEEK_END)
+        if size < 2 * len(_MCAP_MAGIC) + _FOOTER.size:
+            raise bad(f"truncated: {size} bytes is too short for an MCAP file")
+        f.seek(0)
+        if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            raise bad("bad MCAP magic at start of file")
+        f.seek(size - len(_MCAP_MAGIC) - _FOOTER.size)
+        tail = f.read(_FOOTER.size + len(_MCAP_MAGIC))
+        if tail[_FOOTER.size :] != _MCAP_MAGIC:
+            raise bad("truncated: MCAP magic missing at end of file (file not finished?)")
+        op, _, summary_start, _, summary_crc = _FOOTER.unpack(tail[: _FOOTER.size])
+        if op != 0x02 or summary_start == 0 or summary_start >= size:
+            raise bad("footer has no summary section (chunk indexes missing)")
+        if summary_crc:
+            f.seek(summary_start)
+            covered = f.read(size - len(_MCAP_MAGIC) - 4 - summary_start)
+            if zlib.crc32(covered) != summary_crc:
+                raise bad("summary section CRC mismatch")
+        try:
+            f.seek(0)
+            summary = SeekingReader(f).get_summary()  # type: ignore[arg-type]
+        except (McapError, ValueError, struct.error, EOFError) as e:
+            raise bad(f"unreadable summary: {e}") from e
+        if summary is None or summary.statistics is None:
+            raise bad("summary or statistics record missing")
+        schemas = [s for s in summary.schemas.values() if s.name == SCHEMA_NAME]
+        channels = [c for c in summary.channels.values() if c.topic == TOPIC]
+        if not schemas or not channels or channels[0].message_encoding != MESSAGE_ENCODING:
+            raise CacheError(
+                f"shard {name}: not a gneva shard (expected schema {SCHEMA_NAME}, topic {TOPIC}, "
+                f"encoding {MESSAGE_ENCODING})"
+            )
+        cis = sorted(summary.chunk_indexes, key=lambda c: c.message_start_time)
+        self.start = np.array([c.message_start_time for c in cis], np.int64)
+        self.end = np.array([c.message_end_time for c in cis], np.int64)
+        self.offset = np.array([c.chunk_start_offset for c in cis], np.int64)
+        self.length = np.array([c.chunk_length for c in cis], np.int64)
+        self.count = int(summary.statistics.message_count)
+        if self.count and (int(self.end.max(initial=-1)) + 1 != self.count or self.start[0] != 0):
+            raise bad(
+                f"chunk indexes cover log times {self.start[:1]}..{self.end.max(initial=-1)} "
+                f"but the file has {self.count} messages"
+            )
+        if int((self.offset + self.length).max(initial=0)) > summary_start:
+            raise bad("chunk index points past the data section")
+
+
+class ShardReader:
+    """Random access to the samples of one shard.
+
+    Args:
+        path: The shard file.
+        fmt: Its format; from the suffix when None (temporary names are refused).
+
+    Raises:
+        CorruptShardError: Truncated or corrupt file (on open or on read), naming the shard
+            and, on read, the sample.
+    """
+
+    def __init__(self, path: Path, fmt: ShardFormat | None = None) -> None:
+        self.path = Path(path)
+        self.format = format_from_path(self.path) if fmt is None else ShardFormat(fmt)
+        self._name = str(self.path)
+        self._lru: OrderedDict[int, Any] = OrderedDict()
+        try:
+            self._file = open(self.path, "rb")
+        except OSError as e:
+            raise CacheError(f"shard {self.path}: cannot open: {e.strerror}") from e
+        try:
+            if self.format is ShardFormat.MCAP:
+                self._mcap = _McapIndex(self._file, self._name)
+                self._len = self._mcap.count
+                self._dctx = zstandard.ZstdDecompressor()
+            else:
+                self._open_parquet()
+        except BaseException:
+            self._file.close()
+            raise
+
+    # ------------------------------------------------------------------ public
+    def __len__(self) -> int:
+        return self._len
+
+    def read(self, position: int, sample_id: str | None = None) -> Sample:
+        """The sample at ``position``; if ``sample_id`` is given it must match."""
+        position = int(position)
+        if not 0 <= position < self._len:
+            raise IndexError(
+                f"shard {self.path}: position {position} out of range [0, {self._len})"
+            )
+        payload = self._payload(position, sample_id)
+        return self._decode(payload, position, sample_id)
+
+    def read_payload(self, position: int) -> bytes:
+        """The encoded bytes of the sample at ``position``."""
+        if not 0 <= position < self._len:
+            raise IndexError(
+                f"shard {self.path}: position {position} out of range [0, {self._len})"
+            )
+        return bytes(self._payload(position, None))
+
+    def iter_samples(self) -> Iterator[Sample]:
+        """All samples in position order."""
+        for p in range(self._len):
+            yield self._decode(self._payload(p, None), p, None)
+
+    def close(self) -> None:
+        self._lru.clear()
+        self._file.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- helpers
+    def _decode(self, payload: Any, position: int, sample_id: str | None) -> Sample:
+        try:
+            s = decode_sample(payload)
+        except SampleDecodeError as e:
+            sid = sample_id
+            if sid is None:
+                try:
+                    sid = peek_sample_id(payload)
+                except SampleDecodeError:
+                    sid = f"<position {position}>"
+            raise CorruptShardError(self._name, f"position {position}: {e}", sid) from e
+        if sample_id is not None and s.sample_id != sample_id:
+            raise CorruptShardError(
+                self._name, f"position {position} holds sample {s.sample_id!r}", sample_id
+            )
+        return s
+
+    def _cached(self, key: int, load: Any) -> Any:
+        hit = self._lru.get(key)
+        if hit is not None:
+            self._lru.move_to_end(key)
+            return hit
+        value = load(key)
+        self._lru[key] = value
+        if len(self._lru) > CACHE_CHUNKS:
+            self._lru.popitem(last=False)
+        return value
+
+    def _payload(self, position: int, sample_id: str | None) -> Any:
+        try:
+            if self.format is ShardFormat.MCAP:
+                k = int(np.searchsorted(self._mcap.start, position, side="right")) - 1
+                messages = self._cached(k, self._load_chunk)
+                return messages[position]
+            k = int(np.searchsorted(self._rg_start, position, side="right")) - 1
+            payloads = self._cached(k, self._load_row_group)
+            return payloads[position - int(self._rg_start[k])]
+        except CorruptShardError as e:
+            if sample_id is None:
+                raise
+            raise CorruptShardError(self._name, str(e).split(": ", 1)[-1], sample_id) from e
+        except (KeyError, IndexError) as e:
+            raise CorruptShardError(
+                self._name, f"position {position} not found in its chunk / row group", sample_id
+            ) from e
+
+    def _load_chunk(self, k: int) -> dict[int, memoryview]:
+        idx = self._mcap
+        self._file.seek(int(idx.offset[k]))
+        raw = self._file.read(int(idx.length[k]))
+        where = f"chunk {k} at byte {int(idx.offset[k])}"
+        if len(raw) != idx.length[k] or len(raw) < _CHUNK_HEAD.size + 4:
+            raise CorruptShardError(self._name, f"truncated {where}")
+        op, _, _, _, usize, crc = _CHUNK_HEAD.unpack_from(raw, 0)
+        if op != _OP_CHUNK:
+            raise CorruptShardError(self._name, f"{where}: not a chunk record (opcode {op})")
+        p = _CHUNK_HEAD.size
+        (clen,) = struct.unpack_from("<I", raw, p)
+        compression = raw[p + 4 : p + 4 + clen].decode("utf-8", "replace")
+        p += 4 + clen
+        (dlen,) = _U64.unpack_from(raw, p)
+        data = memoryview(raw)[p + 8 : p + 8 + dlen]
+        try:
+            if compression == "zstd":
+                out = self._dctx.decompress(data, max_output_size=usize)
+            elif compression == "":
+                out = bytes(data)
+            else:
+                raise CorruptShardError(
+                    self._name, f"{where}: unsupported compression {compression}"
+                )
+        except zstandard.ZstdError as e:
+            raise CorruptShardError(self._name, f"{where}: zstd decompression failed: {e}") from e
+        if len(out) != usize or (crc and zlib.crc32(out) != crc):
+            raise CorruptShardError(self._name, f"{where}: CRC / size mismatch (corrupt data)")
+        messages: dict[int, memoryview] = {}
+        view = memoryview(out)
+        i, n = 0, len(out)
+        while i + 9 <= n:
+            op = out[i]
+            (length,) = _U64.unpack_from(out, i + 1)
+            if op == _OP_MESSAGE:
+                log_time = _MSG_HEAD.unpack_from(out, i)[4]
+                messages[log_time] = view[i + 9 + 22 : i + 9 + length]
+            i += 9 + length
+        if i != n:
+            raise CorruptShardError(self._name, f"{where}: records overrun the chunk")
+        return messages
+
+    def _open_parquet(self) -> None:
+        try:
+            self._pq = pq.ParquetFile(self._file, page_checksum_verification=True)
+            meta = self._pq.metadata
+            kv = self._pq.schema_arrow.metadata or {}
+        except (pa.ArrowException, OSError) as e:
+            raise CorruptShardError(self._name, f"unreadable Parquet file: {e}") from e
+        if (
+            kv.get(b"gneva.schema_name") != SCHEMA_NAME.encode()
+            or kv.get(b"gneva.message_encoding") != MESSAGE_ENCODING.encode()
+        ):
+            raise CacheError(
+                f"shard {self.path}: not a gneva Parquet shard (schema metadata missing)"
+            )
+        rows = np.array([meta.row_group(i).num_rows for i in range(meta.num_row_groups)], np.int64)
+        self._rg_start = np.concatenate([[0], np.cumsum(rows)])[:-1]
+        self._len = int(rows.sum())
+
+    def _load_row_group(self, k: int) -> list[bytes]:
+        try:
+            table = self._pq.read_row_group(k, columns=["payload"])
+            return table.column("payload").to_pylist()  # type: ignore[no-any-return]
+        except (pa.ArrowException, OSError) as e:
+            raise CorruptShardError(self._name, f"row group {k} unreadable: {e}") from e
+
+
+def write_shard(path: Path, samples: Iterable[Sample], fmt: ShardFormat) -> list[int]:
+    """Write ``samples`` to a new shard at ``path`` via ``path.tmp-<pid>`` + rename.
+
+    Returns:
+        The encoded size of each sample (``payload_bytes`` of its index row), in order.
+    """
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    sizes: list[int] = []
+    with open_shard_writer(tmp, fmt) as w:
+        for s in samples:
+            w.write(s)
+            sizes.append(w.last_payload_bytes)
+    os.replace(tmp, path)
+    return sizes

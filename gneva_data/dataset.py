@@ -1,0 +1,407 @@
+"""The lazy torch Dataset over a gneva cache, and ``collate`` (batch layout: :mod:`gneva_data.batch`).
+
+Usage::
+
+    ds = GnevaDataset("cache/", "train", history_steps=10)
+    loader = DataLoader(ds, batch_size=64, shuffle=True, num_workers=4, collate_fn=ds.collate_fn)
+
+``ds[i]`` is a :class:`~gneva_data.sample.Sample`. :attr:`GnevaDataset.collate_fn` collates a
+list of those and fills the batch's ``index`` with each sample's dataset index (found from its
+``sample_id`` by binary search over a sorted numpy array); the plain :func:`collate` takes the
+indices as an argument (``-1`` when not given).
+
+Per-sample state lives in numpy arrays (shard codes, positions, sample ids) and a polars
+frame, never in Python object lists, so DataLoader workers do not copy-on-access it. Shard
+readers are opened lazily in each process: after a fork (``os.getpid()`` changed) the
+parent's readers are dropped and reopened.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import torch
+from torch.utils.data import Dataset
+
+from gneva_data.batch import DEFAULT_MAX_POLYLINE_POINTS
+from gneva_data.cache.layout import CacheLayout, read_index
+from gneva_data.cache.shards import ShardReader
+from gneva_data.errors import CacheError, ConfigError, SampleError
+from gneva_data.sample import Sample
+from gneva_data.types import MAP_ATTR_NAMES, ScenarioLabel, Split
+
+_LABEL_CODES = {m: m.code for m in ScenarioLabel}
+_SPLIT_VALUES = frozenset(s.value for s in Split)
+
+
+def cut_history(sample: Sample, history_steps: int) -> Sample:
+    """Keep only the last ``history_steps`` history steps of ``sample``.
+
+    Agents not observed in the kept window stay in the sample (same rows, same track ids)
+    with an all-False ``agent_valid`` row; collate keeps them as real rows (``agent_mask``
+    True) whose steps are all invalid.
+
+    Raises:
+        ConfigError: ``history_steps`` < 1 or more than the sample has.
+    """
+    h = sample.history_steps
+    if not 1 <= history_steps <= h:
+        raise ConfigError(
+            f"sample {sample.sample_id}: history_steps must be in [1, {h}], found {history_steps}"
+        )
+    if history_steps == h:
+        return sample
+    cut = h - history_steps
+    return replace(
+        sample,
+        agent_xy=sample.agent_xy[:, cut:],
+        agent_vel=sample.agent_vel[:, cut:],
+        agent_heading=sample.agent_heading[:, cut:],
+        agent_valid=sample.agent_valid[:, cut:],
+        timestamps_s=sample.timestamps_s[cut:],
+    )
+
+
+def _polyline_pieces(
+    offsets_start: np.ndarray, offsets_end: np.ndarray, max_points: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cut polylines [start, end) into pieces of <= max_points that share their end points.
+
+    Returns:
+        (piece_polyline, piece_start, piece_len), one entry per piece, int64.
+    """
+    n = offsets_end - offsets_start
+    step = max_points - 1
+    pieces = np.where(n <= max_points, 1, (n - 2) // step + 1)
+    piece_poly = np.repeat(np.arange(n.shape[0]), pieces)
+    first = np.cumsum(pieces) - pieces
+    k = np.arange(piece_poly.shape[0]) - first[piece_poly]
+    start = offsets_start[piece_poly] + k * step
+    length = np.minimum(max_points, offsets_end[piece_poly] - start)
+    return piece_poly, start, length
+
+
+def collate(
+    samples: Sequence[Sample],
+    max_polyline_points: int = DEFAULT_MAX_POLYLINE_POINTS,
+    *,
+    index: Sequence[int] | np.ndarray | None = None,
+) -> dict[str, Any]:
+    """Pad a list of samples into the batch layout of :mod:`gneva_data.batch`.
+
+    A = max agents (>= 1); P = max polyline pieces per sample (>= 1, all False when no sample
+    has a map); L = ``max_polyline_points`` (fixed, so batches have the same last dims);
+    T = max future steps (>= 1; test samples have all-False ``target_future_valid``).
+
+    Args:
+        samples: B samples with the same number of history steps.
+        max_polyline_points: L; longer polylines are cut into consecutive pieces sharing their
+            end points (a polyline of n > L points gives ceil((n - 1) / (L - 1)) pieces).
+        index: Dataset index of each sample for ``batch["index"]``; -1 when None.
+
+    Raises:
+        ConfigError: Empty batch, L < 2, or a wrong-length ``index``.
+        SampleError: Samples with different history lengths.
+    """
+    b = len(samples)
+    if b == 0:
+        raise ConfigError("collate: empty batch")
+    if max_polyline_points < 2:
+        raise ConfigError(f"max_polyline_points must be >= 2, found {max_polyline_points}")
+    hs = {s.history_steps for s in samples}
+    if len(hs) != 1:
+        raise SampleError(
+            f"collate: samples have different history lengths {sorted(hs)} "
+            "(set GnevaDataset(history_steps=...) to cut them to one length)"
+        )
+    h = hs.pop()
+    n_agents = np.array([s.num_agents for s in samples])
+    a = int(max(1, n_agents.max()))
+    t = max(1, max(s.future_steps for s in samples))
+    k = len(MAP_ATTR_NAMES)
+
+    agent_xy = np.zeros((b, a, h, 2), np.float32)
+    agent_vel = np.zeros((b, a, h, 2), np.float32)
+    agent_heading = np.zeros((b, a, h), np.float32)
+    agent_valid = np.zeros((b, a, h), np.bool_)
+    agent_type = np.zeros((b, a), np.int64)
+    agent_size = np.zeros((b, a, 2), np.float32)
+    fut_xy = np.zeros((b, t, 2), np.float32)
+    fut_vel = np.zeros((b, t, 2), np.float32)
+    fut_heading = np.zeros((b, t), np.float32)
+    fut_valid = np.zeros((b, t), np.bool_)
+    has_future = np.zeros(b, np.bool_)
+    origin_xy = np.zeros((b, 2), np.float64)
+    heading_rad = np.zeros(b, np.float64)
+    label = np.zeros(b, np.int64)
+    for i, s in enumerate(samples):
+        na = s.num_agents
+        agent_xy[i, :na] = s.agent_xy
+        agent_vel[i, :na] = s.agent_vel
+        agent_heading[i, :na] = s.agent_heading
+        agent_valid[i, :na] = s.agent_valid
+        agent_type[i, :na] = s.agent_type
+        agent_size[i, :na] = s.agent_size
+        if s.target_future_xy is not None:
+            nt = s.target_future_xy.shape[0]
+            fut_xy[i, :nt] = s.target_future_xy
+            fut_vel[i, :nt] = s.target_future_vel
+            fut_heading[i, :nt] = s.target_future_heading
+            fut_valid[i, :nt] = s.target_future_valid
+            has_future[i] = True
+        origin_xy[i] = s.origin_xy
+        heading_rad[i] = s.heading_rad
+        label[i] = _LABEL_CODES[ScenarioLabel(s.scenario_label)]
+    np.nan_to_num(agent_size, copy=False, nan=0.0)
+    agent_mask = np.arange(a)[None, :] < n_agents[:, None]
+
+    # ---- map: all samples' polylines at once, cut into pieces, scattered into (B, P, L)
+    lp = max_polyline_points
+    n_points = np.array([s.map_points.shape[0] for s in samples], np.int64)
+    n_poly = np.array([s.num_polylines for s in samples], np.int64)
+    base = np.cumsum(n_points) - n_points
+    points = np.concatenate([s.map_points for s in samples]).reshape(-1, 2)
+    offs_start = np.concatenate(
+        [s.map_offsets[:-1].astype(np.int64) + o for s, o in zip(samples, base)]
+    )
+    offs_end = np.concatenate(
+        [s.map_offsets[1:].astype(np.int64) + o for s, o in zip(samples, base)]
+    )
+    types = np.concatenate([s.map_type for s in samples])
+    attrs = np.concatenate([s.map_attrs for s in samples]).reshape(-1, k)
+    poly_sample = np.repeat(np.arange(b), n_poly)
+    piece_poly, piece_start, piece_len = _polyline_pieces(offs_start, offs_end, lp)
+    piece_sample = poly_sample[piece_poly]
+    per_sample = np.bincount(piece_sample, minlength=b)
+    p = int(max(1, per_sample.max(initial=0)))
+    slot = np.arange(piece_poly.shape[0]) - (np.cumsum(per_sample) - per_sample)[piece_sample]
+    point_valid = np.arange(lp)[None, :] < piece_len[:, None]
+    gather = np.where(point_valid, piece_start[:, None] + np.arange(lp)[None, :], 0)
+
+    map_points = np.zeros((b, p, lp, 2), np.float32)
+    map_point_valid = np.zeros((b, p, lp), np.bool_)
+    map_type = np.zeros((b, p), np.int64)
+    map_attrs = np.zeros((b, p, k), np.float32)
+    map_mask = np.zeros((b, p), np.bool_)
+    if piece_poly.shape[0]:
+        map_points[piece_sample, slot] = np.where(point_valid[..., None], points[gather], 0.0)
+        map_point_valid[piece_sample, slot] = point_valid
+        map_type[piece_sample, slot] = types[piece_poly]
+        map_attrs[piece_sample, slot] = attrs[piece_poly]
+        map_mask[piece_sample, slot] = True
+
+    if index is None:
+        idx = np.full(b, -1, np.int64)
+    else:
+        idx = np.asarray(index, np.int64).reshape(-1)
+        if idx.shape[0] != b:
+            raise ConfigError(f"collate: {idx.shape[0]} indices for {b} samples")
+
+    t_ = torch.from_numpy
+    return {
+        "agent_xy": t_(agent_xy),
+        "agent_vel": t_(agent_vel),
+        "agent_heading": t_(agent_heading),
+        "agent_valid": t_(agent_valid),
+        "agent_type": t_(agent_type),
+        "agent_size": t_(agent_size),
+        "agent_mask": t_(agent_mask),
+        "map_points": t_(map_points),
+        "map_point_valid": t_(map_point_valid),
+        "map_type": t_(map_type),
+        "map_attrs": t_(map_attrs),
+        "map_mask": t_(map_mask),
+        "target_future_xy": t_(fut_xy),
+        "target_future_vel": t_(fut_vel),
+        "target_future_heading": t_(fut_heading),
+        "target_future_valid": t_(fut_valid),
+        "has_future": t_(has_future),
+        "origin_xy": t_(origin_xy),
+        "heading_rad": t_(heading_rad),
+        "scenario_label": t_(label),
+        "index": t_(idx),
+        "sample_id": [s.sample_id for s in samples],
+        "location": [s.location for s in samples],
+    }
+
+
+def read_split_file(path: str | Path) -> pl.Series:
+    """The ``sample_id`` column of a split file (Parquet).
+
+    Raises:
+        CacheError: Missing / unreadable file or no ``sample_id`` column.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CacheError(f"{path}: split file not found")
+    try:
+        df = pl.read_parquet(path, columns=["sample_id"])
+    except Exception as e:  # polars raises various types for missing columns / bad files
+        raise CacheError(f"{path}: cannot read column 'sample_id' of the split file: {e}") from e
+    return df["sample_id"].cast(pl.String)
+
+
+def _select(index: pl.DataFrame, ids: pl.Series, source: str) -> pl.DataFrame:
+    """Rows of ``index`` for ``ids``, in the order of ``ids``; all ids must exist, once."""
+    if ids.null_count():
+        raise ConfigError(f"{source}: {ids.null_count()} null sample ids")
+    dup = ids.filter(ids.is_duplicated()).unique()
+    if dup.len():
+        raise ConfigError(f"{source}: duplicate sample ids, e.g. {dup.head(3).to_list()}")
+    wanted = pl.DataFrame({"sample_id": ids}).with_row_index("_order")
+    sel = wanted.join(index, on="sample_id", how="inner").sort("_order").drop("_order")
+    if sel.height != ids.len():
+        missing = wanted.join(index, on="sample_id", how="anti")["sample_id"]
+        raise ConfigError(
+            f"{source}: {missing.len()} of {ids.len()} sample ids are not in the cache, "
+            f"e.g. {missing.head(3).to_list()}"
+        )
+    return sel
+
+
+class GnevaDataset(Dataset[Sample]):
+    """Lazy, random-access view of (a selection of) the samples of a cache.
+
+    Args:
+        cache: The cache folder.
+        split: A named split (``CACHE/splits/<split>.parquet``, used when it exists) or one of
+            train / val / test (filters the index's ``split`` column).
+        split_file: A Parquet file with a ``sample_id`` column selecting samples (its order).
+        sample_ids: Explicit sample ids (their order). All given filters apply together.
+        history_steps: Cut every sample's history to its last ``history_steps`` steps
+            (see :func:`cut_history`); needed to batch samples of different lengths.
+        max_polyline_points: L of :attr:`collate_fn`.
+
+    Attributes:
+        index: The selected index rows (polars), row i = dataset item i.
+
+    Raises:
+        CacheError: Missing / corrupt index or split file.
+        ConfigError: Unknown split, unknown or duplicate ids, impossible ``history_steps``.
+    """
+
+    def __init__(
+        self,
+        cache: str | Path,
+        split: str | None = None,
+        *,
+        split_file: str | Path | None = None,
+        sample_ids: Sequence[str] | None = None,
+        history_steps: int | None = None,
+        max_polyline_points: int = DEFAULT_MAX_POLYLINE_POINTS,
+    ) -> None:
+        self.layout = CacheLayout(Path(cache))
+        index = read_index(self.layout.root)
+        if split is not None:
+            named = self.layout.split_path(split)
+            if named.is_file():
+                index = _select(index, read_split_file(named), str(named))
+            elif split in _SPLIT_VALUES:
+                index = index.filter(pl.col("split") == split)
+            else:
+                avail = sorted(p.stem for p in self.layout.splits_dir.glob("*.parquet"))
+                raise ConfigError(
+                    f"unknown split {split!r}: not one of {sorted(_SPLIT_VALUES)} and no "
+                    f"{named} (named splits in this cache: {avail or 'none'})"
+                )
+        if split_file is not None:
+            index = _select(index, read_split_file(split_file), str(split_file))
+        if sample_ids is not None:
+            index = _select(index, pl.Series(list(sample_ids), dtype=pl.String), "sample_ids")
+        if max_polyline_points < 2:
+            raise ConfigError(f"max_polyline_points must be >= 2, found {max_polyline_points}")
+        if history_steps is not None and index.height:
+            shortest = int(index["history_steps"].min())  # type: ignore[arg-type]
+            if not 1 <= history_steps <= shortest:
+                raise ConfigError(
+                    f"history_steps must be in [1, {shortest}] (the shortest history in the "
+                    f"selection), found {history_steps}"
+                )
+        self.index = index
+        self.history_steps = history_steps
+        self.max_polyline_points = max_polyline_points
+        shard_names, codes = np.unique(index["shard"].to_numpy().astype(str), return_inverse=True)
+        self._shard_names: np.ndarray = shard_names
+        self._shard_code = codes.astype(np.int32)
+        self._position = index["position"].to_numpy().astype(np.int64)
+        self._sample_ids = index["sample_id"].to_numpy().astype(str)
+        self._id_order = np.argsort(self._sample_ids, kind="stable")
+        self._sorted_ids = self._sample_ids[self._id_order]
+        self._readers: dict[int, ShardReader] = {}
+        self._pid = os.getpid()
+
+    # ------------------------------------------------------------------ access
+    def __len__(self) -> int:
+        return int(self._position.shape[0])
+
+    def __getitem__(self, i: int) -> Sample:
+        n = len(self)
+        i = int(i)
+        if not -n <= i < n:
+            raise IndexError(f"dataset index {i} out of range for {n} samples")
+        i %= n
+        sample = self._reader(int(self._shard_code[i])).read(
+            int(self._position[i]), str(self._sample_ids[i])
+        )
+        if self.history_steps is not None:
+            sample = cut_history(sample, self.history_steps)
+        return sample
+
+    def sample_id(self, i: int) -> str:
+        return str(self._sample_ids[i])
+
+    def index_of(self, sample_ids: Sequence[str] | np.ndarray) -> np.ndarray:
+        """Dataset indices (int64) of ``sample_ids``.
+
+        Raises:
+            KeyError: An id is not in this dataset.
+        """
+        ids = np.asarray(sample_ids, dtype=str).reshape(-1)
+        n = len(self)
+        if n == 0:
+            if ids.size:
+                raise KeyError(f"sample ids not in this (empty) dataset: {ids[:3].tolist()}")
+            return np.zeros(0, np.int64)
+        pos = np.minimum(np.searchsorted(self._sorted_ids, ids), n - 1)
+        found = self._sorted_ids[pos] == ids
+        if not found.all():
+            raise KeyError(f"sample ids not in this dataset: {ids[~found][:3].tolist()}")
+        return self._id_order[pos].astype(np.int64)
+
+    @property
+    def collate_fn(self) -> Callable[[list[Sample]], dict[str, Any]]:
+        """Collate for a DataLoader: :func:`collate` with ``index`` filled from this dataset."""
+        return self._collate
+
+    def _collate(self, samples: list[Sample]) -> dict[str, Any]:
+        idx = self.index_of([s.sample_id for s in samples])
+        return collate(samples, self.max_polyline_points, index=idx)
+
+    def close(self) -> None:
+        """Close the shard readers of this process."""
+        if self._pid == os.getpid():
+            for r in self._readers.values():
+                r.close()
+        self._readers = {}
+
+    # ---------------------------------------------------------------- internals
+    def _reader(self, code: int) -> ShardReader:
+        if self._pid != os.getpid():  # forked: never share the parent's file handles
+            self._readers = {}
+            self._pid = os.getpid()
+        reader = self._readers.get(code)
+        if reader is None:
+            reader = ShardReader(self.layout.shard_path(str(self._shard_names[code])))
+            self._readers[code] = reader
+        return reader
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_readers"] = {}
+        return state

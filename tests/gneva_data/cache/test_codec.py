@@ -1,0 +1,152 @@
+"""Round trips and corruption handling of the sample encoding (gneva-ndarray-v1)."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gneva_data.cache.codec import (
+    ARRAY_FIELDS,
+    MAGIC,
+    SampleDecodeError,
+    decode_sample,
+    encode_sample,
+    peek_sample_id,
+    schema_json,
+)
+from gneva_data.errors import CacheError
+from gneva_data.testing import random_sample
+from gneva_data.types import AgentType, MapElementType, ScenarioLabel
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    agents=st.integers(1, 15),
+    polylines=st.integers(0, 40),
+    history=st.integers(2, 25),  # random_sample puts the target at -10 m when H = 1
+    future=st.one_of(st.none(), st.integers(1, 40)),
+)
+def test_round_trip_property(
+    seed: int, agents: int, polylines: int, history: int, future: int | None
+) -> None:
+    s = random_sample(
+        np.random.default_rng(seed),
+        num_agents=agents,
+        num_polylines=polylines,
+        history_steps=history,
+        future_steps=future,
+    )
+    back = decode_sample(encode_sample(s))
+    assert back.equals(s)
+    assert back.has_future == (future is not None)
+    back.validate()
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        pytest.param({"future_steps": None}, id="no-future"),
+        pytest.param({"num_polylines": 0}, id="empty-map"),
+        pytest.param({"num_agents": 1}, id="single-agent"),
+        pytest.param({"num_agents": 1, "num_polylines": 0, "future_steps": None}, id="minimal"),
+    ],
+)
+def test_round_trip_cases(kwargs: dict) -> None:
+    s = random_sample(np.random.default_rng(3), **kwargs)
+    back = decode_sample(encode_sample(s))
+    assert back.equals(s)
+    assert back.num_polylines == s.num_polylines
+    if kwargs.get("future_steps", 30) is None:
+        assert back.target_future_xy is None and back.target_future_valid is None
+
+
+def test_round_trip_keeps_extras_track_dtype_and_nan_sizes() -> None:
+    s = random_sample(np.random.default_rng(5), num_agents=4)
+    s.extras = {"city": "PIT", "note": "ünïcode"}
+    s.agent_track_id = np.array(["00000000-0000-0000-0000-000000000001", "AV", "x", "y"])
+    s.agent_size[1] = np.nan
+    back = decode_sample(encode_sample(s))
+    assert back.extras == s.extras
+    assert back.agent_track_id.dtype == s.agent_track_id.dtype
+    assert np.isnan(back.agent_size[1]).all()
+    assert back.equals(s)
+    # decoded arrays are writable and independent of the payload buffer
+    back.agent_xy[0, 0, 0] = 123.0
+    assert s.agent_xy[0, 0, 0] != 123.0
+
+
+def test_layout_matches_documentation() -> None:
+    """Parse a payload by hand, following the documented byte layout."""
+    s = random_sample(np.random.default_rng(7))
+    b = encode_sample(s)
+    assert b[:4] == MAGIC
+    (hlen,) = struct.unpack("<I", b[4:8])
+    header = json.loads(b[8 : 8 + hlen])
+    data_start = (8 + hlen + 7) // 8 * 8
+    assert len(b) == data_start + header["data_bytes"]
+    assert header["sample_id"] == s.sample_id
+    assert header["scenario_label"] == s.scenario_label.value
+    for name, dtype, shape, offset, nbytes in header["arrays"]:
+        assert offset % 8 == 0
+        arr = np.frombuffer(b, dtype=np.dtype(dtype), count=int(np.prod(shape)),
+                            offset=data_start + offset).reshape(shape)
+        assert arr.nbytes == nbytes
+        np.testing.assert_array_equal(arr, getattr(s, name))
+
+
+@pytest.mark.parametrize("cut", [1, 3, 8, 100], ids=lambda c: f"cut{c}")
+def test_truncated_payload_raises(cut: int) -> None:
+    b = encode_sample(random_sample(np.random.default_rng(1)))
+    with pytest.raises(SampleDecodeError):
+        decode_sample(b[:-cut])
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        pytest.param(b"", id="empty"),
+        pytest.param(b"GNS", id="short"),
+        pytest.param(b"XXXX" + b"\0" * 40, id="bad-magic"),
+        pytest.param(MAGIC + struct.pack("<I", 10**6) + b"{}", id="header-too-long"),
+        pytest.param(MAGIC + struct.pack("<I", 5) + b"nojso" + b"\0" * 3, id="bad-json"),
+        pytest.param(MAGIC + struct.pack("<I", 2) + b"{}" + b"\0" * 6, id="empty-header"),
+    ],
+)
+def test_garbage_raises_cache_error(payload: bytes) -> None:
+    with pytest.raises(CacheError):
+        decode_sample(payload)
+
+
+def test_tampered_array_table_raises() -> None:
+    s = random_sample(np.random.default_rng(2))
+    b = encode_sample(s)
+    (hlen,) = struct.unpack("<I", b[4:8])
+    header = json.loads(b[8 : 8 + hlen])
+    header["arrays"][0][2] = [10**4, 10, 2]  # shape no longer matches its bytes
+    hb = json.dumps(header).encode()
+    forged = MAGIC + struct.pack("<I", len(hb)) + hb
+    forged += b"\0" * (-len(forged) % 8) + b[(8 + hlen + 7) // 8 * 8 :]
+    with pytest.raises(SampleDecodeError, match="agent_xy"):
+        decode_sample(forged)
+
+
+def test_peek_sample_id() -> None:
+    s = random_sample(np.random.default_rng(4), sample_id="interaction/val/DR_A/12/3")
+    assert peek_sample_id(encode_sample(s)) == "interaction/val/DR_A/12/3"
+
+
+def test_schema_json_describes_every_field_and_enum() -> None:
+    doc = json.loads(schema_json())
+    assert {a["name"] for a in doc["arrays"]} == set(ARRAY_FIELDS)
+    s = random_sample(np.random.default_rng(0))
+    for a in doc["arrays"]:
+        assert np.dtype(a["dtype"]) == getattr(s, a["name"]).dtype.newbyteorder("<")
+        assert len(a["shape"]) == getattr(s, a["name"]).ndim
+    for enum in (AgentType, MapElementType, ScenarioLabel):
+        assert doc["enums"][enum.__name__] == {m.value: m.code for m in enum}
