@@ -1,0 +1,155 @@
+"""Run directories and checkpoints.
+
+Layout (``MODEL_API.md``)::
+
+    RUN/config.json                 {"model": GnevaConfig dict, "train": TrainConfig dict,
+                                     "data": {"cache", "split", "val_split", "history_steps"}}
+    RUN/checkpoints/spatial_last.pt  latest stage-1 state (resumable)
+    RUN/checkpoints/trajectory_last.pt latest stage-2 state (resumable)
+    RUN/checkpoints/final.pt         weights after both stages
+    RUN/metrics.jsonl                one JSON object per logged step / epoch
+
+Checkpoints are ``torch.save`` files of dicts holding only tensors, numbers, strings, lists and
+dicts (model / optimiser / scheduler state dicts, counters, RNG states), so they load with
+``torch.load(weights_only=True)``. Every file is written to a temporary name and moved into
+place with :func:`os.replace`, so a crash never leaves a half-written checkpoint behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from gneva_data.errors import ConfigError
+from gneva_model.config import GnevaConfig
+from gneva_model.model import GNeVA
+
+CONFIG_NAME = "config.json"
+METRICS_NAME = "metrics.jsonl"
+CHECKPOINT_DIR = "checkpoints"
+SPATIAL_LAST = "spatial_last.pt"
+TRAJECTORY_LAST = "trajectory_last.pt"
+FINAL = "final.pt"
+CHECKPOINT_FORMAT = 1
+
+
+def checkpoint_path(run_dir: Path, name: str) -> Path:
+    """``RUN/checkpoints/<name>``."""
+    return Path(run_dir) / CHECKPOINT_DIR / name
+
+
+def _atomic_tmp(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """``torch.save`` ``state`` to ``path`` atomically (temporary file + :func:`os.replace`)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _atomic_tmp(path)
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load a checkpoint written by :func:`save_checkpoint` (``weights_only=True``).
+
+    Raises:
+        ConfigError: The file is missing or not a gneva checkpoint.
+    """
+    if not path.is_file():
+        raise ConfigError(f"{path}: checkpoint not found")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises many types for corrupt / foreign files
+        raise ConfigError(f"{path}: not a readable gneva checkpoint ({exc})") from exc
+    if (
+        not isinstance(state, dict)
+        or state.get("format") != CHECKPOINT_FORMAT
+        or "model" not in state
+    ):
+        raise ConfigError(
+            f"{path}: not a gneva checkpoint (expected a dict with format={CHECKPOINT_FORMAT} "
+            "and 'model')"
+        )
+    return state
+
+
+def write_json_atomic(obj: Any, path: Path) -> None:
+    """Write ``obj`` as indented JSON to ``path`` atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _atomic_tmp(path)
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def read_run_config(run_dir: Path) -> dict[str, Any]:
+    """``RUN/config.json`` as a dict (raises :class:`ConfigError` if missing / malformed)."""
+    path = Path(run_dir) / CONFIG_NAME
+    if not path.is_file():
+        raise ConfigError(f"{run_dir}: not a gneva run directory ({CONFIG_NAME} not found)")
+    try:
+        config = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: invalid JSON at line {exc.lineno}: {exc.msg}") from exc
+    if not isinstance(config, dict) or "model" not in config:
+        raise ConfigError(f"{path}: expected a JSON object with a 'model' section")
+    return config
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    """The most advanced checkpoint of a run: final, else trajectory_last, else spatial_last."""
+    for name in (FINAL, TRAJECTORY_LAST, SPATIAL_LAST):
+        path = checkpoint_path(run_dir, name)
+        if path.is_file():
+            return path
+    return None
+
+
+def load_run(
+    run_dir: str | Path, map_location: str | torch.device = "cpu"
+) -> tuple[GNeVA, dict[str, Any]]:
+    """The trained model of a run directory (eval mode) and its ``config.json`` dict.
+
+    Uses ``final.pt`` when present, else the latest stage checkpoint.
+
+    Raises:
+        ConfigError: Not a run directory, or no checkpoint in it.
+    """
+    run = Path(run_dir)
+    config = read_run_config(run)
+    path = latest_checkpoint(run)
+    if path is None:
+        raise ConfigError(f"{run}: no checkpoint in {run / CHECKPOINT_DIR}")
+    model = GNeVA(GnevaConfig.from_dict(config["model"]))
+    state = load_checkpoint(path, map_location=map_location)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        raise ConfigError(f"{path}: weights do not match {run / CONFIG_NAME} ({exc})") from exc
+    model.to(map_location)
+    model.eval()
+    return model, config
+
+
+# --------------------------------------------------------------------------- RNG state
+def rng_state() -> dict[str, Any]:
+    """Global torch (and CUDA) RNG states as tensors (``weights_only`` loadable).
+
+    gneva draws no numbers from numpy's or Python's global generators (data code uses seeded
+    :class:`numpy.random.Generator` instances), so only torch's state matters for resuming.
+    """
+    state: dict[str, Any] = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Inverse of :func:`rng_state`."""
+    torch.set_rng_state(state["torch"].cpu())
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])

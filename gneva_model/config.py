@@ -1,0 +1,218 @@
+"""Model and training configuration (typed dataclasses with validated dict round trips)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Self
+
+from gneva_data.errors import ConfigError
+from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType
+
+
+def _from_dict(cls: type, data: dict[str, Any], section: str) -> Any:
+    """Build dataclass ``cls`` from ``data``, rejecting unknown keys and wrong types."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"config section {section!r}: expected a JSON object, found {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"config section {section!r}: unknown key(s) {unknown} "
+            f"(expected some of {sorted(fields)})"
+        )
+    defaults = cls()
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        default = getattr(defaults, name)
+        if value is not None and default is not None:
+            ok = isinstance(value, type(default)) or (
+                isinstance(default, float) and isinstance(value, int)
+            )
+            if isinstance(value, bool) and not isinstance(default, bool):
+                ok = False
+            if not ok:
+                raise ConfigError(
+                    f"config section {section!r}, key {name!r}: expected "
+                    f"{type(default).__name__}, found {value!r}"
+                )
+            if isinstance(default, float):
+                value = float(value)
+        elif value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            raise ConfigError(
+                f"config section {section!r}, key {name!r}: expected a number or null, "
+                f"found {value!r}"
+            )
+        kwargs[name] = value
+    obj = cls(**kwargs)
+    obj.validate()
+    return obj
+
+
+@dataclass
+class GnevaConfig:
+    """Sizes of the GNeVA network (paper defaults).
+
+    Attributes:
+        num_components: C, mixture components of the goal distribution.
+        hidden_size: F, width of every encoder / attention layer.
+        subgraph_layers: Polyline-subgraph layers (VectorNet) for map and agent encoders.
+        context_layers: Lc, self-attention layers over [map; target; others].
+        interaction_layers: Li, self-attention layers over [target; others at step H].
+        num_heads: Attention heads (must divide ``hidden_size``).
+        history_steps: H the model was trained with (taken from the data when None; the
+            network itself accepts any H).
+        future_steps: T, trajectory length predicted by the trajectory network.
+        max_polyline_points: Cut length of map polylines used by collate.
+        map_attr_dim: Number of map attribute columns (``len(MAP_ATTR_NAMES)``).
+        num_agent_types: Size of the agent-type embedding table.
+        num_map_types: Size of the map-type embedding table.
+        type_embedding_dim: Width of the agent / map type embeddings.
+        eps: Added after softplus to keep β, ν − (D − 1) and Cholesky diagonals positive.
+    """
+
+    num_components: int = 6
+    hidden_size: int = 128
+    subgraph_layers: int = 3
+    context_layers: int = 3
+    interaction_layers: int = 1
+    num_heads: int = 4
+    history_steps: int | None = None
+    future_steps: int = 30
+    max_polyline_points: int = 20
+    map_attr_dim: int = len(MAP_ATTR_NAMES)
+    num_agent_types: int = len(AgentType)
+    num_map_types: int = len(MapElementType)
+    type_embedding_dim: int = 16
+    eps: float = 1e-4
+
+    def validate(self) -> Self:
+        """Raise :class:`ConfigError` if a size is not usable."""
+        for name in (
+            "num_components",
+            "hidden_size",
+            "subgraph_layers",
+            "num_heads",
+            "future_steps",
+            "max_polyline_points",
+            "num_agent_types",
+            "num_map_types",
+            "type_embedding_dim",
+        ):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"model config: {name} must be >= 1, found {getattr(self, name)}")
+        for name in ("context_layers", "interaction_layers", "map_attr_dim"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"model config: {name} must be >= 0, found {getattr(self, name)}")
+        if self.hidden_size % 2 or self.hidden_size % self.num_heads:
+            raise ConfigError(
+                f"model config: hidden_size ({self.hidden_size}) must be even and divisible by "
+                f"num_heads ({self.num_heads})"
+            )
+        if self.history_steps is not None and self.history_steps < 1:
+            raise ConfigError(
+                f"model config: history_steps must be >= 1, found {self.history_steps}"
+            )
+        if not self.eps > 0:
+            raise ConfigError(f"model config: eps must be > 0, found {self.eps}")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable dict."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> GnevaConfig:
+        """Inverse of :meth:`to_dict`; raises :class:`ConfigError` on unknown keys / bad values."""
+        return _from_dict(cls, data, "model")  # type: ignore[no-any-return]
+
+
+DEVICES = ("cpu", "cuda")
+
+
+@dataclass
+class TrainConfig:
+    """Training schedule (paper: AdamW, wd 1e-3, batch 64, warm-up 1000 steps to 1e-3, cosine
+    to 3e-7, 36 epochs).
+
+    Attributes:
+        epochs: Stage-1 (spatial model) epochs.
+        trajectory_epochs: Stage-2 (trajectory network) epochs; ``None`` means ``epochs``.
+        batch_size: Samples per optimiser step (per process under DDP).
+        lr: Peak learning rate after warm-up.
+        min_lr: Final learning rate of the cosine decay.
+        warmup_steps: Linear warm-up steps; capped at 10 % of a stage's steps (see
+            :func:`gneva_model.schedule.effective_warmup_steps`).
+        weight_decay: AdamW weight decay.
+        huber_delta_m: Huber transition of the stage-2 trajectory loss, metres.
+        grad_clip_norm: Clip the global gradient norm to this value (``None``: no clipping).
+        seed: Seed of torch / numpy / the sampler shuffles.
+        num_workers: DataLoader workers.
+        device: ``cpu`` or ``cuda``.
+        log_every: Write a metrics line every this many optimiser steps.
+        checkpoint_every: Also write the stage checkpoint every this many steps (0: only at
+            epoch ends, at the end of a stage and when stopped by ``max_steps``).
+    """
+
+    epochs: int = 36
+    trajectory_epochs: int | None = None
+    batch_size: int = 64
+    lr: float = 1e-3
+    min_lr: float = 3e-7
+    warmup_steps: int = 1000
+    weight_decay: float = 1e-3
+    huber_delta_m: float = 1.0
+    grad_clip_norm: float | None = None
+    seed: int = 0
+    num_workers: int = 0
+    device: str = "cpu"
+    log_every: int = 10
+    checkpoint_every: int = 0
+
+    @property
+    def stage2_epochs(self) -> int:
+        """Trajectory-network epochs (``trajectory_epochs`` or ``epochs``)."""
+        return self.epochs if self.trajectory_epochs is None else self.trajectory_epochs
+
+    def validate(self) -> Self:
+        """Raise :class:`ConfigError` if a value is not usable."""
+        if self.epochs < 0 or self.stage2_epochs < 0:
+            raise ConfigError(
+                f"train config: epochs must be >= 0, found epochs={self.epochs}, "
+                f"trajectory_epochs={self.trajectory_epochs}"
+            )
+        if self.batch_size < 1:
+            raise ConfigError(f"train config: batch_size must be >= 1, found {self.batch_size}")
+        if not (self.lr > 0 and 0 <= self.min_lr <= self.lr):
+            raise ConfigError(
+                f"train config: need lr > 0 and 0 <= min_lr <= lr, found lr={self.lr}, "
+                f"min_lr={self.min_lr}"
+            )
+        for name in ("warmup_steps", "num_workers", "checkpoint_every"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"train config: {name} must be >= 0, found {getattr(self, name)}")
+        if self.log_every < 1:
+            raise ConfigError(f"train config: log_every must be >= 1, found {self.log_every}")
+        if self.weight_decay < 0 or self.huber_delta_m <= 0:
+            raise ConfigError(
+                "train config: need weight_decay >= 0 and huber_delta_m > 0, found "
+                f"{self.weight_decay}, {self.huber_delta_m}"
+            )
+        if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
+            raise ConfigError(
+                f"train config: grad_clip_norm must be > 0, found {self.grad_clip_norm}"
+            )
+        if self.device not in DEVICES:
+            raise ConfigError(
+                f"train config: device must be one of {DEVICES}, found {self.device!r}"
+            )
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable dict."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`; raises :class:`ConfigError` on unknown keys / bad values."""
+        return _from_dict(cls, data, "train")  # type: ignore[no-any-return]

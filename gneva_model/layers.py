@@ -1,0 +1,118 @@
+"""Building blocks of GNeVA: MLPs, VectorNet polyline subgraphs, residual self-attention."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+
+class MLP(nn.Module):
+    """``Linear → LayerNorm → ReLU → Linear`` (the one MLP shape used everywhere in GNeVA).
+
+    Args:
+        in_dim: Input width.
+        out_dim: Output width.
+        hidden_dim: Width of the hidden layer (``out_dim`` when None).
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, hidden_dim: int | None = None) -> None:
+        super().__init__()
+        hidden = out_dim if hidden_dim is None else hidden_dim
+        self.net = nn.Sequential(
+            nn.Linear(in_dim, hidden), nn.LayerNorm(hidden), nn.ReLU(), nn.Linear(hidden, out_dim)
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        """(..., in_dim) → (..., out_dim)."""
+        out: Tensor = self.net(x)
+        return out
+
+
+def masked_max(x: Tensor, mask: Tensor, dim: int) -> Tensor:
+    """Max over ``dim`` of the entries where ``mask`` is True; 0 where no entry is valid.
+
+    Args:
+        x: (..., V, F) features.
+        mask: (..., V) bool, same leading shape as ``x`` without the feature axis.
+        dim: The axis of ``x`` to reduce (the V axis; negative counts from the end of ``x``).
+    """
+    filled = x.masked_fill(~mask.unsqueeze(-1), float("-inf"))
+    pooled = filled.amax(dim=dim)
+    any_valid = mask.any(dim=dim if dim >= 0 else dim + 1).unsqueeze(-1)
+    return torch.where(any_valid, pooled, torch.zeros_like(pooled))
+
+
+class PolylineSubgraph(nn.Module):
+    """VectorNet polyline subgraph: per-vector MLP, max-pool over the polyline, concatenate the
+    pooled feature back to every vector; ``num_layers`` times, then a final max-pool.
+
+    Masked vectors never influence valid ones or the pooled output, and a polyline without any
+    valid vector encodes to zeros.
+
+    Args:
+        in_dim: Width of one input vector's features.
+        hidden_size: F, width of the output (each layer's MLP outputs F / 2, concatenated with
+            its pooled copy back to F).
+        num_layers: Subgraph layers (paper: 3).
+    """
+
+    def __init__(self, in_dim: int, hidden_size: int, num_layers: int) -> None:
+        super().__init__()
+        half = hidden_size // 2
+        dims = [in_dim] + [hidden_size] * (num_layers - 1)
+        self.layers = nn.ModuleList(MLP(d, half, hidden_size) for d in dims)
+        self.hidden_size = hidden_size
+
+    def forward(self, vectors: Tensor, mask: Tensor) -> Tensor:
+        """Encode polylines.
+
+        Args:
+            vectors: (N, V, in_dim) vector features of N polylines with V vectors each.
+            mask: (N, V) bool, True for real vectors.
+
+        Returns:
+            (N, F) polyline features (zeros for polylines with no valid vector).
+        """
+        x = vectors
+        m = mask.unsqueeze(-1)
+        for layer in self.layers:
+            h = layer(x) * m
+            pooled = masked_max(h, mask, dim=-2)
+            x = torch.cat([h, pooled.unsqueeze(-2).expand_as(h)], dim=-1) * m
+        return masked_max(x, mask, dim=-2)
+
+
+class ResidualSelfAttention(nn.Module):
+    """``X = LayerNorm(X + ReLU(MHA(X, X, X)))`` with a key padding mask.
+
+    Args:
+        hidden_size: F.
+        num_heads: Attention heads.
+    """
+
+    def __init__(self, hidden_size: int, num_heads: int) -> None:
+        super().__init__()
+        self.attn = nn.MultiheadAttention(hidden_size, num_heads, batch_first=True)
+        self.norm = nn.LayerNorm(hidden_size)
+
+    def forward(self, x: Tensor, valid: Tensor) -> Tensor:
+        """(B, N, F) tokens, (B, N) bool valid (at least one True per row) → (B, N, F)."""
+        attended, _ = self.attn(x, x, x, key_padding_mask=~valid, need_weights=False)
+        out: Tensor = self.norm(x + torch.relu(attended))
+        return out
+
+
+class AttentionStack(nn.Module):
+    """``num_layers`` :class:`ResidualSelfAttention` layers; padded rows are zeroed after each."""
+
+    def __init__(self, hidden_size: int, num_heads: int, num_layers: int) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(
+            ResidualSelfAttention(hidden_size, num_heads) for _ in range(num_layers)
+        )
+
+    def forward(self, x: Tensor, valid: Tensor) -> Tensor:
+        """(B, N, F), (B, N) bool → (B, N, F)."""
+        for layer in self.layers:
+            x = layer(x, valid) * valid.unsqueeze(-1)
+        return x

@@ -1,0 +1,281 @@
+"""The GNeVA network: encoders, context / interaction attention, Normal-Wishart heads, prior,
+z-proxy and trajectory network (``../shared/DESIGN.md`` "GNeVA").
+
+Inputs follow the batch layout of :mod:`gneva_data.batch` (target frame, metres). D = 2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from gneva_model.config import GnevaConfig
+from gneva_model.layers import MLP, AttentionStack, PolylineSubgraph
+
+D = 2
+
+#: Per-step agent vector features besides the type embedding: start xy (2), end xy (2),
+#: velocity (2), sin / cos heading (2), "previous step observed" flag (1), step time (1).
+AGENT_VECTOR_DIM = 10
+#: Per-segment map vector features besides type embedding and attributes: start xy, end xy.
+MAP_VECTOR_DIM = 4
+#: Scale of the step-index feature: step offset from the last history step / 10.
+STEP_SCALE = 10.0
+
+
+def cholesky_2x2(diag_raw: Tensor, off: Tensor, eps: float) -> Tensor:
+    """Lower-triangular 2×2 Cholesky factors from unconstrained parameters.
+
+    Args:
+        diag_raw: (..., 2) diagonal before ``softplus``.
+        off: (...) free off-diagonal entry L[1, 0].
+        eps: Added to the softplus diagonal.
+
+    Returns:
+        (..., 2, 2) ``[[softplus(d0) + eps, 0], [off, softplus(d1) + eps]]``.
+    """
+    diag = F.softplus(diag_raw) + eps
+    zero = torch.zeros_like(off)
+    row0 = torch.stack([diag[..., 0], zero], dim=-1)
+    row1 = torch.stack([off, diag[..., 1]], dim=-1)
+    return torch.stack([row0, row1], dim=-2)
+
+
+@dataclass
+class SpatialOutput:
+    """Per-sample posterior parameters of the goal model (C components, target frame).
+
+    Attributes:
+        eta: (B, C, 2) posterior mean parameter η_c, metres.
+        beta: (B, C) β_c > 0.
+        V_tril: (B, C, 2, 2) lower Cholesky factor L_c of the Wishart scale V_c = L Lᵀ.
+        nu: (B, C) ν_c > D − 1.
+        z_logits: (B, C) z-proxy logits p̃(z | x, s).
+        context: (B, F) context feature (context branch + interaction branch).
+    """
+
+    eta: Tensor
+    beta: Tensor
+    V_tril: Tensor
+    nu: Tensor
+    z_logits: Tensor
+    context: Tensor
+
+
+class NormalWishartPrior(nn.Module):
+    """Learned shared prior p(μ_c, Λ_c) = N(μ_c | η0, (β0 Λ_c)⁻¹) W(Λ_c | V0, ν0), p(z) = Cat(π).
+
+    Args:
+        num_components: C.
+        eps: Positivity margin after softplus.
+    """
+
+    def __init__(self, num_components: int, eps: float = 1e-4) -> None:
+        super().__init__()
+        self.eps = eps
+        self.eta0_param = nn.Parameter(torch.zeros(D))
+        self.beta0_raw = nn.Parameter(torch.zeros(()))
+        self.V0_diag_raw = nn.Parameter(torch.zeros(D))
+        self.V0_off = nn.Parameter(torch.zeros(()))
+        self.nu0_raw = nn.Parameter(torch.zeros(()))
+        self.pi_logits = nn.Parameter(torch.zeros(num_components))
+
+    @property
+    def eta0(self) -> Tensor:
+        """(2,) prior mean, metres."""
+        return self.eta0_param
+
+    @property
+    def beta0(self) -> Tensor:
+        """() β0 > 0."""
+        return F.softplus(self.beta0_raw) + self.eps
+
+    @property
+    def V0_tril(self) -> Tensor:
+        """(2, 2) Cholesky factor of the prior Wishart scale V0."""
+        return cholesky_2x2(self.V0_diag_raw, self.V0_off, self.eps)
+
+    @property
+    def nu0(self) -> Tensor:
+        """() ν0 > D − 1."""
+        return (D - 1) + F.softplus(self.nu0_raw) + self.eps
+
+    @property
+    def log_pi(self) -> Tensor:
+        """(C,) log mixture weights (``log_softmax`` of the learned logits)."""
+        return torch.log_softmax(self.pi_logits, dim=-1)
+
+
+class TrajectoryNetwork(nn.Module):
+    """MLP([context feature; goal]) → T×2 offsets; the last step is exactly the goal.
+
+    The network predicts a shape ``o_1..o_T`` and returns ``goal + o_t − o_T``, so the final
+    step equals the given goal and the loss only has to learn the way there.
+
+    Args:
+        context_dim: F.
+        future_steps: T.
+        hidden_dim: Hidden width of the MLP.
+    """
+
+    def __init__(self, context_dim: int, future_steps: int, hidden_dim: int) -> None:
+        super().__init__()
+        self.future_steps = future_steps
+        self.mlp = MLP(context_dim + D, future_steps * D, hidden_dim)
+
+    def forward(self, context: Tensor, goals: Tensor) -> Tensor:
+        """(B, F) context, (B, K, 2) goals (target frame) → (B, K, T, 2) trajectories."""
+        b, k, _ = goals.shape
+        ctx = context.unsqueeze(1).expand(b, k, context.shape[-1])
+        out = self.mlp(torch.cat([ctx, goals], dim=-1)).view(b, k, self.future_steps, D)
+        return goals.unsqueeze(2) + out - out[:, :, -1:, :]
+
+
+class GNeVA(nn.Module):
+    """Goal-based Neural Variational Agent (spatial goal model + trajectory network).
+
+    Args:
+        config: Network sizes.
+    """
+
+    def __init__(self, config: GnevaConfig | None = None) -> None:
+        super().__init__()
+        cfg = (config or GnevaConfig()).validate()
+        self.config = cfg
+        f, c, e = cfg.hidden_size, cfg.num_components, cfg.type_embedding_dim
+        self.agent_type_embedding = nn.Embedding(cfg.num_agent_types, e)
+        self.map_type_embedding = nn.Embedding(cfg.num_map_types, e)
+        self.agent_encoder = PolylineSubgraph(AGENT_VECTOR_DIM + e, f, cfg.subgraph_layers)
+        self.map_encoder = PolylineSubgraph(
+            MAP_VECTOR_DIM + e + cfg.map_attr_dim, f, cfg.subgraph_layers
+        )
+        # Token roles: 0 map, 1 target, 2 other agent.
+        self.context_role = nn.Embedding(3, f)
+        self.interaction_role = nn.Embedding(3, f)
+        self.context_attention = AttentionStack(f, cfg.num_heads, cfg.context_layers)
+        self.interaction_attention = AttentionStack(f, cfg.num_heads, cfg.interaction_layers)
+        self.eta_head = MLP(f, c * D, f)
+        self.beta_head = MLP(f, c, f)
+        self.V_head = MLP(f, c * 3, f)
+        self.nu_head = MLP(f, c, f)
+        self.z_head = MLP(f, c, f)
+        self.prior = NormalWishartPrior(c, cfg.eps)
+        self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
+
+    # ------------------------------------------------------------------ parameters
+    def trajectory_parameters(self) -> Iterator[nn.Parameter]:
+        """Parameters of the trajectory network (trained in stage 2)."""
+        return self.trajectory_net.parameters()
+
+    def spatial_parameters(self) -> Iterator[nn.Parameter]:
+        """All parameters except the trajectory network's (trained in stage 1)."""
+        traj = {id(p) for p in self.trajectory_net.parameters()}
+        return (p for p in self.parameters() if id(p) not in traj)
+
+    def num_parameters(self, trainable_only: bool = False) -> int:
+        """Number of scalar parameters (optionally only those with ``requires_grad``)."""
+        return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
+
+    # ------------------------------------------------------------------ encoders
+    def encode_agents(self, batch: dict) -> tuple[Tensor, Tensor]:
+        """Agent histories → (B, A, F) features and (B, A) bool "has an observed step"."""
+        xy: Tensor = batch["agent_xy"]
+        valid: Tensor = batch["agent_valid"] & batch["agent_mask"].unsqueeze(-1)
+        b, a, h, _ = xy.shape
+        heading: Tensor = batch["agent_heading"]
+        prev_valid = torch.cat([torch.zeros_like(valid[..., :1]), valid[..., :-1]], dim=-1)
+        prev_xy = torch.cat([xy[..., :1, :], xy[..., :-1, :]], dim=-2)
+        start = torch.where(prev_valid.unsqueeze(-1), prev_xy, xy)
+        step = torch.arange(h, device=xy.device, dtype=xy.dtype) - (h - 1)
+        step = (step / STEP_SCALE).view(1, 1, h, 1).expand(b, a, h, 1)
+        type_emb = self.agent_type_embedding(batch["agent_type"]).unsqueeze(2).expand(b, a, h, -1)
+        feats = torch.cat(
+            [
+                start,
+                xy,
+                batch["agent_vel"],
+                torch.sin(heading).unsqueeze(-1),
+                torch.cos(heading).unsqueeze(-1),
+                prev_valid.unsqueeze(-1).to(xy.dtype),
+                step,
+                type_emb,
+            ],
+            dim=-1,
+        )
+        enc = self.agent_encoder(feats.view(b * a, h, -1), valid.view(b * a, h))
+        return enc.view(b, a, -1), valid.any(dim=-1)
+
+    def encode_map(self, batch: dict) -> tuple[Tensor, Tensor]:
+        """Map polyline pieces → (B, P, F) features and (B, P) bool "has a valid segment"."""
+        pts: Tensor = batch["map_points"]
+        b, p, length, _ = pts.shape
+        f = self.config.hidden_size
+        if length < 2:
+            return pts.new_zeros(b, p, f), torch.zeros(b, p, dtype=torch.bool, device=pts.device)
+        pv: Tensor = batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)
+        seg_valid = pv[..., :-1] & pv[..., 1:]
+        v = length - 1
+        type_emb = self.map_type_embedding(batch["map_type"]).unsqueeze(2).expand(b, p, v, -1)
+        attrs = batch["map_attrs"].to(pts.dtype).unsqueeze(2).expand(b, p, v, -1)
+        feats = torch.cat([pts[..., :-1, :], pts[..., 1:, :], type_emb, attrs], dim=-1)
+        enc = self.map_encoder(feats.reshape(b * p, v, -1), seg_valid.reshape(b * p, v))
+        return enc.view(b, p, f), seg_valid.any(dim=-1)
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, batch: dict) -> SpatialOutput:
+        """Posterior goal-distribution parameters and context feature for a batch.
+
+        Args:
+            batch: :mod:`gneva_data.batch` layout (tensors on this module's device).
+
+        Returns:
+            :class:`SpatialOutput` for the B target agents.
+        """
+        cfg = self.config
+        c, eps = cfg.num_components, cfg.eps
+        agents, agent_seen = self.encode_agents(batch)
+        map_feat, map_valid = self.encode_map(batch)
+        b, a, _ = agents.shape
+        p = map_feat.shape[1]
+        is_target = torch.zeros(b, a, dtype=torch.bool, device=agents.device)
+        is_target[:, 0] = True
+        role = torch.where(is_target, 1, 2)
+
+        # Context attention over [map; target; others].
+        agent_tok_valid = agent_seen | is_target
+        tokens = torch.cat(
+            [map_feat + self.context_role.weight[0], agents + self.context_role(role)], dim=1
+        )
+        valid = torch.cat([map_valid, agent_tok_valid], dim=1)
+        ctx = self.context_attention(tokens * valid.unsqueeze(-1), valid)[:, p]
+
+        # Interaction attention over [target; others observed at the last history step].
+        at_h = batch["agent_valid"][:, :, -1] & batch["agent_mask"]
+        inter_valid = at_h | is_target
+        inter_tokens = (agents + self.interaction_role(role)) * inter_valid.unsqueeze(-1)
+        inter = self.interaction_attention(inter_tokens, inter_valid)[:, 0]
+
+        eta = self.eta_head(ctx).view(b, c, D)
+        beta = F.softplus(self.beta_head(ctx)) + eps
+        v_raw = self.V_head(inter).view(b, c, 3)
+        v_tril = cholesky_2x2(v_raw[..., :2], v_raw[..., 2], eps)
+        nu = (D - 1) + F.softplus(self.nu_head(inter)) + eps
+        context = ctx + inter
+        return SpatialOutput(
+            eta=eta,
+            beta=beta,
+            V_tril=v_tril,
+            nu=nu,
+            z_logits=self.z_head(context),
+            context=context,
+        )
+
+    def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
+        """(B, F) context, (B, K, 2) goals → (B, K, T, 2) target-frame trajectories ending at
+        the goals."""
+        out: Tensor = self.trajectory_net(context, goals)
+        return out

@@ -1,0 +1,603 @@
+"""Two-stage GNeVA training (paper schedule), checkpoints, resume and DDP.
+
+Stage 1 trains the spatial model (encoders, attention, Normal-Wishart heads, z-proxy, prior)
+with :func:`gneva_model.distributions.spatial_loss`; stage 2 freezes it and trains only the
+trajectory network with a Huber loss against the ground-truth future, given the ground-truth
+goal (the last valid future point). Each stage has its own AdamW optimiser and warm-up + cosine
+schedule (:mod:`gneva_model.schedule`).
+
+Determinism: with a fixed seed, ``num_workers=0`` and the CPU, a run is bit-for-bit
+reproducible, and a run stopped by ``max_steps`` and resumed ends with the same weights as an
+uninterrupted one (the shuffle order of every epoch is a function of (seed, stage, epoch), and
+the model / optimiser / scheduler / RNG states are restored).
+
+Multi-process: when started by ``torchrun`` (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK`` set) the
+process group is initialised (gloo on CPU, nccl on CUDA), the trained module is wrapped in
+:class:`~torch.nn.parallel.DistributedDataParallel`, every process reads its own
+:class:`~torch.utils.data.DistributedSampler` share, and only rank 0 writes files.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, DistributedSampler
+from tqdm import tqdm
+
+from gneva_data.errors import ConfigError
+from gneva_model.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CONFIG_NAME,
+    FINAL,
+    METRICS_NAME,
+    SPATIAL_LAST,
+    TRAJECTORY_LAST,
+    checkpoint_path,
+    load_checkpoint,
+    read_run_config,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    write_json_atomic,
+)
+from gneva_model.config import GnevaConfig, TrainConfig
+from gneva_model.model import GNeVA, SpatialOutput
+from gneva_model.schedule import build_scheduler
+
+SpatialLossFn = Callable[[Tensor, SpatialOutput, Any, Tensor], tuple[Tensor, dict[str, float]]]
+Batch = dict[str, Any]
+
+
+class MapDataset(Protocol):
+    """What the training loop needs of a dataset: ``len`` and integer indexing."""
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, i: int) -> Any: ...
+
+
+STAGE_SPATIAL = "spatial"
+STAGE_TRAJECTORY = "trajectory"
+#: Added to the seed of stage-2 shuffles so both stages do not see the same order.
+_STAGE_SEED_OFFSET = {STAGE_SPATIAL: 0, STAGE_TRAJECTORY: 1_000_003}
+
+
+# --------------------------------------------------------------------------- environment
+@dataclass(frozen=True)
+class DistInfo:
+    """Process-group coordinates (``world_size == 1`` when not distributed)."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def dist_from_env() -> DistInfo:
+    """Read ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK`` as set by torchrun."""
+    if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
+        return DistInfo()
+    try:
+        return DistInfo(
+            rank=int(os.environ["RANK"]),
+            world_size=int(os.environ["WORLD_SIZE"]),
+            local_rank=int(os.environ.get("LOCAL_RANK", os.environ["RANK"])),
+        )
+    except ValueError as exc:
+        raise ConfigError(
+            f"torchrun environment: RANK/WORLD_SIZE/LOCAL_RANK not integers ({exc})"
+        ) from exc
+
+
+def resolve_device(name: str, info: DistInfo) -> torch.device:
+    """``cpu`` or ``cuda[:LOCAL_RANK]``; :class:`ConfigError` if CUDA is asked for but absent."""
+    if name == "cpu":
+        return torch.device("cpu")
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError("device 'cuda' requested but torch.cuda.is_available() is False")
+        return torch.device("cuda", info.local_rank % torch.cuda.device_count())
+    raise ConfigError(f"device must be 'cpu' or 'cuda', found {name!r}")
+
+
+def to_device(batch: Batch, device: torch.device) -> Batch:
+    """Move the tensors of a batch to ``device`` (lists of strings stay)."""
+    return {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
+
+
+# --------------------------------------------------------------------------- losses
+def goal_from_future(batch: Batch) -> tuple[Tensor, Tensor]:
+    """Ground-truth goal = last valid future point.
+
+    Returns:
+        goal (B, 2) target frame (0 where none), has_goal (B,) bool.
+    """
+    valid: Tensor = batch["target_future_valid"].bool()
+    if "has_future" in batch:
+        valid = valid & batch["has_future"].bool().unsqueeze(-1)
+    t = valid.shape[1]
+    steps = torch.arange(t, device=valid.device).expand_as(valid)
+    last = torch.where(valid, steps, torch.full_like(steps, -1)).amax(dim=1)
+    has = last >= 0
+    xy: Tensor = batch["target_future_xy"]
+    goal = xy[torch.arange(xy.shape[0], device=xy.device), last.clamp_min(0)]
+    return torch.where(has.unsqueeze(-1), goal, torch.zeros_like(goal)), has
+
+
+def trajectory_loss(
+    pred_xy: Tensor, batch: Batch, delta_m: float
+) -> tuple[Tensor, dict[str, float]]:
+    """Huber loss (summed over x, y; mean over valid future steps) and ADE for logging.
+
+    Args:
+        pred_xy: (B, T, 2) predicted trajectory, target frame.
+        batch: Batch with ``target_future_xy`` (B, T, 2) and ``target_future_valid`` (B, T).
+        delta_m: Huber transition, metres.
+    """
+    gt: Tensor = batch["target_future_xy"]
+    mask = batch["target_future_valid"].bool()
+    if "has_future" in batch:
+        mask = mask & batch["has_future"].bool().unsqueeze(-1)
+    w = mask.to(pred_xy.dtype)
+    n = w.sum().clamp_min(1.0)
+    huber = F.huber_loss(pred_xy, gt, reduction="none", delta=delta_m).sum(-1)
+    loss = (huber * w).sum() / n
+    ade = ((pred_xy - gt).norm(dim=-1) * w).sum() / n
+    return loss, {"loss": float(loss.detach()), "ade_m": float(ade.detach())}
+
+
+def _default_spatial_loss() -> SpatialLossFn:
+    from gneva_model.distributions import spatial_loss
+
+    return spatial_loss  # type: ignore[return-value]
+
+
+# --------------------------------------------------------------------------- public entry
+def train(
+    cache: Path,
+    out: Path,
+    *,
+    split: str = "train",
+    val_split: str | None = None,
+    model_config: GnevaConfig | None = None,
+    train_config: TrainConfig | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    max_steps: int | None = None,
+) -> Path:
+    """Train GNeVA on a cache split and return the run directory.
+
+    Args:
+        cache: Cache root written by ``gneva prep``.
+        out: Run directory to create (or to continue with ``resume``).
+        split: Split name of the training samples (``train`` or a ``gneva split`` name).
+        val_split: Optional split evaluated at the end of every epoch (logged only).
+        model_config: Network sizes (ignored on resume: the run's config.json wins).
+        train_config: Schedule (ignored on resume: the run's config.json wins).
+        resume: Continue from the run's latest checkpoint.
+        progress: Show tqdm progress bars (rank 0 only).
+        max_steps: Stop after this many optimiser steps in total (both stages), writing a
+            resumable checkpoint; the schedule still spans the configured epochs.
+
+    Raises:
+        ConfigError: Bad configuration, existing run without ``resume``, or empty split.
+    """
+    from gneva_data.dataset import GnevaDataset
+
+    mc = model_config or GnevaConfig()
+    if resume and (Path(out) / CONFIG_NAME).is_file():
+        mc = GnevaConfig.from_dict(read_run_config(Path(out))["model"])
+    data_kwargs: dict[str, Any] = {
+        "history_steps": mc.history_steps,
+        "max_polyline_points": mc.max_polyline_points,
+    }
+    dataset = GnevaDataset(cache, split=split, **data_kwargs)
+    val_dataset = GnevaDataset(cache, split=val_split, **data_kwargs) if val_split else None
+    return fit(
+        dataset,
+        out,
+        collate_fn=dataset.collate_fn,
+        val_dataset=val_dataset,
+        data_info={"cache": str(cache), "split": split, "val_split": val_split},
+        model_config=model_config,
+        train_config=train_config,
+        resume=resume,
+        progress=progress,
+        max_steps=max_steps,
+    )
+
+
+def fit(
+    dataset: MapDataset,
+    out: Path,
+    *,
+    collate_fn: Callable[[list[Any]], Batch],
+    val_dataset: MapDataset | None = None,
+    data_info: dict[str, Any] | None = None,
+    model_config: GnevaConfig | None = None,
+    train_config: TrainConfig | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    max_steps: int | None = None,
+    spatial_loss_fn: SpatialLossFn | None = None,
+) -> Path:
+    """The training loop of :func:`train` on any map-style dataset and collate function.
+
+    Args:
+        dataset: Training samples (``len`` and integer indexing; items go to ``collate_fn``).
+        out: Run directory.
+        collate_fn: Samples → batch (:mod:`gneva_data.batch` layout).
+        val_dataset: Optional validation samples.
+        data_info: Stored under ``"data"`` in config.json.
+        spatial_loss_fn: Stage-1 loss (default :func:`gneva_model.distributions.spatial_loss`).
+        Other arguments: as in :func:`train`.
+    """
+    out = Path(out)
+    info = dist_from_env()
+    own_group = False
+    if info.enabled and not dist.is_initialized():
+        tc = train_config or TrainConfig()
+        backend = "nccl" if tc.device == "cuda" and torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend=backend, rank=info.rank, world_size=info.world_size)
+        own_group = True
+    det_before = torch.are_deterministic_algorithms_enabled()
+    try:
+        return _fit(
+            dataset,
+            out,
+            info=info,
+            collate_fn=collate_fn,
+            val_dataset=val_dataset,
+            data_info=data_info or {},
+            model_config=model_config or GnevaConfig(),
+            train_config=train_config or TrainConfig(),
+            resume=resume,
+            progress=progress,
+            max_steps=max_steps,
+            loss_fn=spatial_loss_fn or _default_spatial_loss(),
+        )
+    finally:
+        torch.use_deterministic_algorithms(det_before)
+        if own_group:
+            dist.destroy_process_group()
+
+
+# --------------------------------------------------------------------------- internals
+class _Logger:
+    """Appends JSON lines to RUN/metrics.jsonl (rank 0 only)."""
+
+    def __init__(self, path: Path, enabled: bool) -> None:
+        self.path = path
+        self.enabled = enabled
+        self.start = time.monotonic()
+
+    def log(self, record: dict[str, Any]) -> None:
+        if not self.enabled:
+            return
+        record = {**record, "time_s": round(time.monotonic() - self.start, 3)}
+        with self.path.open("a") as fh:
+            fh.write(json.dumps(record) + "\n")
+
+
+@dataclass
+class _Context:
+    model: GNeVA
+    dataset: MapDataset
+    val_dataset: MapDataset | None
+    collate_fn: Callable[[list[Any]], Batch]
+    tc: TrainConfig
+    info: DistInfo
+    device: torch.device
+    out: Path
+    logger: _Logger
+    progress: bool
+    max_steps: int | None
+    loss_fn: SpatialLossFn
+    base_state: dict[str, Any]
+    global_step: int = 0
+
+    @property
+    def steps_per_epoch(self) -> int:
+        per_rank = math.ceil(len(self.dataset) / self.info.world_size)
+        return math.ceil(per_rank / self.tc.batch_size)
+
+
+def _fit(
+    dataset: MapDataset,
+    out: Path,
+    *,
+    info: DistInfo,
+    collate_fn: Callable[[list[Any]], Batch],
+    val_dataset: MapDataset | None,
+    data_info: dict[str, Any],
+    model_config: GnevaConfig,
+    train_config: TrainConfig,
+    resume: bool,
+    progress: bool,
+    max_steps: int | None,
+    loss_fn: SpatialLossFn,
+) -> Path:
+    if max_steps is not None and max_steps < 0:
+        raise ConfigError(f"max_steps must be >= 0, found {max_steps}")
+    config_file = out / CONFIG_NAME
+    resuming = resume and config_file.is_file()
+    if resuming:
+        stored = read_run_config(out)
+        model_config = GnevaConfig.from_dict(stored["model"])
+        train_config = TrainConfig.from_dict(stored.get("train", {}))
+        data_info = stored.get("data", data_info)
+    elif config_file.is_file():
+        raise ConfigError(f"{out}: run directory already exists (use --resume or a new --out)")
+    model_config.validate()
+    tc = train_config.validate()
+    device = resolve_device(tc.device, info)
+    if len(dataset) == 0:
+        raise ConfigError(f"training split {data_info.get('split')!r} has no samples")
+
+    if device.type == "cpu":
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.manual_seed(tc.seed)
+    if model_config.history_steps is None:
+        first = collate_fn([dataset[0]])
+        model_config = GnevaConfig.from_dict(
+            {**model_config.to_dict(), "history_steps": int(first["agent_xy"].shape[2])}
+        )
+    model = GNeVA(model_config).to(device)
+    config = {
+        "model": model_config.to_dict(),
+        "train": tc.to_dict(),
+        "data": {**data_info, "history_steps": model_config.history_steps},
+    }
+    if info.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        if not resuming:
+            write_json_atomic(config, config_file)
+    ctx = _Context(
+        model=model,
+        dataset=dataset,
+        val_dataset=val_dataset,
+        collate_fn=collate_fn,
+        tc=tc,
+        info=info,
+        device=device,
+        out=out,
+        logger=_Logger(out / METRICS_NAME, info.is_main),
+        progress=progress and info.is_main,
+        max_steps=max_steps,
+        loss_fn=loss_fn,
+        base_state={"format": CHECKPOINT_FORMAT, "config_json": json.dumps(config)},
+    )
+
+    spatial_state: dict[str, Any] | None = None
+    traj_state: dict[str, Any] | None = None
+    if resuming:
+        if checkpoint_path(out, FINAL).is_file():
+            return out
+        tpath, spath = checkpoint_path(out, TRAJECTORY_LAST), checkpoint_path(out, SPATIAL_LAST)
+        if tpath.is_file():
+            traj_state = load_checkpoint(tpath, map_location=device)
+        elif spath.is_file():
+            spatial_state = load_checkpoint(spath, map_location=device)
+    if traj_state is None:
+        done = _run_stage(ctx, STAGE_SPATIAL, tc.epochs, spatial_state)
+        if not done:
+            return out
+    else:
+        ctx.global_step = int(traj_state["global_step"])
+    done = _run_stage(ctx, STAGE_TRAJECTORY, tc.stage2_epochs, traj_state)
+    if done and info.is_main:
+        save_checkpoint(
+            checkpoint_path(out, FINAL),
+            {**ctx.base_state, "model": model.state_dict(), "global_step": ctx.global_step},
+        )
+        ctx.logger.log({"event": "finished", "global_step": ctx.global_step})
+    if info.enabled:
+        dist.barrier()
+    return out
+
+
+def _set_trainable(model: GNeVA, stage: str) -> list[nn.Parameter]:
+    traj = {id(p) for p in model.trajectory_parameters()}
+    for p in model.parameters():
+        p.requires_grad_((id(p) in traj) == (stage == STAGE_TRAJECTORY))
+    return [p for p in model.parameters() if p.requires_grad]
+
+
+def _epoch_indices(ctx: _Context, stage: str, epoch: int) -> list[int]:
+    sampler: DistributedSampler[int] = DistributedSampler(
+        range(len(ctx.dataset)),  # type: ignore[arg-type]
+        num_replicas=ctx.info.world_size,
+        rank=ctx.info.rank,
+        shuffle=True,
+        seed=ctx.tc.seed + _STAGE_SEED_OFFSET[stage],
+        drop_last=False,
+    )
+    sampler.set_epoch(epoch)
+    return list(sampler)
+
+
+def _loader(ctx: _Context, dataset: MapDataset, indices: list[int], seed: int) -> DataLoader:
+    return DataLoader(
+        dataset,  # type: ignore[arg-type]
+        batch_size=ctx.tc.batch_size,
+        sampler=indices,
+        collate_fn=ctx.collate_fn,
+        num_workers=ctx.tc.num_workers,
+        generator=torch.Generator().manual_seed(seed),
+        persistent_workers=False,
+    )
+
+
+def _stage_loss(
+    ctx: _Context, stage: str, module: nn.Module, batch: Batch
+) -> tuple[Tensor, dict[str, float]]:
+    model = ctx.model
+    goal, has = goal_from_future(batch)
+    if stage == STAGE_SPATIAL:
+        out = module(batch)
+        return ctx.loss_fn(goal, out, model.prior, has)
+    with torch.no_grad():
+        context = model(batch).context
+    traj = module(context, goal.unsqueeze(1))[:, 0]
+    loss, logs = trajectory_loss(traj, batch, ctx.tc.huber_delta_m)
+    return loss, logs
+
+
+def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | None) -> bool:
+    """Train one stage; True when it finished, False when stopped by ``max_steps``."""
+    model, tc, info = ctx.model, ctx.tc, ctx.info
+    params = _set_trainable(model, stage)
+    optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
+    spe = ctx.steps_per_epoch
+    scheduler = build_scheduler(
+        optimizer,
+        lr=tc.lr,
+        min_lr=tc.min_lr,
+        warmup_steps=tc.warmup_steps,
+        total_steps=epochs * spe,
+    )
+    ckpt_name = SPATIAL_LAST if stage == STAGE_SPATIAL else TRAJECTORY_LAST
+    epoch, batch_in_epoch, stage_step = 0, 0, 0
+    if state is not None:
+        model.load_state_dict(state["model"])
+        if state.get("stage_done"):
+            return True
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        epoch, batch_in_epoch = int(state["epoch"]), int(state["batch_in_epoch"])
+        stage_step, ctx.global_step = int(state["stage_step"]), int(state["global_step"])
+        set_rng_state(state["rng"])
+    core: nn.Module = model if stage == STAGE_SPATIAL else model.trajectory_net
+    module: nn.Module = core
+    if info.enabled:
+        ids = [ctx.device.index] if ctx.device.type == "cuda" else None
+        module = DistributedDataParallel(core, device_ids=ids)
+
+    def save(done: bool) -> None:
+        if not info.is_main:
+            return
+        save_checkpoint(
+            checkpoint_path(ctx.out, ckpt_name),
+            {
+                **ctx.base_state,
+                "stage": stage,
+                "stage_done": done,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "epoch": epoch,
+                "batch_in_epoch": batch_in_epoch,
+                "stage_step": stage_step,
+                "global_step": ctx.global_step,
+                "rng": rng_state(),
+            },
+        )
+
+    model.train()
+    while epoch < epochs:
+        if batch_in_epoch >= spe:
+            epoch, batch_in_epoch = epoch + 1, 0
+            continue
+        if ctx.max_steps is not None and ctx.global_step >= ctx.max_steps:
+            save(done=False)
+            return False
+        indices = _epoch_indices(ctx, stage, epoch)[batch_in_epoch * tc.batch_size :]
+        loader = _loader(ctx, ctx.dataset, indices, tc.seed + epoch)
+        bar = tqdm(
+            loader,
+            total=spe - batch_in_epoch,
+            desc=f"{stage} epoch {epoch + 1}/{epochs}",
+            disable=not ctx.progress,
+            leave=False,
+        )
+        loss_sum, loss_n = 0.0, 0
+        for raw in bar:
+            batch = to_device(raw, ctx.device)
+            loss, logs = _stage_loss(ctx, stage, module, batch)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if tc.grad_clip_norm is not None:
+                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip_norm)
+            optimizer.step()
+            scheduler.step()
+            stage_step += 1
+            ctx.global_step += 1
+            batch_in_epoch += 1
+            loss_sum += logs["loss"]
+            loss_n += 1
+            bar.set_postfix(loss=f"{logs['loss']:.3f}")
+            if stage_step % tc.log_every == 0:
+                ctx.logger.log(
+                    {
+                        "event": "step",
+                        "stage": stage,
+                        "epoch": epoch,
+                        "stage_step": stage_step,
+                        "global_step": ctx.global_step,
+                        "lr": scheduler.get_last_lr()[0],
+                        **logs,
+                    }
+                )
+            if tc.checkpoint_every and stage_step % tc.checkpoint_every == 0:
+                save(done=False)
+            if ctx.max_steps is not None and ctx.global_step >= ctx.max_steps:
+                break
+        bar.close()
+        if batch_in_epoch < spe:  # stopped by max_steps inside the epoch
+            save(done=False)
+            return False
+        record: dict[str, Any] = {
+            "event": "epoch",
+            "stage": stage,
+            "epoch": epoch,
+            "global_step": ctx.global_step,
+            "train_loss": loss_sum / max(loss_n, 1),
+        }
+        if ctx.val_dataset is not None and info.is_main and len(ctx.val_dataset) > 0:
+            record["val_loss"] = _evaluate(ctx, stage, core)
+        ctx.logger.log(record)
+        epoch, batch_in_epoch = epoch + 1, 0
+        save(done=epoch >= epochs)
+    if epochs == 0 or (state is not None and epoch >= epochs):
+        save(done=True)
+    return True
+
+
+@torch.no_grad()
+def _evaluate(ctx: _Context, stage: str, core: nn.Module) -> float:
+    """Mean stage loss over the validation samples (rank 0, no shuffling)."""
+    assert ctx.val_dataset is not None
+    indices = list(range(len(ctx.val_dataset)))
+    loader = _loader(ctx, ctx.val_dataset, indices, ctx.tc.seed)
+    total, count = 0.0, 0
+    was_training = ctx.model.training
+    ctx.model.eval()
+    try:
+        for raw in loader:
+            batch = to_device(raw, ctx.device)
+            _, logs = _stage_loss(ctx, stage, core, batch)
+            n = len(batch["sample_id"]) if "sample_id" in batch else 1
+            total += logs["loss"] * n
+            count += n
+    finally:
+        ctx.model.train(was_training)
+    return total / max(count, 1)

@@ -1,0 +1,208 @@
+"""Tests of the GNeVA network on random batches: shapes, constraints, empty maps, single
+agents, padding / permutation invariance, gradient flow per training stage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gneva_data.dataset import collate
+from gneva_data.testing import random_sample
+from gneva_model.config import GnevaConfig
+from gneva_model.distributions import spatial_loss
+from gneva_model.model import GNeVA, SpatialOutput, cholesky_2x2
+from gneva_model.train import goal_from_future, trajectory_loss
+
+SMALL = GnevaConfig(hidden_size=32, num_heads=4, future_steps=30)
+
+
+def _model(config: GnevaConfig = SMALL, seed: int = 0) -> GNeVA:
+    torch.manual_seed(seed)
+    return GNeVA(config).eval()
+
+
+def _batch(seed: int, n: int, **kwargs: int) -> dict:
+    rng = np.random.default_rng(seed)
+    return collate([random_sample(rng, **kwargs) for _ in range(n)])
+
+
+def _check_output(out: SpatialOutput, b: int, c: int, f: int) -> None:
+    assert out.eta.shape == (b, c, 2)
+    assert out.beta.shape == (b, c) and out.nu.shape == (b, c) and out.z_logits.shape == (b, c)
+    assert out.V_tril.shape == (b, c, 2, 2) and out.context.shape == (b, f)
+    for t in (out.eta, out.beta, out.V_tril, out.nu, out.z_logits, out.context):
+        assert torch.isfinite(t).all()
+    assert (out.beta > 0).all()
+    assert (out.nu > 1).all()  # ν > D − 1 with D = 2
+    assert torch.all(out.V_tril[..., 0, 1] == 0)
+    assert (torch.diagonal(out.V_tril, dim1=-2, dim2=-1) > 0).all()
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        pytest.param({}, id="random"),
+        pytest.param({"num_polylines": 0}, id="empty-map"),
+        pytest.param({"num_agents": 1}, id="single-agent"),
+        pytest.param({"num_agents": 1, "num_polylines": 0}, id="target-only"),
+    ],
+)
+def test_forward_shapes_and_constraints(kwargs: dict) -> None:
+    batch = _batch(3, 5, **kwargs)
+    model = _model()
+    _check_output(model(batch), 5, SMALL.num_components, SMALL.hidden_size)
+
+
+def test_default_config_forward() -> None:
+    model = _model(GnevaConfig())
+    _check_output(model(_batch(0, 2)), 2, 6, 128)
+    assert model.num_parameters() == sum(p.numel() for p in model.parameters())
+
+
+def test_num_parameters_trainable_only() -> None:
+    model = _model()
+    traj = sum(p.numel() for p in model.trajectory_parameters())
+    for p in model.spatial_parameters():
+        p.requires_grad_(False)
+    assert model.num_parameters(trainable_only=True) == traj
+    assert 0 < traj < model.num_parameters()
+
+
+def _rows(out: SpatialOutput, i: int) -> list[torch.Tensor]:
+    return [out.eta[i], out.beta[i], out.V_tril[i], out.nu[i], out.z_logits[i], out.context[i]]
+
+
+def test_padding_invariance_alone_vs_batched() -> None:
+    """A sample's output does not depend on the other samples padding A and P."""
+    rng = np.random.default_rng(7)
+    small = random_sample(rng, num_agents=2, num_polylines=3)
+    big = [random_sample(rng, num_agents=12, num_polylines=30) for _ in range(2)]
+    model = _model()
+    alone = model(collate([small]))
+    batched = model(collate([big[0], small, big[1]]))
+    for a, b in zip(_rows(alone, 0), _rows(batched, 1)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_permutation_invariance_of_others_and_map() -> None:
+    rng = np.random.default_rng(11)
+    s = random_sample(rng, num_agents=6, num_polylines=8)
+    batch = collate([s])
+    perm_a = torch.tensor([0, 3, 5, 1, 4, 2])  # target stays row 0
+    perm_p = torch.randperm(batch["map_mask"].shape[1], generator=torch.Generator().manual_seed(0))
+    permuted = dict(batch)
+    for key in (
+        "agent_xy",
+        "agent_vel",
+        "agent_heading",
+        "agent_valid",
+        "agent_type",
+        "agent_size",
+        "agent_mask",
+    ):
+        permuted[key] = batch[key][:, perm_a]
+    for key in ("map_points", "map_point_valid", "map_type", "map_attrs", "map_mask"):
+        permuted[key] = batch[key][:, perm_p]
+    model = _model()
+    for a, b in zip(_rows(model(batch), 0), _rows(model(permuted), 0)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_masked_map_equals_no_map() -> None:
+    rng = np.random.default_rng(5)
+    s = random_sample(rng, num_agents=4, num_polylines=6)
+    batch = collate([s])
+    masked = dict(batch)
+    masked["map_mask"] = torch.zeros_like(batch["map_mask"])
+    masked["map_points"] = torch.randn_like(batch["map_points"]) * 100
+    nomap = collate([random_sample(np.random.default_rng(5), num_agents=4, num_polylines=0)])
+    model = _model()
+    out_masked = model(masked)
+    for key in ("agent_xy", "agent_vel", "agent_heading"):
+        assert torch.equal(nomap[key], batch[key])
+    for a, b in zip(_rows(out_masked, 0), _rows(model(nomap), 0)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_map_changes_the_output() -> None:
+    """Sanity: the invariance tests are not vacuous (the map is actually used)."""
+    batch = _batch(2, 1, num_polylines=5)
+    moved = dict(batch)
+    moved["map_points"] = batch["map_points"] + 3.0
+    model = _model()
+    assert not torch.allclose(model(batch).eta, model(moved).eta)
+
+
+def test_interaction_branch_uses_only_agents_seen_at_last_step() -> None:
+    batch = _batch(4, 1, num_agents=3, num_polylines=0)
+    batch["agent_valid"][0, 1, -1] = False  # agent 1 not observed at H: invisible to interaction
+    model = _model()
+    base = model(batch)
+    moved = dict(batch)
+    moved["agent_xy"] = batch["agent_xy"].clone()
+    moved["agent_xy"][0, 1, :-1] += 5.0
+    out = model(moved)
+    # V, ν come from the interaction branch only; η from the context branch, which sees agent 1.
+    torch.testing.assert_close(out.V_tril, base.V_tril)
+    torch.testing.assert_close(out.nu, base.nu)
+    assert not torch.allclose(out.eta, base.eta)
+
+
+def test_trajectory_shape_and_goal_endpoint() -> None:
+    model = _model()
+    context = torch.randn(3, SMALL.hidden_size)
+    goals = torch.randn(3, 6, 2) * 20
+    traj = model.trajectory(context, goals)
+    assert traj.shape == (3, 6, SMALL.future_steps, 2)
+    torch.testing.assert_close(traj[:, :, -1], goals)
+    assert not torch.allclose(traj[:, :, 0], goals)
+
+
+def test_cholesky_2x2_positive_diagonal() -> None:
+    raw = torch.tensor([[-30.0, 0.0], [5.0, 2.0]])
+    off = torch.tensor([1.5, -2.0])
+    tril = cholesky_2x2(raw, off, 1e-4)
+    assert (torch.diagonal(tril, dim1=-2, dim2=-1) >= 1e-4).all()
+    torch.testing.assert_close(tril[:, 1, 0], off)
+    assert torch.all(tril[:, 0, 1] == 0)
+
+
+def _grads(model: GNeVA) -> dict[str, torch.Tensor | None]:
+    return {n: p.grad for n, p in model.named_parameters()}
+
+
+def test_stage1_gradients_reach_all_spatial_parameters() -> None:
+    model = _model()
+    model.train()
+    for p in model.trajectory_parameters():
+        p.requires_grad_(False)
+    batch = _batch(1, 8)
+    goal, has = goal_from_future(batch)
+    loss, _ = spatial_loss(goal, model(batch), model.prior, has)
+    loss.backward()
+    for name, grad in _grads(model).items():
+        if name.startswith("trajectory_net."):
+            assert grad is None, name
+        else:
+            assert grad is not None and torch.isfinite(grad).all(), name
+            assert grad.abs().sum() > 0, name
+
+
+def test_stage2_gradients_reach_only_the_trajectory_network() -> None:
+    model = _model()
+    for p in model.spatial_parameters():
+        p.requires_grad_(False)
+    batch = _batch(1, 8)
+    goal, _ = goal_from_future(batch)
+    with torch.no_grad():
+        context = model(batch).context
+    traj = model.trajectory(context, goal.unsqueeze(1))[:, 0]
+    loss, logs = trajectory_loss(traj, batch, 1.0)
+    loss.backward()
+    assert logs["ade_m"] > 0
+    for name, grad in _grads(model).items():
+        if name.startswith("trajectory_net."):
+            assert grad is not None and grad.abs().sum() > 0, name
+        else:
+            assert grad is None, name
