@@ -94,8 +94,9 @@ def test_layout_matches_documentation() -> None:
     assert header["scenario_label"] == s.scenario_label.value
     for name, dtype, shape, offset, nbytes in header["arrays"]:
         assert offset % 8 == 0
-        arr = np.frombuffer(b, dtype=np.dtype(dtype), count=int(np.prod(shape)),
-                            offset=data_start + offset).reshape(shape)
+        arr = np.frombuffer(
+            b, dtype=np.dtype(dtype), count=int(np.prod(shape)), offset=data_start + offset
+        ).reshape(shape)
         assert arr.nbytes == nbytes
         np.testing.assert_array_equal(arr, getattr(s, name))
 

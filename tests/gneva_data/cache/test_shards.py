@@ -1,0 +1,214 @@
+"""MCAP / Parquet shard writers and random-access readers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from gneva_data.cache import shards
+from gneva_data.cache.codec import encode_sample
+from gneva_data.cache.shards import (
+    ShardFormat,
+    ShardReader,
+    format_from_path,
+    open_shard_writer,
+    write_shard,
+)
+from gneva_data.errors import CacheError, CorruptShardError
+from gneva_data.sample import Sample
+from gneva_data.testing import random_sample
+
+FORMATS = [
+    pytest.param(ShardFormat.MCAP, id="mcap"),
+    pytest.param(ShardFormat.PARQUET, id="parquet"),
+]
+
+
+def _samples(n: int, seed: int = 0) -> list[Sample]:
+    rng = np.random.default_rng(seed)
+    return [
+        random_sample(
+            rng, sample_id=f"interaction/train/DR_T/{i}/1", future_steps=None if i % 7 == 3 else 30
+        )
+        for i in range(n)
+    ]
+
+
+@pytest.fixture(scope="module")
+def samples() -> list[Sample]:
+    # enough for many MCAP chunks (32 KiB) and several Parquet row groups (64 rows)
+    return _samples(150)
+
+
+def _write(path: Path, samples: list[Sample], fmt: ShardFormat) -> Path:
+    with open_shard_writer(path, fmt) as w:
+        positions = [w.write(s) for s in samples]
+    assert positions == list(range(len(samples)))
+    return path
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_write_read_all_equal(tmp_path: Path, samples: list[Sample], fmt: ShardFormat) -> None:
+    path = _write(tmp_path / f"a.{fmt}", samples, fmt)
+    with ShardReader(path) as r:
+        assert r.format is fmt
+        assert len(r) == len(samples)
+        for p, s in enumerate(samples):
+            assert r.read(p, s.sample_id).equals(s)
+        got = list(r.iter_samples())
+    assert len(got) == len(samples)
+    assert all(a.equals(b) for a, b in zip(got, samples))
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_random_access_order_independent(
+    tmp_path: Path, samples: list[Sample], fmt: ShardFormat
+) -> None:
+    path = _write(tmp_path / f"a.{fmt}", samples, fmt)
+    order = np.random.default_rng(9).permutation(len(samples))
+    with ShardReader(path) as r:
+        for p in np.concatenate([order, order[::-1]]):
+            assert r.read(int(p)).sample_id == samples[p].sample_id
+        assert r.read(int(order[0])).equals(samples[order[0]])
+
+
+def test_mcap_has_several_chunks_and_is_self_describing(
+    tmp_path: Path, samples: list[Sample]
+) -> None:
+    from mcap.reader import make_reader
+
+    path = _write(tmp_path / "a.mcap", samples, ShardFormat.MCAP)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 5
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    (schema,) = summary.schemas.values()
+    assert schema.name == "gneva.Sample" and b"agent_xy" in schema.data
+    (channel,) = summary.channels.values()
+    assert channel.topic == "/gneva/sample" and channel.message_encoding == "gneva-ndarray-v1"
+    # the standard mcap reader sees one message per sample, log_time = position
+    with open(path, "rb") as f:
+        msgs = list(make_reader(f).iter_messages())
+    assert [m.log_time for _, _, m in msgs] == list(range(len(samples)))
+    assert msgs[5][2].data == encode_sample(samples[5])
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_read_payload_and_out_of_range(
+    tmp_path: Path, samples: list[Sample], fmt: ShardFormat
+) -> None:
+    path = _write(tmp_path / f"a.{fmt}", samples[:10], fmt)
+    with ShardReader(path) as r:
+        assert r.read_payload(4) == encode_sample(samples[4])
+        with pytest.raises(IndexError):
+            r.read(10)
+        with pytest.raises(CorruptShardError, match="holds sample"):
+            r.read(3, samples[4].sample_id)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+@pytest.mark.parametrize("cut", [1, 5, 64], ids=lambda c: f"cut{c}")
+def test_truncated_shard_raises_naming_shard(
+    tmp_path: Path, samples: list[Sample], fmt: ShardFormat, cut: int
+) -> None:
+    path = _write(tmp_path / f"broken.{fmt}", samples[:40], fmt)
+    data = path.read_bytes()
+    path.write_bytes(data[:-cut])
+    with pytest.raises(CorruptShardError, match="broken") as e:
+        with ShardReader(path) as r:
+            for p in range(len(r)):
+                r.read(p)
+    assert e.value.shard == str(path)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_truncated_to_half_raises(tmp_path: Path, samples: list[Sample], fmt: ShardFormat) -> None:
+    path = _write(tmp_path / f"half.{fmt}", samples[:40], fmt)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(CorruptShardError, match="half"):
+        ShardReader(path)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_flipped_byte_in_data_detected_by_reader(
+    tmp_path: Path, samples: list[Sample], fmt: ShardFormat
+) -> None:
+    path = _write(tmp_path / f"flip.{fmt}", samples[:40], fmt)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 3] ^= 0xFF  # inside the compressed sample data
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptShardError, match="flip") as e:
+        with ShardReader(path) as r:
+            for p, s in enumerate(samples[:40]):
+                r.read(p, s.sample_id)
+    assert e.value.sample_id is not None and e.value.sample_id.startswith("interaction/")
+
+
+def test_mcap_bad_start_magic(tmp_path: Path, samples: list[Sample]) -> None:
+    path = _write(tmp_path / "m.mcap", samples[:5], ShardFormat.MCAP)
+    data = bytearray(path.read_bytes())
+    data[1] = ord("X")
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptShardError, match="magic"):
+        ShardReader(path)
+
+
+def test_mcap_summary_corruption_detected(tmp_path: Path, samples: list[Sample]) -> None:
+    path = _write(tmp_path / "s.mcap", samples[:20], ShardFormat.MCAP)
+    data = bytearray(path.read_bytes())
+    data[-60] ^= 0x01  # inside the summary section (summary offsets / statistics)
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptShardError, match="summary"):
+        ShardReader(path)
+
+
+def test_foreign_mcap_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("foo.Bar", "jsonschema", b"{}")
+        ch = w.register_channel("/foo", "json", sid)
+        w.add_message(ch, log_time=0, data=b"{}", publish_time=0)
+        w.finish()
+    with pytest.raises(CacheError, match="not a gneva shard"):
+        ShardReader(path)
+
+
+def test_missing_file_and_tmp_names(tmp_path: Path) -> None:
+    with pytest.raises(CacheError, match="cannot open"):
+        ShardReader(tmp_path / "nope.mcap")
+    with pytest.raises(CacheError, match="temporary"):
+        format_from_path(tmp_path / "a.mcap.tmp-123")
+    assert format_from_path(Path("x/part-1.parquet")) is ShardFormat.PARQUET
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_write_shard_renames_and_reports_sizes(
+    tmp_path: Path, samples: list[Sample], fmt: ShardFormat
+) -> None:
+    path = tmp_path / f"w.{fmt}"
+    sizes = write_shard(path, samples[:12], fmt)
+    assert sizes == [len(encode_sample(s)) for s in samples[:12]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+    with ShardReader(path) as r:
+        assert len(r) == 12
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_empty_shard(tmp_path: Path, fmt: ShardFormat) -> None:
+    path = _write(tmp_path / f"e.{fmt}", [], fmt)
+    with ShardReader(path) as r:
+        assert len(r) == 0
+        assert list(r.iter_samples()) == []
+
+
+def test_writer_closed_refuses(tmp_path: Path, samples: list[Sample]) -> None:
+    w = open_shard_writer(tmp_path / "c.mcap", ShardFormat.MCAP)
+    w.close()
+    with pytest.raises(CacheError, match="closed"):
+        w.write(samples[0])
+    assert shards.MCAP_CHUNK_BYTES >= 16 * 1024
