@@ -248,7 +248,7 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
         df = pl.read_csv(path, infer_schema=False, has_header=True)
     except (pl.exceptions.PolarsError, OSError, UnicodeDecodeError) as e:
         raise _unreadable_csv(path, e) from None
-    header = [c.strip() for c in df.columns]
+    header = [c.strip().lstrip("\ufeff") for c in df.columns]
     df.columns = header
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if len(missing) == len(REQUIRED_COLUMNS):
@@ -273,76 +273,80 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
         )
     if df.height == 0:
         raise SchemaError(path, "header only, no data rows", line=2, expected=">= 1 row", found=0)
-    df = df.select(REQUIRED_COLUMNS)
 
     def line_of(row: int) -> int:
         return int(row) + 2  # 1-based, after the header line
 
-    # ---- missing values
-    nulls = df.select(pl.all().is_null())
-    for c in REQUIRED_COLUMNS:
-        miss = np.flatnonzero(nulls[c].to_numpy())
-        if miss.size:
-            raise SchemaError(
-                path,
-                "missing value",
-                line=line_of(miss[0]),
-                column=c,
-                expected="a value",
-                found="empty",
-            )
-    # ---- numbers
+    # one polars pass (one collect): stripped strings, numbers, object-type codes, track ranks
+    stripped = {c: pl.col(c).str.strip_chars() for c in REQUIRED_COLUMNS}
+    otype_codes = {t: i for i, t in enumerate(OBJECT_TYPES)}
+    cols = df.select(
+        *(stripped[c].cast(pl.Float64, strict=False).alias(c) for c in ("TIMESTAMP", "X", "Y")),
+        stripped["OBJECT_TYPE"]
+        .replace_strict(otype_codes, default=-1, return_dtype=pl.Int8)
+        .alias("otype"),
+        (stripped["TRACK_ID"].rank("dense") - 1).cast(pl.Int64).alias("track"),
+        stripped["CITY_NAME"].alias("city"),
+        pl.any_horizontal(*(pl.col(c).is_null() for c in REQUIRED_COLUMNS)).alias("any_null"),
+    )
+    any_null = cols["any_null"].to_numpy()
+    if any_null.any():
+        r = int(np.flatnonzero(any_null)[0])
+        c = next(c for c in REQUIRED_COLUMNS if df[c][r] is None)
+        raise SchemaError(
+            path, "missing value", line=line_of(r), column=c, expected="a value", found="empty"
+        )
     numeric: dict[str, np.ndarray] = {}
     for c in ("TIMESTAMP", "X", "Y"):
-        raw = df[c].str.strip_chars()
-        vals = raw.cast(pl.Float64, strict=False)
-        bad = np.flatnonzero(vals.is_null().to_numpy())
-        if bad.size:
+        arr = cols[c].to_numpy()
+        bad_mask = cols[c].is_null().to_numpy() if cols[c].null_count() else None
+        if bad_mask is not None:
+            r = int(np.flatnonzero(bad_mask)[0])
             raise SchemaError(
                 path,
                 "non-numeric value",
-                line=line_of(bad[0]),
+                line=line_of(r),
                 column=c,
                 expected="a number",
-                found=repr(raw[int(bad[0])]),
+                found=repr(df[c][r].strip()),
             )
-        arr = vals.to_numpy().astype(np.float64, copy=False)
+        arr = arr.astype(np.float64, copy=False)
         nonfinite = np.flatnonzero(~np.isfinite(arr))
         if nonfinite.size:
+            r = int(nonfinite[0])
             raise InputError(
                 path,
                 "non-finite value (NaN coordinate or timestamp)",
-                line=line_of(nonfinite[0]),
+                line=line_of(r),
                 column=c,
                 expected="a finite number",
-                found=repr(raw[int(nonfinite[0])]),
+                found=repr(df[c][r].strip()),
             )
         numeric[c] = arr
-    track = df["TRACK_ID"].str.strip_chars().to_numpy().astype(str)
-    otype = df["OBJECT_TYPE"].str.strip_chars().to_numpy().astype(str)
-    city = df["CITY_NAME"].str.strip_chars().to_numpy().astype(str)
-
-    bad_type = np.flatnonzero(~np.isin(otype, OBJECT_TYPES))
+    otype_code = cols["otype"].to_numpy()
+    bad_type = np.flatnonzero(otype_code < 0)
     if bad_type.size:
+        r = int(bad_type[0])
         raise SchemaError(
             path,
             "unknown OBJECT_TYPE",
-            line=line_of(bad_type[0]),
+            line=line_of(r),
             column="OBJECT_TYPE",
             expected="/".join(OBJECT_TYPES),
-            found=otype[bad_type[0]],
+            found=df["OBJECT_TYPE"][r].strip(),
         )
-    cities = np.unique(city)
-    if cities.size != 1:
-        first_other = int(np.flatnonzero(city != city[0])[0])
+    city_col = cols["city"]
+    if city_col.n_unique() != 1:
+        first_other = int(np.flatnonzero((city_col != city_col[0]).to_numpy())[0])
         raise InputError(
             path,
             "more than one city in one scenario",
             line=line_of(first_other),
             column="CITY_NAME",
             expected="one city",
-            found=cities.tolist(),
+            found=sorted(city_col.unique().to_list()),
         )
+    city = str(city_col[0])
 
     # ---- pivot to (A, S)
     uniq_ts, step = np.unique(numeric["TIMESTAMP"], return_inverse=True)
@@ -355,7 +359,14 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
             expected=want,
             found=int(uniq_ts.size),
         )
-    uniq_tr, first_row, agent_of_row = np.unique(track, return_index=True, return_inverse=True)
+    agent_of_row = cols["track"].to_numpy()  # (N,) dense rank of the track id (sorted ids)
+    n_tracks = int(agent_of_row.max()) + 1
+    first_row = np.full(n_tracks, agent_of_row.size, dtype=np.int64)
+    np.minimum.at(first_row, agent_of_row, np.arange(agent_of_row.size))
+    track_names = df["TRACK_ID"].str.strip_chars()
+    uniq_tr = track_names.gather(first_row).to_numpy().astype(str)
+    otype = np.asarray(OBJECT_TYPES)[otype_code]
+    track = track_names  # for messages only
 
     # each track has one OBJECT_TYPE
     types_of_track = otype[first_row]
@@ -410,7 +421,7 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
     return Scenario(
         dataset=Argoverse1Adapter.name,
         split=split,
-        location=str(cities[0]),
+        location=city,
         scenario_id=path.stem,
         scenario_label=ScenarioLabel.URBAN,
         track_ids=uniq_tr[order].astype(str),
