@@ -40,6 +40,12 @@ REQUIRED_COLUMNS: tuple[str, ...] = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X"
 OBJECT_TYPES: tuple[str, ...] = ("AGENT", "AV", "OTHERS")
 #: Split name → folder name under the raw root.
 SPLIT_FOLDERS: dict[str, str] = {"train": "train", "val": "val", "test": "test_obs"}
+#: Other folder names accepted for a split (as some tarball versions / tools name them).
+SPLIT_FOLDER_ALIASES: dict[str, tuple[str, ...]] = {
+    "train": ("forecasting_train_v1.1",),
+    "val": ("forecasting_val_v1.1",),
+    "test": ("test", "forecasting_test_v1.1"),
+}
 HISTORY_STEPS = 20
 FUTURE_STEPS = 30
 
@@ -90,7 +96,11 @@ class Argoverse1Adapter:
 
     # ------------------------------------------------------------------ discovery
     def _is_split_layout(self) -> bool:
-        return any((self.raw_root / f).is_dir() for f in SPLIT_FOLDERS.values())
+        return any(self._split_folders(s) for s in SPLIT_FOLDERS)
+
+    def _split_folders(self, split: str) -> list[Path]:
+        names = (SPLIT_FOLDERS[split], *SPLIT_FOLDER_ALIASES[split])
+        return [self.raw_root / n for n in names if (self.raw_root / n).is_dir()]
 
     @staticmethod
     def _csvs_in(folder: Path) -> list[Path]:
@@ -117,8 +127,7 @@ class Argoverse1Adapter:
         found: list[tuple[Path, str]] = []
         if self._is_split_layout():
             for s in splits:
-                folder = self.raw_root / SPLIT_FOLDERS[s]
-                if folder.is_dir():
+                for folder in self._split_folders(s):
                     found.extend((p, s) for p in self._csvs_in(folder))
         elif self.default_split in splits:
             found.extend((p, self.default_split) for p in self._csvs_in(self.raw_root))

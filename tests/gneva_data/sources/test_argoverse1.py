@@ -521,3 +521,25 @@ def test_ragged_row_and_wrong_header_messages(tmp_path: Path, pit_csv: Path) -> 
     with pytest.raises(SchemaError, match="wrong header") as info:
         read_forecasting_csv(no_header, split="train")
     assert info.value.line == 1
+
+
+@pytest.mark.parametrize(
+    ("folder", "split"),
+    [
+        pytest.param("forecasting_train_v1.1/data", "train", id="train_v1.1_name"),
+        pytest.param("forecasting_val_v1.1", "val", id="val_v1.1_no_data"),
+        pytest.param("test/data", "test", id="test_alias"),
+        pytest.param("val", "val", id="val_no_data_subfolder"),
+    ],
+)
+def test_split_folder_aliases(tmp_path: Path, pit_csv: Path, folder: str, split: str) -> None:
+    (tmp_path / folder).mkdir(parents=True)
+    if split == "test":
+        _write_first_steps(pit_csv, tmp_path / folder / "1.csv", 20)
+    else:
+        shutil.copy(pit_csv, tmp_path / folder / "1.csv")
+    ad = Argoverse1Adapter(tmp_path, map_dir=pit_csv.parents[2] / "map_files")
+    (item,) = ad.discover(("train", "val", "test"))
+    assert item.split == split and item.key == f"{folder}/1.csv"
+    (sc,) = list(ad.read(item))
+    assert isinstance(sc, Scenario) and sc.split == split
