@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -44,9 +45,10 @@ def test_test_split_sample_is_valid() -> None:
     assert s.timestamps_s.shape == (s.history_steps,)
 
 
-def _set(name: str, value: Callable[[Sample], object]) -> Callable[[Sample], Sample]:
+def _set(name: str, value: Callable[[Sample], Any]) -> Callable[[Sample], Sample]:
     def f(s: Sample) -> Sample:
-        return dataclasses.replace(s, **{name: value(s)})
+        changes: dict[str, Any] = {name: value(s)}
+        return dataclasses.replace(s, **changes)
 
     return f
 

@@ -39,7 +39,7 @@ def _random_map(seed: int, n_lanes: int = 60, n_lines: int = 20) -> VectorMap:
     p = len(types)
     attrs = np.zeros((p, len(MAP_ATTR_NAMES)), np.float32)
     attrs[:, MAP_ATTR_NAMES.index("is_lane")] = np.array(types) == 0
-    is_lane = np.arange(e) < n_lanes
+    lane_mask = np.arange(e) < n_lanes
     return VectorMap(
         name=f"rand{seed}",
         points_xy=np.concatenate(pts),
@@ -49,7 +49,7 @@ def _random_map(seed: int, n_lanes: int = 60, n_lines: int = 20) -> VectorMap:
         element_of_polyline=np.array(elem_of_poly, np.int64),
         polyline_ids=np.array(poly_ids, np.int64),
         element_ids=np.arange(e, dtype=np.int64) + 1000,
-        element_is_lane=is_lane,
+        element_is_lane=lane_mask,
         element_geoms=np.array(geoms, dtype=object),
     )
 
@@ -97,7 +97,7 @@ def test_crop_matches_brute_force(seed: int, cx: float, cy: float, radius: float
     np.testing.assert_array_equal(crop.types, m.types[polys])
     np.testing.assert_array_equal(crop.attrs, m.attrs[polys])
     expected_pts = (
-        np.concatenate([m.polyline(p) for p in polys]) if polys.size else np.zeros((0, 2))
+        np.concatenate([m.polyline(int(p)) for p in polys]) if polys.size else np.zeros((0, 2))
     )
     np.testing.assert_array_equal(crop.points_xy, expected_pts)
     assert crop.offsets.dtype == np.int32
