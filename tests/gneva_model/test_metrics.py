@@ -1,0 +1,170 @@
+"""Metrics on hand-computed cases (expected numbers worked out from the DESIGN.md definitions)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gneva_model import metrics as M
+
+# One sample, K = 2 modes, T = 2 steps; gt moves along +x.
+GT = np.array([[[1.0, 0.0], [2.0, 0.0]]])
+PRED = np.array(
+    [
+        [
+            [[1.0, 1.0], [2.0, 1.0]],  # mode 0: errors 1, 1      → ADE 1.0,  FDE 1.0
+            [[4.0, 0.0], [2.0, 0.5]],  # mode 1: errors 3, 0.5    → ADE 1.75, FDE 0.5
+        ]
+    ]
+)
+CONF = np.array([[0.3, 0.1]])
+
+
+def test_min_ade_min_fde_and_argoverse_ade() -> None:
+    assert M.min_ade(PRED, GT)[0] == pytest.approx(1.0)  # mode 0
+    assert M.min_fde(PRED, GT)[0] == pytest.approx(0.5)  # mode 1
+    assert M.argoverse_min_ade(PRED, GT)[0] == pytest.approx(1.75)  # ADE of mode 1
+
+
+def test_brier_min_fde() -> None:
+    # p = 0.1 / (0.3 + 0.1) = 0.25 → 0.5 + 0.75² = 1.0625
+    assert M.brier_min_fde(PRED, CONF, GT)[0] == pytest.approx(1.0625)
+
+
+def test_miss_rate_argoverse_threshold() -> None:
+    assert M.miss_rate_argoverse(PRED, GT)[0] == 0.0
+    far = PRED + np.array([0.0, 2.5])  # final points (2, 3.5) and (2, 3.0)
+    # mode 0 FDE = 3.5, mode 1 FDE = 3.0 > 2 → miss
+    assert M.min_fde(far, GT)[0] == pytest.approx(3.0)
+    assert M.miss_rate_argoverse(far, GT)[0] == 1.0
+    exactly = GT[:, None] + np.array([2.0, 0.0])  # minFDE == 2.0 is not > 2.0
+    assert M.miss_rate_argoverse(exactly, GT)[0] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("speed", "expected"),
+    [
+        pytest.param(0.5, 1.0, id="slow"),
+        pytest.param(1.4, 1.0, id="at1.4"),
+        pytest.param(6.2, 1.5, id="mid"),  # 1 + 4.8 / 9.6
+        pytest.param(11.0, 2.0, id="at11"),
+        pytest.param(20.0, 2.0, id="fast"),
+    ],
+)
+def test_interaction_longitudinal_threshold(speed: float, expected: float) -> None:
+    assert float(M.interaction_longitudinal_threshold(np.array(speed))) == pytest.approx(expected)
+
+
+def interaction_case(offset_xy: tuple[float, float], yaw: float, speed: float) -> float:
+    """One mode whose final point is gt_T + offset; gt yaw/speed at T given."""
+    gt = np.zeros((1, 3, 2))
+    gt[0, :, 0] = [1.0, 2.0, 3.0]
+    pred = gt[:, None].copy()
+    pred[0, 0, -1] += offset_xy
+    heading = np.full((1, 3), yaw)
+    vel = np.zeros((1, 3, 2))
+    vel[0, :, 0] = speed * math.cos(yaw)
+    vel[0, :, 1] = speed * math.sin(yaw)
+    return float(M.miss_rate_interaction(pred, gt, heading, vel)[0])
+
+
+@pytest.mark.parametrize(
+    ("offset", "yaw", "speed", "miss"),
+    [
+        pytest.param((1.4, 0.0), 0.0, 6.2, 0.0, id="lon1.4_below_thr1.5"),
+        pytest.param((1.4, 0.0), 0.0, 0.5, 1.0, id="lon1.4_above_thr1.0"),
+        pytest.param((1.9, 0.0), 0.0, 20.0, 0.0, id="lon1.9_fast"),
+        pytest.param((0.0, 0.9), 0.0, 20.0, 0.0, id="lat0.9"),
+        pytest.param((0.0, 1.1), 0.0, 20.0, 1.0, id="lat1.1"),
+        # yaw 90°: an x offset is lateral, a y offset longitudinal
+        pytest.param((1.5, 0.0), math.pi / 2, 20.0, 1.0, id="yaw90_x_is_lateral"),
+        pytest.param((0.0, 1.9), math.pi / 2, 20.0, 0.0, id="yaw90_y_is_longitudinal"),
+        # yaw 45°, offset (0.5, 0.5): lon = 0.707, lat = 0 → hit at thr 1
+        pytest.param((0.5, 0.5), math.pi / 4, 0.0, 0.0, id="yaw45_along"),
+        # yaw 45°, offset (-0.8, 0.8): lon = 0, lat = 1.131 → miss
+        pytest.param((-0.8, 0.8), math.pi / 4, 0.0, 1.0, id="yaw45_across"),
+    ],
+)
+def test_miss_rate_interaction_cases(
+    offset: tuple[float, float], yaw: float, speed: float, miss: float
+) -> None:
+    assert interaction_case(offset, yaw, speed) == miss
+
+
+def test_miss_rate_interaction_needs_every_mode_to_miss() -> None:
+    gt = np.array([[[1.0, 0.0], [2.0, 0.0]]])
+    pred = np.stack([gt[0] + [0.0, 3.0], gt[0] + [0.0, 0.5]])[None]  # mode 1 hits
+    heading = np.zeros((1, 2))
+    vel = np.zeros((1, 2, 2))
+    assert M.miss_rate_interaction(pred, gt, heading, vel)[0] == 0.0
+    assert M.miss_rate_interaction(pred[:, :1], gt, heading, vel)[0] == 1.0
+    # an invalid mode never hits
+    mv = np.array([[True, False]])
+    assert M.miss_rate_interaction(pred, gt, heading, vel, mode_valid=mv)[0] == 1.0
+
+
+def test_partial_validity_uses_last_valid_step() -> None:
+    gt = np.array([[[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]])
+    valid = np.array([[True, True, False]])
+    pred = gt[:, None].copy()
+    pred[0, 0, 0, 1] = 1.0  # error 1 at step 0
+    pred[0, 0, 1, 1] = 3.0  # error 3 at step 1 (the last valid one)
+    pred[0, 0, 2, 1] = 100.0  # invalid step: ignored
+    assert M.min_ade(pred, gt, valid)[0] == pytest.approx(2.0)  # (1 + 3) / 2
+    assert M.min_fde(pred, gt, valid)[0] == pytest.approx(3.0)
+    assert M.miss_rate_argoverse(pred, gt, valid)[0] == 1.0
+    # an invalid first step: ADE averages the valid ones only
+    valid2 = np.array([[False, True, True]])
+    assert M.min_ade(pred, gt, valid2)[0] == pytest.approx((3.0 + 100.0) / 2)
+
+
+def fake_batch(gt: np.ndarray, valid: np.ndarray, has: np.ndarray) -> dict[str, torch.Tensor]:
+    b, t, _ = gt.shape
+    return {
+        "target_future_xy": torch.tensor(gt, dtype=torch.float32),
+        "target_future_valid": torch.tensor(valid),
+        "target_future_heading": torch.zeros(b, t),
+        "target_future_vel": torch.zeros(b, t, 2),
+        "has_future": torch.tensor(has),
+    }
+
+
+def test_compute_metrics_and_exclusion_of_samples_without_future() -> None:
+    gt = np.concatenate([GT, GT])
+    pred = np.concatenate([PRED, PRED])
+    valid = np.array([[True, True], [False, False]])
+    batch = fake_batch(gt, valid, np.array([True, True]))
+    res = M.compute_metrics(torch.tensor(pred), torch.tensor(np.concatenate([CONF, CONF])), batch)
+    assert set(res) == set(M.METRIC_NAMES)
+    assert res["minADE6"][0] == pytest.approx(1.0)
+    assert res["minFDE6"][0] == pytest.approx(0.5)
+    assert res["ADE_of_minFDE6"][0] == pytest.approx(1.75)
+    assert res["brier-minFDE6"][0] == pytest.approx(1.0625)
+    assert res["MR6_argoverse"][0] == 0.0
+    # mode 1 error at T = (0, 0.5): lateral 0.5 < 1, lon 0 → hit
+    assert res["MR6_interaction"][0] == 0.0
+    for name in M.METRIC_NAMES:
+        assert math.isnan(res[name][1])  # no valid future step → excluded
+    assert math.isnan(res["goalNLL"][0])
+    summary = M.summarize(res)
+    assert summary["count"] == 1.0 and summary["minFDE6"] == pytest.approx(0.5)
+    # has_future False excludes the sample even with valid flags set
+    batch2 = fake_batch(gt, np.ones((2, 2), bool), np.array([True, False]))
+    res2 = M.compute_metrics(pred, np.concatenate([CONF, CONF]), batch2, goal_nll=[1.5, 2.0])
+    assert math.isnan(res2["minFDE6"][1]) and res2["goalNLL"].tolist() == [1.5, 2.0]
+
+
+def test_mode_valid_excludes_modes() -> None:
+    mv = np.array([[True, False]])
+    assert M.min_fde(PRED, GT, mode_valid=mv)[0] == pytest.approx(1.0)
+    assert M.min_ade(PRED, GT, mode_valid=mv)[0] == pytest.approx(1.0)
+    # the only valid mode gets all the confidence: brier = 1.0 + 0
+    assert M.brier_min_fde(PRED, CONF, GT, mode_valid=mv)[0] == pytest.approx(1.0)
+
+
+def test_shape_errors_are_reported() -> None:
+    with pytest.raises(ValueError, match="expected pred"):
+        M.min_fde(PRED[0], GT)
