@@ -66,13 +66,13 @@ ARGOVERSE_MAP_NAME = f"pruned_argoverse_{ARGOVERSE_CITY}_10000_vector_map.xml"
 #: Scene placement (origin x, y in m; rotation in rad) in the INTERACTION location frames.
 #: Each location has its own frame (like the real data, all near 1000 m), rotated so that the
 #: scenes do not overlap when a location is read with another location's map.
-_INTERACTION_PLACEMENT: dict[str, tuple[float, float, float]] = {
+INTERACTION_PLACEMENT: dict[str, tuple[float, float, float]] = {
     "roundabout": (1000.0, 1000.0, 0.0),
     "intersection": (1000.0, 1000.0, math.pi / 4),
     "merge": (880.0, 920.0, math.pi / 9),
 }
 #: Scene placement in the Argoverse city ``SYN`` (side by side, 1 km apart).
-_ARGOVERSE_PLACEMENT: dict[str, tuple[float, float, float]] = {
+ARGOVERSE_PLACEMENT: dict[str, tuple[float, float, float]] = {
     "roundabout": (1000.0, 1000.0, 0.0),
     "intersection": (2000.0, 1000.0, 0.0),
     "merge": (2900.0, 1000.0, 0.0),
@@ -1056,7 +1056,7 @@ def write_interaction(
             continue
         rng = np.random.default_rng([seed, si])
         loc = INTERACTION_LOCATIONS[scene]
-        ox, oy, rot = _INTERACTION_PLACEMENT[scene]
+        ox, oy, rot = INTERACTION_PLACEMENT[scene]
         geom = build_scene(scene, (ox, oy), rot, cfg)
         osm, osm_xy = _lanelet2_xml(geom)
         (out_root / "maps" / f"{loc}.osm").write_text(osm)
@@ -1246,6 +1246,8 @@ def write_argoverse1(
     the first 70 % of ids are train, the next 15 % val, the rest test (``test_obs``, 20 steps).
     Each scenario has an AGENT (placed so that it reaches its decision point, e.g. the stop
     line, around the last observed step), the AV and 1-6 OTHERS (which may enter or leave).
+    Scenarios are drawn in batches of 1000 from ``default_rng([seed, 1000 + batch])``, so the
+    bytes depend on ``(seed, num_scenarios, scenes, config)``.
 
     Args:
         out_root: Output folder (created).
@@ -1265,7 +1267,7 @@ def write_argoverse1(
     out_root = Path(out_root)
     geoms: dict[str, SceneGeometry] = {}
     for scene in scenes:
-        ox, oy, rot = _ARGOVERSE_PLACEMENT[scene]
+        ox, oy, rot = ARGOVERSE_PLACEMENT[scene]
         geoms[scene] = build_scene(scene, (ox, oy), rot, cfg)
     packed = {s: _pack(g.routes, cfg) for s, g in geoms.items()}
     (out_root / "map_files").mkdir(parents=True, exist_ok=True)

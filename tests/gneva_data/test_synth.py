@@ -273,7 +273,7 @@ def test_merge_lane_choices_match_probabilities(tmp_path: Path) -> None:
     first = rec.sort(["track_id", "frame_id"]).group_by("track_id", maintain_order=True).first()
     last = rec.sort(["track_id", "frame_id"]).group_by("track_id", maintain_order=True).last()
     # lateral position (left of the road direction) at entry and at exit, from the geometry
-    rot = synth._INTERACTION_PLACEMENT["merge"]
+    rot = synth.INTERACTION_PLACEMENT["merge"]
     ox, oy, a = rot
 
     def lat(df):
@@ -296,7 +296,7 @@ def test_intersection_targets_at_approach_are_multimodal(inter_root) -> None:
     root, manifest = inter_root
     loc = LOCS["intersection"]
     truth = manifest.locations[loc]
-    centre = np.array(synth._INTERACTION_PLACEMENT["intersection"][:2])
+    centre = np.array(synth.INTERACTION_PLACEMENT["intersection"][:2])
     df = pl.concat(
         [pl.read_csv(root / s / f"{loc}_{s}.csv", schema_overrides={"track_id": pl.String})
          for s in ("train", "val")]
