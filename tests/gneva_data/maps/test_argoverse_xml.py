@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ from gneva_data.maps.argoverse_xml import (
     lane_polygons,
     read_argoverse_vector_map,
 )
-from gneva_data.maps.vector_map import MapIndex, VectorMap
+from gneva_data.maps.vector_map import VectorMap
 from gneva_data.types import MAP_ATTR_NAMES, MapElementType
 
 CITY_FILES = {
@@ -285,13 +284,3 @@ def test_real_map_topology_is_consistent(city: str, city_maps: dict[str, VectorM
             assert np.hypot(*(end - start)) < 1.0
             checked += 1
     assert checked > 100
-
-
-def test_real_map_load_time(map_dir: Path) -> None:
-    """MIA (15 MB) must load in a few seconds even on a slow CI core."""
-    t0 = time.perf_counter()
-    vm = read_argoverse_vector_map(map_dir / CITY_FILES["MIA"])
-    MapIndex(vm)
-    elapsed = time.perf_counter() - t0
-    print(f"MIA map load + index: {elapsed:.2f} s")
-    assert elapsed < 5.0

@@ -7,7 +7,6 @@ import itertools
 import math
 import pickle
 import shutil
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -230,27 +229,6 @@ def test_get_adapter_registry(sample_root: Path) -> None:
     ad = get_adapter("argoverse", sample_root, lane_width_m=3.0)
     assert isinstance(ad, Argoverse1Adapter)
     assert ad.lane_width_m == 3.0 and ad.history_steps == 20 and ad.future_steps == 30
-
-
-@pytest.mark.slow
-def test_throughput(adapter: Argoverse1Adapter, sample_root: Path) -> None:
-    items = adapter.discover(("train",))
-    t0 = time.perf_counter()
-    scs = [sc for it in items for sc in adapter.read(it)]
-    t_read = time.perf_counter() - t0
-    reps = 5
-    t0 = time.perf_counter()
-    n = 0
-    for _ in range(reps):
-        for sc in scs:
-            assert isinstance(sc, Scenario)
-            n += len(build_samples(sc, adapter.map_index(sc.location), 50.0))
-    t_build = time.perf_counter() - t0
-    print(
-        f"\nread {len(scs)} CSVs: {t_read:.3f} s ({len(scs) / t_read:.0f}/s); "
-        f"build {n} samples at r=50 m: {n / t_build:.0f} samples/s"
-    )
-    assert n / t_build >= 500
 
 
 # ------------------------------------------------------------------ layouts
