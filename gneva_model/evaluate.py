@@ -113,18 +113,24 @@ def gneva_predictor(
     return run
 
 
-def baseline_predictors(k: int = 6) -> dict[str, Predictor]:
-    """The constant-velocity baselines: single mode and K heading/speed variants."""
+def baseline_predictors(k: int = 6, future_steps: int | None = None) -> dict[str, Predictor]:
+    """The constant-velocity baselines: single mode and K heading/speed variants.
+
+    Args:
+        k: Modes of the K-variant baseline.
+        future_steps: T; None takes the batch's ``target_future_xy`` length.
+    """
     from gneva_model import baselines
 
+    def steps(batch: Batch) -> int:
+        return int(batch["target_future_xy"].shape[1]) if future_steps is None else future_steps
+
     def cv(batch: Batch) -> SimpleOutput:
-        t = int(batch["target_future_xy"].shape[1])
-        traj = _np(baselines.constant_velocity(batch, t))
+        traj = _np(baselines.constant_velocity(batch, steps(batch)))
         return SimpleOutput(traj, np.ones(traj.shape[:2], dtype=np.float32))
 
     def cv_k(batch: Batch) -> SimpleOutput:
-        t = int(batch["target_future_xy"].shape[1])
-        traj, conf = baselines.constant_velocity_k(batch, t, k=k)
+        traj, conf = baselines.constant_velocity_k(batch, steps(batch), k=k)
         return SimpleOutput(_np(traj), _np(conf))
 
     return {CV: cv, CV_K: cv_k}

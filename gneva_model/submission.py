@@ -159,3 +159,26 @@ def write_submission(
         tmp.replace(path)
         written.append(path)
     return written
+
+
+def iter_predictions(
+    predictor: Any,
+    dataset: Any,
+    *,
+    batch_size: int = 64,
+    collate_fn: Any | None = None,
+    progress: bool = False,
+) -> Iterable[tuple[dict[str, Any], Any]]:
+    """(batch, predictor(batch)) over a dataset in order, for :func:`write_submission`."""
+    from tqdm import tqdm
+
+    from gneva_model.evaluate import default_collate
+
+    loader = torch.utils.data.DataLoader(
+        dataset,
+        batch_size=batch_size,
+        shuffle=False,
+        collate_fn=collate_fn if collate_fn is not None else default_collate(dataset),
+    )
+    for batch in tqdm(loader, disable=not progress, desc="predict", unit="batch"):
+        yield batch, predictor(batch)

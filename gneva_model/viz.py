@@ -95,6 +95,7 @@ def plot_sample(
     title: str | None = None,
     show_density: bool = True,
     legend: bool = True,
+    min_view_m: float = 20.0,
 ) -> None:
     """Draw one batch row and its prediction on ``ax`` (target frame, metres).
 
@@ -110,6 +111,7 @@ def plot_sample(
         title: Axes title.
         show_density: Draw the posterior predictive density heat map.
         legend: Draw a legend.
+        min_view_m: Smallest side of the (square) view, metres.
     """
     _draw_map(ax, batch, row)
 
@@ -152,18 +154,28 @@ def plot_sample(
         conf = _np(prediction.goal_confidence)[row]  # (K,)
         traj = _np(prediction.trajectories)[row]  # (K, T, 2)
         focus += [goals, traj.reshape(-1, 2)]
-        pts = np.concatenate([f for f in focus if len(f)], axis=0)
-        lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    pts = np.concatenate([f for f in focus if len(f)], axis=0)
+    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    # square view around the points of interest; the density grid covers exactly the view
+    centre, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, min_view_m / 2)
+    extent = (
+        float(centre[0] - half),
+        float(centre[0] + half),
+        float(centre[1] - half),
+        float(centre[1] + half),
+    )
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    if prediction is not None:
         if show_density and getattr(prediction, "mixture", None) is not None:
-            extent = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
             dens = _density_grid(prediction, row, extent, grid_size)
             ax.imshow(
-                np.ma.masked_less(dens, 1e-3),
+                np.ma.masked_less(dens, 1e-2),
                 extent=extent,
                 origin="lower",
                 cmap="magma_r",
-                alpha=0.65,
-                zorder=5,
+                alpha=0.7,
+                zorder=0,
                 interpolation="bilinear",
                 aspect="auto",
             )
@@ -187,13 +199,6 @@ def plot_sample(
             zorder=10,
             label="goals (size = confidence)",
         )
-    else:
-        pts = np.concatenate([f for f in focus if len(f)], axis=0)
-        lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
-    # square view around the points of interest
-    centre, half = (lo + hi) / 2, float(np.max(hi - lo)) / 2
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_aspect("equal")
     ax.set_xlabel("x target frame [m]")
     ax.set_ylabel("y target frame [m]")

@@ -118,3 +118,43 @@ def test_malformed_sample_ids_are_gneva_errors(sample_id: str) -> None:
 def test_empty_predictions_raise(tmp_path: Path) -> None:
     with pytest.raises(GnevaError, match="no predictions"):
         write_submission([], tmp_path)
+
+
+@pytest.fixture(scope="module")
+def val_cache(interaction_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from gneva_data.cache.prep import prep
+
+    out = tmp_path_factory.mktemp("cache")
+    prep("interaction", interaction_root, out, splits=("val",), workers=1, progress=False)
+    return out
+
+
+def test_ground_truth_submission_reproduces_the_raw_val_rows(
+    val_cache: Path, interaction_root: Path, tmp_path: Path
+) -> None:
+    """Predicting the ground truth must give back the raw CSV x/y of frames 11..40 (world)."""
+    from gneva_data.dataset import GnevaDataset
+    from gneva_model.submission import iter_predictions
+
+    def truth(batch: dict) -> FakePrediction:
+        gt = batch["target_future_xy"]
+        return FakePrediction(gt[:, None].repeat(1, 2, 1, 1), torch.full((gt.shape[0], 2), 0.5))
+
+    ds = GnevaDataset(val_cache, "val")
+    paths = write_submission(iter_predictions(truth, ds, batch_size=50), tmp_path)
+    ids = pl.Utf8
+    for path in paths:
+        loc = path.name.removesuffix("_sub.csv")
+        sub = pl.read_csv(path, schema_overrides={"case_id": ids, "track_id": ids})
+        raw = pl.read_csv(
+            interaction_root / "val" / f"{loc}_val.csv",
+            schema_overrides={"case_id": ids, "track_id": ids},
+        )
+        joined = sub.join(raw, on=["case_id", "track_id", "frame_id"], how="left")
+        assert joined["x"].null_count() == 0  # every written row exists in the raw file
+        assert (joined["timestamp_ms"] == joined["timestamp_ms_right"]).all()
+        assert (joined["agent_type"] == joined["agent_type_right"]).all()
+        for col in ("x1", "x2"):
+            np.testing.assert_allclose(joined[col].to_numpy(), joined["x"].to_numpy(), atol=2e-3)
+        np.testing.assert_allclose(joined["y1"].to_numpy(), joined["y"].to_numpy(), atol=2e-3)
+    assert sum(pl.read_csv(p).height for p in paths) == len(ds) * T

@@ -1,0 +1,192 @@
+"""``gneva eval`` / ``gneva viz`` on a cache prepared from the real INTERACTION sample files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import polars as pl
+import pytest
+import torch
+from click.testing import CliRunner
+from gneva_cli.main import cli
+
+SMALL = "small_val.parquet"
+
+
+@pytest.fixture(scope="module")
+def val_cache(interaction_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from gneva_data.cache.prep import prep
+
+    out = tmp_path_factory.mktemp("cache")
+    report = prep("interaction", interaction_root, out, splits=("val",), workers=1, progress=False)
+    assert report.samples_written > 0
+    # a small named split (every 10th val sample) keeps the model runs fast
+    ids = pl.read_parquet(out / "index.parquet")["sample_id"].sort().gather_every(10)
+    (out / "splits").mkdir(exist_ok=True)
+    pl.DataFrame({"sample_id": ids}).write_parquet(out / "splits" / SMALL)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained run directory in the checkpoint layout (config.json + checkpoints/final.pt)."""
+    from gneva_model.checkpoint import (
+        CHECKPOINT_FORMAT,
+        FINAL,
+        checkpoint_path,
+        save_checkpoint,
+        write_json_atomic,
+    )
+    from gneva_model.config import GnevaConfig, TrainConfig
+    from gneva_model.model import GNeVA
+
+    run = tmp_path_factory.mktemp("run")
+    torch.manual_seed(0)
+    cfg = GnevaConfig(hidden_size=16, subgraph_layers=1, context_layers=1, history_steps=10)
+    model = GNeVA(cfg)
+    write_json_atomic(
+        {
+            "model": cfg.to_dict(),
+            "train": TrainConfig().to_dict(),
+            "data": {"cache": None, "split": "val", "history_steps": 10},
+        },
+        run / "config.json",
+    )
+    save_checkpoint(
+        checkpoint_path(run, FINAL), {"format": CHECKPOINT_FORMAT, "model": model.state_dict()}
+    )
+    return run
+
+
+def _ids(cache: Path) -> list[str]:
+    return pl.read_parquet(cache / "index.parquet")["sample_id"].to_list()
+
+
+def test_eval_writes_json_markdown_and_submission(
+    val_cache: Path, tiny_run: Path, tmp_path: Path
+) -> None:
+    out, md, sub = tmp_path / "m.json", tmp_path / "m.md", tmp_path / "sub"
+    res = CliRunner().invoke(
+        cli,
+        [
+            "eval", "--run", str(tiny_run), "--cache", str(val_cache), "--split", "small_val",
+            "--by", "location", "--out", str(out), "--markdown", str(md),
+            "--submission", str(sub), "--no-progress", "--batch-size", "32",
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    js = json.loads(out.read_text())
+    n = pl.read_parquet(val_cache / "splits" / SMALL).height
+    assert js["num_samples"] == n and js["split"] == "small_val"
+    assert set(js["models"]) == {"gneva", "constant_velocity", "constant_velocity_k6"}
+    groups = js["models"]["gneva"]
+    assert sum(v["count"] for g, v in groups.items() if g != "all") == groups["all"]["count"] == n
+    assert groups["all"]["goalNLL"] is not None
+    assert "| gneva |" in res.output and md.read_text() in res.output
+    index = pl.read_parquet(val_cache / "index.parquet")
+    small = pl.read_parquet(val_cache / "splits" / SMALL)
+    locations = set(index.join(small, on="sample_id")["location"])
+    assert sorted(p.name for p in sub.iterdir()) == sorted(f"{loc}_sub.csv" for loc in locations)
+    rows = sum(pl.read_csv(p).height for p in sub.iterdir())
+    assert rows == n * 30
+
+
+def test_eval_scenario_filter_and_baselines_only(val_cache: Path, tmp_path: Path) -> None:
+    index = pl.read_parquet(val_cache / "index.parquet")
+    label = index["scenario_label"][0]
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(
+        cli,
+        [
+            "eval", "--cache", str(val_cache), "--baselines-only", "--scenario", label,
+            "--metrics", "argoverse", "--out", str(out), "--no-progress",
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    js = json.loads(out.read_text())
+    assert "gneva" not in js["models"]
+    expected = index.filter(pl.col("scenario_label") == label).height
+    assert js["models"]["constant_velocity"]["all"]["count"] == expected
+    assert set(js["models"]["constant_velocity"]["all"]) == {
+        "ADE_of_minFDE6", "minFDE6", "MR6_argoverse", "brier-minFDE6", "goalNLL", "count",
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        pytest.param(["--split", "nosuchsplit", "--baselines-only"], "unknown split", id="split"),
+        pytest.param([], "--run is required", id="no-run"),
+        pytest.param(["--run", "/nonexistent/run"], "not a gneva run directory", id="bad-run"),
+        pytest.param(["--runs", "a=/x"], "go together", id="matrix-half"),
+    ],
+)
+def test_eval_errors_are_clean(val_cache: Path, args: list[str], message: str) -> None:
+    res = CliRunner().invoke(cli, ["eval", "--cache", str(val_cache), "--no-progress", *args])
+    assert res.exit_code != 0
+    assert message in res.output
+    assert "Traceback" not in res.output
+
+
+def test_viz_writes_png_and_reports_unknown_ids(
+    val_cache: Path, tiny_run: Path, tmp_path: Path
+) -> None:
+    import matplotlib.image as mpimg
+
+    sid = _ids(val_cache)[3]
+    png = tmp_path / "v.png"
+    res = CliRunner().invoke(
+        cli,
+        [
+            "viz", "--run", str(tiny_run), "--cache", str(val_cache), "--sample", sid,
+            "--out", str(png), "--radius-panel", "0,10",
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert png.stat().st_size > 10_000 and float(mpimg.imread(png)[..., :3].var()) > 1e-3
+    res = CliRunner().invoke(
+        cli,
+        [
+            "viz", "--run", str(tiny_run), "--cache", str(val_cache), "--sample", "x/y",
+            "--out", str(png),
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 1 and "gneva info" in res.output and "Traceback" not in res.output
+
+
+def test_cross_scenario_matrix_cli(val_cache: Path, tiny_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "matrix.json"
+    res = CliRunner().invoke(
+        cli,
+        [
+            "eval", "--cache", str(val_cache), "--runs", f"a={tiny_run},b={tiny_run}",
+            "--matrix-splits", "val=small_val", "--out", str(out), "--no-progress",
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    table = json.loads(out.read_text())["matrix"]
+    assert set(table) == {"a", "b"} and table["a"]["val"] == pytest.approx(table["b"]["val"])
+
+
+@pytest.mark.slow
+def test_eval_a_trained_run(val_cache: Path, tmp_path: Path) -> None:
+    """End to end with gneva_model.train (one short epoch) and load_run."""
+    from gneva_model.config import GnevaConfig, TrainConfig
+    from gneva_model.train import train
+
+    run = train(
+        val_cache,
+        tmp_path / "run",
+        split="small_val",
+        model_config=GnevaConfig(hidden_size=16, subgraph_layers=1, context_layers=1),
+        train_config=TrainConfig(epochs=1, batch_size=64),
+        progress=False,
+    )
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(
+        cli,
+        ["eval", "--run", str(run), "--cache", str(val_cache), "--out", str(out), "--no-progress"],
+    )
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text())["models"]["gneva"]["all"]["count"] > 0
