@@ -158,3 +158,28 @@ def test_ground_truth_submission_reproduces_the_raw_val_rows(
             np.testing.assert_allclose(joined[col].to_numpy(), joined["x"].to_numpy(), atol=2e-3)
         np.testing.assert_allclose(joined["y1"].to_numpy(), joined["y"].to_numpy(), atol=2e-3)
     assert sum(pl.read_csv(p).height for p in paths) == len(ds) * T
+
+
+def test_test_split_samples_without_future_get_30_frames(tmp_path: Path) -> None:
+    """Test-split samples (no future in the batch) with the CV-K baseline fixed to T = 30."""
+    from gneva_data.dataset import collate
+    from gneva_data.testing import random_sample
+    from gneva_model.evaluate import CV_K, baseline_predictors
+
+    rng = np.random.default_rng(5)
+    samples = [
+        random_sample(rng, future_steps=None, sample_id=f"interaction/test/DR_T/{i}/{i + 1}")
+        for i in range(1, 4)
+    ]
+    batch = collate(samples)
+    assert not bool(batch["has_future"].any())
+    pred = baseline_predictors(6, future_steps=T)[CV_K](batch)
+    (path,) = write_submission([(batch, pred)], tmp_path)
+    df = pl.read_csv(path)
+    assert df.height == len(samples) * T
+    assert df["frame_id"].max() == 40 and df["frame_id"].min() == 11
+    # CV-K mode order is by confidence (uniform → stable): mode 1 starts near the target origin
+    tf = FrameTransform(samples[0].origin_xy, samples[0].heading_rad)
+    first = tf.points_to_target(df.select("x1", "y1").to_numpy()[:1])
+    speed = float(np.linalg.norm(samples[0].agent_vel[0, -1]))
+    assert float(np.linalg.norm(first)) <= speed * 0.1 * 1.5 + 1e-6
