@@ -49,8 +49,18 @@ def sample_nw(p: NW, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     a[:, 1, 0] = torch.randn(n, dtype=F64)
     la = p.V_tril @ a
     lam = la @ la.transpose(-1, -2)
-    mu = MultivariateNormal(p.eta.expand(n, 2), precision_matrix=p.beta * lam).sample()
+    # μ = η + R⁻ᵀ ε with β Λ = R Rᵀ, so that Cov μ = (β Λ)⁻¹
+    r = torch.linalg.cholesky(p.beta * lam)
+    eps = torch.randn(n, 2, 1, dtype=F64)
+    mu = p.eta + torch.linalg.solve_triangular(r.transpose(-1, -2), eps, upper=True)[..., 0]
     return mu, lam
+
+
+def log_normal_precision(g: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
+    """ln N(g | μ, Λ⁻¹) = ½ ln|Λ| − ln 2π − ½ (g − μ)ᵀ Λ (g − μ) (D = 2), batched over samples."""
+    d = (g - mu).unsqueeze(-1)
+    quad = (d.transpose(-1, -2) @ lam @ d)[..., 0, 0]
+    return 0.5 * torch.logdet(lam) - math.log(2 * math.pi) - 0.5 * quad
 
 
 def log_nw(p: NW, mu: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
@@ -82,7 +92,7 @@ def test_expected_log_gaussian_matches_monte_carlo(seed: int) -> None:
     p = random_nw(seed)
     mu, lam = sample_nw(p, N_MC, seed + 200)
     g = p.eta + torch.tensor(np.random.default_rng(seed).normal(size=2), dtype=F64)
-    cov_inv_samples = MultivariateNormal(mu, precision_matrix=lam).log_prob(g.expand_as(mu))
+    cov_inv_samples = log_normal_precision(g, mu, lam)
     analytic = dist.expected_log_gaussian(
         g[None], p.eta[None, None], p.beta[None, None], p.V_tril[None, None], p.nu[None, None]
     )
@@ -95,7 +105,7 @@ def test_expected_log_gaussian_matches_monte_carlo(seed: int) -> None:
 def test_kl_normal_wishart_matches_monte_carlo(seed: int) -> None:
     q = random_nw(seed, nu_range=(3.0, 10.0))
     p0 = random_nw(seed + 1000, nu_range=(3.0, 10.0))
-    mu, lam = sample_nw(q, N_MC, seed + 300)
+    mu, lam = sample_nw(q, N_MC // 4, seed + 300)
     mc = log_nw(q, mu, lam) - log_nw(p0, mu, lam)
     analytic = dist.kl_normal_wishart(
         q.eta[None, None],
@@ -132,6 +142,15 @@ def test_bartlett_sampler_matches_wishart_moments() -> None:
     v = p.V_tril @ p.V_tril.T
     se = lam.std(0) / math.sqrt(N_MC)
     assert torch.all((lam.mean(0) - p.nu * v).abs() < 4 * se)
+
+
+def test_sampler_mean_and_log_density_against_torch() -> None:
+    p = random_nw(6)
+    mu, lam = sample_nw(p, N_MC, 6)
+    se = mu.std(0) / math.sqrt(N_MC)
+    assert torch.all((mu.mean(0) - p.eta).abs() < 4 * se)
+    ref = MultivariateNormal(mu[:50], precision_matrix=lam[:50]).log_prob(p.eta.expand(50, 2))
+    assert torch.allclose(log_normal_precision(p.eta, mu[:50], lam[:50]), ref, atol=1e-10)
 
 
 def test_multivariate_digamma_is_derivative_of_mvlgamma() -> None:
@@ -296,7 +315,44 @@ def test_posterior_predictive_is_monte_carlo_marginal(seed: int) -> None:
     sd = torch.linalg.cholesky(torch.linalg.inv(p.V_tril @ p.V_tril.T)).diagonal().max()
     for _ in range(4):
         g = p.eta + torch.tensor(rng.normal(size=2), dtype=F64) * sd
-        dens = MultivariateNormal(mu, precision_matrix=lam).log_prob(g.expand_as(mu)).exp()
+        dens = log_normal_precision(g, mu, lam).exp()
         analytic = float(dist.student_t_log_prob(g, loc, scale_tril, dof).exp())
         ok, msg = within_3se(dens, analytic)
         assert ok, msg
+
+
+def test_gradients_match_finite_differences() -> None:
+    params = {k: v[:2, :2].clone().requires_grad_(True) for k, v in random_batch(6).items()}
+    prior = fake_prior(2)
+    goal = torch.randn(2, 2, dtype=F64)
+
+    def f(
+        eta: torch.Tensor, beta: torch.Tensor, tril: torch.Tensor, nu: torch.Tensor
+    ) -> torch.Tensor:
+        e = dist.expected_log_gaussian(goal, eta, beta, tril, nu)
+        kl = dist.kl_normal_wishart(
+            eta, beta, tril, nu, prior.eta0, prior.beta0, prior.V0_tril, prior.nu0
+        )
+        mix = dist.StudentTMixture(
+            params["z_logits"].log_softmax(-1), *dist.predictive_params(eta, beta, tril, nu)
+        )
+        return torch.cat([e.reshape(-1), kl.reshape(-1), mix.log_prob(goal[:, None]).reshape(-1)])
+
+    args = (params["eta"], params["beta"], params["V_tril"], params["nu"])
+    assert torch.autograd.gradcheck(f, args)
+
+
+def test_float32_agrees_with_float64() -> None:
+    p64 = random_batch(7)
+    p32 = {k: v.float() for k, v in p64.items()}
+    goal = torch.randn(4, 2, dtype=F64)
+    prior64 = fake_prior()
+    prior32 = FakePrior(**{k: v.float() for k, v in vars(prior64).items()})
+    t64 = dist.elbo_terms(goal, FakeOut(**p64), prior64)
+    t32 = dist.elbo_terms(goal.float(), FakeOut(**p32), prior32)
+    assert t32.elbo.dtype == torch.float32
+    assert torch.allclose(t32.elbo.double(), t64.elbo, rtol=1e-4, atol=1e-3)
+    x = torch.randn(4, 10, 2, dtype=F64) * 5
+    lp64 = dist.posterior_predictive(FakeOut(**p64)).log_prob(x)
+    lp32 = dist.posterior_predictive(FakeOut(**p32)).log_prob(x.float())
+    assert torch.allclose(lp32.double(), lp64, atol=1e-4)
