@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gneva_model import metrics as M
 
@@ -168,3 +170,52 @@ def test_mode_valid_excludes_modes() -> None:
 def test_shape_errors_are_reported() -> None:
     with pytest.raises(ValueError, match="expected pred"):
         M.min_fde(PRED[0], GT)
+
+
+def brute_force(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> dict[str, list[float]]:
+    """Loop implementation of minADE / minFDE / ADE-of-minFDE straight from the definitions."""
+    res: dict[str, list[float]] = {"minADE": [], "minFDE": [], "ADEofFDE": []}
+    for i in range(pred.shape[0]):
+        steps = [t for t in range(gt.shape[1]) if valid[i, t]]
+        last = steps[-1]
+        ades, fdes = [], []
+        for k in range(pred.shape[1]):
+            errs = [math.dist(pred[i, k, t], gt[i, t]) for t in steps]
+            ades.append(sum(errs) / len(errs))
+            fdes.append(math.dist(pred[i, k, last], gt[i, last]))
+        best = fdes.index(min(fdes))
+        res["minADE"].append(min(ades))
+        res["minFDE"].append(min(fdes))
+        res["ADEofFDE"].append(ades[best])
+    return res
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), angle=st.floats(-math.pi, math.pi))
+def test_metrics_match_brute_force_and_are_rigid_invariant(seed: int, angle: float) -> None:
+    rng = np.random.default_rng(seed)
+    b, k, t = 3, 4, 6
+    gt = rng.normal(size=(b, t, 2)) * 5
+    pred = gt[:, None] + rng.normal(size=(b, k, t, 2)) * 1.5
+    valid = rng.random((b, t)) > 0.3
+    valid[:, 0] = True
+    heading = rng.uniform(-math.pi, math.pi, size=(b, t))
+    vel = rng.normal(size=(b, t, 2)) * 6
+    ref = brute_force(pred, gt, valid)
+    np.testing.assert_allclose(M.min_ade(pred, gt, valid), ref["minADE"], atol=1e-12)
+    np.testing.assert_allclose(M.min_fde(pred, gt, valid), ref["minFDE"], atol=1e-12)
+    np.testing.assert_allclose(M.argoverse_min_ade(pred, gt, valid), ref["ADEofFDE"], atol=1e-12)
+    # rotate + translate everything (points, velocities, yaw): no metric may change
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, s], [-s, c]])  # row vectors: p @ rot rotates by +angle
+    shift = rng.normal(size=2) * 100
+
+    def move(x: np.ndarray) -> np.ndarray:
+        return x @ rot + shift
+
+    mr = M.miss_rate_interaction(pred, gt, heading, vel, valid)
+    mr_moved = M.miss_rate_interaction(move(pred), move(gt), heading + angle, vel @ rot, valid)
+    np.testing.assert_array_equal(mr, mr_moved)
+    np.testing.assert_allclose(
+        M.min_fde(move(pred), move(gt), valid), M.min_fde(pred, gt, valid), atol=1e-9
+    )
