@@ -1,7 +1,158 @@
-"""CLI commands (filled in by the owning package)."""
+"""Model commands: ``gneva train`` (a thin shell over :func:`gneva_model.train.train`)."""
 
 from __future__ import annotations
 
-import click
+import json
+from pathlib import Path
+from typing import Any
 
-COMMANDS: list[click.Command] = []
+import click
+from gneva_cli.errors import reports_errors
+
+from gneva_data.errors import ConfigError
+
+CONFIG_SECTIONS = ("model", "train")
+
+
+def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
+    """``{"model": {...}, "train": {...}}`` from a JSON file (both sections optional).
+
+    Raises:
+        ConfigError: Unreadable file, invalid JSON, or unknown top-level keys.
+    """
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from exc
+    except json.JSONDecodeError as exc:
+        raise ConfigError(
+            f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}"
+        ) from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a JSON object with 'model' / 'train' sections")
+    unknown = sorted(set(data) - set(CONFIG_SECTIONS))
+    if unknown:
+        raise ConfigError(
+            f"{path}: unknown section(s) {unknown} (expected some of {list(CONFIG_SECTIONS)})"
+        )
+    return {k: data.get(k, {}) for k in CONFIG_SECTIONS}
+
+
+@click.command("train")
+@click.option(
+    "--cache",
+    type=click.Path(path_type=Path, file_okay=False),
+    required=True,
+    help="Cache folder (from gneva prep).",
+)
+@click.option(
+    "--split",
+    default="train",
+    show_default=True,
+    help="Training split: train/val/test or a named split.",
+)
+@click.option("--val-split", default=None, help="Split evaluated (loss) at the end of every epoch.")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=True, file_okay=False),
+    required=True,
+    help="Run directory to create (or continue with --resume).",
+)
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help='JSON file with "model" and "train" sections (GnevaConfig / TrainConfig fields).',
+)
+@click.option(
+    "--epochs",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Stage-1 (spatial model) epochs [36].",
+)
+@click.option(
+    "--trajectory-epochs",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Stage-2 (trajectory network) epochs [= --epochs].",
+)
+@click.option(
+    "--batch-size",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Samples per step and process [64].",
+)
+@click.option("--lr", type=float, default=None, help="Peak learning rate [1e-3].")
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="Device [cpu].")
+@click.option("--seed", type=int, default=None, help="Random seed [0].")
+@click.option("--workers", type=click.IntRange(min=0), default=None, help="DataLoader workers [0].")
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue the run in --out from its last checkpoint (its config.json wins).",
+)
+@click.option(
+    "--max-steps",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Stop after N optimiser steps in total (resumable).",
+)
+@click.option("--no-progress", is_flag=True, help="No progress bars.")
+@reports_errors
+def train_cmd(
+    cache: Path,
+    split: str,
+    val_split: str | None,
+    out: Path,
+    config_file: Path | None,
+    epochs: int | None,
+    trajectory_epochs: int | None,
+    batch_size: int | None,
+    lr: float | None,
+    device: str | None,
+    seed: int | None,
+    workers: int | None,
+    resume: bool,
+    max_steps: int | None,
+    no_progress: bool,
+) -> None:
+    """Train GNeVA (stage 1: spatial goal model; stage 2: trajectory network) on a cache split.
+
+    Under torchrun (e.g. ``torchrun --standalone --nproc_per_node=2 -m gneva_cli.main train
+    ...``) the processes train together with DistributedDataParallel; rank 0 writes the run.
+    """
+    from gneva_model.config import GnevaConfig, TrainConfig
+    from gneva_model.train import dist_from_env, train
+
+    sections = read_config_file(config_file) if config_file else {"model": {}, "train": {}}
+    overrides = {
+        "epochs": epochs,
+        "trajectory_epochs": trajectory_epochs,
+        "batch_size": batch_size,
+        "lr": lr,
+        "device": device,
+        "seed": seed,
+        "num_workers": workers,
+    }
+    train_dict = {**sections["train"], **{k: v for k, v in overrides.items() if v is not None}}
+    model_config = GnevaConfig.from_dict(sections["model"])
+    train_config = TrainConfig.from_dict(train_dict)
+    if not cache.is_dir():
+        raise ConfigError(f"{cache}: cache folder not found")
+    run = train(
+        cache,
+        out,
+        split=split,
+        val_split=val_split,
+        model_config=model_config,
+        train_config=train_config,
+        resume=resume,
+        progress=not no_progress,
+        max_steps=max_steps,
+    )
+    if dist_from_env().is_main:
+        click.echo(f"run: {run}")
+
+
+COMMANDS: list[click.Command] = [train_cmd]

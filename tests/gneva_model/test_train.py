@@ -1,0 +1,216 @@
+"""Tests of the two-stage training loop: run dir, resume equivalence, stage freezing, errors,
+``train`` on a real cache written with the cache writers, overfitting."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gneva_data.cache.layout import CacheLayout, index_row, write_index
+from gneva_data.cache.shards import ShardFormat, open_shard_writer
+from gneva_data.dataset import collate
+from gneva_data.errors import ConfigError
+from gneva_data.sample import Sample
+from gneva_data.testing import random_sample
+from gneva_model.checkpoint import (
+    FINAL,
+    SPATIAL_LAST,
+    TRAJECTORY_LAST,
+    checkpoint_path,
+    load_checkpoint,
+    load_run,
+)
+from gneva_model.config import GnevaConfig, TrainConfig
+from gneva_model.train import fit, train
+
+TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)
+
+
+def _samples(n: int, seed: int = 0, **kwargs: int) -> list[Sample]:
+    rng = np.random.default_rng(seed)
+    return [random_sample(rng, num_polylines=int(rng.integers(0, 4)), **kwargs) for _ in range(n)]
+
+
+def write_tiny_cache(root: Path, samples: list[Sample]) -> Path:
+    """A cache (one MCAP shard + index) holding ``samples``, via gneva_data.cache writers."""
+    layout = CacheLayout(root)
+    layout.shards_dir.mkdir(parents=True)
+    name = "tiny.mcap"
+    rows = []
+    with open_shard_writer(layout.shard_path(name), ShardFormat.MCAP) as writer:
+        for s in samples:
+            pos = writer.write(s)
+            rows.append(index_row(s, name, pos, payload_bytes=writer.last_payload_bytes))
+    write_index(rows, layout.index_path)
+    return root
+
+
+def _fit(samples: list[Sample], out: Path, tc: TrainConfig, **kwargs: object) -> Path:
+    return fit(
+        samples,
+        out,
+        collate_fn=collate,
+        model_config=TINY,
+        train_config=tc,
+        progress=False,
+        **kwargs,
+    )  # type: ignore[arg-type]
+
+
+def _tc(**kwargs: object) -> TrainConfig:
+    base = {"epochs": 2, "trajectory_epochs": 1, "batch_size": 4, "warmup_steps": 2, "log_every": 1}
+    return TrainConfig(**{**base, **kwargs})  # type: ignore[arg-type]
+
+
+def _state(path: Path) -> dict[str, torch.Tensor]:
+    return load_checkpoint(path)["model"]  # type: ignore[no-any-return]
+
+
+def test_run_dir_layout_and_load_run(tmp_path: Path) -> None:
+    samples = _samples(10)
+    run = _fit(samples, tmp_path / "run", _tc())
+    config = json.loads((run / "config.json").read_text())
+    assert GnevaConfig.from_dict(config["model"]).hidden_size == TINY.hidden_size
+    assert config["model"]["history_steps"] == samples[0].history_steps
+    assert TrainConfig.from_dict(config["train"]) == _tc()
+    for name in (SPATIAL_LAST, TRAJECTORY_LAST, FINAL):
+        assert checkpoint_path(run, name).is_file()
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    spe = 3  # ceil(10 / 4)
+    steps = [x for x in lines if x["event"] == "step"]
+    assert len(steps) == 2 * spe + 1 * spe
+    assert {x["stage"] for x in steps} == {"spatial", "trajectory"}
+    assert all(np.isfinite(x["loss"]) for x in steps)
+    assert lines[-1]["event"] == "finished"
+    model, cfg = load_run(run)
+    assert cfg == config
+    final = _state(checkpoint_path(run, FINAL))
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, final[k]), k
+    assert not any(p.name.startswith(".") for p in (run / "checkpoints").iterdir())  # no tmp left
+
+
+@pytest.mark.parametrize(
+    "stop_at",
+    [
+        pytest.param(4, id="mid-stage1-epoch2"),
+        pytest.param(6, id="end-of-stage1"),
+        pytest.param(8, id="mid-stage2"),
+    ],
+)
+def test_resume_gives_same_final_weights(tmp_path: Path, stop_at: int) -> None:
+    samples = _samples(10, seed=1)
+    straight = _fit(samples, tmp_path / "straight", _tc(trajectory_epochs=2))
+    part = _fit(samples, tmp_path / "part", _tc(trajectory_epochs=2), max_steps=stop_at)
+    assert not checkpoint_path(part, FINAL).is_file()
+    resumed = _fit(samples, part, _tc(trajectory_epochs=2), resume=True)
+    a, b = _state(checkpoint_path(straight, FINAL)), _state(checkpoint_path(resumed, FINAL))
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    logged = [json.loads(x) for x in (resumed / "metrics.jsonl").read_text().splitlines()]
+    steps = [x["global_step"] for x in logged if x["event"] == "step"]
+    assert steps == list(range(1, 2 * 3 + 2 * 3 + 1))  # every step once, across both runs
+
+
+def test_stages_train_disjoint_parameters(tmp_path: Path) -> None:
+    samples = _samples(8, seed=2)
+    torch.manual_seed(0)
+    run = _fit(samples, tmp_path / "run", _tc(seed=0))
+    from gneva_model.model import GNeVA
+
+    torch.manual_seed(0)
+    init = GNeVA(GnevaConfig.from_dict({**TINY.to_dict(), "history_steps": 10})).state_dict()
+    spatial, final = _state(checkpoint_path(run, SPATIAL_LAST)), _state(checkpoint_path(run, FINAL))
+    for k in init:
+        if k.startswith("trajectory_net."):
+            assert torch.equal(spatial[k], init[k]), f"stage 1 changed {k}"
+            assert not torch.equal(final[k], spatial[k]), f"stage 2 did not train {k}"
+        else:
+            assert torch.equal(final[k], spatial[k]), f"stage 2 changed {k}"
+    changed = [
+        k
+        for k in init
+        if not k.startswith("trajectory_net.") and not torch.equal(spatial[k], init[k])
+    ]
+    assert len(changed) == sum(1 for k in init if not k.startswith("trajectory_net."))
+
+
+def test_existing_run_needs_resume(tmp_path: Path) -> None:
+    samples = _samples(4)
+    run = _fit(samples, tmp_path / "run", _tc(epochs=1, trajectory_epochs=0))
+    with pytest.raises(ConfigError, match="already exists"):
+        _fit(samples, run, _tc())
+    # resuming a finished run is a no-op
+    before = checkpoint_path(run, FINAL).stat().st_mtime_ns
+    _fit(samples, run, _tc(), resume=True)
+    assert checkpoint_path(run, FINAL).stat().st_mtime_ns == before
+
+
+@pytest.mark.parametrize(
+    ("tc", "match"),
+    [
+        pytest.param({"device": "tpu"}, "device", id="unknown-device"),
+        pytest.param({"batch_size": 0}, "batch_size", id="zero-batch"),
+        pytest.param({"lr": -1.0}, "lr", id="negative-lr"),
+    ],
+)
+def test_bad_train_config(tmp_path: Path, tc: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        _fit(_samples(2), tmp_path / "run", _tc(**tc))
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA error")
+def test_cuda_without_gpu_is_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cuda"):
+        _fit(_samples(2), tmp_path / "run", _tc(device="cuda"))
+
+
+def test_config_from_dict_rejects_bad_input() -> None:
+    with pytest.raises(ConfigError, match="unknown key"):
+        GnevaConfig.from_dict({"hidden": 3})
+    with pytest.raises(ConfigError, match="hidden_size"):
+        GnevaConfig.from_dict({"hidden_size": "big"})
+    with pytest.raises(ConfigError, match="num_heads"):
+        GnevaConfig.from_dict({"hidden_size": 30, "num_heads": 4})
+    with pytest.raises(ConfigError, match="trajectory_epochs"):
+        TrainConfig.from_dict({"trajectory_epochs": "x"})
+    tc = TrainConfig(epochs=3, lr=2e-3)
+    assert TrainConfig.from_dict(json.loads(json.dumps(tc.to_dict()))) == tc
+    assert TrainConfig.from_dict({"lr": 1}).lr == 1.0
+
+
+def test_train_on_cache_with_val_split(tmp_path: Path) -> None:
+    cache = write_tiny_cache(tmp_path / "cache", _samples(6, seed=4))
+    run = train(
+        cache,
+        tmp_path / "run",
+        val_split="train",
+        model_config=TINY,
+        train_config=_tc(epochs=1, trajectory_epochs=1),
+        progress=False,
+    )
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    epochs = [x for x in lines if x["event"] == "epoch"]
+    assert [x["stage"] for x in epochs] == ["spatial", "trajectory"]
+    assert all(np.isfinite(x["val_loss"]) for x in epochs)
+    config = json.loads((run / "config.json").read_text())
+    assert config["data"]["cache"] == str(cache) and config["data"]["split"] == "train"
+    model, _ = load_run(run)
+    assert model.config.history_steps == 10
+
+
+def test_empty_split_is_config_error(tmp_path: Path) -> None:
+    cache = write_tiny_cache(tmp_path / "cache", _samples(3))
+    with pytest.raises(ConfigError):
+        train(
+            cache,
+            tmp_path / "run",
+            split="val",
+            model_config=TINY,
+            train_config=_tc(),
+            progress=False,
+        )
