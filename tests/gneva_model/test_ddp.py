@@ -1,0 +1,80 @@
+"""Multi-process training: ``torchrun --standalone --nproc_per_node=2 -m gneva_cli.main train``
+with 2 CPU (gloo) processes on a tiny cache written with the cache writers."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gneva_data.cache.layout import CacheLayout, index_row, write_index
+from gneva_data.cache.shards import ShardFormat, open_shard_writer
+from gneva_data.testing import random_sample
+from gneva_model.checkpoint import load_run
+
+N_SAMPLES, BATCH, WORLD = 10, 2, 2
+
+
+def _cache(root: Path) -> Path:
+    rng = np.random.default_rng(0)
+    layout = CacheLayout(root)
+    layout.shards_dir.mkdir(parents=True)
+    rows = []
+    with open_shard_writer(layout.shard_path("a.mcap"), ShardFormat.MCAP) as writer:
+        for _ in range(N_SAMPLES):
+            s = random_sample(rng, num_polylines=int(rng.integers(0, 3)))
+            rows.append(index_row(s, "a.mcap", writer.write(s)))
+    write_index(rows, layout.index_path)
+    return root
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed missing")
+def test_torchrun_two_cpu_processes(tmp_path: Path) -> None:
+    cache = _cache(tmp_path / "cache")
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(
+        json.dumps(
+            {
+                "model": {
+                    "hidden_size": 16,
+                    "num_heads": 2,
+                    "subgraph_layers": 2,
+                    "context_layers": 1,
+                },
+                "train": {"warmup_steps": 1, "log_every": 1},
+            }
+        )
+    )
+    run = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        f"--nproc_per_node={WORLD}",
+    ]
+    cmd += ["-m", "gneva_cli.main", "train", "--cache", str(cache), "--out", str(run)]
+    cmd += ["--config", str(cfg), "--epochs", "2", "--trajectory-epochs", "1"]
+    cmd += ["--batch-size", str(BATCH), "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    for key in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        env.pop(key, None)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count("run: ") == 1  # only rank 0 reports
+    steps_per_epoch = math.ceil(math.ceil(N_SAMPLES / WORLD) / BATCH)
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    steps = [x["global_step"] for x in lines if x["event"] == "step"]
+    # each step logged once (rank 0 only), each process saw its half of the samples
+    assert steps == list(range(1, 3 * steps_per_epoch + 1))
+    model, config = load_run(run)
+    assert config["train"]["batch_size"] == BATCH
+    assert all(torch.isfinite(p).all() for p in model.parameters())
