@@ -19,9 +19,12 @@ Scenes (world frame, metres, lanes 3.5 m wide, right-hand traffic):
 Traffic: each vehicle follows a route polyline (lane centrelines, or a smooth lane-change blend
 between two parallel lanes) by arc-length integration at 10 Hz. Its speed tends to its desired
 speed (normal, default N(10, 1.5) m/s) but not above a curvature limit looked up ahead
-(lateral acceleration <= 2 m/s^2), with bounded acceleration / deceleration. A small AR(1)
-lateral offset is added. Vehicles do not interact (no car following). Everything is drawn from
-``numpy.random.default_rng`` seeded by the caller: the same seed gives identical bytes.
+(lateral acceleration <= 2 m/s^2), with bounded acceleration / deceleration, and keeps a gap
+to the vehicle ahead (same approach queue, and any same-direction vehicle ahead within 40 m,
+e.g. on the ring or after a merge). Crossing traffic is not modelled (no yielding, no signals),
+so paths that cross or merge at an angle can come close. A small AR(1) lateral offset is
+added. Everything is drawn from ``numpy.random.default_rng`` seeded by the caller: the same
+seed gives identical bytes.
 
 Writers:
 
@@ -114,7 +117,7 @@ class SynthConfig:
     accel_mps2: float = 1.5
     decel_mps2: float = 3.0
     lateral_noise_m: float = 0.1
-    headway_s: float = 2.5
+    headway_s: float = 4.0
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` when a probability vector is not a distribution."""
@@ -548,6 +551,46 @@ class _Tracks:
     on_route: np.ndarray
 
 
+def _group_members(group: np.ndarray) -> np.ndarray:
+    """(G, Vmax) vehicle indices per group, padded with -1."""
+    order = np.argsort(group, kind="stable")
+    g = group[order]
+    start = np.r_[0, np.flatnonzero(g[1:] != g[:-1]) + 1]
+    counts = np.diff(np.r_[start, len(g)])
+    rank = np.arange(len(g)) - np.repeat(start, counts)
+    out = np.full((len(start), int(counts.max()) if len(counts) else 0), -1, np.int64)
+    out[np.repeat(np.arange(len(start)), counts), rank] = order
+    return out
+
+
+def _perceived_cap(
+    members: np.ndarray, on: np.ndarray, xy: np.ndarray, heading: np.ndarray
+) -> np.ndarray:
+    """(N,) speed cap (m/s, inf if free) from the nearest same-direction vehicle ahead."""
+    valid = members >= 0
+    m = np.where(valid, members, 0)
+    valid &= on[m]
+    p, h = xy[m], heading[m]  # (G, V, 2), (G, V)
+    d = p[:, None, :, :] - p[:, :, None, :]  # [g, i, j] = p_j - p_i
+    c, s = np.cos(h)[:, :, None], np.sin(h)[:, :, None]
+    lon = d[..., 0] * c + d[..., 1] * s
+    lat = -d[..., 0] * s + d[..., 1] * c
+    dh = np.abs(np.angle(np.exp(1j * (h[:, None, :] - h[:, :, None]))))
+    # "ahead" along the two vehicles' mean heading: antisymmetric, so two converging vehicles
+    # never both wait for each other
+    cj, sj = np.cos(h)[:, None, :], np.sin(h)[:, None, :]
+    ahead = d[..., 0] * (c + cj) + d[..., 1] * (s + sj) > 0.0
+    ok = valid[:, :, None] & valid[:, None, :] & ahead & (lon > -1.0) & (lon < 40.0)
+    ok &= (np.abs(lat) < 2.0) & (dh < math.radians(70.0))
+    gap = np.where(ok, lon, np.inf).min(axis=2)
+    # (gap - 7 m) / 1 s (gap between centres), but creep at 1 m/s down to a 3 m gap so that a
+    # ring of queued vehicles cannot lock up for good
+    cap = np.where(gap > 3.0, np.maximum(gap - 7.0, 1.0), 0.0)
+    out = np.full(len(on), np.inf)
+    out[m[valid]] = cap[valid]
+    return out
+
+
 def _simulate(
     packed: _PackedRoutes,
     route: np.ndarray,
@@ -556,10 +599,33 @@ def _simulate(
     n_steps: int,
     cfg: SynthConfig,
     rng: np.random.Generator,
+    *,
+    spawn_step: np.ndarray | None = None,
+    leader: np.ndarray | None = None,
+    follow_until_s: np.ndarray | None = None,
+    group: np.ndarray | None = None,
 ) -> _Tracks:
-    """Integrate arc length at 10 Hz for N vehicles (vectorised over vehicles)."""
+    """Integrate arc length at 10 Hz for N vehicles (vectorised over vehicles).
+
+    Args:
+        spawn_step: (N,) first step a vehicle moves and is on the road (default 0).
+        leader: (N,) index of the vehicle ahead on the same approach lane, -1 for none. While
+            the follower's arc length is below ``follow_until_s`` (the end of the shared
+            approach) its speed is capped at (gap - 8 m) / 1.2 s, gap = s_leader - s, braking
+            up to 6 m/s^2 when the cap binds.
+        group: (N,) group id (scenario) for perception-based following: a vehicle also keeps
+            a distance to the nearest vehicle of its group ahead of it (0-40 m along its
+            heading, < 2 m to the side, heading within 70 deg): speed <= gap - 7 m per s, at
+            least 1 m/s while the gap is > 3 m (so a queue on the ring cannot lock up), e.g. on
+            the ring or after a merge. Crossing traffic is not considered (no yielding).
+    """
     n = len(route)
     off, length = packed.offsets[route], packed.length_m[route]
+    spawn = np.zeros(n, np.int64) if spawn_step is None else np.asarray(spawn_step, np.int64)
+    lead = np.full(n, -1, np.int64) if leader is None else np.asarray(leader, np.int64)
+    until = np.full(n, -np.inf) if follow_until_s is None else np.asarray(follow_until_s)
+    has_lead = lead >= 0
+    lead_c = np.where(has_lead, lead, 0)
     s = np.empty((n, n_steps))
     v = np.empty((n, n_steps))
     cur_s, cur_v = s0.astype(np.float64).copy(), v0.astype(np.float64).copy()
@@ -570,13 +636,35 @@ def _simulate(
         e = last.reshape(o.shape)
         return np.clip(o + np.floor(np.maximum(si, 0.0) / ROUTE_STEP_M).astype(np.int64), o, e)
 
+    members = None if group is None else _group_members(np.asarray(group))
+
+    def pose(si: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        gi = grid(si)
+        return packed.xy[gi], packed.heading[gi]
+
     cur_v = np.minimum(cur_v, packed.vlim[grid(cur_s)])
+    start_follow = has_lead & (cur_s < until) & (spawn[lead_c] <= 0)
+    cap0 = np.maximum((cur_s[lead_c] - cur_s - 8.0) / 1.2, 0.0)
+    cur_v = np.where(start_follow, np.minimum(cur_v, cap0), cur_v)
     for k in range(n_steps):
         s[:, k], v[:, k] = cur_s, cur_v
+        active = spawn <= k
         target = np.minimum(v0, packed.vlim[grid(cur_s)])
-        acc = np.clip((target - cur_v) / 1.0, -cfg.decel_mps2, cfg.accel_mps2)
-        cur_v = np.maximum(cur_v + acc * DT_S, 0.5)
-        cur_s = cur_s + cur_v * DT_S
+        follow = has_lead & (cur_s < until) & (spawn[lead_c] <= k)
+        cap = np.maximum((cur_s[lead_c] - cur_s - 8.0) / 1.2, 0.0)
+        cap = np.where(follow, cap, np.inf)
+        if members is not None:
+            on = active & (cur_s >= 0.0) & (cur_s <= length)
+            mem = members if spawn_step is None else np.flatnonzero(on)[None, :]
+            if mem.size:
+                cap = np.minimum(cap, _perceived_cap(mem, on, *pose(cur_s)))
+        bound = cap < target
+        target = np.where(bound, cap, target)
+        decel = np.where(bound, max(cfg.decel_mps2, 6.0), cfg.decel_mps2)
+        acc = np.clip((target - cur_v) / 1.0, -decel, cfg.accel_mps2)
+        new_v = np.maximum(cur_v + acc * DT_S, 0.0)
+        cur_v = np.where(active, new_v, cur_v)
+        cur_s = np.where(active, cur_s + cur_v * DT_S, cur_s)
     # positions: linear interpolation on the route grid, plus AR(1) lateral offset
     i0 = grid(s)
     i1 = np.minimum(i0 + 1, last[:, None])
@@ -592,6 +680,7 @@ def _simulate(
     heading = packed.heading[i0]
     vel = v[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
     on_route = (s >= 0.0) & (s <= length[:, None])
+    on_route &= np.arange(n_steps)[None, :] >= spawn[:, None]
     return _Tracks(xy=xy, vel=vel, heading=heading, on_route=on_route)
 
 
@@ -887,12 +976,24 @@ def _interaction_tracks(
     order = np.lexsort((np.arange(num_vehicles), spawn_frame))
     approach, route, v0, spawn_frame = approach[order], route[order], v0[order], spawn_frame[order]
     packed = _pack(geom.routes, cfg)
-    n_steps = int(packed.length_m.max() / (0.3 * cfg.speed_mean_mps) / DT_S) + 10
-    tr = _simulate(packed, route, v0, np.zeros(num_vehicles), n_steps, cfg, rng)
+    spawn_step = spawn_frame - 1
+    # long enough for the last vehicle to finish its route even at 1 m/s (queues)
+    n_steps = int(spawn_step.max() + packed.length_m.max() / 1.0 / DT_S)
+    # leader: the previous vehicle spawned on the same approach (vehicles are in spawn order)
+    leader = np.full(num_vehicles, -1, np.int64)
+    for a in range(n_app):
+        sel = np.flatnonzero(approach == a)
+        leader[sel[1:]] = sel[:-1]
+    decision = np.array([r.decision_s_m for r in geom.routes])[route]
+    tr = _simulate(
+        packed, route, v0, np.zeros(num_vehicles), n_steps, cfg, rng,
+        spawn_step=spawn_step, leader=leader, follow_until_s=decision,
+        group=np.zeros(num_vehicles, np.int64),
+    )  # fmt: skip
     length = np.round(rng.uniform(4.0, 5.2, num_vehicles), 2)
     width = np.round(rng.uniform(1.7, 2.0, num_vehicles), 2)
     veh, step = np.nonzero(tr.on_route)
-    frame = spawn_frame[veh] + step
+    frame = step + 1
     vdf = pl.DataFrame(
         {
             "track_id": (veh + 1).astype(np.int64),
@@ -1138,6 +1239,60 @@ def _argoverse_split_of(num_scenarios: int) -> np.ndarray:
     return np.searchsorted(cut, np.arange(num_scenarios), side="right")
 
 
+def _argoverse_positions(
+    owner: np.ndarray,
+    role: np.ndarray,
+    j: np.ndarray,
+    approach: np.ndarray,
+    route: np.ndarray,
+    n_app: int,
+    pk: _PackedRoutes,
+    geom: SceneGeometry,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Initial arc lengths (N,) and leaders (N,) of the vehicles of a batch of scenarios.
+
+    Vehicles of one scenario on one approach form a queue around an anchor: the AGENT (placed
+    10-40 m before its decision point), else the AV (anywhere leaving >= 80 m of route), else
+    the first OTHERS (anywhere, or up to 30 m before the start: it enters later). The others
+    sit ahead of (p = 0.4) or behind the anchor with gaps of 15 m + Exp(15 m); behind means
+    they may enter during the scenario, ahead that they may leave. Leader = next in the queue.
+    """
+    n = len(owner)
+    length = pk.length_m[route]
+    decision = np.array([r.decision_s_m for r in geom.routes])[route]
+    u = rng.random(n)
+    own = np.where(
+        role == 0,
+        np.maximum(decision - 10.0 - 30.0 * u, 0.0),
+        np.where(role == 1, u * np.maximum(length - 80.0, 0.0), -30.0 + u * (length + 30.0)),
+    )
+    group = owner * n_app + approach
+    order = np.lexsort((j, role, group))
+    is_anchor = np.zeros(n, bool)
+    g_sorted = group[order]
+    is_anchor[order[np.r_[True, g_sorted[1:] != g_sorted[:-1]]]] = True
+    anchor_s = np.zeros(int(group.max()) + 1)
+    anchor_s[group[is_anchor]] = own[is_anchor]
+    ahead = rng.random(n) < 0.4
+    gaps = 15.0 + rng.exponential(15.0, n)
+    s0 = own.copy()
+    mem = np.flatnonzero(~is_anchor)
+    if len(mem):
+        o = mem[np.lexsort((j[mem], ahead[mem], group[mem]))]
+        seg = np.r_[True, (group[o][1:] != group[o][:-1]) | (ahead[o][1:] != ahead[o][:-1])]
+        cs = np.cumsum(gaps[o])
+        seg_id = np.cumsum(seg) - 1
+        start = np.flatnonzero(seg)
+        rel = cs - (cs[start] - gaps[o][start])[seg_id]
+        s0[o] = anchor_s[group[o]] + np.where(ahead[o], rel, -rel)
+    srt = np.lexsort((s0, group))
+    leader = np.full(n, -1, np.int64)
+    same = group[srt][1:] == group[srt][:-1]
+    leader[srt[:-1][same]] = srt[1:][same]
+    return s0, leader
+
+
 def _argoverse_batch(
     first: int,
     count: int,
@@ -1165,18 +1320,19 @@ def _argoverse_batch(
         owner = np.repeat(local, per)  # batch-local scenario of each vehicle
         j = np.arange(len(owner)) - np.repeat(np.cumsum(per) - per, per)
         role = np.minimum(j, 2)  # 0 AGENT, 1 AV, 2 OTHERS
-        approach = rng.integers(0, len(geom.approaches), len(owner))
+        n_app = len(geom.approaches)
+        approach = rng.integers(0, n_app, len(owner))
+        first_of = np.repeat(np.cumsum(per) - per, per)  # row of each vehicle's AGENT
+        av_app = (approach[first_of] + 1 + rng.integers(0, n_app - 1, len(owner))) % n_app
+        approach = np.where(role == 1, av_app, approach)  # the AV uses another approach
         route = _choose_routes(geom, approach, rng)
         v0 = _desired_speeds(len(owner), cfg, rng)
-        length = pk.length_m[route]
+        s0, leader = _argoverse_positions(owner, role, j, approach, route, n_app, pk, geom, rng)
         decision = np.array([r.decision_s_m for r in geom.routes])[route]
-        u = rng.random(len(owner))
-        s0 = np.where(
-            role == 0,
-            np.maximum(decision - 10.0 - 30.0 * u, 0.0),
-            np.where(role == 1, u * np.maximum(length - 80.0, 0.0), -30.0 + u * length),
-        )
-        tr = _simulate(pk, route, v0, s0, _ARGO_STEPS, cfg, rng)
+        tr = _simulate(
+            pk, route, v0, s0, _ARGO_STEPS, cfg, rng,
+            leader=leader, follow_until_s=decision, group=owner,
+        )  # fmt: skip
         valid = tr.on_route | (role < 2)[:, None]
         test = split_of[first + owner] == 2
         valid[test, _ARGO_OBS_STEPS:] = False

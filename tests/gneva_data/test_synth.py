@@ -215,6 +215,29 @@ def test_manifest_json_round_trip(inter_root) -> None:
         assert (back.classify_exit(loc, xy) == manifest.classify_exit(loc, xy)).all()
 
 
+def test_car_following_keeps_vehicles_of_one_route_apart(inter_root) -> None:
+    """Vehicles on the same route (same approach and exit) never come closer than the 3 m
+    (centre to centre) at which the following rule stops them."""
+    root, manifest = inter_root
+    for loc, t in manifest.locations.items():
+        rec = pl.read_csv(
+            root / "recorded_trackfiles" / loc / "vehicle_tracks_000.csv",
+            schema_overrides={"track_id": pl.String},
+        )
+        rec = rec.with_columns(
+            pl.col("track_id").replace_strict(t.track_approaches).alias("app"),
+            pl.col("track_id").replace_strict(t.track_exits).alias("ex"),
+        )
+        pairs = rec.join(rec, on=["frame_id", "app", "ex"]).filter(
+            pl.col("track_id") < pl.col("track_id_right")
+        )
+        assert pairs.height > 0
+        dist = np.hypot(
+            (pairs["x"] - pairs["x_right"]).to_numpy(), (pairs["y"] - pairs["y_right"]).to_numpy()
+        )
+        assert dist.min() > 3.0, loc
+
+
 # ---------------------------------------------------------------------------- exit statistics
 def _turn_of(rec: pl.DataFrame) -> dict[int, float]:
     """Net heading change (rad, wrapped) of each track from its first to its last 2 m."""
