@@ -68,6 +68,8 @@ class GnevaConfig:
         num_agent_types: Size of the agent-type embedding table.
         num_map_types: Size of the map-type embedding table.
         type_embedding_dim: Width of the agent / map type embeddings.
+        goal_scale_m: η_c = goal_scale_m · MLP(context): the head works in units of this
+            many metres, so that goals tens of metres away are reachable from initialisation.
         eps: Added after softplus to keep β, ν − (D − 1) and Cholesky diagonals positive.
     """
 
@@ -84,6 +86,7 @@ class GnevaConfig:
     num_agent_types: int = len(AgentType)
     num_map_types: int = len(MapElementType)
     type_embedding_dim: int = 16
+    goal_scale_m: float = 10.0
     eps: float = 1e-4
 
     def validate(self) -> Self:
@@ -113,6 +116,8 @@ class GnevaConfig:
             raise ConfigError(
                 f"model config: history_steps must be >= 1, found {self.history_steps}"
             )
+        if not self.goal_scale_m > 0:
+            raise ConfigError(f"model config: goal_scale_m must be > 0, found {self.goal_scale_m}")
         if not self.eps > 0:
             raise ConfigError(f"model config: eps must be > 0, found {self.eps}")
         return self

@@ -25,6 +25,10 @@ AGENT_VECTOR_DIM = 10
 MAP_VECTOR_DIM = 4
 #: Scale of the step-index feature: step offset from the last history step / 10.
 STEP_SCALE = 10.0
+#: Initial β0 = softplus(raw) ≈ 0.1: a weak prior on the component means, so the posterior
+#: means start close to the data (β0 is learned; the ELBO shrinks η_c towards η0 by
+#: β0 / (β0 + 1) for a single observed goal).
+BETA0_INIT_RAW = -2.252
 
 
 def cholesky_2x2(diag_raw: Tensor, off: Tensor, eps: float) -> Tensor:
@@ -43,6 +47,23 @@ def cholesky_2x2(diag_raw: Tensor, off: Tensor, eps: float) -> Tensor:
     row0 = torch.stack([diag[..., 0], zero], dim=-1)
     row1 = torch.stack([off, diag[..., 1]], dim=-1)
     return torch.stack([row0, row1], dim=-2)
+
+
+def _encode_rows(
+    encoder: PolylineSubgraph, feats: Tensor, valid: Tensor, rows: Tensor, width: int
+) -> Tensor:
+    """Run ``encoder`` only on the polylines selected by ``rows`` (skipping padding).
+
+    Args:
+        feats: (B, N, V, in) vector features; valid: (B, N, V) bool; rows: (B, N) bool.
+
+    Returns:
+        (B, N, width) encodings, zeros where ``rows`` is False.
+    """
+    out = feats.new_zeros(*rows.shape, width)
+    if bool(rows.any()):
+        out[rows] = encoder(feats[rows], valid[rows])
+    return out
 
 
 @dataclass
@@ -78,7 +99,7 @@ class NormalWishartPrior(nn.Module):
         super().__init__()
         self.eps = eps
         self.eta0_param = nn.Parameter(torch.zeros(D))
-        self.beta0_raw = nn.Parameter(torch.zeros(()))
+        self.beta0_raw = nn.Parameter(torch.tensor(BETA0_INIT_RAW))
         self.V0_diag_raw = nn.Parameter(torch.zeros(D))
         self.V0_off = nn.Parameter(torch.zeros(()))
         self.nu0_raw = nn.Parameter(torch.zeros(()))
@@ -206,8 +227,9 @@ class GNeVA(nn.Module):
             ],
             dim=-1,
         )
-        enc = self.agent_encoder(feats.view(b * a, h, -1), valid.view(b * a, h))
-        return enc.view(b, a, -1), valid.any(dim=-1)
+        seen = valid.any(dim=-1)
+        enc = _encode_rows(self.agent_encoder, feats, valid, seen, self.config.hidden_size)
+        return enc, seen
 
     def encode_map(self, batch: dict) -> tuple[Tensor, Tensor]:
         """Map polyline pieces → (B, P, F) features and (B, P) bool "has a valid segment"."""
@@ -222,8 +244,8 @@ class GNeVA(nn.Module):
         type_emb = self.map_type_embedding(batch["map_type"]).unsqueeze(2).expand(b, p, v, -1)
         attrs = batch["map_attrs"].to(pts.dtype).unsqueeze(2).expand(b, p, v, -1)
         feats = torch.cat([pts[..., :-1, :], pts[..., 1:, :], type_emb, attrs], dim=-1)
-        enc = self.map_encoder(feats.reshape(b * p, v, -1), seg_valid.reshape(b * p, v))
-        return enc.view(b, p, f), seg_valid.any(dim=-1)
+        has_segment = seg_valid.any(dim=-1)
+        return _encode_rows(self.map_encoder, feats, seg_valid, has_segment, f), has_segment
 
     # ------------------------------------------------------------------ forward
     def forward(self, batch: dict) -> SpatialOutput:
@@ -259,7 +281,7 @@ class GNeVA(nn.Module):
         inter_tokens = (agents + self.interaction_role(role)) * inter_valid.unsqueeze(-1)
         inter = self.interaction_attention(inter_tokens, inter_valid)[:, 0]
 
-        eta = self.eta_head(ctx).view(b, c, D)
+        eta = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
         beta = F.softplus(self.beta_head(ctx)) + eps
         v_raw = self.V_head(inter).view(b, c, 3)
         v_tril = cholesky_2x2(v_raw[..., :2], v_raw[..., 2], eps)
