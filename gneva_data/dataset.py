@@ -182,19 +182,30 @@ def collate(
     p = int(max(1, per_sample.max(initial=0)))
     slot = np.arange(piece_poly.shape[0]) - (np.cumsum(per_sample) - per_sample)[piece_sample]
     point_valid = np.arange(lp)[None, :] < piece_len[:, None]
-    gather = np.where(point_valid, piece_start[:, None] + np.arange(lp)[None, :], 0)
+    # gather points as one int64 word each (x, y float32 pair) from the points plus one zero
+    # row (index n_total), so padding reads zeros; int32 indices keep the gather cheap
+    n_total = points.shape[0]
+    points_ext = np.concatenate([points, np.zeros((1, 2), np.float32)]).view(np.int64)
+    gather = (piece_start[:, None] + np.arange(lp)[None, :]).astype(np.int32)
+    gather[~point_valid] = n_total
+    dest = piece_sample * p + slot  # row in the flattened (B * P) piece axis
 
-    map_points = np.zeros((b, p, lp, 2), np.float32)
-    map_point_valid = np.zeros((b, p, lp), np.bool_)
-    map_type = np.zeros((b, p), np.int64)
-    map_attrs = np.zeros((b, p, k), np.float32)
-    map_mask = np.zeros((b, p), np.bool_)
+    map_points = np.zeros((b * p, lp, 2), np.float32)
+    map_point_valid = np.zeros((b * p, lp), np.bool_)
+    map_type = np.zeros(b * p, np.int64)
+    map_attrs = np.zeros((b * p, k), np.float32)
+    map_mask = np.zeros(b * p, np.bool_)
     if piece_poly.shape[0]:
-        map_points[piece_sample, slot] = np.where(point_valid[..., None], points[gather], 0.0)
-        map_point_valid[piece_sample, slot] = point_valid
-        map_type[piece_sample, slot] = types[piece_poly]
-        map_attrs[piece_sample, slot] = attrs[piece_poly]
-        map_mask[piece_sample, slot] = True
+        map_points[dest] = points_ext.reshape(-1)[gather].view(np.float32).reshape(-1, lp, 2)
+        map_point_valid[dest] = point_valid
+        map_type[dest] = types[piece_poly]
+        map_attrs[dest] = attrs[piece_poly]
+        map_mask[dest] = True
+    map_points = map_points.reshape(b, p, lp, 2)
+    map_point_valid = map_point_valid.reshape(b, p, lp)
+    map_type = map_type.reshape(b, p)
+    map_attrs = map_attrs.reshape(b, p, k)
+    map_mask = map_mask.reshape(b, p)
 
     if index is None:
         idx = np.full(b, -1, np.int64)
