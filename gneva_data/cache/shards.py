@@ -52,10 +52,12 @@ from gneva_data.errors import CacheError, CorruptShardError
 from gneva_data.sample import Sample
 
 TOPIC = "/gneva/sample"
-#: Uncompressed chunk size target of MCAP shards (small chunks keep random access cheap).
-MCAP_CHUNK_BYTES = 32 * 1024
-#: Rows per Parquet row group.
-PARQUET_ROW_GROUP_ROWS = 64
+#: Uncompressed chunk size target of MCAP shards. Small chunks keep random access cheap:
+#: on real INTERACTION samples (15.5 KB payload) 16 / 32 / 64 KiB gave 8.8 / 8.4 / 8.1 KB per
+#: sample on disk and 10.4k / 8.7k / 6.7k random reads + decodes per s (loaded 2-core box).
+MCAP_CHUNK_BYTES = 16 * 1024
+#: Rows per Parquet row group (16: 1.2k random reads/s, 64: 0.5k; MCAP is the fast format).
+PARQUET_ROW_GROUP_ROWS = 16
 #: Decompressed chunks / row groups kept per reader.
 CACHE_CHUNKS = 4
 

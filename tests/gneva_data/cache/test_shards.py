@@ -39,7 +39,7 @@ def _samples(n: int, seed: int = 0) -> list[Sample]:
 
 @pytest.fixture(scope="module")
 def samples() -> list[Sample]:
-    # enough for many MCAP chunks (32 KiB) and several Parquet row groups (64 rows)
+    # enough for many MCAP chunks and several Parquet row groups
     return _samples(150)
 
 
