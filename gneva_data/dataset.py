@@ -190,11 +190,11 @@ def collate(
     gather[~point_valid] = n_total
     dest = piece_sample * p + slot  # row in the flattened (B * P) piece axis
 
-    map_points = np.zeros((b * p, lp, 2), np.float32)
-    map_point_valid = np.zeros((b * p, lp), np.bool_)
-    map_type = np.zeros(b * p, np.int64)
-    map_attrs = np.zeros((b * p, k), np.float32)
-    map_mask = np.zeros(b * p, np.bool_)
+    map_points: np.ndarray = np.zeros((b * p, lp, 2), np.float32)
+    map_point_valid: np.ndarray = np.zeros((b * p, lp), np.bool_)
+    map_type: np.ndarray = np.zeros(b * p, np.int64)
+    map_attrs: np.ndarray = np.zeros((b * p, k), np.float32)
+    map_mask: np.ndarray = np.zeros(b * p, np.bool_)
     if piece_poly.shape[0]:
         map_points[dest] = points_ext.reshape(-1)[gather].view(np.float32).reshape(-1, lp, 2)
         map_point_valid[dest] = point_valid
