@@ -32,7 +32,7 @@ from torch.utils.data import Dataset
 from gneva_data.batch import DEFAULT_MAX_POLYLINE_POINTS
 from gneva_data.cache.layout import CacheLayout, read_index
 from gneva_data.cache.shards import ShardReader
-from gneva_data.errors import CacheError, ConfigError, SampleError
+from gneva_data.errors import CacheError, ConfigError, CorruptShardError, SampleError
 from gneva_data.sample import Sample
 from gneva_data.types import MAP_ATTR_NAMES, ScenarioLabel, Split
 
@@ -357,9 +357,14 @@ class GnevaDataset(Dataset[Sample]):
         if not -n <= i < n:
             raise IndexError(f"dataset index {i} out of range for {n} samples")
         i %= n
-        sample = self._reader(int(self._shard_code[i])).read(
-            int(self._position[i]), str(self._sample_ids[i])
-        )
+        sid = str(self._sample_ids[i])
+        try:
+            sample = self._reader(int(self._shard_code[i])).read(int(self._position[i]), sid)
+        except CorruptShardError as e:
+            if e.sample_id is not None:
+                raise
+            problem = str(e).split(": ", 1)[-1]  # a shard that fails to open: name the sample
+            raise CorruptShardError(e.shard, problem, sid) from e
         if self.history_steps is not None:
             sample = cut_history(sample, self.history_steps)
         return sample

@@ -250,8 +250,9 @@ def test_pickle_drops_readers(cache: tuple[Path, list[Sample]]) -> None:
     ds.close()
 
 
+@pytest.mark.parametrize("damage", ["flip", "truncate"])
 @pytest.mark.parametrize("fmt", ["mcap", "parquet"])
-def test_corrupt_shard_names_shard_and_sample(tmp_path: Path, fmt: str) -> None:
+def test_corrupt_shard_names_shard_and_sample(tmp_path: Path, fmt: str, damage: str) -> None:
     layout = CacheLayout(tmp_path)
     layout.shards_dir.mkdir()
     rng = np.random.default_rng(5)
@@ -261,10 +262,14 @@ def test_corrupt_shard_names_shard_and_sample(tmp_path: Path, fmt: str) -> None:
     write_index([index_row(s, name, p) for p, s in enumerate(samples)], layout.index_path)
     path = layout.shard_path(name)
     data = bytearray(path.read_bytes())
-    data[len(data) // 3] ^= 0xFF
+    if damage == "flip":
+        data[len(data) // 3] ^= 0xFF
+    else:
+        data = data[:-5]
     path.write_bytes(bytes(data))
     ds = GnevaDataset(tmp_path)
     with pytest.raises(CorruptShardError) as e:
         for i in range(len(ds)):
             ds[i]
-    assert "bad." in str(e.value) and e.value.sample_id == ds.sample_id(i)
+    assert e.value.shard == str(path)
+    assert e.value.sample_id == ds.sample_id(i) and ds.sample_id(i) in str(e.value)
