@@ -28,6 +28,8 @@ from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.train import fit, train
 
 TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)
+OVERFIT_SPATIAL_STEPS = 150  # one step per epoch (batch = all 32 samples)
+OVERFIT_TRAJECTORY_STEPS = 150
 
 
 def _samples(n: int, seed: int = 0, **kwargs: int) -> list[Sample]:
@@ -214,3 +216,83 @@ def test_empty_split_is_config_error(tmp_path: Path) -> None:
             train_config=_tc(),
             progress=False,
         )
+
+
+def _interaction_samples(root: Path, n: int, radius_m: float) -> list[Sample]:
+    from gneva_data.scenario import Scenario, build_samples
+    from gneva_data.sources import get_adapter
+
+    adapter = get_adapter("interaction", root)
+    out: list[Sample] = []
+    for item in adapter.discover(("train",)):
+        if item.kind != "case_file":  # the case files in interaction/train
+            continue
+        for sc in adapter.read(item):
+            if isinstance(sc, Scenario):
+                out += build_samples(sc, adapter.map_index(sc.location), radius_m)
+            if len(out) >= n:
+                return out[:n]
+    return out
+
+
+def _min_fde6(model: torch.nn.Module, batch: dict) -> float:
+    from gneva_model.predict import predict
+    from gneva_model.train import goal_from_future
+
+    pred = predict(model, batch)  # type: ignore[arg-type]
+    goal, _ = goal_from_future(batch)
+    end = pred.trajectories[:, :, -1]
+    return float((end - goal[:, None]).norm(dim=-1).min(dim=1).values.mean())
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_overfit_32_interaction_samples(tmp_path: Path, interaction_root: Path) -> None:
+    """Stage 1 drives the loss down and the goals towards the truth; stage 2 fits the
+    trajectories given the ground-truth goals."""
+    samples = _interaction_samples(interaction_root, 32, radius_m=15.0)
+    assert len(samples) == 32
+    batch = collate(samples)
+    config = GnevaConfig(hidden_size=32)
+    tc = TrainConfig(
+        epochs=OVERFIT_SPATIAL_STEPS,
+        trajectory_epochs=OVERFIT_TRAJECTORY_STEPS,
+        batch_size=32,
+        lr=3e-3,
+        min_lr=1e-3,
+        warmup_steps=10,
+        log_every=10,
+    )
+    torch.manual_seed(tc.seed)
+    from gneva_model.model import GNeVA
+
+    untrained_fde = _min_fde6(GNeVA(config), batch)
+    run = fit(
+        samples,
+        tmp_path / "run",
+        collate_fn=collate,
+        model_config=config,
+        train_config=tc,
+        progress=False,
+    )
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    spatial = [x["loss"] for x in lines if x["event"] == "step" and x["stage"] == "spatial"]
+    traj = [x for x in lines if x["event"] == "step" and x["stage"] == "trajectory"]
+    assert spatial[-1] < spatial[0] - 2.0
+    model, _ = load_run(run)
+    from gneva_model.train import goal_from_future
+
+    goal, _ = goal_from_future(batch)
+    with torch.no_grad():
+        context = model(batch).context
+        fitted = model.trajectory(context, goal[:, None])[:, 0]
+    valid = batch["target_future_valid"]
+    ade_gt_goal = float(
+        ((fitted - batch["target_future_xy"]).norm(dim=-1) * valid).sum() / valid.sum()
+    )
+    assert traj[-1]["ade_m"] < 0.5 and ade_gt_goal < 0.5
+    fde = _min_fde6(model, batch)
+    print(
+        f"overfit: minFDE6 {fde:.3f} m (untrained {untrained_fde:.3f} m), ADE given GT goal {ade_gt_goal:.3f} m, stage-1 loss {spatial[0]:.2f} -> {spatial[-1]:.2f}"
+    )
+    assert fde < untrained_fde / 3, (fde, untrained_fde)
