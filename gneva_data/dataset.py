@@ -13,7 +13,9 @@ indices as an argument (``-1`` when not given).
 Per-sample state lives in numpy arrays (shard codes, positions, sample ids) and a polars
 frame, never in Python object lists, so DataLoader workers do not copy-on-access it. Shard
 readers are opened lazily in each process: after a fork (``os.getpid()`` changed) the
-parent's readers are dropped and reopened.
+parent's readers are dropped and reopened. ``__getitem__`` and ``collate`` use only numpy,
+the shard readers and torch, never polars (polars' thread pool is not fork-safe: a forked
+worker that calls polars can deadlock).
 """
 
 from __future__ import annotations

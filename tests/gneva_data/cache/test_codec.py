@@ -151,3 +151,18 @@ def test_schema_json_describes_every_field_and_enum() -> None:
         assert len(a["shape"]) == getattr(s, a["name"]).ndim
     for enum in (AgentType, MapElementType, ScenarioLabel):
         assert doc["enums"][enum.__name__] == {m.value: m.code for m in enum}
+
+
+def test_documented_minimal_reader_reads_a_payload() -> None:
+    """The numpy-only reader in docs/cache_format.md decodes a real payload."""
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "cache_format.md").read_text()
+    code = doc.split("Minimal reader (Python, numpy only):\n\n```python\n", 1)[1].split("```", 1)[0]
+    namespace: dict = {}
+    exec(code, namespace)
+    s = random_sample(np.random.default_rng(8), future_steps=None)
+    h = namespace["read_payload"](encode_sample(s))
+    assert h["sample_id"] == s.sample_id and "target_future_xy" not in h
+    for name in ("agent_xy", "agent_valid", "map_points", "map_offsets", "timestamps_s"):
+        np.testing.assert_array_equal(h[name], getattr(s, name))
