@@ -257,6 +257,8 @@ class _McapIndex:
         self.offset = np.array([c.chunk_start_offset for c in cis], np.int64)
         self.length = np.array([c.chunk_length for c in cis], np.int64)
         self.count = int(summary.statistics.message_count)
+        if self.count and not cis:
+            raise bad(f"{self.count} messages but no chunk indexes (not a chunked shard)")
         if self.count and (int(self.end.max(initial=-1)) + 1 != self.count or self.start[0] != 0):
             raise bad(
                 f"chunk indexes cover log times {self.start[:1]}..{self.end.max(initial=-1)} "

@@ -273,3 +273,11 @@ def test_corrupt_shard_names_shard_and_sample(tmp_path: Path, fmt: str, damage: 
             ds[i]
     assert e.value.shard == str(path)
     assert e.value.sample_id == ds.sample_id(i) and ds.sample_id(i) in str(e.value)
+
+
+def test_empty_selection(cache: tuple[Path, list[Sample]]) -> None:
+    root, _ = cache
+    ds = GnevaDataset(root, sample_ids=[])
+    assert len(ds) == 0 and ds.index_of([]).shape == (0,)
+    with pytest.raises(IndexError):
+        ds[0]

@@ -212,3 +212,18 @@ def test_writer_closed_refuses(tmp_path: Path, samples: list[Sample]) -> None:
     with pytest.raises(CacheError, match="closed"):
         w.write(samples[0])
     assert shards.MCAP_CHUNK_BYTES >= 16 * 1024
+
+
+def test_unchunked_mcap_is_refused(tmp_path: Path, samples: list[Sample]) -> None:
+    from gneva_data.cache.codec import MESSAGE_ENCODING, SCHEMA_ENCODING, SCHEMA_NAME, schema_json
+
+    path = tmp_path / "flat.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, use_chunking=False)
+        w.start()
+        sid = w.register_schema(SCHEMA_NAME, SCHEMA_ENCODING, schema_json())
+        ch = w.register_channel(shards.TOPIC, MESSAGE_ENCODING, sid)
+        w.add_message(ch, log_time=0, data=encode_sample(samples[0]), publish_time=0)
+        w.finish()
+    with pytest.raises(CorruptShardError, match="chunk"):
+        ShardReader(path)
