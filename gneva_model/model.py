@@ -63,6 +63,13 @@ def _encode_rows(
     out = feats.new_zeros(*rows.shape, width)
     if bool(rows.any()):
         out[rows] = encoder(feats[rows], valid[rows])
+    elif feats.numel():
+        # Keep every parameter in the graph (zero gradient): DistributedDataParallel requires
+        # all parameters to take part in every step, also for a batch without any map.
+        one = feats.reshape(-1, feats.shape[-1])[:1].unsqueeze(0)
+        out = (
+            out + 0.0 * encoder(one, torch.ones(1, 1, dtype=torch.bool, device=feats.device)).sum()
+        )
     return out
 
 
@@ -236,8 +243,11 @@ class GNeVA(nn.Module):
         pts: Tensor = batch["map_points"]
         b, p, length, _ = pts.shape
         f = self.config.hidden_size
-        if length < 2:
-            return pts.new_zeros(b, p, f), torch.zeros(b, p, dtype=torch.bool, device=pts.device)
+        if length < 2:  # no segments at all (collate always gives L >= 2)
+            touch = sum(q.sum() for q in self.map_encoder.parameters())
+            touch = touch + self.map_type_embedding.weight.sum()
+            zeros = pts.new_zeros(b, p, f) + 0.0 * touch
+            return zeros, torch.zeros(b, p, dtype=torch.bool, device=pts.device)
         pv: Tensor = batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)
         seg_valid = pv[..., :-1] & pv[..., 1:]
         v = length - 1

@@ -347,6 +347,8 @@ def _fit(
         data_info = stored.get("data", data_info)
     elif config_file.is_file():
         raise ConfigError(f"{out}: run directory already exists (use --resume or a new --out)")
+    if info.enabled:  # every rank has looked at the run dir before rank 0 writes into it
+        dist.barrier()
     model_config.validate()
     tc = train_config.validate()
     device = resolve_device(tc.device, info)

@@ -206,3 +206,21 @@ def test_stage2_gradients_reach_only_the_trajectory_network() -> None:
             assert grad is not None and grad.abs().sum() > 0, name
         else:
             assert grad is None, name
+
+
+def test_every_spatial_parameter_is_in_the_graph_without_a_map() -> None:
+    """DistributedDataParallel needs every trainable parameter in each step's graph, also for
+    a batch with no map: unused map parameters get zero (not missing) gradients."""
+    model = _model()
+    for p in model.trajectory_parameters():
+        p.requires_grad_(False)
+    batch = _batch(2, 3, num_polylines=0)
+    goal, has = goal_from_future(batch)
+    loss, _ = spatial_loss(goal, model(batch), model.prior, has)
+    loss.backward()
+    for name, p in model.named_parameters():
+        if name.startswith("trajectory_net."):
+            continue
+        assert p.grad is not None, name
+        if name.startswith("map_encoder."):
+            assert torch.all(p.grad == 0), name
