@@ -521,6 +521,7 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
             continue
         if ctx.max_steps is not None and ctx.global_step >= ctx.max_steps:
             save(done=False)
+            ctx.logger.log({"event": "stopped", "stage": stage, "global_step": ctx.global_step})
             return False
         indices = _epoch_indices(ctx, stage, epoch)[batch_in_epoch * tc.batch_size :]
         loader = _loader(ctx, ctx.dataset, indices, tc.seed + epoch)
@@ -539,6 +540,7 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
             loss.backward()
             if tc.grad_clip_norm is not None:
                 torch.nn.utils.clip_grad_norm_(params, tc.grad_clip_norm)
+            lr_used = float(optimizer.param_groups[0]["lr"])
             optimizer.step()
             scheduler.step()
             stage_step += 1
@@ -547,7 +549,7 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
             loss_sum += logs["loss"]
             loss_n += 1
             bar.set_postfix(loss=f"{logs['loss']:.3f}")
-            if stage_step % tc.log_every == 0:
+            if stage_step % tc.log_every == 0 or stage_step == 1:
                 ctx.logger.log(
                     {
                         "event": "step",
@@ -555,7 +557,7 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
                         "epoch": epoch,
                         "stage_step": stage_step,
                         "global_step": ctx.global_step,
-                        "lr": scheduler.get_last_lr()[0],
+                        "lr": lr_used,
                         **logs,
                     }
                 )
@@ -566,6 +568,7 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
         bar.close()
         if batch_in_epoch < spe:  # stopped by max_steps inside the epoch
             save(done=False)
+            ctx.logger.log({"event": "stopped", "stage": stage, "global_step": ctx.global_step})
             return False
         record: dict[str, Any] = {
             "event": "epoch",

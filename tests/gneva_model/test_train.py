@@ -296,3 +296,20 @@ def test_overfit_32_interaction_samples(tmp_path: Path, interaction_root: Path) 
         f"overfit: minFDE6 {fde:.3f} m (untrained {untrained_fde:.3f} m), ADE given GT goal {ade_gt_goal:.3f} m, stage-1 loss {spatial[0]:.2f} -> {spatial[-1]:.2f}"
     )
     assert fde < untrained_fde / 3, (fde, untrained_fde)
+
+
+def test_logged_learning_rates_follow_the_schedule(tmp_path: Path) -> None:
+    from gneva_model.schedule import effective_warmup_steps, lr_at
+
+    tc = _tc(epochs=3, trajectory_epochs=0, warmup_steps=1000, lr=2e-3, min_lr=1e-5)
+    run = _fit(_samples(10, seed=5), tmp_path / "run", tc)
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    lrs = [x["lr"] for x in lines if x["event"] == "step"]
+    total = 3 * 3
+    w = effective_warmup_steps(1000, total)
+    assert w == 1
+    expected = [
+        lr_at(s, lr=2e-3, min_lr=1e-5, warmup_steps=w, total_steps=total) for s in range(total)
+    ]
+    assert lrs == pytest.approx(expected)
+    assert lrs[-1] == pytest.approx(1e-5)
