@@ -97,6 +97,11 @@ class SpatialOutput:
 class NormalWishartPrior(nn.Module):
     """Learned shared prior p(μ_c, Λ_c) = N(μ_c | η0, (β0 Λ_c)⁻¹) W(Λ_c | V0, ν0), p(z) = Cat(π).
 
+    Note: for one observed goal g the ELBO is maximised by the conjugate posterior,
+    η_c = (β0 η0 + g) / (β0 + 1) and β_c = β0 + 1, so the posterior means (and the predictive
+    modes) are shrunk towards η0 by β0 / (β0 + 1) — measured on 32 overfitted INTERACTION
+    samples: learned β0 ≈ 0.10, β_c ≈ 1.10, |η − g| ≈ 1.5 m for |g − η0| ≈ 15 m.
+
     Args:
         num_components: C.
         eps: Positivity margin after softplus.
