@@ -12,7 +12,7 @@ How it works:
   INTERACTION case file / recording per unit. A unit's name is a stable hash of its item
   keys and the prep options, so a re-run maps every item to the same unit and shard name.
 * ``shard=(I, N)`` processes the units with ``unit_index % N == I`` (one of N machines).
-* Units run in a ``multiprocessing`` pool (fork) of ``workers`` processes; each worker
+* Units run in a ``multiprocessing`` pool (spawn; fork deadlocks polars) of ``workers`` processes; each worker
   builds its adapter once (so each city / location map index is built once per worker)
   and sends back only a small summary. ``workers=1`` runs in-process.
 * Crash safety: a unit writes its shard to a temporary name and renames it, then writes
@@ -623,7 +623,9 @@ def _run_units(
         for unit in todo:
             yield run_unit(adapter, unit, ctx)
         return
-    pool_ctx = mp.get_context("fork")
+    # spawn, not fork: polars (used by the adapters) deadlocks in a forked child once its
+    # thread pool has started in the parent
+    pool_ctx = mp.get_context("spawn")
     with pool_ctx.Pool(
         processes=min(n_workers, len(todo)), initializer=_worker_init, initargs=(ctx,)
     ) as pool:
