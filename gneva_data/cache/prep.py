@@ -435,13 +435,17 @@ def _unit_complete(out: Path, unit: WorkUnit, fingerprint: str) -> dict[str, Any
     return sc
 
 
-def _clean_unit(out: Path, unit: WorkUnit, fmt: ShardFormat) -> None:
-    """Delete what an interrupted run of ``unit`` left behind: tmp files, an unconfirmed shard."""
+def _clean_unit(out: Path, unit: WorkUnit, fmt: ShardFormat, keep_results: bool = False) -> None:
+    """Delete what an interrupted run of ``unit`` left behind: tmp files, an unconfirmed shard.
+
+    With ``keep_results`` (a complete unit) only its stray temporary files are deleted.
+    """
     layout = CacheLayout(out)
     final = layout.shard_path(_shard_file_name(unit, fmt))
     side = sidecar_path(out, unit.name)
-    _remove(final)
-    _remove(side)
+    if not keep_results:
+        _remove(final)
+        _remove(side)
     for folder, name in ((final.parent, final.name), (side.parent, side.name)):
         if folder.is_dir():
             for stray in folder.glob(f"{name}.tmp-*"):
@@ -559,6 +563,7 @@ def prep(
     for unit in mine:
         if _unit_complete(out, unit, fp) is not None:
             report.units_skipped += 1
+            _clean_unit(out, unit, fmt, keep_results=True)
         else:
             _clean_unit(out, unit, fmt)
             todo.append(unit)

@@ -16,7 +16,8 @@ from gneva_data.cache.check import check_cache
 from gneva_data.cache.layout import CacheLayout, file_sha256, read_index, read_manifest
 from gneva_data.cache.manifest import without_volatile
 from gneva_data.cache.prep import merge, prep
-from gneva_data.cache.shards import ShardFormat, ShardReader
+from gneva_data.cache.shards import ShardFormat
+from gneva_data.dataset import GnevaDataset
 from gneva_data.errors import CacheError, ConfigError, InputError
 from gneva_data.sample import Sample
 from gneva_data.scenario import Scenario, build_samples
@@ -57,20 +58,12 @@ def expected_samples(dataset: str, raw: Path, radius_m: float = RADIUS_M) -> dic
 
 
 def read_back(cache: Path) -> dict[str, Sample]:
-    """Every sample of a cache, read by (shard, position) from its index."""
-    index = read_index(cache)
-    layout = CacheLayout(cache)
-    out: dict[str, Sample] = {}
-    readers: dict[str, ShardReader] = {}
+    """Every sample of a cache, read through the torch Dataset."""
+    ds = GnevaDataset(cache)
     try:
-        for sid, shard, pos in index.select("sample_id", "shard", "position").iter_rows():
-            if shard not in readers:
-                readers[shard] = ShardReader(layout.shard_path(shard))
-            out[sid] = readers[shard].read(pos, sid)
+        return {ds.sample_id(i): ds[i] for i in range(len(ds))}
     finally:
-        for r in readers.values():
-            r.close()
-    return out
+        ds.close()
 
 
 def assert_same_cache(a: Path, b: Path) -> None:
