@@ -1,0 +1,127 @@
+"""Split files and the cross-scenario / cross-dataset protocols, on caches of the real files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+from gneva_data.cache.layout import read_index
+from gneva_data.cache.prep import prep
+from gneva_data.dataset import GnevaDataset
+from gneva_data.errors import ConfigError
+from gneva_data.splits import (
+    SPLIT_COLUMNS,
+    cross_dataset_protocol,
+    cross_scenario_protocol,
+    read_split,
+    write_split,
+)
+
+
+@pytest.fixture(scope="module")
+def inter_cache(tmp_path_factory: pytest.TempPathFactory, interaction_root: Path) -> Path:
+    out = tmp_path_factory.mktemp("splits") / "inter"
+    prep("interaction", interaction_root, out, workers=1, progress=False, map_radius_m=10.0)
+    return out
+
+
+@pytest.fixture(scope="module")
+def av_cache(tmp_path_factory: pytest.TempPathFactory, argoverse1_root: Path) -> Path:
+    out = tmp_path_factory.mktemp("splits") / "av"
+    raw = argoverse1_root / "forecasting_sample" / "data"  # flat folder → default_split train
+    prep("argoverse", raw, out, workers=1, progress=False, map_radius_m=10.0, splits=("train",))
+    return out
+
+
+def _ids_where(cache: Path, part: int, value: str) -> list[str]:
+    """Sample ids whose id field ``part`` ({dataset}/{split}/{location}/...) equals ``value``."""
+    ids = read_index(cache)["sample_id"].to_list()
+    return sorted(s for s in ids if s.split("/")[part] == value)
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize(
+    "kwargs, part, value",
+    [
+        pytest.param({"scenario": "roundabout"}, 2, "DR_DEU_Roundabout_OF", id="roundabout"),
+        pytest.param({"scenario": "intersection"}, 2, "DR_USA_Intersection_EP0", id="intersect"),
+        pytest.param({"locations": ["DR_DEU_Roundabout_OF"]}, 2, "DR_DEU_Roundabout_OF", id="loc"),
+        pytest.param(
+            {"exclude_locations": "DR_DEU_Roundabout_OF"}, 2, "DR_USA_Intersection_EP0", id="excl"
+        ),
+        pytest.param({"from_split": "val"}, 1, "val", id="val"),
+    ],
+)
+def test_selection_matches_ids(inter_cache: Path, kwargs: dict, part: int, value: str) -> None:
+    path = write_split(inter_cache, "sel", **kwargs)
+    df = read_split(path)
+    assert tuple(df.columns) == SPLIT_COLUMNS
+    assert df["sample_id"].to_list() == _ids_where(inter_cache, part, value)
+    assert GnevaDataset(inter_cache, split_file=path).index["sample_id"].to_list() == sorted(
+        df["sample_id"].to_list()
+    )
+
+
+@pytest.mark.realdata
+def test_default_name_and_determinism(inter_cache: Path) -> None:
+    a = write_split(inter_cache, scenario="roundabout", from_split="train")
+    assert a.name == "roundabout_train.parquet" and a.parent.name == "splits"
+    first = read_split(a)
+    b = write_split(inter_cache, scenario="roundabout", from_split="train")
+    assert read_split(b).equals(first)
+    want = [s for s in _ids_where(inter_cache, 2, "DR_DEU_Roundabout_OF") if "/train/" in s]
+    assert first["sample_id"].to_list() == want
+    assert set(first["scenario_label"].unique()) == {"roundabout"}
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize(
+    "kwargs, listed",
+    [
+        pytest.param({"scenario": "merging"}, "roundabout", id="label-absent"),
+        pytest.param({"scenario": "spaceport"}, "lane_change", id="label-unknown"),
+        pytest.param({"locations": "Atlantis"}, "DR_USA_Intersection_EP0", id="location"),
+        pytest.param({"exclude_locations": "Atlantis"}, "DR_DEU_Roundabout_OF", id="exclude"),
+        pytest.param({"from_split": "test"}, "train", id="split-absent"),
+        pytest.param(
+            {"scenario": "roundabout", "locations": "DR_USA_Intersection_EP0"},
+            "DR_USA_Intersection_EP0",
+            id="empty",
+        ),
+    ],
+)
+def test_bad_selection_lists_available(inter_cache: Path, kwargs: dict, listed: str) -> None:
+    with pytest.raises(ConfigError, match=listed):
+        write_split(inter_cache, "bad", **kwargs)
+
+
+@pytest.mark.realdata
+def test_cross_scenario_protocol(inter_cache: Path) -> None:
+    paths = cross_scenario_protocol(inter_cache, "roundabout")
+    assert set(paths) == {"train", "val_intersection", "val_roundabout"}
+    train = read_split(paths["train"])
+    assert set(train["split"]) == {"train"} and set(train["scenario_label"]) == {"roundabout"}
+    val_ids = sorted(
+        pl.concat([read_split(paths[k]) for k in ("val_intersection", "val_roundabout")])[
+            "sample_id"
+        ].to_list()
+    )
+    assert val_ids == _ids_where(inter_cache, 1, "val")
+    with pytest.raises(ConfigError, match="roundabout"):
+        cross_scenario_protocol(inter_cache, "merging")
+
+
+@pytest.mark.realdata
+def test_cross_dataset_protocol(inter_cache: Path, av_cache: Path) -> None:
+    proto = cross_dataset_protocol(av_cache, inter_cache)
+    assert proto.history_steps == 10 and proto.train_dataset == "argoverse1"
+    assert read_split(proto.test_split_file)["sample_id"].to_list() == _ids_where(
+        inter_cache, 1, "val"
+    )
+    assert read_split(proto.train_split_file).height == read_index(av_cache).height
+    ds = GnevaDataset(av_cache, split_file=proto.train_split_file, history_steps=10)
+    assert ds[0].history_steps == 10
+    with pytest.raises(ConfigError, match="two different datasets"):
+        cross_dataset_protocol(inter_cache, inter_cache)
