@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from gneva_data.errors import InputError, MapError, SchemaError
+from gneva_data.errors import ConfigError, InputError, MapError, SchemaError
 from gneva_data.maps.lanelet2 import read_lanelet2_map
 from gneva_data.maps.vector_map import MapIndex
 from gneva_data.scenario import Scenario
@@ -106,8 +106,8 @@ class InteractionAdapter:
         include_recordings: bool = True,
     ) -> None:
         if map_format not in ("auto", "osm", "osm_xy"):
-            raise MapError(
-                None, "unknown map format", expected="auto, osm, osm_xy", found=map_format
+            raise ConfigError(
+                f"INTERACTION map_format {map_format!r}: expected 'auto', 'osm' or 'osm_xy'"
             )
         self.raw_root = Path(raw_root)
         self.map_dir = None if map_dir is None else Path(map_dir)

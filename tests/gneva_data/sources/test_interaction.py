@@ -11,7 +11,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from gneva_data.errors import GnevaError, InputError, MapError, SchemaError
+from gneva_data.errors import ConfigError, GnevaError, InputError, MapError, SchemaError
 from gneva_data.maps.lanelet2 import read_lanelet2_map
 from gneva_data.maps.vector_map import MapIndex, alignment_report
 from gneva_data.scenario import Scenario, build_samples
@@ -201,6 +201,8 @@ def test_map_formats_and_cache(interaction_root: Path, fmt: str) -> None:
     assert clone.map_path(loc) == ad.map_path(loc)
     with pytest.raises(MapError, match="DR_Nowhere"):
         ad.map_index("DR_Nowhere")
+    with pytest.raises(ConfigError, match="map_format"):
+        InteractionAdapter(interaction_root, map_format="geojson")
 
 
 def test_map_dir_falls_back_to_parent(tmp_path: Path, interaction_root: Path) -> None:
