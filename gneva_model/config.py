@@ -70,6 +70,8 @@ class GnevaConfig:
         type_embedding_dim: Width of the agent / map type embeddings.
         goal_scale_m: η_c = goal_scale_m · MLP(context): the head works in units of this
             many metres, so that goals tens of metres away are reachable from initialisation.
+        prior_beta0_init: Initial β0 of the learned Normal-Wishart prior (small = weak prior on
+            the means; see ``NormalWishartPrior``).
         eps: Added after softplus to keep β, ν − (D − 1) and Cholesky diagonals positive.
     """
 
@@ -88,6 +90,7 @@ class GnevaConfig:
     type_embedding_dim: int = 16
     goal_scale_m: float = 10.0
     eps: float = 1e-4
+    prior_beta0_init: float = 1e-3
 
     def validate(self) -> Self:
         """Raise :class:`ConfigError` if a size is not usable."""
@@ -115,6 +118,10 @@ class GnevaConfig:
         if self.history_steps is not None and self.history_steps < 1:
             raise ConfigError(
                 f"model config: history_steps must be >= 1, found {self.history_steps}"
+            )
+        if not self.prior_beta0_init > 0:
+            raise ConfigError(
+                f"model config: prior_beta0_init must be > 0, found {self.prior_beta0_init}"
             )
         if not self.goal_scale_m > 0:
             raise ConfigError(f"model config: goal_scale_m must be > 0, found {self.goal_scale_m}")

@@ -6,6 +6,7 @@ Inputs follow the batch layout of :mod:`gneva_data.batch` (target frame, metres)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -28,7 +29,6 @@ STEP_SCALE = 10.0
 #: Initial β0 = softplus(raw) ≈ 0.1: a weak prior on the component means, so the posterior
 #: means start close to the data (β0 is learned; the ELBO shrinks η_c towards η0 by
 #: β0 / (β0 + 1) for a single observed goal).
-BETA0_INIT_RAW = -2.252
 
 
 def cholesky_2x2(diag_raw: Tensor, off: Tensor, eps: float) -> Tensor:
@@ -99,19 +99,23 @@ class NormalWishartPrior(nn.Module):
 
     Note: for one observed goal g the ELBO is maximised by the conjugate posterior,
     η_c = (β0 η0 + g) / (β0 + 1) and β_c = β0 + 1, so the posterior means (and the predictive
-    modes) are shrunk towards η0 by β0 / (β0 + 1) — measured on 32 overfitted INTERACTION
-    samples: learned β0 ≈ 0.10, β_c ≈ 1.10, |η − g| ≈ 1.5 m for |g − η0| ≈ 15 m.
+    modes) are shrunk towards η0 by β0 / (β0 + 1). With β0 initialised at 0.1 (softplus
+    parameter) this was measured on 32 overfitted INTERACTION samples as |η − g| ≈ 1.5 m for
+    |g − η0| ≈ 15 m. β0 is therefore parameterised in the log domain (its gradient does not
+    vanish at small values) and starts small (``GnevaConfig.prior_beta0_init``, default 1e-3:
+    a weak prior on the means, shrinkage ≈ 0.1 %); it is still learned.
 
     Args:
         num_components: C.
         eps: Positivity margin after softplus.
+        beta0_init: Initial β0.
     """
 
-    def __init__(self, num_components: int, eps: float = 1e-4) -> None:
+    def __init__(self, num_components: int, eps: float = 1e-4, beta0_init: float = 1e-3) -> None:
         super().__init__()
         self.eps = eps
         self.eta0_param = nn.Parameter(torch.zeros(D))
-        self.beta0_raw = nn.Parameter(torch.tensor(BETA0_INIT_RAW))
+        self.log_beta0 = nn.Parameter(torch.tensor(math.log(beta0_init)))
         self.V0_diag_raw = nn.Parameter(torch.zeros(D))
         self.V0_off = nn.Parameter(torch.zeros(()))
         self.nu0_raw = nn.Parameter(torch.zeros(()))
@@ -125,7 +129,7 @@ class NormalWishartPrior(nn.Module):
     @property
     def beta0(self) -> Tensor:
         """() β0 > 0."""
-        return F.softplus(self.beta0_raw) + self.eps
+        return torch.exp(self.log_beta0)
 
     @property
     def V0_tril(self) -> Tensor:
@@ -196,7 +200,7 @@ class GNeVA(nn.Module):
         self.V_head = MLP(f, c * 3, f)
         self.nu_head = MLP(f, c, f)
         self.z_head = MLP(f, c, f)
-        self.prior = NormalWishartPrior(c, cfg.eps)
+        self.prior = NormalWishartPrior(c, cfg.eps, cfg.prior_beta0_init)
         self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
 
     # ------------------------------------------------------------------ parameters
