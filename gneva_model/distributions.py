@@ -323,6 +323,22 @@ class StudentTMixture:
         """x (B, N, 2) → (B, N) ln p(x), logsumexp over components."""
         return torch.logsumexp(self.component_log_prob(x) + self.log_weights.unsqueeze(-2), dim=-1)
 
+    def sample(self, num_samples: int) -> Tensor:
+        """(B, num_samples, 2) draws from the mixture (uses torch's global RNG).
+
+        A draw picks a component c ~ Cat(w), then x = loc_c + S_c z · sqrt(dof_c / χ²(dof_c)),
+        z ~ N(0, I).
+        """
+        b, n = self.log_weights.shape[0], num_samples
+        comp = torch.multinomial(self.log_weights.exp(), n, replacement=True)  # (B, n)
+        loc = torch.gather(self.loc, 1, comp[..., None].expand(b, n, D))
+        tril = torch.gather(self.scale_tril, 1, comp[..., None, None].expand(b, n, D, D))
+        dof = torch.gather(self.dof, 1, comp)
+        z = torch.randn(b, n, D, dtype=loc.dtype, device=loc.device)
+        chi2 = torch.distributions.Chi2(dof).sample()
+        scale = (dof / chi2).sqrt()[..., None]
+        return loc + (tril @ z[..., None])[..., 0] * scale
+
 
 def predictive_params(
     eta: Tensor, beta: Tensor, V_tril: Tensor, nu: Tensor

@@ -356,3 +356,31 @@ def test_float32_agrees_with_float64() -> None:
     lp64 = dist.posterior_predictive(FakeOut(**p64)).log_prob(x)
     lp32 = dist.posterior_predictive(FakeOut(**p32)).log_prob(x.float())
     assert torch.allclose(lp32.double(), lp64, atol=1e-4)
+
+
+def test_mixture_samples_follow_the_density() -> None:
+    """The share of draws in a box equals the density integrated over that box (grid sum)."""
+    from gneva_model.distributions import StudentTMixture
+
+    torch.manual_seed(3)
+    g = torch.Generator().manual_seed(4)
+    c = 3
+    raw = torch.randn(1, c, 2, 2, generator=g, dtype=F64) * 0.3
+    tril = torch.tril(raw) + torch.diag_embed(torch.rand(1, c, 2, generator=g, dtype=F64) + 0.5)
+    mix = StudentTMixture(
+        log_weights=torch.log_softmax(torch.randn(1, c, generator=g, dtype=F64), -1),
+        loc=torch.randn(1, c, 2, generator=g, dtype=F64) * 3,
+        scale_tril=tril,
+        dof=torch.rand(1, c, generator=g, dtype=F64) * 5 + 3,
+    )
+    n = 100_000
+    x = mix.sample(n)[0]
+    lo, hi = torch.tensor([-1.0, -2.0], dtype=F64), torch.tensor([2.0, 1.5], dtype=F64)
+    share = float(((x >= lo) & (x <= hi)).all(-1).double().mean())
+    step = 0.02
+    gx = torch.arange(-1.0 + step / 2, 2.0, step, dtype=F64)
+    gy = torch.arange(-2.0 + step / 2, 1.5, step, dtype=F64)
+    grid = torch.stack(torch.meshgrid(gx, gy, indexing="ij"), -1).reshape(1, -1, 2)
+    mass = float(mix.log_prob(grid).exp().sum() * step * step)
+    se = (mass * (1 - mass) / n) ** 0.5
+    assert abs(share - mass) < 4 * se + 2e-3, (share, mass)
