@@ -28,8 +28,8 @@ from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.train import fit, train
 
 TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)
-OVERFIT_SPATIAL_STEPS = 150  # one step per epoch (batch = all 32 samples)
-OVERFIT_TRAJECTORY_STEPS = 150
+OVERFIT_SPATIAL_STEPS = 400  # one step per epoch (batch = all 32 samples)
+OVERFIT_TRAJECTORY_STEPS = 100
 
 
 def _samples(n: int, seed: int = 0, **kwargs: int) -> list[Sample]:
@@ -253,13 +253,13 @@ def test_overfit_32_interaction_samples(tmp_path: Path, interaction_root: Path) 
     samples = _interaction_samples(interaction_root, 32, radius_m=15.0)
     assert len(samples) == 32
     batch = collate(samples)
-    config = GnevaConfig(hidden_size=32)
+    config = GnevaConfig(hidden_size=64)
     tc = TrainConfig(
         epochs=OVERFIT_SPATIAL_STEPS,
         trajectory_epochs=OVERFIT_TRAJECTORY_STEPS,
         batch_size=32,
         lr=3e-3,
-        min_lr=1e-3,
+        min_lr=3e-4,
         warmup_steps=10,
         log_every=10,
     )
@@ -295,7 +295,7 @@ def test_overfit_32_interaction_samples(tmp_path: Path, interaction_root: Path) 
     print(
         f"overfit: minFDE6 {fde:.3f} m (untrained {untrained_fde:.3f} m), ADE given GT goal {ade_gt_goal:.3f} m, stage-1 loss {spatial[0]:.2f} -> {spatial[-1]:.2f}"
     )
-    assert fde < untrained_fde / 3, (fde, untrained_fde)
+    assert fde < 0.1, (fde, untrained_fde)
 
 
 def test_logged_learning_rates_follow_the_schedule(tmp_path: Path) -> None:
