@@ -82,6 +82,14 @@ def _ffill_bfill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     return out
 
 
+def _zero_nan(values: np.ndarray) -> np.ndarray:
+    """``np.nan_to_num(values)``, cheap when everything is finite (the usual case)."""
+    finite = np.isfinite(values)
+    if finite.all():
+        return values
+    return np.nan_to_num(values)
+
+
 def complete_kinematics(sc: Scenario) -> None:
     """Fill missing velocities (finite differences) and headings (from motion) in place.
 
@@ -91,28 +99,35 @@ def complete_kinematics(sc: Scenario) -> None:
     (held forward, then backward); 0 for an agent that never moves.
     """
     valid = sc.valid
-    need_vel = np.isnan(sc.vel).any(axis=2) & valid
+    vel_nan = np.isnan(sc.vel)
+    need_vel = (vel_nan[..., 0] | vel_nan[..., 1]) & valid
     if need_vel.any():
         dt = np.diff(sc.timestamps_s)
         dt = np.where(dt > 0, dt, np.nan)
         d = np.diff(sc.xy, axis=1) / dt[None, :, None]
         both = valid[:, 1:] & valid[:, :-1]
         d[~both] = np.nan
-        back = np.concatenate([np.full_like(d[:, :1], np.nan), d], axis=1)
-        fwd = np.concatenate([d, np.full_like(d[:, :1], np.nan)], axis=1)
-        fd = np.where(np.isnan(back), fwd, back)
-        fd = np.where(np.isnan(fd), 0.0, fd)
+        a, s = valid.shape
+        # backward difference where known, else forward difference, else 0
+        fd = np.empty((a, s, 2), dtype=np.float64)
+        fd[:, 0] = np.nan
+        fd[:, 1:] = d
+        head = fd[:, :-1]  # view: steps with a forward difference d[:, t]
+        no_back = np.isnan(head)
+        head[no_back] = d[no_back]
+        fd[np.isnan(fd)] = 0.0
         sc.vel = np.where(need_vel[..., None], fd, sc.vel)
-    sc.vel = np.where(valid[..., None], np.nan_to_num(sc.vel), 0.0)
+    sc.vel = np.where(valid[..., None], _zero_nan(sc.vel), 0.0)
     need_heading = np.isnan(sc.heading) & valid
     if need_heading.any():
-        speed = np.hypot(sc.vel[..., 0], sc.vel[..., 1])
-        motion = np.arctan2(sc.vel[..., 1], sc.vel[..., 0])
+        vx, vy = sc.vel[..., 0], sc.vel[..., 1]
+        speed = np.hypot(vx, vy)
+        motion = np.arctan2(vy, vx)
         trusted = valid & (speed > MIN_SPEED_FOR_HEADING_MPS)
         filled = _ffill_bfill(np.where(trusted, motion, np.nan), trusted)
         filled = np.where(np.isnan(filled), 0.0, filled)
         sc.heading = np.where(need_heading, filled, sc.heading)
-    sc.heading = np.where(valid, np.nan_to_num(sc.heading), 0.0)
+    sc.heading = np.where(valid, _zero_nan(sc.heading), 0.0)
 
 
 def sample_id_for(dataset: str, split: str, location: str, scenario_id: str, track_id: str) -> str:

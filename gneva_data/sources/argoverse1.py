@@ -237,16 +237,101 @@ def _expected_steps(split: str) -> int:
     return HISTORY_STEPS if split == "test" else HISTORY_STEPS + FUTURE_STEPS
 
 
+#: Column types of the fast reader (anything that does not parse exactly as these goes
+#: through the careful reader, which names the offending line / column).
+_FAST_SCHEMA: dict[str, Any] = {
+    "TIMESTAMP": pl.Float64,
+    "X": pl.Float64,
+    "Y": pl.Float64,
+    "OBJECT_TYPE": pl.Enum(list(OBJECT_TYPES)),
+}
+
+
 def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
     """One Argoverse 1 forecasting CSV → :class:`Scenario` (world frame; kinematics NaN).
 
     Vectorised: rows are pivoted to (A, S) arrays by the ranks of tracks and timestamps.
     Agent order: the AGENT first, then the AV, then the others in order of first appearance.
 
+    A fast reader (one typed ``pl.read_csv``, numpy for the rest) handles well-formed files;
+    any file it does not accept exactly is read again by the careful reader, which gives the
+    same result for good files and the precise error for bad ones.
+
     Raises:
         SchemaError / InputError: see :meth:`Argoverse1Adapter.read`.
     """
     path = Path(path)
+    fast = _read_fast(path, split)
+    if fast is not None:
+        return fast
+    return _read_careful(path, split)
+
+
+def _read_fast(path: Path, split: str) -> Scenario | None:
+    """The scenario of a well-formed CSV, or None when the careful reader must decide."""
+    try:  # from bytes: skips polars' scan set-up, measurably faster for small files
+        df = pl.read_csv(
+            path.read_bytes(), has_header=True, infer_schema=False, schema_overrides=_FAST_SCHEMA
+        )
+    except (pl.exceptions.PolarsError, OSError, UnicodeDecodeError, ValueError):
+        return None
+    if df.height == 0 or any(c not in df.columns for c in REQUIRED_COLUMNS):
+        return None
+    if any(df[c].null_count() for c in REQUIRED_COLUMNS):
+        return None
+    numeric = {c: df[c].to_numpy().astype(np.float64, copy=False) for c in ("TIMESTAMP", "X", "Y")}
+    if not all(np.isfinite(a).all() for a in numeric.values()):
+        return None
+    city_col = df["CITY_NAME"]
+    if city_col.n_unique() != 1:
+        return None
+    city = str(city_col[0])
+    if city != city.strip():
+        return None
+    track_col = df["TRACK_ID"]
+    # arrow's dictionary encoding numbers the distinct ids in order of first appearance
+    encoded = _as_array(track_col.to_arrow()).dictionary_encode()
+    agent_of_row = encoded.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+    names_of_track = encoded.dictionary.to_numpy(zero_copy_only=False).astype(str)
+    running_max = np.maximum.accumulate(agent_of_row)
+    first_row = np.flatnonzero(np.concatenate([[True], running_max[1:] > running_max[:-1]]))
+    n_tracks = names_of_track.size
+    if first_row.size != n_tracks or not np.array_equal(
+        agent_of_row[first_row], np.arange(n_tracks)
+    ):
+        return None
+    if any(t != t.strip() for t in names_of_track.tolist()):
+        return None
+    otypes = _as_array(df["OBJECT_TYPE"].to_arrow())
+    categories = otypes.dictionary.to_pylist()
+    if any(c not in OBJECT_TYPES for c in categories):
+        return None
+    lookup = np.array([OBJECT_TYPES.index(c) for c in categories], dtype=np.int64)
+    otype_code = lookup[otypes.indices.to_numpy(zero_copy_only=False)]
+    try:
+        sc = _pivot(
+            path,
+            split,
+            numeric,
+            otype_code,
+            agent_of_row.astype(np.int64),
+            track_col,
+            city,
+            first_row.astype(np.int64),
+            names_of_track,
+        )
+    except (InputError, SchemaError):
+        return None
+    return sc
+
+
+def _as_array(values: Any) -> Any:
+    """One pyarrow Array from an Array or ChunkedArray."""
+    return values.combine_chunks() if hasattr(values, "combine_chunks") else values
+
+
+def _read_careful(path: Path, split: str) -> Scenario:
+    """Reads everything as strings and checks every cell; raises the precise error."""
     try:
         size = path.stat().st_size
     except OSError as e:
@@ -356,9 +441,37 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
             found=sorted(city_col.unique().to_list()),
         )
     city = str(city_col[0])
+    agent_of_row = cols["track"].to_numpy()  # (N,) dense rank of the track id (sorted ids)
+    track_names = df["TRACK_ID"].str.strip_chars()
+    return _pivot(path, split, numeric, otype_code, agent_of_row, track_names, city)
 
-    # ---- pivot to (A, S)
-    uniq_ts, step = np.unique(numeric["TIMESTAMP"], return_inverse=True)
+
+def _pivot(
+    path: Path,
+    split: str,
+    numeric: dict[str, np.ndarray],
+    otype_code: np.ndarray,
+    agent_of_row: np.ndarray,
+    track_names: pl.Series,
+    city: str,
+    first_row: np.ndarray | None = None,
+    names_of_track: np.ndarray | None = None,
+) -> Scenario:
+    """Rows → (A, S) arrays.
+
+    Args:
+        numeric: ``TIMESTAMP``, ``X``, ``Y`` → (N,) float64 (finite).
+        otype_code: (N,) index into :data:`OBJECT_TYPES`.
+        agent_of_row: (N,) dense track index of each row (any order of the distinct tracks).
+        track_names: (N,) track id of each row.
+        first_row: (A,) first row of each track (computed when None).
+        names_of_track: (A,) str id of each track (taken from ``track_names`` when None).
+    """
+
+    def line_of(row: int) -> int:
+        return int(row) + 2  # 1-based, after the header line
+
+    uniq_ts, step = _ranks(numeric["TIMESTAMP"])
     want = _expected_steps(split)
     if uniq_ts.size != want:
         raise InputError(
@@ -368,18 +481,15 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
             expected=want,
             found=int(uniq_ts.size),
         )
-    agent_of_row = cols["track"].to_numpy()  # (N,) dense rank of the track id (sorted ids)
-    n_tracks = int(agent_of_row.max()) + 1
-    first_row = np.full(n_tracks, agent_of_row.size, dtype=np.int64)
-    np.minimum.at(first_row, agent_of_row, np.arange(agent_of_row.size))
-    track_names = df["TRACK_ID"].str.strip_chars()
-    uniq_tr = track_names.gather(first_row).to_numpy().astype(str)
-    otype = np.asarray(OBJECT_TYPES)[otype_code]
+    if first_row is None:
+        n_tracks = int(agent_of_row.max()) + 1
+        first_row = np.full(n_tracks, agent_of_row.size, dtype=np.int64)
+        np.minimum.at(first_row, agent_of_row, np.arange(agent_of_row.size))
     track = track_names  # for messages only
 
-    # each track has one OBJECT_TYPE
-    types_of_track = otype[first_row]
-    inconsistent = np.flatnonzero(otype != types_of_track[agent_of_row])
+    # each track has one OBJECT_TYPE (integer codes: index into OBJECT_TYPES)
+    types_of_track = otype_code[first_row]
+    inconsistent = np.flatnonzero(otype_code != types_of_track[agent_of_row])
     if inconsistent.size:
         r = int(inconsistent[0])
         raise SchemaError(
@@ -387,26 +497,31 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
             f"track {track[r]} changes OBJECT_TYPE",
             line=line_of(r),
             column="OBJECT_TYPE",
-            expected=types_of_track[agent_of_row[r]],
-            found=otype[r],
+            expected=OBJECT_TYPES[types_of_track[agent_of_row[r]]],
+            found=OBJECT_TYPES[otype_code[r]],
         )
-    agents = np.flatnonzero(types_of_track == "AGENT")
+    agent_code, av_code = OBJECT_TYPES.index("AGENT"), OBJECT_TYPES.index("AV")
+    agents = np.flatnonzero(types_of_track == agent_code)
     if agents.size != 1:
+        names = track_names.gather(first_row[agents]).to_list()
         raise InputError(
             path,
             "expected exactly one AGENT track",
             column="OBJECT_TYPE",
             expected=1,
-            found=f"{agents.size} ({uniq_tr[agents].tolist()})",
+            found=f"{agents.size} ({names})",
         )
 
     # row order: AGENT, AV, others by first appearance
-    rank_key = np.where(types_of_track == "AGENT", 0, np.where(types_of_track == "AV", 1, 2))
+    rank_key = np.where(types_of_track == agent_code, 0, np.where(types_of_track == av_code, 1, 2))
     order = np.lexsort((first_row, rank_key))  # (A,) old track index in new order
     new_of_old = np.empty_like(order)
     new_of_old[order] = np.arange(order.size)
     a_row = new_of_old[agent_of_row]
     n_agents, n_steps = order.size, uniq_ts.size
+    if names_of_track is None:
+        names_of_track = track_names.gather(first_row).to_numpy().astype(str)
+    track_ids = names_of_track[order].astype(str)
 
     flat = a_row * n_steps + step
     counts = np.bincount(flat, minlength=n_agents * n_steps)
@@ -433,7 +548,7 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
         location=city,
         scenario_id=path.stem,
         scenario_label=ScenarioLabel.URBAN,
-        track_ids=uniq_tr[order].astype(str),
+        track_ids=track_ids,
         agent_type=np.full(n_agents, AgentType.VEHICLE.code, dtype=np.uint8),
         xy=xy,
         vel=np.full((n_agents, n_steps, 2), np.nan),
@@ -445,6 +560,14 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
         target_rows=np.array([0], dtype=np.int64),
         source=str(path),
     )
+
+
+def _ranks(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)``, without a sort when already sorted."""
+    if values.size and bool(np.all(values[1:] >= values[:-1])):
+        new = np.concatenate([[True], values[1:] != values[:-1]])
+        return values[new], np.cumsum(new) - 1
+    return np.unique(values, return_inverse=True)
 
 
 def _unreadable_csv(path: Path, err: Exception) -> SchemaError:
