@@ -380,10 +380,23 @@ def run_unit(adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext) -> dict[
             break
         skip.update(failed)
     # JSON round trip before writing so the in-memory summary equals what a resume reads.
+    # Compact JSON (C encoder; an indented dump goes through the pure-Python encoder and
+    # costs ~5 % of prep time), written as it was serialised.
     blob = json.dumps(sidecar, sort_keys=True, default=_json_default, allow_nan=True)
     sidecar = json.loads(blob)
-    write_json_atomic(sidecar, sidecar_path(ctx.out, unit.name))
+    _write_text_atomic(blob + "\n", sidecar_path(ctx.out, unit.name))
     return _summary(sidecar)
+
+
+def _write_text_atomic(text: str, path: Path) -> None:
+    """Write ``text`` to ``path`` via ``path.tmp-<pid>`` + fsync + ``os.replace``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = CacheLayout.tmp_path_for(path)
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 def _summary(sidecar: dict[str, Any]) -> dict[str, Any]:

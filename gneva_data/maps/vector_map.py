@@ -100,6 +100,9 @@ class MapIndex:
         lane_geoms = vector_map.element_geoms[vector_map.element_is_lane]
         self.lane_tree = STRtree(lane_geoms) if len(lane_geoms) else None
         self._lane_union = None
+        # the selection (polylines, point indices, offsets) of the last crop, keyed by its
+        # element set: targets of one scenario usually select the same elements
+        self._last_selection: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def name(self) -> str:
@@ -121,6 +124,25 @@ class MapIndex:
         ``radius_m == 0`` gives an empty crop. Polylines keep the map's order.
         """
         elems = self.elements_within(center_xy, radius_m)
+        key = elems.tobytes()
+        last = self._last_selection
+        if last is not None and last[0] == key:
+            _, polys, point_idx, offsets = last
+        else:
+            polys, point_idx, offsets = self._selection(elems)
+            self._last_selection = (key, polys, point_idx, offsets)
+        m = self.map
+        return MapCrop(
+            points_xy=m.points_xy[point_idx],
+            offsets=offsets.copy(),
+            types=m.types[polys],
+            attrs=m.attrs[polys],
+            polyline_ids=m.polyline_ids[polys],
+        )
+
+    def _selection(self, elems: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(polylines (P,) sorted, point indices (Npts,), offsets (P + 1,) int32) of ``elems``."""
+        m = self.map
         if elems.size:
             starts, ends = self._elem_offsets[elems], self._elem_offsets[elems + 1]
             counts = ends - starts
@@ -128,20 +150,14 @@ class MapIndex:
             polys = np.sort(self._poly_by_element[first + np.arange(int(counts.sum()))])
         else:
             polys = np.zeros(0, dtype=np.int64)
-        m = self.map
         lengths = (m.offsets[polys + 1] - m.offsets[polys]).astype(np.int64)
-        offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+        offsets = np.zeros(polys.size + 1, dtype=np.int32)
+        np.cumsum(lengths, out=offsets[1:])
         # point indices of the selected polylines, without a Python loop over polylines
         point_idx = np.repeat(m.offsets[polys] - offsets[:-1], lengths) + np.arange(
             offsets[-1], dtype=np.int64
         )
-        return MapCrop(
-            points_xy=m.points_xy[point_idx],
-            offsets=offsets,
-            types=m.types[polys],
-            attrs=m.attrs[polys],
-            polyline_ids=m.polyline_ids[polys],
-        )
+        return polys, point_idx, offsets
 
     def lane_distance_m(self, xy_world: np.ndarray) -> np.ndarray:
         """(N,) distance of each world point to the nearest lane polygon (0 inside). inf if no lanes."""
