@@ -81,6 +81,19 @@ def _agent_type_codes(types: np.ndarray, default_codes: np.ndarray) -> np.ndarra
     return out
 
 
+def _agent_type_codes_of_series(types: pl.Series, default_codes: np.ndarray) -> np.ndarray:
+    """:func:`_agent_type_codes` of a string column, mapping each distinct value once."""
+    filled = types.fill_null("None")  # as ``np.asarray(..., object).astype(str)`` spells None
+    uniq = filled.unique().to_numpy().astype(str)
+    codes = _agent_type_codes(uniq, np.full(uniq.size, 255, dtype=np.uint8)).astype(np.int16)
+    codes[codes == 255] = -1  # "None" / "": keep the default
+    lookup = dict(zip(uniq.tolist(), codes.tolist(), strict=True))
+    m = filled.replace_strict(lookup, return_dtype=pl.Int16).to_numpy()
+    out = default_codes.astype(np.uint8).copy()
+    out[m >= 0] = m[m >= 0]
+    return out
+
+
 class InteractionAdapter:
     """INTERACTION v1.2 :class:`~gneva_data.sources.base.SourceAdapter` (see module doc).
 
@@ -281,12 +294,12 @@ class InteractionAdapter:
             i = int(tid.is_null().arg_max() or 0)
             raise InputError(path, "empty track id", line=int(df["_line"][i]), column="track_id")
         out["track_id"] = tid.to_numpy().astype(str)
-        raw_types = (
-            df["agent_type"].to_numpy()
-            if "agent_type" in df.columns
-            else np.full(df.height, None, dtype=object)
-        )
-        out["agent_type"] = _agent_type_codes(raw_types, default_type)
+        if "agent_type" in df.columns:
+            out["agent_type"] = _agent_type_codes_of_series(df["agent_type"], default_type)
+        else:
+            out["agent_type"] = _agent_type_codes(
+                np.full(df.height, None, dtype=object), default_type
+            )
         return out
 
     @staticmethod
@@ -308,15 +321,25 @@ class InteractionAdapter:
         steps: np.ndarray,
         num_steps: int,
         target_flag: np.ndarray | None,
+        track_order: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Scenario | Rejected:
-        """Pivot the rows ``rows`` (with step index ``steps``) into a Scenario."""
+        """Pivot the rows ``rows`` (with step index ``steps``) into a Scenario.
+
+        ``track_order``: :meth:`_track_order` of all rows of ``cols`` (computed once per
+        file); the natural order of a case's tracks is that order restricted to the case.
+        """
         key = f"{item.key}#{scenario_id}"
-        tids, t = self._track_order(cols["track_id"][rows])
+        if track_order is None:
+            tids, t = self._track_order(cols["track_id"][rows])
+        else:
+            all_tids, rank_of_row = track_order
+            used, t = np.unique(rank_of_row[rows], return_inverse=True)
+            tids = all_tids[used]
         a = len(tids)
         flat = t * num_steps + steps
-        uniq_flat, counts = np.unique(flat, return_counts=True)
-        if (counts > 1).any():
-            dup = uniq_flat[counts > 1][0]
+        counts = np.bincount(flat, minlength=a * num_steps)
+        if counts.max() > 1:
+            dup = int(np.flatnonzero(counts > 1)[0])
             return Rejected(
                 key,
                 f"{item.path}: case {scenario_id}: duplicate rows for track {tids[dup // num_steps]} "
@@ -396,12 +419,14 @@ class InteractionAdapter:
         default = np.where(
             np.char.startswith(tid, "P"), AgentType.PEDESTRIAN.code, AgentType.VEHICLE.code
         )
-        df = df.with_columns(pl.Series("case_id", case_ids.astype(str)))
+        # integer case ids (messages print them as the strings "12", not "12.0")
+        df = df.with_columns(pl.Series("case_id", case_ids, dtype=pl.Int64))
         cols = self._columns(path, df, "case_id", default)
         flag = None
         if is_test:
             flag = self._floats(path, df, "track_to_predict", allow_missing=True) == 1
         num_steps = self.history_steps if is_test else self.history_steps + self.future_steps
+        track_order = self._track_order(cols["track_id"])
         order = np.lexsort((cols["frame_id"], case_ids))
         sorted_cases = case_ids[order]
         bounds = np.flatnonzero(np.diff(sorted_cases)) + 1
@@ -419,7 +444,7 @@ class InteractionAdapter:
                     f"frames, found {len(uniq)} distinct frames {int(uniq[0])}..{int(uniq[-1])}",
                 )
                 continue
-            yield self._scenario(item, cid, cols, rows, steps, num_steps, flag)
+            yield self._scenario(item, cid, cols, rows, steps, num_steps, flag, track_order)
 
     # --------------------------------------------------------------- recordings
     def pedestrian_files(self, vehicle_file: Path) -> list[Path]:
