@@ -1,7 +1,58 @@
-"""CLI commands (filled in by the owning package)."""
+"""`gneva demo`: the whole pipeline on built-in synthetic data."""
 
 from __future__ import annotations
 
-import click
+from pathlib import Path
 
-COMMANDS: list[click.Command] = []
+import click
+from gneva_cli.errors import reports_errors
+
+
+@click.command("demo")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("gneva_demo"),
+    show_default=True,
+    help="Output folder (raw data, cache, run, tables, figure).",
+)
+@click.option(
+    "--minutes",
+    type=float,
+    default=8.0,
+    show_default=True,
+    help="Wall-time budget; training gets what the other steps leave.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--vehicles", type=int, default=120, show_default=True, help="Vehicles per location.")
+@click.option("--hidden-size", type=int, default=64, show_default=True, help="Model width.")
+@click.option("--no-progress", is_flag=True, help="No progress bars.")
+@reports_errors
+def demo(
+    out: Path, minutes: float, seed: int, vehicles: int, hidden_size: int, no_progress: bool
+) -> None:
+    """Generate a synthetic INTERACTION-format dataset, then prep → split → train → eval → viz."""
+    from gneva_model.demo import run_demo
+
+    report = run_demo(
+        out,
+        minutes=minutes,
+        seed=seed,
+        num_vehicles=vehicles,
+        hidden_size=hidden_size,
+        progress=not no_progress,
+        echo=click.echo,
+    )
+    click.echo("\n## Metrics on the synthetic val split (GNeVA vs constant-velocity baselines)\n")
+    click.echo(report.eval_markdown)
+    if report.exit_mass is not None:
+        click.echo(
+            "\n## Synthetic intersection: generator vs predicted probability per manoeuvre\n"
+        )
+        click.echo(report.exit_mass.to_markdown())
+    click.echo(f"\nfigure: {report.figure}")
+    click.echo(f"metrics JSON: {report.metrics_json}")
+    click.echo(f"demo wall time: {report.wall_s:.0f} s (stages: {report.stage_seconds})")
+
+
+COMMANDS: list[click.Command] = [demo]

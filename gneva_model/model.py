@@ -150,8 +150,10 @@ class NormalWishartPrior(nn.Module):
 class TrajectoryNetwork(nn.Module):
     """MLP([context feature; goal]) → T×2 offsets; the last step is exactly the goal.
 
-    The network predicts a shape ``o_1..o_T`` and returns ``goal + o_t − o_T``, so the final
-    step equals the given goal and the loss only has to learn the way there.
+    The network predicts ``o_1..o_T`` and returns ``(t/T)·goal + o_t − (t/T)·o_T``: a
+    straight constant-speed line from the target's position at step H to the goal plus a
+    learned deviation that is zero at the goal. The final step equals the given goal and an
+    untrained network already gives a sensible path.
 
     Args:
         context_dim: F.
@@ -169,7 +171,11 @@ class TrajectoryNetwork(nn.Module):
         b, k, _ = goals.shape
         ctx = context.unsqueeze(1).expand(b, k, context.shape[-1])
         out = self.mlp(torch.cat([ctx, goals], dim=-1)).view(b, k, self.future_steps, D)
-        return goals.unsqueeze(2) + out - out[:, :, -1:, :]
+        # straight line from the origin (the target at step H) to the goal, plus a learned
+        # deviation that vanishes at the goal: the last step is exactly the goal
+        frac = torch.arange(1, self.future_steps + 1, device=goals.device, dtype=goals.dtype)
+        frac = (frac / self.future_steps)[None, None, :, None]
+        return frac * goals.unsqueeze(2) + out - frac * out[:, :, -1:, :]
 
 
 class GNeVA(nn.Module):

@@ -1,0 +1,381 @@
+"""`gneva demo`: the whole pipeline on generated data (synth → prep → split → train → eval → viz).
+
+Also the interpretability check where the truth is known: on the synthetic intersection, the
+probability mass that the posterior predictive puts on each manoeuvre (left / straight /
+right) is compared with the generator's probabilities.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gneva_data.errors import ConfigError
+
+#: Synthetic intersection location written by :func:`gneva_data.synth.write_interaction`.
+INTERSECTION = "SY_SYN_Intersection_IX"
+#: A goal counts as committed to a manoeuvre this far past the routes' decision point (m).
+COMMIT_MARGIN_M = 3.0
+#: ... and at most this far from the route's centreline (m).
+ROUTE_TOLERANCE_M = 3.0
+
+
+@dataclass
+class ManoeuvreMass:
+    """One row of the interpretability table (all approaches of the intersection pooled)."""
+
+    manoeuvre: str
+    generator_probability: float
+    empirical_frequency: float
+    predicted_mass: float
+
+
+@dataclass
+class ExitMassReport:
+    """True vs predicted probability mass per manoeuvre at the synthetic intersection.
+
+    Attributes:
+        rows: One per manoeuvre.
+        num_samples: Val samples used: the target is before the decision point at step H and
+            its ground-truth goal is committed to a manoeuvre.
+        mean_undecided_mass: Mean predicted mass that falls on no committed manoeuvre
+            (before the decision point or off the routes).
+        num_draws: Posterior-predictive draws per sample.
+    """
+
+    rows: list[ManoeuvreMass]
+    num_samples: int
+    mean_undecided_mass: float
+    num_draws: int
+
+    def to_markdown(self) -> str:
+        lines = [
+            "| manoeuvre | generator P | empirical frequency (val targets) | predicted mass |",
+            "|---|---|---|---|",
+        ]
+        for r in self.rows:
+            lines.append(
+                f"| {r.manoeuvre} | {r.generator_probability:.3f} | "
+                f"{r.empirical_frequency:.3f} | {r.predicted_mass:.3f} |"
+            )
+        lines.append(
+            f"\n{self.num_samples} val targets before the decision point at step H; "
+            f"{self.num_draws} posterior-predictive draws each; predicted mass renormalised over "
+            f"the three manoeuvres (mean mass on none of them: {self.mean_undecided_mass:.3f})."
+        )
+        return "\n".join(lines)
+
+
+@dataclass
+class DemoReport:
+    """What `gneva demo` produced."""
+
+    out_dir: Path
+    raw: Path
+    cache: Path
+    run: Path
+    figure: Path
+    metrics_json: Path
+    eval_markdown: str
+    exit_mass: ExitMassReport | None
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def wall_s(self) -> float:
+        return float(sum(self.stage_seconds.values()))
+
+
+def _route_points(location_scene: str = "intersection") -> list[Any]:
+    from gneva_data.synth import INTERACTION_PLACEMENT, build_scene
+
+    ox, oy, rot = INTERACTION_PLACEMENT[location_scene]
+    return list(build_scene(location_scene, (ox, oy), rot).routes)
+
+
+def classify_manoeuvre(
+    routes: list[Any], approach: str, xy_world: np.ndarray, *, margin_m: float = COMMIT_MARGIN_M
+) -> np.ndarray:
+    """Manoeuvre of each world point (N, 2) given the approach: the nearest of the approach's
+    routes if the point is past that route's decision point (plus ``margin_m``) and within
+    ``ROUTE_TOLERANCE_M`` of it, else ``"undecided"``."""
+    from gneva_data.synth import ROUTE_STEP_M
+
+    cand = [r for r in routes if r.approach == approach]
+    pts = np.asarray(xy_world, np.float64).reshape(-1, 2)
+    best_d = np.full(len(pts), np.inf)
+    best = np.full(len(pts), -1)
+    best_s = np.zeros(len(pts))
+    for j, r in enumerate(cand):
+        poly = r.polyline_xy
+        d2 = ((pts[:, None, :] - poly[None, :, :]) ** 2).sum(-1)  # (N, M)
+        idx = d2.argmin(1)
+        d = np.sqrt(d2[np.arange(len(pts)), idx])
+        closer = d < best_d
+        best_d = np.where(closer, d, best_d)
+        best = np.where(closer, j, best)
+        best_s = np.where(closer, idx * ROUTE_STEP_M, best_s)
+    names = np.array([r.manoeuvre for r in cand] + ["undecided"])
+    decision = np.array([r.decision_s_m for r in cand] + [np.inf])
+    ok = (best >= 0) & (best_d <= ROUTE_TOLERANCE_M) & (best_s > decision[best] + margin_m)
+    return np.where(ok, names[best], "undecided")
+
+
+def exit_mass_report(
+    model: torch.nn.Module,
+    cache: Path,
+    truth_path: Path,
+    *,
+    split: str = "val",
+    num_draws: int = 2000,
+    seed: int = 0,
+) -> ExitMassReport:
+    """Predicted vs generator probabilities per manoeuvre at the synthetic intersection.
+
+    Uses val targets that at step H are still before the point where the intersection's
+    routes separate, and whose ground-truth goal (3 s later) is committed to a manoeuvre.
+    """
+    from gneva_data.dataset import GnevaDataset
+    from gneva_data.synth import SynthManifest
+    from gneva_model.distributions import posterior_predictive
+    from gneva_model.predict import to_world
+
+    truth = SynthManifest.read(truth_path).locations[INTERSECTION]
+    routes = _route_points()
+    ds = GnevaDataset(cache, split)
+    index = ds.index
+    rows = np.flatnonzero((index["location"] == INTERSECTION).to_numpy())
+    chosen: list[int] = []
+    approaches: list[str] = []
+    manoeuvres: list[str] = []
+    for i in rows:
+        s = ds[int(i)]
+        track = s.target_track_id
+        approach = truth.track_approaches.get(track)
+        if approach is None or s.target_future_xy is None or s.target_future_valid is None:
+            continue
+        if not s.target_future_valid[-1]:
+            continue
+        origin = np.asarray(s.origin_xy)[None]
+        if classify_manoeuvre(routes, approach, origin, margin_m=-1.0)[0] != "undecided":
+            continue  # already past the decision point at step H
+        goal_world = s.transform.points_to_world(s.target_future_xy[-1:])
+        m = classify_manoeuvre(routes, approach, goal_world)[0]
+        if m == "undecided":
+            continue
+        chosen.append(int(i))
+        approaches.append(approach)
+        manoeuvres.append(str(m))
+    names = ["left", "straight", "right"]
+    if not chosen:
+        raise ConfigError(f"no usable {INTERSECTION} targets in split {split!r} of {cache}")
+    torch.manual_seed(seed)
+    mass = np.zeros((len(chosen), len(names) + 1))
+    model.eval()
+    with torch.no_grad():
+        for start in range(0, len(chosen), 64):
+            idx = chosen[start : start + 64]
+            batch = ds.collate_fn([ds[j] for j in idx])
+            mix = posterior_predictive(model(batch))
+            draws_world = to_world(mix.sample(num_draws), batch).numpy()
+            for b, j in enumerate(range(start, start + len(idx))):
+                m = classify_manoeuvre(routes, approaches[j], draws_world[b])
+                for k, name in enumerate([*names, "undecided"]):
+                    mass[j, k] = float(np.mean(m == name))
+    committed = mass[:, :3].sum(1, keepdims=True)
+    renorm = np.where(committed > 0, mass[:, :3] / np.maximum(committed, 1e-12), np.nan)
+    gen = {  # generator probability per manoeuvre, averaged over the samples' approaches
+        name: float(
+            np.mean([truth.exit_probs[a][truth.manoeuvre_exits[a][name]] for a in approaches])
+        )
+        for name in names
+    }
+    emp = {name: float(np.mean(np.array(manoeuvres) == name)) for name in names}
+    return ExitMassReport(
+        rows=[
+            ManoeuvreMass(name, gen[name], emp[name], float(np.nanmean(renorm[:, k])))
+            for k, name in enumerate(names)
+        ],
+        num_samples=len(chosen),
+        mean_undecided_mass=float(mass[:, 3].mean()),
+        num_draws=num_draws,
+    )
+
+
+def _probe_step_seconds(model_config: Any, dataset: Any, batch_size: int) -> float:
+    """Seconds per stage-1 optimiser step, measured on two batches of the training set."""
+    from gneva_model.distributions import spatial_loss
+    from gneva_model.model import GNeVA
+    from gneva_model.train import goal_from_future
+
+    model = GNeVA(model_config)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    n = min(len(dataset), batch_size)
+    batch = dataset.collate_fn([dataset[i] for i in range(n)])
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        goal, valid = goal_from_future(batch)
+        loss, _ = spatial_loss(goal, model(batch), model.prior, valid)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times[1:])) * batch_size / n
+
+
+def run_demo(
+    out: Path,
+    *,
+    minutes: float = 8.0,
+    seed: int = 0,
+    num_vehicles: int = 120,
+    hidden_size: int = 64,
+    batch_size: int = 64,
+    progress: bool = True,
+    echo: Callable[[str], None] = print,
+) -> DemoReport:
+    """Generate data, then prep → split → train → eval → viz into ``out``.
+
+    Args:
+        out: Output folder (raw/, cache/, run/, eval.json, eval.md, figure.png, demo.json).
+        minutes: Wall-time budget of the whole demo; training gets what the other steps leave.
+        seed: Seed of the generator and of training.
+        num_vehicles: Vehicles per synthetic location.
+        hidden_size: Model width (the paper's 128 is slower to train on a CPU).
+        batch_size: Training batch size.
+        progress: Show progress bars.
+        echo: Where status lines go.
+    """
+    from gneva_data.cache.prep import prep
+    from gneva_data.dataset import GnevaDataset
+    from gneva_data.splits import write_split
+    from gneva_data.synth import write_interaction
+    from gneva_model.checkpoint import load_run
+    from gneva_model.config import GnevaConfig, TrainConfig
+    from gneva_model.evaluate import evaluate
+    from gneva_model.train import train
+    from gneva_model.viz import render_sample
+
+    if minutes <= 0:
+        raise ConfigError(f"--minutes must be > 0, found {minutes}")
+    t_start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    raw, cache, run = out / "raw", out / "cache", out / "run"
+    stages: dict[str, float] = {}
+
+    def stage(name: str, t0: float) -> None:
+        stages[name] = time.perf_counter() - t0
+        echo(f"[demo] {name}: {stages[name]:.1f} s")
+
+    t0 = time.perf_counter()
+    if not (raw / "synth_truth.json").exists():
+        write_interaction(raw, num_vehicles=num_vehicles, seed=seed)
+    stage("generate synthetic INTERACTION-format data", t0)
+
+    t0 = time.perf_counter()
+    report = prep(
+        "interaction",
+        raw,
+        cache,
+        splits=("train", "val"),
+        map_radius_m=30.0,
+        workers=1,
+        progress=progress,
+        adapter_options={"include_recordings": False},
+    )
+    echo(
+        f"[demo] cache {cache}: {report.samples_written} samples, "
+        f"{report.inputs_rejected} inputs rejected"
+    )
+    for label in ("intersection", "roundabout", "merging"):
+        write_split(cache, f"{label}_val", scenario=label, from_split="val")
+    stage("prep + split", t0)
+
+    t0 = time.perf_counter()
+    train_ds = GnevaDataset(cache, "train")
+    model_config = GnevaConfig(hidden_size=hidden_size)
+    step_s = _probe_step_seconds(model_config, train_ds, batch_size)
+    reserve_s = 75.0  # eval + exit analysis + figure
+    budget_s = max(30.0, minutes * 60.0 - (time.perf_counter() - t_start) - reserve_s)
+    steps_per_epoch = math.ceil(len(train_ds) / batch_size)
+    # 70 % of the budget for the spatial model; the trajectory stage runs the frozen encoder
+    # without its backward pass (about a third of a stage-1 step)
+    epochs = max(1, round(0.7 * budget_s / (1.1 * step_s) / steps_per_epoch))
+    traj_epochs = max(1, round(0.3 * budget_s / (0.4 * step_s) / steps_per_epoch))
+    echo(
+        f"[demo] training: {len(train_ds)} samples, {step_s:.2f} s/step → {epochs} spatial + "
+        f"{traj_epochs} trajectory epochs (budget {budget_s:.0f} s)"
+    )
+    train_config = TrainConfig(
+        epochs=epochs,
+        trajectory_epochs=traj_epochs,
+        batch_size=batch_size,
+        warmup_steps=min(1000, max(1, steps_per_epoch)),
+        seed=seed,
+    )
+    if run.exists() and (run / "checkpoints" / "final.pt").exists():
+        echo(f"[demo] reusing the trained run in {run}")
+    else:
+        if run.exists():
+            import shutil
+
+            shutil.rmtree(run)
+        train(
+            cache,
+            run,
+            split="train",
+            model_config=model_config,
+            train_config=train_config,
+            progress=progress,
+        )
+    stage("train", t0)
+
+    t0 = time.perf_counter()
+    model, _ = load_run(run)
+    val_ds = GnevaDataset(cache, "val")
+    result = evaluate(
+        model, val_ds, by="label", metrics="interaction", progress=progress, split="val"
+    )
+    metrics_json = out / "eval.json"
+    metrics_json.write_text(json.dumps(result.to_json(), indent=2))
+    markdown = result.to_markdown()
+    (out / "eval.md").write_text(markdown)
+    exit_mass: ExitMassReport | None = exit_mass_report(model, cache, raw / "synth_truth.json")
+    stage("eval", t0)
+
+    t0 = time.perf_counter()
+    figure = out / "figure.png"
+    ix = val_ds.index.filter(val_ds.index["location"] == INTERSECTION)
+    sample_id = str(ix["sample_id"][len(ix) // 2]) if len(ix) else str(val_ds.sample_id(0))
+    render_sample(model, val_ds, sample_id, figure)
+    stage("viz", t0)
+
+    demo = DemoReport(
+        out_dir=out,
+        raw=raw,
+        cache=cache,
+        run=run,
+        figure=figure,
+        metrics_json=metrics_json,
+        eval_markdown=markdown,
+        exit_mass=exit_mass,
+        stage_seconds=stages,
+    )
+    summary = {
+        "stage_seconds": stages,
+        "wall_s": demo.wall_s,
+        "figure": str(figure),
+        "sample_id": sample_id,
+        "exit_mass": None if exit_mass is None else asdict(exit_mass),
+    }
+    (out / "demo.json").write_text(json.dumps(summary, indent=2))
+    return demo
