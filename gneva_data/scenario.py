@@ -82,12 +82,12 @@ def _ffill_bfill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     return out
 
 
-def _zero_nan(values: np.ndarray) -> np.ndarray:
-    """``np.nan_to_num(values)``, cheap when everything is finite (the usual case)."""
-    finite = np.isfinite(values)
-    if finite.all():
-        return values
-    return np.nan_to_num(values)
+def _where_valid(valid: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``np.where(valid, np.nan_to_num(values), 0.0)``; skips nan_to_num when the values
+    at valid cells are all finite (the usual case; other cells become 0 either way)."""
+    if np.isfinite(values[valid]).all():
+        return np.where(valid, values, 0.0)
+    return np.where(valid, np.nan_to_num(values), 0.0)
 
 
 def complete_kinematics(sc: Scenario) -> None:
@@ -117,7 +117,7 @@ def complete_kinematics(sc: Scenario) -> None:
         head[no_back] = d[no_back]
         fd[np.isnan(fd)] = 0.0
         sc.vel = np.where(need_vel[..., None], fd, sc.vel)
-    sc.vel = np.where(valid[..., None], _zero_nan(sc.vel), 0.0)
+    sc.vel = _where_valid(np.broadcast_to(valid[..., None], sc.vel.shape), sc.vel)
     need_heading = np.isnan(sc.heading) & valid
     if need_heading.any():
         vx, vy = sc.vel[..., 0], sc.vel[..., 1]
@@ -127,7 +127,7 @@ def complete_kinematics(sc: Scenario) -> None:
         filled = _ffill_bfill(np.where(trusted, motion, np.nan), trusted)
         filled = np.where(np.isnan(filled), 0.0, filled)
         sc.heading = np.where(need_heading, filled, sc.heading)
-    sc.heading = np.where(valid, _zero_nan(sc.heading), 0.0)
+    sc.heading = _where_valid(valid, sc.heading)
 
 
 def sample_id_for(dataset: str, split: str, location: str, scenario_id: str, track_id: str) -> str:
