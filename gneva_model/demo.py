@@ -49,12 +49,14 @@ class ExitMassReport:
         mean_undecided_mass: Mean predicted mass that falls on no committed manoeuvre
             (before the decision point or off the routes).
         num_draws: Posterior-predictive draws per sample.
+        sample_ids: The val samples used.
     """
 
     rows: list[ManoeuvreMass]
     num_samples: int
     mean_undecided_mass: float
     num_draws: int
+    sample_ids: list[str] = field(default_factory=list)
 
     def to_markdown(self) -> str:
         lines = [
@@ -206,6 +208,7 @@ def exit_mass_report(
         num_samples=len(chosen),
         mean_undecided_mass=float(mass[:, 3].mean()),
         num_draws=num_draws,
+        sample_ids=[str(ds.sample_id(i)) for i in chosen],
     )
 
 
@@ -349,13 +352,13 @@ def run_demo(
     metrics_json.write_text(json.dumps(result.to_json(), indent=2))
     markdown = result.to_markdown()
     (out / "eval.md").write_text(markdown)
-    exit_mass: ExitMassReport | None = exit_mass_report(model, cache, raw / "synth_truth.json")
+    exit_mass = exit_mass_report(model, cache, raw / "synth_truth.json")
     stage("eval", t0)
 
     t0 = time.perf_counter()
     figure = out / "figure.png"
-    ix = val_ds.index.filter(val_ds.index["location"] == INTERSECTION)
-    sample_id = str(ix["sample_id"][len(ix) // 2]) if len(ix) else str(val_ds.sample_id(0))
+    # an intersection target before the decision point: the multi-modal case
+    sample_id = exit_mass.sample_ids[0] if exit_mass.sample_ids else str(val_ds.sample_id(0))
     render_sample(model, val_ds, sample_id, figure)
     stage("viz", t0)
 
