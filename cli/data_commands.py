@@ -145,6 +145,12 @@ def prep(
 @click.option("--locations", default=None, help="Only these locations / cities (a,b).")
 @click.option("--exclude-locations", default=None, help="Drop these locations / cities (a,b).")
 @click.option(
+    "--hash-range",
+    default=None,
+    metavar="A:B",
+    help="Keep a deterministic fraction of the selection, e.g. 0:0.8 (train) and 0.8:1 (held out).",
+)
+@click.option(
     "--protocol",
     type=click.Choice(["cross-scenario"]),
     default=None,
@@ -158,10 +164,21 @@ def split(
     from_split: str | None,
     locations: str | None,
     exclude_locations: str | None,
+    hash_range: str | None,
     protocol: str | None,
 ) -> None:
     """Write CACHE/splits/NAME.parquet: the sample ids of a selection."""
     from gneva_data import splits as splits_mod
+
+    fraction: tuple[float, float] | None = None
+    if hash_range is not None:
+        try:
+            a, b = (float(x) for x in hash_range.split(":"))
+        except ValueError:
+            raise click.BadParameter(
+                f"expected A:B with numbers, found {hash_range!r}", param_hint="--hash-range"
+            ) from None
+        fraction = (a, b)
 
     if protocol == "cross-scenario":
         if scenario is None:
@@ -178,6 +195,7 @@ def split(
         from_split=from_split,
         locations=_csv_list(locations),
         exclude_locations=_csv_list(exclude_locations),
+        hash_range=fraction,
     )
     click.echo(f"{path} ({splits_mod.read_split(path).height} samples)")
 

@@ -16,10 +16,12 @@ Protocols:
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 
 from gneva_data.cache.layout import CacheLayout, read_index
@@ -60,9 +62,14 @@ def select_samples(
     locations: str | Sequence[str] | None = None,
     exclude_locations: str | Sequence[str] | None = None,
     dataset: str | None = None,
+    hash_range: tuple[float, float] | None = None,
     where: str = "cache",
 ) -> pl.DataFrame:
     """Rows of ``index`` matching every given filter, sorted by ``sample_id`` (split columns).
+
+    ``hash_range=(a, b)`` keeps the samples whose :func:`sample_fraction` lies in ``[a, b)``:
+    a deterministic pseudo-random subset (e.g. ``(0, 0.8)`` and ``(0.8, 1)`` for a train /
+    held-out division of one split) that does not depend on the cache's order or size.
 
     Raises:
         ConfigError: an unknown label / split / location / dataset (the available ones are
@@ -109,10 +116,17 @@ def select_samples(
                 f"available: {', '.join(available) or 'none'}"
             )
         df = df.filter(~pl.col("location").cast(pl.Utf8).is_in(excl))
+    if hash_range is not None:
+        lo, hi = hash_range
+        if not 0.0 <= lo < hi <= 1.0:
+            raise ConfigError(f"hash range must satisfy 0 <= a < b <= 1, found {lo}:{hi}")
+        frac = np.array([sample_fraction(i) for i in df["sample_id"].cast(pl.Utf8).to_list()])
+        df = df.filter(pl.Series((frac >= lo) & (frac < hi)))
     if df.height == 0:
         raise ConfigError(
             f"{where}: the selection is empty (scenario={scenario}, from_split={from_split}, "
-            f"locations={locs}, exclude_locations={excl}, dataset={dataset}); "
+            f"locations={locs}, exclude_locations={excl}, dataset={dataset}, "
+            f"hash_range={hash_range}); "
             f"labels in the cache: {', '.join(_available(index, 'scenario_label')) or 'none'}; "
             f"locations: {', '.join(_available(index, 'location')) or 'none'}"
         )
@@ -121,6 +135,12 @@ def select_samples(
         .sort("sample_id")
         .unique(subset="sample_id", keep="first", maintain_order=True)
     )
+
+
+def sample_fraction(sample_id: str) -> float:
+    """A stable number in [0, 1) from the sample id (first 8 bytes of its SHA-1)."""
+    digest = hashlib.sha1(sample_id.encode("utf-8")).digest()
+    return int.from_bytes(digest[:8], "big") / 2.0**64
 
 
 def default_split_name(scenario: str | ScenarioLabel | None, from_split: str | None) -> str:
@@ -155,6 +175,7 @@ def write_split(
     locations: str | Sequence[str] | None = None,
     exclude_locations: str | Sequence[str] | None = None,
     dataset: str | None = None,
+    hash_range: tuple[float, float] | None = None,
 ) -> Path:
     """Select samples of ``cache`` and write them as split ``name``.
 
@@ -166,6 +187,8 @@ def write_split(
         locations: Keep only these locations / cities (list or comma-separated).
         exclude_locations: Drop these locations / cities.
         dataset: Keep only this dataset (``interaction``, ``argoverse1``).
+        hash_range: Keep a deterministic fraction ``[a, b)`` of the selection (see
+            :func:`select_samples`).
 
     Returns:
         Path of the written ``CACHE/splits/NAME.parquet``.
@@ -181,6 +204,7 @@ def write_split(
         locations=locations,
         exclude_locations=exclude_locations,
         dataset=dataset,
+        hash_range=hash_range,
         where=str(cache),
     )
     return write_split_frame(cache, name or default_split_name(scenario, from_split), frame)

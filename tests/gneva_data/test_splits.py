@@ -125,3 +125,16 @@ def test_cross_dataset_protocol(inter_cache: Path, av_cache: Path) -> None:
     assert ds[0].history_steps == 10
     with pytest.raises(ConfigError, match="two different datasets"):
         cross_dataset_protocol(inter_cache, inter_cache)
+
+
+def test_hash_ranges_partition_a_split(av_cache: Path) -> None:
+    from gneva_data.splits import read_split, sample_fraction
+
+    a = read_split(write_split(av_cache, "h_train", hash_range=(0.0, 0.8)))["sample_id"].to_list()
+    b = read_split(write_split(av_cache, "h_rest", hash_range=(0.8, 1.0)))["sample_id"].to_list()
+    every = pl.read_parquet(av_cache / "index.parquet")["sample_id"].to_list()
+    assert set(a).isdisjoint(b) and sorted(a + b) == sorted(every)
+    assert all(sample_fraction(i) < 0.8 for i in a) and all(sample_fraction(i) >= 0.8 for i in b)
+    assert 0.5 < len(a) / len(every) < 0.95  # 49 ids: a fair share, not all or nothing
+    with pytest.raises(ConfigError, match="hash range"):
+        write_split(av_cache, "bad", hash_range=(0.9, 0.1))
