@@ -90,6 +90,13 @@ def _print_summary(report: Any, strict: bool) -> None:
 @click.option("--shard", "shard", default=None, help="Process only units I mod N (I/N, 0-based).")
 @click.option("--limit", type=int, default=None, help="Use only the first N input files.")
 @click.option("--items-per-unit", type=int, default=None, help="Input files per work unit.")
+@click.option(
+    "--recordings",
+    type=click.Choice(["auto", "include", "exclude"]),
+    default="auto",
+    show_default=True,
+    help="INTERACTION raw recordings: auto = only for locations without case files.",
+)
 @click.option("--strict", is_flag=True, help="Exit 1 if anything was rejected.")
 @click.option("--merge", "merge_only", is_flag=True, help="Only merge finished shard jobs.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
@@ -105,6 +112,7 @@ def prep(
     shard: str | None,
     limit: int | None,
     items_per_unit: int | None,
+    recordings: str,
     strict: bool,
     merge_only: bool,
     no_progress: bool,
@@ -117,6 +125,9 @@ def prep(
     else:
         if dataset is None or raw is None:
             raise click.UsageError("--dataset and --raw are required (unless --merge)")
+        adapter_options: dict[str, Any] = {}
+        if dataset == "interaction" and recordings != "auto":
+            adapter_options["include_recordings"] = recordings == "include"
         report = prep_mod.prep(
             dataset,
             raw,
@@ -130,6 +141,7 @@ def prep(
             strict=strict,
             progress=not no_progress,
             items_per_unit=items_per_unit,
+            adapter_options=adapter_options,
         )
     _print_summary(report, strict)
     code = report.exit_code(strict)

@@ -94,6 +94,10 @@ def _agent_type_codes_of_series(types: pl.Series, default_codes: np.ndarray) -> 
     return out
 
 
+#: InputItem kind of a recording skipped by the "auto" policy (its location has case files).
+RECORDING_WITH_CASES = "recording_with_case_files"
+
+
 class InteractionAdapter:
     """INTERACTION v1.2 :class:`~gneva_data.sources.base.SourceAdapter` (see module doc).
 
@@ -102,7 +106,12 @@ class InteractionAdapter:
         map_dir: Map folder (default ``raw_root/maps``, else ``raw_root/../maps``).
         map_format: ``auto`` (``.osm_xy`` if present, else ``.osm``), ``osm`` or ``osm_xy``.
         recording_split: Split given to cases cut from raw recordings.
-        include_recordings: Whether :meth:`discover` lists raw recordings.
+        include_recordings: ``True``: read raw recordings; ``False``: ignore them; ``None``
+            (default, "auto"): read a location's recordings only when none of the location's
+            case files is among the discovered inputs. The case files are cut from the same
+            recordings, so reading both would duplicate every case (and put val cases into
+            the recordings' split). Under "auto" a skipped recording is still listed and
+            read as one :class:`Rejected` with that reason, so the manifest accounts for it.
     """
 
     name = "interaction"
@@ -116,7 +125,7 @@ class InteractionAdapter:
         map_dir: Path | None = None,
         map_format: str = "auto",
         recording_split: str = "train",
-        include_recordings: bool = True,
+        include_recordings: bool | None = None,
     ) -> None:
         if map_format not in ("auto", "osm", "osm_xy"):
             raise ConfigError(
@@ -156,15 +165,17 @@ class InteractionAdapter:
                     )
                 )
         rec = root / "recorded_trackfiles"
-        if self.include_recordings and self.recording_split in splits and rec.is_dir():
+        if self.include_recordings is not False and self.recording_split in splits and rec.is_dir():
+            with_cases = {i.location for i in items}
             for f in sorted(rec.glob("*/vehicle_tracks_*.csv")):
+                duplicate = self.include_recordings is None and f.parent.name in with_cases
                 items.append(
                     InputItem(
                         key=f.relative_to(root).as_posix(),
                         path=f,
                         split=self.recording_split,
                         location=f.parent.name,
-                        kind="recording",
+                        kind=RECORDING_WITH_CASES if duplicate else "recording",
                     )
                 )
         if not items:
@@ -204,6 +215,14 @@ class InteractionAdapter:
 
     # ---------------------------------------------------------------------- read
     def read(self, item: InputItem) -> Iterator[Scenario | Rejected]:
+        if item.kind == RECORDING_WITH_CASES:
+            yield Rejected(
+                item.key,
+                f"{item.path}: recording skipped: case files of {item.location} were found, "
+                "and they are cut from the same recordings (reading both duplicates every "
+                "case); pass include_recordings=True (gneva prep --recordings include) to read it",
+            )
+            return
         if item.kind == "recording":
             yield from self._read_recording(item)
         else:

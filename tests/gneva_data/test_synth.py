@@ -128,7 +128,7 @@ def test_case_files_follow_devkit_cut(inter_root) -> None:
 def test_interaction_adapter_reads_cases_and_recordings(inter_root) -> None:
     interaction_adapter, _ = _adapters()
     root, _ = inter_root
-    ad = interaction_adapter(root)
+    ad = interaction_adapter(root, include_recordings=True)
     items = ad.discover(("train", "val"))
     kinds = {(it.kind, it.location) for it in items}
     for loc in LOCS.values():

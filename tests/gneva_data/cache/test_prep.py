@@ -21,7 +21,7 @@ from gneva_data.dataset import GnevaDataset
 from gneva_data.errors import CacheError, ConfigError, InputError
 from gneva_data.sample import Sample
 from gneva_data.scenario import Scenario, build_samples
-from gneva_data.sources import get_adapter
+from gneva_data.sources import canonical_dataset, get_adapter
 from gneva_data.sources.base import InputItem, Rejected
 from gneva_data.types import AgentType, ScenarioLabel
 
@@ -43,9 +43,13 @@ def argoverse_raw(tmp: Path, argoverse1_root: Path, copies: int = 1) -> Path:
     return raw
 
 
+#: Every real file: the INTERACTION raw recordings too, not only the case files cut from them.
+ADAPTER_OPTIONS: dict[str, dict] = {"interaction": {"include_recordings": True}}
+
+
 def expected_samples(dataset: str, raw: Path, radius_m: float = RADIUS_M) -> dict[str, Sample]:
     """All samples built in memory straight from the adapter (no cache involved)."""
-    adapter = get_adapter(dataset, raw)
+    adapter = get_adapter(dataset, raw, **ADAPTER_OPTIONS.get(dataset, {}))
     out: dict[str, Sample] = {}
     for item in adapter.discover(ALL_SPLITS):
         for sc in adapter.read(item):
@@ -115,7 +119,8 @@ def test_round_trip_every_real_file(
         "expected_interaction" if dataset == "interaction" else "expected_argoverse"
     )
     out = tmp_path / "cache"
-    report = prep(dataset, raw, out, fmt=fmt, workers=1, progress=False)
+    options = ADAPTER_OPTIONS.get(canonical_dataset(dataset), {})
+    report = prep(dataset, raw, out, fmt=fmt, workers=1, progress=False, adapter_options=options)
     assert report.merged and report.samples_written == len(expected) > 0
     got = read_back(out)
     assert sorted(got) == sorted(expected)
@@ -124,7 +129,7 @@ def test_round_trip_every_real_file(
     index = read_index(out)
     assert index["sample_id"].to_list() == sorted(expected)
     manifest = read_manifest(out)
-    discovered = get_adapter(dataset, raw).discover(ALL_SPLITS)
+    discovered = get_adapter(dataset, raw, **options).discover(ALL_SPLITS)
     assert [i["key"] for i in manifest["inputs"]] == sorted(it.key for it in discovered)
     for shard in manifest["shards"]:
         path = CacheLayout(out).shard_path(shard["name"])

@@ -35,7 +35,9 @@ def _read_all(adapter: InteractionAdapter, kind: str) -> dict[str, list[Scenario
 
 @pytest.fixture(scope="module")
 def adapter(interaction_root: Path) -> InteractionAdapter:
-    return InteractionAdapter(interaction_root)
+    # both the case files and the recordings they were cut from (the default, "auto",
+    # skips recordings of locations that have case files)
+    return InteractionAdapter(interaction_root, include_recordings=True)
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +62,7 @@ def test_discover(adapter: InteractionAdapter, interaction_root: Path) -> None:
     assert {i.split for i in items if i.kind == "recording"} == {"train"}
     val_only = adapter.discover(("val",))
     assert {i.split for i in val_only} == {"val"}
-    other = InteractionAdapter(interaction_root, recording_split="val")
+    other = InteractionAdapter(interaction_root, recording_split="val", include_recordings=True)
     assert {i.split for i in other.discover(("val",)) if i.kind == "recording"} == {"val"}
 
 
@@ -453,3 +455,23 @@ def test_throughput(interaction_root: Path) -> None:
     dt = time.perf_counter() - t0
     print(f"{n} samples in {dt:.3f} s: {n / dt:.0f} samples/s")
     assert n > 0
+
+
+@pytest.mark.realdata
+def test_recordings_of_locations_with_case_files_are_reported_not_read_twice(
+    interaction_root: Path,
+) -> None:
+    from gneva_data.sources.base import Rejected
+    from gneva_data.sources.interaction import RECORDING_WITH_CASES
+
+    auto = InteractionAdapter(interaction_root)
+    recs = [i for i in auto.discover(("train", "val")) if "recorded_trackfiles" in i.key]
+    assert recs and all(i.kind == RECORDING_WITH_CASES for i in recs)
+    out = list(auto.read(recs[0]))
+    assert len(out) == 1 and isinstance(out[0], Rejected)
+    assert "case files" in out[0].reason and str(recs[0].path) in out[0].reason
+    forced = InteractionAdapter(interaction_root, include_recordings=True)
+    kinds = {i.kind for i in forced.discover(("train",)) if "recorded_trackfiles" in i.key}
+    assert kinds == {"recording"}
+    off = InteractionAdapter(interaction_root, include_recordings=False)
+    assert not [i for i in off.discover(("train",)) if "recorded_trackfiles" in i.key]
