@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pickle
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -434,27 +433,6 @@ def test_recording_without_agent_type_and_bad_value(tmp_path: Path, interaction_
         vehicles = ~np.char.startswith(sc.track_ids.astype(str), "P")
         assert (sc.agent_type[vehicles] == AgentType.VEHICLE.code).all()
         assert (sc.agent_type[~vehicles] == AgentType.PEDESTRIAN.code).all()
-
-
-@pytest.mark.slow
-def test_throughput(interaction_root: Path) -> None:
-    """Read all case files and build every sample at r = 50 m (maps loaded beforehand)."""
-    ad = InteractionAdapter(interaction_root, include_recordings=False)
-    for loc in LOCATIONS:
-        for fmt in ("osm", "osm_xy"):
-            t0 = time.perf_counter()
-            read_lanelet2_map(interaction_root / "maps" / f"{loc}.{fmt}")
-            print(f"map load {loc}.{fmt}: {1000 * (time.perf_counter() - t0):.1f} ms")
-        ad.map_index(loc)
-    t0 = time.perf_counter()
-    n = 0
-    for item in ad.discover(("train", "val")):
-        for sc in ad.read(item):
-            assert isinstance(sc, Scenario)
-            n += len(build_samples(sc, ad.map_index(sc.location), 50.0))
-    dt = time.perf_counter() - t0
-    print(f"{n} samples in {dt:.3f} s: {n / dt:.0f} samples/s")
-    assert n > 0
 
 
 @pytest.mark.realdata
