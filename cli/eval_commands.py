@@ -91,6 +91,20 @@ def _write_text(path: Path, text: str) -> None:
     help="Cut histories to N steps [default: the run's training history].",
 )
 @click.option("--k", "k", type=click.IntRange(1, 6), default=6, show_default=True, help="Goals K.")
+@click.option(
+    "--nms-radius-m",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=2.0,
+    show_default=True,
+    help="NMS goal sampling: circle radius r (paper: 2 m).",
+)
+@click.option(
+    "--nms-iou",
+    type=click.FloatRange(0.0, 1.0, max_open=True),
+    default=0.0,
+    show_default=True,
+    help="NMS goal sampling: IoU threshold γ (paper: 0).",
+)
 @click.option("--device", default="cpu", show_default=True, help="torch device of the model.")
 @click.option("--baselines-only", is_flag=True, help="Only the constant-velocity baselines.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
@@ -117,6 +131,8 @@ def eval_cmd(
     batch_size: int,
     history_steps: int | None,
     k: int,
+    nms_radius_m: float,
+    nms_iou: float,
     device: str,
     baselines_only: bool,
     no_progress: bool,
@@ -172,6 +188,8 @@ def eval_cmd(
             by=by,
             metrics=metrics,
             k=k,
+            radius_m=nms_radius_m,
+            iou_threshold=nms_iou,
             progress=progress,
             split=split if scenario is None else f"{split} ({scenario})",
         )
@@ -187,7 +205,7 @@ def eval_cmd(
         from gneva_model.submission import iter_predictions, write_submission
 
         if model is not None:
-            predictor = ev.gneva_predictor(model, k=k)
+            predictor = ev.gneva_predictor(model, k=k, radius_m=nms_radius_m, iou_threshold=nms_iou)
         else:
             predictor = ev.baseline_predictors(k, SUBMISSION_FUTURE_STEPS)[ev.CV_K]
         paths = write_submission(
