@@ -44,12 +44,12 @@ class ExitMassReport:
 
     Attributes:
         rows: One per manoeuvre.
-        num_samples: Val samples used: the target is before the decision point at step H and
-            its ground-truth goal is committed to a manoeuvre.
+        num_samples: Held-out samples used: the target is before the decision point at step H
+            and its ground-truth goal is committed to a manoeuvre.
         mean_undecided_mass: Mean predicted mass that falls on no committed manoeuvre
             (before the decision point or off the routes).
         num_draws: Posterior-predictive draws per sample.
-        sample_ids: The val samples used.
+        sample_ids: The held-out samples used.
     """
 
     rows: list[ManoeuvreMass]
@@ -60,7 +60,7 @@ class ExitMassReport:
 
     def to_markdown(self) -> str:
         lines = [
-            "| manoeuvre | generator P | empirical frequency (val targets) | predicted mass |",
+            "| manoeuvre | generator P | empirical frequency (held-out targets) | predicted mass |",
             "|---|---|---|---|",
         ]
         for r in self.rows:
@@ -69,7 +69,7 @@ class ExitMassReport:
                 f"{r.empirical_frequency:.3f} | {r.predicted_mass:.3f} |"
             )
         lines.append(
-            f"\n{self.num_samples} val targets before the decision point at step H; "
+            f"\n{self.num_samples} held-out targets before the decision point at step H; "
             f"{self.num_draws} posterior-predictive draws each; predicted mass renormalised over "
             f"the three manoeuvres (mean mass on none of them: {self.mean_undecided_mass:.3f})."
         )
@@ -135,14 +135,15 @@ def exit_mass_report(
     cache: Path,
     truth_path: Path,
     *,
-    split: str = "val",
+    split: str | None = "val",
     num_draws: int = 2000,
     seed: int = 0,
 ) -> ExitMassReport:
     """Predicted vs generator probabilities per manoeuvre at the synthetic intersection.
 
-    Uses val targets that at step H are still before the point where the intersection's
-    routes separate, and whose ground-truth goal (3 s later) is committed to a manoeuvre.
+    Uses the targets of ``split`` (``None``: every sample of the cache) that at step H are
+    still before the point where the intersection's routes separate, and whose ground-truth
+    goal (3 s later) is committed to a manoeuvre.
     """
     from gneva_data.dataset import GnevaDataset
     from gneva_data.synth import SynthManifest
@@ -352,14 +353,35 @@ def run_demo(
     metrics_json.write_text(json.dumps(result.to_json(), indent=2))
     markdown = result.to_markdown()
     (out / "eval.md").write_text(markdown)
-    exit_mass = exit_mass_report(model, cache, raw / "synth_truth.json")
+    # the interpretability check on fresh, held-out traffic: a new intersection recording
+    # drawn with another seed (every target of it is unseen)
+    fresh_raw, fresh_cache = out / "raw_fresh_intersection", out / "cache_fresh_intersection"
+    if not (fresh_raw / "synth_truth.json").exists():
+        write_interaction(
+            fresh_raw, scenes=("intersection",), num_vehicles=3 * num_vehicles, seed=seed + 1
+        )
+    prep(
+        "interaction",
+        fresh_raw,
+        fresh_cache,
+        splits=("train", "val"),
+        map_radius_m=30.0,
+        workers=1,
+        progress=False,
+        adapter_options={"include_recordings": False},
+    )
+    exit_mass = exit_mass_report(model, fresh_cache, fresh_raw / "synth_truth.json", split=None)
     stage("eval", t0)
 
     t0 = time.perf_counter()
     figure = out / "figure.png"
-    # an intersection target before the decision point: the multi-modal case
-    sample_id = exit_mass.sample_ids[0] if exit_mass.sample_ids else str(val_ds.sample_id(0))
-    render_sample(model, val_ds, sample_id, figure)
+    # an intersection target before the decision point (the multi-modal case), held out
+    if exit_mass.sample_ids:
+        sample_id = exit_mass.sample_ids[len(exit_mass.sample_ids) // 2]
+        render_sample(model, GnevaDataset(fresh_cache), sample_id, figure)
+    else:
+        sample_id = str(val_ds.sample_id(0))
+        render_sample(model, val_ds, sample_id, figure)
     stage("viz", t0)
 
     demo = DemoReport(
