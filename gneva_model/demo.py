@@ -22,6 +22,8 @@ from gneva_data.errors import ConfigError
 
 #: Synthetic intersection location written by :func:`gneva_data.synth.write_interaction`.
 INTERSECTION = "SY_SYN_Intersection_IX"
+#: Map crop radius of the demo caches (m).
+DEMO_MAP_RADIUS_M = 30.0
 #: A goal counts as committed to a manoeuvre this far past the routes' decision point (m).
 COMMIT_MARGIN_M = 3.0
 #: ... and at most this far from the route's centreline (m).
@@ -235,6 +237,22 @@ def _probe_step_seconds(model_config: Any, dataset: Any, batch_size: int) -> flo
     return float(np.median(times[1:])) * batch_size / n
 
 
+def _prep_case_files(raw: Path, cache: Path, progress: bool) -> Any:
+    """Cache of a synthetic release's case files (its recordings hold the same cases)."""
+    from gneva_data.cache.prep import prep
+
+    return prep(
+        "interaction",
+        raw,
+        cache,
+        splits=("train", "val"),
+        map_radius_m=DEMO_MAP_RADIUS_M,
+        workers=1,
+        progress=progress,
+        adapter_options={"include_recordings": False},
+    )
+
+
 def run_demo(
     out: Path,
     *,
@@ -258,7 +276,6 @@ def run_demo(
         progress: Show progress bars.
         echo: Where status lines go.
     """
-    from gneva_data.cache.prep import prep
     from gneva_data.dataset import GnevaDataset
     from gneva_data.splits import write_split
     from gneva_data.synth import write_interaction
@@ -286,16 +303,7 @@ def run_demo(
     stage("generate synthetic INTERACTION-format data", t0)
 
     t0 = time.perf_counter()
-    report = prep(
-        "interaction",
-        raw,
-        cache,
-        splits=("train", "val"),
-        map_radius_m=30.0,
-        workers=1,
-        progress=progress,
-        adapter_options={"include_recordings": False},
-    )
+    report = _prep_case_files(raw, cache, progress)
     echo(
         f"[demo] cache {cache}: {report.samples_written} samples, "
         f"{report.inputs_rejected} inputs rejected"
@@ -360,16 +368,7 @@ def run_demo(
         write_interaction(
             fresh_raw, scenes=("intersection",), num_vehicles=3 * num_vehicles, seed=seed + 1
         )
-    prep(
-        "interaction",
-        fresh_raw,
-        fresh_cache,
-        splits=("train", "val"),
-        map_radius_m=30.0,
-        workers=1,
-        progress=False,
-        adapter_options={"include_recordings": False},
-    )
+    _prep_case_files(fresh_raw, fresh_cache, progress=False)
     exit_mass = exit_mass_report(model, fresh_cache, fresh_raw / "synth_truth.json", split=None)
     stage("eval", t0)
 
