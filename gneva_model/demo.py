@@ -226,7 +226,7 @@ def _probe_step_seconds(model_config: Any, dataset: Any, batch_size: int) -> flo
     n = min(len(dataset), batch_size)
     batch = dataset.collate_fn([dataset[i] for i in range(n)])
     times = []
-    for _ in range(3):
+    for _ in range(5):
         t0 = time.perf_counter()
         goal, valid = goal_from_future(batch)
         loss, _ = spatial_loss(goal, model(batch), model.prior, valid)
@@ -234,7 +234,9 @@ def _probe_step_seconds(model_config: Any, dataset: Any, batch_size: int) -> flo
         loss.backward()
         opt.step()
         times.append(time.perf_counter() - t0)
-    return float(np.median(times[1:])) * batch_size / n
+    # the fastest of the warm steps: a one-off stall elsewhere on the machine must not
+    # shrink the whole training budget
+    return float(np.min(times[1:])) * batch_size / n
 
 
 def _prep_case_files(raw: Path, cache: Path, progress: bool) -> Any:
