@@ -19,6 +19,9 @@ from gneva_data.types import MAP_ATTR_NAMES, ScenarioLabel
 
 #: Below this speed (m/s) a heading "from motion" is not trusted and the last one is held.
 MIN_SPEED_FOR_HEADING_MPS = 0.5
+#: Heading (world frame, rad) of an agent without a given heading that never moves faster than
+#: ``MIN_SPEED_FOR_HEADING_MPS`` in the steps it is completed from: the world +x axis.
+HEADING_FALLBACK_RAD = 0.0
 
 
 @dataclass
@@ -90,21 +93,21 @@ def _where_valid(valid: np.ndarray, values: np.ndarray) -> np.ndarray:
     return np.where(valid, np.nan_to_num(values), 0.0)
 
 
-def complete_kinematics(sc: Scenario) -> None:
-    """Fill missing velocities (finite differences) and headings (from motion) in place.
-
-    Velocities: backward difference between consecutive valid steps (forward difference at
-    an agent's first valid step). Headings: ``atan2(vy, vx)`` where speed exceeds
-    ``MIN_SPEED_FOR_HEADING_MPS``, otherwise the nearest trusted heading of the same agent
-    (held forward, then backward); 0 for an agent that never moves.
-    """
-    valid = sc.valid
-    vel_nan = np.isnan(sc.vel)
+def _complete_steps(
+    xy: np.ndarray,
+    vel: np.ndarray,
+    heading: np.ndarray,
+    valid: np.ndarray,
+    timestamps_s: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Velocities and headings completed from the given steps only (see
+    :func:`complete_kinematics`); returns new (A, S, 2) and (A, S) arrays."""
+    vel_nan = np.isnan(vel)
     need_vel = (vel_nan[..., 0] | vel_nan[..., 1]) & valid
     if need_vel.any():
-        dt = np.diff(sc.timestamps_s)
+        dt = np.diff(timestamps_s)
         dt = np.where(dt > 0, dt, np.nan)
-        d = np.diff(sc.xy, axis=1) / dt[None, :, None]
+        d = np.diff(xy, axis=1) / dt[None, :, None]
         both = valid[:, 1:] & valid[:, :-1]
         d[~both] = np.nan
         a, s = valid.shape
@@ -116,18 +119,48 @@ def complete_kinematics(sc: Scenario) -> None:
         no_back = np.isnan(head)
         head[no_back] = d[no_back]
         fd[np.isnan(fd)] = 0.0
-        sc.vel = np.where(need_vel[..., None], fd, sc.vel)
-    sc.vel = _where_valid(np.broadcast_to(valid[..., None], sc.vel.shape), sc.vel)
-    need_heading = np.isnan(sc.heading) & valid
+        vel = np.where(need_vel[..., None], fd, vel)
+    vel = _where_valid(np.broadcast_to(valid[..., None], vel.shape), vel)
+    need_heading = np.isnan(heading) & valid
     if need_heading.any():
-        vx, vy = sc.vel[..., 0], sc.vel[..., 1]
+        vx, vy = vel[..., 0], vel[..., 1]
         speed = np.hypot(vx, vy)
         motion = np.arctan2(vy, vx)
         trusted = valid & (speed > MIN_SPEED_FOR_HEADING_MPS)
         filled = _ffill_bfill(np.where(trusted, motion, np.nan), trusted)
-        filled = np.where(np.isnan(filled), 0.0, filled)
-        sc.heading = np.where(need_heading, filled, sc.heading)
-    sc.heading = _where_valid(valid, sc.heading)
+        filled = np.where(np.isnan(filled), HEADING_FALLBACK_RAD, filled)
+        heading = np.where(need_heading, filled, heading)
+    heading = _where_valid(valid, heading)
+    return vel, heading
+
+
+def complete_kinematics(sc: Scenario) -> None:
+    """Fill missing velocities (finite differences) and headings (from motion) in place,
+    causally: nothing at a history step depends on a future step.
+
+    The history (steps ``[0, H)``) is completed from the history alone; the future (steps
+    ``[H, S)``) from all steps (the future's own derived fields may use the future). Within
+    each part: velocities are the backward difference between consecutive valid steps (the
+    forward difference at an agent's first valid step, 0 for a single valid step); headings
+    are ``atan2(vy, vx)`` where speed exceeds ``MIN_SPEED_FOR_HEADING_MPS``, otherwise the
+    nearest trusted heading of the same agent (held forward, then backward), and
+    ``HEADING_FALLBACK_RAD`` (0: the world +x axis) for an agent that does not move. So a
+    target standing still through its history gets its frame heading from the given ``psi``,
+    else its last motion heading in the history, else 0 — never from later steps
+    (docs/datasets: "Causal features").
+    """
+    h = sc.history_steps
+    fut_vel, fut_heading = _complete_steps(
+        sc.xy, sc.vel, sc.heading, sc.valid, sc.timestamps_s
+    )
+    if 0 < h < sc.num_steps:
+        hist_vel, hist_heading = _complete_steps(
+            sc.xy[:, :h], sc.vel[:, :h], sc.heading[:, :h], sc.valid[:, :h], sc.timestamps_s[:h]
+        )
+        fut_vel[:, :h] = hist_vel
+        fut_heading[:, :h] = hist_heading
+    sc.vel = fut_vel
+    sc.heading = fut_heading
 
 
 def sample_id_for(dataset: str, split: str, location: str, scenario_id: str, track_id: str) -> str:
