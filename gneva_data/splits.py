@@ -67,9 +67,13 @@ def select_samples(
 ) -> pl.DataFrame:
     """Rows of ``index`` matching every given filter, sorted by ``sample_id`` (split columns).
 
-    ``hash_range=(a, b)`` keeps the samples whose :func:`sample_fraction` lies in ``[a, b)``:
-    a deterministic pseudo-random subset (e.g. ``(0, 0.8)`` and ``(0.8, 1)`` for a train /
-    held-out division of one split) that does not depend on the cache's order or size.
+    ``hash_range=(a, b)`` keeps the samples whose *group's* :func:`sample_fraction` lies in
+    ``[a, b)``: a deterministic pseudo-random subset (e.g. ``(0, 0.8)`` and ``(0.8, 1)`` for a
+    train / held-out division of one split) that does not depend on the cache's order or size.
+    The group is the index column ``group_id``, the sample's independent unit: a raw
+    INTERACTION recording (its 40-frame blocks overlap by 20 frames, and a block has several
+    targets), a case of a case file, an Argoverse sequence. All samples of one group fall on
+    the same side, so no recording, case or sequence is on both sides.
 
     Raises:
         ConfigError: an unknown label / split / location / dataset (the available ones are
@@ -120,7 +124,14 @@ def select_samples(
         lo, hi = hash_range
         if not 0.0 <= lo < hi <= 1.0:
             raise ConfigError(f"hash range must satisfy 0 <= a < b <= 1, found {lo}:{hi}")
-        frac = np.array([sample_fraction(i) for i in df["sample_id"].cast(pl.Utf8).to_list()])
+        if "group_id" not in df.columns:
+            raise ConfigError(
+                f"{where}: a hash range needs the index column 'group_id' (found {df.columns}); "
+                "read the index with gneva_data.cache.layout.read_index"
+            )
+        groups = df["group_id"].cast(pl.Utf8).to_numpy().astype(str)
+        uniq, inverse = np.unique(groups, return_inverse=True)
+        frac = np.array([sample_fraction(g) for g in uniq.tolist()])[inverse]
         df = df.filter(pl.Series((frac >= lo) & (frac < hi)))
     if df.height == 0:
         raise ConfigError(
@@ -137,9 +148,9 @@ def select_samples(
     )
 
 
-def sample_fraction(sample_id: str) -> float:
-    """A stable number in [0, 1) from the sample id (first 8 bytes of its SHA-1)."""
-    digest = hashlib.sha1(sample_id.encode("utf-8")).digest()
+def sample_fraction(key: str) -> float:
+    """A stable number in [0, 1) from a group (or sample) id (first 8 bytes of its SHA-1)."""
+    digest = hashlib.sha1(key.encode("utf-8")).digest()
     return int.from_bytes(digest[:8], "big") / 2.0**64
 
 

@@ -26,7 +26,12 @@ import polars as pl
 from gneva_data.errors import CacheError
 from gneva_data.sample import Sample
 
-FORMAT_VERSION = 1
+#: Cache format written. 2: the index has ``group_id`` (the independent unit of a sample:
+#: a raw recording, a case, a sequence; hash-based held-out divisions group by it).
+FORMAT_VERSION = 2
+#: Cache formats read. A version 1 index (no ``group_id``) gets it derived on reading
+#: (:func:`derive_group_ids`).
+READABLE_FORMAT_VERSIONS = (1, 2)
 TMP_PATTERN = re.compile(r"\.tmp-\d+$")
 
 #: Index columns and their polars dtypes, in order.
@@ -51,6 +56,7 @@ INDEX_SCHEMA: dict[str, Any] = {
     "heading_rad": pl.Float64,
     "map_radius_m": pl.Float64,
     "payload_bytes": pl.Int64,
+    "group_id": pl.String,
 }
 INDEX_COLUMNS: tuple[str, ...] = tuple(INDEX_SCHEMA)
 
@@ -109,8 +115,40 @@ class CacheLayout:
         return sorted(p for p in self.root.rglob("*") if p.is_file() and is_tmp_path(p))
 
 
+#: Scenario ids of cases cut from INTERACTION raw recordings: ``NNN-<case>`` (recording NNN).
+_RECORDING_SCENARIO_ID = re.compile(r"^(\d+)-\d+$")
+
+
+def scenario_group_id(sample: Sample) -> str:
+    """The group of a sample whose scenario is its own independent unit (a case, a sequence)."""
+    return f"{sample.dataset}/{sample.split}/{sample.location}/{sample.scenario_id}"
+
+
+def derive_group_ids(index: pl.DataFrame) -> pl.Series:
+    """``group_id`` of a version 1 index (which lacks the column).
+
+    Version 1 caches were written by adapters whose only multi-scenario unit is the
+    INTERACTION raw recording, with scenario ids ``NNN-<case>`` for ``vehicle_tracks_NNN``:
+    those rows get ``interaction/{split}/{location}/vehicle_tracks_NNN`` (what version 2
+    writes); every other row is its own scenario, ``{dataset}/{split}/{location}/{scenario_id}``.
+    """
+    rec = pl.col("scenario_id").str.extract(_RECORDING_SCENARIO_ID.pattern, 1)
+    base = pl.concat_str([pl.col("dataset"), pl.col("split"), pl.col("location")], separator="/")
+    expr = (
+        pl.when((pl.col("dataset") == "interaction") & rec.is_not_null())
+        .then(pl.concat_str([base, pl.lit("/vehicle_tracks_"), rec]))
+        .otherwise(pl.concat_str([base, pl.col("scenario_id")], separator="/"))
+    )
+    return index.select(expr.alias("group_id")).to_series()
+
+
 def index_row(
-    sample: Sample, shard: str, position: int, *, payload_bytes: int | None = None
+    sample: Sample,
+    shard: str,
+    position: int,
+    *,
+    payload_bytes: int | None = None,
+    group_id: str | None = None,
 ) -> dict[str, Any]:
     """The index row of ``sample`` stored at ``position`` in shard ``shard``.
 
@@ -119,6 +157,8 @@ def index_row(
         shard: Shard file name relative to ``shards_dir``.
         position: Position of the sample in the shard.
         payload_bytes: Encoded size (``ShardWriter.last_payload_bytes``); encoded here if None.
+        group_id: The sample's independent unit (``InputItem.group_id``); default
+            :func:`scenario_group_id` (the scenario is its own unit).
     """
     if payload_bytes is None:
         from gneva_data.cache.codec import encode_sample
@@ -146,6 +186,7 @@ def index_row(
         "heading_rad": float(sample.heading_rad),
         "map_radius_m": float(sample.map_radius_m),
         "payload_bytes": int(payload_bytes),
+        "group_id": scenario_group_id(sample) if group_id is None else str(group_id),
     }
 
 
@@ -181,6 +222,10 @@ def read_index(root: str | Path) -> pl.DataFrame:
         df = pl.read_parquet(path)
     except Exception as e:  # polars raises several unrelated types for a bad file
         raise CacheError(f"{path}: unreadable index: {e}") from e
+    if "group_id" not in df.columns and all(
+        c in df.columns for c in ("dataset", "split", "location", "scenario_id")
+    ):
+        df = df.with_columns(derive_group_ids(df))  # a version 1 index
     missing = [c for c in INDEX_COLUMNS if c not in df.columns]
     if missing:
         raise CacheError(f"{path}: index lacks columns {missing} (found {df.columns})")
@@ -205,9 +250,10 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
     missing = [k for k in MANIFEST_KEYS if k not in m]
     if missing:
         raise CacheError(f"{path}: manifest lacks keys {missing}")
-    if m["format_version"] != FORMAT_VERSION:
+    if m["format_version"] not in READABLE_FORMAT_VERSIONS:
+        readable = ", ".join(str(v) for v in READABLE_FORMAT_VERSIONS)
         raise CacheError(
-            f"{path}: cache format version {m['format_version']}, this gneva reads {FORMAT_VERSION}"
+            f"{path}: cache format version {m['format_version']}, this gneva reads {readable}"
         )
     if not isinstance(m["shards"], list) or not isinstance(m["counts"], dict):
         raise CacheError(f"{path}: manifest 'shards' must be a list and 'counts' an object")

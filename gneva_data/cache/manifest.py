@@ -1,12 +1,13 @@
 """The cache manifest (``CACHE/manifest.json``): what was prepared, from what, and what was rejected.
 
-Shape (``format_version`` 1)::
+Shape (``format_version`` 2; version 1 had no ``split_policy`` per input and no
+``group_id`` index column)::
 
-    {"format_version": 1, "gneva_version": str, "created_utc": str, "dataset": str,
+    {"format_version": 2, "gneva_version": str, "created_utc": str, "dataset": str,
      "options": {...prep options...},
      "sources": [{"key", "bytes", "sha256"}],
      "inputs": [{"key", "split", "status": "written" | "rejected", "samples", "reason",
-                 "rejected_scenarios": [{"key", "reason"}]}],
+                 "rejected_scenarios": [{"key", "reason"}], "split_policy"}],
      "shards": [{"name", "format", "samples", "bytes", "sha256"}],
      "counts": {"inputs", "inputs_written", "inputs_rejected", "samples", "scenarios_rejected"}}
 
@@ -26,7 +27,9 @@ from typing import Any
 
 from gneva_data.errors import CacheError
 
-MANIFEST_FORMAT_VERSION = 1
+MANIFEST_FORMAT_VERSION = 2
+#: Manifest versions :func:`load_manifest` reads.
+READABLE_MANIFEST_VERSIONS = (1, 2)
 
 #: Values of ``inputs[*].status``.
 STATUS_WRITTEN = "written"
@@ -123,11 +126,11 @@ def load_manifest(path: Path) -> dict[str, Any]:
         raise CacheError(f"{path}: manifest not found (run `gneva prep` first)") from None
     except (OSError, ValueError) as exc:
         raise CacheError(f"{path}: manifest is not readable JSON: {exc}") from None
-    if not isinstance(data, dict) or data.get("format_version") != MANIFEST_FORMAT_VERSION:
+    if not isinstance(data, dict) or data.get("format_version") not in READABLE_MANIFEST_VERSIONS:
         found = data.get("format_version") if isinstance(data, dict) else type(data).__name__
         raise CacheError(
-            f"{path}: unsupported manifest format_version (expected "
-            f"{MANIFEST_FORMAT_VERSION}, found {found})"
+            f"{path}: unsupported manifest format_version (expected one of "
+            f"{READABLE_MANIFEST_VERSIONS}, found {found})"
         )
     return data
 

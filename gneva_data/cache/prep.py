@@ -60,7 +60,7 @@ ARGOVERSE_ITEMS_PER_UNIT = 500
 #: Folder (inside the cache) holding one sidecar JSON per completed unit.
 UNITS_DIRNAME = "prep_units"
 #: Version of the sidecar layout (part of the options fingerprint).
-SIDECAR_VERSION = 1
+SIDECAR_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -149,8 +149,14 @@ def prep_options(
     limit: int | None,
     adapter_options: dict[str, Any] | None,
     items_per_unit: int | None,
+    recording_splits: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The options recorded in the manifest (and, minus ``raw_root``, the unit-name fingerprint)."""
+    """The options recorded in the manifest (and, minus ``raw_root``, the unit-name fingerprint).
+
+    ``recording_splits`` is the adapter's ``split_report()`` (INTERACTION: which policy gave
+    the raw recordings their splits, the validation list's sha256, what in the list does not
+    match the disk); recorded only when the adapter has one.
+    """
     options = {
         "dataset": canonical_dataset(dataset),
         "raw_root": str(Path(raw).resolve()),
@@ -162,6 +168,8 @@ def prep_options(
         "items_per_unit": items_per_unit,
         "sidecar_version": SIDECAR_VERSION,
     }
+    if recording_splits is not None:
+        options["recording_splits"] = recording_splits
     # plain JSON values only (Paths → str), so the recorded options equal what a resume reads
     loaded: dict[str, Any] = json.loads(json.dumps(options, default=_json_default))
     return loaded
@@ -303,6 +311,7 @@ def _run_unit_once(
                 "samples": 0,
                 "reason": "",
                 "rejected_scenarios": [],
+                "split_policy": str(item.split_policy),
             }
             if item.key in skip:
                 entry.update(status=STATUS_REJECTED, reason=skip[item.key])
@@ -315,8 +324,15 @@ def _run_unit_once(
                         entry["rejected_scenarios"].append(obj)
                     else:
                         pos = writer.write(obj)
+                        group = item.group_id(obj.dataset, obj.location, obj.scenario_id)
                         rows.append(
-                            index_row(obj, shard_name, pos, payload_bytes=writer.last_payload_bytes)
+                            index_row(
+                                obj,
+                                shard_name,
+                                pos,
+                                payload_bytes=writer.last_payload_bytes,
+                                group_id=group,
+                            )
                         )
             except InputError as exc:
                 if len(rows) > n_before:
@@ -552,6 +568,7 @@ def prep(
     items = sorted(adapter.discover(tuple(splits)), key=lambda it: it.key)
     if limit is not None:
         items = items[:limit]
+    split_report = getattr(adapter, "split_report", None)
     options = prep_options(
         canonical,
         raw,
@@ -561,6 +578,7 @@ def prep(
         limit=limit,
         adapter_options=adapter_options,
         items_per_unit=items_per_unit,
+        recording_splits=split_report() if callable(split_report) else None,
     )
     fp = options_fingerprint(options)
     out.mkdir(parents=True, exist_ok=True)

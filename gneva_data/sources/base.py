@@ -4,11 +4,40 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 from typing import Protocol
 
 from gneva_data.maps.vector_map import MapIndex
 from gneva_data.scenario import Scenario
+
+
+class SplitPolicy(StrEnum):
+    """What gave an input its split (recorded per input in the manifest).
+
+    * ``folder``: the folder the file lies in (``train/``, ``val/``, ``test*/``), or the
+      adapter's default split for a flat folder.
+    * ``val_list``: the dataset's official list of validation recordings (INTERACTION
+      ``validation-set-list*.txt``): listed recordings are ``val``, all others ``train``.
+    * ``recording_split``: no list; every raw recording gets the adapter's ``recording_split``.
+    """
+
+    FOLDER = "folder"
+    VAL_LIST = "val_list"
+    RECORDING_SPLIT = "recording_split"
+
+
+class GroupUnit(StrEnum):
+    """The independent unit of an input, which hash-based held-out divisions group by.
+
+    * ``scenario``: every scenario is independent (a case of a case file, an Argoverse
+      sequence); group id ``{dataset}/{split}/{location}/{scenario_id}``.
+    * ``input``: all scenarios of the input share one group (a raw INTERACTION recording, whose
+      40-frame blocks overlap by 20 frames); group id ``{dataset}/{split}/{location}/{file stem}``.
+    """
+
+    SCENARIO = "scenario"
+    INPUT = "input"
 
 
 @dataclass(frozen=True)
@@ -22,6 +51,8 @@ class InputItem:
         split: ``train`` / ``val`` / ``test``.
         location: Location or city if known before reading (else "").
         kind: Adapter-specific kind (``case_file``, ``recording``, ``forecasting_csv``).
+        split_policy: What gave the item its split.
+        group_unit: The independent unit for held-out divisions (see :class:`GroupUnit`).
     """
 
     key: str
@@ -29,6 +60,14 @@ class InputItem:
     split: str
     location: str = ""
     kind: str = ""
+    split_policy: SplitPolicy = SplitPolicy.FOLDER
+    group_unit: GroupUnit = GroupUnit.SCENARIO
+
+    def group_id(self, dataset: str, location: str, scenario_id: str) -> str:
+        """The held-out-division group of a scenario of this item (see :class:`GroupUnit`)."""
+        if self.group_unit == GroupUnit.INPUT:
+            return f"{dataset}/{self.split}/{location}/{Path(self.key).stem}"
+        return f"{dataset}/{self.split}/{location}/{scenario_id}"
 
 
 @dataclass(frozen=True)

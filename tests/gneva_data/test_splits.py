@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import polars as pl
@@ -16,6 +17,7 @@ from gneva_data.splits import (
     cross_dataset_protocol,
     cross_scenario_protocol,
     read_split,
+    select_samples,
     write_split,
 )
 
@@ -132,9 +134,126 @@ def test_hash_ranges_partition_a_split(av_cache: Path) -> None:
 
     a = read_split(write_split(av_cache, "h_train", hash_range=(0.0, 0.8)))["sample_id"].to_list()
     b = read_split(write_split(av_cache, "h_rest", hash_range=(0.8, 1.0)))["sample_id"].to_list()
-    every = pl.read_parquet(av_cache / "index.parquet")["sample_id"].to_list()
+    index = read_index(av_cache)
+    every = index["sample_id"].to_list()
     assert set(a).isdisjoint(b) and sorted(a + b) == sorted(every)
-    assert all(sample_fraction(i) < 0.8 for i in a) and all(sample_fraction(i) >= 0.8 for i in b)
+    group = dict(zip(index["sample_id"], index["group_id"], strict=True))
+    assert all(sample_fraction(group[i]) < 0.8 for i in a)
+    assert all(sample_fraction(group[i]) >= 0.8 for i in b)
     assert 0.5 < len(a) / len(every) < 0.95  # 49 ids: a fair share, not all or nothing
     with pytest.raises(ConfigError, match="hash range"):
         write_split(av_cache, "bad", hash_range=(0.9, 0.1))
+    with pytest.raises(ConfigError, match="group_id"):
+        select_samples(index.drop("group_id"), hash_range=(0.0, 0.5))
+
+
+# ------------------------------------------------------------------ grouped (leak-free) hashing
+_RECORDING_BLOCK = re.compile(r"^(\d+)-(\d+)$")  # scenario id NNN-<case> of a raw recording
+
+
+@pytest.fixture(scope="module")
+def rec_cache(tmp_path_factory: pytest.TempPathFactory, interaction_root: Path) -> Path:
+    """Case files and the two raw recordings they were cut from (both read)."""
+    out = tmp_path_factory.mktemp("splits") / "rec"
+    prep(
+        "interaction",
+        interaction_root,
+        out,
+        workers=1,
+        progress=False,
+        map_radius_m=10.0,
+        splits=("train", "val"),
+        adapter_options={"include_recordings": True},
+    )
+    return out
+
+
+def _cut_between_groups(index: pl.DataFrame) -> float:
+    """A hash-range boundary with groups on both sides (the middle of the group fractions)."""
+    from gneva_data.splits import sample_fraction
+
+    fr = sorted(sample_fraction(g) for g in index["group_id"].unique().to_list())
+    k = len(fr) // 2
+    return (fr[k - 1] + fr[k]) / 2
+
+
+def _sides(cache: Path, cut: float, name: str) -> tuple[pl.DataFrame, pl.DataFrame]:
+    index = read_index(cache)
+    a = set(read_split(write_split(cache, f"{name}_a", hash_range=(0.0, cut)))["sample_id"])
+    b = set(read_split(write_split(cache, f"{name}_b", hash_range=(cut, 1.0)))["sample_id"])
+    assert a and b and a.isdisjoint(b) and len(a) + len(b) == index.height
+    return (
+        index.filter(pl.col("sample_id").is_in(list(a))),
+        index.filter(pl.col("sample_id").is_in(list(b))),
+    )
+
+
+def _recording_blocks(rows: pl.DataFrame) -> set[tuple[str, str, int]]:
+    """(location, recording NNN, block k) of the rows cut from raw recordings."""
+    out = set()
+    for loc, sid in rows.select("location", "scenario_id").iter_rows():
+        m = _RECORDING_BLOCK.match(sid)
+        if m:
+            out.add((loc, m.group(1), int(m.group(2))))
+    return out
+
+
+@pytest.mark.realdata
+def test_grouped_hash_split_keeps_recordings_and_cases_whole(rec_cache: Path) -> None:
+    index = read_index(rec_cache)
+    blocks_all = _recording_blocks(index)
+    assert {(loc, rec) for loc, rec, _ in blocks_all} == {
+        ("DR_DEU_Roundabout_OF", "000"),
+        ("DR_USA_Intersection_EP0", "000"),
+    }
+    rec_rows = index.filter(pl.col("scenario_id").str.contains("-"))
+    assert set(rec_rows["group_id"]) == {
+        "interaction/train/DR_DEU_Roundabout_OF/vehicle_tracks_000",
+        "interaction/train/DR_USA_Intersection_EP0/vehicle_tracks_000",
+    }
+    a, b = _sides(rec_cache, _cut_between_groups(index), "rec")
+    # no group, recording or case on both sides
+    assert set(a["group_id"]).isdisjoint(b["group_id"])
+    blocks_a, blocks_b = _recording_blocks(a), _recording_blocks(b)
+    assert {x[:2] for x in blocks_a}.isdisjoint({x[:2] for x in blocks_b})
+    # no block of one side next in time to (overlapping) a block of the other side
+    for loc, rec, k in blocks_a:
+        assert not {(loc, rec, k - 1), (loc, rec, k), (loc, rec, k + 1)} & blocks_b
+    cases_a = {(r["split"], r["location"], r["scenario_id"]) for r in a.iter_rows(named=True)}
+    cases_b = {(r["split"], r["location"], r["scenario_id"]) for r in b.iter_rows(named=True)}
+    assert cases_a.isdisjoint(cases_b)
+
+
+@pytest.mark.realdata
+def test_hashing_sample_ids_would_leak_recordings(rec_cache: Path) -> None:
+    """Why grouping is needed: per-sample hashing splits every recording across both sides."""
+    from gneva_data.splits import sample_fraction
+
+    index = read_index(rec_cache)
+    cut = _cut_between_groups(index)
+    frac = [sample_fraction(s) for s in index["sample_id"]]
+    per_sample = index.with_columns(pl.Series("side", [f < cut for f in frac]))
+    sides = (
+        _recording_blocks(per_sample.filter("side")),
+        _recording_blocks(per_sample.filter(~pl.col("side"))),
+    )
+    neighbours = {(loc, rec, k + 1) for loc, rec, k in sides[0]} & sides[1]
+    assert neighbours, "per-sample hashing should put neighbouring blocks on both sides"
+
+
+@pytest.mark.realdata
+def test_grouped_hash_split_keeps_sequences_whole(av_cache: Path) -> None:
+    index = read_index(av_cache)
+    assert index["group_id"].n_unique() == index.height == 49  # one target per sequence
+    a, b = _sides(av_cache, _cut_between_groups(index), "seq")
+    assert set(a["scenario_id"]).isdisjoint(b["scenario_id"])
+    assert set(a["group_id"]).isdisjoint(b["group_id"])
+
+
+@pytest.mark.realdata
+def test_version_1_index_gets_the_same_groups(rec_cache: Path, av_cache: Path) -> None:
+    from gneva_data.cache.layout import derive_group_ids
+
+    for cache in (rec_cache, av_cache):
+        index = read_index(cache)
+        assert derive_group_ids(index.drop("group_id")).to_list() == index["group_id"].to_list()

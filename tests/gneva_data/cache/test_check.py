@@ -233,6 +233,10 @@ def test_index_row_and_read_index(tmp_path: Path) -> None:
     write_index([row], CacheLayout(tmp_path).index_path)
     df = read_index(tmp_path)
     assert df.columns == list(INDEX_COLUMNS) and df.row(0, named=True) == row
+    assert row["group_id"] == f"{s.dataset}/{s.split}/{s.location}/{s.scenario_id}"
+    # a version 1 index (no group_id) is read with the group derived from its columns
+    df.drop("group_id").write_parquet(CacheLayout(tmp_path).index_path)
+    assert read_index(tmp_path).row(0, named=True) == row
     with pytest.raises(CacheError, match="lack columns"):
         write_index([{"sample_id": "x"}], tmp_path / "bad.parquet")
     pl.DataFrame({"sample_id": ["x"]}).write_parquet(CacheLayout(tmp_path).index_path)
