@@ -97,6 +97,18 @@ def _print_summary(report: Any, strict: bool) -> None:
     show_default=True,
     help="INTERACTION raw recordings: auto = only for locations without case files.",
 )
+@click.option(
+    "--val-list",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="INTERACTION: official list of validation recordings "
+    "[default: recorded_trackfiles/validation-set-list*.txt if present].",
+)
+@click.option(
+    "--no-val-list",
+    is_flag=True,
+    help="INTERACTION: ignore any validation list (every recording goes to train).",
+)
 @click.option("--strict", is_flag=True, help="Exit 1 if anything was rejected.")
 @click.option("--merge", "merge_only", is_flag=True, help="Only merge finished shard jobs.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
@@ -113,6 +125,8 @@ def prep(
     limit: int | None,
     items_per_unit: int | None,
     recordings: str,
+    val_list: Path | None,
+    no_val_list: bool,
     strict: bool,
     merge_only: bool,
     no_progress: bool,
@@ -126,8 +140,16 @@ def prep(
         if dataset is None or raw is None:
             raise click.UsageError("--dataset and --raw are required (unless --merge)")
         adapter_options: dict[str, Any] = {}
+        if dataset != "interaction" and (val_list is not None or no_val_list):
+            raise click.UsageError("--val-list / --no-val-list apply to --dataset interaction")
+        if val_list is not None and no_val_list:
+            raise click.UsageError("--val-list and --no-val-list exclude each other")
         if dataset == "interaction" and recordings != "auto":
             adapter_options["include_recordings"] = recordings == "include"
+        if val_list is not None:
+            adapter_options["val_list"] = str(val_list.resolve())
+        if no_val_list:
+            adapter_options["use_val_list"] = False
         report = prep_mod.prep(
             dataset,
             raw,

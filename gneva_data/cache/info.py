@@ -6,6 +6,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import polars as pl
+
 from gneva_data.cache.layout import CacheLayout, read_index, read_manifest
 
 #: Index columns that ``cache_info`` counts samples by.
@@ -17,6 +19,9 @@ def cache_info(root: str | Path) -> dict[str, Any]:
 
     Keys: ``root``, ``format_version``, ``gneva_version``, ``created_utc``, ``dataset``,
     ``samples``, ``counts_by`` ({column: [{value, samples}]} for :data:`GROUP_COLUMNS`),
+    ``counts_by_split_location`` ([{split, location, samples, groups}]), ``groups`` (distinct
+    ``group_id``: recordings / cases / sequences), ``recording_splits`` (how raw recordings got
+    their splits, from the prep options; None when the adapter reports none),
     ``history_steps`` / ``future_steps`` ({steps: samples}), ``has_future``,
     ``shards`` ({count, bytes, by_format: {fmt: {count, samples, bytes, bytes_per_sample}}}),
     ``bytes_per_sample`` (shard bytes / samples), ``payload_bytes_mean`` (uncompressed),
@@ -41,6 +46,14 @@ def cache_info(root: str | Path) -> dict[str, Any]:
         ]
         for col in GROUP_COLUMNS
     }
+
+    by_split_location = [
+        {"split": sp, "location": loc, "samples": c, "groups": g}
+        for sp, loc, c, g in index.group_by("split", "location")
+        .agg(pl.len(), pl.col("group_id").n_unique())
+        .sort("split", "location")
+        .rows()
+    ]
 
     def steps(col: str) -> dict[str, int]:
         return {str(k): int(v) for k, v in index.group_by(col).len().sort(col).rows()}
@@ -76,6 +89,9 @@ def cache_info(root: str | Path) -> dict[str, Any]:
         "dataset": manifest["dataset"],
         "samples": n,
         "counts_by": counts_by,
+        "counts_by_split_location": by_split_location,
+        "groups": int(index["group_id"].n_unique()),
+        "recording_splits": manifest["options"].get("recording_splits"),
         "history_steps": steps("history_steps"),
         "future_steps": steps("future_steps"),
         "has_future": int(index["has_future"].sum()),
@@ -122,6 +138,27 @@ def format_info(info: dict[str, Any]) -> str:
     ]
     for col, rows in info["counts_by"].items():
         out += [_table([col, "samples"], [[r["value"], r["samples"]] for r in rows]), ""]
+    rows = [
+        [r["split"], r["location"], r["samples"], r["groups"]]
+        for r in info["counts_by_split_location"]
+    ]
+    out += [_table(["split", "location", "samples", "groups"], rows), ""]
+    out.append(f"groups (recordings / cases / sequences): {info['groups']:,}")
+    rs = info.get("recording_splits")
+    if rs:
+        counts = ", ".join(f"{k} {v}" for k, v in rs.get("recordings", {}).items())
+        out.append(f"recording splits: policy {rs['policy']} ({counts})")
+        if rs.get("val_list"):
+            out.append(f"  validation list {rs['val_list']} (sha256 {rs['val_list_sha256'][:12]}…)")
+        if rs.get("missing_locations"):
+            out.append(f"  listed, not on disk: {', '.join(rs['missing_locations'])}")
+        if rs.get("missing_recordings"):
+            out.append(f"  listed recordings not on disk: {', '.join(rs['missing_recordings'])}")
+        if rs.get("unlisted_locations"):
+            out.append(
+                f"  on disk, not in the list (all train): {', '.join(rs['unlisted_locations'])}"
+            )
+    out.append("")
     sh = info["shards"]
     rows = [
         [fmt, f["count"], f["samples"], f["bytes"], f["bytes_per_sample"]]
@@ -137,5 +174,6 @@ def format_info(info: dict[str, Any]) -> str:
     if rej["reasons"]:
         out += ["", _table(["reason", "count"], [[k, v] for k, v in rej["reasons"].items()])]
     if info["options"]:
-        out += ["", _table(["option", "value"], [[k, v] for k, v in info["options"].items()])]
+        shown = [[k, v] for k, v in info["options"].items() if k != "recording_splits"]
+        out += ["", _table(["option", "value"], shown)]
     return "\n".join(out)

@@ -24,11 +24,19 @@ Decisions (documented in docs/datasets/interaction.md):
   blocks starting at the first frame and every 20 frames after it; a block is a case when a
   vehicle is present in all its 40 frames; cases are numbered 1.. in block order, scenario id
   ``NNN-<case>``; frame ids / timestamps are made relative (frame 1..40, t = 0.1 s * frame).
-  Recordings have no split; they get ``recording_split`` (default ``train``).
+* Recording splits: with the official list of validation recordings
+  (``recorded_trackfiles/validation-set-list*.txt``, or ``val_list``), every block of a listed
+  recording is ``val`` and every other recording is ``train``
+  (:mod:`gneva_data.sources.interaction_val_list`); without a list every recording gets
+  ``recording_split`` (default ``train``). :meth:`InteractionAdapter.split_report` says which
+  policy applied and what in the list does not match the disk (for the manifest).
+* Held-out divisions group a recording's samples together (its blocks overlap by 20 frames):
+  recording items have ``group_unit = input``; case-file cases are groups of their own.
 """
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -41,7 +49,13 @@ from gneva_data.errors import ConfigError, InputError, MapError, SchemaError
 from gneva_data.maps.lanelet2 import read_lanelet2_map
 from gneva_data.maps.vector_map import MapIndex
 from gneva_data.scenario import Scenario
-from gneva_data.sources.base import InputItem, Rejected
+from gneva_data.sources.base import GroupUnit, InputItem, Rejected, SplitPolicy
+from gneva_data.sources.interaction_val_list import (
+    ValListReport,
+    compare_with_disk,
+    find_val_list,
+    read_val_list,
+)
 from gneva_data.types import AgentType, scenario_label_from_location
 
 CASE_COLUMNS = ("case_id", "track_id", "frame_id", "x", "y", "vx", "vy")
@@ -105,7 +119,12 @@ class InteractionAdapter:
         raw_root: Folder with ``train/``, ``val/``, ``test_*/``, ``recorded_trackfiles/``, ``maps/``.
         map_dir: Map folder (default ``raw_root/maps``, else ``raw_root/../maps``).
         map_format: ``auto`` (``.osm_xy`` if present, else ``.osm``), ``osm`` or ``osm_xy``.
-        recording_split: Split given to cases cut from raw recordings.
+        recording_split: Split given to cases cut from raw recordings when there is no
+            validation list (or ``use_val_list`` is False).
+        val_list: The official validation list to use (default: the one
+            ``recorded_trackfiles/validation-set-list*.txt``, if there is one).
+        use_val_list: False ignores any validation list (every recording gets
+            ``recording_split``).
         include_recordings: ``True``: read raw recordings; ``False``: ignore them; ``None``
             (default, "auto"): read a location's recordings only when none of the location's
             case files is among the discovered inputs. The case files are cut from the same
@@ -126,6 +145,8 @@ class InteractionAdapter:
         map_format: str = "auto",
         recording_split: str = "train",
         include_recordings: bool | None = None,
+        val_list: Path | str | None = None,
+        use_val_list: bool = True,
     ) -> None:
         if map_format not in ("auto", "osm", "osm_xy"):
             raise ConfigError(
@@ -136,6 +157,9 @@ class InteractionAdapter:
         self.map_format = map_format
         self.recording_split = recording_split
         self.include_recordings = include_recordings
+        self.val_list = None if val_list is None else Path(val_list)
+        self.use_val_list = use_val_list
+        self._split_report: ValListReport | None = None
         self._maps: dict[str, MapIndex] = {}
 
     def __getstate__(self) -> dict[str, Any]:
@@ -165,17 +189,25 @@ class InteractionAdapter:
                     )
                 )
         rec = root / "recorded_trackfiles"
-        if self.include_recordings is not False and self.recording_split in splits and rec.is_dir():
+        self._split_report = None
+        if self.include_recordings is not False and rec.is_dir():
             with_cases = {i.location for i in items}
-            for f in sorted(rec.glob("*/vehicle_tracks_*.csv")):
+            files = sorted(rec.glob("*/vehicle_tracks_*.csv"))
+            split_of, policy = self._recording_splits(rec, files)
+            for f in files:
+                split = split_of[f]
+                if split not in splits:
+                    continue
                 duplicate = self.include_recordings is None and f.parent.name in with_cases
                 items.append(
                     InputItem(
                         key=f.relative_to(root).as_posix(),
                         path=f,
-                        split=self.recording_split,
+                        split=split,
                         location=f.parent.name,
                         kind=RECORDING_WITH_CASES if duplicate else "recording",
+                        split_policy=policy,
+                        group_unit=GroupUnit.INPUT,
                     )
                 )
         if not items:
@@ -187,6 +219,52 @@ class InteractionAdapter:
                 found=sorted(p.name for p in root.iterdir()),
             )
         return sorted(items, key=lambda i: i.key)
+
+    def _recording_splits(
+        self, rec: Path, files: list[Path]
+    ) -> tuple[dict[Path, str], SplitPolicy]:
+        """Split of every recording file, the policy that gave it, and the report."""
+        list_path = None
+        if self.use_val_list:
+            list_path = self.val_list if self.val_list is not None else find_val_list(rec)
+        if list_path is None:
+            counts = {self.recording_split: len(files)} if files else {}
+            self._split_report = ValListReport(
+                policy=SplitPolicy.RECORDING_SPLIT.value, recordings=counts
+            )
+            return {f: self.recording_split for f in files}, SplitPolicy.RECORDING_SPLIT
+        if not list_path.is_file():
+            raise InputError(
+                list_path,
+                "validation list not found",
+                expected="an existing validation-set-list*.txt file",
+                found="no such file",
+            )
+        vlist = read_val_list(list_path)
+        on_disk: dict[str, list[str]] = {}
+        for d in sorted(p for p in rec.iterdir() if p.is_dir()):
+            on_disk[d.name] = []
+        for f in files:
+            on_disk[f.parent.name].append(f.stem)
+        absolute = Path(os.path.abspath(list_path))  # symlinks kept: the path as laid out
+        try:
+            shown = absolute.relative_to(os.path.abspath(self.raw_root)).as_posix()
+        except ValueError:
+            shown = str(absolute)
+        self._split_report = compare_with_disk(vlist, on_disk, shown)
+        split_of = {f: "val" if vlist.is_val(f.parent.name, f.stem) else "train" for f in files}
+        return split_of, SplitPolicy.VAL_LIST
+
+    def split_report(self) -> dict[str, Any] | None:
+        """How the last :meth:`discover` gave recordings their splits (None: no recordings).
+
+        Keys: ``policy`` (``val_list`` or ``recording_split``), ``val_list`` (path, relative
+        to the raw root when inside it), ``val_list_sha256``, ``recordings`` (per split),
+        ``val_recordings``, ``missing_locations`` (listed, not on disk, with their stems),
+        ``missing_recordings`` (listed under a location on disk, file absent),
+        ``unlisted_locations`` (on disk, not in the list: all ``train``).
+        """
+        return None if self._split_report is None else self._split_report.as_dict()
 
     # ----------------------------------------------------------------------- maps
     def map_path(self, location: str) -> Path:

@@ -124,3 +124,45 @@ def test_bad_invocations(tmp_path: Path) -> None:
     assert code == 2 and "--dataset" in text
     code, text = _run("check", tmp_path / "missing")
     assert code == 1
+
+
+VAL_LIST = "validation-set-list_INTERACTION-dataset_v1.txt"
+
+
+@pytest.mark.realdata
+def test_prep_of_recordings_with_the_official_list_gives_train_and_val(
+    tmp_path: Path, shared_data: Path
+) -> None:
+    corpus = shared_data / "interaction_recordings"
+    if not (corpus / "recorded_trackfiles" / VAL_LIST).is_file():
+        pytest.skip(f"real recordings corpus not found at {corpus}")
+    raw = tmp_path / "raw"
+    folder = raw / "recorded_trackfiles" / "DR_USA_Roundabout_EP"
+    folder.mkdir(parents=True)
+    for stem in ("vehicle_tracks_000", "vehicle_tracks_001"):  # 000 is listed (val)
+        (folder / f"{stem}.csv").symlink_to(
+            corpus / "recorded_trackfiles" / folder.name / f"{stem}.csv"
+        )
+    (raw / "recorded_trackfiles" / VAL_LIST).symlink_to(corpus / "recorded_trackfiles" / VAL_LIST)
+    (raw / "maps").symlink_to(corpus / "maps")
+    # no --splits / --recordings / --val-list: the list next to the recordings is used
+    code, text = _run("prep", "--dataset", "interaction", "--raw", raw, "--out", tmp_path / "c",
+                      "--workers", "1", "--no-progress", "--map-radius-m", "5")  # fmt: skip
+    assert code == 0, text
+    index = read_index(tmp_path / "c")
+    assert set(index["split"]) == {"train", "val"}
+    code, text = _run("info", tmp_path / "c")
+    assert code == 0 and "policy val_list (train 1, val 1)" in text, text
+    n_val = index.filter(pl.col("split") == "val").height
+    assert f"val    DR_USA_Roundabout_EP  {n_val:,}" in text, text
+    assert "listed, not on disk: DR_CHN_Merging_ZS" in text
+    code, text = _run("info", tmp_path / "c", "--json")
+    rows = json.loads(text)["counts_by_split_location"]
+    assert {(r["split"], r["groups"]) for r in rows} == {("train", 1), ("val", 1)}
+    # --no-val-list: every recording is train; --val-list with argoverse is a usage error
+    code, text = _run("prep", "--dataset", "interaction", "--raw", raw, "--out", tmp_path / "n",
+                      "--workers", "1", "--no-progress", "--map-radius-m", "0", "--no-val-list")  # fmt: skip
+    assert code == 0 and set(read_index(tmp_path / "n")["split"]) == {"train"}, text
+    code, text = _run("prep", "--dataset", "argoverse", "--raw", raw, "--out", tmp_path / "a",
+                      "--val-list", raw / "recorded_trackfiles" / VAL_LIST)  # fmt: skip
+    assert code == 2 and "--dataset interaction" in text

@@ -333,3 +333,73 @@ def test_unit_names_are_stable_and_depend_on_options(fake: Any, tmp_path: Path) 
     assert {u.name for u in a}.isdisjoint(u.name for u in prep_mod.plan_units(items, "fp2", 4))
     mixed = [*items[:2], InputItem(key="val/x.csv", path=tmp_path, split="val")]
     assert [len(u.items) for u in prep_mod.plan_units(mixed, "fp", 10)] == [2, 1]
+
+
+# ----------------------------------------------------------------------------- official val list
+VAL_LIST = "validation-set-list_INTERACTION-dataset_v1.txt"
+
+
+def recordings_raw(tmp: Path, corpus: Path, stems: dict[str, list[str]]) -> Path:
+    """A raw root with some corpus recordings, the real validation list and the maps (links)."""
+    raw = tmp / "rec_raw"
+    for location, names in stems.items():
+        folder = raw / "recorded_trackfiles" / location
+        folder.mkdir(parents=True)
+        for n in names:
+            (folder / f"{n}.csv").symlink_to(corpus / "recorded_trackfiles" / location / f"{n}.csv")
+    (raw / "recorded_trackfiles" / VAL_LIST).symlink_to(corpus / "recorded_trackfiles" / VAL_LIST)
+    (raw / "maps").symlink_to(corpus / "maps")
+    return raw
+
+
+@pytest.fixture(scope="module")
+def corpus(shared_data: Path) -> Path:
+    root = shared_data / "interaction_recordings"
+    if not (root / "recorded_trackfiles" / VAL_LIST).is_file():
+        pytest.skip(f"real recordings corpus not found at {root}")
+    return root
+
+
+@pytest.mark.realdata
+def test_official_val_list_gives_recordings_their_split(tmp_path: Path, corpus: Path) -> None:
+    # EP0 000 is not listed (train), EP0 007 is (val)
+    raw = recordings_raw(
+        tmp_path, corpus, {"DR_USA_Intersection_EP0": ["vehicle_tracks_000", "vehicle_tracks_007"]}
+    )
+    out = tmp_path / "cache"
+    prep("interaction", raw, out, workers=1, progress=False, map_radius_m=0.0)
+    index = read_index(out)
+    rec = index["scenario_id"].str.extract(r"^(\d+)-", 1)
+    assert dict(zip(rec, index["split"], strict=True)) == {"000": "train", "007": "val"}
+    assert (
+        index.filter(pl.col("split") == "val")["sample_id"]
+        .str.starts_with("interaction/val/DR_USA_Intersection_EP0/007-")
+        .all()
+    )
+    m = read_manifest(out)
+    assert {i["key"]: (i["split"], i["split_policy"]) for i in m["inputs"]} == {
+        "recorded_trackfiles/DR_USA_Intersection_EP0/vehicle_tracks_000.csv": ("train", "val_list"),
+        "recorded_trackfiles/DR_USA_Intersection_EP0/vehicle_tracks_007.csv": ("val", "val_list"),
+    }
+    rs = m["options"]["recording_splits"]
+    assert rs["policy"] == "val_list" and rs["recordings"] == {"train": 1, "val": 1}
+    assert rs["val_list"] == f"recorded_trackfiles/{VAL_LIST}"
+    assert rs["val_list_sha256"] == file_sha256(corpus / "recorded_trackfiles" / VAL_LIST)
+    # listed locations without recordings here, and listed recordings that are absent
+    assert "DR_USA_Roundabout_FT" in rs["missing_locations"]
+    assert "DR_USA_Intersection_MA" in rs["missing_locations"]
+    assert rs["missing_recordings"] == ["DR_USA_Intersection_EP0/vehicle_tracks_005"]
+    assert check_cache(out).ok
+    # without the list (explicitly ignored) both recordings are train: other options, other cache
+    with pytest.raises(ConfigError, match="other options"):
+        prep(
+            "interaction", raw, out, workers=1, progress=False, map_radius_m=0.0,
+            adapter_options={"use_val_list": False},
+        )  # fmt: skip
+    off = tmp_path / "off"
+    prep(
+        "interaction", raw, off, workers=1, progress=False, map_radius_m=0.0,
+        adapter_options={"use_val_list": False},
+    )  # fmt: skip
+    assert set(read_index(off)["split"]) == {"train"}
+    assert {i["split_policy"] for i in read_manifest(off)["inputs"]} == {"recording_split"}
