@@ -165,12 +165,15 @@ def eval_cmd(
 
     model = None
     config: dict[str, Any] | None = None
+    trained_ids: set[str] | None = None
     if not baselines_only:
         if run is None:
             raise click.UsageError("--run is required unless --baselines-only is given")
         from gneva_model.checkpoint import load_run
+        from gneva_model.train import read_selection
 
         model, config = load_run(run, map_location=device)
+        trained_ids = read_selection(run)
     dataset = ev.open_dataset(
         cache, split, scenario=scenario, history_steps=_history_steps(history_steps, config)
     )
@@ -192,7 +195,10 @@ def eval_cmd(
             iou_threshold=nms_iou,
             progress=progress,
             split=split if scenario is None else f"{split} ({scenario})",
+            trained_ids=trained_ids,
         )
+        for warning in result.warnings:
+            click.echo(f"warning: {run}: {warning}", err=True)
         md = result.to_markdown()
         click.echo(md)
         if out is not None:
@@ -207,7 +213,7 @@ def eval_cmd(
         if model is not None:
             predictor = ev.gneva_predictor(model, k=k, radius_m=nms_radius_m, iou_threshold=nms_iou)
         else:
-            predictor = ev.baseline_predictors(k, SUBMISSION_FUTURE_STEPS)[ev.CV_K]
+            predictor = ev.baseline_predictors(k, SUBMISSION_FUTURE_STEPS)[ev.cv_k_name(k)]
         paths = write_submission(
             iter_predictions(predictor, dataset, batch_size=batch_size, progress=progress),
             submission,

@@ -98,6 +98,28 @@ def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
     default=None,
     help="Stop after N optimiser steps in total (resumable).",
 )
+@click.option(
+    "--max-minutes",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Wall-clock budget of the whole training (both stages), minutes: step times are "
+    "measured first and both stages' schedules fitted to the budget (epochs are ignored).",
+)
+@click.option(
+    "--head",
+    type=click.Choice(["gneva", "regression"]),
+    default=None,
+    help="Goal head: gneva (variational mixture) or regression (the point-estimate "
+    "comparator) [gneva].",
+)
+@click.option(
+    "--hidden-size", type=click.IntRange(min=2), default=None, help="Model width F [128]."
+)
+@click.option(
+    "--allow-eval-rows",
+    is_flag=True,
+    help="Train even if the selection contains val / test rows (refused by default).",
+)
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 @reports_errors
 def train_cmd(
@@ -115,6 +137,10 @@ def train_cmd(
     workers: int | None,
     resume: bool,
     max_steps: int | None,
+    max_minutes: float | None,
+    head: str | None,
+    hidden_size: int | None,
+    allow_eval_rows: bool,
     no_progress: bool,
 ) -> None:
     """Train GNeVA (stage 1: spatial goal model; stage 2: trajectory network) on a cache split.
@@ -134,9 +160,15 @@ def train_cmd(
         "device": device,
         "seed": seed,
         "num_workers": workers,
+        "max_minutes": max_minutes,
     }
     train_dict = {**sections["train"], **{k: v for k, v in overrides.items() if v is not None}}
-    model_config = GnevaConfig.from_dict(sections["model"])
+    model_overrides = {"head": head, "hidden_size": hidden_size}
+    model_dict = {
+        **sections["model"],
+        **{k: v for k, v in model_overrides.items() if v is not None},
+    }
+    model_config = GnevaConfig.from_dict(model_dict)
     train_config = TrainConfig.from_dict(train_dict)
     if not cache.is_dir():
         raise ConfigError(f"{cache}: cache folder not found")
@@ -150,6 +182,7 @@ def train_cmd(
         resume=resume,
         progress=not no_progress,
         max_steps=max_steps,
+        allow_eval_rows=allow_eval_rows,
     )
     if dist_from_env().is_main:
         click.echo(f"run: {run}")

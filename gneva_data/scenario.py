@@ -150,9 +150,7 @@ def complete_kinematics(sc: Scenario) -> None:
     (docs/datasets: "Causal features").
     """
     h = sc.history_steps
-    fut_vel, fut_heading = _complete_steps(
-        sc.xy, sc.vel, sc.heading, sc.valid, sc.timestamps_s
-    )
+    fut_vel, fut_heading = _complete_steps(sc.xy, sc.vel, sc.heading, sc.valid, sc.timestamps_s)
     if 0 < h < sc.num_steps:
         hist_vel, hist_heading = _complete_steps(
             sc.xy[:, :h], sc.vel[:, :h], sc.heading[:, :h], sc.valid[:, :h], sc.timestamps_s[:h]

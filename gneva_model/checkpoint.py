@@ -26,7 +26,7 @@ import torch
 
 from gneva_data.errors import ConfigError
 from gneva_model.config import GnevaConfig
-from gneva_model.model import GNeVA
+from gneva_model.model import GNeVA, GoalRegressor, build_model
 
 CONFIG_NAME = "config.json"
 METRICS_NAME = "metrics.jsonl"
@@ -111,7 +111,7 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
 def load_run(
     run_dir: str | Path, map_location: str | torch.device = "cpu"
-) -> tuple[GNeVA, dict[str, Any]]:
+) -> tuple[GNeVA | GoalRegressor, dict[str, Any]]:
     """The trained model of a run directory (eval mode) and its ``config.json`` dict.
 
     Uses ``final.pt`` when present, else the latest stage checkpoint.
@@ -124,7 +124,7 @@ def load_run(
     path = latest_checkpoint(run)
     if path is None:
         raise ConfigError(f"{run}: no checkpoint in {run / CHECKPOINT_DIR}")
-    model = GNeVA(GnevaConfig.from_dict(config["model"]))
+    model = build_model(GnevaConfig.from_dict(config["model"]))
     state = load_checkpoint(path, map_location=map_location)
     try:
         model.load_state_dict(state["model"])

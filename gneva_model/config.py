@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Self
 
@@ -49,6 +50,10 @@ def _from_dict(cls: type, data: dict[str, Any], section: str) -> Any:
     return obj
 
 
+#: The goal heads a model config can name (``GnevaConfig.head``).
+HEADS = ("gneva", "regression")
+
+
 @dataclass
 class GnevaConfig:
     """Sizes of the GNeVA network (paper defaults).
@@ -73,6 +78,9 @@ class GnevaConfig:
         prior_beta0_init: Initial β0 of the learned Normal-Wishart prior (small = weak prior on
             the means; see ``NormalWishartPrior``).
         eps: Added after softplus to keep β, ν − (D − 1) and Cholesky diagonals positive.
+        head: The goal head: ``gneva`` (the variational Normal-Wishart mixture) or
+            ``regression`` (the point-estimate comparator: ``num_components`` regressed goals
+            with confidences, winner-takes-all; :class:`gneva_model.model.GoalRegressor`).
     """
 
     num_components: int = 6
@@ -91,6 +99,7 @@ class GnevaConfig:
     goal_scale_m: float = 10.0
     eps: float = 1e-4
     prior_beta0_init: float = 1e-3
+    head: str = "gneva"
 
     def validate(self) -> Self:
         """Raise :class:`ConfigError` if a size is not usable."""
@@ -127,6 +136,8 @@ class GnevaConfig:
             raise ConfigError(f"model config: goal_scale_m must be > 0, found {self.goal_scale_m}")
         if not self.eps > 0:
             raise ConfigError(f"model config: eps must be > 0, found {self.eps}")
+        if self.head not in HEADS:
+            raise ConfigError(f"model config: head must be one of {HEADS}, found {self.head!r}")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -164,6 +175,12 @@ class TrainConfig:
         log_every: Write a metrics line every this many optimiser steps.
         checkpoint_every: Also write the stage checkpoint every this many steps (0: only at
             epoch ends, at the end of a stage and when stopped by ``max_steps``).
+        max_minutes: Wall-clock budget of the whole training (both stages) in minutes; the
+            step counts (and so the schedules) are fitted to it and ``epochs`` /
+            ``trajectory_epochs`` are ignored (:class:`gneva_model.train.BudgetPlan`).
+            ``None``: epoch-based training.
+        trajectory_share: Share of a ``max_minutes`` budget given to stage 2 (the trajectory
+            network); stage 1 gets the rest.
     """
 
     epochs: int = 36
@@ -180,6 +197,8 @@ class TrainConfig:
     device: str = "cpu"
     log_every: int = 10
     checkpoint_every: int = 0
+    max_minutes: float | None = None
+    trajectory_share: float = 0.15
 
     @property
     def stage2_epochs(self) -> int:
@@ -213,6 +232,14 @@ class TrainConfig:
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
             raise ConfigError(
                 f"train config: grad_clip_norm must be > 0, found {self.grad_clip_norm}"
+            )
+        if self.max_minutes is not None and not (
+            math.isfinite(self.max_minutes) and self.max_minutes > 0
+        ):
+            raise ConfigError(f"train config: max_minutes must be > 0, found {self.max_minutes}")
+        if not 0.0 < self.trajectory_share < 1.0:
+            raise ConfigError(
+                f"train config: trajectory_share must be in (0, 1), found {self.trajectory_share}"
             )
         if self.device not in DEVICES:
             raise ConfigError(

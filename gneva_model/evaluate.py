@@ -24,26 +24,30 @@ import torch
 
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
+from gneva_model.metrics import METRIC_SET_NAMES, metric_names
 
-#: Table names of the metrics in the order of the table columns.
-ALL_METRICS: tuple[str, ...] = (
-    "minADE6",
-    "ADE_of_minFDE6",
-    "minFDE6",
-    "MR6_argoverse",
-    "MR6_interaction",
-    "brier-minFDE6",
-    "goalNLL",
-)
-METRIC_SETS: dict[str, tuple[str, ...]] = {
-    "interaction": ("minADE6", "minFDE6", "MR6_interaction", "brier-minFDE6", "goalNLL"),
-    "argoverse": ("ADE_of_minFDE6", "minFDE6", "MR6_argoverse", "brier-minFDE6", "goalNLL"),
-    "all": ALL_METRICS,
-}
+#: Table names of the metrics (K = 6) in the order of the table columns.
+ALL_METRICS: tuple[str, ...] = metric_names(6)
+#: Named column sets (K = 6); :func:`gneva_model.metrics.metric_names` gives them for any K.
+METRIC_SETS: dict[str, tuple[str, ...]] = {n: metric_names(6, n) for n in METRIC_SET_NAMES}
 GROUP_BY = ("label", "location")
 GNEVA = "gneva"
+#: Table name of a model with the regression (point-estimate) head.
+REGRESSION = "regression"
 CV = "constant_velocity"
 CV_K = "constant_velocity_k6"
+
+
+def cv_k_name(k: int) -> str:
+    """Table name of the K-mode constant-velocity baseline, e.g. ``constant_velocity_k6``."""
+    return f"constant_velocity_k{k}"
+
+
+def model_name(model: Any) -> str:
+    """Table name of a trained model: ``gneva`` or ``regression`` (from its head)."""
+    return str(getattr(model, "head_name", "") or GNEVA)
+
+
 #: Caption attached to every markdown table.
 CAPTION = (
     f"`{CV}` predicts a single mode (confidence 1): its minK metrics degenerate to that mode's "
@@ -133,7 +137,7 @@ def baseline_predictors(k: int = 6, future_steps: int | None = None) -> dict[str
         traj, conf = baselines.constant_velocity_k(batch, steps(batch), k=k)
         return SimpleOutput(_np(traj), _np(conf))
 
-    return {CV: cv, CV_K: cv_k}
+    return {CV: cv, cv_k_name(k): cv_k}
 
 
 @dataclass
@@ -159,6 +163,18 @@ class EvalResult:
     metric_names: tuple[str, ...]
     per_sample: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     sample_ids: list[str] = field(default_factory=list, repr=False)
+    num_seen_in_training: int | None = None
+
+    @property
+    def warnings(self) -> list[str]:
+        """Problems with what was scored (e.g. samples the run was trained on)."""
+        out = []
+        if self.num_seen_in_training:
+            out.append(
+                f"{self.num_seen_in_training} of the {len(self.sample_ids)} scored samples are "
+                "in the run's training selection: these figures are not held-out results"
+            )
+        return out
 
     def to_json(self) -> dict[str, Any]:
         """JSON-serialisable dict (NaN → None)."""
@@ -178,6 +194,8 @@ class EvalResult:
             "num_samples": self.num_samples,
             "num_without_future": self.num_without_future,
             "metrics": list(self.metric_names),
+            "num_seen_in_training": self.num_seen_in_training,
+            "warnings": self.warnings,
         }
 
     def groups(self) -> list[str]:
@@ -207,6 +225,7 @@ class EvalResult:
                 cells = [_fmt(row.get(name, float("nan"))) for name in self.metric_names]
                 out.append(f"| {m} | " + " | ".join(cells) + " |")
             out.append("")
+        out.extend(f"**Warning:** {w}\n" for w in self.warnings)
         out.append(CAPTION)
         return "\n".join(out) + "\n"
 
@@ -235,14 +254,14 @@ def _group_keys(batch: Batch, by: str | None) -> list[str]:
     return [str(loc) for loc in batch["location"]]
 
 
-def _check_options(by: str | None, metrics: str) -> tuple[str, ...]:
+def _check_options(by: str | None, metrics: str, k: int = 6) -> tuple[str, ...]:
     if by is not None and by not in GROUP_BY:
         raise GnevaError(f"evaluate: unknown grouping by={by!r} (expected one of {GROUP_BY})")
     if metrics not in METRIC_SETS:
         raise GnevaError(
             f"evaluate: unknown metric set {metrics!r} (expected one of {tuple(METRIC_SETS)})"
         )
-    return METRIC_SETS[metrics]
+    return metric_names(k, metrics)
 
 
 def evaluate(
@@ -261,6 +280,8 @@ def evaluate(
     baselines: Mapping[str, Predictor] | None = None,
     collate_fn: Callable[[list[Any]], Batch] | None = None,
     batches: Iterable[Batch] | None = None,
+    name: str | None = None,
+    trained_ids: set[str] | None = None,
 ) -> EvalResult:
     """Evaluate GNeVA (if given) and the constant-velocity baselines.
 
@@ -280,6 +301,9 @@ def evaluate(
         baselines: name → predictor; default :func:`baseline_predictors`.
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
         batches: Pre-made batches (then ``dataset`` is only used for its length).
+        name: Table name of the model (default: ``gneva`` / ``regression`` from its head).
+        trained_ids: Sample ids the model was trained on (``gneva_model.train.read_selection``):
+            the result counts the scored samples among them (``num_seen_in_training``).
 
     Returns:
         The aggregated :class:`EvalResult`.
@@ -288,13 +312,13 @@ def evaluate(
 
     from gneva_model.metrics import compute_metrics
 
-    names = _check_options(by, metrics)
+    names = _check_options(by, metrics, k)
     models: dict[str, Predictor] = {}
     if predictor is not None:
-        models[GNEVA] = predictor
+        models[name or GNEVA] = predictor
     elif model_or_none is not None:
         model_or_none.eval()
-        models[GNEVA] = gneva_predictor(
+        models[name or model_name(model_or_none)] = gneva_predictor(
             model_or_none, k=k, radius_m=radius_m, iou_threshold=iou_threshold
         )
     models.update(baseline_predictors(k) if baselines is None else dict(baselines))
@@ -335,6 +359,7 @@ def evaluate(
                 batch,
                 goal_nll=None if nll is None else _np(nll).astype(np.float64),
                 mode_valid=None if mode_valid is None else _np(mode_valid).astype(bool),
+                k=k,
             )
             if nll is None:
                 per.pop("goalNLL", None)
@@ -357,6 +382,9 @@ def evaluate(
         metric_names=names,
         per_sample=per_sample,
         sample_ids=ids,
+        num_seen_in_training=None
+        if trained_ids is None
+        else sum(1 for i in ids if i in trained_ids),
     )
     if not keys:
         raise GnevaError(
@@ -431,6 +459,7 @@ def cross_scenario_matrix(
     """
     if metric not in ALL_METRICS:
         raise GnevaError(f"unknown metric {metric!r} (expected one of {ALL_METRICS})")
+    names: dict[str, str] = {}
     if load is None:
         from gneva_model.checkpoint import load_run
 
@@ -447,6 +476,7 @@ def cross_scenario_matrix(
     for run_name, run_dir in runs.items():
         model = load(Path(run_dir))
         pred_fn = gneva_predictor(model) if make_predictor is None else make_predictor(model)
+        names[run_name] = model_name(model)
         table[run_name] = {}
         for col, ds in datasets.items():
             res = evaluate(
@@ -459,7 +489,7 @@ def cross_scenario_matrix(
                 split=col,
                 collate_fn=collate_fn,
             )
-            table[run_name][col] = res.models[GNEVA]["all"][metric]
+            table[run_name][col] = res.models[names[run_name]]["all"][metric]
     cols = list(val_splits)
     lines = [
         f"| train \\ val ({metric}) | " + " | ".join(cols) + " |",

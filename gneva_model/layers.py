@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 
@@ -81,9 +82,40 @@ class PolylineSubgraph(nn.Module):
             x = torch.cat([h, pooled.unsqueeze(-2).expand_as(h)], dim=-1) * m
         return masked_max(x, mask, dim=-2)
 
+    def forward_packed(self, vectors: Tensor, lengths: Tensor) -> Tensor:
+        """Encode polylines given as one flat run of vectors (no padding).
+
+        The same maths as :meth:`forward` on the valid vectors: per-vector MLP, max-pool per
+        polyline, concatenate the pooled copy back; the final max-pool of ``[h, pooled]`` is
+        ``[pooled, pooled]`` of the last layer, so it is not recomputed.
+
+        Args:
+            vectors: (N, in_dim) vectors, polyline after polyline (contiguous).
+            lengths: (M,) int64 vectors per polyline, every entry >= 1, summing to N.
+
+        Returns:
+            (M, F) polyline features.
+        """
+        index = torch.repeat_interleave(
+            torch.arange(lengths.numel(), device=lengths.device), lengths
+        )
+        x = vectors
+        pooled = vectors.new_zeros(lengths.numel(), self.hidden_size // 2)
+        for layer in self.layers:
+            h = layer(x)
+            pooled = torch.segment_reduce(h, "max", lengths=lengths)
+            x = torch.cat([h, pooled[index]], dim=-1)
+        return torch.cat([pooled, pooled], dim=-1)
+
 
 class ResidualSelfAttention(nn.Module):
     """``X = LayerNorm(X + ReLU(MHA(X, X, X)))`` with a key padding mask.
+
+    The projections are those of an ``nn.MultiheadAttention`` (its parameters, so checkpoints
+    keep their layout); the attention itself is one fused
+    ``F.scaled_dot_product_attention`` call with a broadcast boolean key mask (no (B, N, N)
+    float mask is built). ``query`` restricts the output to one token (the same values as
+    that row of the full output, at a fraction of the cost).
 
     Args:
         hidden_size: F.
@@ -95,10 +127,22 @@ class ResidualSelfAttention(nn.Module):
         self.attn = nn.MultiheadAttention(hidden_size, num_heads, batch_first=True)
         self.norm = nn.LayerNorm(hidden_size)
 
-    def forward(self, x: Tensor, valid: Tensor) -> Tensor:
-        """(B, N, F) tokens, (B, N) bool valid (at least one True per row) → (B, N, F)."""
-        attended, _ = self.attn(x, x, x, key_padding_mask=~valid, need_weights=False)
-        out: Tensor = self.norm(x + torch.relu(attended))
+    def forward(self, x: Tensor, valid: Tensor, query: int | None = None) -> Tensor:
+        """(B, N, F) tokens, (B, N) bool valid (at least one True per row) → (B, N, F), or
+        (B, 1, F) for token ``query`` only."""
+        attn = self.attn
+        b, n, f = x.shape
+        heads = attn.num_heads
+        w, bias = attn.in_proj_weight, attn.in_proj_bias
+        xq = x if query is None else x[:, query : query + 1]
+        nq = xq.shape[1]
+        q = F.linear(xq, w[:f], bias[:f]).view(b, nq, heads, f // heads).transpose(1, 2)
+        kv = F.linear(x, w[f:], bias[f:]).view(b, n, 2, heads, f // heads)
+        k, v = kv[:, :, 0].transpose(1, 2), kv[:, :, 1].transpose(1, 2)
+        mask = valid[:, None, None, :]
+        o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        o = attn.out_proj(o.transpose(1, 2).reshape(b, nq, f))
+        out: Tensor = self.norm(xq + torch.relu(o))
         return out
 
 
@@ -116,3 +160,12 @@ class AttentionStack(nn.Module):
         for layer in self.layers:
             x = layer(x, valid) * valid.unsqueeze(-1)
         return x
+
+    def forward_token(self, x: Tensor, valid: Tensor, token: int) -> Tensor:
+        """Row ``token`` of :meth:`forward` ((B, F)); the last layer computes only that row."""
+        if not self.layers:
+            return x[:, token]
+        for layer in self.layers[:-1]:
+            x = layer(x, valid) * valid.unsqueeze(-1)
+        out = self.layers[-1](x, valid, query=token)[:, 0]
+        return out * valid[:, token].unsqueeze(-1)

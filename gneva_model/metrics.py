@@ -18,16 +18,30 @@ from typing import Any
 
 import numpy as np
 
-#: Column names of the metrics table, in order.
-METRIC_NAMES = (
-    "minADE6",
-    "minFDE6",
-    "MR6_argoverse",
-    "MR6_interaction",
-    "brier-minFDE6",
-    "ADE_of_minFDE6",
-    "goalNLL",
+#: The metrics table: name templates ("{k}" = the number of modes K), in column order, and
+#: the named column sets each belongs to. Every metric name in gneva comes from here.
+METRIC_TEMPLATES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("minADE{k}", ("interaction", "all")),
+    ("ADE_of_minFDE{k}", ("argoverse", "all")),
+    ("minFDE{k}", ("interaction", "argoverse", "all")),
+    ("MR{k}_argoverse", ("argoverse", "all")),
+    ("MR{k}_interaction", ("interaction", "all")),
+    ("brier-minFDE{k}", ("interaction", "argoverse", "all")),
+    ("goalNLL", ("interaction", "argoverse", "all")),
 )
+#: Names of the column sets.
+METRIC_SET_NAMES = ("interaction", "argoverse", "all")
+
+
+def metric_names(k: int = 6, column_set: str = "all") -> tuple[str, ...]:
+    """Metric names for K modes in table order, e.g. ``minADE3`` for ``k = 3``."""
+    if column_set not in METRIC_SET_NAMES:
+        raise ValueError(f"unknown metric set {column_set!r} (expected one of {METRIC_SET_NAMES})")
+    return tuple(t.format(k=k) for t, sets in METRIC_TEMPLATES if column_set in sets)
+
+
+#: The K = 6 names (the paper's and the benchmarks' K).
+METRIC_NAMES = metric_names(6)
 
 ARGOVERSE_MISS_THRESHOLD_M = 2.0
 INTERACTION_LATERAL_THRESHOLD_M = 1.0
@@ -162,8 +176,11 @@ def compute_metrics(
     *,
     goal_nll: Any | None = None,
     mode_valid: Any | None = None,
+    k: int = 6,
 ) -> dict[str, np.ndarray]:
-    """All metrics per sample: ``{name: (B,) float64}`` for every name in :data:`METRIC_NAMES`.
+    """All metrics per sample: ``{name: (B,) float64}`` for every name of
+    :func:`metric_names` (``k``: the K in the names; a model may give fewer modes, e.g. the
+    single-mode baseline).
 
     Args:
         pred_xy: (B, K, T, 2) target frame predictions.
@@ -179,11 +196,11 @@ def compute_metrics(
     if "has_future" in batch:
         valid = valid & _np(batch["has_future"], bool)[:, None]
     b = valid.shape[0]
-    out = {
-        "minADE6": min_ade(pred_xy, gt, valid, mode_valid),
-        "minFDE6": min_fde(pred_xy, gt, valid, mode_valid),
-        "MR6_argoverse": miss_rate_argoverse(pred_xy, gt, valid, mode_valid),
-        "MR6_interaction": miss_rate_interaction(
+    values = {
+        "minADE{k}": min_ade(pred_xy, gt, valid, mode_valid),
+        "minFDE{k}": min_fde(pred_xy, gt, valid, mode_valid),
+        "MR{k}_argoverse": miss_rate_argoverse(pred_xy, gt, valid, mode_valid),
+        "MR{k}_interaction": miss_rate_interaction(
             pred_xy,
             gt,
             batch["target_future_heading"],
@@ -191,21 +208,24 @@ def compute_metrics(
             valid,
             mode_valid,
         ),
-        "brier-minFDE6": brier_min_fde(pred_xy, conf, gt, valid, mode_valid),
-        "ADE_of_minFDE6": argoverse_min_ade(pred_xy, gt, valid, mode_valid),
+        "brier-minFDE{k}": brier_min_fde(pred_xy, conf, gt, valid, mode_valid),
+        "ADE_of_minFDE{k}": argoverse_min_ade(pred_xy, gt, valid, mode_valid),
         "goalNLL": np.full(b, np.nan) if goal_nll is None else _np(goal_nll).reshape(b),
     }
+    out = {t.format(k=k): values[t] for t, _ in METRIC_TEMPLATES}
     return out
 
 
 def summarize(per_sample: Mapping[str, np.ndarray]) -> dict[str, float]:
-    """Nan-mean of each metric plus ``count`` (samples with a finite minFDE6 when present)."""
+    """Nan-mean of each metric plus ``count`` (samples with a finite minFDE{K} when present)."""
     res: dict[str, float] = {}
     for name, vals in per_sample.items():
         v = np.asarray(vals, np.float64)
         finite = v[np.isfinite(v)]
         res[name] = float(finite.mean()) if finite.size else float("nan")
-    ref = per_sample.get("minFDE6")
+    ref = next(
+        (v for n, v in per_sample.items() if n.startswith("minFDE") and n[6:].isdigit()), None
+    )
     if ref is not None:
         res["count"] = float(np.isfinite(np.asarray(ref, np.float64)).sum())
     return res

@@ -178,18 +178,26 @@ class TrajectoryNetwork(nn.Module):
         return frac * goals.unsqueeze(2) + out - frac * out[:, :, -1:, :]
 
 
-class GNeVA(nn.Module):
-    """Goal-based Neural Variational Agent (spatial goal model + trajectory network).
+class GoalEncoder(nn.Module):
+    """The encoders shared by every goal head: agent / map polyline subgraphs, type and role
+    embeddings, context attention over [map; target; others] and interaction attention over
+    [target; others at step H] (docs/design.md "Encoders").
+
+    Subclasses add the goal head (:class:`GNeVA`: Normal-Wishart posterior; :class:`GoalRegressor`:
+    K regressed goals with confidences) and share the trajectory network.
 
     Args:
         config: Network sizes.
     """
 
+    head_name = ""
+    trajectory_net: TrajectoryNetwork
+
     def __init__(self, config: GnevaConfig | None = None) -> None:
         super().__init__()
         cfg = (config or GnevaConfig()).validate()
         self.config = cfg
-        f, c, e = cfg.hidden_size, cfg.num_components, cfg.type_embedding_dim
+        f, e = cfg.hidden_size, cfg.type_embedding_dim
         self.agent_type_embedding = nn.Embedding(cfg.num_agent_types, e)
         self.map_type_embedding = nn.Embedding(cfg.num_map_types, e)
         self.agent_encoder = PolylineSubgraph(AGENT_VECTOR_DIM + e, f, cfg.subgraph_layers)
@@ -201,13 +209,6 @@ class GNeVA(nn.Module):
         self.interaction_role = nn.Embedding(3, f)
         self.context_attention = AttentionStack(f, cfg.num_heads, cfg.context_layers)
         self.interaction_attention = AttentionStack(f, cfg.num_heads, cfg.interaction_layers)
-        self.eta_head = MLP(f, c * D, f)
-        self.beta_head = MLP(f, c, f)
-        self.V_head = MLP(f, c * 3, f)
-        self.nu_head = MLP(f, c, f)
-        self.z_head = MLP(f, c, f)
-        self.prior = NormalWishartPrior(c, cfg.eps, cfg.prior_beta0_init)
-        self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
 
     # ------------------------------------------------------------------ parameters
     def trajectory_parameters(self) -> Iterator[nn.Parameter]:
@@ -225,36 +226,58 @@ class GNeVA(nn.Module):
 
     # ------------------------------------------------------------------ encoders
     def encode_agents(self, batch: dict) -> tuple[Tensor, Tensor]:
-        """Agent histories → (B, A, F) features and (B, A) bool "has an observed step"."""
+        """Agent histories → (B, A, F) features and (B, A) bool "has an observed step".
+
+        Only the observed steps are encoded (packed, :meth:`PolylineSubgraph.forward_packed`);
+        padding costs nothing.
+        """
         xy: Tensor = batch["agent_xy"]
         valid: Tensor = batch["agent_valid"] & batch["agent_mask"].unsqueeze(-1)
         b, a, h, _ = xy.shape
-        heading: Tensor = batch["agent_heading"]
+        f = self.config.hidden_size
+        seen = valid.any(dim=-1)
+        if not bool(seen.any()):
+            return _encode_rows(
+                self.agent_encoder, self._agent_features(batch), valid, seen, f
+            ), seen
         prev_valid = torch.cat([torch.zeros_like(valid[..., :1]), valid[..., :-1]], dim=-1)
         prev_xy = torch.cat([xy[..., :1, :], xy[..., :-1, :]], dim=-2)
-        start = torch.where(prev_valid.unsqueeze(-1), prev_xy, xy)
+        start = torch.where(prev_valid.unsqueeze(-1), prev_xy, xy)[valid]
+        heading = batch["agent_heading"][valid]
         step = torch.arange(h, device=xy.device, dtype=xy.dtype) - (h - 1)
-        step = (step / STEP_SCALE).view(1, 1, h, 1).expand(b, a, h, 1)
-        type_emb = self.agent_type_embedding(batch["agent_type"]).unsqueeze(2).expand(b, a, h, -1)
+        step = (step / STEP_SCALE).expand(b, a, h)[valid]
+        lengths = valid.sum(dim=-1)[seen]
+        type_emb = self.agent_type_embedding(batch["agent_type"][seen])
+        poly = torch.repeat_interleave(torch.arange(lengths.numel(), device=xy.device), lengths)
         feats = torch.cat(
             [
                 start,
-                xy,
-                batch["agent_vel"],
+                xy[valid],
+                batch["agent_vel"][valid],
                 torch.sin(heading).unsqueeze(-1),
                 torch.cos(heading).unsqueeze(-1),
-                prev_valid.unsqueeze(-1).to(xy.dtype),
-                step,
-                type_emb,
+                prev_valid[valid].unsqueeze(-1).to(xy.dtype),
+                step.unsqueeze(-1),
+                type_emb[poly],
             ],
             dim=-1,
         )
-        seen = valid.any(dim=-1)
-        enc = _encode_rows(self.agent_encoder, feats, valid, seen, self.config.hidden_size)
+        enc = xy.new_zeros(b, a, f)
+        enc[seen] = self.agent_encoder.forward_packed(feats, lengths)
         return enc, seen
 
+    def _agent_features(self, batch: dict) -> Tensor:
+        """(B, A, H, in) padded agent vector features (used only for a batch without agents)."""
+        xy: Tensor = batch["agent_xy"]
+        b, a, h, _ = xy.shape
+        e = self.config.type_embedding_dim
+        return xy.new_zeros(b, a, h, AGENT_VECTOR_DIM + e)
+
     def encode_map(self, batch: dict) -> tuple[Tensor, Tensor]:
-        """Map polyline pieces → (B, P, F) features and (B, P) bool "has a valid segment"."""
+        """Map polyline pieces → (B, P, F) features and (B, P) bool "has a valid segment".
+
+        Only the valid segments are encoded (packed); padded points and pieces cost nothing.
+        """
         pts: Tensor = batch["map_points"]
         b, p, length, _ = pts.shape
         f = self.config.hidden_size
@@ -265,25 +288,41 @@ class GNeVA(nn.Module):
             return zeros, torch.zeros(b, p, dtype=torch.bool, device=pts.device)
         pv: Tensor = batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)
         seg_valid = pv[..., :-1] & pv[..., 1:]
-        v = length - 1
-        type_emb = self.map_type_embedding(batch["map_type"]).unsqueeze(2).expand(b, p, v, -1)
-        attrs = batch["map_attrs"].to(pts.dtype).unsqueeze(2).expand(b, p, v, -1)
-        feats = torch.cat([pts[..., :-1, :], pts[..., 1:, :], type_emb, attrs], dim=-1)
         has_segment = seg_valid.any(dim=-1)
-        return _encode_rows(self.map_encoder, feats, seg_valid, has_segment, f), has_segment
+        if not bool(has_segment.any()):
+            v = length - 1
+            type_emb = self.map_type_embedding(batch["map_type"]).unsqueeze(2).expand(b, p, v, -1)
+            attrs = batch["map_attrs"].to(pts.dtype).unsqueeze(2).expand(b, p, v, -1)
+            feats = torch.cat([pts[..., :-1, :], pts[..., 1:, :], type_emb, attrs], dim=-1)
+            return _encode_rows(self.map_encoder, feats, seg_valid, has_segment, f), has_segment
+        lengths = seg_valid.sum(dim=-1)[has_segment]
+        poly = torch.repeat_interleave(torch.arange(lengths.numel(), device=pts.device), lengths)
+        per_poly = torch.cat(
+            [
+                self.map_type_embedding(batch["map_type"][has_segment]),
+                batch["map_attrs"][has_segment].to(pts.dtype),
+            ],
+            dim=-1,
+        )
+        feats = torch.cat(
+            [pts[..., :-1, :][seg_valid], pts[..., 1:, :][seg_valid], per_poly[poly]], dim=-1
+        )
+        enc = pts.new_zeros(b, p, f)
+        enc[has_segment] = self.map_encoder.forward_packed(feats, lengths)
+        return enc, has_segment
 
-    # ------------------------------------------------------------------ forward
-    def forward(self, batch: dict) -> SpatialOutput:
-        """Posterior goal-distribution parameters and context feature for a batch.
+    # ------------------------------------------------------------------ encoding
+    def encode(self, batch: dict) -> tuple[Tensor, Tensor]:
+        """The two branch features of the target token.
 
         Args:
             batch: :mod:`gneva_data.batch` layout (tensors on this module's device).
 
         Returns:
-            :class:`SpatialOutput` for the B target agents.
+            ctx (B, F): context attention over [map; target; others], target row;
+            inter (B, F): interaction attention over [target; others observed at step H],
+            target row.
         """
-        cfg = self.config
-        c, eps = cfg.num_components, cfg.eps
         agents, agent_seen = self.encode_agents(batch)
         map_feat, map_valid = self.encode_map(batch)
         b, a, _ = agents.shape
@@ -298,14 +337,56 @@ class GNeVA(nn.Module):
             [map_feat + self.context_role.weight[0], agents + self.context_role(role)], dim=1
         )
         valid = torch.cat([map_valid, agent_tok_valid], dim=1)
-        ctx = self.context_attention(tokens * valid.unsqueeze(-1), valid)[:, p]
+        ctx = self.context_attention.forward_token(tokens * valid.unsqueeze(-1), valid, p)
 
         # Interaction attention over [target; others observed at the last history step].
         at_h = batch["agent_valid"][:, :, -1] & batch["agent_mask"]
         inter_valid = at_h | is_target
         inter_tokens = (agents + self.interaction_role(role)) * inter_valid.unsqueeze(-1)
-        inter = self.interaction_attention(inter_tokens, inter_valid)[:, 0]
+        inter = self.interaction_attention.forward_token(inter_tokens, inter_valid, 0)
+        return ctx, inter
 
+    def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
+        """(B, F) context, (B, K, 2) goals → (B, K, T, 2) target-frame trajectories ending at
+        the goals."""
+        out: Tensor = self.trajectory_net(context, goals)
+        return out
+
+
+class GNeVA(GoalEncoder):
+    """Goal-based Neural Variational Agent (spatial goal model + trajectory network).
+
+    Args:
+        config: Network sizes.
+    """
+
+    head_name = "gneva"
+
+    def __init__(self, config: GnevaConfig | None = None) -> None:
+        super().__init__(config)
+        cfg = self.config
+        f, c = cfg.hidden_size, cfg.num_components
+        self.eta_head = MLP(f, c * D, f)
+        self.beta_head = MLP(f, c, f)
+        self.V_head = MLP(f, c * 3, f)
+        self.nu_head = MLP(f, c, f)
+        self.z_head = MLP(f, c, f)
+        self.prior = NormalWishartPrior(c, cfg.eps, cfg.prior_beta0_init)
+        self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
+
+    def forward(self, batch: dict) -> SpatialOutput:
+        """Posterior goal-distribution parameters and context feature for a batch.
+
+        Args:
+            batch: :mod:`gneva_data.batch` layout (tensors on this module's device).
+
+        Returns:
+            :class:`SpatialOutput` for the B target agents.
+        """
+        cfg = self.config
+        c, eps = cfg.num_components, cfg.eps
+        ctx, inter = self.encode(batch)
+        b = ctx.shape[0]
         eta = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
         beta = F.softplus(self.beta_head(ctx)) + eps
         v_raw = self.V_head(inter).view(b, c, 3)
@@ -321,8 +402,92 @@ class GNeVA(nn.Module):
             context=context,
         )
 
-    def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
-        """(B, F) context, (B, K, 2) goals → (B, K, T, 2) target-frame trajectories ending at
-        the goals."""
-        out: Tensor = self.trajectory_net(context, goals)
-        return out
+
+@dataclass
+class RegressionOutput:
+    """K regressed goals per sample (target frame) of :class:`GoalRegressor`.
+
+    Attributes:
+        goals: (B, K, 2) goal positions, metres.
+        logits: (B, K) confidence logits (softmax over K gives the confidences).
+        context: (B, F) context feature (context branch + interaction branch).
+    """
+
+    goals: Tensor
+    logits: Tensor
+    context: Tensor
+
+
+class GoalRegressor(GoalEncoder):
+    """The point-estimate comparator: GNeVA's encoders and trajectory network with a
+    deterministic multi-modal goal head (K = ``num_components`` goals and confidence logits
+    from the context feature, as the regression heads of HiVT / MultiPath-style models),
+    trained by winner-takes-all regression + confidence cross-entropy
+    (:func:`regression_loss`; docs/design.md "The point-estimate comparator").
+
+    Args:
+        config: Network sizes (``head = "regression"``).
+    """
+
+    head_name = "regression"
+
+    def __init__(self, config: GnevaConfig | None = None) -> None:
+        super().__init__(config)
+        cfg = self.config
+        f, k = cfg.hidden_size, cfg.num_components
+        self.goal_head = MLP(f, k * D, f)
+        self.confidence_head = MLP(f, k, f)
+        self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
+
+    def forward(self, batch: dict) -> RegressionOutput:
+        """K goals, their confidence logits and the context feature for a batch."""
+        ctx, inter = self.encode(batch)
+        context = ctx + inter
+        b = context.shape[0]
+        goals = self.config.goal_scale_m * self.goal_head(context).view(b, -1, D)
+        return RegressionOutput(goals=goals, logits=self.confidence_head(context), context=context)
+
+
+def regression_loss(
+    goal: Tensor, out: RegressionOutput, prior: object = None, valid: Tensor | None = None
+) -> tuple[Tensor, dict[str, float]]:
+    """Winner-takes-all goal regression + confidence cross-entropy, mean over valid samples.
+
+    For each sample the goal closest to the ground truth (k*) is regressed with a smooth-L1
+    (Huber, δ = 1 m) loss summed over x, y, and the confidences are trained towards k* by
+    cross-entropy. ``prior`` is ignored (the signature matches ``spatial_loss``).
+
+    Returns:
+        (scalar loss, floats for logging: loss, reg, ce, min_fde_m).
+    """
+    b = goal.shape[0]
+    if valid is None:
+        valid = torch.ones(b, dtype=torch.bool, device=goal.device)
+    goal = torch.where(valid.unsqueeze(-1), goal, torch.zeros_like(goal))
+    dist = (out.goals - goal.unsqueeze(1)).norm(dim=-1)  # (B, K)
+    best = dist.argmin(dim=-1)
+    chosen = out.goals[torch.arange(b, device=goal.device), best]
+    reg = F.smooth_l1_loss(chosen, goal, reduction="none", beta=1.0).sum(-1)
+    ce = F.cross_entropy(out.logits, best, reduction="none")
+    w = valid.to(reg.dtype)
+    n = w.sum().clamp_min(1.0)
+    loss = ((reg + ce) * w).sum() / n
+    logs = {
+        "loss": float(loss.detach()),
+        "reg": float((reg * w).sum().detach() / n),
+        "ce": float((ce * w).sum().detach() / n),
+        "min_fde_m": float((dist.detach().amin(-1) * w).sum() / n),
+    }
+    return loss, logs
+
+
+#: ``GnevaConfig.head`` → model class.
+HEADS: dict[str, type[GoalEncoder]] = {"gneva": GNeVA, "regression": GoalRegressor}
+
+
+def build_model(config: GnevaConfig | None = None) -> GNeVA | GoalRegressor:
+    """The model that ``config.head`` names (``gneva`` or ``regression``)."""
+    cfg = (config or GnevaConfig()).validate()
+    model = HEADS[cfg.head](cfg)
+    assert isinstance(model, GNeVA | GoalRegressor)
+    return model

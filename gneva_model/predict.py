@@ -44,8 +44,9 @@ class Prediction:
         goal_valid: (B, K) bool.
         trajectories: (B, K, T, 2) from ``model.trajectory(context, goals)``.
         goal_nll: (B,) −ln p(g_gt) (nats) at the last valid future step, NaN for samples without a
-            valid future; None when the batch has no futures at all.
-        mixture: the posterior predictive.
+            valid future; None when the batch has no futures at all, or for a model without a
+            goal density (the regression comparator).
+        mixture: the posterior predictive (None for the regression comparator).
     """
 
     goals: Tensor
@@ -53,7 +54,24 @@ class Prediction:
     goal_valid: Tensor
     trajectories: Tensor
     goal_nll: Tensor | None
-    mixture: StudentTMixture
+    mixture: StudentTMixture | None
+
+
+def _predict_regression(model: GoalModel, out: Any, k: int) -> Prediction:
+    """The K most confident regressed goals (softmax confidences renormalised over them)."""
+    conf = torch.softmax(out.logits, dim=-1)
+    k = min(k, conf.shape[-1])
+    top, order = conf.topk(k, dim=-1)
+    goals = torch.gather(out.goals, 1, order.unsqueeze(-1).expand(-1, -1, 2))
+    traj = model.trajectory(out.context, goals)
+    return Prediction(
+        goals=goals,
+        goal_confidence=top / top.sum(-1, keepdim=True),
+        goal_valid=torch.ones_like(top, dtype=torch.bool),
+        trajectories=traj,
+        goal_nll=None,
+        mixture=None,
+    )
 
 
 def last_valid_future(batch: Mapping[str, Any]) -> tuple[Tensor, Tensor, Tensor]:
@@ -124,6 +142,8 @@ def predict(
     model.train(False)
     try:
         out = model(batch)
+        if hasattr(out, "logits"):  # the point-estimate comparator: its K goals as they are
+            return _predict_regression(model, out, k)
         mixture = posterior_predictive(out)
         goals, conf, valid = select_goals(
             mixture, k=k, radius_m=radius_m, iou_threshold=iou_threshold, **candidate_kwargs

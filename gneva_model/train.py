@@ -19,15 +19,21 @@ process group is initialised (gloo on CPU, nccl on CUDA), the trained module is 
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import hashlib
 import json
 import math
 import os
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
+import polars as pl
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
@@ -53,8 +59,32 @@ from gneva_model.checkpoint import (
     write_json_atomic,
 )
 from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.model import GNeVA, SpatialOutput
+from gneva_model.model import GNeVA, GoalRegressor, SpatialOutput, build_model, regression_loss
 from gneva_model.schedule import build_scheduler
+
+#: Index ``split`` values that are evaluation data (refused in a training selection by default).
+EVAL_SPLIT_VALUES = ("val", "test")
+#: The run file listing the training selection's sample ids (Parquet, one ``sample_id`` column).
+SELECTION_NAME = "train_selection.parquet"
+
+
+def write_selection(run: Path, sample_ids: np.ndarray) -> Path:
+    """Write the training selection's sample ids to ``run/SELECTION_NAME`` (atomically)."""
+    run.mkdir(parents=True, exist_ok=True)
+    path = run / SELECTION_NAME
+    tmp = path.with_name(path.name + ".tmp")
+    pl.DataFrame({"sample_id": pl.Series(sample_ids, dtype=pl.String)}).write_parquet(tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def read_selection(run: Path) -> set[str] | None:
+    """The sample ids a run was trained on, or None for a run without the file."""
+    path = Path(run) / SELECTION_NAME
+    if not path.is_file():
+        return None
+    return set(pl.read_parquet(path)["sample_id"].to_list())
+
 
 SpatialLossFn = Callable[[Tensor, SpatialOutput, Any, Tensor], tuple[Tensor, dict[str, float]]]
 Batch = dict[str, Any]
@@ -165,10 +195,53 @@ def trajectory_loss(
     return loss, {"loss": float(loss.detach()), "ade_m": float(ade.detach())}
 
 
-def _default_spatial_loss() -> SpatialLossFn:
+def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
+    """The stage-1 loss of ``model``'s head: ``spatial_loss`` (GNeVA's −ELBO + CE) or
+    :func:`gneva_model.model.regression_loss` (the point-estimate comparator)."""
+    if isinstance(model, GoalRegressor):
+        return regression_loss  # type: ignore[return-value]
     from gneva_model.distributions import spatial_loss
 
     return spatial_loss  # type: ignore[return-value]
+
+
+def spatial_objective(
+    model: GNeVA | GoalRegressor, batch: Batch, goal: Tensor, has: Tensor
+) -> tuple[Tensor, dict[str, float]]:
+    """Stage-1 loss of ``model`` on ``batch`` (whichever head it has)."""
+    loss_fn = _default_spatial_loss(model)
+    return loss_fn(goal, model(batch), getattr(model, "prior", None), has)
+
+
+def decay_param_groups(
+    model: nn.Module, params: list[nn.Parameter], weight_decay: float
+) -> list[dict[str, Any]]:
+    """AdamW parameter groups: weight decay only on the weights of linear layers.
+
+    Decayed: the ``weight`` of every ``nn.Linear`` and the attention input projections
+    (``in_proj_weight`` of ``nn.MultiheadAttention``, a linear map stored as one matrix).
+    Not decayed: biases, LayerNorm parameters, embeddings, the Normal-Wishart prior's
+    parameters (η0, log β0, V0, ν0) and the mixture logits π — decaying those would pull the
+    prior and the mixture weights towards arbitrary values, not regularise a mapping
+    (docs/design.md "Training").
+
+    Args:
+        model: The whole model (to find which module owns each parameter).
+        params: The parameters this stage trains.
+        weight_decay: AdamW weight decay of the decayed group.
+    """
+    decayed: set[int] = set()
+    for module in model.modules():
+        if isinstance(module, nn.Linear):
+            decayed.add(id(module.weight))
+        elif isinstance(module, nn.MultiheadAttention) and module.in_proj_weight is not None:
+            decayed.add(id(module.in_proj_weight))
+    decay = [p for p in params if id(p) in decayed]
+    no_decay = [p for p in params if id(p) not in decayed]
+    return [
+        {"params": decay, "weight_decay": weight_decay},
+        {"params": no_decay, "weight_decay": 0.0},
+    ]
 
 
 # --------------------------------------------------------------------------- public entry
@@ -183,6 +256,7 @@ def train(
     resume: bool = False,
     progress: bool = True,
     max_steps: int | None = None,
+    allow_eval_rows: bool = False,
 ) -> Path:
     """Train GNeVA on a cache split and return the run directory.
 
@@ -197,9 +271,15 @@ def train(
         progress: Show tqdm progress bars (rank 0 only).
         max_steps: Stop after this many optimiser steps in total (both stages), writing a
             resumable checkpoint; the schedule still spans the configured epochs.
+        allow_eval_rows: Train even if the selection holds ``val`` / ``test`` rows (refused
+            by default: a run trained on them cannot be judged on them). The selection's
+            sample ids are written to ``RUN/train_selection.parquet`` (and their count and
+            sha256 to config.json), so that ``gneva eval`` warns when it scores samples the run
+            was trained on.
 
     Raises:
-        ConfigError: Bad configuration, existing run without ``resume``, or empty split.
+        ConfigError: Bad configuration, existing run without ``resume``, empty split, or
+            evaluation rows in the training selection without ``allow_eval_rows``.
     """
     from gneva_data.dataset import GnevaDataset
 
@@ -211,13 +291,35 @@ def train(
         "max_polyline_points": mc.max_polyline_points,
     }
     dataset = GnevaDataset(cache, split=split, **data_kwargs)
+    eval_rows = {name: int((dataset.index["split"] == name).sum()) for name in EVAL_SPLIT_VALUES}
+    if any(eval_rows.values()) and not allow_eval_rows and not resume:
+        found = ", ".join(f"{n} {name} rows" for name, n in eval_rows.items() if n)
+        raise ConfigError(
+            f"training split {split!r} of {cache} contains evaluation samples ({found}); "
+            "train on train rows only, or pass --allow-eval-rows (allow_eval_rows=True) to "
+            "train on them anyway"
+        )
     val_dataset = GnevaDataset(cache, split=val_split, **data_kwargs) if val_split else None
+    ids = np.sort(dataset.index["sample_id"].to_numpy().astype(str))
+    selection = {
+        "num_samples": int(ids.size),
+        "sha256": hashlib.sha256("\n".join(ids.tolist()).encode()).hexdigest(),
+        "file": SELECTION_NAME,
+        "eval_rows": eval_rows,
+    }
+    if dist_from_env().is_main and not (Path(out) / CONFIG_NAME).is_file():
+        write_selection(Path(out), ids)
     return fit(
         dataset,
         out,
         collate_fn=dataset.collate_fn,
         val_dataset=val_dataset,
-        data_info={"cache": str(cache), "split": split, "val_split": val_split},
+        data_info={
+            "cache": str(cache),
+            "split": split,
+            "val_split": val_split,
+            "selection": selection,
+        },
         model_config=model_config,
         train_config=train_config,
         resume=resume,
@@ -273,7 +375,7 @@ def fit(
             resume=resume,
             progress=progress,
             max_steps=max_steps,
-            loss_fn=spatial_loss_fn or _default_spatial_loss(),
+            loss_fn=spatial_loss_fn,
         )
     finally:
         torch.use_deterministic_algorithms(det_before)
@@ -300,7 +402,7 @@ class _Logger:
 
 @dataclass
 class _Context:
-    model: GNeVA
+    model: GNeVA | GoalRegressor
     dataset: MapDataset
     val_dataset: MapDataset | None
     collate_fn: Callable[[list[Any]], Batch]
@@ -334,8 +436,9 @@ def _fit(
     resume: bool,
     progress: bool,
     max_steps: int | None,
-    loss_fn: SpatialLossFn,
+    loss_fn: SpatialLossFn | None,
 ) -> Path:
+    t_start = time.monotonic()
     if max_steps is not None and max_steps < 0:
         raise ConfigError(f"max_steps must be >= 0, found {max_steps}")
     config_file = out / CONFIG_NAME
@@ -363,7 +466,7 @@ def _fit(
         model_config = GnevaConfig.from_dict(
             {**model_config.to_dict(), "history_steps": int(first["agent_xy"].shape[2])}
         )
-    model = GNeVA(model_config).to(device)
+    model = build_model(model_config).to(device)
     config = {
         "model": model_config.to_dict(),
         "train": tc.to_dict(),
@@ -385,7 +488,7 @@ def _fit(
         logger=_Logger(out / METRICS_NAME, info.is_main),
         progress=progress and info.is_main,
         max_steps=max_steps,
-        loss_fn=loss_fn,
+        loss_fn=loss_fn or _default_spatial_loss(model),
         base_state={"format": CHECKPOINT_FORMAT, "config_json": json.dumps(config)},
     )
 
@@ -399,13 +502,49 @@ def _fit(
             traj_state = load_checkpoint(tpath, map_location=device)
         elif spath.is_file():
             spatial_state = load_checkpoint(spath, map_location=device)
+    budget: BudgetPlan | None = None
+    budget_file = out / BUDGET_NAME
+    if tc.max_minutes is not None:
+        if resuming and budget_file.is_file():
+            budget = BudgetPlan.from_json(json.loads(budget_file.read_text()))
+        else:
+            budget = plan_budget(ctx, t_start)
+            ctx.logger.log({"event": "budget", **budget.to_json()})
+            if info.is_main:
+                write_json_atomic(budget.to_json(), budget_file)
+    resumed_plan = resuming and budget is not None
     if traj_state is None:
-        done = _run_stage(ctx, STAGE_SPATIAL, tc.epochs, spatial_state)
+        done = _run_stage(
+            ctx,
+            STAGE_SPATIAL,
+            tc.epochs,
+            spatial_state,
+            total_steps=None if budget is None else budget.spatial_steps,
+            deadline=None
+            if budget is None or resumed_plan
+            else t_start + budget.spatial_deadline_s,
+        )
         if not done:
             return out
     else:
         ctx.global_step = int(traj_state["global_step"])
-    done = _run_stage(ctx, STAGE_TRAJECTORY, tc.stage2_epochs, traj_state)
+    traj_steps: int | None = None
+    traj_deadline: float | None = None
+    if budget is not None:
+        traj_steps = budget.trajectory_steps
+        if not resumed_plan and traj_state is None:
+            # re-fit stage 2 to the time actually left (stage 1 may have run faster or slower
+            # than the probe said)
+            left = t_start + budget.trajectory_deadline_s - time.monotonic()
+            traj_steps = max(1, int(left / budget.trajectory_step_s))
+            budget = dataclasses.replace(budget, trajectory_steps=traj_steps)
+            ctx.logger.log({"event": "budget_stage2", "trajectory_steps": traj_steps})
+            if info.is_main:
+                write_json_atomic(budget.to_json(), budget_file)
+            traj_deadline = t_start + budget.trajectory_deadline_s
+    done = _run_stage(
+        ctx, STAGE_TRAJECTORY, tc.stage2_epochs, traj_state, traj_steps, traj_deadline
+    )
     if done and info.is_main:
         save_checkpoint(
             checkpoint_path(out, FINAL),
@@ -417,7 +556,137 @@ def _fit(
     return out
 
 
-def _set_trainable(model: GNeVA, stage: str) -> list[nn.Parameter]:
+#: The run file that records a ``max_minutes`` plan (JSON, :class:`BudgetPlan`).
+BUDGET_NAME = "budget.json"
+#: Seconds kept free at the end of a budget run (final checkpoint, files).
+BUDGET_RESERVE_S = 2.0
+
+
+@dataclass(frozen=True)
+class BudgetPlan:
+    """How a ``--max-minutes`` run spends its wall-clock budget (docs/design.md "Training").
+
+    The step times are measured first (:func:`probe_step_seconds`: one warm-up and three
+    timed steps of each stage on random training batches, data loading included, on a copy of
+    the model); the time left after the probe and a reserve (the estimated epoch-end
+    validation passes and the final checkpoint) is split ``1 − trajectory_share`` :
+    ``trajectory_share`` between stage 1 and stage 2, and each stage's warm-up + cosine
+    schedule spans the steps that fit its share. Stage 2 is re-fitted to the time really left
+    when it starts. Each stage also stops at its deadline (seconds from the start of training),
+    a safeguard for a machine that slows down after the probe.
+
+    Attributes:
+        minutes: The budget.
+        spatial_step_s, trajectory_step_s: Measured seconds per optimiser step.
+        eval_batch_s: Measured seconds per no-grad validation batch (0 without a val split).
+        probe_s: Seconds spent on setup and measuring.
+        spatial_steps, trajectory_steps: Planned steps of each stage.
+        spatial_deadline_s, trajectory_deadline_s: Stage deadlines from the start.
+        trajectory_share: Share of the usable time given to stage 2.
+    """
+
+    minutes: float
+    spatial_step_s: float
+    trajectory_step_s: float
+    eval_batch_s: float
+    probe_s: float
+    spatial_steps: int
+    trajectory_steps: int
+    spatial_deadline_s: float
+    trajectory_deadline_s: float
+    trajectory_share: float
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain dict (rounded floats)."""
+        return {
+            k: round(v, 4) if isinstance(v, float) else v
+            for k, v in dataclasses.asdict(self).items()
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> BudgetPlan:
+        """Inverse of :meth:`to_json`."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+def probe_step_seconds(ctx: _Context, stage: str, repeats: int = 3) -> tuple[float, float]:
+    """Median seconds of one optimiser step of ``stage`` and of one no-grad forward batch.
+
+    Runs on a deep copy of the model with a throwaway optimiser, on random training batches
+    (data loading and collate included); the RNG state is restored, so a seeded run is the
+    same with or without the probe.
+    """
+    saved = rng_state()
+    model = copy.deepcopy(ctx.model)
+    params = _set_trainable(model, stage)
+    opt = torch.optim.AdamW(params, lr=1e-6)
+    probe_ctx = dataclasses.replace(ctx, model=model)
+    core: nn.Module = model if stage == STAGE_SPATIAL else model.trajectory_net
+    gen = torch.Generator().manual_seed(ctx.tc.seed + 7919)
+    n = len(ctx.dataset)
+    bs = min(ctx.tc.batch_size, n)
+    times, eval_times = [], []
+    try:
+        for i in range(repeats + 1):
+            idx = torch.randint(0, n, (bs,), generator=gen).tolist()
+            t0 = time.perf_counter()
+            batch = to_device(ctx.collate_fn([ctx.dataset[j] for j in idx]), ctx.device)
+            loss, _ = _stage_loss(probe_ctx, stage, core, batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            t1 = time.perf_counter()
+            with torch.no_grad():
+                _stage_loss(probe_ctx, stage, core, batch)
+            t2 = time.perf_counter()
+            if i:  # the first step warms caches / allocators
+                times.append(t1 - t0)
+                eval_times.append(t2 - t1)
+    finally:
+        set_rng_state(saved)
+    return statistics.median(times), statistics.median(eval_times)
+
+
+def plan_budget(ctx: _Context, t_start: float) -> BudgetPlan:
+    """Measure both stages' step times and fit the steps to ``ctx.tc.max_minutes``."""
+    tc = ctx.tc
+    assert tc.max_minutes is not None
+    t1, e1 = probe_step_seconds(ctx, STAGE_SPATIAL)
+    t2, e2 = probe_step_seconds(ctx, STAGE_TRAJECTORY)
+    total_s = 60.0 * tc.max_minutes
+    probe_s = time.monotonic() - t_start
+    spe = ctx.steps_per_epoch
+    val_batches = 0
+    if ctx.val_dataset is not None and len(ctx.val_dataset) > 0:
+        val_batches = math.ceil(len(ctx.val_dataset) / tc.batch_size)
+    usable = max(0.0, total_s - probe_s - BUDGET_RESERVE_S)
+    share = tc.trajectory_share
+    s1_time, s2_time = (1.0 - share) * usable, share * usable
+    # each epoch end runs a validation pass: take its time off the stage's share
+    steps1 = max(1, int(s1_time / t1))
+    for _ in range(3):
+        evals = math.ceil(steps1 / spe) * val_batches * e1
+        steps1 = max(1, int(max(0.0, s1_time - evals) / t1))
+    steps2 = max(1, int(s2_time / t2))
+    for _ in range(3):
+        evals = math.ceil(steps2 / spe) * val_batches * e2
+        steps2 = max(1, int(max(0.0, s2_time - evals) / t2))
+    return BudgetPlan(
+        minutes=float(tc.max_minutes),
+        spatial_step_s=t1,
+        trajectory_step_s=t2,
+        eval_batch_s=e1 if val_batches else 0.0,
+        probe_s=probe_s,
+        spatial_steps=steps1,
+        trajectory_steps=steps2,
+        spatial_deadline_s=probe_s + s1_time,
+        trajectory_deadline_s=total_s - BUDGET_RESERVE_S,
+        trajectory_share=share,
+    )
+
+
+def _set_trainable(model: GNeVA | GoalRegressor, stage: str) -> list[nn.Parameter]:
     traj = {id(p) for p in model.trajectory_parameters()}
     for p in model.parameters():
         p.requires_grad_((id(p) in traj) == (stage == STAGE_TRAJECTORY))
@@ -456,7 +725,7 @@ def _stage_loss(
     goal, has = goal_from_future(batch)
     if stage == STAGE_SPATIAL:
         out = module(batch)
-        return ctx.loss_fn(goal, out, model.prior, has)
+        return ctx.loss_fn(goal, out, getattr(model, "prior", None), has)
     with torch.no_grad():
         context = model(batch).context
     traj = module(context, goal.unsqueeze(1))[:, 0]
@@ -464,18 +733,39 @@ def _stage_loss(
     return loss, logs
 
 
-def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | None) -> bool:
-    """Train one stage; True when it finished, False when stopped by ``max_steps``."""
+def _run_stage(
+    ctx: _Context,
+    stage: str,
+    epochs: int,
+    state: dict[str, Any] | None,
+    total_steps: int | None = None,
+    deadline: float | None = None,
+) -> bool:
+    """Train one stage; True when it finished, False when stopped by ``max_steps``.
+
+    Args:
+        epochs: Stage length in epochs (used when ``total_steps`` is None).
+        total_steps: Stage length in optimiser steps (the budget plan); the schedule spans
+            exactly these steps; the last epoch may be partial.
+        deadline: ``time.monotonic()`` after which the stage ends early (budget runs: a
+            safeguard against a machine slower than the probe measured; logged).
+    """
     model, tc, info = ctx.model, ctx.tc, ctx.info
     params = _set_trainable(model, stage)
-    optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
+    optimizer = torch.optim.AdamW(
+        decay_param_groups(model, params, tc.weight_decay), lr=tc.lr, weight_decay=tc.weight_decay
+    )
     spe = ctx.steps_per_epoch
+    if state is not None and state.get("total_steps") is not None:
+        total_steps = int(state["total_steps"])
+    planned = epochs * spe if total_steps is None else total_steps
+    epochs = math.ceil(planned / spe) if spe else 0
     scheduler = build_scheduler(
         optimizer,
         lr=tc.lr,
         min_lr=tc.min_lr,
         warmup_steps=tc.warmup_steps,
-        total_steps=epochs * spe,
+        total_steps=planned,
     )
     ckpt_name = SPATIAL_LAST if stage == STAGE_SPATIAL else TRAJECTORY_LAST
     epoch, batch_in_epoch, stage_step = 0, 0, 0
@@ -509,13 +799,18 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
                 "epoch": epoch,
                 "batch_in_epoch": batch_in_epoch,
                 "stage_step": stage_step,
+                "total_steps": planned,
                 "global_step": ctx.global_step,
                 "rng": rng_state(),
             },
         )
 
+    def past_deadline() -> bool:
+        return deadline is not None and time.monotonic() >= deadline
+
     model.train()
-    while epoch < epochs:
+    cut = False
+    while stage_step < planned and not cut:
         if batch_in_epoch >= spe:
             epoch, batch_in_epoch = epoch + 1, 0
             continue
@@ -525,9 +820,10 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
             return False
         indices = _epoch_indices(ctx, stage, epoch)[batch_in_epoch * tc.batch_size :]
         loader = _loader(ctx, ctx.dataset, indices, tc.seed + epoch)
+        in_epoch = min(spe, batch_in_epoch + planned - stage_step)
         bar = tqdm(
             loader,
-            total=spe - batch_in_epoch,
+            total=in_epoch - batch_in_epoch,
             desc=f"{stage} epoch {epoch + 1}/{epochs}",
             disable=not ctx.progress,
             leave=False,
@@ -565,8 +861,22 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
                 save(done=False)
             if ctx.max_steps is not None and ctx.global_step >= ctx.max_steps:
                 break
+            if stage_step >= planned:
+                break
+            if past_deadline():
+                cut = True
+                ctx.logger.log(
+                    {
+                        "event": "deadline",
+                        "stage": stage,
+                        "stage_step": stage_step,
+                        "planned_steps": planned,
+                        "global_step": ctx.global_step,
+                    }
+                )
+                break
         bar.close()
-        if batch_in_epoch < spe:  # stopped by max_steps inside the epoch
+        if batch_in_epoch < in_epoch and not cut:  # stopped by max_steps inside the epoch
             save(done=False)
             ctx.logger.log({"event": "stopped", "stage": stage, "global_step": ctx.global_step})
             return False
@@ -577,12 +887,16 @@ def _run_stage(ctx: _Context, stage: str, epochs: int, state: dict[str, Any] | N
             "global_step": ctx.global_step,
             "train_loss": loss_sum / max(loss_n, 1),
         }
+        if batch_in_epoch < spe:
+            record["partial_batches"] = batch_in_epoch
         if ctx.val_dataset is not None and info.is_main and len(ctx.val_dataset) > 0:
             record["val_loss"] = _evaluate(ctx, stage, core)
         ctx.logger.log(record)
-        epoch, batch_in_epoch = epoch + 1, 0
-        save(done=epoch >= epochs)
-    if epochs == 0 or (state is not None and epoch >= epochs):
+        finished = stage_step >= planned or cut
+        if batch_in_epoch >= spe:
+            epoch, batch_in_epoch = epoch + 1, 0
+        save(done=finished)
+    if planned == 0 or (state is not None and stage_step >= planned):
         save(done=True)
     return True
 

@@ -153,9 +153,7 @@ def _interaction_copy(
 
 
 @pytest.fixture(scope="module")
-def interaction_variants(
-    interaction_root: Path, tmp_path_factory: pytest.TempPathFactory
-) -> dict:
+def interaction_variants(interaction_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
     out = {}
     for name, perturb in (("orig", False), ("perturbed", True)):
         root = tmp_path_factory.mktemp(f"ia_{name}")
