@@ -33,9 +33,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import zstandard
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.writer import CompressionType, IndexType, Writer
+from mcap.records import Channel, DataEnd, Header, Schema, Statistics, SummaryOffset
 
 from gneva_data.cache.codec import (
     MESSAGE_ENCODING,
@@ -62,8 +63,15 @@ PARQUET_ROW_GROUP_ROWS = 16
 CACHE_CHUNKS = 4
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
+_OP_SCHEMA = 0x03
+_OP_CHANNEL = 0x04
 _OP_CHUNK = 0x06
 _OP_MESSAGE = 0x05
+_OP_MESSAGE_INDEX = 0x07
+_OP_CHUNK_INDEX = 0x08
+_OP_ATTACHMENT_INDEX = 0x0A
+_OP_STATISTICS = 0x0B
+_OP_METADATA_INDEX = 0x0D
 _FOOTER = struct.Struct("<BQQQI")  # opcode, record length, summary_start, summary_offset, crc
 _U64 = struct.Struct("<Q")
 _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, length, start, end, uncompressed size, crc
@@ -135,27 +143,206 @@ class ShardWriter:
         raise NotImplementedError
 
 
+def _record(opcode: int, body: bytes) -> bytes:
+    """One MCAP record: opcode, u64 length, body."""
+    return struct.pack("<BQ", opcode, len(body)) + body
+
+
+def _prefixed(text: str) -> bytes:
+    raw = text.encode()
+    return struct.pack("<I", len(raw)) + raw
+
+
+def _rare_record(record: Any) -> bytes:
+    """Bytes of an ``mcap.records`` record (header, schema, channel, summary records)."""
+    builder = RecordBuilder()
+    record.write(builder)
+    return bytes(builder.end())
+
+
+class McapFileWriter:
+    """A chunked MCAP writer for one schema and one channel, fast on many small messages.
+
+    Writes the same bytes as ``mcap.writer.Writer(f, chunk_size=chunk_bytes,
+    compression=ZSTD, index_types=IndexType.ALL)`` with ``start(profile="", library)``, one
+    ``register_schema``, one ``register_channel`` and ``add_message(channel, log_time=t,
+    publish_time=t, sequence=t)`` for ``t = 0, 1, ...`` (checked in
+    tests/gneva_data/cache/test_shards.py): schema and channel records in the first chunk,
+    zstd level 3 chunks closed when they exceed ``chunk_bytes``, a message index after each
+    chunk, and a summary with the schema, channel, statistics, chunk indexes and summary
+    offsets. It costs about a third of the library writer's time per message: one reused
+    zstd compressor instead of one per chunk, records packed with ``struct`` instead of
+    record objects.
+
+    Args:
+        f: Binary file opened for writing (positioned at 0).
+        chunk_bytes: A chunk is closed when its uncompressed records exceed this.
+        library: The header's library string.
+        schema: ``(name, encoding, data)``.
+        channel: ``(topic, message_encoding, metadata)``.
+    """
+
+    _CHANNEL_ID = 1
+    _SCHEMA_ID = 1
+
+    def __init__(
+        self,
+        f: Any,
+        *,
+        chunk_bytes: int,
+        library: str,
+        schema: tuple[str, str, bytes],
+        channel: tuple[str, str, dict[str, str]],
+    ) -> None:
+        self._f = f
+        self._chunk_bytes = int(chunk_bytes)
+        self._cctx = zstandard.ZstdCompressor(level=3)  # what zstandard.compress() uses
+        self._schema = Schema(
+            id=self._SCHEMA_ID, name=schema[0], encoding=schema[1], data=schema[2]
+        )
+        self._channel = Channel(
+            id=self._CHANNEL_ID,
+            topic=channel[0],
+            message_encoding=channel[1],
+            schema_id=self._SCHEMA_ID,
+            metadata=dict(channel[2]),
+        )
+        head = _MCAP_MAGIC + _rare_record(Header(profile="", library=library))
+        f.write(head)
+        self._pos = len(head)
+        self._parts: list[bytes] = [_rare_record(self._schema), _rare_record(self._channel)]
+        self._chunk_size = sum(len(b) for b in self._parts)
+        self._index: list[int] = []  # (log_time, offset in chunk) pairs, flattened
+        self._chunk_start = self._chunk_end = 0
+        self._chunk_indexes: list[bytes] = []
+        self._messages = 0
+        self._chunks = 0
+        self._t_min = self._t_max = 0
+
+    def add(self, log_time: int, data: bytes) -> None:
+        """Append a message with ``log_time = publish_time = sequence = log_time``."""
+        t = int(log_time)
+        if not self._index:
+            self._chunk_start = t
+        self._chunk_start = min(self._chunk_start, t)
+        self._chunk_end = max(self._chunk_end, t)
+        self._index += (t, self._chunk_size)
+        head = _MSG_HEAD.pack(_OP_MESSAGE, 22 + len(data), self._CHANNEL_ID, t, t, t)
+        self._parts += (head, data)
+        self._chunk_size += len(head) + len(data)
+        self._t_min = t if self._messages == 0 else min(self._t_min, t)
+        self._t_max = max(self._t_max, t)
+        self._messages += 1
+        if self._chunk_size > self._chunk_bytes:
+            self._close_chunk()
+
+    def _close_chunk(self) -> None:
+        if not self._index:
+            return
+        data = b"".join(self._parts)
+        packed = self._cctx.compress(data)
+        body_head = struct.pack(
+            "<QQQI", self._chunk_start, self._chunk_end, len(data), zlib.crc32(data)
+        )
+        tail = _prefixed("zstd") + _U64.pack(len(packed))
+        length = len(body_head) + len(tail) + len(packed)
+        chunk_head = struct.pack("<BQ", _OP_CHUNK, length) + body_head + tail
+        n = len(self._index) // 2
+        msg_index = struct.pack(
+            f"<BQHI{2 * n}Q", _OP_MESSAGE_INDEX, 6 + 16 * n, self._CHANNEL_ID, 16 * n, *self._index
+        )
+        self._f.write(chunk_head)
+        self._f.write(packed)
+        self._f.write(msg_index)
+        chunk_offset = self._pos
+        chunk_length = len(chunk_head) + len(packed)
+        self._pos += chunk_length + len(msg_index)
+        body = (
+            struct.pack(
+                "<QQQQIHQQ",
+                self._chunk_start,
+                self._chunk_end,
+                chunk_offset,
+                chunk_length,
+                10,
+                self._CHANNEL_ID,
+                chunk_offset + chunk_length,
+                len(msg_index),
+            )
+            + tail[:-8]
+            + struct.pack("<QQ", len(packed), len(data))
+        )
+        self._chunk_indexes.append(_record(_OP_CHUNK_INDEX, body))
+        self._chunks += 1
+        self._parts, self._index, self._chunk_size = [], [], 0
+        self._chunk_start = self._chunk_end = 0
+
+    def finish(self) -> None:
+        """Close the last chunk and write the data end, summary and footer (file left open)."""
+        self._close_chunk()
+        data_end = _rare_record(DataEnd(0))
+        self._f.write(data_end)
+        summary_start = self._pos + len(data_end)
+        n = self._messages
+        stats = Statistics(
+            attachment_count=0,
+            channel_count=1,
+            channel_message_counts={self._CHANNEL_ID: n} if n else {},
+            chunk_count=self._chunks,
+            message_count=n,
+            message_end_time=self._t_max,
+            message_start_time=self._t_min,
+            metadata_count=0,
+            schema_count=1,
+        )
+        groups = [
+            (_OP_SCHEMA, _rare_record(self._schema)),
+            (_OP_CHANNEL, _rare_record(self._channel)),
+            (_OP_STATISTICS, _rare_record(stats)),
+            (_OP_CHUNK_INDEX, b"".join(self._chunk_indexes)),
+            (_OP_ATTACHMENT_INDEX, b""),
+            (_OP_METADATA_INDEX, b""),
+        ]
+        summary = bytearray()
+        offsets = bytearray()
+        for opcode, blob in groups:
+            offsets += _rare_record(
+                SummaryOffset(
+                    group_opcode=opcode,
+                    group_start=summary_start + len(summary),
+                    group_length=len(blob),
+                )
+            )
+            summary += blob
+        offsets_start = summary_start + len(summary)
+        summary += offsets
+        footer_head = struct.pack("<BQQQ", 0x02, 20, summary_start, offsets_start)
+        crc = zlib.crc32(footer_head, zlib.crc32(summary))
+        self._f.write(bytes(summary) + footer_head + struct.pack("<I", crc) + _MCAP_MAGIC)
+
+
 class McapShardWriter(ShardWriter):
     def __init__(self, path: Path, chunk_bytes: int = MCAP_CHUNK_BYTES) -> None:
         super().__init__(path)
         self._file = open(self.path, "wb")
-        self._writer = Writer(
-            self._file,
-            chunk_size=chunk_bytes,
-            compression=CompressionType.ZSTD,
-            index_types=IndexType.ALL,
-        )
-        self._writer.start(profile="", library="gneva")
-        schema_id = self._writer.register_schema(SCHEMA_NAME, SCHEMA_ENCODING, schema_json())
-        self._channel = self._writer.register_channel(
-            TOPIC, MESSAGE_ENCODING, schema_id, metadata={"schema_version": str(SCHEMA_VERSION)}
-        )
+        try:
+            self._writer = McapFileWriter(
+                self._file,
+                chunk_bytes=chunk_bytes,
+                library="gneva",
+                schema=(SCHEMA_NAME, SCHEMA_ENCODING, schema_json()),
+                channel=(
+                    TOPIC,
+                    MESSAGE_ENCODING,
+                    {"schema_version": str(SCHEMA_VERSION)},
+                ),
+            )
+        except BaseException:
+            self._file.close()
+            raise
 
     def _write_payload(self, sample_id: str, payload: bytes) -> None:
-        p = self.samples
-        self._writer.add_message(
-            self._channel, log_time=p, data=payload, publish_time=p, sequence=p
-        )
+        self._writer.add(self.samples, payload)
 
     def _finish(self) -> None:
         try:

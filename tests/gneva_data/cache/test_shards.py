@@ -227,3 +227,59 @@ def test_unchunked_mcap_is_refused(tmp_path: Path, samples: list[Sample]) -> Non
         w.finish()
     with pytest.raises(CorruptShardError, match="chunk"):
         ShardReader(path)
+
+
+@pytest.mark.parametrize(
+    "n, chunk_bytes",
+    [
+        pytest.param(0, shards.MCAP_CHUNK_BYTES, id="empty"),
+        pytest.param(1, shards.MCAP_CHUNK_BYTES, id="one"),
+        pytest.param(40, 100, id="chunk-per-message"),
+        pytest.param(150, shards.MCAP_CHUNK_BYTES, id="default"),
+        pytest.param(150, 1 << 20, id="one-chunk"),
+    ],
+)
+def test_fast_mcap_writer_writes_what_the_mcap_library_writes(
+    samples: list[Sample], n: int, chunk_bytes: int
+) -> None:
+    """gneva's MCAP writer gives the bytes of ``mcap.writer.Writer`` with the same settings."""
+    import io
+
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, IndexType
+
+    from gneva_data.cache.codec import (
+        MESSAGE_ENCODING,
+        SCHEMA_ENCODING,
+        SCHEMA_NAME,
+        SCHEMA_VERSION,
+        schema_json,
+    )
+
+    payloads = [encode_sample(s) for s in samples[:n]]
+    meta = {"schema_version": str(SCHEMA_VERSION)}
+    ref = io.BytesIO()
+    w = Writer(ref, chunk_size=chunk_bytes, compression=CompressionType.ZSTD,
+               index_types=IndexType.ALL)  # fmt: skip
+    w.start(profile="", library="gneva")
+    schema_id = w.register_schema(SCHEMA_NAME, SCHEMA_ENCODING, schema_json())
+    channel = w.register_channel(shards.TOPIC, MESSAGE_ENCODING, schema_id, metadata=meta)
+    for i, p in enumerate(payloads):
+        w.add_message(channel, log_time=i, data=p, publish_time=i, sequence=i)
+    w.finish()
+    ours = io.BytesIO()
+    fast = shards.McapFileWriter(
+        ours,
+        chunk_bytes=chunk_bytes,
+        library="gneva",
+        schema=(SCHEMA_NAME, SCHEMA_ENCODING, schema_json()),
+        channel=(shards.TOPIC, MESSAGE_ENCODING, meta),
+    )
+    for i, p in enumerate(payloads):
+        fast.add(i, p)
+    fast.finish()
+    assert ours.getvalue() == ref.getvalue()
+    # and the library reads it back, message for message
+    ours.seek(0)
+    got = [(m.log_time, m.data) for _, _, m in make_reader(ours).iter_messages()]
+    assert got == list(enumerate(payloads))
