@@ -270,6 +270,9 @@ def _read_item(
             continue
         try:
             index = adapter.map_index(obj.location) if radius_m > 0 else None
+            if index is not None:
+                # one vectorised map query for all targets of the scenario (same crops)
+                index.prefetch(obj.xy[obj.target_rows, obj.history_steps - 1], radius_m)
             samples = build_samples(obj, index, radius_m)
             for s in samples:
                 s.validate()

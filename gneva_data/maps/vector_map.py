@@ -10,6 +10,7 @@ the polyline itself. :class:`MapIndex` builds one STRtree over those geometries,
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,6 +18,9 @@ import shapely
 from shapely import STRtree
 
 from gneva_data.types import MAP_ATTR_NAMES
+
+#: Crops (by element set) a :class:`MapIndex` keeps.
+CROP_CACHE_SIZE = 256
 
 
 @dataclass
@@ -100,44 +104,97 @@ class MapIndex:
         lane_geoms = vector_map.element_geoms[vector_map.element_is_lane]
         self.lane_tree = STRtree(lane_geoms) if len(lane_geoms) else None
         self._lane_union = None
-        # the selection (polylines, point indices, offsets) of the last crop, keyed by its
-        # element set: targets of one scenario usually select the same elements
-        self._last_selection: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
+        # crops by element set (LRU): targets near each other select the same elements
+        # (on the real INTERACTION recordings ~85 % of the crops at r = 50 m repeat one of
+        # the last CROP_CACHE_SIZE element sets)
+        self._crops: OrderedDict[bytes, MapCrop] = OrderedDict()
+        # circle vertices around (0, 0) per radius, and element sets of prefetched centres
+        self._unit_circles: dict[float, np.ndarray] = {}
+        self._prefetched: dict[tuple[bytes, float], np.ndarray] = {}
 
     @property
     def name(self) -> str:
         return self.map.name
 
+    def _circles(self, centers_xy: np.ndarray, radius_m: float) -> np.ndarray:
+        """The crop discs: ``Point(c).buffer(radius_m, quad_segs=16)`` for every centre (N,).
+
+        Built from the buffer of the origin translated to each centre, which gives the same
+        vertices bit for bit (checked in tests) at a fraction of the cost of one buffer each.
+        """
+        unit = self._unit_circles.get(radius_m)
+        if unit is None:
+            ring = shapely.Point(0.0, 0.0).buffer(radius_m, quad_segs=16).exterior.coords
+            unit = self._unit_circles[radius_m] = np.asarray(ring, dtype=np.float64)
+        centers = np.asarray(centers_xy, dtype=np.float64).reshape(-1, 1, 2)
+        return np.asarray(shapely.polygons(unit[None] + centers))
+
+    @staticmethod
+    def _center_key(center_xy: np.ndarray, radius_m: float) -> tuple[bytes, float]:
+        c = np.asarray(center_xy, dtype=np.float64).reshape(2)
+        return c.tobytes(), float(radius_m)
+
     def elements_within(self, center_xy: np.ndarray, radius_m: float) -> np.ndarray:
-        """Sorted element indices whose geometry intersects the disc (center, radius)."""
+        """Sorted element indices whose geometry intersects the disc (center, radius).
+
+        The disc is the 64-gon ``Point(center).buffer(radius_m, quad_segs=16)``.
+        """
         if radius_m <= 0:
             return np.zeros(0, dtype=np.int64)
-        circle = shapely.Point(float(center_xy[0]), float(center_xy[1])).buffer(
-            radius_m, quad_segs=16
-        )
-        hits = self.tree.query(circle, predicate="intersects")
+        hit = self._prefetched.get(self._center_key(center_xy, radius_m))
+        if hit is not None:
+            return hit
+        hits = self.tree.query(self._circles(center_xy, radius_m)[0], predicate="intersects")
         return np.sort(hits.astype(np.int64))
+
+    def prefetch(self, centers_xy: np.ndarray, radius_m: float) -> None:
+        """Find the elements of many crops in one vectorised query (e.g. all targets of a case).
+
+        Later :meth:`elements_within` / :meth:`crop` calls with exactly one of these centres
+        (same float64 values) and radius use the result; any other call computes its own.
+        Replaces what an earlier call prefetched. The results are the same either way.
+        """
+        self._prefetched = {}
+        centers = np.asarray(centers_xy, dtype=np.float64).reshape(-1, 2)
+        if radius_m <= 0 or centers.shape[0] == 0:
+            return
+        which, elem = self.tree.query(self._circles(centers, radius_m), predicate="intersects")
+        order = np.lexsort((elem, which))
+        which, elem = which[order], elem[order].astype(np.int64)
+        bounds = np.searchsorted(which, np.arange(centers.shape[0] + 1))
+        for i, c in enumerate(centers):
+            self._prefetched[self._center_key(c, radius_m)] = elem[bounds[i] : bounds[i + 1]]
 
     def crop(self, center_xy: np.ndarray, radius_m: float) -> MapCrop:
         """Whole polylines of every element intersecting the disc of ``radius_m`` around ``center_xy``.
 
-        ``radius_m == 0`` gives an empty crop. Polylines keep the map's order.
+        ``radius_m == 0`` gives an empty crop. Polylines keep the map's order. The arrays
+        are the caller's own (copies of a cached crop when the element set repeats).
         """
         elems = self.elements_within(center_xy, radius_m)
         key = elems.tobytes()
-        last = self._last_selection
-        if last is not None and last[0] == key:
-            _, polys, point_idx, offsets = last
-        else:
+        hit = self._crops.get(key)
+        if hit is None:
             polys, point_idx, offsets = self._selection(elems)
-            self._last_selection = (key, polys, point_idx, offsets)
-        m = self.map
+            m = self.map
+            hit = MapCrop(
+                points_xy=m.points_xy[point_idx],
+                offsets=offsets,
+                types=m.types[polys],
+                attrs=m.attrs[polys],
+                polyline_ids=m.polyline_ids[polys],
+            )
+            self._crops[key] = hit
+            if len(self._crops) > CROP_CACHE_SIZE:
+                self._crops.popitem(last=False)
+        else:
+            self._crops.move_to_end(key)
         return MapCrop(
-            points_xy=m.points_xy[point_idx],
-            offsets=offsets.copy(),
-            types=m.types[polys],
-            attrs=m.attrs[polys],
-            polyline_ids=m.polyline_ids[polys],
+            points_xy=hit.points_xy.copy(),
+            offsets=hit.offsets.copy(),
+            types=hit.types.copy(),
+            attrs=hit.attrs.copy(),
+            polyline_ids=hit.polyline_ids.copy(),
         )
 
     def _selection(self, elems: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -66,7 +66,8 @@ class InputItem:
     def group_id(self, dataset: str, location: str, scenario_id: str) -> str:
         """The held-out-division group of a scenario of this item (see :class:`GroupUnit`)."""
         if self.group_unit == GroupUnit.INPUT:
-            return f"{dataset}/{self.split}/{location}/{Path(self.key).stem}"
+            stem = self.key.rsplit("/", 1)[-1].rsplit(".", 1)[0]  # Path(key).stem, cheaper
+            return f"{dataset}/{self.split}/{location}/{stem}"
         return f"{dataset}/{self.split}/{location}/{scenario_id}"
 
 

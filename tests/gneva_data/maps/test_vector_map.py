@@ -167,3 +167,43 @@ def test_alignment_empty_input_and_no_lanes() -> None:
     no_lanes = _random_map(5, n_lanes=0, n_lines=5)
     d = MapIndex(no_lanes).lane_distance_m(np.zeros((3, 2)))
     assert np.isinf(d).all()
+
+
+def _fields(crop: object) -> list[np.ndarray]:
+    return [getattr(crop, f) for f in ("points_xy", "offsets", "types", "attrs", "polyline_ids")]
+
+
+def test_crop_discs_are_the_point_buffers_bit_for_bit() -> None:
+    index = MapIndex(_random_map(3))
+    rng = np.random.default_rng(0)
+    centers = rng.uniform(-5e5, 5e5, (200, 2))  # large world coordinates, like UTM
+    for radius in (0.5, 10.0, 50.0):
+        discs = index._circles(centers, radius)
+        for c, disc in zip(centers, discs):
+            ref = shapely.Point(float(c[0]), float(c[1])).buffer(radius, quad_segs=16)
+            assert np.array_equal(np.asarray(disc.exterior.coords), np.asarray(ref.exterior.coords))
+
+
+def test_prefetch_and_crop_cache_change_nothing() -> None:
+    vm = _random_map(5)
+    rng = np.random.default_rng(1)
+    centers = np.concatenate([rng.uniform(-150, 150, (60, 2)), np.zeros((3, 2))])  # repeats
+    for radius in (5.0, 30.0):
+        plain = [MapIndex(vm).crop(c, radius) for c in centers]  # fresh index: no cache hits
+        shared = MapIndex(vm)
+        shared.prefetch(centers, radius)
+        assert len(shared._prefetched) == len(np.unique(centers, axis=0))
+        for c, want in zip(centers, plain):
+            got = shared.crop(c, radius)
+            assert all(
+                a.dtype == b.dtype and np.array_equal(a, b)
+                for a, b in zip(_fields(got), _fields(want))
+            )
+            got.points_xy[:] = np.nan  # the caller's own arrays: the cache is not touched
+        again = [shared.crop(c, radius) for c in centers[::7]]
+        assert all(np.isfinite(g.points_xy).all() for g in again)
+        # a centre that was not prefetched is computed, not looked up
+        other = np.array([11.0, -7.0])
+        assert np.array_equal(
+            shared.elements_within(other, radius), MapIndex(vm).elements_within(other, radius)
+        )
