@@ -11,6 +11,12 @@ from gneva_cli.errors import reports_errors
 
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
+from gneva_model.config import (
+    DEFAULT_NMS_IOU,
+    DEFAULT_NMS_RADIUS_M,
+    PAPER_NMS_IOU,
+    PAPER_NMS_RADIUS_M,
+)
 
 SUBMISSION_FUTURE_STEPS = 30  # INTERACTION / Argoverse 1: 3 s at 10 Hz
 
@@ -94,16 +100,16 @@ def _write_text(path: Path, text: str) -> None:
 @click.option(
     "--nms-radius-m",
     type=click.FloatRange(min=0.0, min_open=True),
-    default=2.0,
+    default=DEFAULT_NMS_RADIUS_M,
     show_default=True,
-    help="NMS goal sampling: circle radius r (paper: 2 m).",
+    help=f"NMS goal sampling: circle radius r (paper: {PAPER_NMS_RADIUS_M} m).",
 )
 @click.option(
     "--nms-iou",
     type=click.FloatRange(0.0, 1.0, max_open=True),
-    default=0.0,
+    default=DEFAULT_NMS_IOU,
     show_default=True,
-    help="NMS goal sampling: IoU threshold γ (paper: 0).",
+    help=f"NMS goal sampling: IoU threshold γ (paper: {PAPER_NMS_IOU}).",
 )
 @click.option("--device", default="cpu", show_default=True, help="torch device of the model.")
 @click.option("--baselines-only", is_flag=True, help="Only the constant-velocity baselines.")

@@ -188,4 +188,93 @@ def train_cmd(
         click.echo(f"run: {run}")
 
 
-COMMANDS: list[click.Command] = [train_cmd]
+@click.command("protocol")
+@click.argument("name", type=click.Choice(["in-distribution", "cross-scenario", "lolo"]))
+@click.option(
+    "--cache",
+    type=click.Path(path_type=Path, file_okay=False),
+    required=True,
+    help="Cache with train and val rows (e.g. the official INTERACTION validation recordings).",
+)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, file_okay=False),
+    required=True,
+    help="Output folder: runs/, results.md, results.json (finished runs in it are reused).",
+)
+@click.option(
+    "--heads",
+    default="gneva,regression",
+    show_default=True,
+    help="Comma-separated goal heads to train per training set.",
+)
+@click.option(
+    "--max-minutes",
+    type=click.FloatRange(min=0, min_open=True),
+    default=12.0,
+    show_default=True,
+    help="Wall-clock budget of every training run.",
+)
+@click.option("--hidden-size", type=click.IntRange(min=2), default=64, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--parallel",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Training runs at once (one CPU thread each).",
+)
+@click.option(
+    "--nms-radius-m", type=float, default=None, help="GNeVA NMS radius (m) [tuned default]."
+)
+@click.option(
+    "--nms-iou", type=float, default=None, help="GNeVA NMS IoU threshold γ [tuned default]."
+)
+@click.option("--only", default=None, help="Comma-separated training-set names to run.")
+@reports_errors
+def protocol_cmd(
+    name: str,
+    cache: Path,
+    out: Path,
+    heads: str,
+    max_minutes: float,
+    hidden_size: int,
+    batch_size: int,
+    seed: int,
+    parallel: int,
+    nms_radius_m: float | None,
+    nms_iou: float | None,
+    only: str | None,
+) -> None:
+    """Run one of the paper's protocols (train every run, evaluate, write results.md).
+
+    NAME: in-distribution (train rows → val rows), cross-scenario (paper Table 3: each label's
+    train rows → every label's val rows) or lolo (leave one location out).
+    """
+    from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
+    from gneva_model.protocols import run_protocol
+
+    head_list = [h.strip() for h in heads.split(",") if h.strip()]
+    bad = sorted(set(head_list) - {"gneva", "regression"})
+    if bad or not head_list:
+        raise click.BadParameter(f"unknown head(s) {bad or heads!r}", param_hint="--heads")
+    run_protocol(
+        name,
+        cache,
+        out,
+        heads=head_list,
+        max_minutes=max_minutes,
+        hidden_size=hidden_size,
+        batch_size=batch_size,
+        seed=seed,
+        parallel=parallel,
+        nms_radius_m=DEFAULT_NMS_RADIUS_M if nms_radius_m is None else nms_radius_m,
+        nms_iou=DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
+        only=None if only is None else [o.strip() for o in only.split(",")],
+        log=lambda msg: click.echo(msg, err=True),
+    )
+    click.echo(f"results: {out / 'results.md'}")
+
+
+COMMANDS: list[click.Command] = [train_cmd, protocol_cmd]

@@ -50,6 +50,14 @@ def _from_dict(cls: type, data: dict[str, Any], section: str) -> Any:
     return obj
 
 
+#: The paper's NMS goal sampling: circle radius r (m) and IoU threshold γ (Algorithm 1).
+PAPER_NMS_RADIUS_M = 2.0
+PAPER_NMS_IOU = 0.0
+#: gneva's inference defaults (``gneva eval``, ``predict``), chosen on validation data
+#: (docs/results.md "Inference defaults"); the paper's stay available as options.
+DEFAULT_NMS_RADIUS_M = PAPER_NMS_RADIUS_M
+DEFAULT_NMS_IOU = PAPER_NMS_IOU
+
 #: The goal heads a model config can name (``GnevaConfig.head``).
 HEADS = ("gneva", "regression")
 

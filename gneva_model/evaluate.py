@@ -25,6 +25,7 @@ import torch
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
 from gneva_model.metrics import METRIC_SET_NAMES, metric_names
+from gneva_model.sampling import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
 
 #: Table names of the metrics (K = 6) in the order of the table columns.
 ALL_METRICS: tuple[str, ...] = metric_names(6)
@@ -98,7 +99,11 @@ def _to_device(batch: Batch, device: torch.device) -> Batch:
 
 
 def gneva_predictor(
-    model: torch.nn.Module, *, k: int = 6, radius_m: float = 2.0, iou_threshold: float = 0.0
+    model: torch.nn.Module,
+    *,
+    k: int = 6,
+    radius_m: float = DEFAULT_NMS_RADIUS_M,
+    iou_threshold: float = 0.0,
 ) -> Predictor:
     """Predictor that runs :func:`gneva_model.predict.predict` on the model's device."""
     from gneva_model.predict import predict
@@ -272,8 +277,8 @@ def evaluate(
     by: str | None = None,
     metrics: str = "all",
     k: int = 6,
-    radius_m: float = 2.0,
-    iou_threshold: float = 0.0,
+    radius_m: float = DEFAULT_NMS_RADIUS_M,
+    iou_threshold: float = DEFAULT_NMS_IOU,
     progress: bool = True,
     split: str | None = None,
     predictor: Predictor | None = None,

@@ -15,7 +15,12 @@ import torch
 from torch import Tensor
 
 from gneva_model.distributions import SpatialParams, StudentTMixture, posterior_predictive
-from gneva_model.sampling import candidate_goals, nms_select
+from gneva_model.sampling import (
+    DEFAULT_NMS_IOU,
+    DEFAULT_NMS_RADIUS_M,
+    candidate_goals,
+    nms_select,
+)
 
 
 class SpatialWithContext(SpatialParams, Protocol):
@@ -106,8 +111,8 @@ def select_goals(
     mixture: StudentTMixture,
     *,
     k: int = 6,
-    radius_m: float = 2.0,
-    iou_threshold: float = 0.0,
+    radius_m: float = DEFAULT_NMS_RADIUS_M,
+    iou_threshold: float = DEFAULT_NMS_IOU,
     **candidate_kwargs: Any,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Candidates → mixture log density → NMS → confidences.
@@ -129,8 +134,8 @@ def predict(
     batch: Mapping[str, Any],
     *,
     k: int = 6,
-    radius_m: float = 2.0,
-    iou_threshold: float = 0.0,
+    radius_m: float = DEFAULT_NMS_RADIUS_M,
+    iou_threshold: float = DEFAULT_NMS_IOU,
     **candidate_kwargs: Any,
 ) -> Prediction:
     """Run the model in eval mode without gradients and pick K goals by NMS.

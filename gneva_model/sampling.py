@@ -11,7 +11,22 @@ import math
 import torch
 from torch import Tensor
 
+from gneva_model.config import (
+    DEFAULT_NMS_IOU,
+    DEFAULT_NMS_RADIUS_M,
+    PAPER_NMS_IOU,
+    PAPER_NMS_RADIUS_M,
+)
 from gneva_model.distributions import StudentTMixture
+
+__all__ = [
+    "DEFAULT_NMS_IOU",
+    "DEFAULT_NMS_RADIUS_M",
+    "PAPER_NMS_IOU",
+    "PAPER_NMS_RADIUS_M",
+    "candidate_goals",
+    "nms_select",
+]
 
 
 def circle_iou(d: Tensor, radius_m: float) -> Tensor:
@@ -75,8 +90,8 @@ def nms_select(
     log_prob: Tensor,
     *,
     k: int = 6,
-    radius_m: float = 2.0,
-    iou_threshold: float = 0.0,
+    radius_m: float = DEFAULT_NMS_RADIUS_M,
+    iou_threshold: float = DEFAULT_NMS_IOU,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Greedy NMS: take the most probable candidate, drop those whose radius-r circle has
     IoU > γ with it, repeat K times (paper Algorithm 1).

@@ -536,7 +536,7 @@ def _fit(
             # re-fit stage 2 to the time actually left (stage 1 may have run faster or slower
             # than the probe said)
             left = t_start + budget.trajectory_deadline_s - time.monotonic()
-            traj_steps = max(1, int(left / budget.trajectory_step_s))
+            traj_steps = max(1, int(BUDGET_SAFETY * left / budget.trajectory_step_s))
             budget = dataclasses.replace(budget, trajectory_steps=traj_steps)
             ctx.logger.log({"event": "budget_stage2", "trajectory_steps": traj_steps})
             if info.is_main:
@@ -560,6 +560,9 @@ def _fit(
 BUDGET_NAME = "budget.json"
 #: Seconds kept free at the end of a budget run (final checkpoint, files).
 BUDGET_RESERVE_S = 2.0
+#: Steps are planned for this share of a stage's time (step times vary by a few per cent
+#: between the probe and the run; the stage deadline is the hard limit).
+BUDGET_SAFETY = 0.95
 
 
 @dataclass(frozen=True)
@@ -667,11 +670,11 @@ def plan_budget(ctx: _Context, t_start: float) -> BudgetPlan:
     steps1 = max(1, int(s1_time / t1))
     for _ in range(3):
         evals = math.ceil(steps1 / spe) * val_batches * e1
-        steps1 = max(1, int(max(0.0, s1_time - evals) / t1))
+        steps1 = max(1, int(BUDGET_SAFETY * max(0.0, s1_time - evals) / t1))
     steps2 = max(1, int(s2_time / t2))
     for _ in range(3):
         evals = math.ceil(steps2 / spe) * val_batches * e2
-        steps2 = max(1, int(max(0.0, s2_time - evals) / t2))
+        steps2 = max(1, int(BUDGET_SAFETY * max(0.0, s2_time - evals) / t2))
     return BudgetPlan(
         minutes=float(tc.max_minutes),
         spatial_step_s=t1,
@@ -898,6 +901,9 @@ def _run_stage(
         save(done=finished)
     if planned == 0 or (state is not None and stage_step >= planned):
         save(done=True)
+    ctx.logger.log(
+        {"event": "stage_end", "stage": stage, "stage_step": stage_step, "planned_steps": planned}
+    )
     return True
 
 

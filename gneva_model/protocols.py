@@ -1,0 +1,495 @@
+"""The paper's evaluation protocols on a cache, one call each (``gneva protocol``).
+
+* ``in-distribution``: train on the cache's ``train`` rows, evaluate on its ``val`` rows (for
+  INTERACTION raw recordings: the official validation recordings).
+* ``cross-scenario`` (paper Table 3): train on the ``train`` rows of each scenario label
+  (intersection, roundabout, ...) separately; evaluate every run on every label's ``val`` rows.
+  The relative OOD drop of a model on a val set is ``(OOD − ID) / ID`` of minFDE, ID being the
+  run trained on that set's own label and OOD the run trained on the other label.
+* ``lolo`` (leave one location out): for each location, train on the ``train`` rows of all other
+  locations and evaluate on the left-out location's ``val`` rows.
+
+Every run trains with a wall-clock budget (``gneva train --max-minutes``) in its own process
+(``OMP_NUM_THREADS=1``), ``jobs`` at a time; evaluation sets are always ``val`` rows, so no
+recording is in both training and evaluation (training selections contain ``train`` rows only,
+and ``gneva train`` refuses ``val`` / ``test`` rows). Results go to ``OUT/results.md`` and
+``OUT/results.json`` with the exact commands, machine, wall times and sample counts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gneva_data.errors import ConfigError, GnevaError
+
+PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
+#: Metrics shown in the protocol tables (K = 6).
+TABLE_METRICS = ("minADE6", "minFDE6", "MR6_argoverse", "MR6_interaction", "brier-minFDE6")
+#: Prefix of the named splits the protocols write into the cache.
+SPLIT_PREFIX = "proto_"
+
+
+@dataclass(frozen=True)
+class EvalSet:
+    """A named evaluation split (``val`` rows only).
+
+    Attributes:
+        name: Column name in the tables (e.g. ``roundabout_val``).
+        split: Split name in the cache.
+        select: :func:`gneva_data.splits.write_split` keyword arguments.
+    """
+
+    name: str
+    split: str
+    select: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class TrainSet:
+    """A named training selection (``train`` rows only) and the eval sets its runs are scored on.
+
+    Attributes:
+        name: Row name (e.g. ``intersection``, ``minus_DR_USA_Roundabout_SR``).
+        split: Split name in the cache.
+        select: :func:`gneva_data.splits.write_split` keyword arguments.
+        eval_sets: Names of the :class:`EvalSet` s its runs are evaluated on.
+        in_distribution: Eval set that shares its data (for the OOD drop), if any.
+    """
+
+    name: str
+    split: str
+    select: dict[str, Any]
+    eval_sets: tuple[str, ...]
+    in_distribution: str | None = None
+
+
+@dataclass
+class ProtocolPlan:
+    """Train and eval sets of one protocol on one cache."""
+
+    protocol: str
+    train_sets: list[TrainSet]
+    eval_sets: list[EvalSet]
+
+
+def plan_protocol(protocol: str, cache: Path) -> ProtocolPlan:
+    """The train / eval sets of ``protocol`` for the locations and labels present in ``cache``.
+
+    Raises:
+        ConfigError: Unknown protocol, or the cache lacks what the protocol needs (``train`` /
+            ``val`` rows, two labels, two locations).
+    """
+    from gneva_data.cache.layout import read_index
+
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"unknown protocol {protocol!r} (expected one of {PROTOCOLS})")
+    index = read_index(Path(cache))
+    splits = set(index["split"].unique().to_list())
+    if not {"train", "val"} <= splits:
+        raise ConfigError(
+            f"{cache}: protocol {protocol!r} needs train and val rows, found splits "
+            f"{sorted(splits)} (prep the official validation recordings: gneva prep --val-list)"
+        )
+    val = index.filter(index["split"] == "val")
+    train = index.filter(index["split"] == "train")
+    p = SPLIT_PREFIX
+    if protocol == "in-distribution":
+        ev = EvalSet("val", "val", {})
+        ts = TrainSet("train", "train", {}, ("val",), in_distribution="val")
+        return ProtocolPlan(protocol, [ts], [ev])
+    if protocol == "cross-scenario":
+        labels = sorted(set(train["scenario_label"].unique()) & set(val["scenario_label"].unique()))
+        if len(labels) < 2:
+            raise ConfigError(
+                f"{cache}: cross-scenario needs two scenario labels with train and val rows, "
+                f"found {labels}"
+            )
+        evs = [
+            EvalSet(f"{lab}_val", f"{p}{lab}_val", {"scenario": lab, "from_split": "val"})
+            for lab in labels
+        ]
+        names = tuple(e.name for e in evs)
+        tss = [
+            TrainSet(
+                lab,
+                f"{p}{lab}_train",
+                {"scenario": lab, "from_split": "train"},
+                names,
+                in_distribution=f"{lab}_val",
+            )
+            for lab in labels
+        ]
+        return ProtocolPlan(protocol, tss, evs)
+    locations = sorted(set(train["location"].unique()) & set(val["location"].unique()))
+    if len(locations) < 2:
+        raise ConfigError(
+            f"{cache}: lolo needs two locations with train and val rows, found {locations}"
+        )
+    evs = [
+        EvalSet(f"{loc}_val", f"{p}{loc}_val", {"locations": [loc], "from_split": "val"})
+        for loc in locations
+    ]
+    tss = [
+        TrainSet(
+            f"minus_{loc}",
+            f"{p}minus_{loc}_train",
+            {"exclude_locations": [loc], "from_split": "train"},
+            (f"{loc}_val",),
+        )
+        for loc in locations
+    ]
+    return ProtocolPlan(protocol, tss, evs)
+
+
+@dataclass
+class RunRecord:
+    """One training run of a protocol."""
+
+    name: str
+    train_set: str
+    head: str
+    run_dir: str
+    command: str
+    wall_s: float = 0.0
+    returncode: int | None = None
+    num_train: int = 0
+    budget: dict[str, Any] = field(default_factory=dict)
+    steps: dict[str, int] = field(default_factory=dict)
+
+
+def _train_command(
+    cache: Path,
+    split: str,
+    run_dir: Path,
+    head: str,
+    max_minutes: float,
+    hidden_size: int,
+    seed: int,
+    batch_size: int,
+) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "gneva_cli.main",
+        "train",
+        "--cache",
+        str(cache),
+        "--split",
+        split,
+        "--out",
+        str(run_dir),
+        "--head",
+        head,
+        "--hidden-size",
+        str(hidden_size),
+        "--max-minutes",
+        str(max_minutes),
+        "--seed",
+        str(seed),
+        "--batch-size",
+        str(batch_size),
+        "--no-progress",
+    ]
+
+
+def _run_trainings(
+    jobs: list[tuple[RunRecord, list[str]]], parallel: int, log: Callable[[str], None]
+) -> None:
+    """Run the training commands, ``parallel`` at a time, one torch thread each."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    pending = list(jobs)
+    running: list[tuple[RunRecord, subprocess.Popen[bytes], float, Any]] = []
+    while pending or running:
+        while pending and len(running) < parallel:
+            rec, cmd = pending.pop(0)
+            Path(rec.run_dir).parent.mkdir(parents=True, exist_ok=True)
+            fh = open(f"{rec.run_dir}.log", "wb")
+            log(f"train {rec.name}: {rec.command}")
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=fh, env=env)
+            running.append((rec, proc, time.monotonic(), fh))
+        time.sleep(1.0)
+        still = []
+        for rec, proc, t0, fh in running:
+            if proc.poll() is None:
+                still.append((rec, proc, t0, fh))
+                continue
+            fh.close()
+            rec.wall_s = round(time.monotonic() - t0, 1)
+            rec.returncode = proc.returncode
+            log(f"train {rec.name}: exit {proc.returncode} after {rec.wall_s:.0f} s")
+        running = still
+
+
+def _read_run_facts(rec: RunRecord) -> None:
+    run = Path(rec.run_dir)
+    budget = run / "budget.json"
+    if budget.is_file():
+        rec.budget = json.loads(budget.read_text())
+    steps: dict[str, int] = {}
+    metrics = run / "metrics.jsonl"
+    if metrics.is_file():
+        for line in metrics.read_text().splitlines():
+            row = json.loads(line)
+            if row.get("event") == "stage_end":
+                steps[row["stage"]] = int(row["stage_step"])
+            elif row.get("event") == "finished" and not rec.wall_s:
+                rec.wall_s = float(row["time_s"])
+    rec.steps = steps
+    cfg = run / "config.json"
+    if cfg.is_file():
+        rec.num_train = int(json.loads(cfg.read_text())["data"]["selection"]["num_samples"])
+
+
+def run_protocol(
+    protocol: str,
+    cache: Path,
+    out: Path,
+    *,
+    heads: Sequence[str] = ("gneva", "regression"),
+    max_minutes: float = 12.0,
+    hidden_size: int = 64,
+    batch_size: int = 64,
+    seed: int = 0,
+    parallel: int = 2,
+    nms_radius_m: float = 2.0,
+    nms_iou: float = 0.0,
+    eval_batch_size: int = 64,
+    only: Sequence[str] | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run one protocol end to end and write ``OUT/results.{md,json}``.
+
+    Args:
+        protocol: One of :data:`PROTOCOLS`.
+        cache: A cache with ``train`` and ``val`` rows.
+        out: Output folder (runs under ``OUT/runs``); existing finished runs are reused.
+        heads: Model heads to train per training set.
+        max_minutes: Budget of every training run.
+        hidden_size, batch_size, seed: Training settings of every run.
+        parallel: Trainings at once (one CPU thread each).
+        nms_radius_m, nms_iou: GNeVA's goal sampling at evaluation.
+        only: Restrict to these training-set names.
+
+    Returns:
+        The results dict written to ``results.json``.
+    """
+    from gneva_data.splits import write_split
+    from gneva_model.checkpoint import FINAL, checkpoint_path, load_run
+    from gneva_model.evaluate import CV, cv_k_name, evaluate, open_dataset
+
+    cache, out = Path(cache), Path(out)
+    plan = plan_protocol(protocol, cache)
+    if only:
+        unknown = sorted(set(only) - {t.name for t in plan.train_sets})
+        if unknown:
+            raise ConfigError(
+                f"protocol {protocol}: unknown training set(s) {unknown} "
+                f"(expected some of {[t.name for t in plan.train_sets]})"
+            )
+        plan.train_sets = [t for t in plan.train_sets if t.name in only]
+    t_start = time.monotonic()
+    for ts in plan.train_sets:
+        if ts.split != "train":
+            write_split(cache, ts.split, **ts.select)
+    for es in plan.eval_sets:
+        if es.split != "val":
+            write_split(cache, es.split, **es.select)
+
+    records: list[RunRecord] = []
+    jobs: list[tuple[RunRecord, list[str]]] = []
+    for ts in plan.train_sets:
+        for head in heads:
+            run_dir = out / "runs" / f"{ts.name}__{head}"
+            cmd = _train_command(
+                cache, ts.split, run_dir, head, max_minutes, hidden_size, seed, batch_size
+            )
+            shown = ["OMP_NUM_THREADS=1", "gneva", *cmd[3:]]
+            rec = RunRecord(
+                name=f"{ts.name}__{head}",
+                train_set=ts.name,
+                head=head,
+                run_dir=str(run_dir),
+                command=shlex.join(shown),
+            )
+            records.append(rec)
+            if checkpoint_path(run_dir, FINAL).is_file():
+                log(f"train {rec.name}: finished run found, reused")
+                continue
+            if run_dir.exists():
+                raise GnevaError(
+                    f"{run_dir}: an unfinished run is in the way (remove it, or finish it with "
+                    f"gneva train --resume --out {run_dir} ...)"
+                )
+            jobs.append((rec, cmd))
+    _run_trainings(jobs, parallel, log)
+    failed = [r for r in records if r.returncode not in (None, 0)]
+    if failed:
+        raise GnevaError(
+            "training failed for " + ", ".join(f"{r.name} (see {r.run_dir}.log)" for r in failed)
+        )
+    for rec in records:
+        _read_run_facts(rec)
+
+    # ---------------------------------------------------------------- evaluation
+    import torch
+
+    torch.set_num_threads(max(1, parallel))
+    datasets = {es.name: open_dataset(cache, es.split) for es in plan.eval_sets}
+    results: dict[str, dict[str, dict[str, Any]]] = {}  # eval set -> model row -> metrics
+    counts = {name: len(ds) for name, ds in datasets.items()}
+    needed = {n for ts in plan.train_sets for n in ts.eval_sets}
+    for name in sorted(needed):
+        log(f"eval baselines on {name} (n = {counts[name]})")
+        res = evaluate(None, datasets[name], batch_size=eval_batch_size, progress=False)
+        results.setdefault(name, {})
+        results[name][CV] = res.models[CV]["all"]
+        results[name][cv_k_name(6)] = res.models[cv_k_name(6)]["all"]
+    for ts in plan.train_sets:
+        for head in heads:
+            rec = next(r for r in records if r.train_set == ts.name and r.head == head)
+            model, _ = load_run(rec.run_dir)
+            from gneva_model.train import read_selection
+
+            trained = read_selection(Path(rec.run_dir))
+            for name in ts.eval_sets:
+                log(f"eval {rec.name} on {name}")
+                res = evaluate(
+                    model,
+                    datasets[name],
+                    batch_size=eval_batch_size,
+                    radius_m=nms_radius_m,
+                    iou_threshold=nms_iou,
+                    progress=False,
+                    baselines={},
+                    name=rec.name,
+                    trained_ids=trained,
+                )
+                if res.num_seen_in_training:
+                    raise GnevaError(f"{rec.name}: {res.warnings[0]} ({name})")
+                results[name][rec.name] = res.models[rec.name]["all"]
+    total_s = time.monotonic() - t_start
+    payload = {
+        "protocol": protocol,
+        "cache": str(cache),
+        "machine": machine_description(),
+        "settings": {
+            "heads": list(heads),
+            "max_minutes": max_minutes,
+            "hidden_size": hidden_size,
+            "batch_size": batch_size,
+            "seed": seed,
+            "parallel": parallel,
+            "nms_radius_m": nms_radius_m,
+            "nms_iou": nms_iou,
+        },
+        "train_sets": [dataclasses.asdict(t) for t in plan.train_sets],
+        "eval_sets": [{**dataclasses.asdict(e), "n": counts[e.name]} for e in plan.eval_sets],
+        "runs": [dataclasses.asdict(r) for r in records],
+        "results": results,
+        "ood_drop": ood_drops(plan, results, heads),
+        "total_wall_s": round(total_s, 1),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=True) + "\n")
+    (out / "results.md").write_text(results_markdown(payload))
+    log(f"wrote {out / 'results.md'} ({total_s / 60:.1f} min)")
+    return payload
+
+
+def ood_drops(
+    plan: ProtocolPlan, results: dict[str, dict[str, dict[str, Any]]], heads: Sequence[str]
+) -> dict[str, dict[str, float]]:
+    """Relative minFDE6 drop ``(OOD − ID) / ID`` per head and eval set (cross-scenario)."""
+    if plan.protocol != "cross-scenario":
+        return {}
+    drops: dict[str, dict[str, float]] = {}
+    for head in heads:
+        for es in plan.eval_sets:
+            own = next((t for t in plan.train_sets if t.in_distribution == es.name), None)
+            others = [t for t in plan.train_sets if t is not own]
+            if own is None or not others:
+                continue
+            row = results.get(es.name, {})
+            idv = row.get(f"{own.name}__{head}", {}).get("minFDE6")
+            for other in others:
+                oodv = row.get(f"{other.name}__{head}", {}).get("minFDE6")
+                if idv and oodv is not None:
+                    drops.setdefault(head, {})[f"{other.name}→{es.name}"] = (oodv - idv) / idv
+    return drops
+
+
+def machine_description() -> str:
+    """A one-line description of this machine (CPU count, torch, Python)."""
+    import torch
+
+    return (
+        f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU cores, "
+        f"torch {torch.__version__}, Python {platform.python_version()}, "
+        f"{'CUDA ' + str(torch.cuda.get_device_name(0)) if torch.cuda.is_available() else 'no GPU'}"
+    )
+
+
+def _f(v: Any) -> str:
+    return "—" if v is None or v != v else f"{v:.3f}"
+
+
+def results_markdown(payload: dict[str, Any]) -> str:
+    """The protocol's results as markdown tables (one per eval set), plus runs and commands."""
+    s = payload["settings"]
+    lines = [
+        f"## Protocol `{payload['protocol']}`",
+        "",
+        f"Machine: {payload['machine']}. Cache: `{payload['cache']}`. Every run: "
+        f"`--max-minutes {s['max_minutes']}`, hidden {s['hidden_size']}, batch {s['batch_size']}, "
+        f"seed {s['seed']}, one torch thread, {s['parallel']} runs at a time. GNeVA goals: NMS "
+        f"r = {s['nms_radius_m']} m, γ = {s['nms_iou']}. Total wall time "
+        f"{payload['total_wall_s'] / 60:.1f} min.",
+        "",
+    ]
+    for es in payload["eval_sets"]:
+        rows = payload["results"].get(es["name"], {})
+        if not rows:
+            continue
+        cv_fde = rows.get("constant_velocity_k6", {}).get("minFDE6")
+        lines += [
+            f"### {es['name']} (n = {es['n']})",
+            "",
+            "| model | " + " | ".join(TABLE_METRICS) + " | minFDE6 / CV-K6 |",
+            "|---|" + "---:|" * (len(TABLE_METRICS) + 1),
+        ]
+        for name, m in rows.items():
+            ratio = m.get("minFDE6") / cv_fde if cv_fde else None
+            cells = [_f(m.get(k)) for k in TABLE_METRICS]
+            lines.append(f"| {name} | " + " | ".join(cells) + f" | {_f(ratio)} |")
+        lines.append("")
+    if payload.get("ood_drop"):
+        lines += ["### Relative OOD drop of minFDE6, (OOD − ID) / ID", ""]
+        lines += ["| model | " + " | ".join(next(iter(payload["ood_drop"].values()))) + " |"]
+        lines += ["|---|" + "---:|" * len(next(iter(payload["ood_drop"].values())))]
+        for head, d in payload["ood_drop"].items():
+            lines.append(f"| {head} | " + " | ".join(f"{v:+.1%}" for v in d.values()) + " |")
+        lines.append("")
+    lines += [
+        "### Runs",
+        "",
+        "| run | train n | stage-1 steps | stage-2 steps | wall s | command |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for r in payload["runs"]:
+        lines.append(
+            f"| {r['name']} | {r['num_train']} | {r['steps'].get('spatial', 0)} | "
+            f"{r['steps'].get('trajectory', 0)} | {r['wall_s']:.0f} | `{r['command']}` |"
+        )
+    lines.append("")
+    return "\n".join(lines)
