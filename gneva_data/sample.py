@@ -16,6 +16,10 @@ import numpy as np
 from gneva_data.errors import SampleError
 from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType, ScenarioLabel
 
+_F32, _F64, _I32, _I64, _U8, _BOOL = (
+    np.dtype(t) for t in (np.float32, np.float64, np.int32, np.int64, np.uint8, np.bool_)
+)
+
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""
@@ -172,9 +176,88 @@ class Sample:
     def validate(self) -> Sample:
         """Check shapes, dtypes, finiteness and masks; raise :class:`SampleError` naming the field.
 
+        A fast pass checks everything at once; only a sample it does not accept goes through
+        the field-by-field checks, which name the first problem (the same checks, so a sample
+        the fast pass refuses for no reason still validates).
+
         Returns:
             self, so that ``Sample(...).validate()`` can be chained.
         """
+        try:
+            ok = self._valid_fast()
+        except (AttributeError, TypeError, ValueError, IndexError):
+            ok = False  # something is not an array of the expected kind: say which below
+        if not ok:
+            self._validate_by_field()
+        return self
+
+    def _valid_fast(self) -> bool:
+        """True when every check of :meth:`_validate_by_field` passes (False: look closer)."""
+        if not isinstance(self.scenario_label, ScenarioLabel):
+            return False
+        xy, valid = self.agent_xy, self.agent_valid
+        a, h, two = xy.shape
+        if a < 1 or two != 2:
+            return False
+        fut = (
+            self.target_future_xy,
+            self.target_future_vel,
+            self.target_future_heading,
+            self.target_future_valid,
+        )
+        mp, off = self.map_points, self.map_offsets
+        npts, p = mp.shape[0], off.shape[0] - 1
+        specs: list[tuple[object, np.dtype, tuple[int, ...]]] = [
+            (xy, _F32, (a, h, 2)),
+            (self.agent_vel, _F32, (a, h, 2)),
+            (self.agent_heading, _F32, (a, h)),
+            (valid, _BOOL, (a, h)),
+            (self.agent_type, _U8, (a,)),
+            (self.agent_size, _F32, (a, 2)),
+            (mp, _F32, (npts, 2)),
+            (off, _I32, (p + 1,)),
+            (self.map_type, _U8, (p,)),
+            (self.map_attrs, _F32, (p, len(MAP_ATTR_NAMES))),
+            (self.map_element_id, _I64, (p,)),
+            (self.origin_xy, _F64, (2,)),
+            (self.timestamps_s, _F64, (h + self.future_steps,)),
+        ]
+        if fut[0] is not None:
+            t = fut[0].shape[0]
+            specs += [
+                (fut[0], _F32, (t, 2)),
+                (fut[1], _F32, (t, 2)),
+                (fut[2], _F32, (t,)),
+                (fut[3], _BOOL, (t,)),
+            ]
+        elif any(f is not None for f in fut):
+            return False
+        for arr, dt, shape in specs:
+            if not isinstance(arr, np.ndarray) or arr.dtype != dt or arr.shape != shape:
+                return False
+        if not isinstance(self.agent_track_id, np.ndarray) or self.agent_track_id.shape != (a,):
+            return False
+        vel, heading = self.agent_vel, self.agent_heading
+        finite = [xy, vel, heading, mp, self.origin_xy]
+        if fut[0] is not None:
+            finite += [f for f in fut[:3] if f is not None]
+        if not all(np.isfinite(x).all() for x in finite) or not math.isfinite(self.heading_rad):
+            return False
+        unobserved = ~valid
+        if xy[unobserved].any() or vel[unobserved].any() or heading[unobserved].any():
+            return False
+        if not valid[0, -1] or np.abs(xy[0, -1]).max() > 1e-3:
+            return False
+        if int(self.agent_type.max(initial=0)) >= len(AgentType):
+            return False
+        if p < 0 or off[0] != 0 or off[-1] != npts or (p > 0 and np.any(np.diff(off) < 1)):
+            return False
+        if int(self.map_type.max(initial=0)) >= len(MapElementType):
+            return False
+        return bool(self.map_radius_m >= 0)
+
+    def _validate_by_field(self) -> None:
+        """The field-by-field checks: raise :class:`SampleError` naming the first problem."""
         sid = self.sample_id
 
         def fail(name: str, problem: str) -> None:
@@ -263,7 +346,6 @@ class Sample:
             )
         if self.map_radius_m < 0:
             fail("map_radius_m", "must be >= 0")
-        return self
 
     # ------------------------------------------------------------- comparisons
     def equals(self, other: Sample, atol: float = 0.0) -> bool:

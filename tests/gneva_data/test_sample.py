@@ -67,6 +67,11 @@ def _target_not_valid(s: Sample) -> Sample:
     return s
 
 
+def _empty_polyline(s: Sample) -> Sample:
+    s.map_offsets[2] = s.map_offsets[1]
+    return s
+
+
 BROKEN = [
     pytest.param(_set("agent_xy", lambda s: s.agent_xy.astype(np.float64)), "agent_xy", id="dtype"),
     pytest.param(_set("agent_vel", lambda s: s.agent_vel[:, :-1]), "agent_vel", id="shape"),
@@ -105,6 +110,28 @@ BROKEN = [
     pytest.param(
         _set("map_points", lambda s: np.full_like(s.map_points, np.inf)), "map_points", id="inf_pts"
     ),
+    pytest.param(
+        _set("target_future_xy", lambda s: s.target_future_xy.astype(np.float64)),
+        "target_future_xy",
+        id="future_dtype",
+    ),
+    pytest.param(
+        _set("target_future_heading", lambda s: np.full_like(s.target_future_heading, np.nan)),
+        "target_future_heading",
+        id="future_nan",
+    ),
+    pytest.param(_set("map_attrs", lambda s: s.map_attrs[:, :-1]), "map_attrs", id="attrs_columns"),
+    pytest.param(
+        _set("map_element_id", lambda s: s.map_element_id.astype(np.int32)),
+        "map_element_id",
+        id="element_id_dtype",
+    ),
+    pytest.param(
+        _set("agent_track_id", lambda s: s.agent_track_id[:-1]), "agent_track_id", id="track_ids"
+    ),
+    pytest.param(_set("heading_rad", lambda s: float("nan")), "heading_rad", id="nan_heading_rad"),
+    pytest.param(_empty_polyline, "map_offsets", id="empty_polyline"),
+    pytest.param(_set("agent_xy", lambda s: s.agent_xy[0]), "agent_xy", id="agent_xy_2d"),
 ]
 
 
@@ -115,6 +142,20 @@ def test_validate_names_the_field(breaker: Callable[[Sample], Sample], field_nam
         s.validate()
     assert field_name in str(info.value)
     assert s.sample_id in str(info.value)
+
+
+@pytest.mark.parametrize(("breaker", "field_name"), BROKEN)
+def test_fast_validation_refuses_what_the_field_checks_refuse(
+    breaker: Callable[[Sample], Sample], field_name: str
+) -> None:
+    good = _sample(7, num_agents=4, num_polylines=5)
+    assert good._valid_fast()  # valid samples take the fast path
+    broken = breaker(good)
+    try:
+        fast = broken._valid_fast()
+    except (AttributeError, TypeError, ValueError, IndexError):
+        fast = False
+    assert not fast, field_name
 
 
 def test_equals() -> None:
