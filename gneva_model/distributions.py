@@ -1,6 +1,6 @@
 """The probabilistic core of GNeVA: Normal-Wishart expectations, KL terms, ELBO, posterior predictive.
 
-Everything follows the formulas in ``DESIGN.md`` ("GNeVA"), which correct the typos of the
+Everything follows the formulas in docs/design.md ("Goal heads"), which correct the typos of the
 paper's appendix. D = 2 (goal points in the target frame, metres). Shapes: B batch, C mixture
 components, N query points. All functions are batched, differentiable and dtype-agnostic
 (float32 / float64).
@@ -148,7 +148,7 @@ def kl_normal_wishart(
     V0_tril: Tensor,
     nu0: Tensor,
 ) -> Tensor:
-    """KL( NW(η, β, V, ν) ‖ NW(η0, β0, V0, ν0) ) per component (DESIGN.md, exactly).
+    """KL( NW(η, β, V, ν) ‖ NW(η0, β0, V0, ν0) ) per component (docs/design.md, exactly).
 
     KL = ½ (D β0/β − D − D ln(β0/β) + β0 ν (η − η0)ᵀ V (η − η0))
        + (ν0/2)(ln|V0| − ln|V|) + (ν/2)(tr(V0⁻¹ V) − D)

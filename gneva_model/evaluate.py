@@ -49,13 +49,19 @@ def model_name(model: Any) -> str:
     return str(getattr(model, "head_name", "") or GNEVA)
 
 
-#: Caption attached to every markdown table.
-CAPTION = (
-    f"`{CV}` predicts a single mode (confidence 1): its minK metrics degenerate to that mode's "
-    f"ADE/FDE/miss and brier-minFDE6 equals its FDE. `{CV_K}` varies heading and speed "
-    "(K = 6 modes). goalNLL (nats, −ln p(g_gt) under the posterior predictive) exists only "
-    "for gneva. Means over samples with a ground-truth future."
-)
+def caption(k: int = 6) -> str:
+    """The note attached to every markdown table (for K modes)."""
+    return (
+        f"`{CV}` predicts a single mode (confidence 1): its minK metrics degenerate to that "
+        f"mode's ADE/FDE/miss and brier-minFDE{k} equals its FDE. `{cv_k_name(k)}` varies "
+        f"heading and speed (K = {k} modes). `{REGRESSION}` is the point-estimate comparator "
+        "(same encoders, K regressed goals). goalNLL (nats, −ln p(g_gt) under the posterior "
+        "predictive) exists only for gneva. Means over samples with a ground-truth future."
+    )
+
+
+#: Caption attached to every markdown table (K = 6).
+CAPTION = caption(6)
 
 Batch = dict[str, Any]
 
@@ -171,6 +177,14 @@ class EvalResult:
     num_seen_in_training: int | None = None
 
     @property
+    def k(self) -> int:
+        """K of the metric names (``minFDE3`` → 3; 6 when no such column is shown)."""
+        for name in self.metric_names:
+            if name.startswith("minFDE") and name[6:].isdigit():
+                return int(name[6:])
+        return 6
+
+    @property
     def warnings(self) -> list[str]:
         """Problems with what was scored (e.g. samples the run was trained on)."""
         out = []
@@ -231,7 +245,7 @@ class EvalResult:
                 out.append(f"| {m} | " + " | ".join(cells) + " |")
             out.append("")
         out.extend(f"**Warning:** {w}\n" for w in self.warnings)
-        out.append(CAPTION)
+        out.append(caption(self.k))
         return "\n".join(out) + "\n"
 
 

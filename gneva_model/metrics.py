@@ -1,4 +1,4 @@
-"""Multi-modal trajectory metrics (DESIGN.md "Metrics"), per sample, numpy float64.
+"""Multi-modal trajectory metrics (docs/design.md "Metrics"), per sample, numpy float64.
 
 Inputs: predictions ``pred`` (B, K, T, 2), ground truth ``gt`` (B, T, 2), both target frame
 (metres; any common frame works, the metrics are rigid-motion invariant), optional

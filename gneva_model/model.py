@@ -1,5 +1,5 @@
 """The GNeVA network: encoders, context / interaction attention, Normal-Wishart heads, prior,
-z-proxy and trajectory network (``../shared/DESIGN.md`` "GNeVA").
+z-proxy and trajectory network (docs/design.md "Encoders", "Goal heads").
 
 Inputs follow the batch layout of :mod:`gneva_data.batch` (target frame, metres). D = 2.
 """

@@ -113,6 +113,55 @@ def test_eval_scenario_filter_and_baselines_only(val_cache: Path, tmp_path: Path
     }  # fmt: skip
 
 
+@pytest.mark.parametrize("k", [1, 3, 6])
+def test_eval_metric_names_come_from_k(
+    val_cache: Path, tiny_run: Path, tmp_path: Path, k: int
+) -> None:
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(
+        cli,
+        [
+            "eval", "--run", str(tiny_run), "--cache", str(val_cache), "--split", "small_val",
+            "--k", str(k), "--out", str(out), "--no-progress",
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    js = json.loads(out.read_text())
+    expected = [f"minADE{k}", f"ADE_of_minFDE{k}", f"minFDE{k}", f"MR{k}_argoverse"]
+    expected += [f"MR{k}_interaction", f"brier-minFDE{k}", "goalNLL"]
+    assert js["metrics"] == expected
+    assert set(js["models"]) == {"gneva", "constant_velocity", f"constant_velocity_k{k}"}
+    assert set(js["models"]["gneva"]["all"]) == {*expected, "count"}
+    header = next(line for line in res.output.splitlines() if line.startswith("| model |"))
+    assert header == "| model | " + " | ".join(expected) + " |"
+    if k != 6:
+        assert "minFDE6" not in res.output
+
+
+def test_eval_warns_about_samples_the_run_was_trained_on(
+    val_cache: Path, tiny_run: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from gneva_model.train import write_selection
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    small = pl.read_parquet(val_cache / "splits" / SMALL)["sample_id"].to_numpy()
+    write_selection(run, small[:3])
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(
+        cli,
+        [
+            "eval", "--run", str(run), "--cache", str(val_cache), "--split", "small_val",
+            "--out", str(out), "--no-progress",
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert f"3 of the {len(small)} scored samples are in the run's training selection" in res.output
+    assert json.loads(out.read_text())["num_seen_in_training"] == 3
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -18,13 +18,10 @@ LOCS = synth.INTERACTION_LOCATIONS
 
 
 def _adapters() -> tuple[type, type]:
-    inter = pytest.importorskip(
-        "gneva_data.sources.interaction", reason="gneva_data.sources.interaction not written yet"
-    )
-    argo = pytest.importorskip(
-        "gneva_data.sources.argoverse1", reason="gneva_data.sources.argoverse1 not written yet"
-    )
-    return inter.InteractionAdapter, argo.Argoverse1Adapter
+    from gneva_data.sources.argoverse1 import Argoverse1Adapter
+    from gneva_data.sources.interaction import InteractionAdapter
+
+    return InteractionAdapter, Argoverse1Adapter
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +146,8 @@ def test_interaction_adapter_reads_cases_and_recordings(inter_root) -> None:
 
 @pytest.mark.parametrize("scene", [pytest.param(s, id=s) for s in synth.SCENES])
 def test_osm_and_osm_xy_same_points(inter_root, scene: str) -> None:
-    lanelet2 = pytest.importorskip("gneva_data.maps.lanelet2", reason="lanelet2 reader missing")
+    from gneva_data.maps import lanelet2
+
     root, _ = inter_root
     a = lanelet2.read_osm_nodes(root / "maps" / f"{LOCS[scene]}.osm")
     b = lanelet2.read_osm_nodes(root / "maps" / f"{LOCS[scene]}.osm_xy")

@@ -1,4 +1,4 @@
-"""The Normal-Wishart maths of DESIGN.md checked against Monte Carlo and torch.distributions."""
+"""The Normal-Wishart maths of docs/design.md checked against Monte Carlo and torch.distributions."""
 
 from __future__ import annotations
 

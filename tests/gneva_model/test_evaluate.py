@@ -239,11 +239,12 @@ def test_bad_options_and_empty_inputs_raise_gneva_errors() -> None:
 
 
 def test_real_untrained_gneva_runs_through_evaluate() -> None:
-    model_mod = pytest.importorskip("gneva_model.model")
-    config_mod = pytest.importorskip("gneva_model.config")
+    from gneva_model.config import GnevaConfig
+    from gneva_model.model import GNeVA
+
     torch.manual_seed(0)
-    cfg = config_mod.GnevaConfig(hidden_size=32, history_steps=H, future_steps=T)
-    model = model_mod.GNeVA(cfg)
+    cfg = GnevaConfig(hidden_size=32, history_steps=H, future_steps=T)
+    model = GNeVA(cfg)
     res = evaluate(
         model, make_dataset(6, 5), collate_fn=stack_collate, batch_size=5, progress=False
     )

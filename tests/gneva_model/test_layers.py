@@ -92,3 +92,40 @@ def test_residual_attention_is_layernormed() -> None:
     # LayerNorm with its initial affine (1, 0): every row has mean 0 and unit variance.
     torch.testing.assert_close(out.mean(-1), torch.zeros(3, 4), atol=1e-5, rtol=0)
     torch.testing.assert_close(out.var(-1, unbiased=False), torch.ones(3, 4), atol=1e-3, rtol=0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_packed_subgraph_equals_padded(seed: int) -> None:
+    """forward_packed on the valid vectors gives what forward gives on the padded tensor."""
+    g = torch.Generator().manual_seed(seed)
+    net = PolylineSubgraph(6, 16, 3)
+    n, v = 7, 9
+    vectors = torch.randn(n, v, 6, generator=g)
+    mask = torch.rand(n, v, generator=g) > 0.4
+    mask[:, 0] = True
+    padded = net(vectors, mask)
+    packed = net.forward_packed(vectors[mask], mask.sum(-1))
+    torch.testing.assert_close(packed, padded, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("token", [0, 3])
+def test_forward_token_equals_the_row_of_the_full_stack(token: int) -> None:
+    torch.manual_seed(0)
+    stack = AttentionStack(16, 4, 3)
+    x = torch.randn(2, 6, 16)
+    valid = torch.ones(2, 6, dtype=torch.bool)
+    valid[1, 4:] = False
+    full = stack(x, valid)[:, token]
+    torch.testing.assert_close(stack.forward_token(x, valid, token), full, rtol=1e-5, atol=1e-6)
+
+
+def test_fused_attention_equals_nn_multiheadattention() -> None:
+    """The fused SDPA path computes what nn.MultiheadAttention computes with the same weights."""
+    torch.manual_seed(1)
+    layer = ResidualSelfAttention(16, 4)
+    x = torch.randn(3, 7, 16)
+    valid = torch.rand(3, 7) > 0.3
+    valid[:, 0] = True
+    attended, _ = layer.attn(x, x, x, key_padding_mask=~valid, need_weights=False)
+    expected = layer.norm(x + torch.relu(attended))
+    torch.testing.assert_close(layer(x, valid), expected, rtol=1e-5, atol=1e-6)

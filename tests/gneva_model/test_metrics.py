@@ -1,4 +1,4 @@
-"""Metrics on hand-computed cases (expected numbers worked out from the DESIGN.md definitions)."""
+"""Metrics on hand-computed cases (expected numbers worked out from the docs/design.md definitions)."""
 
 from __future__ import annotations
 

@@ -224,3 +224,73 @@ def test_every_spatial_parameter_is_in_the_graph_without_a_map() -> None:
         assert p.grad is not None, name
         if name.startswith("map_encoder."):
             assert torch.all(p.grad == 0), name
+
+
+# ------------------------------------------------------------------ causal structure
+def test_V_and_nu_do_not_depend_on_the_map_eta_does() -> None:
+    """docs/design.md: η, β come from the context branch (map + agents); V, ν from the
+    interaction branch (agents at step H only), so moving the map changes η but not V, ν."""
+    batch = _batch(7, 3, num_agents=5, num_polylines=8)
+    moved = dict(batch)
+    moved["map_points"] = batch["map_points"] * 1.5 + 4.0
+    moved["map_type"] = torch.flip(batch["map_type"], dims=[1])
+    model = _model()
+    a, b = model(batch), model(moved)
+    assert torch.equal(a.V_tril, b.V_tril) and torch.equal(a.nu, b.nu)
+    assert not torch.allclose(a.eta, b.eta)
+
+
+@pytest.mark.parametrize("head", ["gneva", "regression"])
+def test_no_output_sees_the_future(head: str) -> None:
+    """Every output (η, β, V, ν, the z-proxy logits, the context; the regression goals) is
+    unchanged when only the batch's future fields change."""
+    from gneva_model.model import build_model
+
+    batch = _batch(8, 4, num_agents=4, num_polylines=5)
+    future = dict(batch)
+    for key in ("target_future_xy", "target_future_vel", "target_future_heading"):
+        future[key] = torch.randn_like(batch[key]) * 50
+    future["target_future_valid"] = ~batch["target_future_valid"]
+    torch.manual_seed(0)
+    model = build_model(GnevaConfig(hidden_size=32, num_heads=4, head=head)).eval()
+    a, b = model(batch), model(future)
+    fields = ("eta", "beta", "V_tril", "nu", "z_logits", "context")
+    if head == "regression":
+        fields = ("goals", "logits", "context")
+    for name in fields:
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+# ------------------------------------------------------------------ regression comparator
+def test_regression_head_shapes_and_wta_loss() -> None:
+    from gneva_model.model import GoalRegressor, build_model, regression_loss
+
+    torch.manual_seed(0)
+    model = build_model(GnevaConfig(hidden_size=32, num_heads=4, head="regression"))
+    assert isinstance(model, GoalRegressor) and model.head_name == "regression"
+    batch = _batch(9, 5)
+    out = model(batch)
+    assert out.goals.shape == (5, 6, 2) and out.logits.shape == (5, 6)
+    goal, has = goal_from_future(batch)
+    loss, logs = regression_loss(goal, out, None, has)
+    # winner-takes-all: only the closest goal of each sample gets a regression gradient
+    loss.backward()
+    assert torch.isfinite(loss) and logs["min_fde_m"] >= 0
+    best = (out.goals - goal[:, None]).norm(dim=-1).argmin(-1)
+    goals = out.goals.detach().requires_grad_(True)
+    out2 = type(out)(goals=goals, logits=out.logits.detach(), context=out.context.detach())
+    (grad,) = torch.autograd.grad(regression_loss(goal, out2, None, has)[0], goals)
+    nonzero = grad.abs().sum(-1) > 0  # (B, K)
+    assert torch.equal(nonzero.float().argmax(-1), best) and (nonzero.sum(-1) <= 1).all()
+
+
+def test_regression_loss_reaches_zero_at_the_truth() -> None:
+    from gneva_model.model import RegressionOutput, regression_loss
+
+    goal = torch.tensor([[3.0, -1.0], [10.0, 2.0]])
+    goals = torch.zeros(2, 6, 2)
+    goals[0, 2], goals[1, 5] = goal[0], goal[1]
+    logits = torch.full((2, 6), -30.0)
+    logits[0, 2] = logits[1, 5] = 30.0
+    loss, logs = regression_loss(goal, RegressionOutput(goals, logits, torch.zeros(2, 4)))
+    assert loss.item() == pytest.approx(0.0, abs=1e-6) and logs["min_fde_m"] == 0.0

@@ -313,3 +313,130 @@ def test_logged_learning_rates_follow_the_schedule(tmp_path: Path) -> None:
     ]
     assert lrs == pytest.approx(expected)
     assert lrs[-1] == pytest.approx(1e-5)
+
+
+# ------------------------------------------------------------------ weight decay
+def test_weight_decay_only_on_linear_weights() -> None:
+    from gneva_model.model import build_model
+    from gneva_model.train import decay_param_groups
+
+    for head in ("gneva", "regression"):
+        model = build_model(GnevaConfig(hidden_size=16, num_heads=2, head=head))
+        params = list(model.parameters())
+        decay, no_decay = decay_param_groups(model, params, 1e-3)
+        assert decay["weight_decay"] == 1e-3 and no_decay["weight_decay"] == 0.0
+        names = {id(p): n for n, p in model.named_parameters()}
+        decayed = {names[id(p)] for p in decay["params"]}
+        kept = {names[id(p)] for p in no_decay["params"]}
+        assert len(decayed) + len(kept) == len(params)
+        linear = {
+            f"{m}.weight" for m, mod in model.named_modules() if isinstance(mod, torch.nn.Linear)
+        } | {
+            f"{m}.in_proj_weight"
+            for m, mod in model.named_modules()
+            if isinstance(mod, torch.nn.MultiheadAttention)
+        }
+        assert decayed == linear
+        assert all(
+            n.endswith(("bias", "in_proj_bias"))
+            or "norm" in n
+            or "embedding" in n
+            or "role" in n
+            or n.startswith("prior.")
+            or ".net.1." in n
+            for n in kept
+        ), kept
+        if head == "gneva":
+            assert {"prior.pi_logits", "prior.log_beta0", "prior.eta0_param"} <= kept
+
+
+# ------------------------------------------------------------------ budget
+def test_max_minutes_fits_both_stages_to_the_budget(tmp_path: Path) -> None:
+    samples = _samples(24)
+    tc = _tc(max_minutes=0.1, epochs=1000, trajectory_epochs=1000)
+    run = _fit(samples, tmp_path / "run", tc)
+    plan = json.loads((run / "budget.json").read_text())
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    ends = {x["stage"]: x for x in lines if x["event"] == "stage_end"}
+    # the schedule spans the planned steps, not the 1000 configured epochs
+    assert ends["spatial"]["planned_steps"] == plan["spatial_steps"]
+    assert 1 <= ends["spatial"]["stage_step"] <= plan["spatial_steps"]
+    assert ends["trajectory"]["planned_steps"] == plan["trajectory_steps"]
+    assert plan["spatial_steps"] < 1000 * 6 and plan["trajectory_share"] == 0.15
+    assert lines[-1]["event"] == "finished" and checkpoint_path(run, FINAL).is_file()
+    # the whole run stays within the budget (plus a generous margin for a loaded machine)
+    assert lines[-1]["time_s"] <= 60 * 0.1 + 5.0
+    # the last logged spatial lr is the cosine's end when the stage was not cut by its deadline
+    steps = [x for x in lines if x["event"] == "step" and x["stage"] == "spatial"]
+    if ends["spatial"]["stage_step"] == plan["spatial_steps"]:
+        assert steps[-1]["stage_step"] == plan["spatial_steps"]
+        assert steps[-1]["lr"] == pytest.approx(tc.min_lr, rel=1e-6)
+
+
+def test_max_minutes_is_validated() -> None:
+    for bad in (0, -1, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="max_minutes"):
+            TrainConfig(max_minutes=bad).validate()
+
+
+# ------------------------------------------------------------------ regression comparator
+def test_regression_run_trains_loads_and_is_named_in_eval(tmp_path: Path) -> None:
+    from gneva_model.evaluate import evaluate
+    from gneva_model.model import GoalRegressor
+
+    samples = _samples(16)
+    cfg = GnevaConfig(**{**TINY.to_dict(), "head": "regression"})
+    run = fit(
+        samples,
+        tmp_path / "run",
+        collate_fn=collate,
+        model_config=cfg,
+        train_config=_tc(),
+        progress=False,
+    )  # type: ignore[arg-type]
+    model, config = load_run(run)
+    assert isinstance(model, GoalRegressor) and config["model"]["head"] == "regression"
+    res = evaluate(model, samples, batch_size=8, progress=False, k=3)
+    assert "regression" in res.models and "constant_velocity_k3" in res.models
+    assert "minFDE3" in res.models["regression"]["all"]
+    assert "goalNLL" not in res.models["regression"]["all"] or not np.isfinite(
+        res.models["regression"]["all"]["goalNLL"]
+    )
+
+
+# ------------------------------------------------------------------ eval rows, selection
+def test_train_refuses_eval_rows_and_records_the_selection(tmp_path: Path) -> None:
+    from gneva_model.evaluate import evaluate
+    from gneva_model.train import read_selection
+
+    rng = np.random.default_rng(3)
+    samples = [
+        random_sample(rng, num_polylines=2, sample_id=f"interaction/{split}/DR_Test/{i}/1")
+        for i, split in enumerate(["train"] * 6 + ["val"] * 3)
+    ]
+    for s in samples:
+        s.split = s.sample_id.split("/")[1]
+    cache = write_tiny_cache(tmp_path / "cache", samples)
+    kw = {
+        "model_config": TINY,
+        "train_config": _tc(epochs=1, trajectory_epochs=1),
+        "progress": False,
+    }
+    with pytest.raises(ConfigError, match="--allow-eval-rows"):
+        train(cache, tmp_path / "bad", split="val", **kw)  # type: ignore[arg-type]
+    assert not (tmp_path / "bad").exists()
+    run = train(cache, tmp_path / "ok", split="train", **kw)  # type: ignore[arg-type]
+    ids = read_selection(run)
+    assert ids == {s.sample_id for s in samples[:6]}
+    config = json.loads((run / "config.json").read_text())
+    assert config["data"]["selection"]["num_samples"] == 6
+    model, _ = load_run(run)
+    res = evaluate(model, samples, batch_size=4, progress=False, trained_ids=ids)
+    assert res.num_seen_in_training == 6 and "training selection" in res.warnings[0]
+    held_out = evaluate(model, samples[6:], batch_size=4, progress=False, trained_ids=ids)
+    assert held_out.num_seen_in_training == 0 and not held_out.warnings
+    forced = train(cache, tmp_path / "forced", split="val", allow_eval_rows=True, **kw)  # type: ignore[arg-type]
+    assert (
+        json.loads((forced / "config.json").read_text())["data"]["selection"]["eval_rows"]["val"]
+        == 3
+    )

@@ -138,10 +138,11 @@ def test_radius_panel_has_one_subplot_per_radius(tmp_path: Path) -> None:
 
 
 def test_render_real_untrained_model(tmp_path: Path) -> None:
-    model_mod = pytest.importorskip("gneva_model.model")
-    config_mod = pytest.importorskip("gneva_model.config")
+    from gneva_model.config import GnevaConfig
+    from gneva_model.model import GNeVA
+
     torch.manual_seed(0)
-    model = model_mod.GNeVA(config_mod.GnevaConfig(hidden_size=32, history_steps=10))
+    model = GNeVA(GnevaConfig(hidden_size=32, history_steps=10))
     ds = [lane_sample(3)]
     out = render_sample(model, ds, ds[0].sample_id, tmp_path / "model.png", radius_panel=[0, 20])
     _image_checks(out)

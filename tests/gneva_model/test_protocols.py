@@ -1,0 +1,105 @@
+"""The paper's protocols (``gneva_model.protocols``) on a cache of the real INTERACTION case
+files (EP0 intersection + OF roundabout, train and val)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+from gneva_data.errors import ConfigError
+from gneva_data.splits import select_samples
+from gneva_model.protocols import PROTOCOLS, plan_protocol, run_protocol
+
+
+@pytest.fixture(scope="module")
+def cache(interaction_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from gneva_data.cache.prep import prep
+
+    out = tmp_path_factory.mktemp("proto_cache")
+    prep("interaction", interaction_root, out, splits=("train", "val"), workers=1, progress=False)
+    return out
+
+
+def _rows(cache: Path, select: dict) -> pl.DataFrame:
+    index = pl.read_parquet(cache / "index.parquet")
+    return select_samples(index, **select) if select else index
+
+
+@pytest.mark.parametrize("protocol", PROTOCOLS)
+def test_train_sets_hold_train_rows_and_eval_sets_val_rows(cache: Path, protocol: str) -> None:
+    plan = plan_protocol(protocol, cache)
+    index = pl.read_parquet(cache / "index.parquet")
+    evals = {e.name: e for e in plan.eval_sets}
+    for ts in plan.train_sets:
+        rows = (
+            index.filter(pl.col("split") == "train")
+            if ts.split == "train"
+            else _rows(cache, ts.select).join(index, on="sample_id")
+        )
+        assert set(rows["split"].unique()) == {"train"}, ts.name
+        for name in ts.eval_sets:
+            es = evals[name]
+            ev = (
+                index.filter(pl.col("split") == "val")
+                if es.split == "val"
+                else _rows(cache, es.select).join(index, on="sample_id")
+            )
+            assert set(ev["split"].unique()) == {"val"}
+            # no case / recording on both sides
+            assert not set(ev["group_id"]) & set(rows["group_id"]), (ts.name, name)
+
+
+def test_cross_scenario_and_lolo_plans(cache: Path) -> None:
+    cs = plan_protocol("cross-scenario", cache)
+    assert [t.name for t in cs.train_sets] == ["intersection", "roundabout"]
+    assert [e.name for e in cs.eval_sets] == ["intersection_val", "roundabout_val"]
+    assert all(t.eval_sets == ("intersection_val", "roundabout_val") for t in cs.train_sets)
+    lolo = plan_protocol("lolo", cache)
+    assert [t.name for t in lolo.train_sets] == [
+        "minus_DR_DEU_Roundabout_OF",
+        "minus_DR_USA_Intersection_EP0",
+    ]
+    assert lolo.train_sets[0].select["exclude_locations"] == ["DR_DEU_Roundabout_OF"]
+    assert lolo.train_sets[0].eval_sets == ("DR_DEU_Roundabout_OF_val",)
+
+
+def test_unknown_protocol_and_missing_val_rows(cache: Path, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="unknown protocol"):
+        plan_protocol("table-9", cache)
+    only_train = tmp_path / "c"
+    index = pl.read_parquet(cache / "index.parquet").filter(pl.col("split") == "train")
+    only_train.mkdir()
+    index.write_parquet(only_train / "index.parquet")
+    with pytest.raises(ConfigError, match="needs train and val rows"):
+        plan_protocol("in-distribution", only_train)
+
+
+@pytest.mark.slow
+def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None:
+    out = tmp_path / "proto"
+    payload = run_protocol(
+        "cross-scenario",
+        cache,
+        out,
+        heads=("gneva", "regression"),
+        max_minutes=0.1,
+        hidden_size=16,
+        parallel=2,
+        log=lambda _: None,
+    )
+    results = json.loads((out / "results.json").read_text())
+    assert results["protocol"] == "cross-scenario"
+    for name in ("intersection_val", "roundabout_val"):
+        rows = results["results"][name]
+        assert {"constant_velocity", "constant_velocity_k6"} <= set(rows)
+        for run in ("intersection__gneva", "roundabout__regression"):
+            assert rows[run]["count"] > 0 and rows[run]["minFDE6"] > 0
+    assert set(payload["ood_drop"]) == {"gneva", "regression"}
+    assert len(payload["ood_drop"]["gneva"]) == 2
+    md = (out / "results.md").read_text()
+    assert "Relative OOD drop" in md and "gneva train --cache" in md
+    for r in results["runs"]:
+        assert r["returncode"] == 0 and r["steps"]["spatial"] >= 1 and r["num_train"] > 0
