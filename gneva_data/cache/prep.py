@@ -303,6 +303,9 @@ def _run_unit_once(
     inputs: list[dict[str, Any]] = []
     sources: list[dict[str, Any]] = []
     closed = False
+    announce = getattr(adapter, "prefetch_inputs", None)
+    if callable(announce):  # lets the adapter parse many small files at once
+        announce([it for it in unit.items if it.key not in skip])
     try:
         for item in unit.items:
             size, sha = _file_digest(item.path)

@@ -48,6 +48,8 @@ SPLIT_FOLDER_ALIASES: dict[str, tuple[str, ...]] = {
 }
 HISTORY_STEPS = 20
 FUTURE_STEPS = 30
+#: CSVs parsed together by one polars call after :meth:`Argoverse1Adapter.prefetch_inputs`.
+PREFETCH_FILES = 64
 
 
 class Argoverse1Adapter:
@@ -87,12 +89,42 @@ class Argoverse1Adapter:
             )
         self.default_split = default_split
         self._indexes: dict[str, MapIndex] = {}  # per-process cache, city → index
+        # prefetch_inputs: paths still to parse (in order) and parsed frames by path
+        self._pending: dict[Path, int] = {}
+        self._pending_order: list[Path] = []
+        self._frames: dict[Path, pl.DataFrame] = {}
 
     # pickling (prep sends one adapter to each worker): never ship built map indexes
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_indexes"] = {}
+        state["_pending"], state["_pending_order"], state["_frames"] = {}, [], {}
         return state
+
+    # ------------------------------------------------------------------ batching
+    def prefetch_inputs(self, items: list[InputItem]) -> None:
+        """Announce the items about to be read, in order, so they are parsed in batches.
+
+        :meth:`read` then parses :data:`PREFETCH_FILES` announced CSVs at a time with one
+        polars call (:func:`read_csv_batch`) instead of one call per file (a CSV of ~900 rows
+        costs more in polars' per-call set-up than in parsing). Nothing changes in what is
+        read: a file the batch cannot take as it is goes through the one-file readers.
+        Replaces an earlier announcement.
+        """
+        self._pending_order = [it.path for it in items]
+        self._pending = {p: i for i, p in enumerate(self._pending_order)}
+        self._frames = {}
+
+    def _prefetched_frame(self, path: Path) -> pl.DataFrame | None:
+        frame = self._frames.pop(path, None)
+        if frame is not None or path not in self._pending:
+            return frame
+        start = self._pending[path]
+        batch = self._pending_order[start : start + PREFETCH_FILES]
+        for p in batch:
+            self._pending.pop(p, None)
+        self._frames.update(read_csv_batch(batch))
+        return self._frames.pop(path, None)
 
     # ------------------------------------------------------------------ discovery
     def _is_split_layout(self) -> bool:
@@ -161,7 +193,9 @@ class Argoverse1Adapter:
             InputError: NaN coordinates, not exactly one AGENT, wrong number of time steps,
                 several cities.
         """
-        sc = read_forecasting_csv(item.path, split=item.split)
+        sc = read_forecasting_csv(
+            item.path, split=item.split, frame=self._prefetched_frame(item.path)
+        )
         h = sc.history_steps
         agent_row = int(sc.target_rows[0])
         if not sc.valid[agent_row, h - 1]:
@@ -247,7 +281,7 @@ _FAST_SCHEMA: dict[str, Any] = {
 }
 
 
-def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
+def read_forecasting_csv(path: Path, *, split: str, frame: pl.DataFrame | None = None) -> Scenario:
     """One Argoverse 1 forecasting CSV → :class:`Scenario` (world frame; kinematics NaN).
 
     Vectorised: rows are pivoted to (A, S) arrays by the ranks of tracks and timestamps.
@@ -257,24 +291,87 @@ def read_forecasting_csv(path: Path, *, split: str) -> Scenario:
     any file it does not accept exactly is read again by the careful reader, which gives the
     same result for good files and the precise error for bad ones.
 
+    Args:
+        path: The CSV.
+        split: Its split (sets the expected number of steps).
+        frame: The file already parsed with the fast reader's types (by
+            :func:`read_csv_batch`); the file is read when None.
+
     Raises:
         SchemaError / InputError: see :meth:`Argoverse1Adapter.read`.
     """
     path = Path(path)
-    fast = _read_fast(path, split)
+    fast = _read_fast(path, split, frame)
     if fast is not None:
         return fast
     return _read_careful(path, split)
 
 
-def _read_fast(path: Path, split: str) -> Scenario | None:
-    """The scenario of a well-formed CSV, or None when the careful reader must decide."""
-    try:  # from bytes: skips polars' scan set-up, measurably faster for small files
+def read_csv_batch(paths: list[Path]) -> dict[Path, pl.DataFrame]:
+    """Parse many forecasting CSVs with one polars call; path → the frame ``_read_fast`` reads.
+
+    The bodies of files with the same header line are joined under one header and parsed
+    once, then cut back into files by their line counts. Files this cannot represent exactly
+    (another header, quotes, CR, blank lines, no rows) are left out, and so is everything
+    when the joined parse fails or its row count differs (a malformed value somewhere):
+    the caller reads what is missing one file at a time, which reports any error precisely.
+    """
+    blobs: list[tuple[Path, bytes]] = []
+    for p in paths:
+        try:
+            blobs.append((p, Path(p).read_bytes()))
+        except OSError:
+            continue  # the one-file reader reports it
+    if not blobs:
+        return {}
+    head = blobs[0][1].split(b"\n", 1)[0] + b"\n"
+    parts: list[memoryview | bytes] = [head]
+    kept: list[tuple[Path, int]] = []
+    for p, blob in blobs:
+        if not blob.startswith(head) or b'"' in blob or b"\r" in blob:
+            continue
+        body = memoryview(blob)[len(head) :]
+        rows = blob.count(b"\n") - 1
+        if not blob.endswith(b"\n"):
+            rows += 1
+        if rows < 1 or b"\n\n" in blob:
+            continue
+        parts.append(body)
+        if not blob.endswith(b"\n"):
+            parts.append(b"\n")
+        kept.append((p, rows))
+    if not kept:
+        return {}
+    try:
         df = pl.read_csv(
-            path.read_bytes(), has_header=True, infer_schema=False, schema_overrides=_FAST_SCHEMA
+            b"".join(parts), has_header=True, infer_schema=False, schema_overrides=_FAST_SCHEMA
         )
-    except (pl.exceptions.PolarsError, OSError, UnicodeDecodeError, ValueError):
-        return None
+    except (pl.exceptions.PolarsError, UnicodeDecodeError, ValueError):
+        return {}
+    if df.height != sum(n for _, n in kept):
+        return {}
+    out: dict[Path, pl.DataFrame] = {}
+    start = 0
+    for p, n in kept:
+        out[p] = df.slice(start, n)
+        start += n
+    return out
+
+
+def _read_fast(path: Path, split: str, frame: pl.DataFrame | None = None) -> Scenario | None:
+    """The scenario of a well-formed CSV, or None when the careful reader must decide."""
+    if frame is not None:
+        df = frame
+    else:
+        try:  # from bytes: skips polars' scan set-up, measurably faster for small files
+            df = pl.read_csv(
+                path.read_bytes(),
+                has_header=True,
+                infer_schema=False,
+                schema_overrides=_FAST_SCHEMA,
+            )
+        except (pl.exceptions.PolarsError, OSError, UnicodeDecodeError, ValueError):
+            return None
     if df.height == 0 or any(c not in df.columns for c in REQUIRED_COLUMNS):
         return None
     if any(df[c].null_count() for c in REQUIRED_COLUMNS):

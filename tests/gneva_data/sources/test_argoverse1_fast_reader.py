@@ -77,3 +77,70 @@ def test_bad_files_raise_the_careful_error(tmp_path: Path, bad_row: str) -> None
         av._read_careful(p, "test")
     assert str(fast_err.value) == str(careful_err.value)
     assert av._read_fast(p, "test") is None
+
+
+def _read_all(adapter: av.Argoverse1Adapter, root: Path) -> dict[str, object]:
+    """key → Scenario or the error text, reading every discovered CSV in order."""
+    out: dict[str, object] = {}
+    for item in adapter.discover(("train",)):
+        try:
+            out[item.key] = list(adapter.read(item))
+        except GnevaError as e:
+            out[item.key] = str(e)
+    return out
+
+
+def test_batched_parse_reads_what_one_file_at_a_time_reads(
+    tmp_path: Path, argoverse1_root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = tmp_path / "raw" / "train" / "data"
+    data.mkdir(parents=True)
+    real = sorted((argoverse1_root / "forecasting_sample" / "data").glob("*.csv"))
+    for src in real:
+        (data / src.name).symlink_to(src)
+    # odd and bad files among the good ones: CRLF, no final newline, another column order,
+    # a non-numeric value (fails the joined parse), quotes, a header only
+    text = real[0].read_text()
+    (data / "a_crlf.csv").write_bytes(text.replace("\n", "\r\n").encode())
+    (data / "b_no_newline.csv").write_text(text.rstrip("\n"))
+    lines = text.splitlines()
+    cols = lines[0].split(",")
+    order = [cols.index(c) for c in reversed(cols)]
+    (data / "c_columns.csv").write_text(
+        "\n".join(",".join(line.split(",")[i] for i in order) for line in lines) + "\n"
+    )
+    (data / "d_quoted.csv").write_text(text.replace(",AGENT,", ',"AGENT",'))
+    (data / "e_header_only.csv").write_text(lines[0] + "\n")
+    (data / "f_bad_value.csv").write_text("\n".join([*lines[:5], "x" + lines[5], *lines[6:]]))
+    root = tmp_path / "raw"
+    (root / "map_files").symlink_to(argoverse1_root / "map_files")
+    one_by_one = _read_all(av.Argoverse1Adapter(root), root)
+    parsed: list[int] = []
+    real_batch = av.read_csv_batch
+
+    def spy(paths: list[Path]) -> dict:
+        frames = real_batch(paths)
+        parsed.append(len(frames))
+        return frames
+
+    monkeypatch.setattr(av, "PREFETCH_FILES", 16)  # several batches, one with the bad file
+    monkeypatch.setattr(av, "read_csv_batch", spy)
+    batched = av.Argoverse1Adapter(root)
+    batched.prefetch_inputs(batched.discover(("train",)))
+    got = _read_all(batched, root)
+    assert parsed == [16, 16, 16, 0]  # 55 files; the last batch has f_bad_value.csv
+    monkeypatch.setattr(av, "read_csv_batch", real_batch)
+    assert sorted(got) == sorted(one_by_one)
+    for key, want in one_by_one.items():
+        if isinstance(want, str):
+            assert got[key] == want, key  # the same error, naming file and line
+        else:
+            assert isinstance(got[key], list) and len(got[key]) == len(want), key
+            for a, b in zip(got[key], want):  # type: ignore[arg-type]
+                _assert_same(a, b)
+    assert isinstance(one_by_one["train/data/f_bad_value.csv"], str)
+    # the joined parse takes every plain file (and leaves out what it cannot represent)
+    good = [*(data / p.name for p in real), data / "b_no_newline.csv"]
+    frames = av.read_csv_batch([*good, data / "a_crlf.csv", data / "d_quoted.csv"])
+    assert sorted(frames) == sorted(good)
+    assert av.read_csv_batch([data / "f_bad_value.csv", *good[:3]]) == {}
