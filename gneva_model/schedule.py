@@ -47,14 +47,26 @@ def build_scheduler(
     min_lr: float,
     warmup_steps: int,
     total_steps: int,
+    horizon: Horizon | None = None,
 ) -> LambdaLR:
     """A :class:`LambdaLR` following :func:`lr_at` (optimizer lr must be set to ``lr``).
 
     ``warmup_steps`` is the configured value; it is capped by :func:`effective_warmup_steps`.
+    ``horizon`` (optional) holds the stage length the cosine decays over; moving its ``total``
+    moves the decay (budget runs), the warm-up stays as first computed.
     """
     w = effective_warmup_steps(warmup_steps, total_steps)
+    horizon = Horizon(total_steps) if horizon is None else horizon
 
     def factor(step: int) -> float:
-        return lr_at(step, lr=lr, min_lr=min_lr, warmup_steps=w, total_steps=total_steps) / lr
+        return lr_at(step, lr=lr, min_lr=min_lr, warmup_steps=w, total_steps=horizon.total) / lr
 
     return LambdaLR(optimizer, factor)
+
+
+class Horizon:
+    """The stage length a scheduler decays over; budget runs move it (``gneva train
+    --max-minutes`` re-fits the remaining steps to the time left), epoch runs never do."""
+
+    def __init__(self, total: int) -> None:
+        self.total = int(total)

@@ -60,7 +60,7 @@ from gneva_model.checkpoint import (
 )
 from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.model import GNeVA, GoalRegressor, SpatialOutput, build_model, regression_loss
-from gneva_model.schedule import build_scheduler
+from gneva_model.schedule import Horizon, build_scheduler
 
 #: Index ``split`` values that are evaluation data (refused in a training selection by default).
 EVAL_SPLIT_VALUES = ("val", "test")
@@ -563,6 +563,8 @@ BUDGET_RESERVE_S = 2.0
 #: Steps are planned for this share of a stage's time (step times vary by a few per cent
 #: between the probe and the run; the stage deadline is the hard limit).
 BUDGET_SAFETY = 0.95
+#: Budget runs re-fit a stage's remaining steps to the time left every this many steps.
+REFIT_EVERY = 25
 
 
 @dataclass(frozen=True)
@@ -763,12 +765,14 @@ def _run_stage(
         total_steps = int(state["total_steps"])
     planned = epochs * spe if total_steps is None else total_steps
     epochs = math.ceil(planned / spe) if spe else 0
+    horizon = Horizon(planned)
     scheduler = build_scheduler(
         optimizer,
         lr=tc.lr,
         min_lr=tc.min_lr,
         warmup_steps=tc.warmup_steps,
         total_steps=planned,
+        horizon=horizon,
     )
     ckpt_name = SPATIAL_LAST if stage == STAGE_SPATIAL else TRAJECTORY_LAST
     epoch, batch_in_epoch, stage_step = 0, 0, 0
@@ -811,6 +815,20 @@ def _run_stage(
     def past_deadline() -> bool:
         return deadline is not None and time.monotonic() >= deadline
 
+    t_stage, step_at_start = time.monotonic(), stage_step
+
+    def refit() -> None:
+        """Budget runs: fit the remaining steps to the time left at the measured step time
+        (the machine may be slower or faster than the probe said); the cosine follows."""
+        nonlocal planned
+        done_here = stage_step - step_at_start
+        if deadline is None or done_here < REFIT_EVERY:
+            return
+        step_s = (time.monotonic() - t_stage) / done_here
+        left = max(0.0, deadline - time.monotonic())
+        planned = max(stage_step + 1, stage_step + int(BUDGET_SAFETY * left / step_s))
+        horizon.total = planned
+
     model.train()
     cut = False
     while stage_step < planned and not cut:
@@ -832,6 +850,7 @@ def _run_stage(
             leave=False,
         )
         loss_sum, loss_n = 0.0, 0
+        hit_max_steps = False
         for raw in bar:
             batch = to_device(raw, ctx.device)
             loss, logs = _stage_loss(ctx, stage, module, batch)
@@ -862,7 +881,10 @@ def _run_stage(
                 )
             if tc.checkpoint_every and stage_step % tc.checkpoint_every == 0:
                 save(done=False)
+            if deadline is not None and stage_step % REFIT_EVERY == 0:
+                refit()
             if ctx.max_steps is not None and ctx.global_step >= ctx.max_steps:
+                hit_max_steps = stage_step < planned
                 break
             if stage_step >= planned:
                 break
@@ -879,7 +901,7 @@ def _run_stage(
                 )
                 break
         bar.close()
-        if batch_in_epoch < in_epoch and not cut:  # stopped by max_steps inside the epoch
+        if hit_max_steps and batch_in_epoch < spe:  # stopped by max_steps inside the epoch
             save(done=False)
             ctx.logger.log({"event": "stopped", "stage": stage, "global_step": ctx.global_step})
             return False

@@ -358,18 +358,19 @@ def test_max_minutes_fits_both_stages_to_the_budget(tmp_path: Path) -> None:
     plan = json.loads((run / "budget.json").read_text())
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     ends = {x["stage"]: x for x in lines if x["event"] == "stage_end"}
-    # the schedule spans the planned steps, not the 1000 configured epochs
-    assert ends["spatial"]["planned_steps"] == plan["spatial_steps"]
-    assert 1 <= ends["spatial"]["stage_step"] <= plan["spatial_steps"]
-    assert ends["trajectory"]["planned_steps"] == plan["trajectory_steps"]
-    assert plan["spatial_steps"] < 1000 * 6 and plan["trajectory_share"] == 0.15
+    cut = {x["stage"] for x in lines if x["event"] == "deadline"}
+    # the schedule spans the planned (then re-fitted) steps, not the 1000 configured epochs
+    assert 1 <= plan["spatial_steps"] < 1000 * 6 and plan["trajectory_share"] == 0.15
+    for stage in ("spatial", "trajectory"):
+        end = ends[stage]
+        assert 1 <= end["stage_step"] <= end["planned_steps"]
+        assert stage in cut or end["stage_step"] == end["planned_steps"]
     assert lines[-1]["event"] == "finished" and checkpoint_path(run, FINAL).is_file()
     # the whole run stays within the budget (plus a generous margin for a loaded machine)
     assert lines[-1]["time_s"] <= 60 * 0.1 + 5.0
-    # the last logged spatial lr is the cosine's end when the stage was not cut by its deadline
+    # a stage that ran its schedule to the end finished at the cosine's minimum
     steps = [x for x in lines if x["event"] == "step" and x["stage"] == "spatial"]
-    if ends["spatial"]["stage_step"] == plan["spatial_steps"]:
-        assert steps[-1]["stage_step"] == plan["spatial_steps"]
+    if "spatial" not in cut and steps[-1]["stage_step"] == ends["spatial"]["stage_step"]:
         assert steps[-1]["lr"] == pytest.approx(tc.min_lr, rel=1e-6)
 
 
