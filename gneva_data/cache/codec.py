@@ -123,9 +123,19 @@ def schema_json() -> bytes:
     return json.dumps(doc, indent=1).encode()
 
 
+#: ``["name","dtype",`` of each array entry of the header, as ``json.dumps`` writes it.
+_ARRAY_ENTRY_HEAD = {name: f'["{name}","{dt.str}",' for name, dt in _DTYPES.items()}
+_ZEROS = bytes(_ALIGN)
+
+
 def encode_sample(s: Sample) -> bytes:
-    """Encode ``s`` as ``gneva-ndarray-v1`` bytes (see the module docstring)."""
-    arrays: list[list[Any]] = []
+    """Encode ``s`` as ``gneva-ndarray-v1`` bytes (see the module docstring).
+
+    The header is ``json.dumps(header, separators=(",", ":"), allow_nan=False)``; its
+    ``arrays`` list and ``data_bytes`` (numbers and fixed ASCII names only) are formatted
+    directly, which gives the same text at a fraction of the cost.
+    """
+    entries: list[str] = []
     blobs: list[bytes] = []
     offset = 0
     for name, dt in _DTYPES.items():
@@ -136,12 +146,14 @@ def encode_sample(s: Sample) -> bytes:
             continue
         arr = np.ascontiguousarray(value, dtype=dt)
         raw = arr.tobytes()
-        arrays.append([name, dt.str, list(arr.shape), offset, len(raw)])
+        n = len(raw)
+        shape = str(list(arr.shape)).replace(" ", "")  # as json.dumps writes it
+        entries.append(f"{_ARRAY_ENTRY_HEAD[name]}{shape},{offset},{n}]")
         blobs.append(raw)
-        pad = -len(raw) % _ALIGN
+        pad = -n % _ALIGN
         if pad:
-            blobs.append(b"\0" * pad)
-        offset += len(raw) + pad
+            blobs.append(_ZEROS[:pad])
+        offset += n + pad
     label = s.scenario_label
     header = {
         "v": SCHEMA_VERSION,
@@ -152,12 +164,11 @@ def encode_sample(s: Sample) -> bytes:
         "extras": {str(k): str(v) for k, v in s.extras.items()},
         "agent_track_id": [str(t) for t in s.agent_track_id.tolist()],
         "agent_track_id_dtype": s.agent_track_id.dtype.str,
-        "arrays": arrays,
-        "data_bytes": offset,
     }
-    hb = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+    text = json.dumps(header, separators=(",", ":"), allow_nan=False)
+    hb = f'{text[:-1]},"arrays":[{",".join(entries)}],"data_bytes":{offset}}}'.encode()
     pad = -(len(hb) + _PREFIX.size) % _ALIGN
-    return b"".join([_PREFIX.pack(MAGIC, len(hb)), hb, b"\0" * pad, *blobs])
+    return b"".join([_PREFIX.pack(MAGIC, len(hb)), hb, _ZEROS[:pad], *blobs])
 
 
 def decode_sample(b: bytes | bytearray | memoryview) -> Sample:

@@ -166,3 +166,32 @@ def test_documented_minimal_reader_reads_a_payload() -> None:
     assert h["sample_id"] == s.sample_id and "target_future_xy" not in h
     for name in ("agent_xy", "agent_valid", "map_points", "map_offsets", "timestamps_s"):
         np.testing.assert_array_equal(h[name], getattr(s, name))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    polylines=st.integers(0, 12),
+    future=st.one_of(st.none(), st.integers(1, 40)),
+    track=st.text(min_size=1, max_size=6),
+)
+def test_header_is_compact_json_dumps_of_itself(
+    seed: int, polylines: int, future: int | None, track: str
+) -> None:
+    """The header text is what json.dumps(separators=(",", ":")) writes for its content."""
+    s = random_sample(
+        np.random.default_rng(seed),
+        num_polylines=polylines,
+        future_steps=future,
+        sample_id=f'interaction/train/L/"{track}"/{track}',
+    )
+    s.extras = {"note": track, "ü": "\n"}
+    payload = encode_sample(s)
+    (hlen,) = struct.unpack_from("<I", payload, 4)
+    text = payload[8 : 8 + hlen].decode()
+    header = json.loads(text)
+    assert text == json.dumps(header, separators=(",", ":"), allow_nan=False)
+    assert [a[0] for a in header["arrays"]] == [
+        n for n in ARRAY_FIELDS if getattr(s, n) is not None
+    ]
+    assert decode_sample(payload).equals(s)
