@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 
 import numpy as np
 
@@ -38,8 +39,8 @@ class FrameTransform:
     origin_xy: np.ndarray
     heading_rad: float
 
-    @property
-    def _rot_world_to_target(self) -> np.ndarray:
+    @cached_property
+    def _rot_world_to_target(self) -> np.ndarray:  # computed once per transform
         c, s = math.cos(self.heading_rad), math.sin(self.heading_rad)
         # row-vector convention: p_target = (p_world - o) @ R, R = [[c, -s], [s, c]]
         return np.array([[c, -s], [s, c]], dtype=np.float64)

@@ -111,6 +111,16 @@ def _agent_type_codes_of_series(types: pl.Series, default_codes: np.ndarray) -> 
 #: InputItem kind of a recording skipped by the "auto" policy (its location has case files).
 RECORDING_WITH_CASES = "recording_with_case_files"
 
+#: Columns parsed as numbers by the typed first read (:meth:`InteractionAdapter._load_csv`).
+NUMERIC_COLUMNS = (
+    "case_id", "frame_id", "timestamp_ms", "x", "y", "vx", "vy", "psi_rad", "length", "width",
+    "track_to_predict", "interesting_agent",
+)  # fmt: skip
+
+
+class _NeedStrings(Exception):
+    """The typed read met something only the string read can judge (or name) exactly."""
+
 
 class InteractionAdapter:
     """INTERACTION v1.2 :class:`~gneva_data.sources.base.SourceAdapter` (see module doc).
@@ -307,13 +317,36 @@ class InteractionAdapter:
             yield from self._read_case_file(item)
 
     # ------------------------------------------------------------------ helpers
-    def _load_csv(self, path: Path, required: tuple[str, ...]) -> pl.DataFrame:
+    def _load_csv(self, path: Path, required: tuple[str, ...], typed: bool) -> pl.DataFrame:
+        """The CSV with a ``_line`` column; all columns strings, or numbers typed.
+
+        ``typed``: the :data:`NUMERIC_COLUMNS` are parsed as Float64 by polars (2-3x faster
+        than strings + cast, same values); anything unusual raises :class:`_NeedStrings`
+        and the caller reads the file again as strings, which judges and names every cell.
+        """
+        if typed:
+            try:
+                with open(path, encoding="utf-8") as f:
+                    names = f.readline().rstrip("\r\n").split(",")
+                overrides = {n: pl.Float64 for n in names if n.strip() in NUMERIC_COLUMNS}
+                df = pl.read_csv(
+                    path, infer_schema_length=0, null_values=[""], schema_overrides=overrides
+                )
+            except (pl.exceptions.PolarsError, OSError, UnicodeDecodeError, ValueError):
+                raise _NeedStrings from None
+            if any(df[n].dtype != pl.Float64 for n in overrides):
+                raise _NeedStrings
+            return self._checked_frame(path, df, required)
         try:
             df = pl.read_csv(path, infer_schema_length=0, null_values=[""])
         except pl.exceptions.NoDataError:
             raise SchemaError(path, "empty file", expected=f"header {','.join(required)}") from None
         except (pl.exceptions.ComputeError, pl.exceptions.PolarsError, OSError) as exc:
             raise SchemaError(path, f"cannot parse CSV: {str(exc).splitlines()[0]}") from None
+        return self._checked_frame(path, df, required)
+
+    @staticmethod
+    def _checked_frame(path: Path, df: pl.DataFrame, required: tuple[str, ...]) -> pl.DataFrame:
         df = df.rename({c: c.strip() for c in df.columns})
         missing = [c for c in required if c not in df.columns]
         if missing:
@@ -341,6 +374,11 @@ class InteractionAdapter:
         """Column as float64 (NaN for empty); raise InputError at the first bad value."""
         if column not in df.columns:
             return np.full(df.height, np.nan)
+        if df[column].dtype == pl.Float64:  # typed read: only numbers and empty cells
+            typed = df[column]
+            if not allow_missing and (typed.is_null().any() or typed.is_nan().any()):
+                raise _NeedStrings  # the string read names the cell as it is written
+            return typed.fill_null(np.nan).to_numpy().astype(np.float64)
         raw = df[column].str.strip_chars()
         vals = raw.cast(pl.Float64, strict=False)
         bad = vals.is_null() & raw.is_not_null()
@@ -365,6 +403,8 @@ class InteractionAdapter:
         v = self._floats(path, df, column, allow_missing=False, case_col=case_col)
         bad = v != np.round(v)
         if bad.any():
+            if df[column].dtype == pl.Float64:
+                raise _NeedStrings
             i = int(np.argmax(bad))
             raise InputError(
                 path,
@@ -491,37 +531,11 @@ class InteractionAdapter:
     # --------------------------------------------------------------- case files
     def _read_case_file(self, item: InputItem) -> Iterator[Scenario | Rejected]:
         path = item.path
-        df = self._load_csv(path, CASE_COLUMNS)
         is_test = item.split == "test"
-        if is_test and "track_to_predict" not in df.columns:
-            raise SchemaError(
-                path,
-                "test case file lacks the target column",
-                line=1,
-                column="track_to_predict",
-                found=",".join(c for c in df.columns if c != "_line"),
-            )
-        case_f = self._floats(path, df, "case_id", allow_missing=False)
-        if (case_f != np.round(case_f)).any():
-            i = int(np.argmax(case_f != np.round(case_f)))
-            raise InputError(
-                path,
-                "case id is not an integer",
-                line=int(df["_line"][i]),
-                column="case_id",
-                found=repr(df["case_id"][i]),
-            )
-        case_ids = case_f.astype(np.int64)
-        tid = df["track_id"].str.strip_chars().fill_null("").to_numpy().astype(str)
-        default = np.where(
-            np.char.startswith(tid, "P"), AgentType.PEDESTRIAN.code, AgentType.VEHICLE.code
-        )
-        # integer case ids (messages print them as the strings "12", not "12.0")
-        df = df.with_columns(pl.Series("case_id", case_ids, dtype=pl.Int64))
-        cols = self._columns(path, df, "case_id", default)
-        flag = None
-        if is_test:
-            flag = self._floats(path, df, "track_to_predict", allow_missing=True) == 1
+        try:
+            cols, case_ids, flag = self._case_file_columns(item, typed=True)
+        except _NeedStrings:
+            cols, case_ids, flag = self._case_file_columns(item, typed=False)
         num_steps = self.history_steps if is_test else self.history_steps + self.future_steps
         track_order = self._track_order(cols["track_id"])
         order = np.lexsort((cols["frame_id"], case_ids))
@@ -543,6 +557,46 @@ class InteractionAdapter:
                 continue
             yield self._scenario(item, cid, cols, rows, steps, num_steps, flag, track_order)
 
+    def _case_file_columns(
+        self, item: InputItem, *, typed: bool
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
+        """(columns, case ids, test target flags or None) of a case file; see ``_load_csv``."""
+        path = item.path
+        df = self._load_csv(path, CASE_COLUMNS, typed)
+        is_test = item.split == "test"
+        if is_test and "track_to_predict" not in df.columns:
+            raise SchemaError(
+                path,
+                "test case file lacks the target column",
+                line=1,
+                column="track_to_predict",
+                found=",".join(c for c in df.columns if c != "_line"),
+            )
+        case_f = self._floats(path, df, "case_id", allow_missing=False)
+        if (case_f != np.round(case_f)).any():
+            if df["case_id"].dtype == pl.Float64:
+                raise _NeedStrings
+            i = int(np.argmax(case_f != np.round(case_f)))
+            raise InputError(
+                path,
+                "case id is not an integer",
+                line=int(df["_line"][i]),
+                column="case_id",
+                found=repr(df["case_id"][i]),
+            )
+        case_ids = case_f.astype(np.int64)
+        tid = df["track_id"].str.strip_chars().fill_null("").to_numpy().astype(str)
+        default = np.where(
+            np.char.startswith(tid, "P"), AgentType.PEDESTRIAN.code, AgentType.VEHICLE.code
+        )
+        # integer case ids (messages print them as the strings "12", not "12.0")
+        df = df.with_columns(pl.Series("case_id", case_ids, dtype=pl.Int64))
+        cols = self._columns(path, df, "case_id", default)
+        flag = None
+        if is_test:
+            flag = self._floats(path, df, "track_to_predict", allow_missing=True) == 1
+        return cols, case_ids, flag
+
     # --------------------------------------------------------------- recordings
     def pedestrian_files(self, vehicle_file: Path) -> list[Path]:
         """Pedestrian files merged with ``vehicle_file`` (see module doc)."""
@@ -555,17 +609,22 @@ class InteractionAdapter:
         num = m.group(2) if m else ""
         return [p for p in peds if p.name == f"pedestrian_tracks_{num}.csv"]
 
+    def _recording_columns(
+        self, path: Path, kind: AgentType, *, typed: bool
+    ) -> dict[str, np.ndarray]:
+        """Columns of one vehicle / pedestrian file of a recording; see ``_load_csv``."""
+        df = self._load_csv(path, RECORDING_COLUMNS, typed)
+        return self._columns(path, df, None, np.full(df.height, kind.code))
+
     def _read_recording(self, item: InputItem) -> Iterator[Scenario | Rejected]:
         frames: list[dict[str, np.ndarray]] = []
-        veh = self._load_csv(item.path, RECORDING_COLUMNS)
-        frames.append(
-            self._columns(item.path, veh, None, np.full(veh.height, AgentType.VEHICLE.code))
-        )
-        for p in self.pedestrian_files(item.path):
-            ped = self._load_csv(p, RECORDING_COLUMNS)
-            frames.append(
-                self._columns(p, ped, None, np.full(ped.height, AgentType.PEDESTRIAN.code))
-            )
+        files = [(item.path, AgentType.VEHICLE)]
+        files += [(p, AgentType.PEDESTRIAN) for p in self.pedestrian_files(item.path)]
+        for path, kind in files:
+            try:
+                frames.append(self._recording_columns(path, kind, typed=True))
+            except _NeedStrings:
+                frames.append(self._recording_columns(path, kind, typed=False))
         cols = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
         m = _TRACKS_FILE.match(item.path.name)
         rec = m.group(2) if m else item.path.stem

@@ -453,3 +453,35 @@ def test_recordings_of_locations_with_case_files_are_reported_not_read_twice(
     assert kinds == {"recording"}
     off = InteractionAdapter(interaction_root, include_recordings=False)
     assert not [i for i in off.discover(("train",)) if "recorded_trackfiles" in i.key]
+
+
+@pytest.mark.realdata
+def test_typed_first_read_gives_the_string_read_columns(adapter: InteractionAdapter) -> None:
+    """The fast typed CSV read and the careful string read agree on every real file."""
+    from gneva_data.types import AgentType as T
+
+    items = adapter.discover(("train", "val"))
+    assert {i.kind for i in items} == {"case_file", "recording"}
+    for item in items:
+        # the real files take the typed read (no fallback to strings)
+        assert adapter._load_csv(item.path, ("x",), typed=True)["x"].dtype == pl.Float64
+        if item.kind == "case_file":
+            fast = adapter._case_file_columns(item, typed=True)
+            slow = adapter._case_file_columns(item, typed=False)
+            assert np.array_equal(fast[1], slow[1]) and fast[2] is None and slow[2] is None
+            pairs = [(fast[0], slow[0])]
+        else:
+            paths = [(item.path, T.VEHICLE)]
+            paths += [(p, T.PEDESTRIAN) for p in adapter.pedestrian_files(item.path)]
+            pairs = [
+                (
+                    adapter._recording_columns(p, k, typed=True),
+                    adapter._recording_columns(p, k, typed=False),
+                )
+                for p, k in paths
+            ]
+        for a, b in pairs:
+            assert sorted(a) == sorted(b)
+            for name in a:
+                assert a[name].dtype == b[name].dtype, (item.key, name)
+                assert np.array_equal(a[name], b[name], equal_nan=a[name].dtype.kind == "f")
