@@ -69,7 +69,9 @@ def _print_summary(report: Any, strict: bool) -> None:
 @click.command("prep")
 @click.option(
     "--dataset",
-    type=click.Choice(["interaction", "argoverse", "argoverse1"], case_sensitive=False),
+    type=click.Choice(
+        ["interaction", "argoverse", "argoverse1", "argoverse2", "av2"], case_sensitive=False
+    ),
     help="Raw dataset format.",
 )
 @click.option(

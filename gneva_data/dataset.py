@@ -70,6 +70,41 @@ def cut_history(sample: Sample, history_steps: int) -> Sample:
     )
 
 
+def cut_future(sample: Sample, future_steps: int) -> Sample:
+    """Keep only the first ``future_steps`` ground-truth steps of ``sample`` (e.g. Argoverse 2's
+    60 future steps cut to the 30 of the other datasets for a cross-dataset protocol).
+
+    Samples without ground truth (test samples) are returned as they are.
+
+    Raises:
+        ConfigError: ``future_steps`` < 1 or more than the sample has.
+    """
+    t = sample.future_steps
+    if sample.target_future_xy is None or t == 0:
+        return sample
+    if not 1 <= future_steps <= t:
+        raise ConfigError(
+            f"sample {sample.sample_id}: future_steps must be in [1, {t}], found {future_steps}"
+        )
+    if future_steps == t:
+        return sample
+    h = sample.history_steps
+    fv, fh, fvalid = (
+        sample.target_future_vel,
+        sample.target_future_heading,
+        sample.target_future_valid,
+    )
+    assert fv is not None and fh is not None and fvalid is not None
+    return replace(
+        sample,
+        target_future_xy=sample.target_future_xy[:future_steps],
+        target_future_vel=fv[:future_steps],
+        target_future_heading=fh[:future_steps],
+        target_future_valid=fvalid[:future_steps],
+        timestamps_s=sample.timestamps_s[: h + future_steps],
+    )
+
+
 def _polyline_pieces(
     offsets_start: np.ndarray, offsets_end: np.ndarray, max_points: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -289,6 +324,8 @@ class GnevaDataset(Dataset[Sample]):
         sample_ids: Explicit sample ids (their order). All given filters apply together.
         history_steps: Cut every sample's history to its last ``history_steps`` steps
             (see :func:`cut_history`); needed to batch samples of different lengths.
+        future_steps: Cut every sample's ground truth to its first ``future_steps`` steps
+            (see :func:`cut_future`), e.g. 30 to score Argoverse 2 like the other datasets.
         max_polyline_points: L of :attr:`collate_fn`.
 
     Attributes:
@@ -308,6 +345,7 @@ class GnevaDataset(Dataset[Sample]):
         sample_ids: Sequence[str] | None = None,
         history_steps: int | None = None,
         max_polyline_points: int = DEFAULT_MAX_POLYLINE_POINTS,
+        future_steps: int | None = None,
     ) -> None:
         self.layout = CacheLayout(Path(cache))
         index = read_index(self.layout.root)
@@ -336,8 +374,17 @@ class GnevaDataset(Dataset[Sample]):
                     f"history_steps must be in [1, {shortest}] (the shortest history in the "
                     f"selection), found {history_steps}"
                 )
+        if future_steps is not None and index.height:
+            has = index.filter(pl.col("has_future"))
+            shortest_t = int(has["future_steps"].min()) if has.height else future_steps  # type: ignore[arg-type]
+            if not 1 <= future_steps <= shortest_t:
+                raise ConfigError(
+                    f"future_steps must be in [1, {shortest_t}] (the shortest future in the "
+                    f"selection), found {future_steps}"
+                )
         self.index = index
         self.history_steps = history_steps
+        self.future_steps = future_steps
         self.max_polyline_points = max_polyline_points
         shard_names, codes = np.unique(index["shard"].to_numpy().astype(str), return_inverse=True)
         self._shard_names: np.ndarray = shard_names
@@ -369,6 +416,8 @@ class GnevaDataset(Dataset[Sample]):
             raise CorruptShardError(e.shard, problem, sid) from e
         if self.history_steps is not None:
             sample = cut_history(sample, self.history_steps)
+        if self.future_steps is not None:
+            sample = cut_future(sample, self.future_steps)
         return sample
 
     def sample_id(self, i: int) -> str:

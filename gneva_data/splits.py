@@ -29,7 +29,7 @@ from gneva_data.errors import ConfigError
 from gneva_data.types import ScenarioLabel
 
 #: History steps H of each dataset's samples (DESIGN: INTERACTION 10, Argoverse 1 20).
-HISTORY_STEPS: dict[str, int] = {"interaction": 10, "argoverse1": 20}
+HISTORY_STEPS: dict[str, int] = {"interaction": 10, "argoverse1": 20, "argoverse2": 50}
 
 #: Columns written to a split file.
 SPLIT_COLUMNS: tuple[str, ...] = ("sample_id", "split", "location", "scenario_label")

@@ -38,6 +38,7 @@ class DatasetName(CodedEnum):
     INTERACTION = "interaction"
     ARGOVERSE1 = "argoverse1"
     SYNTH = "synth"  # reserved; synthetic data is written in the real formats and read as those
+    ARGOVERSE2 = "argoverse2"
 
 
 class Split(CodedEnum):
@@ -60,6 +61,10 @@ class AgentType(CodedEnum):
     PEDESTRIAN = "pedestrian"
     CYCLIST = "cyclist"
     UNKNOWN = "unknown"
+    # added with Argoverse 2 (Sample schema version 2); codes are append-only
+    BUS = "bus"
+    MOTORCYCLIST = "motorcyclist"
+    STATIC = "static"  # AV2 static / background / construction / riderless_bicycle objects
 
 
 class MapElementType(CodedEnum):
@@ -71,6 +76,10 @@ class MapElementType(CodedEnum):
     STOP_LINE = "stop_line"
     CROSSWALK = "crosswalk"
     OTHER = "other"
+    # added with Argoverse 2 (Sample schema version 2); codes are append-only
+    DRIVABLE_AREA_BOUNDARY = "drivable_area_boundary"
+    BIKE_LANE_CENTERLINE = "bike_lane_centerline"
+    BUS_LANE_CENTERLINE = "bus_lane_centerline"
 
 
 class TurnDirection(CodedEnum):

@@ -35,7 +35,9 @@ from gneva_data.sample import Sample
 from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType, ScenarioLabel
 
 SCHEMA_NAME = "gneva.Sample"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: AgentType / MapElementType codes added for Argoverse 2 (append-only)
+#: Payload versions this gneva decodes (version 1 payloads only use a subset of the codes).
+READABLE_SCHEMA_VERSIONS = (1, 2)
 MESSAGE_ENCODING = "gneva-ndarray-v1"
 #: Encoding string of the MCAP schema record (its data is :func:`schema_json`).
 SCHEMA_ENCODING = "gneva-schema-json"
@@ -191,7 +193,7 @@ def decode_sample(b: bytes | bytearray | memoryview) -> Sample:
         raise SampleDecodeError(f"payload truncated: header needs {hend} bytes, found {n}")
     try:
         h = json.loads(buf[_PREFIX.size : hend])
-        if h["v"] != SCHEMA_VERSION:
+        if h["v"] not in READABLE_SCHEMA_VERSIONS:
             raise SampleDecodeError(
                 f"payload schema version {h['v']}, this gneva reads {SCHEMA_VERSION}"
             )

@@ -183,7 +183,8 @@ def options_fingerprint(options: dict[str, Any]) -> str:
 def _items_per_unit(item: InputItem, override: int | None) -> int:
     if override is not None:
         return max(1, int(override))
-    return ARGOVERSE_ITEMS_PER_UNIT if item.kind == "forecasting_csv" else 1
+    # one-scenario files (Argoverse 1 CSVs, Argoverse 2 scenarios) are grouped
+    return ARGOVERSE_ITEMS_PER_UNIT if item.kind in ("forecasting_csv", "av2_scenario") else 1
 
 
 def plan_units(

@@ -13,6 +13,8 @@ DATASET_ALIASES = {
     "interaction": "interaction",
     "argoverse": "argoverse1",
     "argoverse1": "argoverse1",
+    "argoverse2": "argoverse2",
+    "av2": "argoverse2",
 }
 
 
@@ -32,6 +34,10 @@ def get_adapter(name: str, raw_root: str | Path, **options: Any) -> SourceAdapte
         from gneva_data.sources.argoverse1 import Argoverse1Adapter
 
         return Argoverse1Adapter(Path(raw_root), **options)
+    if canonical == "argoverse2":
+        from gneva_data.sources.argoverse2 import Argoverse2Adapter
+
+        return Argoverse2Adapter(Path(raw_root), **options)
     from gneva_data.sources.interaction import InteractionAdapter
 
     return InteractionAdapter(Path(raw_root), **options)

@@ -1,0 +1,382 @@
+"""Argoverse 2 motion-forecasting adapter (scenario Parquet + per-scenario log map JSON).
+
+Expected layout (as the official tarballs extract)::
+
+    RAW_ROOT/train/<scenario_id>/scenario_<scenario_id>.parquet   110 steps (H = 50, T = 60)
+    RAW_ROOT/train/<scenario_id>/log_map_archive_<scenario_id>.json
+    RAW_ROOT/val/<scenario_id>/...                                110 steps
+    RAW_ROOT/test/<scenario_id>/...                               50 steps (history only)
+
+A folder holding ``<scenario_id>/`` folders directly (no split level) is read as split
+``default_split``. One Parquet file = one scenario at 10 Hz, one row per (track, timestep):
+``observed, track_id, object_type, object_category, timestep, position_x, position_y, heading,
+velocity_x, velocity_y, scenario_id, start_timestamp, end_timestamp, num_timestamps,
+focal_track_id, city`` (newer files add ``map_id`` and ``slice_id``; extra columns are ignored).
+Step t's time is ``linspace(start_timestamp, end_timestamp, num_timestamps)[t]`` (ns → s, as
+the ``av2`` package computes it).
+
+Targets: the focal track (``object_category`` 3) by default; ``targets="scored"`` also takes the
+scored tracks (category 2) observed at the last history step. Every other track is context.
+Object types: vehicle → vehicle, bus → bus, pedestrian, cyclist, motorcyclist → their own
+codes, static / background / construction / riderless_bicycle → static, unknown → unknown.
+No sizes in the format (NaN). Headings and velocities are the file's. Scenario label: urban;
+location: the city (``austin``, ``pittsburgh``, …).
+
+Every scenario has its own map (``log_map_archive_*.json``); :meth:`Argoverse2Adapter.map_index`
+returns the index of the map of the scenario :meth:`~Argoverse2Adapter.read` yielded last for
+that city (prep asks for it right after reading a scenario).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from gneva_data.errors import InputError, MapError, SchemaError
+from gneva_data.maps.argoverse2_map import read_av2_map_json
+from gneva_data.maps.vector_map import MapIndex
+from gneva_data.scenario import Scenario
+from gneva_data.sources.base import InputItem, Rejected
+from gneva_data.types import AgentType, ScenarioLabel
+
+#: Columns every AV2 scenario Parquet must have (any order; extra columns ignored).
+REQUIRED_COLUMNS: tuple[str, ...] = (
+    "observed",
+    "track_id",
+    "object_type",
+    "object_category",
+    "timestep",
+    "position_x",
+    "position_y",
+    "heading",
+    "velocity_x",
+    "velocity_y",
+    "scenario_id",
+    "start_timestamp",
+    "end_timestamp",
+    "num_timestamps",
+    "focal_track_id",
+    "city",
+)
+SPLITS: tuple[str, ...] = ("train", "val", "test")
+HISTORY_STEPS = 50
+FUTURE_STEPS = 60
+#: TrackCategory codes of the format.
+CATEGORY_TRACK_FRAGMENT, CATEGORY_UNSCORED, CATEGORY_SCORED, CATEGORY_FOCAL = 0, 1, 2, 3
+#: AV2 object_type → AgentType.
+OBJECT_TYPES: dict[str, AgentType] = {
+    "vehicle": AgentType.VEHICLE,
+    "bus": AgentType.BUS,
+    "pedestrian": AgentType.PEDESTRIAN,
+    "cyclist": AgentType.CYCLIST,
+    "motorcyclist": AgentType.MOTORCYCLIST,
+    "static": AgentType.STATIC,
+    "background": AgentType.STATIC,
+    "construction": AgentType.STATIC,
+    "riderless_bicycle": AgentType.STATIC,
+    "unknown": AgentType.UNKNOWN,
+}
+TARGET_POLICIES: tuple[str, ...] = ("focal", "scored")
+#: Work-unit kind of one AV2 scenario (prep groups many per unit).
+KIND = "av2_scenario"
+
+
+def scenario_files(folder: Path) -> tuple[Path, Path] | None:
+    """(scenario parquet, map json) of a scenario folder, or None when it is not one."""
+    sid = folder.name
+    pq = folder / f"scenario_{sid}.parquet"
+    js = folder / f"log_map_archive_{sid}.json"
+    if pq.is_file():
+        return pq, js
+    found = sorted(folder.glob("scenario_*.parquet"))
+    if len(found) == 1:
+        maps = sorted(folder.glob("log_map_archive_*.json"))
+        return found[0], (maps[0] if len(maps) == 1 else js)
+    return None
+
+
+class Argoverse2Adapter:
+    """Reads Argoverse 2 motion-forecasting scenarios into :class:`Scenario` objects.
+
+    Args:
+        raw_root: Folder with ``train/ val/ test/`` (each ``<id>/scenario_<id>.parquet`` +
+            ``log_map_archive_<id>.json``), or one folder of scenario folders.
+        targets: ``focal`` (the focal track, the official single-agent task) or ``scored``
+            (focal + scored tracks observed at the last history step).
+        default_split: Split of the scenarios of a folder without split level.
+    """
+
+    name = "argoverse2"
+    history_steps = HISTORY_STEPS
+    future_steps = FUTURE_STEPS
+
+    def __init__(
+        self, raw_root: Path, *, targets: str = "focal", default_split: str = "train"
+    ) -> None:
+        self.raw_root = Path(raw_root)
+        if targets not in TARGET_POLICIES:
+            raise InputError(
+                None,
+                "unknown target policy",
+                column="targets",
+                expected=list(TARGET_POLICIES),
+                found=targets,
+            )
+        if default_split not in SPLITS:
+            raise InputError(
+                None,
+                "unknown default_split",
+                column="default_split",
+                expected=list(SPLITS),
+                found=default_split,
+            )
+        self.targets = targets
+        self.default_split = default_split
+        self._maps: dict[Path, Path] = {}  # scenario parquet → its map json
+        self._indexes: dict[str, MapIndex] = {}  # city → map index of the last scenario read
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_indexes"] = {}
+        return state
+
+    # ------------------------------------------------------------------ discovery
+    def _scenario_dirs(self, folder: Path) -> list[Path]:
+        return sorted(p for p in folder.iterdir() if p.is_dir() and scenario_files(p))
+
+    def discover(self, splits: tuple[str, ...]) -> list[InputItem]:
+        """Scenario Parquet files of ``splits``, sorted by key (``{split}/{id}/scenario_{id}.parquet``).
+
+        Raises:
+            InputError: unknown split, missing raw root, or no scenario found for ``splits``.
+        """
+        for s in splits:
+            if s not in SPLITS:
+                raise InputError(self.raw_root, "unknown split", expected=list(SPLITS), found=s)
+        if not self.raw_root.is_dir():
+            raise InputError(self.raw_root, "raw root folder does not exist")
+        found: list[tuple[Path, Path, str]] = []
+        if any((self.raw_root / s).is_dir() for s in SPLITS):
+            for s in splits:
+                if (self.raw_root / s).is_dir():
+                    for d in self._scenario_dirs(self.raw_root / s):
+                        pq, js = scenario_files(d) or (d, d)
+                        found.append((pq, js, s))
+        elif self.default_split in splits:
+            for d in self._scenario_dirs(self.raw_root):
+                pq, js = scenario_files(d) or (d, d)
+                found.append((pq, js, self.default_split))
+        if not found:
+            raise InputError(
+                self.raw_root,
+                f"no Argoverse 2 scenarios for splits {list(splits)}",
+                expected="{split}/<scenario_id>/scenario_<scenario_id>.parquet",
+                found="none",
+            )
+        items = []
+        for pq, js, s in found:
+            self._maps[pq] = js
+            items.append(
+                InputItem(key=pq.relative_to(self.raw_root).as_posix(), path=pq, split=s, kind=KIND)
+            )
+        return sorted(items, key=lambda it: it.key)
+
+    # ------------------------------------------------------------------ reading
+    def map_file(self, scenario_parquet: Path) -> Path:
+        js = self._maps.get(scenario_parquet)
+        if js is None:
+            js = (scenario_files(scenario_parquet.parent) or (scenario_parquet, Path()))[1]
+        return js
+
+    def read(self, item: InputItem) -> Iterator[Scenario | Rejected]:
+        """The one scenario of a Parquet file (its map loaded for :meth:`map_index`), or a
+        :class:`Rejected` if no target is observed at the last history step.
+
+        Raises:
+            SchemaError: missing columns, wrong types, nulls, unknown object type, several
+                scenario ids / cities / focal tracks in the file, duplicate (track, timestep).
+            InputError: bad step count, timesteps out of range, no focal track rows.
+            MapError: the scenario's map is missing or malformed.
+        """
+        sc = read_scenario_parquet(item.path, split=item.split, targets=self.targets)
+        js = self.map_file(item.path)
+        if not js.is_file():
+            raise MapError(js, "the scenario's log map archive is missing")
+        self._indexes[sc.location] = MapIndex(read_av2_map_json(js, name=sc.location))
+        h = sc.history_steps
+        observed = sc.valid[sc.target_rows, h - 1]
+        if not observed.any():
+            yield Rejected(
+                key=f"{item.key}#{sc.scenario_id}",
+                reason=(
+                    f"{item.path}: focal track {sc.track_ids[sc.target_rows[0]]} is not "
+                    f"observed at the last history step {h}"
+                ),
+            )
+            return
+        sc.target_rows = sc.target_rows[observed]
+        yield sc
+
+    def map_index(self, location: str) -> MapIndex:
+        """The map index of the scenario of city ``location`` that :meth:`read` yielded last.
+
+        Raises:
+            MapError: no scenario of that city was read yet.
+        """
+        index = self._indexes.get(location)
+        if index is None:
+            raise MapError(
+                self.raw_root, f"no Argoverse 2 scenario of city {location!r} was read yet"
+            )
+        return index
+
+
+# ---------------------------------------------------------------------- Parquet reading
+def _one_value(df: pl.DataFrame, col: str, path: Path) -> Any:
+    values = df[col].unique()
+    if len(values) != 1:
+        raise SchemaError(
+            path, f"column {col} must hold one value", column=col, found=values.to_list()[:5]
+        )
+    return values[0]
+
+
+def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> Scenario:
+    """One AV2 scenario Parquet → :class:`Scenario` (city frame; heading / velocity given).
+
+    Agent order: the focal track, then the other tracks in order of first appearance.
+    Steps: ``num_timestamps`` (110) for train / val, the history (50) for test.
+
+    Raises:
+        SchemaError / InputError: see :meth:`Argoverse2Adapter.read`.
+    """
+    path = Path(path)
+    try:
+        df = pl.read_parquet(path)
+    except (OSError, pl.exceptions.PolarsError) as e:
+        raise InputError(path, f"cannot read Parquet file: {e}") from None
+    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
+    if missing:
+        raise SchemaError(
+            path, "missing columns", expected=list(REQUIRED_COLUMNS), found=df.columns
+        )
+    if df.height == 0:
+        raise SchemaError(path, "no rows")
+    nulls = [c for c in REQUIRED_COLUMNS if df[c].null_count()]
+    if nulls:
+        raise SchemaError(path, "null values", column=nulls[0], found=df[nulls[0]].null_count())
+    try:
+        df = df.with_columns(
+            pl.col("track_id").cast(pl.String),
+            pl.col("focal_track_id").cast(pl.String),
+            pl.col("object_type").cast(pl.String),
+            pl.col("scenario_id").cast(pl.String),
+            pl.col("city").cast(pl.String),
+            pl.col("observed").cast(pl.Boolean),
+            pl.col("object_category", "timestep", "num_timestamps").cast(pl.Int64),
+            pl.col(
+                "position_x",
+                "position_y",
+                "heading",
+                "velocity_x",
+                "velocity_y",
+                "start_timestamp",
+                "end_timestamp",
+            ).cast(pl.Float64),
+        )
+    except pl.exceptions.PolarsError as e:
+        raise SchemaError(path, f"column of the wrong type: {e}") from None
+    scenario_id = str(_one_value(df, "scenario_id", path))
+    focal = str(_one_value(df, "focal_track_id", path))
+    city = str(_one_value(df, "city", path))
+    n_ts = int(_one_value(df, "num_timestamps", path))
+    t0 = float(_one_value(df, "start_timestamp", path))
+    t1 = float(_one_value(df, "end_timestamp", path))
+    if n_ts <= HISTORY_STEPS:
+        raise InputError(
+            path, "too few time steps", column="num_timestamps", expected="> 50", found=n_ts
+        )
+    steps = HISTORY_STEPS if split == "test" else n_ts
+    ts = df["timestep"].to_numpy()
+    if ts.min() < 0 or ts.max() >= steps:
+        raise InputError(
+            path,
+            "timestep out of range",
+            column="timestep",
+            expected=f"0..{steps - 1} ({split})",
+            found=[int(ts.min()), int(ts.max())],
+        )
+    types = df["object_type"].to_numpy().astype(str)
+    bad = sorted(set(np.unique(types).tolist()) - set(OBJECT_TYPES))
+    if bad:
+        raise SchemaError(
+            path,
+            "unknown object_type",
+            column="object_type",
+            expected=sorted(OBJECT_TYPES),
+            found=bad,
+        )
+    # tracks in order of first appearance, the focal track first
+    tracks = df["track_id"].unique(maintain_order=True).to_numpy().astype(str)
+    if focal not in set(tracks.tolist()):
+        raise InputError(path, f"no rows of the focal track {focal}", column="focal_track_id")
+    tracks = np.concatenate([[focal], tracks[tracks != focal]])
+    row_of = {t: i for i, t in enumerate(tracks.tolist())}
+    a = len(tracks)
+    agent = np.array([row_of[t] for t in df["track_id"].to_list()], dtype=np.int64)
+    flat = agent * steps + ts
+    if np.unique(flat).size != flat.size:
+        raise SchemaError(path, "duplicate (track_id, timestep) rows", column="timestep")
+    valid = np.zeros(a * steps, dtype=bool)
+    valid[flat] = True
+    observed = df["observed"].to_numpy()
+    if (observed != (ts < HISTORY_STEPS)).any():
+        raise SchemaError(
+            path,
+            "'observed' must be True exactly at timesteps < 50",
+            column="observed",
+            found=int((observed != (ts < HISTORY_STEPS)).sum()),
+        )
+
+    def grid(cols: tuple[str, ...]) -> np.ndarray:
+        out = np.zeros((a * steps, len(cols)), dtype=np.float64)
+        out[flat] = np.stack([df[c].to_numpy() for c in cols], axis=1)
+        return out.reshape(a, steps, len(cols))
+
+    xy = grid(("position_x", "position_y"))
+    vel = grid(("velocity_x", "velocity_y"))
+    heading = grid(("heading",))[..., 0]
+    if not (np.isfinite(xy).all() and np.isfinite(vel).all() and np.isfinite(heading).all()):
+        raise InputError(path, "non-finite position, velocity or heading")
+    type_codes = {k: v.code for k, v in OBJECT_TYPES.items()}
+    agent_type = np.zeros(a, dtype=np.uint8)
+    agent_type[agent] = [type_codes[t] for t in types.tolist()]
+    category = np.zeros(a, dtype=np.int64)
+    category[agent] = df["object_category"].to_numpy()
+    target_rows = [0]
+    if targets == "scored":
+        scored = np.flatnonzero(category == CATEGORY_SCORED)
+        target_rows += [int(r) for r in scored if r != 0]
+    timestamps = np.linspace(t0, t1, num=n_ts)[:steps] / 1e9
+    return Scenario(
+        dataset="argoverse2",
+        split=split,
+        location=city,
+        scenario_id=scenario_id,
+        scenario_label=ScenarioLabel.URBAN,
+        track_ids=tracks,
+        agent_type=agent_type,
+        xy=xy,
+        vel=vel,
+        heading=heading,
+        valid=valid.reshape(a, steps),
+        size=np.full((a, 2), np.nan, dtype=np.float32),
+        timestamps_s=timestamps,
+        history_steps=HISTORY_STEPS,
+        target_rows=np.array(target_rows, dtype=np.int64),
+        source=str(path),
+    )

@@ -1,0 +1,352 @@
+"""Argoverse 2 adapter: the 4 real scenarios (two Parquet schemas, one 50-step test scenario),
+both cache formats, agreement with the ``av2`` package's own loaders, bad input."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+import shapely
+
+from gneva_data.cache.check import check_cache
+from gneva_data.cache.layout import read_index
+from gneva_data.cache.prep import plan_units, prep
+from gneva_data.cache.shards import ShardFormat
+from gneva_data.dataset import GnevaDataset, cut_future
+from gneva_data.errors import InputError, MapError, SchemaError
+from gneva_data.maps.argoverse2_map import LANE_TYPE_CENTERLINE, boundary_type, read_av2_map_json
+from gneva_data.sample import FrameTransform
+from gneva_data.scenario import build_samples, complete_kinematics
+from gneva_data.sources import canonical_dataset, get_adapter
+from gneva_data.sources.argoverse2 import (
+    HISTORY_STEPS,
+    OBJECT_TYPES,
+    Argoverse2Adapter,
+    read_scenario_parquet,
+)
+from gneva_data.sources.base import Rejected
+from gneva_data.splits import HISTORY_STEPS as SPLIT_HISTORY_STEPS
+from gneva_data.types import AgentType, MapElementType, ScenarioLabel
+
+SCENARIOS = {  # split → scenario ids of ../shared/data/argoverse2
+    "train": ["0a0a2bb7-c4f4-44cd-958a-9ee15cb34aca"],
+    "val": ["00a0ec58-1fb9-4a2b-bfd7-f4e5da7a9eff", "0a1e6f0a-1817-4a98-b02e-db8c9327d151"],
+    "test": ["0a0af725-fbc3-41de-b969-3be718f694e2"],
+}
+ALL_IDS = [(s, i) for s, ids in SCENARIOS.items() for i in ids]
+
+
+@pytest.fixture(scope="module")
+def av2_root(shared_data: Path) -> Path:
+    root = shared_data / "argoverse2"
+    if not root.is_dir():
+        pytest.skip(f"Argoverse 2 sample scenarios not found in {root}")
+    return root
+
+
+@pytest.fixture(scope="module")
+def adapter(av2_root: Path) -> Argoverse2Adapter:
+    ad = get_adapter("argoverse2", av2_root)
+    assert isinstance(ad, Argoverse2Adapter)
+    return ad
+
+
+def _files(root: Path, split: str, sid: str) -> tuple[Path, Path]:
+    folder = root / split / sid
+    return folder / f"scenario_{sid}.parquet", folder / f"log_map_archive_{sid}.json"
+
+
+@pytest.fixture(scope="module")
+def expected(adapter: Argoverse2Adapter) -> dict:
+    """sample id → Sample, built directly from the adapter (r = 50 m)."""
+    out = {}
+    for item in adapter.discover(("train", "val", "test")):
+        for sc in adapter.read(item):
+            assert not isinstance(sc, Rejected)
+            complete_kinematics(sc)
+            for s in build_samples(sc, adapter.map_index(sc.location), 50.0):
+                s.validate()
+                out[s.sample_id] = s
+    return out
+
+
+# ------------------------------------------------------------------ discovery and reading
+def test_registry_names() -> None:
+    assert canonical_dataset("argoverse2") == canonical_dataset("AV2") == "argoverse2"
+    assert SPLIT_HISTORY_STEPS["argoverse2"] == HISTORY_STEPS == 50
+
+
+def test_discover_all_four_and_units(adapter: Argoverse2Adapter) -> None:
+    items = adapter.discover(("train", "val", "test"))
+    assert [(it.split, Path(it.key).parent.name) for it in items] == sorted(ALL_IDS)
+    assert {it.kind for it in items} == {"av2_scenario"}
+    assert [it.key for it in adapter.discover(("val",))] == [
+        f"val/{i}/scenario_{i}.parquet" for i in SCENARIOS["val"]
+    ]
+    # prep groups many scenarios per work unit (one per split here), like Argoverse 1 CSVs
+    units = plan_units(items, "fp")
+    assert [len(u.items) for u in units] == [1, 1, 2]
+
+
+def test_both_parquet_schemas_read(av2_root: Path) -> None:
+    schemas = set()
+    for split, sid in ALL_IDS:
+        pq, _ = _files(av2_root, split, sid)
+        df = pl.read_parquet(pq)
+        schemas.add(tuple(df.columns))
+        sc = read_scenario_parquet(pq, split=split)
+        assert sc.scenario_id == sid and sc.dataset == "argoverse2"
+        assert sc.scenario_label == ScenarioLabel.URBAN
+        assert sc.location == df["city"][0]
+        assert sc.track_ids[0] == df["focal_track_id"][0]
+        assert sc.num_steps == (50 if split == "test" else 110)
+        assert sc.history_steps == 50
+        assert int(sc.valid.sum()) == df.height  # one valid cell per row
+        assert np.allclose(np.diff(sc.timestamps_s), 0.1, atol=1e-6)  # 10 Hz
+    assert len(schemas) == 2  # with and without map_id / slice_id
+
+
+def test_every_sample_validates_and_test_is_history_only(expected: dict) -> None:
+    assert len(expected) == 4  # one focal target per scenario
+    by_split = {s.split: s for s in expected.values()}
+    for s in expected.values():
+        assert s.history_steps == 50
+        assert s.map_points.shape[0] > 0 and s.num_agents > 1
+        assert s.agent_xy[0, -1].tolist() == [0.0, 0.0]
+    test = by_split["test"]
+    assert test.future_steps == 0 and test.target_future_xy is None
+    assert test.timestamps_s.shape == (50,)
+    for split in ("train", "val"):
+        s = by_split[split]
+        assert s.future_steps == 60 and bool(s.target_future_valid.all())
+
+
+def test_targets_scored_adds_scored_tracks(av2_root: Path) -> None:
+    ad = Argoverse2Adapter(av2_root, targets="scored")
+    n_focal = n_scored = 0
+    for item in ad.discover(("train", "val")):
+        for sc in ad.read(item):
+            assert not isinstance(sc, Rejected)
+            df = pl.read_parquet(item.path)
+            scored = df.filter(pl.col("object_category") == 2)["track_id"].unique().to_list()
+            observed = {t for t in scored if t in set(sc.track_ids[sc.valid[:, HISTORY_STEPS - 1]])}
+            assert set(sc.track_ids[sc.target_rows[1:]]) == observed
+            n_focal += 1
+            n_scored += len(sc.target_rows) - 1
+    assert n_focal == 3 and n_scored > 0
+    with pytest.raises(InputError, match="target policy"):
+        Argoverse2Adapter(av2_root, targets="all")
+
+
+def test_adapter_pickles_without_indexes(adapter: Argoverse2Adapter) -> None:
+    item = adapter.discover(("train",))[0]
+    list(adapter.read(item))
+    clone = pickle.loads(pickle.dumps(adapter))
+    assert clone._indexes == {} and clone.raw_root == adapter.raw_root
+
+
+# ------------------------------------------------------------------ caches
+@pytest.mark.parametrize("fmt", [ShardFormat.MCAP, ShardFormat.PARQUET], ids=["mcap", "parquet"])
+def test_round_trip_through_cache(
+    tmp_path: Path, av2_root: Path, expected: dict, fmt: ShardFormat
+) -> None:
+    out = tmp_path / "cache"
+    report = prep("argoverse2", av2_root, out, fmt=fmt, workers=1, progress=False)
+    assert report.merged and report.samples_written == 4 and not report.rejections
+    index = read_index(out)
+    assert sorted(index["sample_id"].to_list()) == sorted(expected)
+    assert set(index["dataset"].to_list()) == {"argoverse2"}
+    assert index.filter(pl.col("split") == "test")["has_future"].to_list() == [False]
+    ds = GnevaDataset(out)
+    got = {ds.sample_id(i): ds[i] for i in range(len(ds))}
+    assert [k for k in expected if not got[k].equals(expected[k])] == []
+    checked = check_cache(out, deep=True)
+    assert checked.ok and checked.problems == [] and checked.samples_checked == 4
+
+
+def test_history_and_future_cuts(tmp_path: Path, av2_root: Path) -> None:
+    out = tmp_path / "cache"
+    prep("argoverse2", av2_root, out, workers=1, progress=False, map_radius_m=10.0)
+    full = GnevaDataset(out, "val")
+    cut = GnevaDataset(out, "val", history_steps=10, future_steps=30)
+    for i in range(len(full)):
+        a, b = full[i], cut[i]
+        assert b.history_steps == 10 and b.future_steps == 30
+        assert np.array_equal(b.agent_xy, a.agent_xy[:, -10:])
+        assert np.array_equal(b.target_future_xy, a.target_future_xy[:30])
+        assert np.array_equal(b.timestamps_s, a.timestamps_s[40:80])
+        b.validate()
+    test = GnevaDataset(out, "test", future_steps=30)[0]
+    assert test.future_steps == 0  # nothing to cut on a history-only sample
+    first = full[0]
+    assert cut_future(first, 60) is first
+    with pytest.raises(Exception, match="future_steps"):
+        GnevaDataset(out, "val", future_steps=61)
+
+
+# ------------------------------------------------------------------ the av2 package as oracle
+def test_tracks_agree_with_av2_loader(av2_root: Path) -> None:
+    ser = pytest.importorskip(
+        "av2.datasets.motion_forecasting.scenario_serialization",
+        reason="the av2 package (pip install av2) is the oracle",
+    )
+    n_states = 0
+    for split, sid in ALL_IDS:
+        pq, _ = _files(av2_root, split, sid)
+        ref = ser.load_argoverse_scenario_parquet(pq)
+        sc = read_scenario_parquet(pq, split=split)
+        assert ref.scenario_id == sc.scenario_id and ref.city_name == sc.location
+        assert ref.focal_track_id == sc.track_ids[0]
+        assert np.allclose(ref.timestamps_ns[: sc.num_steps] / 1e9, sc.timestamps_s)
+        rows = {t: i for i, t in enumerate(sc.track_ids.tolist())}
+        assert set(rows) == {t.track_id for t in ref.tracks}
+        for track in ref.tracks:
+            r = rows[track.track_id]
+            assert sc.agent_type[r] == OBJECT_TYPES[track.object_type.value].code
+            steps = np.array([s.timestep for s in track.object_states])
+            assert np.array_equal(np.flatnonzero(sc.valid[r]), np.sort(steps))
+            pos = np.array([s.position for s in track.object_states])
+            vel = np.array([s.velocity for s in track.object_states])
+            head = np.array([s.heading for s in track.object_states])
+            assert np.array_equal(sc.xy[r, steps], pos)
+            assert np.array_equal(sc.vel[r, steps], vel)
+            assert np.array_equal(sc.heading[r, steps], head)
+            observed = np.array([s.observed for s in track.object_states])
+            assert np.array_equal(observed, steps < HISTORY_STEPS)
+            n_states += len(steps)
+    assert n_states > 5000
+
+
+def test_lane_geometry_agrees_with_av2_map(av2_root: Path) -> None:
+    map_api = pytest.importorskip(
+        "av2.map.map_api", reason="the av2 package (pip install av2) is the oracle"
+    )
+    worst_center = 0.0
+    n_lanes = 0
+    for split, sid in ALL_IDS:
+        _, js = _files(av2_root, split, sid)
+        ref = map_api.ArgoverseStaticMap.from_json(js)
+        vm = read_av2_map_json(js)
+        lane_ids = set(ref.get_scenario_lane_segment_ids())
+        polys_of: dict[int, list[int]] = {}
+        for p, pid in enumerate(vm.polyline_ids.tolist()):
+            polys_of.setdefault(pid, []).append(p)
+        for lid in lane_ids:
+            ls = ref.vector_lane_segments[lid]
+            center, left, right = (vm.polyline(p) for p in polys_of[lid])
+            assert np.array_equal(left, ls.left_lane_boundary.xyz[:, :2])
+            assert np.array_equal(right, ls.right_lane_boundary.xyz[:, :2])
+            t_center, t_left, t_right = (vm.types[p] for p in polys_of[lid])
+            assert t_center == LANE_TYPE_CENTERLINE[ls.lane_type.value].code
+            assert t_left == boundary_type(ls.left_mark_type.value).code
+            assert t_right == boundary_type(ls.right_mark_type.value).code
+            assert vm.attrs[polys_of[lid][0], 2] == float(ls.is_intersection)
+            assert vm.lane_successors[lid] == list(ls.successors)
+            assert vm.lane_predecessors[lid] == list(ls.predecessors)
+            assert vm.lane_neighbors[lid] == (ls.left_neighbor_id, ls.right_neighbor_id)
+            # the file's centreline vs the one av2 infers from the boundaries
+            inferred = shapely.LineString(ref.get_lane_segment_centerline(lid)[:, :2])
+            d = shapely.distance(shapely.points(center), inferred).max()
+            worst_center = max(worst_center, float(d))
+            n_lanes += 1
+        for cid, pc in ref.vector_pedestrian_crossings.items():
+            e1, e2 = (vm.polyline(p) for p in polys_of[cid])
+            assert np.array_equal(e1, pc.edge1.xyz[:, :2])
+            assert np.array_equal(e2, pc.edge2.xyz[:, :2])
+        for did, da in ref.vector_drivable_areas.items():
+            (ring,) = (vm.polyline(p) for p in polys_of[did])
+            assert np.array_equal(ring[: len(da.xyz)], da.xyz[:, :2])
+        assert vm.num_elements == len(lane_ids) + len(ref.vector_pedestrian_crossings) + len(
+            ref.vector_drivable_areas
+        )
+    assert n_lanes == 321
+    assert worst_center < 0.5, worst_center  # 0.36 m on the 4 real maps
+
+
+def test_map_types_and_crop(expected: dict, av2_root: Path) -> None:
+    _, js = _files(av2_root, "val", SCENARIOS["val"][1])
+    vm = read_av2_map_json(js)
+    kinds = set(MapElementType.decode(vm.types))
+    assert {
+        MapElementType.LANE_CENTERLINE,
+        MapElementType.BIKE_LANE_CENTERLINE,
+        MapElementType.LANE_BOUNDARY_SOLID,
+        MapElementType.LANE_BOUNDARY_DASHED,
+        MapElementType.LANE_BOUNDARY_VIRTUAL,
+        MapElementType.CROSSWALK,
+        MapElementType.DRIVABLE_AREA_BOUNDARY,
+    } <= kinds
+    assert boundary_type("DOUBLE_SOLID_YELLOW") == MapElementType.LANE_BOUNDARY_SOLID
+    assert boundary_type("DASH_SOLID_WHITE") == MapElementType.LANE_BOUNDARY_DASHED
+    assert boundary_type("NONE") == MapElementType.LANE_BOUNDARY_VIRTUAL
+    # the crop of a sample: its points back in the world lie on polylines of the map
+    s = next(v for v in expected.values() if SCENARIOS["val"][1] in v.sample_id)
+    world = FrameTransform(s.origin_xy, s.heading_rad).points_to_world(s.map_points)
+    all_pts = {tuple(np.round(p, 3)) for p in vm.points_xy.tolist()}
+    assert all(tuple(np.round(p, 3)) in all_pts for p in world.tolist())
+    assert set(AgentType.decode(s.agent_type)) <= set(OBJECT_TYPES.values())
+
+
+# ------------------------------------------------------------------ bad input
+def _copy_scenario(av2_root: Path, tmp_path: Path, split: str = "val") -> tuple[Path, Path]:
+    sid = SCENARIOS[split][0]
+    dst = tmp_path / "raw" / split / sid
+    shutil.copytree(av2_root / split / sid, dst)
+    for f in dst.iterdir():
+        f.chmod(0o644)
+    return _files(tmp_path / "raw", split, sid)
+
+
+def test_bad_parquet_is_named(av2_root: Path, tmp_path: Path) -> None:
+    pq, _ = _copy_scenario(av2_root, tmp_path)
+    df = pl.read_parquet(pq)
+    df.drop("heading").write_parquet(pq)
+    with pytest.raises(SchemaError, match="missing columns"):
+        read_scenario_parquet(pq, split="val")
+    df.with_columns(pl.lit("spaceship").alias("object_type")).write_parquet(pq)
+    with pytest.raises(SchemaError, match="object_type"):
+        read_scenario_parquet(pq, split="val")
+    pl.concat([df, df.head(1)]).write_parquet(pq)
+    with pytest.raises(SchemaError, match="duplicate"):
+        read_scenario_parquet(pq, split="val")
+    df.with_columns(pl.col("timestep") + 5).write_parquet(pq)
+    with pytest.raises(InputError, match="timestep out of range"):
+        read_scenario_parquet(pq, split="val")
+
+
+def test_missing_or_bad_map(av2_root: Path, tmp_path: Path) -> None:
+    pq, js = _copy_scenario(av2_root, tmp_path)
+    ad = Argoverse2Adapter(tmp_path / "raw")
+    (item,) = ad.discover(("val",))
+    data = json.loads(js.read_text())
+    js.write_text(json.dumps({"drivable_areas": {}}))
+    with pytest.raises(MapError, match="lane_segments"):
+        list(ad.read(item))
+    lane = next(iter(data["lane_segments"].values()))
+    lane["lane_type"] = "HOVERCRAFT"
+    js.write_text(json.dumps(data))
+    with pytest.raises(MapError, match="lane_type"):
+        list(ad.read(item))
+    js.unlink()
+    with pytest.raises(MapError, match="missing"):
+        list(ad.read(item))
+    # prep lists the input as rejected, with the reason, instead of failing
+    report = prep("argoverse2", tmp_path / "raw", tmp_path / "c", workers=1, progress=False)
+    assert report.samples_written == 0 and report.inputs_rejected == 1
+    del pq
+
+
+def test_focal_not_observed_at_h_is_rejected(av2_root: Path, tmp_path: Path) -> None:
+    pq, _ = _copy_scenario(av2_root, tmp_path)
+    df = pl.read_parquet(pq)
+    focal = df["focal_track_id"][0]
+    df.filter(~((pl.col("track_id") == focal) & (pl.col("timestep") == 49))).write_parquet(pq)
+    ad = Argoverse2Adapter(tmp_path / "raw")
+    (item,) = ad.discover(("val",))
+    (out,) = list(ad.read(item))
+    assert isinstance(out, Rejected) and "not observed at the last history step" in out.reason
