@@ -17,6 +17,7 @@ files have irregular steps); the target is the ``AGENT`` track.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -92,7 +93,7 @@ class Argoverse1Adapter:
         # prefetch_inputs: paths still to parse (in order) and parsed frames by path
         self._pending: dict[Path, int] = {}
         self._pending_order: list[Path] = []
-        self._frames: dict[Path, pl.DataFrame] = {}
+        self._frames: dict[Path, _FastColumns] = {}
 
     # pickling (prep sends one adapter to each worker): never ship built map indexes
     def __getstate__(self) -> dict[str, Any]:
@@ -115,15 +116,15 @@ class Argoverse1Adapter:
         self._pending = {p: i for i, p in enumerate(self._pending_order)}
         self._frames = {}
 
-    def _prefetched_frame(self, path: Path) -> pl.DataFrame | None:
-        frame = self._frames.pop(path, None)
-        if frame is not None or path not in self._pending:
-            return frame
+    def _prefetched(self, path: Path) -> _FastColumns | None:
+        cols = self._frames.pop(path, None)
+        if cols is not None or path not in self._pending:
+            return cols
         start = self._pending[path]
         batch = self._pending_order[start : start + PREFETCH_FILES]
         for p in batch:
             self._pending.pop(p, None)
-        self._frames.update(read_csv_batch(batch))
+        self._frames.update(fast_columns_batch(batch))
         return self._frames.pop(path, None)
 
     # ------------------------------------------------------------------ discovery
@@ -193,9 +194,10 @@ class Argoverse1Adapter:
             InputError: NaN coordinates, not exactly one AGENT, wrong number of time steps,
                 several cities.
         """
-        sc = read_forecasting_csv(
-            item.path, split=item.split, frame=self._prefetched_frame(item.path)
-        )
+        prepared = self._prefetched(item.path)
+        sc = None if prepared is None else _pivot_fast(item.path, item.split, prepared)
+        if sc is None:
+            sc = read_forecasting_csv(item.path, split=item.split)
         h = sc.history_steps
         agent_row = int(sc.target_rows[0])
         if not sc.valid[agent_row, h - 1]:
@@ -310,9 +312,26 @@ def read_forecasting_csv(path: Path, *, split: str, frame: pl.DataFrame | None =
 def read_csv_batch(paths: list[Path]) -> dict[Path, pl.DataFrame]:
     """Parse many forecasting CSVs with one polars call; path → the frame ``_read_fast`` reads.
 
+    See :func:`_read_csv_joined`; files it leaves out are not in the result.
+    """
+    joined = _read_csv_joined(paths)
+    if joined is None:
+        return {}
+    df, kept = joined
+    out: dict[Path, pl.DataFrame] = {}
+    start = 0
+    for p, n in kept:
+        out[p] = df.slice(start, n)
+        start += n
+    return out
+
+
+def _read_csv_joined(paths: list[Path]) -> tuple[pl.DataFrame, list[tuple[Path, int]]] | None:
+    """One frame of many forecasting CSVs and (path, rows) of each file in it, in order.
+
     The bodies of files with the same header line are joined under one header and parsed
-    once, then cut back into files by their line counts. Files this cannot represent exactly
-    (another header, quotes, CR, blank lines, no rows) are left out, and so is everything
+    once (cut back into files by their line counts). Files this cannot represent exactly
+    (another header, quotes, CR, blank lines, no rows) are left out, and everything is (None)
     when the joined parse fails or its row count differs (a malformed value somewhere):
     the caller reads what is missing one file at a time, which reports any error precisely.
     """
@@ -323,7 +342,7 @@ def read_csv_batch(paths: list[Path]) -> dict[Path, pl.DataFrame]:
         except OSError:
             continue  # the one-file reader reports it
     if not blobs:
-        return {}
+        return None
     head = blobs[0][1].split(b"\n", 1)[0] + b"\n"
     parts: list[memoryview | bytes] = [head]
     kept: list[tuple[Path, int]] = []
@@ -341,20 +360,112 @@ def read_csv_batch(paths: list[Path]) -> dict[Path, pl.DataFrame]:
             parts.append(b"\n")
         kept.append((p, rows))
     if not kept:
-        return {}
+        return None
     try:
         df = pl.read_csv(
             b"".join(parts), has_header=True, infer_schema=False, schema_overrides=_FAST_SCHEMA
         )
     except (pl.exceptions.PolarsError, UnicodeDecodeError, ValueError):
-        return {}
+        return None
     if df.height != sum(n for _, n in kept):
+        return None
+    return df, kept
+
+
+@dataclass(frozen=True)
+class _FastColumns:
+    """What :func:`_read_fast` hands :func:`_pivot` for one well-formed file."""
+
+    numeric: dict[str, np.ndarray]
+    otype_code: np.ndarray
+    agent_of_row: np.ndarray
+    track_names: pl.Series
+    city: str
+    first_row: np.ndarray
+    names_of_track: np.ndarray
+
+
+def _pivot_fast(path: Path, split: str, c: _FastColumns) -> Scenario | None:
+    """:func:`_pivot` of prepared columns; None where the careful reader must decide."""
+    try:
+        return _pivot(
+            path,
+            split,
+            c.numeric,
+            c.otype_code,
+            c.agent_of_row,
+            c.track_names,
+            c.city,
+            c.first_row,
+            c.names_of_track,
+        )
+    except (InputError, SchemaError):
+        return None
+
+
+def fast_columns_batch(paths: list[Path]) -> dict[Path, _FastColumns]:
+    """:func:`_read_csv_joined`, then the fast reader's column checks once for the whole batch.
+
+    Per file the same checks as :func:`_read_fast` (no empty cell, finite numbers, one city
+    without surrounding spaces, track ids without surrounding spaces), done with one polars /
+    numpy pass over the batch instead of a dozen small calls per file; track indices are in
+    order of first appearance in the file, as arrow's dictionary encoding of the file gives
+    them. A file that fails a check is left out (the one-file readers decide about it).
+    """
+    joined = _read_csv_joined(paths)
+    if joined is None:
         return {}
-    out: dict[Path, pl.DataFrame] = {}
+    df, kept = joined
+    if any(c not in df.columns for c in REQUIRED_COLUMNS):
+        return {}
+    any_null = df.select(
+        pl.any_horizontal(*(pl.col(c).is_null() for c in REQUIRED_COLUMNS))
+    ).to_series()
+    nulls = any_null.to_numpy()
+    numeric = {c: df[c].to_numpy().astype(np.float64, copy=False) for c in ("TIMESTAMP", "X", "Y")}
+    finite = (
+        np.isfinite(numeric["TIMESTAMP"]) & np.isfinite(numeric["X"]) & np.isfinite(numeric["Y"])
+    )
+    ok_row = finite & ~nulls
+    city_enc = _as_array(df["CITY_NAME"].to_arrow()).dictionary_encode()
+    city_code = city_enc.indices.to_numpy(zero_copy_only=False)
+    city_names = city_enc.dictionary.to_pylist()
+    track_col = df["TRACK_ID"]
+    track_enc = _as_array(track_col.to_arrow()).dictionary_encode()
+    track_code = track_enc.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+    track_names = track_enc.dictionary.to_pylist()
+    track_stripped = np.array([t == t.strip() for t in track_names], dtype=bool)
+    otype_code = df["OBJECT_TYPE"].to_physical().to_numpy().astype(np.int64)
+    out: dict[Path, _FastColumns] = {}
     start = 0
-    for p, n in kept:
-        out[p] = df.slice(start, n)
-        start += n
+    for path, n in kept:
+        end = start + n
+        sl = slice(start, end)
+        start = end
+        if not ok_row[sl].all():
+            continue
+        cc = city_code[sl]
+        if cc.min() != cc.max():
+            continue
+        city = str(city_names[int(cc[0])])
+        if city != city.strip():
+            continue
+        codes = track_code[sl]
+        uniq, first_idx, inverse = np.unique(codes, return_index=True, return_inverse=True)
+        if not track_stripped[uniq].all():
+            continue
+        order = np.argsort(first_idx, kind="stable")  # tracks by first appearance
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        out[path] = _FastColumns(
+            numeric={c: a[sl] for c, a in numeric.items()},
+            otype_code=otype_code[sl],
+            agent_of_row=rank[inverse].astype(np.int64),
+            track_names=track_col.slice(end - n, n),
+            city=city,
+            first_row=first_idx[order].astype(np.int64),
+            names_of_track=np.array([track_names[int(u)] for u in uniq[order]]).astype(str),
+        )
     return out
 
 

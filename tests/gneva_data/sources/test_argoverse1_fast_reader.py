@@ -116,20 +116,20 @@ def test_batched_parse_reads_what_one_file_at_a_time_reads(
     (root / "map_files").symlink_to(argoverse1_root / "map_files")
     one_by_one = _read_all(av.Argoverse1Adapter(root), root)
     parsed: list[int] = []
-    real_batch = av.read_csv_batch
+    real_batch = av.fast_columns_batch
 
     def spy(paths: list[Path]) -> dict:
-        frames = real_batch(paths)
-        parsed.append(len(frames))
-        return frames
+        prepared = real_batch(paths)
+        parsed.append(len(prepared))
+        return prepared
 
     monkeypatch.setattr(av, "PREFETCH_FILES", 16)  # several batches, one with the bad file
-    monkeypatch.setattr(av, "read_csv_batch", spy)
+    monkeypatch.setattr(av, "fast_columns_batch", spy)
     batched = av.Argoverse1Adapter(root)
     batched.prefetch_inputs(batched.discover(("train",)))
     got = _read_all(batched, root)
     assert parsed == [16, 16, 16, 0]  # 55 files; the last batch has f_bad_value.csv
-    monkeypatch.setattr(av, "read_csv_batch", real_batch)
+    monkeypatch.setattr(av, "fast_columns_batch", real_batch)
     assert sorted(got) == sorted(one_by_one)
     for key, want in one_by_one.items():
         if isinstance(want, str):
