@@ -53,10 +53,13 @@ def _from_dict(cls: type, data: dict[str, Any], section: str) -> Any:
 #: The paper's NMS goal sampling: circle radius r (m) and IoU threshold γ (Algorithm 1).
 PAPER_NMS_RADIUS_M = 2.0
 PAPER_NMS_IOU = 0.0
-#: gneva's inference defaults (``gneva eval``, ``predict``), chosen on validation data
-#: (docs/results.md "Inference defaults"); the paper's stay available as options.
-DEFAULT_NMS_RADIUS_M = PAPER_NMS_RADIUS_M
-DEFAULT_NMS_IOU = PAPER_NMS_IOU
+#: gneva's inference defaults (``gneva eval``, ``predict``), chosen on the official INTERACTION
+#: validation recordings (docs/results.md "Inference defaults": r = 1 m, γ = 0.25 gave minFDE6
+#: 0.875 m and MR6_interaction 0.163 against 1.271 m and 0.500 with the paper's r = 2 m, γ = 0:
+#: the paper's settings keep goals >= 4 m apart, too far for the 1 m lateral miss band); the
+#: paper's stay available as options (``gneva eval --nms-radius-m 2 --nms-iou 0``).
+DEFAULT_NMS_RADIUS_M = 1.0
+DEFAULT_NMS_IOU = 0.25
 
 #: The goal heads a model config can name (``GnevaConfig.head``).
 HEADS = ("gneva", "regression")

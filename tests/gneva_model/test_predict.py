@@ -76,7 +76,7 @@ def fake_batch(b: int = 2, t: int = 5) -> dict:
 def test_predict_with_fake_model() -> None:
     model = FakeModel()
     batch = fake_batch()
-    pred = predict(model, batch, k=6, radius_m=2.0)
+    pred = predict(model, batch, k=6, radius_m=2.0, iou_threshold=0.0)  # the paper's NMS
     assert model.modes[0] is False and model.training is True  # eval inside, restored after
     assert pred.goals.shape == (2, 6, 2) and pred.trajectories.shape == (2, 6, 5, 2)
     assert pred.goal_valid.all()
