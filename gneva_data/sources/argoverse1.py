@@ -331,9 +331,10 @@ def _read_csv_joined(paths: list[Path]) -> tuple[pl.DataFrame, list[tuple[Path, 
 
     The bodies of files with the same header line are joined under one header and parsed
     once (cut back into files by their line counts). Files this cannot represent exactly
-    (another header, quotes, CR, blank lines, no rows) are left out, and everything is (None)
-    when the joined parse fails or its row count differs (a malformed value somewhere):
-    the caller reads what is missing one file at a time, which reports any error precisely.
+    (another header, quotes, CR, no rows) are left out, and everything is (None) when the
+    joined parse fails or its row count differs from the line counts (a malformed value, a
+    blank line somewhere): the caller reads what is missing one file at a time, which
+    reports any error precisely.
     """
     blobs: list[tuple[Path, bytes]] = []
     for p in paths:
@@ -353,7 +354,7 @@ def _read_csv_joined(paths: list[Path]) -> tuple[pl.DataFrame, list[tuple[Path, 
         rows = blob.count(b"\n") - 1
         if not blob.endswith(b"\n"):
             rows += 1
-        if rows < 1 or b"\n\n" in blob:
+        if rows < 1:
             continue
         parts.append(body)
         if not blob.endswith(b"\n"):

@@ -112,6 +112,7 @@ def test_batched_parse_reads_what_one_file_at_a_time_reads(
     (data / "d_quoted.csv").write_text(text.replace(",AGENT,", ',"AGENT",'))
     (data / "e_header_only.csv").write_text(lines[0] + "\n")
     (data / "f_bad_value.csv").write_text("\n".join([*lines[:5], "x" + lines[5], *lines[6:]]))
+    (data / "0_blank_line.csv").write_text("\n".join([*lines[:5], "", *lines[5:]]) + "\n")
     root = tmp_path / "raw"
     (root / "map_files").symlink_to(argoverse1_root / "map_files")
     one_by_one = _read_all(av.Argoverse1Adapter(root), root)
@@ -128,7 +129,8 @@ def test_batched_parse_reads_what_one_file_at_a_time_reads(
     batched = av.Argoverse1Adapter(root)
     batched.prefetch_inputs(batched.discover(("train",)))
     got = _read_all(batched, root)
-    assert parsed == [16, 16, 16, 0]  # 55 files; the last batch has f_bad_value.csv
+    # 56 files: the first batch has the blank line (left out), the last f_bad_value.csv
+    assert parsed == [15, 16, 16, 0]
     monkeypatch.setattr(av, "fast_columns_batch", real_batch)
     assert sorted(got) == sorted(one_by_one)
     for key, want in one_by_one.items():
