@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+import pyarrow.compute as pc
 
 from gneva_data.errors import InputError, MapError, SchemaError
 from gneva_data.maps.argoverse_xml import (
@@ -429,14 +430,16 @@ def fast_columns_batch(paths: list[Path]) -> dict[Path, _FastColumns]:
     )
     ok_row = finite & ~nulls
     city_enc = _as_array(df["CITY_NAME"].to_arrow()).dictionary_encode()
-    city_code = city_enc.indices.to_numpy(zero_copy_only=False)
+    # (empty cells, whose rows fail ok_row, get code 0 instead of a NaN)
+    city_code = pc.fill_null(city_enc.indices, 0).to_numpy(zero_copy_only=False)
     city_names = city_enc.dictionary.to_pylist()
     track_col = df["TRACK_ID"]
     track_enc = _as_array(track_col.to_arrow()).dictionary_encode()
-    track_code = track_enc.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+    track_code = pc.fill_null(track_enc.indices, 0).to_numpy(zero_copy_only=False)
+    track_code = track_code.astype(np.int64)
     track_names = track_enc.dictionary.to_pylist()
     track_stripped = np.array([t == t.strip() for t in track_names], dtype=bool)
-    otype_code = df["OBJECT_TYPE"].to_physical().to_numpy().astype(np.int64)
+    otype_code = df["OBJECT_TYPE"].to_physical().fill_null(0).to_numpy().astype(np.int64)
     out: dict[Path, _FastColumns] = {}
     start = 0
     for path, n in kept:
