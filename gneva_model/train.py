@@ -61,6 +61,7 @@ from gneva_model.checkpoint import (
 from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.model import GNeVA, GoalRegressor, SpatialOutput, build_model, regression_loss
 from gneva_model.schedule import Horizon, build_scheduler
+from gneva_model.tensorboard import TensorBoardScalars  # no-op without the extra
 
 #: Index ``split`` values that are evaluation data (refused in a training selection by default).
 EVAL_SPLIT_VALUES = ("val", "test")
@@ -391,6 +392,7 @@ class _Logger:
         self.path = path
         self.enabled = enabled
         self.start = time.monotonic()
+        self.tensorboard = TensorBoardScalars(path.parent, enabled)
 
     def log(self, record: dict[str, Any]) -> None:
         if not self.enabled:
@@ -398,6 +400,7 @@ class _Logger:
         record = {**record, "time_s": round(time.monotonic() - self.start, 3)}
         with self.path.open("a") as fh:
             fh.write(json.dumps(record) + "\n")
+        self.tensorboard.log(record)
 
 
 @dataclass
