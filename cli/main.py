@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import click
-from gneva_cli import data_commands, demo_commands, eval_commands, model_commands
+from gneva_cli import (
+    data_commands,
+    demo_commands,
+    eval_commands,
+    export_commands,
+    model_commands,
+)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -17,6 +23,7 @@ for _cmd in (
     *model_commands.COMMANDS,
     *eval_commands.COMMANDS,
     *demo_commands.COMMANDS,
+    *export_commands.COMMANDS,
 ):
     cli.add_command(_cmd)
 

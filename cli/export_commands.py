@@ -1,0 +1,82 @@
+"""``gneva export``: samples (and a run's predictions) in formats of the field's tools."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from gneva_cli.errors import reports_errors
+
+
+@click.group("export")
+def export() -> None:
+    """Export cache samples for other tools (Foxglove)."""
+
+
+@export.command("foxglove")
+@click.option("--cache", type=click.Path(path_type=Path), required=True, help="Cache folder.")
+@click.option("--split", default=None, help="Split (train/val/test or a named split) [all].")
+@click.option("--run", "run", type=click.Path(path_type=Path), help="Run dir: add predictions.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Output .mcap file.")
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="At most N samples.")
+@click.option("--sample", "sample_ids", multiple=True, help="Only these sample ids (repeatable).")
+@click.option("--history-steps", type=click.IntRange(min=1), help="Cut histories to N steps.")
+@click.option("--k", "k", type=click.IntRange(1, 6), default=6, show_default=True, help="Goals K.")
+@click.option("--nms-radius-m", type=float, default=None, help="NMS radius (m) [model default].")
+@click.option("--nms-iou", type=float, default=None, help="NMS IoU threshold [model default].")
+@click.option(
+    "--period-s", type=float, default=1.0, show_default=True, help="Log time between samples."
+)
+@click.option("--no-validate", is_flag=True, help="Skip reading the file back and validating.")
+@reports_errors
+def foxglove(
+    cache: Path,
+    split: str | None,
+    run: Path | None,
+    out: Path,
+    limit: int | None,
+    sample_ids: tuple[str, ...],
+    history_steps: int | None,
+    k: int,
+    nms_radius_m: float | None,
+    nms_iou: float | None,
+    period_s: float,
+    no_validate: bool,
+) -> None:
+    """One foxglove.SceneUpdate per sample (+ FrameTransform world→target, + density Grid).
+
+    Open OUT in Foxglove (Open local file), add a 3D panel (display frame: world or target)
+    and scrub the timeline: one sample per PERIOD_S seconds.
+    """
+    from gneva_model.foxglove_export import export_foxglove, validate_foxglove_mcap
+
+    report = export_foxglove(
+        cache,
+        out,
+        split=split,
+        run=run,
+        history_steps=history_steps,
+        limit=limit,
+        sample_ids=list(sample_ids) or None,
+        k=k,
+        nms_radius_m=nms_radius_m,
+        nms_iou=nms_iou,
+        period_s=period_s,
+    )
+    what = "with predictions" if report.with_predictions else "scenes only"
+    click.echo(f"wrote {report.path}: {report.samples} samples ({what})")
+    for topic, count in sorted(report.messages_by_topic.items()):
+        click.echo(f"  {topic}: {count} messages")
+    if no_validate:
+        return
+    check = validate_foxglove_mcap(report.path)
+    for schema, count in sorted(check.messages_by_schema.items()):
+        click.echo(f"  {schema}: {count} messages decoded")
+    if not check.ok:
+        for problem in check.problems[:20]:
+            click.echo(f"  problem: {problem}", err=True)
+        raise click.ClickException(f"{report.path}: {len(check.problems)} validation problems")
+    click.echo("validation: every message decodes with its schema; frames and times consistent")
+
+
+COMMANDS: list[click.Command] = [export]

@@ -1,0 +1,674 @@
+"""Export cache samples (and a run's predictions) as Foxglove scenes in one MCAP file.
+
+``gneva export foxglove --cache C [--split S] [--run R] --out scenes.mcap`` writes, per sample
+``i`` (log time ``i × period``, so scrubbing the timeline steps through the samples):
+
+* ``/tf`` — ``foxglove.FrameTransform`` ``world`` → ``target``: the sample's target frame
+  (translation = the target's world position at step H, rotation = its heading there);
+* ``/scene`` — one ``foxglove.SceneUpdate`` in the ``world`` frame that first deletes every
+  earlier entity, then adds: ``map`` (one line list per MapElementType, coloured by type),
+  ``agent/<track id>`` (an oriented box at the last observed pose with its track id as text,
+  and its history as a line strip; the target is ``target/<track id>``), ``ground_truth``
+  (the future as a line strip, the goal as a sphere), and with a run ``prediction`` (the K
+  paths, the K goals as spheres sized by confidence with ``p=…`` texts; confidences also in the
+  entity's metadata);
+* ``/density`` — with a GNeVA run, a ``foxglove.Grid`` in the ``target`` frame: the posterior
+  predictive density (normalised to a maximum of 1) over the same square view ``gneva viz``
+  draws it on.
+
+Messages are the Foxglove protobuf schemas, written with the ``foxglove-sdk`` package (the
+``foxglove`` extra: ``pip install gneva[foxglove]``). :func:`validate_foxglove_mcap` reads a
+file back with ``mcap`` and decodes every message with the protobuf schema stored in the file.
+Open the file in Foxglove (app.foxglove.dev or the desktop app: *Open local file*), add a 3D
+panel with display frame ``world`` (or ``target`` to follow the target), and scrub the timeline.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gneva_data.errors import ConfigError, GnevaError
+from gneva_data.sample import FrameTransform, Sample
+from gneva_data.types import AgentType, MapElementType
+
+WORLD_FRAME = "world"
+TARGET_FRAME = "target"
+TOPIC_TF, TOPIC_SCENE, TOPIC_DENSITY = "/tf", "/scene", "/density"
+#: Seconds of log time between two samples.
+DEFAULT_PERIOD_S = 1.0
+#: Cells per side of the density grid.
+DEFAULT_GRID_SIZE = 96
+
+RGBA = tuple[float, float, float, float]
+
+
+def _hex(colour: str, alpha: float = 1.0) -> RGBA:
+    c = colour.lstrip("#")
+    return (int(c[0:2], 16) / 255, int(c[2:4], 16) / 255, int(c[4:6], 16) / 255, alpha)
+
+
+#: MapElementType → (colour, line thickness in metres); unknown types use OTHER's.
+MAP_STYLE: dict[MapElementType, tuple[RGBA, float]] = {
+    MapElementType.LANE_CENTERLINE: (_hex("#c8c8c8"), 0.08),
+    MapElementType.LANE_BOUNDARY_SOLID: (_hex("#303030"), 0.15),
+    MapElementType.LANE_BOUNDARY_DASHED: (_hex("#505050"), 0.12),
+    MapElementType.LANE_BOUNDARY_VIRTUAL: (_hex("#909090"), 0.06),
+    MapElementType.CURB: (_hex("#7a7a7a"), 0.3),
+    MapElementType.STOP_LINE: (_hex("#d62728"), 0.25),
+    MapElementType.CROSSWALK: (_hex("#1f77b4"), 0.2),
+    MapElementType.OTHER: (_hex("#b0b0b0"), 0.06),
+    MapElementType.DRIVABLE_AREA_BOUNDARY: (_hex("#8c564b"), 0.2),
+    MapElementType.BIKE_LANE_CENTERLINE: (_hex("#2ca02c", 0.6), 0.08),
+    MapElementType.BUS_LANE_CENTERLINE: (_hex("#bcbd22", 0.6), 0.08),
+}
+TARGET_COLOUR, OTHER_COLOUR = _hex("#e6550d"), _hex("#3182bd", 0.8)
+GT_COLOUR, PRED_COLOUR, GOAL_COLOUR = _hex("#31a354"), _hex("#756bb1"), _hex("#000000", 0.8)
+#: Box (length, width, height) in metres of agents whose size the dataset does not give.
+DEFAULT_BOX_M: dict[AgentType, tuple[float, float, float]] = {
+    AgentType.VEHICLE: (4.5, 2.0, 1.6),
+    AgentType.PEDESTRIAN: (0.6, 0.6, 1.8),
+    AgentType.CYCLIST: (1.8, 0.7, 1.7),
+    AgentType.UNKNOWN: (1.0, 1.0, 1.0),
+    AgentType.BUS: (12.0, 2.6, 3.2),
+    AgentType.MOTORCYCLIST: (2.0, 0.8, 1.6),
+    AgentType.STATIC: (1.0, 1.0, 1.0),
+}
+
+
+# ---------------------------------------------------------------------------- the scene
+@dataclass
+class AgentBox:
+    track_id: str
+    is_target: bool
+    agent_type: AgentType
+    xy: np.ndarray  # (2,) world, at the last observed step
+    yaw: float  # world
+    size: tuple[float, float, float]  # length, width, height
+    history: np.ndarray  # (n, 2) world, observed steps
+
+
+@dataclass
+class Scene:
+    """Everything drawn for one sample, in the world frame (float64 metres)."""
+
+    sample_id: str
+    frame: FrameTransform
+    map_lines: dict[MapElementType, list[np.ndarray]]  # type → polylines (n, 2)
+    agents: list[AgentBox]
+    ground_truth: np.ndarray | None  # (n, 2) valid future steps
+    goals: np.ndarray | None = None  # (K, 2)
+    confidences: np.ndarray | None = None  # (K,)
+    paths: np.ndarray | None = None  # (K, T, 2)
+    density: np.ndarray | None = None  # (N, N) rows = y (target frame), max 1
+    density_extent: tuple[float, float, float, float] | None = None  # x0, x1, y0, y1 target
+
+
+def view_extent(
+    sample: Sample,
+    goals: np.ndarray | None,
+    paths: np.ndarray | None,
+    *,
+    margin_m: float = 5.0,
+    min_view_m: float = 20.0,
+) -> tuple[float, float, float, float]:
+    """The square target-frame view ``gneva viz`` draws (history, future, goals, paths)."""
+    focus = [sample.agent_xy[0][sample.agent_valid[0]]]
+    if sample.target_future_xy is not None and sample.target_future_valid is not None:
+        focus.append(sample.target_future_xy[sample.target_future_valid])
+    if goals is not None and paths is not None:
+        focus += [goals, paths.reshape(-1, 2)]
+    pts = np.concatenate([np.asarray(f, np.float64) for f in focus if len(f)], axis=0)
+    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    centre, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, min_view_m / 2)
+    return (
+        float(centre[0] - half),
+        float(centre[0] + half),
+        float(centre[1] - half),
+        float(centre[1] + half),
+    )
+
+
+def build_scene(
+    sample: Sample,
+    *,
+    goals: np.ndarray | None = None,
+    confidences: np.ndarray | None = None,
+    paths: np.ndarray | None = None,
+    log_density: Callable[[np.ndarray], np.ndarray] | None = None,
+    grid_size: int = DEFAULT_GRID_SIZE,
+) -> Scene:
+    """The :class:`Scene` of one sample; predictions (target frame) are optional.
+
+    Args:
+        sample: The sample (target frame).
+        goals, confidences, paths: (K, 2), (K,), (K, T, 2) in the target frame.
+        log_density: target-frame points (N, 2) → log density (N,), for the density grid.
+        grid_size: Cells per side of the density grid.
+    """
+    tf = FrameTransform(np.asarray(sample.origin_xy, np.float64), float(sample.heading_rad))
+    map_lines: dict[MapElementType, list[np.ndarray]] = {}
+    off = sample.map_offsets
+    for p, code in enumerate(sample.map_type.tolist()):
+        pts = sample.map_points[off[p] : off[p + 1]]
+        if len(pts) == 0:
+            continue
+        member = MapElementType.from_code(int(code))
+        map_lines.setdefault(member, []).append(tf.points_to_world(pts))
+    agents = []
+    for a in range(sample.num_agents):
+        valid = sample.agent_valid[a]
+        if not valid.any():
+            continue
+        last = int(np.flatnonzero(valid)[-1])
+        kind = AgentType.from_code(int(sample.agent_type[a]))
+        length, width = (float(v) for v in sample.agent_size[a])
+        dl, dw, dh = DEFAULT_BOX_M.get(kind, DEFAULT_BOX_M[AgentType.UNKNOWN])
+        size = (
+            length if math.isfinite(length) and length > 0 else dl,
+            width if math.isfinite(width) and width > 0 else dw,
+            dh,
+        )
+        agents.append(
+            AgentBox(
+                track_id=str(sample.agent_track_id[a]),
+                is_target=a == 0,
+                agent_type=kind,
+                xy=tf.points_to_world(sample.agent_xy[a, last]),
+                yaw=float(sample.agent_heading[a, last]) + tf.heading_rad,
+                size=size,
+                history=tf.points_to_world(sample.agent_xy[a][valid]),
+            )
+        )
+    gt = None
+    if sample.target_future_xy is not None and sample.target_future_valid is not None:
+        gt = tf.points_to_world(sample.target_future_xy[sample.target_future_valid])
+    scene = Scene(sample.sample_id, tf, map_lines, agents, gt)
+    if goals is not None and paths is not None:
+        scene.goals = tf.points_to_world(goals)
+        scene.paths = tf.points_to_world(paths)
+        scene.confidences = (
+            np.asarray(confidences, np.float64)
+            if confidences is not None
+            else np.full(len(goals), 1.0 / max(len(goals), 1))
+        )
+    if log_density is not None:
+        extent = view_extent(sample, goals, paths)
+        x0, x1, y0, y1 = extent
+        gx, gy = np.meshgrid(np.linspace(x0, x1, grid_size), np.linspace(y0, y1, grid_size))
+        logp = np.asarray(log_density(np.stack([gx.ravel(), gy.ravel()], axis=-1)), np.float64)
+        dens = np.exp(logp - np.nanmax(logp))
+        scene.density = np.nan_to_num(dens).reshape(grid_size, grid_size)
+        scene.density_extent = extent
+    return scene
+
+
+# ---------------------------------------------------------------------------- messages
+def _foxglove() -> Any:
+    try:
+        import foxglove
+        import foxglove.messages
+    except ImportError:
+        raise GnevaError(
+            "gneva export foxglove needs the foxglove-sdk package: pip install 'gneva[foxglove]'"
+        ) from None
+    return foxglove
+
+
+def _quat_yaw(m: Any, yaw: float) -> Any:
+    return m.Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+
+
+def _pose(m: Any, x: float, y: float, z: float = 0.0, yaw: float = 0.0) -> Any:
+    return m.Pose(
+        position=m.Vector3(x=float(x), y=float(y), z=float(z)), orientation=_quat_yaw(m, yaw)
+    )
+
+
+def _colour(m: Any, rgba: RGBA) -> Any:
+    return m.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+
+def _pts(m: Any, xy: np.ndarray, z: float = 0.0) -> list[Any]:
+    return [m.Point3(x=float(x), y=float(y), z=z) for x, y in np.asarray(xy, np.float64)]
+
+
+def _timestamp(m: Any, ns: int) -> Any:
+    return m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def scene_messages(scene: Scene, log_time_ns: int) -> dict[str, Any]:
+    """The foxglove messages of one scene: topic → message (``/density`` only with a grid)."""
+    m = _foxglove().messages
+    ts = _timestamp(m, log_time_ns)
+    tf = scene.frame
+    meta = [m.KeyValuePair(key="sample_id", value=scene.sample_id)]
+
+    def entity(eid: str, **kw: Any) -> Any:
+        return m.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id=eid, metadata=meta, **kw)
+
+    line_list, line_strip = m.LinePrimitiveLineType.LineList, m.LinePrimitiveLineType.LineStrip
+    lines = []
+    for kind, polylines in scene.map_lines.items():
+        colour, thickness = MAP_STYLE.get(kind, MAP_STYLE[MapElementType.OTHER])
+        segs = [
+            np.repeat(p, 2, axis=0)[1:-1] if len(p) > 1 else np.repeat(p, 2, 0) for p in polylines
+        ]
+        lines.append(
+            m.LinePrimitive(
+                type=line_list,
+                pose=_pose(m, 0, 0),
+                thickness=thickness,
+                points=_pts(m, np.concatenate(segs)),
+                color=_colour(m, colour),
+            )
+        )
+    entities = [entity("map", lines=lines)]
+    for ag in scene.agents:
+        colour = TARGET_COLOUR if ag.is_target else OTHER_COLOUR
+        length, width, height = ag.size
+        x, y = (float(v) for v in ag.xy)
+        entities.append(
+            entity(
+                f"{'target' if ag.is_target else 'agent'}/{ag.track_id}",
+                cubes=[
+                    m.CubePrimitive(
+                        pose=_pose(m, x, y, height / 2, ag.yaw),
+                        size=m.Vector3(x=length, y=width, z=height),
+                        color=_colour(m, colour),
+                    )
+                ],
+                texts=[
+                    m.TextPrimitive(
+                        pose=_pose(m, x, y, height + 0.5),
+                        billboard=True,
+                        font_size=14.0,
+                        scale_invariant=True,
+                        color=_colour(m, (0.1, 0.1, 0.1, 1.0)),
+                        text=f"{ag.track_id} ({ag.agent_type.value})",
+                    )
+                ],
+                lines=[
+                    m.LinePrimitive(
+                        type=line_strip,
+                        pose=_pose(m, 0, 0),
+                        thickness=0.25 if ag.is_target else 0.12,
+                        points=_pts(m, ag.history, 0.05),
+                        color=_colour(m, colour),
+                    )
+                ],
+            )
+        )
+    if scene.ground_truth is not None and len(scene.ground_truth):
+        gx, gy = (float(v) for v in scene.ground_truth[-1])
+        entities.append(
+            entity(
+                "ground_truth",
+                lines=[
+                    m.LinePrimitive(
+                        type=line_strip,
+                        pose=_pose(m, 0, 0),
+                        thickness=0.25,
+                        points=_pts(m, scene.ground_truth, 0.1),
+                        color=_colour(m, GT_COLOUR),
+                    )
+                ],
+                spheres=[
+                    m.SpherePrimitive(
+                        pose=_pose(m, gx, gy, 0.1),
+                        size=m.Vector3(x=1.0, y=1.0, z=1.0),
+                        color=_colour(m, GT_COLOUR),
+                    )
+                ],
+            )
+        )
+    if scene.goals is not None and scene.paths is not None and scene.confidences is not None:
+        conf = scene.confidences
+        spheres, texts = [], []
+        for (x, y), p in zip(scene.goals.tolist(), conf.tolist()):
+            d = 0.5 + 2.5 * float(np.clip(p, 0, 1))
+            spheres.append(
+                m.SpherePrimitive(
+                    pose=_pose(m, x, y, 0.15),
+                    size=m.Vector3(x=d, y=d, z=0.3),
+                    color=_colour(m, GOAL_COLOUR),
+                )
+            )
+            texts.append(
+                m.TextPrimitive(
+                    pose=_pose(m, x, y, 1.0),
+                    billboard=True,
+                    font_size=12.0,
+                    scale_invariant=True,
+                    color=_colour(m, PRED_COLOUR),
+                    text=f"p={p:.2f}",
+                )
+            )
+        pmeta = meta + [
+            m.KeyValuePair(key=f"goal_{i}_confidence", value=f"{p:.6f}")
+            for i, p in enumerate(conf.tolist())
+        ]
+        entities.append(
+            m.SceneEntity(
+                timestamp=ts,
+                frame_id=WORLD_FRAME,
+                id="prediction",
+                metadata=pmeta,
+                lines=[
+                    m.LinePrimitive(
+                        type=line_strip,
+                        pose=_pose(m, 0, 0),
+                        thickness=0.15,
+                        points=_pts(m, path, 0.12),
+                        color=_colour(m, PRED_COLOUR),
+                    )
+                    for path in scene.paths
+                ],
+                spheres=spheres,
+                texts=texts,
+            )
+        )
+    out: dict[str, Any] = {
+        TOPIC_TF: m.FrameTransform(
+            timestamp=ts,
+            parent_frame_id=WORLD_FRAME,
+            child_frame_id=TARGET_FRAME,
+            translation=m.Vector3(x=float(tf.origin_xy[0]), y=float(tf.origin_xy[1]), z=0.0),
+            rotation=_quat_yaw(m, tf.heading_rad),
+        ),
+        TOPIC_SCENE: m.SceneUpdate(
+            deletions=[m.SceneEntityDeletion(timestamp=ts, type=m.SceneEntityDeletionType.All)],
+            entities=entities,
+        ),
+    }
+    if scene.density is not None and scene.density_extent is not None:
+        x0, x1, y0, y1 = scene.density_extent
+        n_rows, n_cols = scene.density.shape
+        dx, dy = (x1 - x0) / max(n_cols - 1, 1), (y1 - y0) / max(n_rows - 1, 1)
+        # cell centres at the sample points: the grid's corner is half a cell before x0, y0
+        out[TOPIC_DENSITY] = m.Grid(
+            timestamp=ts,
+            frame_id=TARGET_FRAME,
+            pose=_pose(m, x0 - dx / 2, y0 - dy / 2, 0.02),
+            column_count=n_cols,
+            cell_size=m.Vector2(x=dx, y=dy),
+            row_stride=4 * n_cols,
+            cell_stride=4,
+            fields=[
+                m.PackedElementField(
+                    name="density", offset=0, type=m.PackedElementFieldNumericType.Float32
+                )
+            ],
+            data=scene.density.astype("<f4").tobytes(),
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------- export
+@dataclass
+class ExportReport:
+    path: Path
+    samples: int
+    messages_by_topic: dict[str, int] = field(default_factory=dict)
+    with_predictions: bool = False
+
+
+def _predicted_scenes(
+    samples: Sequence[Sample],
+    predictor: Callable[[dict[str, Any]], Any] | None,
+    collate_fn: Callable[[list[Any]], dict[str, Any]],
+    grid_size: int,
+) -> Iterator[Scene]:
+    if predictor is None:
+        for s in samples:
+            yield build_scene(s)
+        return
+    import torch
+
+    batch = collate_fn(list(samples))
+    with torch.no_grad():
+        pred = predictor(batch)
+
+    def np_(x: Any) -> np.ndarray:
+        return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+    goals, conf, valid = np_(pred.goals), np_(pred.goal_confidence), np_(pred.goal_valid)
+    paths = np_(pred.trajectories)
+    mixture = getattr(pred, "mixture", None)
+    loc = getattr(mixture, "loc", None)
+    dtype = loc.dtype if isinstance(loc, torch.Tensor) else torch.float32
+    device = loc.device if isinstance(loc, torch.Tensor) else torch.device("cpu")
+    b = goals.shape[0]
+
+    def density_of(row: int) -> Callable[[np.ndarray], np.ndarray] | None:
+        if mixture is None:
+            return None
+
+        def log_density(xy: np.ndarray) -> np.ndarray:
+            x = torch.as_tensor(xy, dtype=dtype, device=device)[None].expand(b, -1, -1)
+            with torch.no_grad():
+                return np_(mixture.log_prob(x))[row]
+
+        return log_density
+
+    for row, s in enumerate(samples):
+        keep = valid[row].astype(bool)
+        log_density = density_of(row)
+        yield build_scene(
+            s,
+            goals=goals[row][keep],
+            confidences=conf[row][keep],
+            paths=paths[row][keep],
+            log_density=log_density,
+            grid_size=grid_size,
+        )
+
+
+def export_foxglove(
+    cache: str | Path,
+    out: str | Path,
+    *,
+    split: str | None = None,
+    run: str | Path | None = None,
+    history_steps: int | None = None,
+    limit: int | None = None,
+    sample_ids: Sequence[str] | None = None,
+    k: int = 6,
+    nms_radius_m: float | None = None,
+    nms_iou: float | None = None,
+    batch_size: int = 1,
+    grid_size: int = DEFAULT_GRID_SIZE,
+    period_s: float = DEFAULT_PERIOD_S,
+) -> ExportReport:
+    """Write the samples of ``cache`` (``split``; the first ``limit``) as Foxglove scenes.
+
+    Args:
+        cache, split, sample_ids: What to export (see :class:`gneva_data.dataset.GnevaDataset`).
+        out: The ``.mcap`` file (written to a temporary name, then renamed).
+        run: A run directory: add its K goals, confidences, paths and (GNeVA) the density.
+        history_steps: Cut histories (default: the run's training history length).
+        limit: Export at most this many samples.
+        k, nms_radius_m, nms_iou: Goal sampling (defaults: the model's inference defaults).
+        batch_size: Samples per model call. 1 (default) makes exactly the predictions
+            ``gneva viz`` makes; larger batches are faster, but batched float rounding can
+            reorder near-tied NMS candidates.
+        grid_size: Density grid cells per side.
+        period_s: Log time between two samples.
+
+    Raises:
+        GnevaError: foxglove-sdk missing, bad option, empty selection.
+    """
+    from gneva_data.dataset import GnevaDataset
+    from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
+
+    fg = _foxglove()
+    if limit is not None and limit < 1:
+        raise ConfigError(f"limit must be >= 1, found {limit}")
+    if period_s <= 0 or grid_size < 2 or batch_size < 1:
+        raise ConfigError("period_s must be > 0, grid_size >= 2, batch_size >= 1")
+    predictor = None
+    config: dict[str, Any] | None = None
+    if run is not None:
+        from gneva_model.checkpoint import load_run
+        from gneva_model.evaluate import gneva_predictor
+
+        model, config = load_run(run)
+        predictor = gneva_predictor(
+            model,
+            k=k,
+            radius_m=DEFAULT_NMS_RADIUS_M if nms_radius_m is None else nms_radius_m,
+            iou_threshold=DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
+        )
+        if history_steps is None:
+            for section in ("data", "model"):
+                h = (config.get(section) or {}).get("history_steps")
+                if h is not None:
+                    history_steps = int(h)
+                    break
+    dataset = GnevaDataset(cache, split, sample_ids=sample_ids, history_steps=history_steps)
+    n = len(dataset) if limit is None else min(limit, len(dataset))
+    if n == 0:
+        raise ConfigError(f"no samples to export in {cache} (split {split!r})")
+    from gneva_model.evaluate import default_collate
+
+    collate_fn = default_collate(dataset)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
+    ctx = fg.Context()
+    from foxglove.channels import FrameTransformChannel, GridChannel, SceneUpdateChannel
+
+    writer = fg.open_mcap(tmp, allow_overwrite=True, context=ctx)
+    counts: Counter[str] = Counter()
+    try:
+        channels: dict[str, Any] = {
+            TOPIC_TF: FrameTransformChannel(TOPIC_TF, context=ctx),
+            TOPIC_SCENE: SceneUpdateChannel(TOPIC_SCENE, context=ctx),
+        }
+        if predictor is not None:
+            channels[TOPIC_DENSITY] = GridChannel(TOPIC_DENSITY, context=ctx)
+        period_ns = round(period_s * 1e9)
+        i = 0
+        for start in range(0, n, batch_size):
+            chunk = [dataset[j] for j in range(start, min(start + batch_size, n))]
+            for scene in _predicted_scenes(chunk, predictor, collate_fn, grid_size):
+                t = (i + 1) * period_ns
+                for topic, msg in scene_messages(scene, t).items():
+                    channels[topic].log(msg, log_time=t)
+                    counts[topic] += 1
+                i += 1
+    finally:
+        writer.close()
+    tmp.replace(out)
+    return ExportReport(out, n, dict(counts), predictor is not None)
+
+
+# ---------------------------------------------------------------------------- validation
+@dataclass
+class ValidationReport:
+    """Result of :func:`validate_foxglove_mcap`."""
+
+    messages_by_schema: dict[str, int]
+    problems: list[str]
+    log_time_ns: list[int]
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def _unknown_fields(msg: Any) -> int:
+    """Unknown fields anywhere in a decoded protobuf message."""
+    from google.protobuf.descriptor import FieldDescriptor
+    from google.protobuf.unknown_fields import UnknownFieldSet
+
+    n = len(UnknownFieldSet(msg))
+    for fd, value in msg.ListFields():
+        if fd.type != FieldDescriptor.TYPE_MESSAGE:
+            continue
+        repeated = getattr(fd, "is_repeated", None)  # protobuf >= 6; older: the label
+        if repeated is None:
+            repeated = fd.label == FieldDescriptor.LABEL_REPEATED
+        children = value if repeated else [value]
+        n += sum(_unknown_fields(c) for c in children)
+    return n
+
+
+def decode_foxglove_mcap(path: str | Path) -> Iterator[tuple[str, str, int, Any]]:
+    """(schema name, topic, log time ns, decoded protobuf message) of every message, decoded
+    with the protobuf schema (FileDescriptorSet) stored in the file itself."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    classes: dict[int, Any] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema is None:
+                raise GnevaError(f"{path}: channel {channel.topic} has no schema")
+            cls = classes.get(schema.id)
+            if cls is None:
+                if schema.encoding != "protobuf":
+                    raise GnevaError(f"{path}: schema {schema.name} is {schema.encoding!r}")
+                fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+                pool = descriptor_pool.DescriptorPool()
+                for fd in fds.file:
+                    pool.Add(fd)
+                cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+                classes[schema.id] = cls
+            if channel.message_encoding != "protobuf":
+                raise GnevaError(f"{path}: {channel.topic} is {channel.message_encoding!r}")
+            yield schema.name, channel.topic, message.log_time, cls.FromString(message.data)
+
+
+def validate_foxglove_mcap(path: str | Path) -> ValidationReport:
+    """Read an export back with ``mcap`` and check every message against its schema.
+
+    Each message must decode with the protobuf schema stored in the file, with no unknown
+    fields; frames must be ``world`` / ``target``; SceneUpdates, FrameTransforms and Grids
+    must come in the same log times, in non-decreasing order.
+    """
+    counts: Counter[str] = Counter()
+    problems: list[str] = []
+    times: dict[str, list[int]] = {}
+    try:
+        for name, topic, t, msg in decode_foxglove_mcap(path):
+            counts[name] += 1
+            times.setdefault(topic, []).append(t)
+            where = f"{topic} @ {t}"
+            if _unknown_fields(msg):
+                problems.append(f"{where}: unknown fields")
+            if name == "foxglove.FrameTransform":
+                if (msg.parent_frame_id, msg.child_frame_id) != (WORLD_FRAME, TARGET_FRAME):
+                    problems.append(
+                        f"{where}: transform {msg.parent_frame_id}->{msg.child_frame_id}"
+                    )
+            elif name == "foxglove.SceneUpdate":
+                bad = [e.id for e in msg.entities if e.frame_id != WORLD_FRAME]
+                if bad:
+                    problems.append(f"{where}: entities not in the world frame: {bad[:3]}")
+                if not msg.entities:
+                    problems.append(f"{where}: no entities")
+            elif name == "foxglove.Grid":
+                need = msg.row_stride * (len(msg.data) // max(msg.row_stride, 1))
+                if msg.frame_id != TARGET_FRAME or len(msg.data) != need or not msg.column_count:
+                    problems.append(f"{where}: bad grid layout")
+            else:
+                problems.append(f"{where}: unexpected schema {name}")
+    except Exception as exc:  # a message that does not decode: the file is invalid
+        problems.append(f"decode failed: {type(exc).__name__}: {exc}")
+    for topic, ts in times.items():
+        if ts != sorted(ts):
+            problems.append(f"{topic}: log times not in order")
+    tf_times = times.get(TOPIC_TF, [])
+    for topic in (TOPIC_SCENE, TOPIC_DENSITY):
+        if topic in times and times[topic] != tf_times:
+            problems.append(f"{topic}: log times differ from {TOPIC_TF}")
+    return ValidationReport(dict(counts), problems, tf_times)
