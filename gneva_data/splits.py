@@ -30,6 +30,8 @@ from gneva_data.types import ScenarioLabel
 
 #: History steps H of each dataset's samples (DESIGN: INTERACTION 10, Argoverse 1 20).
 HISTORY_STEPS: dict[str, int] = {"interaction": 10, "argoverse1": 20, "argoverse2": 50}
+#: Future steps T of each dataset's samples (Argoverse 2: 60; cut with GnevaDataset(future_steps=)).
+FUTURE_STEPS: dict[str, int] = {"interaction": 30, "argoverse1": 30, "argoverse2": 60}
 
 #: Columns written to a split file.
 SPLIT_COLUMNS: tuple[str, ...] = ("sample_id", "split", "location", "scenario_label")
@@ -283,6 +285,9 @@ class CrossDatasetProtocol:
         history_steps: History length to evaluate with (the smaller H of the two datasets);
             pass it as ``GnevaDataset(..., history_steps=...)`` for training and testing.
         train_dataset, test_dataset: Dataset names of the two caches.
+        future_steps: Future length to train and score with (the smaller T of the two
+            datasets: 30 when Argoverse 2's 60 steps meet another dataset); pass it as
+            ``GnevaDataset(..., future_steps=...)``.
     """
 
     train_split_file: Path
@@ -290,6 +295,7 @@ class CrossDatasetProtocol:
     history_steps: int
     train_dataset: str
     test_dataset: str
+    future_steps: int = 30
 
 
 def _only_dataset(index: pl.DataFrame, where: str) -> str:
@@ -310,8 +316,9 @@ def cross_dataset_protocol(
     """Cross-dataset protocol: train on one cache's ``train_split``, test on the other's ``val``.
 
     Writes ``{name}_train`` into ``train_cache`` and ``{name}_test`` into ``test_cache``.
-    INTERACTION samples have H = 10, Argoverse 1 H = 20: both sides must use
-    ``history_steps`` = min(H) (10), returned in the result.
+    INTERACTION samples have H = 10, Argoverse 1 H = 20, Argoverse 2 H = 50: both sides must
+    use ``history_steps`` = min(H), returned in the result, and ``future_steps`` = min(T)
+    (Argoverse 2 has T = 60, the others 30).
 
     Raises:
         ConfigError: a cache mixes datasets, both caches are the same dataset, or a split
@@ -339,4 +346,5 @@ def cross_dataset_protocol(
         history_steps=h,
         train_dataset=train_ds,
         test_dataset=test_ds,
+        future_steps=min(FUTURE_STEPS.get(train_ds, 30), FUTURE_STEPS.get(test_ds, 30)),
     )

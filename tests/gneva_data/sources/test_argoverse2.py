@@ -17,7 +17,7 @@ from gneva_data.cache.check import check_cache
 from gneva_data.cache.layout import read_index
 from gneva_data.cache.prep import plan_units, prep
 from gneva_data.cache.shards import ShardFormat
-from gneva_data.dataset import GnevaDataset, cut_future
+from gneva_data.dataset import GnevaDataset, collate, cut_future
 from gneva_data.errors import InputError, MapError, SchemaError
 from gneva_data.maps.argoverse2_map import LANE_TYPE_CENTERLINE, boundary_type, read_av2_map_json
 from gneva_data.sample import FrameTransform
@@ -31,6 +31,7 @@ from gneva_data.sources.argoverse2 import (
 )
 from gneva_data.sources.base import Rejected
 from gneva_data.splits import HISTORY_STEPS as SPLIT_HISTORY_STEPS
+from gneva_data.splits import cross_dataset_protocol
 from gneva_data.types import AgentType, MapElementType, ScenarioLabel
 
 SCENARIOS = {  # split → scenario ids of ../shared/data/argoverse2
@@ -350,3 +351,22 @@ def test_focal_not_observed_at_h_is_rejected(av2_root: Path, tmp_path: Path) -> 
     (item,) = ad.discover(("val",))
     (out,) = list(ad.read(item))
     assert isinstance(out, Rejected) and "not observed at the last history step" in out.reason
+
+
+def test_cross_dataset_protocol_with_argoverse1(
+    tmp_path: Path, av2_root: Path, argoverse1_root: Path
+) -> None:
+    av1_raw = argoverse1_root / "forecasting_sample"
+    av1 = tmp_path / "av1"
+    prep("argoverse", av1_raw, av1, workers=1, progress=False, limit=3, map_radius_m=10.0)
+    av2 = tmp_path / "av2"
+    prep("argoverse2", av2_root, av2, workers=1, progress=False, map_radius_m=10.0)
+    proto = cross_dataset_protocol(av1, av2, train_split="train", test_split="val")
+    assert (proto.history_steps, proto.future_steps) == (20, 30)
+    assert (proto.train_dataset, proto.test_dataset) == ("argoverse1", "argoverse2")
+    cut = dict(history_steps=proto.history_steps, future_steps=proto.future_steps)
+    train = GnevaDataset(av1, split_file=proto.train_split_file, **cut)
+    test = GnevaDataset(av2, split_file=proto.test_split_file, **cut)
+    assert len(train) == 3 and len(test) == 2
+    batch = collate([train[0], test[0], test[1]])  # one batch: same H and T
+    assert batch["agent_xy"].shape[2] == 20 and batch["target_future_xy"].shape[1] == 30
