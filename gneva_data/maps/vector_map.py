@@ -121,13 +121,26 @@ class MapIndex:
 
         Built from the buffer of the origin translated to each centre, which gives the same
         vertices bit for bit (checked in tests) at a fraction of the cost of one buffer each.
+        A radius tiny next to the coordinates (below ``1e-6 * (1 + |x|, |y|)``; real crops
+        are metres) is buffered per centre, as GEOS collapses such discs to empty ones; a
+        disc GEOS cannot build at all (a denormal radius at the origin) is empty too.
         """
-        unit = self._unit_circles.get(radius_m)
-        if unit is None:
-            ring = shapely.Point(0.0, 0.0).buffer(radius_m, quad_segs=16).exterior.coords
-            unit = self._unit_circles[radius_m] = np.asarray(ring, dtype=np.float64)
-        centers = np.asarray(centers_xy, dtype=np.float64).reshape(-1, 1, 2)
-        return np.asarray(shapely.polygons(unit[None] + centers))
+        centers = np.asarray(centers_xy, dtype=np.float64).reshape(-1, 2)
+        tiny = radius_m < 1e-6 * (1.0 + np.abs(centers).max(axis=1))
+        discs = np.empty(centers.shape[0], dtype=object)
+        if not tiny.all():
+            unit = self._unit_circles.get(radius_m)
+            if unit is None:
+                ring = shapely.Point(0.0, 0.0).buffer(radius_m, quad_segs=16).exterior.coords
+                unit = self._unit_circles[radius_m] = np.asarray(ring, dtype=np.float64)
+            discs[~tiny] = shapely.polygons(unit[None] + centers[~tiny, None, :])
+        for i in np.flatnonzero(tiny).tolist():
+            x, y = centers[i].tolist()
+            try:
+                discs[i] = shapely.Point(x, y).buffer(radius_m, quad_segs=16)
+            except shapely.errors.GEOSException:
+                discs[i] = shapely.Polygon()
+        return discs
 
     @staticmethod
     def _center_key(center_xy: np.ndarray, radius_m: float) -> tuple[bytes, float]:

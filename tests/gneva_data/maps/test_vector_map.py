@@ -177,11 +177,18 @@ def test_crop_discs_are_the_point_buffers_bit_for_bit() -> None:
     index = MapIndex(_random_map(3))
     rng = np.random.default_rng(0)
     centers = rng.uniform(-5e5, 5e5, (200, 2))  # large world coordinates, like UTM
-    for radius in (0.5, 10.0, 50.0):
+    centers[:3] = [(0.0, 0.0), (3.0, 4.0), (1e-3, 0.0)]
+    for radius in (5e-324, 1e-30, 1e-9, 1e-4, 0.5, 10.0, 50.0):
         discs = index._circles(centers, radius)
         for c, disc in zip(centers, discs):
-            ref = shapely.Point(float(c[0]), float(c[1])).buffer(radius, quad_segs=16)
-            assert np.array_equal(np.asarray(disc.exterior.coords), np.asarray(ref.exterior.coords))
+            try:
+                ref = shapely.Point(float(c[0]), float(c[1])).buffer(radius, quad_segs=16)
+            except shapely.errors.GEOSException:  # a denormal radius at the origin
+                ref = shapely.Polygon()
+            assert disc.is_empty == ref.is_empty, (radius, c)
+            if not ref.is_empty:
+                got, want = np.asarray(disc.exterior.coords), np.asarray(ref.exterior.coords)
+                assert np.array_equal(got, want), (radius, c)
 
 
 def test_prefetch_and_crop_cache_change_nothing() -> None:
