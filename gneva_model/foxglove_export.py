@@ -672,3 +672,120 @@ def validate_foxglove_mcap(path: str | Path) -> ValidationReport:
         if topic in times and times[topic] != tf_times:
             problems.append(f"{topic}: log times differ from {TOPIC_TF}")
     return ValidationReport(dict(counts), problems, tf_times)
+
+
+# ---------------------------------------------------------------------------- preview
+def render_export_sample(
+    path: str | Path, index: int, out_png: str | Path, *, dpi: int = 130
+) -> Path:
+    """Draw sample ``index`` (0-based, in log-time order) of an export, as decoded from the file,
+    in its target frame (the frame ``gneva viz`` draws in): a check of what Foxglove shows.
+
+    Raises:
+        GnevaError: no sample ``index`` in the file.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon
+
+    by_time: dict[int, dict[str, Any]] = {}
+    for _name, topic, t, msg in decode_foxglove_mcap(path):
+        by_time.setdefault(t, {})[topic] = msg
+    times = sorted(by_time)
+    if not 0 <= index < len(times):
+        raise GnevaError(f"{path}: no sample {index} (the file has {len(times)})")
+    msgs = by_time[times[index]]
+    tf_msg = msgs[TOPIC_TF]
+    q = tf_msg.rotation
+    tf = FrameTransform(
+        np.array([tf_msg.translation.x, tf_msg.translation.y]), 2 * math.atan2(q.z, q.w)
+    )
+
+    def xy(points: Any) -> np.ndarray:
+        return tf.points_to_target(np.array([(p.x, p.y) for p in points]).reshape(-1, 2))
+
+    def rgba(c: Any) -> RGBA:
+        return (c.r, c.g, c.b, c.a)
+
+    fig = Figure(figsize=(5.4, 5.4))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    entities = {e.id: e for e in msgs[TOPIC_SCENE].entities}
+    for line in entities["map"].lines:
+        pts = xy(line.points)
+        ax.add_collection(
+            LineCollection(list(pts.reshape(-1, 2, 2)), colors=[rgba(line.color)], linewidths=0.9)
+        )
+    focus = []
+    for eid, e in entities.items():
+        if eid.startswith(("agent/", "target/")):
+            cube = e.cubes[0]
+            c = xy([cube.pose.position])[0]
+            yaw = 2 * math.atan2(cube.pose.orientation.z, cube.pose.orientation.w)
+            yaw -= tf.heading_rad
+            dx, dy = cube.size.x / 2, cube.size.y / 2
+            corners = np.array([(dx, dy), (-dx, dy), (-dx, -dy), (dx, -dy)])
+            rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+            ax.add_patch(
+                Polygon(corners @ rot.T + c, closed=True, color=rgba(cube.color), zorder=5)
+            )
+            hist = xy(e.lines[0].points)
+            ax.plot(hist[:, 0], hist[:, 1], color=rgba(e.lines[0].color), lw=1.2, zorder=4)
+            if eid.startswith("target/"):
+                focus.append(hist)
+    if "ground_truth" in entities:
+        gt = xy(entities["ground_truth"].lines[0].points)
+        ax.plot(gt[:, 0], gt[:, 1], color=GT_COLOUR, lw=2.2, zorder=8, label="ground truth")
+        focus.append(gt)
+    if "prediction" in entities:
+        e = entities["prediction"]
+        for line in e.lines:
+            p = xy(line.points)
+            ax.plot(p[:, 0], p[:, 1], color=PRED_COLOUR, lw=1.3, zorder=8)
+            focus.append(p)
+        goals = xy([s.pose.position for s in e.spheres])
+        sizes = np.array([s.size.x for s in e.spheres])
+        ax.scatter(
+            goals[:, 0],
+            goals[:, 1],
+            s=30 + 160 * (sizes - 0.5),
+            facecolors="none",
+            edgecolors="k",
+            zorder=10,
+        )
+    if TOPIC_DENSITY in msgs:
+        g = msgs[TOPIC_DENSITY]
+        dens = np.frombuffer(g.data, "<f4").reshape(-1, g.column_count)
+        x0 = g.pose.position.x + g.cell_size.x / 2
+        y0 = g.pose.position.y + g.cell_size.y / 2
+        x1 = x0 + g.cell_size.x * (g.column_count - 1)
+        y1 = y0 + g.cell_size.y * (dens.shape[0] - 1)
+        ax.imshow(
+            np.ma.masked_less(dens, 1e-2),
+            extent=(x0, x1, y0, y1),
+            origin="lower",
+            cmap="magma_r",
+            alpha=0.7,
+            zorder=0,
+            interpolation="bilinear",
+            aspect="auto",
+        )
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+    elif focus:
+        pts = np.concatenate(focus)
+        lo, hi = pts.min(0) - 5, pts.max(0) + 5
+        half = max(float((hi - lo).max()) / 2, 10.0)
+        c = (lo + hi) / 2
+        ax.set_xlim(c[0] - half, c[0] + half)
+        ax.set_ylim(c[1] - half, c[1] + half)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x target frame [m]")
+    ax.set_ylabel("y target frame [m]")
+    sample_id = entities["map"].metadata[0].value
+    ax.set_title(f"decoded from {Path(path).name}: {sample_id}", fontsize=7)
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=dpi, bbox_inches="tight")
+    return out_png

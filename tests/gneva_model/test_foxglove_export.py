@@ -226,3 +226,15 @@ def test_cli_export_prints_counts_and_validation(tmp_path: Path, av2_cache: Path
     assert "validation:" in res.output and out.is_file()
     with pytest.raises(ConfigError, match="limit"):
         export_foxglove(av2_cache, tmp_path / "x.mcap", limit=0)
+
+
+def test_render_export_sample_draws_the_decoded_scene(
+    tmp_path: Path, av2_cache: Path, tiny_run: Path
+) -> None:
+    from gneva_model.foxglove_export import render_export_sample
+
+    mcap = export_foxglove(av2_cache, tmp_path / "r.mcap", run=tiny_run, grid_size=16).path
+    png = render_export_sample(mcap, 1, tmp_path / "r.png")
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(Exception, match="no sample 9"):
+        render_export_sample(mcap, 9, tmp_path / "x.png")
