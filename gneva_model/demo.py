@@ -215,30 +215,6 @@ def exit_mass_report(
     )
 
 
-def _probe_step_seconds(model_config: Any, dataset: Any, batch_size: int) -> float:
-    """Seconds per stage-1 optimiser step, measured on two batches of the training set."""
-    from gneva_model.distributions import spatial_loss
-    from gneva_model.model import GNeVA
-    from gneva_model.train import goal_from_future
-
-    model = GNeVA(model_config)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
-    n = min(len(dataset), batch_size)
-    batch = dataset.collate_fn([dataset[i] for i in range(n)])
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        goal, valid = goal_from_future(batch)
-        loss, _ = spatial_loss(goal, model(batch), model.prior, valid)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        times.append(time.perf_counter() - t0)
-    # the fastest of the warm steps: a one-off stall elsewhere on the machine must not
-    # shrink the whole training budget
-    return float(np.min(times[1:])) * batch_size / n
-
-
 def _prep_case_files(raw: Path, cache: Path, progress: bool) -> Any:
     """Cache of a synthetic release's case files (its recordings hold the same cases)."""
     from gneva_data.cache.prep import prep
@@ -317,21 +293,15 @@ def run_demo(
     t0 = time.perf_counter()
     train_ds = GnevaDataset(cache, "train")
     model_config = GnevaConfig(hidden_size=hidden_size)
-    step_s = _probe_step_seconds(model_config, train_ds, batch_size)
     reserve_s = 75.0  # eval + exit analysis + figure
     budget_s = max(30.0, minutes * 60.0 - (time.perf_counter() - t_start) - reserve_s)
     steps_per_epoch = math.ceil(len(train_ds) / batch_size)
-    # 70 % of the budget for the spatial model; the trajectory stage runs the frozen encoder
-    # without its backward pass (about a third of a stage-1 step)
-    epochs = max(1, round(0.7 * budget_s / (1.1 * step_s) / steps_per_epoch))
-    traj_epochs = max(1, round(0.3 * budget_s / (0.4 * step_s) / steps_per_epoch))
     echo(
-        f"[demo] training: {len(train_ds)} samples, {step_s:.2f} s/step → {epochs} spatial + "
-        f"{traj_epochs} trajectory epochs (budget {budget_s:.0f} s)"
+        f"[demo] training: {len(train_ds)} samples, budget {budget_s:.0f} s "
+        "(gneva train --max-minutes: step times measured, both stages fitted to the budget)"
     )
     train_config = TrainConfig(
-        epochs=epochs,
-        trajectory_epochs=traj_epochs,
+        max_minutes=budget_s / 60.0,
         batch_size=batch_size,
         warmup_steps=min(1000, max(1, steps_per_epoch)),
         seed=seed,

@@ -33,23 +33,33 @@ def test_points_before_the_decision_point_or_off_road_are_undecided(routes: list
     assert (classify_manoeuvre(routes, r.approach, far) == "undecided").all()
 
 
+#: Largest allowed |predicted mass − generator probability| per manoeuvre in the demo test.
+MANOEUVRE_MASS_TOLERANCE = 0.15
+
+
 @pytest.mark.slow
 def test_demo_runs_end_to_end(tmp_path: Path) -> None:
     report = run_demo(
         tmp_path / "demo",
-        minutes=1.5,
+        minutes=4.0,
         num_vehicles=60,
-        hidden_size=16,
+        hidden_size=32,
         progress=False,
         echo=lambda _: None,
     )
     assert report.figure.stat().st_size > 10_000
     result = json.loads(report.metrics_json.read_text())
     assert {"gneva", "constant_velocity", "constant_velocity_k6"} <= set(result["models"])
-    assert np.isfinite(result["models"]["gneva"]["all"]["minFDE6"])
+    gneva = result["models"]["gneva"]["all"]
+    cv_k6 = result["models"]["constant_velocity_k6"]["all"]
+    # the trained model beats the K = 6 constant-velocity baseline on the demo's val
+    assert gneva["minFDE6"] < cv_k6["minFDE6"], (gneva, cv_k6)
     assert report.exit_mass is not None and report.exit_mass.num_samples > 0
     gen = sum(r.generator_probability for r in report.exit_mass.rows)
     pred = sum(r.predicted_mass for r in report.exit_mass.rows)
     assert gen == pytest.approx(1.0) and pred == pytest.approx(1.0, abs=1e-6)
+    # the posterior predictive's mass per manoeuvre follows the generator's probabilities
+    for row in report.exit_mass.rows:
+        assert abs(row.predicted_mass - row.generator_probability) <= MANOEUVRE_MASS_TOLERANCE, row
     summary = json.loads((tmp_path / "demo" / "demo.json").read_text())
     assert summary["wall_s"] > 0 and Path(summary["figure"]).exists()
