@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from gneva_model.demo import _route_points, classify_manoeuvre, run_demo
