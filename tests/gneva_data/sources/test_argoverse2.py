@@ -370,3 +370,21 @@ def test_cross_dataset_protocol_with_argoverse1(
     assert len(train) == 3 and len(test) == 2
     batch = collate([train[0], test[0], test[1]])  # one batch: same H and T
     assert batch["agent_xy"].shape[2] == 20 and batch["target_future_xy"].shape[1] == 30
+
+
+def test_schema_version_2_and_version_1_payloads_decode(expected: dict) -> None:
+    from gneva_data.cache.codec import SCHEMA_VERSION, decode_sample, encode_sample
+
+    assert SCHEMA_VERSION == 2  # AV2 added AgentType / MapElementType codes
+    s = next(iter(expected.values()))
+    assert int(s.map_type.max()) >= MapElementType.DRIVABLE_AREA_BOUNDARY.code  # a new code
+    blob = bytes(encode_sample(s))
+    for old, new in ((b'"v": 2', b'"v": 1'), (b'"v":2', b'"v":1')):
+        if old in blob:
+            v1 = blob.replace(old, new, 1)
+            break
+    else:
+        pytest.fail("no schema version in the header")
+    assert decode_sample(blob).equals(s) and decode_sample(v1).equals(s)
+    with pytest.raises(Exception, match="schema version"):
+        decode_sample(v1.replace(b'"v": 1', b'"v": 9', 1).replace(b'"v":1', b'"v":9', 1))
