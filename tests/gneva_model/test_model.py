@@ -117,6 +117,7 @@ def test_masked_map_equals_no_map() -> None:
     masked["map_mask"] = torch.zeros_like(batch["map_mask"])
     masked["map_points"] = torch.randn_like(batch["map_points"]) * 100
     nomap = collate([random_sample(np.random.default_rng(5), num_agents=4, num_polylines=0)])
+    nomap["agent_type"] = batch["agent_type"]  # drawn after the map: the rng streams differ
     model = _model()
     out_masked = model(masked)
     for key in ("agent_xy", "agent_vel", "agent_heading"):
