@@ -7,7 +7,9 @@ Each configuration runs ``--warmup`` untimed steps and then ``--steps`` timed st
 batches of the split (the same order for every configuration); the report gives the median
 step time, samples/s (batch / median step) and the share of the step spent reading + collating.
 With one torch thread (``OMP_NUM_THREADS=1``, or ``--threads 1``) samples/s is per core.
-Not a test: it measures; the figures go in the issue notes / docs/results.md.
+The script also runs against an older checkout (``PYTHONPATH=/path/to/old/checkout``), which
+is how the before / after figures in docs/results.md were taken in one session. Not a test: it
+measures; the figures go in the issue notes / docs/results.md.
 """
 
 from __future__ import annotations
@@ -17,21 +19,37 @@ import json
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from gneva_data.dataset import GnevaDataset
 from gneva_model.config import GnevaConfig
-from gneva_model.model import build_model
-from gneva_model.train import goal_from_future, spatial_objective
+from gneva_model.train import goal_from_future
+
+try:  # this version
+    from gneva_model.model import build_model
+    from gneva_model.train import spatial_objective
+except ImportError:  # an older checkout (PYTHONPATH=...): the same step with its own API
+    from gneva_model.distributions import spatial_loss
+    from gneva_model.model import GNeVA
+
+    def build_model(config: GnevaConfig) -> Any:  # type: ignore[misc]
+        return GNeVA(config)
+
+    def spatial_objective(model: Any, batch: Any, goal: Any, has: Any) -> Any:  # type: ignore[misc]
+        return spatial_loss(goal, model(batch), model.prior, has)
 
 
 def _run(
     ds: GnevaDataset, order: np.ndarray, hidden: int, head: str, args: argparse.Namespace
 ) -> dict:
     torch.manual_seed(0)
-    model = build_model(GnevaConfig(hidden_size=hidden, history_steps=10, head=head))
+    cfg = {"hidden_size": hidden, "history_steps": 10}
+    if head != "gneva":
+        cfg["head"] = head
+    model = build_model(GnevaConfig(**cfg))
     model.train()
     for p in model.trajectory_parameters():
         p.requires_grad_(False)
@@ -83,9 +101,12 @@ def main() -> None:
     ds = GnevaDataset(args.cache, split=args.split)
     order = np.random.default_rng(0).permutation(len(ds))
     rows = []
+    import gneva_model
+
+    code = str(Path(gneva_model.__file__).resolve().parent.parent)
     for head in args.heads.split(","):
         for hidden in (int(h) for h in args.hidden.split(",")):
-            row = _run(ds, order, hidden, head, args)
+            row = {"code": code, **_run(ds, order, hidden, head, args)}
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"threads {torch.get_num_threads()}, split {args.split!r} ({len(ds)} samples)")
