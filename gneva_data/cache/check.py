@@ -10,14 +10,22 @@ import numpy as np
 import polars as pl
 
 from gneva_data.cache.layout import (
+    INDEX_COLUMNS,
     CacheLayout,
     file_sha256,
     is_tmp_path,
     read_index,
     read_manifest,
 )
+from gneva_data.cache.manifest import (
+    FILES_KEY,
+    MANIFEST_SHA256_KEY,
+    checksummed_files,
+    manifest_content_sha256,
+)
 from gneva_data.cache.shards import ShardFormat, ShardReader
 from gneva_data.errors import CacheError, SampleError
+from gneva_data.sample import Sample
 
 #: At most this many problems are listed; the rest are counted.
 MAX_PROBLEMS = 1000
@@ -63,9 +71,15 @@ class CheckReport:
 def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> CheckReport:
     """Check a cache: shard files against the manifest, index rows against shards.
 
+    The manifest's own checksum and the checksums it records of the index and of the prep
+    state (``prep_units/*.json``) are verified in both modes, so any change to any cache
+    file is a problem (shards: size in quick mode, sha256 in deep mode).
+
     Args:
         root: The cache folder.
-        deep: Also decode every sample, validate it and compare its id with the index row.
+        deep: Also decode every sample, validate it and compare every index column that the
+            sample records (id, split, label, target, sizes, steps, pose, radius, payload
+            size) with the decoded sample.
         progress: Show a tqdm progress bar over shards.
 
     Returns:
@@ -80,12 +94,20 @@ def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> Che
     except CacheError as e:
         report.problem(str(e))
         manifest = None
+    if manifest is not None:
+        _check_manifest_checksums(layout, manifest, report)
     try:
-        index = read_index(layout.root)
+        index = read_index(layout.root, verify=False)  # the checksum is reported above
     except CacheError as e:
         report.problem(str(e))
         return report
     report.index_rows = index.height
+    nulls = {c: n for c, n in zip(index.columns, index.null_count().row(0)) if n}
+    for col, n in nulls.items():
+        if col in INDEX_COLUMNS:
+            report.problem(f"index column {col!r}: {n} null value(s)")
+    if nulls:
+        index = index.drop_nulls([c for c in ("sample_id", "shard", "position") if c in nulls])
 
     dup = index.group_by("sample_id").len().filter(pl.col("len") > 1)
     for sid, n in dup.sort("sample_id").iter_rows():
@@ -112,9 +134,7 @@ def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> Che
             if p.is_file() and not is_tmp_path(p) and manifest is not None and p.name not in listed:
                 report.warnings.append(f"shard {p.name} is not listed in the manifest")
 
-    by_shard = {
-        str(k[0]): g for k, g in index.select("shard", "position", "sample_id").group_by("shard")
-    }
+    by_shard = {str(k[0]): g for k, g in index.group_by("shard")}
     names = sorted(set(listed) | set(by_shard))
     iterator: Any = names
     if progress:
@@ -122,8 +142,100 @@ def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> Che
 
         iterator = tqdm(names, desc="check", unit="shard")
     for name in iterator:
-        _check_shard(layout, name, listed.get(name), by_shard.get(name), deep, report)
+        try:
+            _check_shard(layout, name, listed.get(name), by_shard.get(name), deep, report)
+        except OSError as e:  # e.g. a name the file system refuses, a permission
+            report.problem(f"shard {name}: cannot be read: {e}")
     return report
+
+
+def _check_manifest_checksums(
+    layout: CacheLayout, manifest: dict[str, Any], report: CheckReport
+) -> None:
+    """The manifest's own checksum and those of the index and the prep state files."""
+    recorded = manifest.get(MANIFEST_SHA256_KEY)
+    files = manifest.get(FILES_KEY)
+    if recorded is None or files is None:
+        report.warnings.append(
+            f"{layout.manifest_path}: no checksums of the manifest, the index and the prep "
+            "state (written by an older gneva): changes to them are not detected; re-run the "
+            "same `gneva prep` command to add them"
+        )
+    if recorded is not None and recorded != manifest_content_sha256(manifest):
+        report.problem(
+            f"{layout.manifest_path}: content does not match its manifest_sha256 "
+            "(the manifest was modified or damaged)"
+        )
+    if files is None:
+        return
+    if not isinstance(files, dict):
+        report.problem(f"{layout.manifest_path}: 'files' must be an object")
+        return
+    for rel, entry in sorted(files.items()):
+        path = layout.root / str(rel)
+        if not isinstance(entry, dict) or not {"bytes", "sha256"} <= set(entry):
+            report.problem(f"{layout.manifest_path}: files[{rel!r}] lacks bytes / sha256")
+            continue
+        if not path.is_file():
+            report.problem(f"{path}: file missing (the manifest records it)")
+            continue
+        size = path.stat().st_size
+        if size != entry["bytes"]:
+            report.problem(f"{path}: {size} bytes, manifest says {entry['bytes']} (modified)")
+        elif file_sha256(path) != entry["sha256"]:
+            report.problem(f"{path}: sha256 does not match the manifest (file modified)")
+    for rel in checksummed_files(layout.root):
+        if rel not in files:
+            report.warnings.append(
+                f"{layout.root / rel}: not recorded in the manifest (written after the last merge?)"
+            )
+
+
+#: Index columns that the sample itself records, compared in deep mode: column -> getter.
+def _sample_columns(sample: Sample, payload_bytes: int) -> dict[str, Any]:
+    label = sample.scenario_label
+    return {
+        "sample_id": sample.sample_id,
+        "dataset": sample.dataset,
+        "split": sample.split,
+        "location": sample.location,
+        "scenario_label": str(getattr(label, "value", label)),
+        "scenario_id": sample.scenario_id,
+        "target_track_id": sample.target_track_id,
+        "num_agents": sample.num_agents,
+        "num_polylines": sample.num_polylines,
+        "num_map_points": int(sample.map_points.shape[0]),
+        "history_steps": sample.history_steps,
+        "future_steps": sample.future_steps,
+        "has_future": sample.has_future,
+        "origin_x": float(sample.origin_xy[0]),
+        "origin_y": float(sample.origin_xy[1]),
+        "heading_rad": float(sample.heading_rad),
+        "map_radius_m": float(sample.map_radius_m),
+        "payload_bytes": int(payload_bytes),
+    }
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) or isinstance(b, float):
+        try:
+            fa, fb = float(a), float(b)
+        except (TypeError, ValueError):
+            return False
+        return fa == fb or (fa != fa and fb != fb)
+    return bool(a == b)
+
+
+def _compare_row(
+    name: str, pos: int, row: dict[str, Any], sample: Sample, nbytes: int, report: CheckReport
+) -> None:
+    """Every index column the sample records must equal the decoded sample's value."""
+    for col, value in _sample_columns(sample, nbytes).items():
+        if col in row and not _same(row[col], value):
+            report.problem(
+                f"shard {name}, position {pos}: index column {col!r} of {row.get('sample_id')} "
+                f"is {row[col]!r}, the sample says {value!r}"
+            )
 
 
 def _check_shard(
@@ -178,10 +290,19 @@ def _check_shard(
             return
         expected = np.full(length, None, dtype=object)
         expected[positions[~bad]] = ids[~bad]
+        row_at: dict[int, dict[str, Any]] = {
+            int(r["position"]): r for r in rows.iter_rows(named=True) if 0 <= r["position"] < length
+        }
         for pos in range(length):
             sid = expected[pos]
             try:
-                reader.read(pos, sid).validate()
+                sample = reader.read(pos, sid)
+                sample.validate()
+                nbytes = len(reader.read_payload(pos))
             except (CacheError, SampleError) as e:
                 report.problem(str(e) if sid is None or str(sid) in str(e) else f"{sid}: {e}")
+            else:
+                row = row_at.get(pos)
+                if row is not None:
+                    _compare_row(name, pos, row, sample, nbytes, report)
             report.samples_checked += 1

@@ -209,19 +209,60 @@ def write_index(rows: list[dict[str, Any]] | pl.DataFrame, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def read_index(root: str | Path) -> pl.DataFrame:
-    """The index of the cache at ``root``.
+def verify_index_checksum(root: str | Path) -> None:
+    """Compare ``index.parquet`` with the size and sha256 its manifest records.
+
+    Does nothing when the manifest is absent, unreadable or records no checksum (caches of
+    older gneva versions); ``gneva check`` reports those cases.
 
     Raises:
-        CacheError: Index missing, unreadable, or lacking columns (naming the path).
+        CacheError: The index differs from what the manifest records (modified or damaged).
+    """
+    layout = CacheLayout(Path(root))
+    try:
+        manifest = json.loads(layout.manifest_path.read_text(encoding="utf-8"))
+        entry = manifest["files"]["index.parquet"]
+        want_bytes, want_sha = int(entry["bytes"]), str(entry["sha256"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    path = layout.index_path
+    size = path.stat().st_size
+    if size != want_bytes or file_sha256(path) != want_sha:
+        raise CacheError(
+            f"{path}: the index does not match the checksum in {layout.manifest_path} "
+            f"({size} bytes, manifest says {want_bytes}; modified or damaged); "
+            "re-run the same `gneva prep` command to rebuild it"
+        )
+
+
+def read_index(root: str | Path, *, verify: bool = True) -> pl.DataFrame:
+    """The index of the cache at ``root``.
+
+    Args:
+        root: The cache folder.
+        verify: First compare the file with the checksum its manifest records
+            (:func:`verify_index_checksum`); ``gneva check`` reads without it and reports.
+
+    Raises:
+        CacheError: Index missing, unreadable, damaged or lacking columns (naming the path).
     """
     path = CacheLayout(Path(root)).index_path
     if not path.is_file():
         raise CacheError(f"{path}: cache index not found (is {root} a gneva cache? run gneva prep)")
+    if verify:
+        verify_index_checksum(root)
+    import pyarrow.parquet as pq
+
     try:
-        df = pl.read_parquet(path)
-    except Exception as e:  # polars raises several unrelated types for a bad file
-        raise CacheError(f"{path}: unreadable index: {e}") from e
+        # pyarrow, not polars: on a damaged file polars can panic (a BaseException) or abort
+        # the process on an absurd allocation; pyarrow raises an ordinary error
+        df = pl.from_arrow(pq.read_table(path))
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # pyarrow / polars raise many unrelated types (and panics)
+        raise CacheError(f"{path}: unreadable index (damaged file?): {e}") from e
+    if not isinstance(df, pl.DataFrame):
+        raise CacheError(f"{path}: unreadable index (not a table)")
     if "group_id" not in df.columns and all(
         c in df.columns for c in ("dataset", "split", "location", "scenario_id")
     ):
@@ -229,6 +270,13 @@ def read_index(root: str | Path) -> pl.DataFrame:
     missing = [c for c in INDEX_COLUMNS if c not in df.columns]
     if missing:
         raise CacheError(f"{path}: index lacks columns {missing} (found {df.columns})")
+    wrong = [
+        f"{c} ({df.schema[c]}, expected {t})"
+        for c, t in INDEX_SCHEMA.items()
+        if df.schema[c] != t and not (t == pl.String and df.schema[c] == pl.Utf8)
+    ]
+    if wrong:
+        raise CacheError(f"{path}: index columns of the wrong type: {', '.join(wrong)}")
     return df
 
 
@@ -261,10 +309,33 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
         lack = [k for k in MANIFEST_SHARD_KEYS if not isinstance(s, dict) or k not in s]
         if lack:
             raise CacheError(f"{path}: manifest shards[{i}] lacks keys {lack}")
+        for key, typ in _MANIFEST_SHARD_TYPES.items():
+            if not isinstance(s[key], typ) or isinstance(s[key], bool):
+                raise CacheError(
+                    f"{path}: manifest shards[{i}].{key} must be {typ.__name__}, found {s[key]!r}"
+                )
     lack = [k for k in MANIFEST_COUNT_KEYS if k not in m["counts"]]
     if lack:
         raise CacheError(f"{path}: manifest 'counts' lacks keys {lack}")
+    for key in MANIFEST_COUNT_KEYS:
+        value = m["counts"][key]
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise CacheError(f"{path}: manifest counts.{key} must be an integer, found {value!r}")
+    for key, typ in (("sources", list), ("inputs", list), ("options", dict), ("dataset", str)):
+        if not isinstance(m[key], typ):
+            raise CacheError(
+                f"{path}: manifest {key!r} must be a {typ.__name__}, found {type(m[key]).__name__}"
+            )
     return m
+
+
+_MANIFEST_SHARD_TYPES: dict[str, type] = {
+    "name": str,
+    "format": str,
+    "samples": int,
+    "bytes": int,
+    "sha256": str,
+}
 
 
 def file_sha256(path: Path, block_bytes: int = 1 << 20) -> str:

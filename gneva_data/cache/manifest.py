@@ -13,11 +13,21 @@ Shape (``format_version`` 2; version 1 had no ``split_policy`` per input and no
 
 Every discovered input appears in ``inputs``, either written or rejected with its reason;
 the counts add up (checked by :func:`build_manifest` before anything is written).
+
+Integrity keys, added by :func:`write_manifest` (so every file of the cache is covered by a
+checksum that ``gneva check`` verifies):
+
+* ``files``: ``{relative path: {"bytes", "sha256"}}`` of ``index.parquet`` and of the prep
+  state (``prep_units/options.json`` and every unit sidecar ``prep_units/u*.json``);
+  the shards have theirs in ``shards``.
+* ``manifest_sha256``: sha256 of the manifest's own content (:func:`manifest_content_sha256`:
+  canonical JSON of every other key), so an edit of the manifest itself is detected too.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
 from collections.abc import Iterable, Mapping
@@ -109,9 +119,70 @@ def write_json_atomic(obj: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
+#: Key of the manifest's checksum of its own content.
+MANIFEST_SHA256_KEY = "manifest_sha256"
+#: Key of the checksums of the index and the prep state files.
+FILES_KEY = "files"
+#: Cache files (relative to the cache root) whose checksums ``files`` records, besides the
+#: shards (which ``shards`` covers): the index and the prep state.
+INDEX_FILE = "index.parquet"
+PREP_STATE_DIR = "prep_units"
+
+
+def _file_digest(path: Path) -> dict[str, Any]:
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as f:
+        while block := f.read(1 << 20):
+            h.update(block)
+            size += len(block)
+    return {"bytes": size, "sha256": h.hexdigest()}
+
+
+def checksummed_files(root: Path) -> list[str]:
+    """Relative paths of the files ``manifest["files"]`` covers in the cache at ``root``.
+
+    ``index.parquet`` and ``prep_units/*.json`` (temporary ``*.tmp-<pid>`` names excluded).
+    """
+    root = Path(root)
+    rel: list[str] = []
+    if (root / INDEX_FILE).is_file():
+        rel.append(INDEX_FILE)
+    state = root / PREP_STATE_DIR
+    if state.is_dir():
+        rel += sorted(f"{PREP_STATE_DIR}/{p.name}" for p in state.glob("*.json") if p.is_file())
+    return rel
+
+
+def file_checksums(root: Path) -> dict[str, dict[str, Any]]:
+    """``{relative path: {"bytes", "sha256"}}`` of :func:`checksummed_files`."""
+    return {rel: _file_digest(Path(root) / rel) for rel in checksummed_files(root)}
+
+
+def manifest_content_sha256(manifest: Mapping[str, Any]) -> str:
+    """sha256 of the manifest's content without its own checksum key (canonical JSON)."""
+    body = {k: v for k, v in manifest.items() if k != MANIFEST_SHA256_KEY}
+    blob = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(blob.encode("utf-8")).hexdigest()
+
+
+def seal_manifest(manifest: Mapping[str, Any], root: Path) -> dict[str, Any]:
+    """``manifest`` with ``files`` (checksums of the index and prep state under ``root``)
+    and ``manifest_sha256`` (its own content) set."""
+    sealed = {k: v for k, v in manifest.items() if k != MANIFEST_SHA256_KEY}
+    sealed[FILES_KEY] = file_checksums(root)
+    sealed[MANIFEST_SHA256_KEY] = manifest_content_sha256(sealed)
+    return sealed
+
+
 def write_manifest(manifest: Mapping[str, Any], path: Path) -> None:
-    """Write the manifest atomically."""
-    write_json_atomic(dict(manifest), path)
+    """Write the manifest atomically, sealed (:func:`seal_manifest`).
+
+    The checksums cover the files next to ``path`` *as they are now*, so write the index
+    (and the prep state) first: ``merge`` writes ``index.parquet``, then the manifest.
+    """
+    path = Path(path)
+    write_json_atomic(seal_manifest(manifest, path.parent), path)
 
 
 def load_manifest(path: Path) -> dict[str, Any]:

@@ -19,6 +19,7 @@ from gneva_data.cache.layout import (
     read_manifest,
     write_index,
 )
+from gneva_data.cache.manifest import write_manifest
 from gneva_data.cache.shards import ShardFormat, write_shard
 from gneva_data.errors import CacheError
 from gneva_data.sample import Sample
@@ -73,7 +74,7 @@ def build_cache(root: Path, shards: dict[str, list[Sample]], fmt: ShardFormat) -
             "scenarios_rejected": 0,
         },
     }
-    layout.manifest_path.write_text(json.dumps(manifest))
+    write_manifest(manifest, layout.manifest_path)  # sealed: checksums of index + itself
     return manifest
 
 
