@@ -1,6 +1,7 @@
 """The batch layout produced by :func:`gneva_data.dataset.collate` (the contract with gneva_model).
 
-A batch is a ``dict[str, torch.Tensor | list[str]]``. B samples, padded to the batch maxima
+A batch is a :class:`Batch` (a typed dataclass that is also a mapping of these keys to
+``torch.Tensor | list[str]``). B samples, padded to the batch maxima
 A (agents), P (polyline pieces), with boolean masks; padded entries are 0 / False.
 
 Agents (row 0 of every sample is the target):
@@ -35,6 +36,13 @@ Frame and ids:
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
 AGENT_KEYS = (
     "agent_xy",
     "agent_vel",
@@ -57,3 +65,84 @@ STRING_KEYS = ("sample_id", "location")
 
 #: Default cut length of map polylines in collate.
 DEFAULT_MAX_POLYLINE_POINTS = 20
+
+
+#: What code that reads batches accepts: a :class:`Batch` or a plain mapping in its layout.
+BatchLike = Mapping[str, Any]
+
+#: Every key of a batch, in the order of the docstring's table.
+BATCH_KEYS = (*AGENT_KEYS, *MAP_KEYS, *FUTURE_KEYS, *FRAME_KEYS, *STRING_KEYS)
+
+
+@dataclass
+class Batch(Mapping[str, Any]):
+    """The typed batch: the fields of this module's docstring (shapes, dtypes, frames there).
+
+    It is also a read-only-keyed mapping (``batch["agent_xy"]``, ``dict(batch)``, ``"key" in
+    batch``) so code written against the plain-dict layout keeps working; assigning a known key
+    (``batch["has_future"] = ...``) sets the field, unknown keys are refused.
+    """
+
+    agent_xy: Tensor
+    agent_vel: Tensor
+    agent_heading: Tensor
+    agent_valid: Tensor
+    agent_type: Tensor
+    agent_size: Tensor
+    agent_mask: Tensor
+    map_points: Tensor
+    map_point_valid: Tensor
+    map_type: Tensor
+    map_attrs: Tensor
+    map_mask: Tensor
+    target_future_xy: Tensor
+    target_future_vel: Tensor
+    target_future_heading: Tensor
+    target_future_valid: Tensor
+    has_future: Tensor
+    origin_xy: Tensor
+    heading_rad: Tensor
+    scenario_label: Tensor
+    index: Tensor
+    sample_id: list[str]
+    location: list[str]
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in _KEY_SET:
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __setitem__(self, key: str, value: Any) -> None:
+        if key not in _KEY_SET:
+            raise KeyError(f"{key!r} is not a batch field (fields: {', '.join(BATCH_KEYS)})")
+        setattr(self, key, value)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(BATCH_KEYS)
+
+    def __len__(self) -> int:
+        return len(BATCH_KEYS)
+
+    @property
+    def size(self) -> int:
+        """B, the number of samples."""
+        return len(self.sample_id)
+
+    def to(self, device: Any) -> Batch:
+        """A copy with every tensor on ``device`` (the string lists are shared)."""
+        return replace(self, **{k: getattr(self, k).to(device) for k in _TENSOR_KEYS})
+
+
+_KEY_SET = frozenset(BATCH_KEYS)
+_TENSOR_KEYS = tuple(k for k in BATCH_KEYS if k not in STRING_KEYS)
+
+
+def batch_to(batch: Mapping[str, Any], device: Any) -> Mapping[str, Any]:
+    """``batch`` with its tensors on ``device``: :meth:`Batch.to` for a :class:`Batch`, a new
+    dict for a plain mapping in the same layout (tests, custom collate functions)."""
+    if isinstance(batch, Batch):
+        return batch.to(device)
+    return {
+        k: v.to(device) if hasattr(v, "to") and not isinstance(v, list) else v
+        for k, v in batch.items()
+    }

@@ -31,7 +31,7 @@ import polars as pl
 import torch
 from torch.utils.data import Dataset
 
-from gneva_data.batch import DEFAULT_MAX_POLYLINE_POINTS
+from gneva_data.batch import DEFAULT_MAX_POLYLINE_POINTS, Batch
 from gneva_data.cache.layout import CacheLayout, read_index
 from gneva_data.cache.shards import ShardReader
 from gneva_data.errors import CacheError, ConfigError, CorruptShardError, SampleError
@@ -129,8 +129,8 @@ def collate(
     max_polyline_points: int = DEFAULT_MAX_POLYLINE_POINTS,
     *,
     index: Sequence[int] | np.ndarray | None = None,
-) -> dict[str, Any]:
-    """Pad a list of samples into the batch layout of :mod:`gneva_data.batch`.
+) -> Batch:
+    """Pad a list of samples into a :class:`~gneva_data.batch.Batch` (layout: its module).
 
     A = max agents (>= 1); P = max polyline pieces per sample (>= 1, all False when no sample
     has a map); L = ``max_polyline_points`` (fixed, so batches have the same last dims);
@@ -252,31 +252,31 @@ def collate(
             raise ConfigError(f"collate: {idx.shape[0]} indices for {b} samples")
 
     t_ = torch.from_numpy
-    return {
-        "agent_xy": t_(agent_xy),
-        "agent_vel": t_(agent_vel),
-        "agent_heading": t_(agent_heading),
-        "agent_valid": t_(agent_valid),
-        "agent_type": t_(agent_type),
-        "agent_size": t_(agent_size),
-        "agent_mask": t_(agent_mask),
-        "map_points": t_(map_points),
-        "map_point_valid": t_(map_point_valid),
-        "map_type": t_(map_type),
-        "map_attrs": t_(map_attrs),
-        "map_mask": t_(map_mask),
-        "target_future_xy": t_(fut_xy),
-        "target_future_vel": t_(fut_vel),
-        "target_future_heading": t_(fut_heading),
-        "target_future_valid": t_(fut_valid),
-        "has_future": t_(has_future),
-        "origin_xy": t_(origin_xy),
-        "heading_rad": t_(heading_rad),
-        "scenario_label": t_(label),
-        "index": t_(idx),
-        "sample_id": [s.sample_id for s in samples],
-        "location": [s.location for s in samples],
-    }
+    return Batch(
+        agent_xy=t_(agent_xy),
+        agent_vel=t_(agent_vel),
+        agent_heading=t_(agent_heading),
+        agent_valid=t_(agent_valid),
+        agent_type=t_(agent_type),
+        agent_size=t_(agent_size),
+        agent_mask=t_(agent_mask),
+        map_points=t_(map_points),
+        map_point_valid=t_(map_point_valid),
+        map_type=t_(map_type),
+        map_attrs=t_(map_attrs),
+        map_mask=t_(map_mask),
+        target_future_xy=t_(fut_xy),
+        target_future_vel=t_(fut_vel),
+        target_future_heading=t_(fut_heading),
+        target_future_valid=t_(fut_valid),
+        has_future=t_(has_future),
+        origin_xy=t_(origin_xy),
+        heading_rad=t_(heading_rad),
+        scenario_label=t_(label),
+        index=t_(idx),
+        sample_id=[s.sample_id for s in samples],
+        location=[s.location for s in samples],
+    )
 
 
 def read_split_file(path: str | Path) -> pl.Series:
@@ -408,7 +408,16 @@ class GnevaDataset(Dataset[Sample]):
         i %= n
         sid = str(self._sample_ids[i])
         try:
-            sample = self._reader(int(self._shard_code[i])).read(int(self._position[i]), sid)
+            reader = self._reader(int(self._shard_code[i]))
+            pos = int(self._position[i])
+            if not 0 <= pos < len(reader):  # an index that does not match its shard
+                raise CorruptShardError(
+                    reader.path,
+                    f"index position {pos} is outside the shard (length {len(reader)}); the "
+                    "index does not match the shard (run gneva check, re-run gneva prep)",
+                    sid,
+                )
+            sample = reader.read(pos, sid)
         except CorruptShardError as e:
             if e.sample_id is not None:
                 raise
@@ -442,11 +451,11 @@ class GnevaDataset(Dataset[Sample]):
         return self._id_order[pos].astype(np.int64)
 
     @property
-    def collate_fn(self) -> Callable[[list[Sample]], dict[str, Any]]:
+    def collate_fn(self) -> Callable[[list[Sample]], Batch]:
         """Collate for a DataLoader: :func:`collate` with ``index`` filled from this dataset."""
         return self._collate
 
-    def _collate(self, samples: list[Sample]) -> dict[str, Any]:
+    def _collate(self, samples: list[Sample]) -> Batch:
         idx = self.index_of([s.sample_id for s in samples])
         return collate(samples, self.max_polyline_points, index=idx)
 

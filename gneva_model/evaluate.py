@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from gneva_data.batch import BatchLike, batch_to
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
 from gneva_model.metrics import METRIC_SET_NAMES, metric_names
@@ -63,8 +64,6 @@ def caption(k: int = 6) -> str:
 #: Caption attached to every markdown table (K = 6).
 CAPTION = caption(6)
 
-Batch = dict[str, Any]
-
 
 class ModelOutput(Protocol):
     """What a predictor returns (``gneva_model.predict.Prediction`` satisfies it)."""
@@ -76,7 +75,7 @@ class ModelOutput(Protocol):
     def goal_confidence(self) -> Any: ...  # (B, K)
 
 
-Predictor = Callable[[Batch], Any]
+Predictor = Callable[[BatchLike], Any]
 
 
 @dataclass
@@ -100,10 +99,6 @@ def _np(x: Any) -> np.ndarray:
     return np.asarray(x)
 
 
-def _to_device(batch: Batch, device: torch.device) -> Batch:
-    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-
-
 def gneva_predictor(
     model: torch.nn.Module,
     *,
@@ -116,10 +111,10 @@ def gneva_predictor(
 
     device = next(model.parameters()).device
 
-    def run(batch: Batch) -> Any:
+    def run(batch: BatchLike) -> Any:
         return predict(
             model,  # type: ignore[arg-type]
-            _to_device(batch, device),
+            batch_to(batch, device),
             k=k,
             radius_m=radius_m,
             iou_threshold=iou_threshold,
@@ -137,14 +132,14 @@ def baseline_predictors(k: int = 6, future_steps: int | None = None) -> dict[str
     """
     from gneva_model import baselines
 
-    def steps(batch: Batch) -> int:
+    def steps(batch: BatchLike) -> int:
         return int(batch["target_future_xy"].shape[1]) if future_steps is None else future_steps
 
-    def cv(batch: Batch) -> SimpleOutput:
+    def cv(batch: BatchLike) -> SimpleOutput:
         traj = _np(baselines.constant_velocity(batch, steps(batch)))
         return SimpleOutput(traj, np.ones(traj.shape[:2], dtype=np.float32))
 
-    def cv_k(batch: Batch) -> SimpleOutput:
+    def cv_k(batch: BatchLike) -> SimpleOutput:
         traj, conf = baselines.constant_velocity_k(batch, steps(batch), k=k)
         return SimpleOutput(_np(traj), _np(conf))
 
@@ -253,7 +248,7 @@ def _fmt(v: float) -> str:
     return "—" if v is None or not math.isfinite(v) else f"{v:.3f}"
 
 
-def default_collate(dataset: Any) -> Callable[[list[Any]], Batch]:
+def default_collate(dataset: Any) -> Callable[[list[Any]], BatchLike]:
     """The dataset's own ``collate_fn`` if it has one, else :func:`gneva_data.dataset.collate`."""
     fn = getattr(dataset, "collate_fn", None)
     if callable(fn):
@@ -263,7 +258,7 @@ def default_collate(dataset: Any) -> Callable[[list[Any]], Batch]:
     return collate
 
 
-def _group_keys(batch: Batch, by: str | None) -> list[str]:
+def _group_keys(batch: BatchLike, by: str | None) -> list[str]:
     n = len(batch["sample_id"])
     if by is None:
         return ["all"] * n
@@ -297,8 +292,8 @@ def evaluate(
     split: str | None = None,
     predictor: Predictor | None = None,
     baselines: Mapping[str, Predictor] | None = None,
-    collate_fn: Callable[[list[Any]], Batch] | None = None,
-    batches: Iterable[Batch] | None = None,
+    collate_fn: Callable[[list[Any]], BatchLike] | None = None,
+    batches: Iterable[BatchLike] | None = None,
     name: str | None = None,
     trained_ids: set[str] | None = None,
 ) -> EvalResult:
@@ -348,7 +343,7 @@ def evaluate(
     if batches is None:
         if collate_fn is None:
             collate_fn = default_collate(dataset)
-        loader: Iterable[Batch] = torch.utils.data.DataLoader(
+        loader: Iterable[BatchLike] = torch.utils.data.DataLoader(
             dataset, batch_size=batch_size, shuffle=False, collate_fn=collate_fn
         )
     else:
@@ -456,7 +451,7 @@ def cross_scenario_matrix(
     load: Callable[[Path], Any] | None = None,
     open_split: Callable[[Path, str], Any] | None = None,
     make_predictor: Callable[[Any], Predictor] | None = None,
-    collate_fn: Callable[[list[Any]], Batch] | None = None,
+    collate_fn: Callable[[list[Any]], BatchLike] | None = None,
 ) -> tuple[str, dict[str, dict[str, float]]]:
     """Paper Table 3: each trained run (rows) evaluated on each validation split (columns).
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import os
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -422,8 +422,8 @@ class ExportReport:
 
 def _predicted_scenes(
     samples: Sequence[Sample],
-    predictor: Callable[[dict[str, Any]], Any] | None,
-    collate_fn: Callable[[list[Any]], dict[str, Any]],
+    predictor: Callable[[Mapping[str, Any]], Any] | None,
+    collate_fn: Callable[[list[Any]], Mapping[str, Any]],
     grid_size: int,
 ) -> Iterator[Scene]:
     if predictor is None:

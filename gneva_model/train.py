@@ -42,6 +42,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
+from gneva_data.batch import BatchLike, batch_to
 from gneva_data.errors import ConfigError
 from gneva_model.checkpoint import (
     CHECKPOINT_FORMAT,
@@ -88,7 +89,6 @@ def read_selection(run: Path) -> set[str] | None:
 
 
 SpatialLossFn = Callable[[Tensor, SpatialOutput, Any, Tensor], tuple[Tensor, dict[str, float]]]
-Batch = dict[str, Any]
 
 
 class MapDataset(Protocol):
@@ -150,13 +150,13 @@ def resolve_device(name: str, info: DistInfo) -> torch.device:
     raise ConfigError(f"device must be 'cpu' or 'cuda', found {name!r}")
 
 
-def to_device(batch: Batch, device: torch.device) -> Batch:
-    """Move the tensors of a batch to ``device`` (lists of strings stay)."""
-    return {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
+def to_device(batch: BatchLike, device: torch.device) -> BatchLike:
+    """Move the tensors of a batch to ``device`` (:func:`gneva_data.batch.batch_to`)."""
+    return batch_to(batch, device)
 
 
 # --------------------------------------------------------------------------- losses
-def goal_from_future(batch: Batch) -> tuple[Tensor, Tensor]:
+def goal_from_future(batch: BatchLike) -> tuple[Tensor, Tensor]:
     """Ground-truth goal = last valid future point.
 
     Returns:
@@ -175,13 +175,13 @@ def goal_from_future(batch: Batch) -> tuple[Tensor, Tensor]:
 
 
 def trajectory_loss(
-    pred_xy: Tensor, batch: Batch, delta_m: float
+    pred_xy: Tensor, batch: BatchLike, delta_m: float
 ) -> tuple[Tensor, dict[str, float]]:
     """Huber loss (summed over x, y; mean over valid future steps) and ADE for logging.
 
     Args:
         pred_xy: (B, T, 2) predicted trajectory, target frame.
-        batch: Batch with ``target_future_xy`` (B, T, 2) and ``target_future_valid`` (B, T).
+        batch: BatchLike with ``target_future_xy`` (B, T, 2) and ``target_future_valid`` (B, T).
         delta_m: Huber transition, metres.
     """
     gt: Tensor = batch["target_future_xy"]
@@ -207,7 +207,7 @@ def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
 
 
 def spatial_objective(
-    model: GNeVA | GoalRegressor, batch: Batch, goal: Tensor, has: Tensor
+    model: GNeVA | GoalRegressor, batch: BatchLike, goal: Tensor, has: Tensor
 ) -> tuple[Tensor, dict[str, float]]:
     """Stage-1 loss of ``model`` on ``batch`` (whichever head it has)."""
     loss_fn = _default_spatial_loss(model)
@@ -333,7 +333,7 @@ def fit(
     dataset: MapDataset,
     out: Path,
     *,
-    collate_fn: Callable[[list[Any]], Batch],
+    collate_fn: Callable[[list[Any]], BatchLike],
     val_dataset: MapDataset | None = None,
     data_info: dict[str, Any] | None = None,
     model_config: GnevaConfig | None = None,
@@ -403,12 +403,33 @@ class _Logger:
         self.tensorboard.log(record)
 
 
+def _trim_metrics(path: Path, global_step: int) -> None:
+    """Keep the records of ``metrics.jsonl`` up to ``global_step`` (a resume redoes the rest).
+
+    Records without a ``global_step`` (the budget plan) and torn last lines are handled too:
+    the first are kept, the second dropped, so every step appears once after a resume.
+    """
+    if not path.is_file():
+        return
+    kept = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if not isinstance(record, dict) or int(record.get("global_step", 0)) <= global_step:
+            kept.append(line)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    tmp.write_text("".join(f"{line}\n" for line in kept), encoding="utf-8")
+    os.replace(tmp, path)
+
+
 @dataclass
 class _Context:
     model: GNeVA | GoalRegressor
     dataset: MapDataset
     val_dataset: MapDataset | None
-    collate_fn: Callable[[list[Any]], Batch]
+    collate_fn: Callable[[list[Any]], BatchLike]
     tc: TrainConfig
     info: DistInfo
     device: torch.device
@@ -431,7 +452,7 @@ def _fit(
     out: Path,
     *,
     info: DistInfo,
-    collate_fn: Callable[[list[Any]], Batch],
+    collate_fn: Callable[[list[Any]], BatchLike],
     val_dataset: MapDataset | None,
     data_info: dict[str, Any],
     model_config: GnevaConfig,
@@ -505,6 +526,9 @@ def _fit(
             traj_state = load_checkpoint(tpath, map_location=device)
         elif spath.is_file():
             spatial_state = load_checkpoint(spath, map_location=device)
+        if info.is_main:  # what was logged after the checkpoint is logged again: drop it
+            state = traj_state or spatial_state
+            _trim_metrics(out / METRICS_NAME, int(state["global_step"]) if state else 0)
     budget: BudgetPlan | None = None
     budget_file = out / BUDGET_NAME
     if tc.max_minutes is not None:
@@ -727,7 +751,7 @@ def _loader(ctx: _Context, dataset: MapDataset, indices: list[int], seed: int) -
 
 
 def _stage_loss(
-    ctx: _Context, stage: str, module: nn.Module, batch: Batch
+    ctx: _Context, stage: str, module: nn.Module, batch: BatchLike
 ) -> tuple[Tensor, dict[str, float]]:
     model = ctx.model
     goal, has = goal_from_future(batch)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from gneva_data.batch import BatchLike
 from gneva_data.errors import GnevaError
 from gneva_data.sample import Sample
 from gneva_data.types import MapElementType
@@ -35,8 +36,6 @@ OTHER_AGENT_COLOUR = "#3182bd"
 GT_COLOUR = "#31a354"
 PRED_COLOUR = "#756bb1"
 
-Batch = dict[str, Any]
-
 
 def _np(x: Any) -> np.ndarray:
     if isinstance(x, torch.Tensor):
@@ -44,7 +43,7 @@ def _np(x: Any) -> np.ndarray:
     return np.asarray(x)
 
 
-def _draw_map(ax: Any, batch: Batch, row: int) -> None:
+def _draw_map(ax: Any, batch: BatchLike, row: int) -> None:
     from matplotlib.collections import LineCollection
 
     pts = _np(batch["map_points"][row])  # (P, L, 2)
@@ -86,7 +85,7 @@ def _density_grid(
 
 def plot_sample(
     ax: Any,
-    batch: Batch,
+    batch: BatchLike,
     prediction: Any | None,
     row: int = 0,
     *,
@@ -101,11 +100,11 @@ def plot_sample(
 
     Args:
         ax: A matplotlib Axes.
-        batch: Batch (gneva_data/batch.py layout).
+        batch: BatchLike (gneva_data/batch.py layout).
         prediction: Has ``goals`` (B, K, 2), ``goal_confidence`` (B, K), ``trajectories``
             (B, K, T, 2) and ``mixture`` (``log_prob(x (B, N, 2)) -> (B, N)``); None draws
             only the scene.
-        row: Batch row to draw.
+        row: BatchLike row to draw.
         grid_size: Density grid resolution per axis.
         margin_m: Margin around goals / future / history for the view and the density grid.
         title: Axes title.
@@ -259,7 +258,7 @@ def find_sample_index(dataset: Any, sample_id: str) -> int:
     )
 
 
-def _min_fde(prediction: Any, batch: Batch) -> float:
+def _min_fde(prediction: Any, batch: BatchLike) -> float:
     if not bool(_np(batch["has_future"])[0]):
         return float("nan")
     valid = _np(batch["target_future_valid"][0]).astype(bool)
@@ -278,8 +277,8 @@ def render_sample(
     out_png: Path,
     *,
     radius_panel: Sequence[float] | None = None,
-    predictor: Callable[[Batch], Any] | None = None,
-    collate_fn: Callable[[list[Any]], Batch] | None = None,
+    predictor: Callable[[BatchLike], Any] | None = None,
+    collate_fn: Callable[[list[Any]], BatchLike] | None = None,
     k: int = 6,
     radius_m: float = 2.0,
     iou_threshold: float = 0.0,
