@@ -172,6 +172,22 @@ def train_cmd(
     train_config = TrainConfig.from_dict(train_dict)
     if not cache.is_dir():
         raise ConfigError(f"{cache}: cache folder not found")
+    if resume and not (out / "config.json").is_file():
+        raise ConfigError(
+            f"--resume: {out} holds no run to resume (no config.json); drop --resume to start "
+            "a new run there"
+        )
+    if (
+        not resume
+        and train_dict.get("epochs") == 0
+        and train_dict.get("trajectory_epochs") is None
+        and train_dict.get("max_minutes") is None
+    ):
+        raise click.BadParameter(
+            "0 trains nothing (the trajectory network takes --epochs too); set "
+            "--trajectory-epochs N to train only the trajectory network",
+            param_hint="--epochs",
+        )
     run = train(
         cache,
         out,

@@ -292,6 +292,16 @@ def train(
         "max_polyline_points": mc.max_polyline_points,
     }
     dataset = GnevaDataset(cache, split=split, **data_kwargs)
+    with_future = dataset.index.filter(pl.col("future_steps") > 0)
+    if with_future.height and not resume:
+        data_t = int(with_future["future_steps"].min())  # type: ignore[arg-type]
+        if data_t != mc.future_steps:
+            # T comes from the data (INTERACTION / Argoverse 1: 30, Argoverse 2: 60)
+            mc = dataclasses.replace(mc, future_steps=data_t)
+            model_config = mc
+        if data_t != int(with_future["future_steps"].max()):  # type: ignore[arg-type]
+            data_kwargs["future_steps"] = data_t  # batches need one T: cut to the shortest
+            dataset = GnevaDataset(cache, split=split, **data_kwargs)
     eval_rows = {name: int((dataset.index["split"] == name).sum()) for name in EVAL_SPLIT_VALUES}
     if any(eval_rows.values()) and not allow_eval_rows and not resume:
         found = ", ".join(f"{n} {name} rows" for name, n in eval_rows.items() if n)
@@ -739,11 +749,15 @@ def _epoch_indices(ctx: _Context, stage: str, epoch: int) -> list[int]:
 
 
 def _loader(ctx: _Context, dataset: MapDataset, indices: list[int], seed: int) -> DataLoader:
+    # a dataset with its own collate (GnevaDataset fills ``index`` from its own ids) uses it:
+    # the validation split must not go through the training split's collate
+    own = getattr(dataset, "collate_fn", None)
+    collate_fn = own if dataset is not ctx.dataset and callable(own) else ctx.collate_fn
     return DataLoader(
         dataset,  # type: ignore[arg-type]
         batch_size=ctx.tc.batch_size,
         sampler=indices,
-        collate_fn=ctx.collate_fn,
+        collate_fn=collate_fn,
         num_workers=ctx.tc.num_workers,
         generator=torch.Generator().manual_seed(seed),
         persistent_workers=False,
