@@ -293,14 +293,14 @@ def train(
     }
     dataset = GnevaDataset(cache, split=split, **data_kwargs)
     with_future = dataset.index.filter(pl.col("future_steps") > 0)
-    if with_future.height and not resume:
+    if with_future.height:
         data_t = int(with_future["future_steps"].min())  # type: ignore[arg-type]
-        if data_t != mc.future_steps:
+        if not resume and data_t != mc.future_steps:
             # T comes from the data (INTERACTION / Argoverse 1: 30, Argoverse 2: 60)
             mc = dataclasses.replace(mc, future_steps=data_t)
             model_config = mc
-        if data_t != int(with_future["future_steps"].max()):  # type: ignore[arg-type]
-            data_kwargs["future_steps"] = data_t  # batches need one T: cut to the shortest
+        if int(with_future["future_steps"].max()) > mc.future_steps:  # type: ignore[arg-type]
+            data_kwargs["future_steps"] = mc.future_steps  # one T per batch: cut the longer
             dataset = GnevaDataset(cache, split=split, **data_kwargs)
     eval_rows = {name: int((dataset.index["split"] == name).sum()) for name in EVAL_SPLIT_VALUES}
     if any(eval_rows.values()) and not allow_eval_rows and not resume:

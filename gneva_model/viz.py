@@ -19,6 +19,7 @@ from gneva_data.batch import BatchLike
 from gneva_data.errors import GnevaError
 from gneva_data.sample import Sample
 from gneva_data.types import MapElementType
+from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
 
 #: MapElementType → (colour, linestyle, linewidth, zorder).
 MAP_STYLE: dict[MapElementType, tuple[str, Any, float, int]] = {
@@ -30,6 +31,9 @@ MAP_STYLE: dict[MapElementType, tuple[str, Any, float, int]] = {
     MapElementType.STOP_LINE: ("#d62728", "-", 1.8, 3),
     MapElementType.CROSSWALK: ("#1f77b4", "-", 1.6, 3),
     MapElementType.OTHER: ("#b0b0b0", "-", 0.6, 1),
+    MapElementType.DRIVABLE_AREA_BOUNDARY: ("#5a5a5a", "-", 1.4, 2),
+    MapElementType.BIKE_LANE_CENTERLINE: ("#9ecae1", (0, (4, 3)), 0.8, 1),
+    MapElementType.BUS_LANE_CENTERLINE: ("#fdae6b", (0, (4, 3)), 0.8, 1),
 }
 TARGET_COLOUR = "#e6550d"
 OTHER_AGENT_COLOUR = "#3182bd"
@@ -280,8 +284,8 @@ def render_sample(
     predictor: Callable[[BatchLike], Any] | None = None,
     collate_fn: Callable[[list[Any]], BatchLike] | None = None,
     k: int = 6,
-    radius_m: float = 2.0,
-    iou_threshold: float = 0.0,
+    radius_m: float = DEFAULT_NMS_RADIUS_M,
+    iou_threshold: float = DEFAULT_NMS_IOU,
     dpi: int = 130,
 ) -> Path:
     """Render one sample (and optionally the map-radius sensitivity panel) to a PNG.

@@ -441,3 +441,36 @@ def test_train_refuses_eval_rows_and_records_the_selection(tmp_path: Path) -> No
         json.loads((forced / "config.json").read_text())["data"]["selection"]["eval_rows"]["val"]
         == 3
     )
+
+
+def test_train_takes_future_steps_from_the_data_and_validates_on_another_split(
+    tmp_path: Path,
+) -> None:
+    """T = 60 data (Argoverse 2's length) trains without a config flag; ``val_split`` batches
+    go through the validation dataset's own collate (its ids are not the training split's)."""
+    rng = np.random.default_rng(4)
+    samples = [
+        random_sample(
+            rng, num_polylines=2, future_steps=60, sample_id=f"argoverse2/{split}/X/{i}/1"
+        )
+        for i, split in enumerate(["train"] * 6 + ["val"] * 3)
+    ]
+    for s in samples:
+        s.split = s.sample_id.split("/")[1]
+    cache = write_tiny_cache(tmp_path / "cache", samples)
+    run = train(
+        cache,
+        tmp_path / "run",
+        split="train",
+        val_split="val",
+        model_config=TINY,
+        train_config=_tc(epochs=1, trajectory_epochs=1),
+        progress=False,
+    )
+    config = json.loads((run / "config.json").read_text())
+    assert config["model"]["future_steps"] == 60
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    epochs = [x for x in lines if x["event"] == "epoch"]
+    assert len(epochs) == 2 and all(np.isfinite(x["val_loss"]) for x in epochs)
+    model, _ = load_run(run)
+    assert model.trajectory(torch.zeros(1, TINY.hidden_size), torch.zeros(1, 2, 2)).shape[2] == 60
