@@ -9,6 +9,9 @@ Inputs (all real files from ../shared/data):
 * ``argoverse``: Argoverse 1 forecasting CSVs (the 49 real sequences linked under
   ``--argoverse-scenarios`` names, as bench_data.py builds them).
 
+On a machine shared with other jobs use ``--repeat N`` (the fastest of N runs is kept; all
+rates are recorded) and read ``samples_per_cpu_s`` next to the wall-clock rates.
+
 Each prep runs in a fresh child process (``--workers 1`` in-process, ``--workers 2`` a spawn
 pool), so its peak RSS is one prep's: ``peak_rss_mb_worker`` is the largest worker's (the
 process itself with 1 worker). Figures per run: samples, wall seconds, ``samples_per_s``
@@ -161,6 +164,7 @@ def main() -> None:
     ap.add_argument("--argoverse-scenarios", type=int, default=10_000)
     ap.add_argument("--map-radius-m", type=float, default=50.0)
     ap.add_argument("--limit", type=int, default=None, help="first N input files only")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per figure; the fastest is kept")
     ap.add_argument("--code", type=Path, default=None, help="run another checkout's gneva_data")
     ap.add_argument("--profile", default=None, help="cProfile one input (1 worker) instead")
     ap.add_argument("--profile-rows", type=int, default=30)
@@ -187,7 +191,14 @@ def main() -> None:
     results: dict[str, Any] = {"targets": TARGETS, "code": str(args.code or "this"), "runs": []}
     for name in names:
         for w in (int(x) for x in args.workers_list.split(",")):
-            row = run_prep(name, raws[name], work / f"cache_{name}_w{w}", w, args)
+            tries = [
+                run_prep(name, raws[name], work / f"cache_{name}_w{w}", w, args)
+                for _ in range(args.repeat)
+            ]
+            row = max(tries, key=lambda r: r["samples_per_s"])  # the least disturbed run
+            row["samples_per_s_all"] = [round(r["samples_per_s"]) for r in tries]
+            row["samples_per_cpu_s_all"] = [round(r["samples_per_cpu_s"]) for r in tries]
+            row["load_avg_1min"] = os.getloadavg()[0]
             results["runs"].append(row)
             print(json.dumps(row), flush=True)
     cols = [
