@@ -15,6 +15,8 @@ from typing import Any
 import click
 from gneva_cli.errors import reports_errors
 
+from gneva_data.errors import ConfigError
+
 #: Rejections printed in the prep summary (the rest are counted; all are in manifest.json).
 MAX_REJECTIONS_SHOWN = 20
 
@@ -135,12 +137,27 @@ def prep(
 ) -> None:
     """Turn raw dataset files into a cache (resumable: re-run the same command after a crash)."""
     from gneva_data.cache import prep as prep_mod
+    from gneva_data.cache.guard import check_out_folder, prep_lock, validate_prep_options
 
+    check_out_folder(out)
     if merge_only:
-        report = prep_mod.merge(out)
+        with prep_lock(out):
+            report = prep_mod.merge(out)
     else:
         if dataset is None or raw is None:
             raise click.UsageError("--dataset and --raw are required (unless --merge)")
+        split_names = tuple(_csv_list(splits) or ())
+        validate_prep_options(
+            splits=split_names,
+            map_radius_m=map_radius_m,
+            items_per_unit=items_per_unit,
+            workers=workers,
+            limit=limit,
+        )
+        if not raw.exists():
+            raise ConfigError(f"--raw {raw}: folder not found")
+        if not raw.is_dir():
+            raise ConfigError(f"--raw {raw}: is a file, not the raw dataset folder")
         adapter_options: dict[str, Any] = {}
         if dataset != "interaction" and (val_list is not None or no_val_list):
             raise click.UsageError("--val-list / --no-val-list apply to --dataset interaction")
@@ -152,21 +169,23 @@ def prep(
             adapter_options["val_list"] = str(val_list.resolve())
         if no_val_list:
             adapter_options["use_val_list"] = False
-        report = prep_mod.prep(
-            dataset,
-            raw,
-            out,
-            splits=tuple(_csv_list(splits) or ()),
-            map_radius_m=map_radius_m,
-            fmt=fmt,
-            workers=workers,
-            shard=_parse_shard(shard),
-            limit=limit,
-            strict=strict,
-            progress=not no_progress,
-            items_per_unit=items_per_unit,
-            adapter_options=adapter_options,
-        )
+        shard_spec = _parse_shard(shard)
+        with prep_lock(out, shard_spec):
+            report = prep_mod.prep(
+                dataset,
+                raw,
+                out,
+                splits=split_names,
+                map_radius_m=map_radius_m,
+                fmt=fmt,
+                workers=workers,
+                shard=shard_spec,
+                limit=limit,
+                strict=strict,
+                progress=not no_progress,
+                items_per_unit=items_per_unit,
+                adapter_options=adapter_options,
+            )
     _print_summary(report, strict)
     code = report.exit_code(strict)
     if code:

@@ -17,6 +17,7 @@ Protocols:
 from __future__ import annotations
 
 import hashlib
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,9 +163,21 @@ def default_split_name(scenario: str | ScenarioLabel | None, from_split: str | N
     return f"{label}_{from_split or 'all'}"
 
 
+#: Longest split name: ``splits/<name>.parquet.tmp-<pid>`` stays far below the usual 255-byte
+#: limit of a file name.
+MAX_SPLIT_NAME = 100
+#: The rule for split names (the error message states it).
+SPLIT_NAME_RULE = (
+    f"1 to {MAX_SPLIT_NAME} characters, ASCII letters, digits, '_', '-' and '.', "
+    "starting with a letter or digit"
+)
+_SPLIT_NAME = re.compile(rf"[A-Za-z0-9][A-Za-z0-9_.-]{{0,{MAX_SPLIT_NAME - 1}}}")
+
+
 def _check_name(name: str) -> str:
-    if not name or "/" in name or "\\" in name or name.startswith(".") or name != name.strip():
-        raise ConfigError(f"invalid split name {name!r}: use letters, digits, '_', '-', '.'")
+    if not isinstance(name, str) or _SPLIT_NAME.fullmatch(name) is None:
+        shown = name if not isinstance(name, str) or len(name) <= 60 else f"{name[:60]}…"
+        raise ConfigError(f"--name: invalid split name {shown!r}: use {SPLIT_NAME_RULE}")
     return name
 
 

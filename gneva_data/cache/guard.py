@@ -1,0 +1,170 @@
+"""Guards of ``gneva prep``: its options, its output folder, and one writer at a time.
+
+* :func:`validate_prep_options`: option values every dataset shares (map radius finite and
+  >= 0, known split names, ``items_per_unit`` >= 1, ``workers`` >= 1, ``limit`` >= 1).
+* :func:`check_out_folder`: ``--out`` must be a folder (or not exist yet); a non-empty folder
+  that is not a gneva cache is refused, so prep never mixes its files with the user's.
+* :func:`prep_lock`: an advisory lock (``fcntl.flock``) in ``CACHE/prep_units/``, so two
+  preps into the same folder never delete each other's temporary shards. A whole prep (and
+  ``--merge``) holds ``.lock-all`` exclusively; a ``--shard I/N`` job holds it shared plus
+  ``.lock-shard-I-of-N`` exclusively, so the N jobs of one array run side by side but the same
+  job twice, or a prep next to a shard job, is refused with the holder's pid. Locks vanish
+  with their process (a ``kill -9`` leaves nothing to clean up). ``flock`` is local to one
+  machine on some network file systems: there, run only the distinct ``--shard`` jobs at once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import math
+import os
+import socket
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from gneva_data.errors import ConfigError
+
+#: Split names every adapter knows.
+SPLIT_NAMES = ("train", "val", "test")
+#: Entries gneva writes into a cache folder (anything else makes a folder "not a cache").
+CACHE_ENTRIES = frozenset({"index.parquet", "manifest.json", "shards", "prep_units", "splits"})
+LOCK_DIRNAME = "prep_units"
+
+
+class LockedError(ConfigError):
+    """Another gneva prep holds the cache folder's lock."""
+
+
+def validate_prep_options(
+    *,
+    splits: Sequence[str],
+    map_radius_m: float,
+    items_per_unit: int | None = None,
+    workers: int | None = None,
+    limit: int | None = None,
+) -> None:
+    """Refuse option values that no dataset accepts (one message naming the option).
+
+    Raises:
+        ConfigError: the first bad value.
+    """
+    try:
+        radius = float(map_radius_m)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--map-radius-m: expected a number, found {map_radius_m!r}") from None
+    if not math.isfinite(radius) or radius < 0:
+        raise ConfigError(f"--map-radius-m: must be a finite number >= 0 m, found {map_radius_m}")
+    names = list(splits)
+    if not names:
+        raise ConfigError(f"--splits: no split given (expected some of {', '.join(SPLIT_NAMES)})")
+    unknown = [s for s in names if s not in SPLIT_NAMES]
+    if unknown:
+        raise ConfigError(
+            f"--splits: unknown split(s) {', '.join(map(repr, unknown))} "
+            f"(expected some of {', '.join(SPLIT_NAMES)})"
+        )
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--splits: a split is named twice ({','.join(names)})")
+    for option, value in (("--items-per-unit", items_per_unit), ("--workers", workers)):
+        if value is not None and int(value) < 1:
+            raise ConfigError(f"{option}: must be >= 1, found {value}")
+    if limit is not None and int(limit) < 1:
+        raise ConfigError(f"--limit: must be >= 1, found {limit}")
+
+
+def is_gneva_cache(folder: Path) -> bool:
+    """True when ``folder`` holds a cache or the prep state of one."""
+    folder = Path(folder)
+    return (folder / "manifest.json").is_file() or (
+        folder / "prep_units" / "options.json"
+    ).is_file()
+
+
+def check_out_folder(out: Path) -> None:
+    """``out`` must not be a file, and a non-empty folder must be a gneva cache.
+
+    Raises:
+        ConfigError: naming ``--out`` and what is in the way.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder (give a folder for the cache)")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"--out {out}: {parent} is a file, not a folder")
+            break
+    if not out.is_dir() or is_gneva_cache(out):
+        return
+    foreign = sorted(p.name for p in out.iterdir() if p.name not in CACHE_ENTRIES)
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (
+            f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
+        )
+        raise ConfigError(
+            f"--out {out}: folder is not empty and is not a gneva cache ({shown}); prep would "
+            "mix its files with yours: give an empty or new folder"
+        )
+
+
+#: Locks this process holds: path -> (file descriptor, exclusive).
+_HELD: dict[Path, tuple[int, bool]] = {}
+
+
+@contextlib.contextmanager
+def _lock_file(path: Path, exclusive: bool) -> Iterator[None]:
+    import fcntl
+
+    path = path.resolve()
+    held = _HELD.get(path)
+    if held is not None and (held[1] or not exclusive):
+        yield  # this process already holds it (prep's own merge)
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "unknown"
+            raise LockedError(
+                f"--out {path.parent.parent}: another gneva prep is writing into this folder "
+                f"({path.name} is locked; last taken by {holder}); wait for it to finish, or "
+                "use another --out"
+            ) from None
+        stamp = f"pid {os.getpid()} on {socket.gethostname()} since {time.ctime()}"
+        if exclusive or not os.fstat(fd).st_size:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, stamp.encode(), 0)
+        _HELD[path] = (fd, exclusive)
+        try:
+            yield
+        finally:
+            del _HELD[path]
+    finally:
+        os.close(fd)  # releases the lock
+
+
+@contextlib.contextmanager
+def prep_lock(out: Path, shard: tuple[int, int] | None = None) -> Iterator[None]:
+    """Hold the cache folder's prep lock for a whole prep (``shard`` None or N == 1, or a
+    merge) or for one ``--shard I/N`` job.
+
+    Raises:
+        LockedError: another process holds a conflicting lock.
+    """
+    folder = Path(out) / LOCK_DIRNAME
+    if shard is None or shard[1] == 1:
+        with _lock_file(folder / ".lock-all", True):
+            yield
+        return
+    i, n = shard
+    with (
+        _lock_file(folder / ".lock-all", False),
+        _lock_file(folder / f".lock-shard-{i}-of-{n}", True),
+    ):
+        yield
