@@ -1,0 +1,113 @@
+"""A rewritten (valid) index whose rows no longer match their samples fails ``gneva check``.
+
+Two ways: the manifest's checksum of ``index.parquet`` (any change), and, for a cache whose
+manifest records no checksum (older gneva), the comparison of every index column that the
+sample records with the decoded sample. Readers (Dataset, split, train) refuse a changed
+index instead of using the wrong rows.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+from gneva_data.cache.check import check_cache
+from gneva_data.cache.layout import read_index
+from gneva_data.dataset import GnevaDataset
+from gneva_data.errors import CacheError
+from tests.reliability.helpers import (
+    assert_clean_failure,
+    interaction_raw,
+    prep_args,
+    require_shared,
+    run_cli,
+)
+
+pytestmark = pytest.mark.realdata
+
+#: column -> a changed value for row 0 (computed from the old value).
+EDITS = {
+    "split": lambda v: "val" if v != "val" else "train",
+    "scenario_label": lambda v: "merging",
+    "target_track_id": lambda v: f"{v}9",
+    "num_polylines": lambda v: v + 1,
+    "future_steps": lambda v: v - 1,
+    "position": lambda v: v + 1 if v == 0 else v - 1,
+    "location": lambda v: "DR_CHN_Merging_ZS0",
+    "num_agents": lambda v: v + 1,
+    "history_steps": lambda v: v - 1,
+    "origin_x": lambda v: v + 0.5,
+    "heading_rad": lambda v: v + 0.1,
+    "map_radius_m": lambda v: v * 2,
+    "payload_bytes": lambda v: v + 8,
+    "has_future": lambda v: not v,
+}
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    require_shared()
+    tmp = tmp_path_factory.mktemp("tamper")
+    out = tmp / "cache"
+    result = run_cli(*prep_args(interaction_raw(tmp), out))
+    assert result.code == 0, result.output
+    return out
+
+
+def _copy(cache: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(cache, dst)
+    return dst
+
+
+def _tamper(cache: Path, column: str) -> None:
+    index = read_index(cache)
+    row = index.row(0, named=True)
+    new = EDITS[column](row[column])
+    index = index.with_columns(
+        pl.when(pl.int_range(pl.len()) == 0)
+        .then(pl.lit(new, dtype=index.schema[column]))
+        .otherwise(pl.col(column))
+        .alias(column)
+    )
+    index.write_parquet(cache / "index.parquet", compression="zstd")
+
+
+def _strip_checksums(cache: Path) -> None:
+    m = json.loads((cache / "manifest.json").read_text())
+    m.pop("files", None)
+    m.pop("manifest_sha256", None)
+    (cache / "manifest.json").write_text(json.dumps(m))
+
+
+@pytest.mark.parametrize("column", sorted(EDITS))
+def test_tampered_index_column_fails_check(cache: Path, tmp_path: Path, column: str) -> None:
+    work = _copy(cache, tmp_path / "c")
+    _tamper(work, column)
+    report = check_cache(work)
+    assert not report.ok and any("index.parquet" in p for p in report.problems), report.problems
+    result = run_cli("check", work)
+    assert_clean_failure(result, 1, "index.parquet")
+    with pytest.raises(CacheError, match=r"index\.parquet"):
+        GnevaDataset(work)
+    result = run_cli("split", "--cache", work, "--scenario", "roundabout")
+    assert_clean_failure(result, 1, "index.parquet")
+
+    # without the manifest's checksums (an older cache): the column comparison finds it
+    _strip_checksums(work)
+    report = check_cache(work)
+    assert not report.ok, report.problems
+    assert any(repr(column) in p or "position" in p for p in report.problems), report.problems
+
+
+def test_train_refuses_a_tampered_index(cache: Path, tmp_path: Path) -> None:
+    work = _copy(cache, tmp_path / "c")
+    _tamper(work, "split")
+    result = run_cli("train", "--cache", work, "--out", tmp_path / "run", "--epochs", "1",
+                     "--no-progress")  # fmt: skip
+    assert_clean_failure(result, 1, "index.parquet")
+    assert not (tmp_path / "run" / "checkpoints").exists()
