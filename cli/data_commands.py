@@ -16,6 +16,7 @@ import click
 from gneva_cli.errors import reports_errors
 
 from gneva_data.errors import ConfigError
+from gneva_data.sources import dataset_choices
 
 #: Rejections printed in the prep summary (the rest are counted; all are in manifest.json).
 MAX_REJECTIONS_SHOWN = 20
@@ -71,9 +72,7 @@ def _print_summary(report: Any, strict: bool) -> None:
 @click.command("prep")
 @click.option(
     "--dataset",
-    type=click.Choice(
-        ["interaction", "argoverse", "argoverse1", "argoverse2", "av2"], case_sensitive=False
-    ),
+    type=click.Choice(dataset_choices(), case_sensitive=False),
     help="Raw dataset format.",
 )
 @click.option(

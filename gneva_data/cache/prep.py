@@ -8,8 +8,8 @@ How it works:
 
 * The adapter discovers the input items (files) under the raw root, sorted by key.
   ``limit`` keeps the first N. The sorted items are grouped into *work units*
-  (:func:`plan_units`): up to ``ARGOVERSE_ITEMS_PER_UNIT`` Argoverse CSVs per unit, one
-  INTERACTION case file / recording per unit. A unit's name is a stable hash of its item
+  (:func:`plan_units`): as many items per unit as the adapter registry says
+  (``gneva_data.sources.ADAPTERS``: 500 Argoverse CSVs / scenarios), one INTERACTION case file / recording per unit. A unit's name is a stable hash of its item
   keys and the prep options, so a re-run maps every item to the same unit and shard name.
 * ``shard=(I, N)`` processes the units with ``unit_index % N == I`` (one of N machines).
 * Units run in a ``multiprocessing`` pool (spawn; fork deadlocks polars) of ``workers`` processes; each worker
@@ -53,10 +53,9 @@ from gneva_data.cache.shards import ShardFormat, open_shard_writer
 from gneva_data.errors import CacheError, ConfigError, InputError, SampleError
 from gneva_data.scenario import build_samples
 from gneva_data.sources import canonical_dataset, get_adapter
+from gneva_data.sources import items_per_unit as default_items_per_unit
 from gneva_data.sources.base import InputItem, Rejected, SourceAdapter
 
-#: Argoverse CSVs (one scenario each) per work unit / shard.
-ARGOVERSE_ITEMS_PER_UNIT = 500
 #: Folder (inside the cache) holding one sidecar JSON per completed unit.
 UNITS_DIRNAME = "prep_units"
 #: Version of the sidecar layout (part of the options fingerprint).
@@ -183,8 +182,8 @@ def options_fingerprint(options: dict[str, Any]) -> str:
 def _items_per_unit(item: InputItem, override: int | None) -> int:
     if override is not None:
         return max(1, int(override))
-    # one-scenario files (Argoverse 1 CSVs, Argoverse 2 scenarios) are grouped
-    return ARGOVERSE_ITEMS_PER_UNIT if item.kind in ("forecasting_csv", "av2_scenario") else 1
+    # one-scenario files (Argoverse 1 CSVs, Argoverse 2 scenarios) are grouped: the registry
+    return default_items_per_unit(item.kind)
 
 
 def plan_units(

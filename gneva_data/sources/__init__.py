@@ -2,23 +2,74 @@
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from gneva_data.errors import ConfigError
 from gneva_data.sources.base import InputItem, Rejected, SourceAdapter
 
+
+@dataclass(frozen=True)
+class AdapterSpec:
+    """One dataset adapter in the registry.
+
+    Attributes:
+        name: Canonical dataset name (``Sample.dataset``, sample ids).
+        aliases: Other names accepted by ``get_adapter`` and ``gneva prep --dataset``.
+        target: ``module:Class`` of the :class:`SourceAdapter` (imported on first use).
+        items_per_unit: Input items per prep work unit, by ``InputItem.kind`` (default 1): small
+            one-scenario files are grouped so that a unit amortises its start-up.
+    """
+
+    name: str
+    aliases: tuple[str, ...]
+    target: str
+    items_per_unit: Mapping[str, int] = field(default_factory=dict)
+
+    def load(self) -> type:
+        """The adapter class."""
+        module, _, cls = self.target.partition(":")
+        return getattr(importlib.import_module(module), cls)  # type: ignore[no-any-return]
+
+
+#: Argoverse CSVs / scenarios per prep work unit (one file is one scenario).
+ARGOVERSE_ITEMS_PER_UNIT = 500
+
+#: The adapter registry: adding a dataset means adding its adapter module and one entry here
+#: (docs/extending.md "A new dataset adapter").
+ADAPTERS: tuple[AdapterSpec, ...] = (
+    AdapterSpec("interaction", (), "gneva_data.sources.interaction:InteractionAdapter"),
+    AdapterSpec(
+        "argoverse1",
+        ("argoverse",),
+        "gneva_data.sources.argoverse1:Argoverse1Adapter",
+        {"forecasting_csv": ARGOVERSE_ITEMS_PER_UNIT},
+    ),
+    AdapterSpec(
+        "argoverse2",
+        ("av2",),
+        "gneva_data.sources.argoverse2:Argoverse2Adapter",
+        {"av2_scenario": ARGOVERSE_ITEMS_PER_UNIT},
+    ),
+)
+
 #: CLI / user-facing dataset names → canonical dataset name.
-DATASET_ALIASES = {
-    "interaction": "interaction",
-    "argoverse": "argoverse1",
-    "argoverse1": "argoverse1",
-    "argoverse2": "argoverse2",
-    "av2": "argoverse2",
+DATASET_ALIASES: dict[str, str] = {
+    alias: spec.name for spec in ADAPTERS for alias in (spec.name, *spec.aliases)
 }
+_BY_NAME = {spec.name: spec for spec in ADAPTERS}
+
+
+def dataset_choices() -> list[str]:
+    """Every name ``gneva prep --dataset`` accepts (canonical names and aliases)."""
+    return sorted(DATASET_ALIASES)
 
 
 def canonical_dataset(name: str) -> str:
+    """The canonical name of a dataset name or alias (raises :class:`ConfigError`)."""
     try:
         return DATASET_ALIASES[name.lower()]
     except KeyError:
@@ -27,27 +78,37 @@ def canonical_dataset(name: str) -> str:
         ) from None
 
 
+def adapter_spec(name: str) -> AdapterSpec:
+    """The registry entry of a dataset name or alias."""
+    return _BY_NAME[canonical_dataset(name)]
+
+
+def items_per_unit(kind: str) -> int:
+    """Default input items per prep work unit for an ``InputItem.kind`` (1 if not listed)."""
+    for spec in ADAPTERS:
+        if kind in spec.items_per_unit:
+            return int(spec.items_per_unit[kind])
+    return 1
+
+
 def get_adapter(name: str, raw_root: str | Path, **options: Any) -> SourceAdapter:
     """Construct the adapter for dataset ``name`` over ``raw_root``."""
-    canonical = canonical_dataset(name)
-    if canonical == "argoverse1":
-        from gneva_data.sources.argoverse1 import Argoverse1Adapter
-
-        return Argoverse1Adapter(Path(raw_root), **options)
-    if canonical == "argoverse2":
-        from gneva_data.sources.argoverse2 import Argoverse2Adapter
-
-        return Argoverse2Adapter(Path(raw_root), **options)
-    from gneva_data.sources.interaction import InteractionAdapter
-
-    return InteractionAdapter(Path(raw_root), **options)
+    cls = adapter_spec(name).load()
+    adapter: SourceAdapter = cls(Path(raw_root), **options)
+    return adapter
 
 
 __all__ = [
+    "ADAPTERS",
+    "ARGOVERSE_ITEMS_PER_UNIT",
     "DATASET_ALIASES",
+    "AdapterSpec",
     "InputItem",
     "Rejected",
     "SourceAdapter",
+    "adapter_spec",
     "canonical_dataset",
+    "dataset_choices",
     "get_adapter",
+    "items_per_unit",
 ]
