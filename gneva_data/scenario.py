@@ -87,7 +87,8 @@ def _ffill_bfill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
 
 def _where_valid(valid: np.ndarray, values: np.ndarray) -> np.ndarray:
     """``np.where(valid, np.nan_to_num(values), 0.0)``; skips nan_to_num when the values
-    at valid cells are all finite (the usual case; other cells become 0 either way)."""
+    at valid cells are all finite (the usual case; other cells become 0 either way).
+    """
     if np.isfinite(values[valid]).all():
         return np.where(valid, values, 0.0)
     return np.where(valid, np.nan_to_num(values), 0.0)
@@ -101,7 +102,8 @@ def _complete_steps(
     timestamps_s: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Velocities and headings completed from the given steps only (see
-    :func:`complete_kinematics`); returns new (A, S, 2) and (A, S) arrays."""
+    :func:`complete_kinematics`); returns new (A, S, 2) and (A, S) arrays.
+    """
     vel_nan = np.isnan(vel)
     need_vel = (vel_nan[..., 0] | vel_nan[..., 1]) & valid
     if need_vel.any():

@@ -109,7 +109,8 @@ def classify_manoeuvre(
 ) -> np.ndarray:
     """Manoeuvre of each world point (N, 2) given the approach: the nearest of the approach's
     routes if the point is past that route's decision point (plus ``margin_m``) and within
-    ``ROUTE_TOLERANCE_M`` of it, else ``"undecided"``."""
+    ``ROUTE_TOLERANCE_M`` of it, else ``"undecided"``.
+    """
     from gneva_data.synth import ROUTE_STEP_M
 
     cand = [r for r in routes if r.approach == approach]

@@ -603,7 +603,8 @@ def _unknown_fields(msg: Any) -> int:
 
 def decode_foxglove_mcap(path: str | Path) -> Iterator[tuple[str, str, int, Any]]:
     """(schema name, topic, log time ns, decoded protobuf message) of every message, decoded
-    with the protobuf schema (FileDescriptorSet) stored in the file itself."""
+    with the protobuf schema (FileDescriptorSet) stored in the file itself.
+    """
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
     from mcap.reader import make_reader
 

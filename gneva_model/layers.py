@@ -129,7 +129,8 @@ class ResidualSelfAttention(nn.Module):
 
     def forward(self, x: Tensor, valid: Tensor, query: int | None = None) -> Tensor:
         """(B, N, F) tokens, (B, N) bool valid (at least one True per row) → (B, N, F), or
-        (B, 1, F) for token ``query`` only."""
+        (B, 1, F) for token ``query`` only.
+        """
         attn = self.attn
         b, n, f = x.shape
         heads = attn.num_heads

@@ -348,7 +348,8 @@ class GoalEncoder(nn.Module):
 
     def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
         """(B, F) context, (B, K, 2) goals → (B, K, T, 2) target-frame trajectories ending at
-        the goals."""
+        the goals.
+        """
         out: Tensor = self.trajectory_net(context, goals)
         return out
 

@@ -66,7 +66,8 @@ def build_scheduler(
 
 class Horizon:
     """The stage length a scheduler decays over; budget runs move it (``gneva train
-    --max-minutes`` re-fits the remaining steps to the time left), epoch runs never do."""
+    --max-minutes`` re-fits the remaining steps to the time left), epoch runs never do.
+    """
 
     def __init__(self, total: int) -> None:
         self.total = int(total)

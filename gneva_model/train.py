@@ -198,7 +198,8 @@ def trajectory_loss(
 
 def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
     """The stage-1 loss of ``model``'s head: ``spatial_loss`` (GNeVA's −ELBO + CE) or
-    :func:`gneva_model.model.regression_loss` (the point-estimate comparator)."""
+    :func:`gneva_model.model.regression_loss` (the point-estimate comparator).
+    """
     if isinstance(model, GoalRegressor):
         return regression_loss  # type: ignore[return-value]
     from gneva_model.distributions import spatial_loss
@@ -860,7 +861,8 @@ def _run_stage(
 
     def refit() -> None:
         """Budget runs: fit the remaining steps to the time left at the measured step time
-        (the machine may be slower or faster than the probe said); the cosine follows."""
+        (the machine may be slower or faster than the probe said); the cosine follows.
+        """
         nonlocal planned
         done_here = stage_step - step_at_start
         if deadline is None or done_here < REFIT_EVERY:

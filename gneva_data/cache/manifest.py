@@ -168,7 +168,8 @@ def manifest_content_sha256(manifest: Mapping[str, Any]) -> str:
 
 def seal_manifest(manifest: Mapping[str, Any], root: Path) -> dict[str, Any]:
     """``manifest`` with ``files`` (checksums of the index and prep state under ``root``)
-    and ``manifest_sha256`` (its own content) set."""
+    and ``manifest_sha256`` (its own content) set.
+    """
     sealed = {k: v for k, v in manifest.items() if k != MANIFEST_SHA256_KEY}
     sealed[FILES_KEY] = file_checksums(root)
     sealed[MANIFEST_SHA256_KEY] = manifest_content_sha256(sealed)

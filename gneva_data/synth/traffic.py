@@ -1,5 +1,6 @@
 """Traffic simulation: route packing, the 10 Hz car-following integrator, route and speed draws,
-INTERACTION recordings (vehicles and pedestrians) and Argoverse 1 scenario placements."""
+INTERACTION recordings (vehicles and pedestrians) and Argoverse 1 scenario placements.
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """The INTERACTION and Argoverse 1 writers: map files, raw recordings, devkit case files and
-scenario files, in the byte layout of the real releases (see :mod:`gneva_data.synth`)."""
+scenario files, in the byte layout of the real releases (see :mod:`gneva_data.synth`).
+"""
 
 from __future__ import annotations
 
@@ -371,7 +372,8 @@ def _argoverse_batch(
     rng: np.random.Generator,
 ) -> tuple[pl.DataFrame, np.ndarray, list[dict[str, Any]]]:
     """Rows (sorted by scenario, step) of scenarios ``first .. first+count-1``, rows per
-    scenario (count,), and their truth records."""
+    scenario (count,), and their truth records.
+    """
     scn = np.arange(first, first + count)
     scene_of = scn % len(scenes)
     n_others = rng.integers(ARGOVERSE_MIN_OTHERS, ARGOVERSE_MAX_OTHERS + 1, count)
