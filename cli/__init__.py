@@ -1,0 +1,1 @@
+"""The ``gneva`` command line (package ``gneva_cli``): click commands over the library."""

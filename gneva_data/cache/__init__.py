@@ -1,0 +1,1 @@
+"""The sample cache: prep (raw files → shards + index + manifest), reading, checking, locking."""

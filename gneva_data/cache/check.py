@@ -54,6 +54,7 @@ class CheckReport:
     problems_omitted: int = 0
 
     def problem(self, text: str) -> None:
+        """Record a problem: the report is no longer ok; past :data:`MAX_PROBLEMS` only counted."""
         self.ok = False
         if len(self.problems) < MAX_PROBLEMS:
             self.problems.append(text)
@@ -61,6 +62,7 @@ class CheckReport:
             self.problems_omitted += 1
 
     def summary(self) -> str:
+        """One line: OK or the problem count, then shards, index rows, samples and warnings."""
         head = "OK" if self.ok else f"{len(self.problems) + self.problems_omitted} problem(s)"
         return (
             f"{head}: {self.shards_checked} shards, {self.index_rows} index rows, "

@@ -151,8 +151,14 @@ def _lock_file(path: Path, exclusive: bool) -> Iterator[None]:
 
 @contextlib.contextmanager
 def prep_lock(out: Path, shard: tuple[int, int] | None = None) -> Iterator[None]:
-    """Hold the cache folder's prep lock for a whole prep (``shard`` None or N == 1, or a
-    merge) or for one ``--shard I/N`` job.
+    """Hold the cache folder's prep lock for a whole prep or for one ``--shard I/N`` job.
+
+    A whole prep (``shard`` None or N == 1, or a merge) takes the folder's lock exclusively;
+    a shard job takes it shared plus its own shard lock exclusively.
+
+    Args:
+        out: The cache folder (the lock files live in its ``LOCK_DIRNAME`` subfolder).
+        shard: ``(I, N)`` of a ``--shard I/N`` job, or None for a whole prep.
 
     Raises:
         LockedError: another process holds a conflicting lock.

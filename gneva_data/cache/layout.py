@@ -81,18 +81,22 @@ class CacheLayout:
 
     @property
     def index_path(self) -> Path:
+        """``CACHE/index.parquet``."""
         return self.root / "index.parquet"
 
     @property
     def manifest_path(self) -> Path:
+        """``CACHE/manifest.json``."""
         return self.root / "manifest.json"
 
     @property
     def shards_dir(self) -> Path:
+        """``CACHE/shards``."""
         return self.root / "shards"
 
     @property
     def splits_dir(self) -> Path:
+        """``CACHE/splits``."""
         return self.root / "splits"
 
     def shard_path(self, name: str) -> Path:
@@ -100,6 +104,7 @@ class CacheLayout:
         return self.shards_dir / name
 
     def split_path(self, name: str) -> Path:
+        """Path of the named split, ``CACHE/splits/<name>.parquet``."""
         return self.splits_dir / f"{name}.parquet"
 
     @staticmethod

@@ -167,8 +167,10 @@ def manifest_content_sha256(manifest: Mapping[str, Any]) -> str:
 
 
 def seal_manifest(manifest: Mapping[str, Any], root: Path) -> dict[str, Any]:
-    """``manifest`` with ``files`` (checksums of the index and prep state under ``root``)
-    and ``manifest_sha256`` (its own content) set.
+    """Return a copy of ``manifest`` with its checksums set.
+
+    ``files`` gets the checksums of the index and prep state under ``root``,
+    ``manifest_sha256`` the checksum of the manifest's own content.
     """
     sealed = {k: v for k, v in manifest.items() if k != MANIFEST_SHA256_KEY}
     sealed[FILES_KEY] = file_checksums(root)
