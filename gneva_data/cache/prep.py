@@ -109,6 +109,7 @@ class PrepReport:
 
     @property
     def anything_rejected(self) -> bool:
+        """Whether any input file or scenario was rejected."""
         return self.inputs_rejected > 0 or self.scenarios_rejected > 0
 
     def exit_code(self, strict: bool = False) -> int:
@@ -220,10 +221,12 @@ def plan_units(
 
 
 def units_dir(out: Path) -> Path:
+    """Folder of the per-unit sidecars in cache ``out`` (``CACHE/prep_units``)."""
     return Path(out) / UNITS_DIRNAME
 
 
 def sidecar_path(out: Path, unit_name: str) -> Path:
+    """Sidecar JSON of work unit ``unit_name`` in cache ``out`` (``prep_units/<unit>.json``)."""
     return units_dir(out) / f"{unit_name}.json"
 
 

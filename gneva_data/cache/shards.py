@@ -79,6 +79,8 @@ _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_t
 
 
 class ShardFormat(StrEnum):
+    """On-disk shard format; the value is also the file suffix (``.mcap``, ``.parquet``)."""
+
     MCAP = "mcap"
     PARQUET = "parquet"
 
@@ -112,6 +114,11 @@ class ShardWriter:
         self._closed = False
 
     def write(self, sample: Sample) -> int:
+        """Encode and append ``sample``; return its position in the shard (0, 1, ...).
+
+        Raises:
+            CacheError: the writer is closed.
+        """
         if self._closed:
             raise CacheError(f"{self.path}: shard writer is closed")
         payload = encode_sample(sample)
@@ -121,6 +128,7 @@ class ShardWriter:
         return self.samples - 1
 
     def close(self) -> None:
+        """Finish the file (footer / summary) and close it; further calls do nothing."""
         if not self._closed:
             self._closed = True
             self._finish()
@@ -322,6 +330,13 @@ class McapFileWriter:
 
 
 class McapShardWriter(ShardWriter):
+    """Writes an MCAP shard: one message per sample, zstd chunks, chunk + message indexes.
+
+    Args:
+        path: The file to write (created or truncated).
+        chunk_bytes: Uncompressed size at which a chunk is closed.
+    """
+
     def __init__(self, path: Path, chunk_bytes: int = MCAP_CHUNK_BYTES) -> None:
         super().__init__(path)
         self._file = open(self.path, "wb")
@@ -363,6 +378,13 @@ _PARQUET_SCHEMA = pa.schema(
 
 
 class ParquetShardWriter(ShardWriter):
+    """Writes a Parquet shard: one ``(sample_id, payload)`` row per sample, zstd, page checksums.
+
+    Args:
+        path: The file to write (created or truncated).
+        row_group_rows: Rows per row group (samples are buffered until a group is full).
+    """
+
     def __init__(self, path: Path, row_group_rows: int = PARQUET_ROW_GROUP_ROWS) -> None:
         super().__init__(path)
         self._rows = row_group_rows
@@ -515,6 +537,7 @@ class ShardReader:
             yield self._decode(self._payload(p, None), p, None)
 
     def close(self) -> None:
+        """Drop the chunk cache and close the file."""
         self._lru.clear()
         self._file.close()
 
