@@ -1,0 +1,883 @@
+"""The bad-input suite: one case per kind of bad input or fault (issue 10).
+
+Each case builds a modified copy of real files in ``tmp_path`` (CSV rows, maps, options,
+caches, runs), runs the ``gneva`` CLI and asserts the exit status, that the message names
+the file or option, that no traceback is printed, and, for prep, that the manifest accounts
+for every input (written, rejected with a reason, or skipped with a reason).
+
+Bad raw files are given next to a good one and prepared with ``--strict``: the good file is
+written, the bad one rejected with its reason (so the exit status is 1 and the summary names
+the file), and the rest of the prep goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from tests.reliability.helpers import (
+    CASE_HEADER,
+    Result,
+    argoverse_raw,
+    assert_clean_failure,
+    assert_manifest_accounts,
+    interaction_raw,
+    manifest,
+    prep_args,
+    require_shared,
+    run_cli,
+)
+
+pytestmark = pytest.mark.realdata
+
+VAL_KEY = "val/DR_DEU_Roundabout_OF_val.csv"
+AV_KEY = "train/data/2.csv"
+
+
+@dataclass
+class Case:
+    """One kind of bad input: ``run(tmp)`` does the work and returns what to check."""
+
+    group: str
+    name: str
+    run: Callable[[Path], Outcome]
+    xfail: str | None = None
+
+
+@dataclass
+class Outcome:
+    result: Result
+    code: int
+    names: tuple[object, ...]
+    raw: Path | None = None  # prep cases: the manifest must account for every input here
+    cache: Path | None = None
+    rejected: tuple[str, ...] = ()  # input keys that must be rejected in the manifest
+    extra: Callable[[], None] | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+CASES: list[Case] = []
+
+
+def case(group: str, name: str, xfail: str | None = None) -> Callable:
+    def register(fn: Callable[[Path], Outcome]) -> Callable[[Path], Outcome]:
+        CASES.append(Case(group, name, fn, xfail))
+        return fn
+
+    return register
+
+
+# --------------------------------------------------------------------------- raw helpers
+
+
+def _val_rows(raw: Path) -> list[str]:
+    return (raw / VAL_KEY).read_text().splitlines()
+
+
+def _write_val(raw: Path, lines: list[str], newline: bool = True) -> None:
+    (raw / VAL_KEY).write_text("\n".join(lines) + ("\n" if newline else ""))
+
+
+def _edit_cell(line: str, column: str, value: str, header: str = CASE_HEADER) -> str:
+    cols = header.split(",")
+    cells = line.split(",")
+    cells[cols.index(column)] = value
+    return ",".join(cells)
+
+
+def _prep_interaction(tmp: Path, edit: Callable[[Path], object], *extra: object) -> Outcome:
+    raw = interaction_raw(tmp)
+    edit(raw)
+    out = tmp / "cache"
+    result = run_cli(*prep_args(raw, out, "--strict", *extra))
+    return Outcome(result, 1, (VAL_KEY,), raw=raw, cache=out, rejected=(VAL_KEY,))
+
+
+def _prep_argoverse(tmp: Path, edit: Callable[[Path], object], *extra: object) -> Outcome:
+    raw = argoverse_raw(tmp)
+    edit(raw / AV_KEY)
+    out = tmp / "cache"
+    result = run_cli(*prep_args(raw, out, "--strict", *extra, dataset="argoverse"))
+    return Outcome(result, 1, ("2.csv",), raw=raw, cache=out, rejected=(AV_KEY,))
+
+
+def _av_lines(path: Path) -> list[str]:
+    return path.read_text().splitlines()
+
+
+def _av_write(path: Path, lines: list[str], newline: bool = True) -> None:
+    path.write_text("\n".join(lines) + ("\n" if newline else ""))
+
+
+AV_HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"
+
+
+def _av_edit(path: Path, fn: Callable[[list[list[str]]], object]) -> None:
+    lines = _av_lines(path)
+    rows = [ln.split(",") for ln in lines[1:]]
+    fn(rows)
+    _av_write(path, [lines[0]] + [",".join(r) for r in rows])
+
+
+def _agent_rows(rows: list[list[str]]) -> list[list[str]]:
+    return [r for r in rows if r[2] == "AGENT"]
+
+
+# --------------------------------------------------------------------------- CSV: INTERACTION
+
+
+def _cell_case(name: str, column: str, value: str, row: int = 5, xfail: str | None = None) -> None:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        lines[row] = _edit_cell(lines[row], column, value)
+        _write_val(raw, lines)
+
+    case("csv", f"interaction-{name}", xfail)(lambda tmp: _prep_interaction(tmp, edit))
+
+
+_cell_case("non-numeric-x", "x", "abc")
+_cell_case("empty-x", "x", "")
+_cell_case("nan-y", "y", "nan")
+_cell_case("inf-x", "x", "inf")
+_cell_case("non-numeric-frame", "frame_id", "one")
+_cell_case("fractional-frame", "frame_id", "1.5")
+_cell_case("non-numeric-case-id", "case_id", "case")
+_cell_case("non-numeric-timestamp", "timestamp_ms", "noon", xfail="unparsed cells: after 17:35")
+_cell_case("empty-track-id", "track_id", "")
+
+
+@case("csv", "interaction-missing-column")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        drop = CASE_HEADER.split(",").index("y")
+        _write_val(raw, [",".join(c for i, c in enumerate(ln.split(",")) if i != drop)
+                         for ln in lines])  # fmt: skip
+
+    return _prep_interaction(tmp, edit)
+
+
+@case("csv", "interaction-renamed-column")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        lines[0] = lines[0].replace("frame_id", "frame")
+        _write_val(raw, lines)
+
+    return _prep_interaction(tmp, edit)
+
+
+@case("csv", "interaction-empty-file")
+def _(tmp: Path) -> Outcome:
+    return _prep_interaction(tmp, lambda raw: (raw / VAL_KEY).write_bytes(b""))
+
+
+@case("csv", "interaction-header-only")
+def _(tmp: Path) -> Outcome:
+    return _prep_interaction(tmp, lambda raw: _write_val(raw, [CASE_HEADER]))
+
+
+@case("csv", "interaction-binary-garbage")
+def _(tmp: Path) -> Outcome:
+    return _prep_interaction(tmp, lambda raw: (raw / VAL_KEY).write_bytes(os.urandom(4096)))
+
+
+@case("csv", "interaction-not-utf8")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        data = (raw / VAL_KEY).read_bytes()
+        (raw / VAL_KEY).write_bytes(data.replace(b",car,", b",c\xe9\xff,", 3))
+
+    return _prep_interaction(tmp, edit)
+
+
+@case("csv", "interaction-duplicate-row")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        _write_val(raw, [*lines[:6], lines[5], *lines[6:]])
+
+    return _prep_interaction(tmp, edit)
+
+
+@case("csv", "interaction-row-with-extra-field")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        lines[7] += ",9.9"
+        _write_val(raw, lines)
+
+    return _prep_interaction(tmp, edit)
+
+
+@case("csv", "interaction-short-row-inside", xfail="truncated rows: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        lines[7] = ",".join(lines[7].split(",")[:9])
+        _write_val(raw, lines)
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, "line 8")
+    return out
+
+
+@case("csv", "interaction-cut-inside-last-row")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        lines[-1] = ",".join(lines[-1].split(",")[:7])  # cut after y: no vx ... width
+        _write_val(raw, lines, newline=False)
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, f"line {len(_val_rows(out.raw or tmp))}")  # type: ignore[arg-type]
+    return out
+
+
+@case("csv", "interaction-cut-inside-last-number", xfail="truncated rows: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        lines[-1] = ",".join(lines[-1].split(",")[:-1])  # the width field is gone
+        _write_val(raw, lines, newline=False)
+
+    return _prep_interaction(tmp, edit)
+
+
+@case("csv", "interaction-agent-type-changes", xfail="agent_type change: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        cols = CASE_HEADER.split(",")
+        first = lines[1].split(",")
+        track = first[cols.index("track_id")]
+        case_id = first[0]
+        rows = [i for i, ln in enumerate(lines[1:], 1)
+                if ln.split(",")[0] == case_id and ln.split(",")[1] == track]  # fmt: skip
+        for i in rows[len(rows) // 2 :]:
+            lines[i] = _edit_cell(lines[i], "agent_type", "pedestrian/bicycle")
+        _write_val(raw, lines)
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, "agent_type")
+    return out
+
+
+# --------------------------------------------------------------------------- CSV: Argoverse 1
+
+
+def _av_case(name: str, fn: Callable[[list[list[str]]], object], xfail: str | None = None) -> None:
+    case("csv", f"argoverse-{name}", xfail)(
+        lambda tmp: _prep_argoverse(tmp, lambda p: _av_edit(p, fn))
+    )
+
+
+def _set(col: int, value: str, which: int = 3) -> Callable[[list[list[str]]], None]:
+    def fn(rows: list[list[str]]) -> None:
+        _agent_rows(rows)[which][col] = value
+
+    return fn
+
+
+_av_case("non-numeric-x", _set(3, "oops"))
+_av_case("nan-y", _set(4, "nan"))
+_av_case("empty-x", _set(3, ""))
+_av_case("unknown-object-type", _set(2, "UFO", 0))
+_av_case("unknown-city", lambda rows: [r.__setitem__(5, "XYZ") for r in rows])
+_av_case("two-cities", _set(5, "MIA"))
+_av_case("no-agent", lambda rows: [r.__setitem__(2, "OTHERS") for r in _agent_rows(rows)])
+_av_case("non-numeric-timestamp", _set(0, "t0"))
+
+
+def _two_agents(rows: list[list[str]]) -> None:
+    for r in rows:
+        if r[2] == "OTHERS":
+            r[2] = "AGENT"
+
+
+_av_case("two-agents", _two_agents)
+
+
+def _negative_time(rows: list[list[str]]) -> None:
+    for r in rows:
+        r[0] = str(-float(r[0]))
+
+
+def _backwards_time(rows: list[list[str]]) -> None:
+    times = sorted({float(r[0]) for r in rows})
+    swap = {times[10]: times[11], times[11]: times[10]}
+    t_old = {repr(t): t for t in times}
+    for r in rows:
+        t = float(r[0])
+        if t in swap:
+            r[0] = repr(swap[t]) if repr(t) in t_old else r[0]
+
+
+def _reversed_time(rows: list[list[str]]) -> None:
+    times = sorted({r[0] for r in rows}, key=float)
+    flip = dict(zip(times, reversed(times)))
+    for r in rows:
+        r[0] = flip[r[0]]
+
+
+_av_case("negative-timestamps", _negative_time, xfail="time backwards: after 17:35")
+_av_case("time-running-backwards", _reversed_time, xfail="time backwards: after 17:35")
+
+
+@case("csv", "argoverse-empty-file")
+def _(tmp: Path) -> Outcome:
+    return _prep_argoverse(tmp, lambda p: p.write_bytes(b""))
+
+
+@case("csv", "argoverse-header-only")
+def _(tmp: Path) -> Outcome:
+    return _prep_argoverse(tmp, lambda p: p.write_text(AV_HEADER + "\n"))
+
+
+@case("csv", "argoverse-missing-column")
+def _(tmp: Path) -> Outcome:
+    def edit(p: Path) -> None:
+        _av_write(p, [",".join(ln.split(",")[:5]) for ln in _av_lines(p)])
+
+    return _prep_argoverse(tmp, edit)
+
+
+@case("csv", "argoverse-duplicate-row")
+def _(tmp: Path) -> Outcome:
+    def edit(p: Path) -> None:
+        lines = _av_lines(p)
+        _av_write(p, [*lines[:4], lines[3], *lines[4:]])
+
+    return _prep_argoverse(tmp, edit)
+
+
+@case("csv", "argoverse-cut-inside-last-row")
+def _(tmp: Path) -> Outcome:
+    def edit(p: Path) -> None:
+        lines = _av_lines(p)
+        lines[-1] = ",".join(lines[-1].split(",")[:4])
+        _av_write(p, lines, newline=False)
+
+    return _prep_argoverse(tmp, edit)
+
+
+# --------------------------------------------------------------------------- maps
+
+
+@case("map", "interaction-map-missing")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        for p in (raw / "maps").glob("DR_DEU_Roundabout_OF.*"):
+            p.unlink()
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF")
+    return out
+
+
+@case("map", "interaction-map-truncated-xml")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        for p in (raw / "maps").glob("DR_DEU_Roundabout_OF.*"):
+            data = p.read_bytes()
+            p.write_bytes(data[: len(data) // 2])
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF.osm")
+    return out
+
+
+@case("map", "interaction-map-not-xml")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        for p in (raw / "maps").glob("DR_DEU_Roundabout_OF.*"):
+            p.write_text("this is not a map\n")
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF.osm")
+    return out
+
+
+@case("map", "interaction-map-of-another-place", xfail="map coverage: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        for ext in (".osm", ".osm_xy"):
+            src = raw / "maps" / f"DR_USA_Intersection_EP0{ext}"
+            dst = raw / "maps" / f"DR_DEU_Roundabout_OF{ext}"
+            if src.is_file():
+                shutil.copy(src, dst)
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF", "nearest map element")
+    return out
+
+
+@case("map", "interaction-map-without-ways", xfail="map coverage: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        import re
+
+        for p in (raw / "maps").glob("DR_DEU_Roundabout_OF.*"):
+            text = p.read_text()
+            text = re.sub(r"<way .*?</way>", "", text, flags=re.S)
+            text = re.sub(r"<relation .*?</relation>", "", text, flags=re.S)
+            p.write_text(text)
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF")
+    return out
+
+
+@case("map", "interaction-coordinates-far-off", xfail="map coverage: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        lines = _val_rows(raw)
+        for i in range(1, len(lines)):
+            cells = lines[i].split(",")
+            cells[5] = f"{float(cells[5]) + 50000:.3f}"
+            lines[i] = ",".join(cells)
+        _write_val(raw, lines)
+
+    out = _prep_interaction(tmp, edit)
+    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF", "nearest map element")
+    return out
+
+
+@case("map", "argoverse-map-missing")
+def _(tmp: Path) -> Outcome:
+    raw = argoverse_raw(tmp, ("1.csv",))
+    (raw / "map_files").unlink()
+    (raw / "map_files").mkdir()
+    out = tmp / "cache"
+    result = run_cli(*prep_args(raw, out, "--strict", dataset="argoverse"))
+    return Outcome(result, 1, ("map",))
+
+
+@case("map", "argoverse-map-truncated")
+def _(tmp: Path) -> Outcome:
+    raw = argoverse_raw(tmp, ("1.csv",))
+    src = (raw / "map_files").resolve()
+    (raw / "map_files").unlink()
+    (raw / "map_files").mkdir()
+    for p in src.glob("*.xml"):
+        (raw / "map_files" / p.name).write_bytes(p.read_bytes()[:100000])
+    out = tmp / "cache"
+    result = run_cli(*prep_args(raw, out, "--strict", dataset="argoverse"))
+    return Outcome(result, 1, ("vector_map.xml",))
+
+
+@case("map", "argoverse-city-label-wrong", xfail="map coverage: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(p: Path) -> None:
+        lines = _av_lines(p)
+        city = lines[1].rsplit(",", 1)[1]
+        other = "MIA" if city == "PIT" else "PIT"
+        _av_write(p, [lines[0]] + [ln.rsplit(",", 1)[0] + "," + other for ln in lines[1:]])
+
+    out = _prep_argoverse(tmp, edit)
+    out.names = ("2.csv", "nearest map element")
+    return out
+
+
+# --------------------------------------------------------------------------- unreadable inputs
+
+
+@case("unreadable", "directory-named-csv", xfail="unreadable inputs: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        (raw / "val" / "DR_USA_Intersection_EP0_val.csv").mkdir()
+
+    out = _prep_interaction(tmp, edit)
+    out.names = ("DR_USA_Intersection_EP0_val.csv",)
+    return out
+
+
+@case("unreadable", "dangling-symlink", xfail="unreadable inputs: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        (raw / "val" / "DR_USA_Intersection_EP0_val.csv").symlink_to(tmp / "gone.csv")
+
+    out = _prep_interaction(tmp, edit)
+    out.names = ("DR_USA_Intersection_EP0_val.csv",)
+    return out
+
+
+@case("unreadable", "symlink-loop", xfail="unreadable inputs: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(raw: Path) -> None:
+        a = raw / "val" / "DR_USA_Intersection_EP0_val.csv"
+        b = raw / "val" / "loop.lnk"
+        b.symlink_to(a)
+        a.symlink_to(b)
+
+    out = _prep_interaction(tmp, edit)
+    out.names = ("DR_USA_Intersection_EP0_val.csv",)
+    return out
+
+
+@case("unreadable", "no-permission", xfail="unreadable inputs: after 17:35")
+def _(tmp: Path) -> Outcome:
+    if os.geteuid() == 0:
+        pytest.skip("running as root: file permissions do not apply")
+
+    def edit(raw: Path) -> None:
+        (raw / VAL_KEY).chmod(0)
+
+    return _prep_interaction(tmp, edit)
+
+
+@case("unreadable", "argoverse-directory-named-csv", xfail="unreadable inputs: after 17:35")
+def _(tmp: Path) -> Outcome:
+    def edit(p: Path) -> None:
+        p.unlink()
+        p.mkdir()
+
+    return _prep_argoverse(tmp, edit)
+
+
+# --------------------------------------------------------------------------- options
+
+
+def _option_case(name: str, extra: tuple[object, ...], code: int, names: tuple[object, ...],
+                 dataset: str = "interaction", xfail: str | None = None) -> None:  # fmt: skip
+    def run(tmp: Path) -> Outcome:
+        raw = interaction_raw(tmp) if dataset == "interaction" else argoverse_raw(tmp)
+        result = run_cli(*prep_args(raw, tmp / "cache", *extra, dataset=dataset))
+        return Outcome(result, code, names)
+
+    case("option", name, xfail)(run)
+
+
+_option_case("map-radius-nan", ("--map-radius-m", "nan"), 1, ("--map-radius-m",))
+_option_case("map-radius-inf", ("--map-radius-m", "inf"), 1, ("--map-radius-m",))
+_option_case("map-radius-negative", ("--map-radius-m", "-1"), 1, ("--map-radius-m",))
+_option_case("map-radius-not-a-number", ("--map-radius-m", "far"), 2, ("--map-radius-m",))
+_option_case("items-per-unit-zero", ("--items-per-unit", "0"), 1, ("--items-per-unit",))
+_option_case("items-per-unit-negative", ("--items-per-unit", "-2"), 1, ("--items-per-unit",))
+_option_case("items-per-unit-zero-argoverse", ("--items-per-unit", "0"), 1,
+             ("--items-per-unit",), dataset="argoverse")  # fmt: skip
+_option_case("unknown-split", ("--splits", "train,bogus"), 1, ("--splits", "bogus"))
+_option_case("unknown-split-argoverse", ("--splits", "tran"), 1, ("--splits", "tran"),
+             dataset="argoverse")  # fmt: skip
+_option_case("empty-splits", ("--splits", ","), 1, ("--splits",))
+_option_case("workers-zero", ("--workers", "0"), 1, ("--workers",))
+_option_case("limit-zero", ("--limit", "0"), 1, ("--limit",))
+_option_case("shard-out-of-range", ("--shard", "3/2"), 2, ("--shard",))
+_option_case("shard-not-i-n", ("--shard", "half"), 2, ("--shard",))
+_option_case("val-list-with-argoverse", ("--val-list", "x.txt"), 2, ("--val-list",),
+             dataset="argoverse")  # fmt: skip
+
+
+@case("option", "unknown-dataset")
+def _(tmp: Path) -> Outcome:
+    result = run_cli("prep", "--dataset", "waymo", "--raw", tmp, "--out", tmp / "c")
+    return Outcome(result, 2, ("--dataset",))
+
+
+@case("option", "raw-missing")
+def _(tmp: Path) -> Outcome:
+    result = run_cli(*prep_args(tmp / "nowhere", tmp / "c"))
+    return Outcome(result, 1, ("--raw", "nowhere"))
+
+
+@case("option", "raw-is-a-file")
+def _(tmp: Path) -> Outcome:
+    (tmp / "raw.txt").write_text("x")
+    result = run_cli(*prep_args(tmp / "raw.txt", tmp / "c"))
+    return Outcome(result, 1, ("--raw", "raw.txt"))
+
+
+@case("option", "raw-without-inputs")
+def _(tmp: Path) -> Outcome:
+    (tmp / "empty").mkdir()
+    result = run_cli(*prep_args(tmp / "empty", tmp / "c"))
+    return Outcome(result, 1, ("empty",))
+
+
+@case("option", "out-is-a-file")
+def _(tmp: Path) -> Outcome:
+    (tmp / "out.txt").write_text("precious")
+    result = run_cli(*prep_args(interaction_raw(tmp), tmp / "out.txt"))
+    return Outcome(result, 1, ("--out", "out.txt"),
+                   extra=lambda: _assert_text(tmp / "out.txt", "precious"))  # fmt: skip
+
+
+@case("option", "out-under-a-file")
+def _(tmp: Path) -> Outcome:
+    (tmp / "out.txt").write_text("precious")
+    result = run_cli(*prep_args(interaction_raw(tmp), tmp / "out.txt" / "cache"))
+    return Outcome(result, 1, ("--out", "out.txt"))
+
+
+@case("option", "out-non-empty-not-a-cache")
+def _(tmp: Path) -> Outcome:
+    out = tmp / "mine"
+    out.mkdir()
+    (out / "thesis.tex").write_text("precious")
+    result = run_cli(*prep_args(interaction_raw(tmp), out))
+    return Outcome(result, 1, ("--out", "thesis.tex"),
+                   extra=lambda: _assert_only(out, {"thesis.tex"}))  # fmt: skip
+
+
+@case("option", "out-with-other-options")
+def _(tmp: Path) -> Outcome:
+    raw = interaction_raw(tmp)
+    assert run_cli(*prep_args(raw, tmp / "c")).code == 0
+    result = run_cli(*prep_args(raw, tmp / "c", "--map-radius-m", "20"))
+    return Outcome(result, 1, ("other options", str(tmp / "c")))
+
+
+@case("option", "merge-without-prep")
+def _(tmp: Path) -> Outcome:
+    (tmp / "c").mkdir()
+    result = run_cli("prep", "--merge", "--out", tmp / "c")
+    return Outcome(result, 1, (str(tmp / "c"),))
+
+
+@case("option", "merge-with-missing-unit")
+def _(tmp: Path) -> Outcome:
+    raw = interaction_raw(tmp)
+    r = run_cli(*prep_args(raw, tmp / "c", "--shard", "0/2"))
+    assert r.code == 0, r.output
+    result = run_cli("prep", "--merge", "--out", tmp / "c")
+    return Outcome(result, 1, ("not complete", "--shard"))
+
+
+@case("option", "split-name-too-long")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp)
+    result = run_cli("split", "--cache", cache, "--scenario", "roundabout", "--name", "x" * 300)
+    return Outcome(result, 1, ("--name", "100 characters"))
+
+
+@case("option", "split-name-with-slash")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp)
+    result = run_cli("split", "--cache", cache, "--scenario", "roundabout", "--name", "../up")
+    return Outcome(result, 1, ("--name",))
+
+
+@case("option", "split-bad-hash-range")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp)
+    result = run_cli("split", "--cache", cache, "--hash-range", "0.9:0.1", "--name", "h")
+    return Outcome(result, 1, ("0.9",))
+
+
+@case("option", "split-unknown-scenario")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp)
+    result = run_cli("split", "--cache", cache, "--scenario", "airport")
+    return Outcome(result, 1, ("airport",))
+
+
+# --------------------------------------------------------------------------- caches
+
+
+def _good_cache(tmp: Path, fmt: str = "mcap") -> Path:
+    out = tmp / "cache"
+    r = run_cli(*prep_args(interaction_raw(tmp), out, "--format", fmt))
+    assert r.code == 0, r.output
+    return out
+
+
+def _shard(cache: Path) -> Path:
+    return sorted((cache / "shards").iterdir())[0]
+
+
+def _flip(path: Path, at: float = 0.5) -> None:
+    data = bytearray(path.read_bytes())
+    data[int(len(data) * at)] ^= 0x10
+    path.write_bytes(bytes(data))
+
+
+def _cache_case(name: str, damage: Callable[[Path], object], command: str,
+                names: Callable[[Path], tuple[object, ...]], fmt: str = "mcap") -> None:  # fmt: skip
+    def run(tmp: Path) -> Outcome:
+        cache = _good_cache(tmp, fmt)
+        damage(cache)
+        if command == "train":
+            args: tuple[object, ...] = ("train", "--cache", cache, "--out", tmp / "run",
+                                        "--epochs", "1", "--no-progress",
+                                        "--config", _tiny_config(tmp))  # fmt: skip
+        elif command == "split":
+            args = ("split", "--cache", cache, "--scenario", "roundabout")
+        else:
+            args = (command, cache)
+        return Outcome(run_cli(*args), 1, names(cache))
+
+    case("cache", f"{name}-{command}")(run)
+
+
+def _tiny_config(tmp: Path) -> Path:
+    path = tmp / "tiny.json"
+    path.write_text(json.dumps({"model": {"hidden_size": 16, "num_heads": 2,
+                                          "subgraph_layers": 1, "context_layers": 1},
+                                "train": {"warmup_steps": 1, "batch_size": 2}}))  # fmt: skip
+    return path
+
+
+def _index(c: Path) -> tuple[object, ...]:
+    return ("index.parquet",)
+
+
+for _cmd in ("check", "info", "train", "split"):
+    _cache_case("index-flipped-byte", lambda c: _flip(c / "index.parquet"), _cmd, _index)
+    _cache_case("index-truncated", lambda c: (c / "index.parquet").write_bytes(
+        (c / "index.parquet").read_bytes()[:500]), _cmd, _index)  # fmt: skip
+for _cmd in ("check", "info"):
+    _cache_case("manifest-not-json", lambda c: (c / "manifest.json").write_text("{"), _cmd,
+                lambda c: ("manifest.json",))  # fmt: skip
+_cache_case("manifest-edited", lambda c: (c / "manifest.json").write_text(
+    (c / "manifest.json").read_text().replace('"map_radius_m": 50.0', '"map_radius_m": 5.0')),
+    "check", lambda c: ("manifest.json",))  # fmt: skip
+_cache_case("manifest-missing", lambda c: (c / "manifest.json").unlink(), "check",
+            lambda c: ("manifest.json",))  # fmt: skip
+_cache_case("index-missing", lambda c: (c / "index.parquet").unlink(), "train",
+            lambda c: ("index.parquet",))  # fmt: skip
+_cache_case("sidecar-edited", lambda c: _flip(sorted((c / "prep_units").glob("u*.json"))[0]),
+            "check", lambda c: ("prep_units",))  # fmt: skip
+for _fmt in ("mcap", "parquet"):
+    _cache_case(f"{_fmt}-shard-flipped-byte", lambda c: _flip(_shard(c), 0.6), "check",
+                lambda c: (_shard(c).name,), fmt=_fmt)  # fmt: skip
+    _cache_case(f"{_fmt}-shard-truncated", lambda c: _shard(c).write_bytes(
+        _shard(c).read_bytes()[:3000]), "train", lambda c: (_shard(c).name,), fmt=_fmt)  # fmt: skip
+    _cache_case(f"{_fmt}-shard-missing", lambda c: _shard(c).unlink(), "check",
+                lambda c: ("missing",), fmt=_fmt)  # fmt: skip
+
+
+@case("cache", "index-position-out-of-range-train")
+def _(tmp: Path) -> Outcome:
+    import polars as pl
+
+    cache = _good_cache(tmp)
+    m = manifest(cache)
+    m.pop("files")
+    m.pop("manifest_sha256")
+    (cache / "manifest.json").write_text(json.dumps(m))  # an older cache: no index checksum
+    index = pl.read_parquet(cache / "index.parquet")
+    index.with_columns(pl.col("position") + 1000).write_parquet(cache / "index.parquet")
+    args = ("train", "--cache", cache, "--out", tmp / "run", "--epochs", "1", "--no-progress",
+            "--config", _tiny_config(tmp))  # fmt: skip
+    return Outcome(run_cli(*args), 1, ("position", ".mcap"))
+
+
+@case("cache", "check-not-a-cache")
+def _(tmp: Path) -> Outcome:
+    (tmp / "folder").mkdir()
+    return Outcome(run_cli("check", tmp / "folder"), 1, ("folder",))
+
+
+@case("cache", "info-missing-folder")
+def _(tmp: Path) -> Outcome:
+    return Outcome(run_cli("info", tmp / "nowhere"), 1, ("nowhere",))
+
+
+# --------------------------------------------------------------------------- runs
+
+
+def _train_args(tmp: Path, cache: Path, *extra: object) -> tuple[object, ...]:
+    return ("train", "--cache", cache, "--out", tmp / "run", "--no-progress",
+            "--config", _tiny_config(tmp), *extra)  # fmt: skip
+
+
+@case("run", "train-epochs-zero")
+def _(tmp: Path) -> Outcome:
+    return Outcome(run_cli(*_train_args(tmp, _good_cache(tmp), "--epochs", "0")), 2,
+                   ("--epochs", "--trajectory-epochs"))  # fmt: skip
+
+
+@case("run", "train-resume-missing-run")
+def _(tmp: Path) -> Outcome:
+    return Outcome(run_cli(*_train_args(tmp, _good_cache(tmp), "--resume")), 1, ("--resume",))
+
+
+@case("run", "train-existing-run")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp)
+    first = run_cli(*_train_args(tmp, cache, "--epochs", "1", "--max-steps", "1"))
+    assert first.code == 0, first.output
+    return Outcome(run_cli(*_train_args(tmp, cache, "--epochs", "1")), 1, ("--resume",))
+
+
+@case("run", "train-unknown-split")
+def _(tmp: Path) -> Outcome:
+    return Outcome(run_cli(*_train_args(tmp, _good_cache(tmp), "--split", "nope")), 1,
+                   ("nope",))  # fmt: skip
+
+
+@case("run", "train-cache-missing")
+def _(tmp: Path) -> Outcome:
+    return Outcome(run_cli(*_train_args(tmp, tmp / "nocache")), 1, ("nocache",))
+
+
+@case("run", "train-config-bad-json")
+def _(tmp: Path) -> Outcome:
+    cfg = tmp / "bad.json"
+    cfg.write_text('{"model": {')
+    args = ("train", "--cache", _good_cache(tmp), "--out", tmp / "run", "--config", cfg)
+    return Outcome(run_cli(*args), 1, ("bad.json", "line 1"))
+
+
+@case("run", "train-config-unknown-section")
+def _(tmp: Path) -> Outcome:
+    cfg = tmp / "bad.json"
+    cfg.write_text('{"optimizer": {}}')
+    args = ("train", "--cache", _good_cache(tmp), "--out", tmp / "run", "--config", cfg)
+    return Outcome(run_cli(*args), 1, ("bad.json", "optimizer"))
+
+
+@case("run", "eval-run-missing")
+def _(tmp: Path) -> Outcome:
+    args = ("eval", "--run", tmp / "norun", "--cache", _good_cache(tmp), "--split", "val")
+    return Outcome(run_cli(*args), 1, ("norun",))
+
+
+# --------------------------------------------------------------------------- the test
+
+
+def _assert_text(path: Path, text: str) -> None:
+    assert path.read_text() == text
+
+
+def _assert_only(folder: Path, names: set[str]) -> None:
+    assert {p.name for p in folder.iterdir()} == names
+
+
+def _params() -> list:
+    out = []
+    for c in CASES:
+        marks = [pytest.mark.xfail(reason=c.xfail, strict=True)] if c.xfail else []
+        out.append(pytest.param(c, id=f"{c.group}:{c.name}", marks=marks))
+    return out
+
+
+@pytest.mark.parametrize("bad", _params())
+def test_bad_input(bad: Case, tmp_path: Path) -> None:
+    require_shared()
+    outcome = bad.run(tmp_path)
+    assert_clean_failure(outcome.result, outcome.code, *outcome.names)
+    if outcome.raw is not None and outcome.cache is not None:
+        assert (outcome.cache / "manifest.json").is_file(), outcome.result.output
+        assert_manifest_accounts(outcome.raw, outcome.cache)
+        m = manifest(outcome.cache)
+        status = {i["key"]: i for i in m["inputs"]}
+        for key in outcome.rejected:
+            assert status[key]["status"] == "rejected" or status[key]["rejected_scenarios"], status[
+                key
+            ]
+    if outcome.extra is not None:
+        outcome.extra()
+
+
+def test_the_suite_has_at_least_60_kinds() -> None:
+    names = [f"{c.group}:{c.name}" for c in CASES]
+    assert len(names) == len(set(names))
+    assert len(names) >= 60, len(names)
+    assert {c.group for c in CASES} >= {"csv", "map", "option", "cache", "run"}
