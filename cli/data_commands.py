@@ -29,9 +29,11 @@ def _parse_shard(value: str | None) -> tuple[int, int] | None:
         i_s, n_s = value.split("/")
         i, n = int(i_s), int(n_s)
     except ValueError:
-        raise click.BadParameter(f"expected I/N (e.g. 0/4), found {value!r}") from None
+        raise click.BadParameter(
+            f"expected I/N (e.g. 0/4), found {value!r}", param_hint="--shard"
+        ) from None
     if n < 1 or not 0 <= i < n:
-        raise click.BadParameter(f"expected 0 <= I < N, found {value!r}")
+        raise click.BadParameter(f"expected 0 <= I < N, found {value!r}", param_hint="--shard")
     return i, n
 
 
