@@ -672,12 +672,15 @@ def _pivot(
     """Rows → (A, S) arrays.
 
     Args:
+        path: The CSV file (named in errors).
+        split: Split name; sets the expected number of timestamps (test: history only).
         numeric: ``TIMESTAMP``, ``X``, ``Y`` → (N,) float64 (finite).
         otype_code: (N,) index into :data:`OBJECT_TYPES`.
         agent_of_row: (N,) dense track index of each row (any order of the distinct tracks).
         track_names: (N,) track id of each row.
         first_row: (A,) first row of each track (computed when None).
         names_of_track: (A,) str id of each track (taken from ``track_names`` when None).
+        city: The file's ``CITY_NAME`` (the scenario's location).
     """
 
     def line_of(row: int) -> int:

@@ -187,14 +187,17 @@ class Argoverse2Adapter:
 
     # ------------------------------------------------------------------ reading
     def map_file(self, scenario_parquet: Path) -> Path:
+        """The log map archive JSON beside ``scenario_parquet`` (it may not exist)."""
         js = self._maps.get(scenario_parquet)
         if js is None:
             js = (scenario_files(scenario_parquet.parent) or (scenario_parquet, Path()))[1]
         return js
 
     def read(self, item: InputItem) -> Iterator[Scenario | Rejected]:
-        """The one scenario of a Parquet file (its map loaded for :meth:`map_index`), or a
-        :class:`Rejected` if no target is observed at the last history step.
+        """Yield the one scenario of a Parquet file, with its map loaded for :meth:`map_index`.
+
+        A :class:`Rejected` is yielded instead if no target is observed at the last history
+        step.
 
         Raises:
             SchemaError: missing columns, wrong types, nulls, unknown object type, several

@@ -303,6 +303,14 @@ class InteractionAdapter:
 
     # ---------------------------------------------------------------------- read
     def read(self, item: InputItem) -> Iterator[Scenario | Rejected]:
+        """Scenarios of one case file or raw recording; unusable ones as :class:`Rejected`.
+
+        Under ``include_recordings=None`` ("auto") a recording whose location also has case
+        files is yielded as one :class:`Rejected` (the cases are cut from the same recordings).
+
+        Raises:
+            InputError: (a subclass naming file, line, column) when the whole file is unusable.
+        """
         if item.kind == RECORDING_WITH_CASES:
             yield Rejected(
                 item.key,
