@@ -116,10 +116,12 @@ class DistInfo:
 
     @property
     def enabled(self) -> bool:
+        """Whether this is a distributed run (more than one process)."""
         return self.world_size > 1
 
     @property
     def is_main(self) -> bool:
+        """Whether this is rank 0 (the process that logs and writes checkpoints)."""
         return self.rank == 0
 
 
@@ -197,8 +199,10 @@ def trajectory_loss(
 
 
 def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
-    """The stage-1 loss of ``model``'s head: ``spatial_loss`` (GNeVA's −ELBO + CE) or
-    :func:`gneva_model.model.regression_loss` (the point-estimate comparator).
+    """The stage-1 loss of ``model``'s head.
+
+    :func:`gneva_model.model.regression_loss` (the point-estimate comparator) for a
+    :class:`GoalRegressor`, else ``spatial_loss`` (GNeVA's −ELBO + CE).
     """
     if isinstance(model, GoalRegressor):
         return regression_loss  # type: ignore[return-value]
@@ -362,8 +366,12 @@ def fit(
         collate_fn: Samples → batch (:mod:`gneva_data.batch` layout).
         val_dataset: Optional validation samples.
         data_info: Stored under ``"data"`` in config.json.
+        model_config: Network sizes, as in :func:`train`.
+        train_config: Schedule, as in :func:`train`.
+        resume: Continue from the run's latest checkpoint.
+        progress: Show tqdm progress bars (rank 0 only).
+        max_steps: Stop after this many optimiser steps in total, as in :func:`train`.
         spatial_loss_fn: Stage-1 loss (default :func:`gneva_model.distributions.spatial_loss`).
-        Other arguments: as in :func:`train`.
     """
     out = Path(out)
     info = dist_from_env()
@@ -791,11 +799,14 @@ def _run_stage(
     """Train one stage; True when it finished, False when stopped by ``max_steps``.
 
     Args:
+        ctx: The run's shared state (model, configs, data, device, global step).
+        stage: :data:`STAGE_SPATIAL` or :data:`STAGE_TRAJECTORY`.
         epochs: Stage length in epochs (used when ``total_steps`` is None).
         total_steps: Stage length in optimiser steps (the budget plan); the schedule spans
             exactly these steps; the last epoch may be partial.
         deadline: ``time.monotonic()`` after which the stage ends early (budget runs: a
             safeguard against a machine slower than the probe measured; logged).
+        state: The stage's checkpoint to resume from, or None to start it fresh.
     """
     model, tc, info = ctx.model, ctx.tc, ctx.info
     params = _set_trainable(model, stage)
@@ -860,8 +871,9 @@ def _run_stage(
     t_stage, step_at_start = time.monotonic(), stage_step
 
     def refit() -> None:
-        """Budget runs: fit the remaining steps to the time left at the measured step time
-        (the machine may be slower or faster than the probe said); the cosine follows.
+        """Budget runs: fit the remaining steps to the time left at the measured step time.
+
+        The machine may be slower or faster than the probe said; the cosine follows.
         """
         nonlocal planned
         done_here = stage_step - step_at_start
