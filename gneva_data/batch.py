@@ -138,8 +138,10 @@ _TENSOR_KEYS = tuple(k for k in BATCH_KEYS if k not in STRING_KEYS)
 
 
 def batch_to(batch: Mapping[str, Any], device: Any) -> Mapping[str, Any]:
-    """``batch`` with its tensors on ``device``: :meth:`Batch.to` for a :class:`Batch`, a new
-    dict for a plain mapping in the same layout (tests, custom collate functions).
+    """Return ``batch`` with its tensors on ``device``.
+
+    :meth:`Batch.to` for a :class:`Batch`; a new dict for a plain mapping in the same layout
+    (tests, custom collate functions).
     """
     if isinstance(batch, Batch):
         return batch.to(device)

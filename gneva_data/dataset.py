@@ -71,8 +71,10 @@ def cut_history(sample: Sample, history_steps: int) -> Sample:
 
 
 def cut_future(sample: Sample, future_steps: int) -> Sample:
-    """Keep only the first ``future_steps`` ground-truth steps of ``sample`` (e.g. Argoverse 2's
-    60 future steps cut to the 30 of the other datasets for a cross-dataset protocol).
+    """Keep only the first ``future_steps`` ground-truth steps of ``sample``.
+
+    For example Argoverse 2's 60 future steps cut to the 30 of the other datasets for a
+    cross-dataset protocol.
 
     Samples without ground truth (test samples) are returned as they are.
 
@@ -430,6 +432,7 @@ class GnevaDataset(Dataset[Sample]):
         return sample
 
     def sample_id(self, i: int) -> str:
+        """The sample id of dataset index ``i`` (without reading the sample)."""
         return str(self._sample_ids[i])
 
     def index_of(self, sample_ids: Sequence[str] | np.ndarray) -> np.ndarray:

@@ -64,9 +64,11 @@ class FrameTransform:
         return np.asarray(v_target, dtype=np.float64) @ self._rot_world_to_target.T
 
     def heading_to_target(self, yaw_world_rad: np.ndarray) -> np.ndarray:
+        """World yaw (radians) → target-frame yaw, wrapped to [-pi, pi)."""
         return wrap_angle(np.asarray(yaw_world_rad, dtype=np.float64) - self.heading_rad)
 
     def heading_to_world(self, yaw_target_rad: np.ndarray) -> np.ndarray:
+        """Target-frame yaw (radians) → world yaw, wrapped to [-pi, pi)."""
         return wrap_angle(np.asarray(yaw_target_rad, dtype=np.float64) + self.heading_rad)
 
 
@@ -137,30 +139,37 @@ class Sample:
     # ------------------------------------------------------------------ derived
     @property
     def num_agents(self) -> int:
+        """A, the number of agents (row 0 is the target)."""
         return int(self.agent_xy.shape[0])
 
     @property
     def history_steps(self) -> int:
+        """H, the number of history steps."""
         return int(self.agent_xy.shape[1])
 
     @property
     def future_steps(self) -> int:
+        """T, the number of ground-truth future steps (0 without ground truth)."""
         return 0 if self.target_future_xy is None else int(self.target_future_xy.shape[0])
 
     @property
     def num_polylines(self) -> int:
+        """P, the number of map polylines."""
         return int(self.map_offsets.shape[0] - 1)
 
     @property
     def target_track_id(self) -> str:
+        """Raw track id of the target agent (row 0)."""
         return str(self.agent_track_id[0])
 
     @property
     def has_future(self) -> bool:
+        """Whether the sample has ground truth (False for test samples)."""
         return self.target_future_xy is not None
 
     @property
     def transform(self) -> FrameTransform:
+        """The world ↔ target frame transform of this sample."""
         return FrameTransform(np.asarray(self.origin_xy, np.float64), float(self.heading_rad))
 
     def polyline(self, p: int) -> np.ndarray:
@@ -168,9 +177,11 @@ class Sample:
         return self.map_points[self.map_offsets[p] : self.map_offsets[p + 1]]
 
     def agent_types(self) -> list[AgentType]:
+        """:class:`AgentType` of each agent, decoded from ``agent_type``."""
         return AgentType.decode(self.agent_type)
 
     def map_types(self) -> list[MapElementType]:
+        """:class:`MapElementType` of each polyline, decoded from ``map_type``."""
         return MapElementType.decode(self.map_type)
 
     # --------------------------------------------------------------- validation

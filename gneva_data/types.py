@@ -18,6 +18,7 @@ class CodedEnum(StrEnum):
 
     @property
     def code(self) -> int:
+        """The member's integer code (its position in the class declaration)."""
         return type(self)._codes()[self]
 
     @classmethod
@@ -26,15 +27,19 @@ class CodedEnum(StrEnum):
 
     @classmethod
     def from_code(cls, code: int) -> Self:
+        """The member with integer code ``code``."""
         return list(cls.__members__.values())[int(code)]
 
     @classmethod
     def decode(cls, codes: np.ndarray) -> list[Self]:
+        """Members of an array of integer codes, in order."""
         members = list(cls.__members__.values())
         return [members[int(c)] for c in codes]
 
 
 class DatasetName(CodedEnum):
+    """Source dataset of a sample (``Sample.dataset``, the index's ``dataset`` column)."""
+
     INTERACTION = "interaction"
     ARGOVERSE1 = "argoverse1"
     SYNTH = "synth"  # reserved; synthetic data is written in the real formats and read as those
@@ -42,12 +47,16 @@ class DatasetName(CodedEnum):
 
 
 class Split(CodedEnum):
+    """Dataset split of a sample; ``test`` samples have no ground-truth future."""
+
     TRAIN = "train"
     VAL = "val"
     TEST = "test"
 
 
 class ScenarioLabel(CodedEnum):
+    """Scenario type: from the INTERACTION location name, ``urban`` for Argoverse 1 / 2."""
+
     INTERSECTION = "intersection"
     ROUNDABOUT = "roundabout"
     MERGING = "merging"
@@ -57,6 +66,8 @@ class ScenarioLabel(CodedEnum):
 
 
 class AgentType(CodedEnum):
+    """Type of an agent (``Sample.agent_type`` codes); codes are append-only."""
+
     VEHICLE = "vehicle"
     PEDESTRIAN = "pedestrian"
     CYCLIST = "cyclist"
@@ -68,6 +79,8 @@ class AgentType(CodedEnum):
 
 
 class MapElementType(CodedEnum):
+    """Type of a map polyline (``Sample.map_type`` codes); codes are append-only."""
+
     LANE_CENTERLINE = "lane_centerline"
     LANE_BOUNDARY_SOLID = "lane_boundary_solid"
     LANE_BOUNDARY_DASHED = "lane_boundary_dashed"
@@ -83,6 +96,8 @@ class MapElementType(CodedEnum):
 
 
 class TurnDirection(CodedEnum):
+    """Turn direction of a lane (Argoverse ``turn_direction`` tag)."""
+
     NONE = "none"
     LEFT = "left"
     RIGHT = "right"
