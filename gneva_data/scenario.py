@@ -63,10 +63,12 @@ class Scenario:
 
     @property
     def num_steps(self) -> int:
+        """S, the number of steps (history and future)."""
         return int(self.xy.shape[1])
 
     @property
     def future_steps(self) -> int:
+        """S − H, the number of future steps (0 for test scenarios)."""
         return self.num_steps - self.history_steps
 
 
@@ -86,8 +88,10 @@ def _ffill_bfill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
 
 
 def _where_valid(valid: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """``np.where(valid, np.nan_to_num(values), 0.0)``; skips nan_to_num when the values
-    at valid cells are all finite (the usual case; other cells become 0 either way).
+    """``np.where(valid, np.nan_to_num(values), 0.0)``, fast when the valid values are finite.
+
+    nan_to_num is skipped when the values at valid cells are all finite (the usual case;
+    other cells become 0 either way).
     """
     if np.isfinite(values[valid]).all():
         return np.where(valid, values, 0.0)
@@ -101,8 +105,9 @@ def _complete_steps(
     valid: np.ndarray,
     timestamps_s: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Velocities and headings completed from the given steps only (see
-    :func:`complete_kinematics`); returns new (A, S, 2) and (A, S) arrays.
+    """Velocities and headings completed from the given steps only.
+
+    See :func:`complete_kinematics`; returns new (A, S, 2) and (A, S) arrays.
     """
     vel_nan = np.isnan(vel)
     need_vel = (vel_nan[..., 0] | vel_nan[..., 1]) & valid
@@ -137,8 +142,10 @@ def _complete_steps(
 
 
 def complete_kinematics(sc: Scenario) -> None:
-    """Fill missing velocities (finite differences) and headings (from motion) in place,
-    causally: nothing at a history step depends on a future step.
+    """Fill missing velocities and headings of ``sc`` in place, causally.
+
+    Velocities come from finite differences, headings from motion; nothing at a history step
+    depends on a future step.
 
     The history (steps ``[0, H)``) is completed from the history alone; the future (steps
     ``[H, S)``) from all steps (the future's own derived fields may use the future). Within
@@ -164,6 +171,7 @@ def complete_kinematics(sc: Scenario) -> None:
 
 
 def sample_id_for(dataset: str, split: str, location: str, scenario_id: str, track_id: str) -> str:
+    """The sample id ``{dataset}/{split}/{location}/{scenario_id}/{track_id}``."""
     return f"{dataset}/{split}/{location}/{scenario_id}/{track_id}"
 
 
