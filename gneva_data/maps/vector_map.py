@@ -69,13 +69,16 @@ class VectorMap:
 
     @property
     def num_polylines(self) -> int:
+        """P, the number of polylines."""
         return int(self.offsets.shape[0] - 1)
 
     @property
     def num_elements(self) -> int:
+        """The number of map elements (lanes, lanelets, stand-alone ways)."""
         return int(self.element_ids.shape[0])
 
     def polyline(self, p: int) -> np.ndarray:
+        """Points (n, 2) of polyline ``p``, world frame, metres."""
         return self.points_xy[self.offsets[p] : self.offsets[p + 1]]
 
 
@@ -114,6 +117,7 @@ class MapIndex:
 
     @property
     def name(self) -> str:
+        """Name of the indexed map."""
         return self.map.name
 
     def _circles(self, centers_xy: np.ndarray, radius_m: float) -> np.ndarray:
@@ -251,6 +255,7 @@ class AlignmentReport:
     median_distance_m: float
 
     def ok(self, min_share: float = 0.9) -> bool:
+        """Whether at least ``min_share`` of the positions lie within the tolerance of a lane."""
         return self.share_within_1m >= min_share
 
 
