@@ -1,5 +1,6 @@
-"""Traffic simulation: route packing, the 10 Hz car-following integrator, route and speed draws,
-INTERACTION recordings (vehicles and pedestrians) and Argoverse 1 scenario placements.
+"""Traffic simulation: route packing, the 10 Hz car-following integrator, route and speed draws.
+
+Also the INTERACTION recordings (vehicles and pedestrians) and Argoverse 1 scenario placements.
 """
 
 from __future__ import annotations
@@ -152,11 +153,21 @@ def _simulate(
     """Integrate arc length at 10 Hz for N vehicles (vectorised over vehicles).
 
     Args:
+        packed: The scene's routes on one flat arc-length grid.
+        route: (N,) route index of each vehicle.
+        v0: (N,) desired speed of each vehicle, m/s (also its start speed, capped by the
+            route's curvature speed limit).
+        s0: (N,) arc length along the route at step 0, metres (off the road while negative).
+        n_steps: Number of 10 Hz steps to integrate.
+        cfg: Acceleration / deceleration limits and the lateral noise.
+        rng: Source of the AR(1) lateral offsets.
         spawn_step: (N,) first step a vehicle moves and is on the road (default 0).
         leader: (N,) index of the vehicle ahead on the same approach lane, -1 for none. While
             the follower's arc length is below ``follow_until_s`` (the end of the shared
             approach) its speed is capped at (gap - 8 m) / 1.2 s, gap = s_leader - s, braking
             up to 6 m/s^2 when the cap binds.
+        follow_until_s: (N,) arc length, metres, where the approach shared with ``leader``
+            ends (default: no leader following).
         group: (N,) group id (scenario) for perception-based following: a vehicle also keeps
             a distance to the nearest vehicle of its group ahead of it (0-40 m along its
             heading, < 2 m to the side, heading within 70 deg): speed <= gap - 7 m per s, at

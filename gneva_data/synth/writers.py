@@ -1,5 +1,6 @@
-"""The INTERACTION and Argoverse 1 writers: map files, raw recordings, devkit case files and
-scenario files, in the byte layout of the real releases (see :mod:`gneva_data.synth`).
+"""The INTERACTION and Argoverse 1 writers, in the byte layout of the real releases.
+
+Map files, raw recordings, devkit case files and scenario files (see :mod:`gneva_data.synth`).
 """
 
 from __future__ import annotations
@@ -371,8 +372,11 @@ def _argoverse_batch(
     cfg: SynthConfig,
     rng: np.random.Generator,
 ) -> tuple[pl.DataFrame, np.ndarray, list[dict[str, Any]]]:
-    """Rows (sorted by scenario, step) of scenarios ``first .. first+count-1``, rows per
-    scenario (count,), and their truth records.
+    """Simulate Argoverse 1 scenarios ``first .. first+count-1``.
+
+    Returns:
+        Their rows (sorted by scenario, step), the number of rows per scenario (count,),
+        and their truth records.
     """
     scn = np.arange(first, first + count)
     scene_of = scn % len(scenes)
