@@ -30,30 +30,48 @@ class SpatialParams(Protocol):
     """Anything with the attributes of ``gneva_model.model.SpatialOutput`` (see MODEL_API.md)."""
 
     @property
-    def eta(self) -> Tensor: ...  # (B, C, 2)
+    def eta(self) -> Tensor:
+        """(B, C, 2) posterior mean parameters η_c, target frame, metres."""
+
     @property
-    def beta(self) -> Tensor: ...  # (B, C)
+    def beta(self) -> Tensor:
+        """(B, C) β_c > 0."""
+
     @property
-    def V_tril(self) -> Tensor: ...  # (B, C, 2, 2)
+    def V_tril(self) -> Tensor:
+        """(B, C, 2, 2) lower Cholesky factors of the Wishart scales V_c."""
+
     @property
-    def nu(self) -> Tensor: ...  # (B, C)
+    def nu(self) -> Tensor:
+        """(B, C) Wishart degrees of freedom ν_c > D − 1."""
+
     @property
-    def z_logits(self) -> Tensor: ...  # (B, C)
+    def z_logits(self) -> Tensor:
+        """(B, C) z-proxy logits p̃(z | x, s)."""
 
 
 class PriorParams(Protocol):
     """Anything with the attributes of ``gneva_model.model.NormalWishartPrior``."""
 
     @property
-    def eta0(self) -> Tensor: ...  # (2,)
+    def eta0(self) -> Tensor:
+        """(2,) prior mean, target frame, metres."""
+
     @property
-    def beta0(self) -> Tensor: ...  # ()
+    def beta0(self) -> Tensor:
+        """() prior precision scale β0 > 0."""
+
     @property
-    def V0_tril(self) -> Tensor: ...  # (2, 2)
+    def V0_tril(self) -> Tensor:
+        """(2, 2) lower Cholesky factor of the prior Wishart scale V0."""
+
     @property
-    def nu0(self) -> Tensor: ...  # ()
+    def nu0(self) -> Tensor:
+        """() prior Wishart degrees of freedom ν0 > D − 1."""
+
     @property
-    def log_pi(self) -> Tensor: ...  # (C,)
+    def log_pi(self) -> Tensor:
+        """(C,) log prior mixture weights ln π_c."""
 
 
 # --------------------------------------------------------------------------- special functions
@@ -63,12 +81,12 @@ def multivariate_digamma(x: Tensor, d: int = D) -> Tensor:
 
 
 def multivariate_lgamma(x: Tensor, d: int = D) -> Tensor:
-    """ln Γ_d(x) (torch.mvlgamma; needs x > (d − 1)/2)."""
+    """Log multivariate gamma ln Γ_d(x) (torch.mvlgamma; needs x > (d − 1)/2)."""
     return torch.mvlgamma(x, p=d)
 
 
 def tril_logdet(tril: Tensor) -> Tensor:
-    """ln |L Lᵀ| = 2 Σ ln diag(L) for lower-triangular L (..., D, D) with positive diagonal."""
+    """Log-determinant ln |L Lᵀ| = 2 Σ ln diag(L) of lower-triangular L (..., D, D), diag > 0."""
     return 2.0 * torch.log(torch.diagonal(tril, dim1=-2, dim2=-1)).sum(-1)
 
 
@@ -79,7 +97,7 @@ def _quad_tril_t(tril: Tensor, d: Tensor) -> Tensor:
 
 
 def _solve_tril_2d(tril: Tensor, d: Tensor) -> Tensor:
-    """y = L⁻¹ d for 2×2 lower-triangular L (..., 2, 2) and d (..., 2), broadcasting.
+    """Solve y = L⁻¹ d for 2×2 lower-triangular L (..., 2, 2) and d (..., 2), broadcasting.
 
     Closed form forward substitution (D = 2), cheaper than a batched LAPACK call and free of the
     batch-shape restrictions of ``torch.linalg.solve_triangular``.
@@ -127,7 +145,10 @@ def expected_log_gaussian(
 
     Args:
         g: (B, 2) goal, target frame, metres.
-        eta: (B, C, 2); beta: (B, C); V_tril: (B, C, 2, 2); nu: (B, C).
+        eta: (B, C, 2) posterior mean parameters η_c, metres.
+        beta: (B, C) β_c > 0.
+        V_tril: (B, C, 2, 2) lower Cholesky factors of V_c.
+        nu: (B, C) degrees of freedom ν_c > D − 1.
 
     Returns:
         (B, C) expected log-likelihood per component (nats).
@@ -154,9 +175,17 @@ def kl_normal_wishart(
        + (ν0/2)(ln|V0| − ln|V|) + (ν/2)(tr(V0⁻¹ V) − D)
        + ln Γ_D(ν0/2) − ln Γ_D(ν/2) + ((ν − ν0)/2) ψ_D(ν/2)
 
+    The prior's tensors broadcast against the posterior's.
+
     Args:
-        eta (B, C, 2), beta (B, C), V_tril (B, C, 2, 2), nu (B, C): posterior.
-        eta0 (2,), beta0 (), V0_tril (2, 2), nu0 (): prior (broadcast against the posterior).
+        eta: (B, C, 2) posterior mean parameters η_c, metres.
+        beta: (B, C) posterior β_c.
+        V_tril: (B, C, 2, 2) lower Cholesky factors of the posterior V_c.
+        nu: (B, C) posterior degrees of freedom ν_c.
+        eta0: (2,) prior mean η0, metres.
+        beta0: () prior β0.
+        V0_tril: (2, 2) lower Cholesky factor of the prior V0.
+        nu0: () prior degrees of freedom ν0.
 
     Returns:
         (B, C) KL divergences (nats, ≥ 0).
@@ -237,7 +266,8 @@ def spatial_loss(
 
     Args:
         goal: (B, 2) ground-truth goal, target frame, metres.
-        out: the model's spatial output; prior: the Normal-Wishart prior.
+        out: The model's spatial output (posterior parameters and z-proxy logits).
+        prior: The Normal-Wishart prior.
         valid: (B,) bool, samples that have a goal (None: all). With no valid sample the loss is
             a zero that still depends on the parameters (so ``backward`` works).
 
@@ -274,13 +304,21 @@ def spatial_loss(
 
 # --------------------------------------------------------------------------- posterior predictive
 def student_t_log_prob(x: Tensor, loc: Tensor, scale_tril: Tensor, dof: Tensor) -> Tensor:
-    """ln St(x | loc, Σ = S Sᵀ, dof) for D = 2 (broadcasting over leading dims).
+    """Log density ln St(x | loc, Σ = S Sᵀ, dof) for D = 2 (broadcasting over leading dims).
 
     ln Γ((ν+D)/2) − ln Γ(ν/2) − (D/2) ln(νπ) − ½ ln|Σ| − ((ν+D)/2) ln(1 + δ²/ν),
     δ² = ‖S⁻¹ (x − loc)‖².
 
+    All arguments broadcast against each other.
+
     Args:
-        x: (..., 2); loc: (..., 2); scale_tril: (..., 2, 2); dof: (...), all broadcastable.
+        x: (..., 2) query points.
+        loc: (..., 2) location.
+        scale_tril: (..., 2, 2) lower Cholesky factor S of the scale matrix Σ.
+        dof: (...) degrees of freedom ν > 0.
+
+    Returns:
+        (...) log density (nats).
     """
     y = _solve_tril_2d(scale_tril, x - loc)
     maha = y.pow(2).sum(-1)
@@ -311,7 +349,7 @@ class StudentTMixture:
     dof: Tensor
 
     def component_log_prob(self, x: Tensor) -> Tensor:
-        """x (B, N, 2) → (B, N, C) ln St_c(x) (without the weights)."""
+        """Component log densities: x (B, N, 2) → (B, N, C) ln St_c(x) (without the weights)."""
         return student_t_log_prob(
             x.unsqueeze(-2),
             self.loc.unsqueeze(-3),
@@ -320,7 +358,7 @@ class StudentTMixture:
         )
 
     def log_prob(self, x: Tensor) -> Tensor:
-        """x (B, N, 2) → (B, N) ln p(x), logsumexp over components."""
+        """Mixture log density: x (B, N, 2) → (B, N) ln p(x), logsumexp over components."""
         return torch.logsumexp(self.component_log_prob(x) + self.log_weights.unsqueeze(-2), dim=-1)
 
     def sample(self, num_samples: int) -> Tensor:
