@@ -46,7 +46,7 @@ def _start(batch: Mapping[str, Any]) -> tuple[Tensor, Tensor]:
 
 
 def _extrapolate(xy: Tensor, vel: Tensor, future_steps: int, dt_s: float) -> Tensor:
-    """xy (B, 2), vel (B, K, 2) → (B, K, T, 2)."""
+    """Roll positions forward at constant velocity: xy (B, 2), vel (B, K, 2) → (B, K, T, 2)."""
     t = torch.arange(1, future_steps + 1, dtype=xy.dtype, device=xy.device) * dt_s
     return xy[:, None, None, :] + vel[:, :, None, :] * t[None, None, :, None]
 

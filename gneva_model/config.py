@@ -166,8 +166,9 @@ DEVICES = ("cpu", "cuda")
 
 @dataclass
 class TrainConfig:
-    """Training schedule (paper: AdamW, wd 1e-3, batch 64, warm-up 1000 steps to 1e-3, cosine
-    to 3e-7, 36 epochs).
+    """Training schedule of both stages (optimiser, learning rates, epochs, device).
+
+    Paper: AdamW, wd 1e-3, batch 64, warm-up 1000 steps to 1e-3, cosine to 3e-7, 36 epochs.
 
     Attributes:
         epochs: Stage-1 (spatial model) epochs.

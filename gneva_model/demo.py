@@ -61,6 +61,7 @@ class ExitMassReport:
     sample_ids: list[str] = field(default_factory=list)
 
     def to_markdown(self) -> str:
+        """The table (generator probability, empirical frequency, predicted mass) and a note."""
         lines = [
             "| manoeuvre | generator P | empirical frequency (held-out targets) | predicted mass |",
             "|---|---|---|---|",
@@ -94,6 +95,7 @@ class DemoReport:
 
     @property
     def wall_s(self) -> float:
+        """Total wall time of the demo stages, seconds."""
         return float(sum(self.stage_seconds.values()))
 
 
@@ -107,9 +109,10 @@ def _route_points(location_scene: str = "intersection") -> list[Any]:
 def classify_manoeuvre(
     routes: list[Any], approach: str, xy_world: np.ndarray, *, margin_m: float = COMMIT_MARGIN_M
 ) -> np.ndarray:
-    """Manoeuvre of each world point (N, 2) given the approach: the nearest of the approach's
-    routes if the point is past that route's decision point (plus ``margin_m``) and within
-    ``ROUTE_TOLERANCE_M`` of it, else ``"undecided"``.
+    """Manoeuvre of each world point (N, 2) coming from ``approach``.
+
+    The nearest of the approach's routes if the point is past that route's decision point
+    (plus ``margin_m``) and within ``ROUTE_TOLERANCE_M`` of it, else ``"undecided"``.
     """
     from gneva_data.synth import ROUTE_STEP_M
 

@@ -69,10 +69,12 @@ class ModelOutput(Protocol):
     """What a predictor returns (``gneva_model.predict.Prediction`` satisfies it)."""
 
     @property
-    def trajectories(self) -> Any: ...  # (B, K, T, 2) target frame, metres
+    def trajectories(self) -> Any:
+        """(B, K, T, 2) predicted trajectories, target frame, metres."""
 
     @property
-    def goal_confidence(self) -> Any: ...  # (B, K)
+    def goal_confidence(self) -> Any:
+        """(B, K) confidence of each mode, rows sum to 1."""
 
 
 Predictor = Callable[[BatchLike], Any]
