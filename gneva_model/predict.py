@@ -24,8 +24,11 @@ from gneva_model.sampling import (
 
 
 class SpatialWithContext(SpatialParams, Protocol):
+    """Posterior parameters plus the context feature (``gneva_model.model.SpatialOutput``)."""
+
     @property
-    def context(self) -> Tensor: ...  # (B, F)
+    def context(self) -> Tensor:
+        """(B, F) context feature that conditions the trajectory network."""
 
 
 class GoalModel(Protocol):
@@ -33,9 +36,14 @@ class GoalModel(Protocol):
 
     training: bool
 
-    def __call__(self, batch: Any) -> Any: ...  # -> SpatialOutput
-    def trajectory(self, context: Tensor, goals: Tensor) -> Tensor: ...  # (B, K, T, 2)
-    def train(self, mode: bool = True) -> Any: ...
+    def __call__(self, batch: Any) -> Any:
+        """The spatial output (a :class:`SpatialWithContext`) of a batch."""
+
+    def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
+        """Trajectories (B, K, T, 2) to goals (B, K, 2) given context (B, F); target frame, m."""
+
+    def train(self, mode: bool = True) -> Any:
+        """Set training (``mode`` True) or evaluation mode, as ``nn.Module.train``."""
 
 
 @dataclass
