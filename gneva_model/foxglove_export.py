@@ -86,6 +86,8 @@ DEFAULT_BOX_M: dict[AgentType, tuple[float, float, float]] = {
 # ---------------------------------------------------------------------------- the scene
 @dataclass
 class AgentBox:
+    """One agent of a scene: its box at the last observed step and its observed history."""
+
     track_id: str
     is_target: bool
     agent_type: AgentType
@@ -149,7 +151,9 @@ def build_scene(
 
     Args:
         sample: The sample (target frame).
-        goals, confidences, paths: (K, 2), (K,), (K, T, 2) in the target frame.
+        goals: (K, 2) predicted goals, target frame, metres.
+        confidences: (K,) confidence of each goal.
+        paths: (K, T, 2) predicted trajectories, target frame, metres.
         log_density: target-frame points (N, 2) → log density (N,), for the density grid.
         grid_size: Cells per side of the density grid.
     """
@@ -414,6 +418,8 @@ def scene_messages(scene: Scene, log_time_ns: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------------- export
 @dataclass
 class ExportReport:
+    """What :func:`export_foxglove` wrote: the file, sample count, messages per topic."""
+
     path: Path
     samples: int
     messages_by_topic: dict[str, int] = field(default_factory=dict)
@@ -490,12 +496,16 @@ def export_foxglove(
     """Write the samples of ``cache`` (``split``; the first ``limit``) as Foxglove scenes.
 
     Args:
-        cache, split, sample_ids: What to export (see :class:`gneva_data.dataset.GnevaDataset`).
+        cache: Cache root written by ``gneva prep``.
         out: The ``.mcap`` file (written to a temporary name, then renamed).
+        split: A named split or train / val / test (see :class:`gneva_data.dataset.GnevaDataset`).
         run: A run directory: add its K goals, confidences, paths and (GNeVA) the density.
         history_steps: Cut histories (default: the run's training history length).
         limit: Export at most this many samples.
-        k, nms_radius_m, nms_iou: Goal sampling (defaults: the model's inference defaults).
+        sample_ids: Explicit sample ids to export (their order).
+        k: Goals (modes) per sample.
+        nms_radius_m: NMS circle radius, metres (default: the model's inference default).
+        nms_iou: NMS IoU threshold (default: the model's inference default).
         batch_size: Samples per model call. 1 (default) makes exactly the predictions
             ``gneva viz`` makes; larger batches are faster, but batched float rounding can
             reorder near-tied NMS candidates.
@@ -581,6 +591,7 @@ class ValidationReport:
 
     @property
     def ok(self) -> bool:
+        """Whether the file passed every check."""
         return not self.problems
 
 
@@ -602,8 +613,9 @@ def _unknown_fields(msg: Any) -> int:
 
 
 def decode_foxglove_mcap(path: str | Path) -> Iterator[tuple[str, str, int, Any]]:
-    """(schema name, topic, log time ns, decoded protobuf message) of every message, decoded
-    with the protobuf schema (FileDescriptorSet) stored in the file itself.
+    """Yield (schema name, topic, log time ns, decoded protobuf message) of every message.
+
+    Messages are decoded with the protobuf schema (FileDescriptorSet) stored in the file itself.
     """
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
     from mcap.reader import make_reader
@@ -679,8 +691,9 @@ def validate_foxglove_mcap(path: str | Path) -> ValidationReport:
 def render_export_sample(
     path: str | Path, index: int, out_png: str | Path, *, dpi: int = 130
 ) -> Path:
-    """Draw sample ``index`` (0-based, in log-time order) of an export, as decoded from the file,
-    in its target frame (the frame ``gneva viz`` draws in): a check of what Foxglove shows.
+    """Draw sample ``index`` (0-based, in log-time order) of an export, as decoded from the file.
+
+    Drawn in its target frame (the frame ``gneva viz`` draws in): a check of what Foxglove shows.
 
     Raises:
         GnevaError: no sample ``index`` in the file.
