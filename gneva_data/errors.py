@@ -88,3 +88,28 @@ class CorruptShardError(CacheError):
 
 class ConfigError(GnevaError):
     """An option or configuration value is invalid."""
+
+
+def os_error_naming(exc: BaseException, path: str | Path) -> BaseException:
+    """``exc`` as an :class:`OSError` that names ``path`` (for the CLI's one-line message).
+
+    An :class:`OSError` without a file name gets ``path``; a library error that wraps an
+    operating-system error ("No space left on device (os error 28)", as polars reports it)
+    becomes that :class:`OSError`; anything else is returned unchanged.
+    """
+    import errno as _errno
+    import os as _os
+
+    if isinstance(exc, OSError):
+        if exc.filename is None and exc.errno is not None:
+            named = OSError(exc.errno, exc.strerror or str(exc), str(path))
+            named.__cause__ = exc
+            return named
+        return exc
+    text = str(exc)
+    for code in (_errno.ENOSPC, _errno.EDQUOT, _errno.EACCES, _errno.EROFS, _errno.EIO):
+        if f"os error {code})" in text or _os.strerror(code) in text:
+            named = OSError(code, _os.strerror(code), str(path))
+            named.__cause__ = exc
+            return named
+    return exc

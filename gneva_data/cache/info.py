@@ -8,6 +8,7 @@ from typing import Any
 
 import polars as pl
 
+from gneva_data.cache.coverage import format_coverage
 from gneva_data.cache.layout import CacheLayout, read_index, read_manifest
 
 #: Index columns that ``cache_info`` counts samples by.
@@ -26,7 +27,10 @@ def cache_info(root: str | Path) -> dict[str, Any]:
     ``shards`` ({count, bytes, by_format: {fmt: {count, samples, bytes, bytes_per_sample}}}),
     ``bytes_per_sample`` (shard bytes / samples), ``payload_bytes_mean`` (uncompressed),
     ``mean_agents``, ``mean_polylines``, ``options``, ``rejected``
-    ({inputs, scenarios, reasons: {reason: count}}), ``counts`` (the manifest's).
+    ({inputs, scenarios, reasons: {reason: count}}), ``counts`` (the manifest's),
+    ``map_coverage`` ({location: {scenarios, uncovered, covered_share}}: scenarios whose
+    targets the map did not cover are rejected), ``skipped`` ([{key, reason}]: entries of the
+    split folders prep did not read), ``warnings`` (e.g. the same input under two splits).
 
     Raises:
         CacheError: Index or manifest missing or invalid.
@@ -107,6 +111,9 @@ def cache_info(root: str | Path) -> dict[str, Any]:
             "reasons": dict(reasons.most_common()),
         },
         "counts": counts,
+        "map_coverage": manifest.get("map_coverage"),
+        "skipped": manifest.get("skipped") or [],
+        "warnings": manifest.get("warnings") or [],
     }
 
 
@@ -171,6 +178,15 @@ def format_info(info: dict[str, Any]) -> str:
     )
     rej = info["rejected"]
     out.append(f"rejected: {rej['inputs']:,} inputs, {rej['scenarios']:,} scenarios")
+    out += format_coverage(info.get("map_coverage"))
+    skipped = info.get("skipped") or []
+    if skipped:
+        out.append(f"skipped (not read, {len(skipped)}):")
+        out += [f"  {s['key']}: {s['reason']}" for s in skipped[:20]]
+        if len(skipped) > 20:
+            out.append(f"  … and {len(skipped) - 20} more (manifest.json)")
+    for warning in info.get("warnings") or []:
+        out.append(f"warning: {warning}")
     if rej["reasons"]:
         out += ["", _table(["reason", "count"], [[k, v] for k, v in rej["reasons"].items()])]
     if info["options"]:

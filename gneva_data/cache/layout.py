@@ -13,6 +13,7 @@ Files are written to ``<final name>.tmp-<pid>`` and renamed when complete; names
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -23,7 +24,7 @@ from typing import Any
 
 import polars as pl
 
-from gneva_data.errors import CacheError
+from gneva_data.errors import CacheError, os_error_naming
 from gneva_data.sample import Sample
 
 #: Cache format written. 2: the index has ``group_id`` (the independent unit of a sample:
@@ -210,8 +211,16 @@ def write_index(rows: list[dict[str, Any]] | pl.DataFrame, path: Path) -> None:
         df = pl.from_dicts(rows, schema=INDEX_SCHEMA) if rows else pl.DataFrame(schema=INDEX_SCHEMA)
     tmp = CacheLayout.tmp_path_for(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    df.write_parquet(tmp, compression="zstd")
-    os.replace(tmp, path)
+    try:
+        df.write_parquet(tmp, compression="zstd")
+        os.replace(tmp, path)
+    except BaseException as exc:  # e.g. a full disk: no half-written index is left behind
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        named = os_error_naming(exc, path)
+        if named is exc:
+            raise
+        raise named from exc
 
 
 def verify_index_checksum(root: str | Path) -> None:

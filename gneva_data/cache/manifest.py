@@ -26,6 +26,7 @@ checksum that ``gneva check`` verifies):
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import json
@@ -35,7 +36,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from gneva_data.errors import CacheError
+from gneva_data.errors import CacheError, os_error_naming
 
 MANIFEST_FORMAT_VERSION = 2
 #: Manifest versions :func:`load_manifest` reads.
@@ -111,12 +112,20 @@ def write_json_atomic(obj: Any, path: Path) -> None:
     """Write ``obj`` as JSON to ``path`` via a temporary file + ``os.replace`` (never half-written)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")  # matches layout.TMP_PATTERN
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(obj, f, indent=1, sort_keys=True, allow_nan=True)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(obj, f, indent=1, sort_keys=True, allow_nan=True)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:  # e.g. a full disk: never leave a half-written file
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        named = os_error_naming(exc, path)
+        if named is exc:
+            raise
+        raise named from exc
 
 
 #: Key of the manifest's checksum of its own content.
