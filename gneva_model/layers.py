@@ -44,8 +44,10 @@ def masked_max(x: Tensor, mask: Tensor, dim: int) -> Tensor:
 
 
 class PolylineSubgraph(nn.Module):
-    """VectorNet polyline subgraph: per-vector MLP, max-pool over the polyline, concatenate the
-    pooled feature back to every vector; ``num_layers`` times, then a final max-pool.
+    """VectorNet polyline subgraph: encodes each polyline's vectors into one feature.
+
+    Per-vector MLP, max-pool over the polyline, concatenate the pooled feature back to every
+    vector; ``num_layers`` times, then a final max-pool.
 
     Masked vectors never influence valid ones or the pooled output, and a polyline without any
     valid vector encodes to zeros.
@@ -128,8 +130,15 @@ class ResidualSelfAttention(nn.Module):
         self.norm = nn.LayerNorm(hidden_size)
 
     def forward(self, x: Tensor, valid: Tensor, query: int | None = None) -> Tensor:
-        """(B, N, F) tokens, (B, N) bool valid (at least one True per row) → (B, N, F), or
-        (B, 1, F) for token ``query`` only.
+        """Apply ``LayerNorm(x + ReLU(MHA(x, x, x)))``, attending to the valid tokens only.
+
+        Args:
+            x: (B, N, F) tokens.
+            valid: (B, N) bool, at least one True per row; invalid tokens are not attended to.
+            query: Compute only the output of this token.
+
+        Returns:
+            (B, N, F), or (B, 1, F) for token ``query`` only.
         """
         attn = self.attn
         b, n, f = x.shape

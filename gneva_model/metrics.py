@@ -178,9 +178,7 @@ def compute_metrics(
     mode_valid: Any | None = None,
     k: int = 6,
 ) -> dict[str, np.ndarray]:
-    """All metrics per sample: ``{name: (B,) float64}`` for every name of
-    :func:`metric_names` (``k``: the K in the names; a model may give fewer modes, e.g. the
-    single-mode baseline).
+    """All metrics per sample: ``{name: (B,) float64}`` for every name of :func:`metric_names`.
 
     Args:
         pred_xy: (B, K, T, 2) target frame predictions.
@@ -188,6 +186,8 @@ def compute_metrics(
         batch: collate batch with target_future_{xy,valid,heading,vel} and has_future.
         goal_nll: optional (B,) −ln p(g_gt); "goalNLL" is NaN without it.
         mode_valid: optional (B, K) bool real modes.
+        k: The K in the metric names (a model may give fewer modes, e.g. the single-mode
+            baseline).
 
     NaN marks samples without a valid future (or without goalNLL).
     """
