@@ -89,7 +89,9 @@ def test_shard_jobs_run_side_by_side_but_not_twice(tmp_path: Path) -> None:
 
 
 @pytest.mark.realdata
-def test_full_disk_while_the_index_is_written(tmp_path: Path, monkeypatch) -> None:
+def test_full_disk_while_the_index_is_written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     require_shared()
     raw = interaction_raw(tmp_path)
     out = tmp_path / "cache"
