@@ -1,5 +1,7 @@
-"""The GNeVA network: encoders, context / interaction attention, Normal-Wishart heads, prior,
-z-proxy and trajectory network (docs/design.md "Encoders", "Goal heads").
+"""The GNeVA network and its point-estimate comparator.
+
+Encoders, context / interaction attention, Normal-Wishart heads, prior, z-proxy and trajectory
+network (docs/design.md "Encoders", "Goal heads").
 
 Inputs follow the batch layout of :mod:`gneva_data.batch` (target frame, metres). D = 2.
 """
@@ -55,7 +57,11 @@ def _encode_rows(
     """Run ``encoder`` only on the polylines selected by ``rows`` (skipping padding).
 
     Args:
-        feats: (B, N, V, in) vector features; valid: (B, N, V) bool; rows: (B, N) bool.
+        encoder: The polyline subgraph to run.
+        feats: (B, N, V, in) vector features.
+        valid: (B, N, V) bool, valid vectors.
+        rows: (B, N) bool, the polylines to encode.
+        width: F, the encoder's output width.
 
     Returns:
         (B, N, width) encodings, zeros where ``rows`` is False.
@@ -179,9 +185,10 @@ class TrajectoryNetwork(nn.Module):
 
 
 class GoalEncoder(nn.Module):
-    """The encoders shared by every goal head: agent / map polyline subgraphs, type and role
-    embeddings, context attention over [map; target; others] and interaction attention over
-    [target; others at step H] (docs/design.md "Encoders").
+    """The encoders shared by every goal head (docs/design.md "Encoders").
+
+    Agent / map polyline subgraphs, type and role embeddings, context attention over
+    [map; target; others] and interaction attention over [target; others at step H].
 
     Subclasses add the goal head (:class:`GNeVA`: Normal-Wishart posterior; :class:`GoalRegressor`:
     K regressed goals with confidences) and share the trajectory network.
@@ -347,8 +354,9 @@ class GoalEncoder(nn.Module):
         return ctx, inter
 
     def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
-        """(B, F) context, (B, K, 2) goals → (B, K, T, 2) target-frame trajectories ending at
-        the goals.
+        """Trajectories to the goals: (B, F) context, (B, K, 2) goals → (B, K, T, 2).
+
+        Target frame, metres; each trajectory ends at its goal.
         """
         out: Tensor = self.trajectory_net(context, goals)
         return out
@@ -420,11 +428,13 @@ class RegressionOutput:
 
 
 class GoalRegressor(GoalEncoder):
-    """The point-estimate comparator: GNeVA's encoders and trajectory network with a
-    deterministic multi-modal goal head (K = ``num_components`` goals and confidence logits
-    from the context feature, as the regression heads of HiVT / MultiPath-style models),
-    trained by winner-takes-all regression + confidence cross-entropy
-    (:func:`regression_loss`; docs/design.md "The point-estimate comparator").
+    """The point-estimate comparator: GNeVA's encoders with a deterministic goal head.
+
+    GNeVA's encoders and trajectory network with a deterministic multi-modal goal head
+    (K = ``num_components`` goals and confidence logits from the context feature, as the
+    regression heads of HiVT / MultiPath-style models), trained by winner-takes-all regression
+    + confidence cross-entropy (:func:`regression_loss`; docs/design.md "The point-estimate
+    comparator").
 
     Args:
         config: Network sizes (``head = "regression"``).
