@@ -432,9 +432,9 @@ class GoalRegressor(GoalEncoder):
 
     GNeVA's encoders and trajectory network with a deterministic multi-modal goal head
     (K = ``num_components`` goals and confidence logits from the context feature, as the
-    regression heads of HiVT / MultiPath-style models), trained by winner-takes-all regression
-    + confidence cross-entropy (:func:`regression_loss`; docs/design.md "The point-estimate
-    comparator").
+    regression heads of HiVT / MultiPath-style models), trained by winner-takes-all
+    regression + confidence cross-entropy (:func:`regression_loss`; docs/design.md "The
+    point-estimate comparator").
 
     Args:
         config: Network sizes (``head = "regression"``).
