@@ -276,10 +276,15 @@ def run_protocol(
         out: Output folder (runs under ``OUT/runs``); existing finished runs are reused.
         heads: Model heads to train per training set.
         max_minutes: Budget of every training run.
-        hidden_size, batch_size, seed: Training settings of every run.
+        hidden_size: Network width F of every run.
+        batch_size: Training batch size of every run.
+        seed: Training seed of every run.
         parallel: Trainings at once (one CPU thread each).
-        nms_radius_m, nms_iou: GNeVA's goal sampling at evaluation.
+        nms_radius_m: NMS circle radius of GNeVA's goal sampling at evaluation, metres.
+        nms_iou: NMS IoU threshold of GNeVA's goal sampling at evaluation.
+        eval_batch_size: Batch size of the evaluations.
         only: Restrict to these training-set names.
+        log: Receives one progress line per training / evaluation step.
 
     Returns:
         The results dict written to ``results.json``.
