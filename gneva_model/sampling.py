@@ -68,6 +68,11 @@ def candidate_goals(
 
     Args:
         mixture: the posterior predictive, loc (B, C, 2), scale_tril (B, C, 2, 2).
+        grid_points: Points per side of the grid around each component location.
+        grid_sigma: Half-width of that grid in units of the component's scale.
+        global_grid_points: Points per side of the coarse global grid.
+        global_margin_m: Widening of the global grid's box beyond the component grids, metres.
+        min_global_half_extent_m: Least half-width of the global grid, metres.
 
     Returns:
         (B, N, 2) candidates, N = C (1 + grid_points²) + global_grid_points².
@@ -93,8 +98,10 @@ def nms_select(
     radius_m: float = DEFAULT_NMS_RADIUS_M,
     iou_threshold: float = DEFAULT_NMS_IOU,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Greedy NMS: take the most probable candidate, drop those whose radius-r circle has
-    IoU > γ with it, repeat K times (paper Algorithm 1).
+    """Greedy NMS of candidate goals, K goals per sample (paper Algorithm 1).
+
+    Take the most probable candidate, drop those whose radius-r circle has IoU > γ with it,
+    repeat K times.
 
     Candidates with a non-finite log probability are never chosen. When fewer than K survive, the
     remaining slots are invalid: goal (0, 0), log_prob −inf, valid False (the valid slots come
