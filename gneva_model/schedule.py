@@ -65,8 +65,10 @@ def build_scheduler(
 
 
 class Horizon:
-    """The stage length a scheduler decays over; budget runs move it (``gneva train
-    --max-minutes`` re-fits the remaining steps to the time left), epoch runs never do.
+    """The stage length (optimiser steps) a scheduler decays over.
+
+    Budget runs move it (``gneva train --max-minutes`` re-fits the remaining steps to the time
+    left), epoch runs never do.
     """
 
     def __init__(self, total: int) -> None:

@@ -56,6 +56,11 @@ class SampleKey:
 
     @classmethod
     def parse(cls, sample_id: str) -> SampleKey:
+        """Split a sample id into its location, case and track ids.
+
+        Raises:
+            GnevaError: the id does not have five ``/``-separated parts.
+        """
         parts = sample_id.split("/")
         if len(parts) != 5:
             raise GnevaError(

@@ -74,6 +74,7 @@ class TensorBoardScalars:
 
     @property
     def active(self) -> bool:
+        """Whether scalars are written (enabled and ``tensorboard`` installed)."""
         return self._writer is not None
 
     def log(self, record: dict[str, Any]) -> None:
@@ -87,6 +88,7 @@ class TensorBoardScalars:
             self._writer.flush()
 
     def close(self) -> None:
+        """Flush and close the event file; later calls do nothing."""
         if self._writer is not None:
             self._writer.close()
             self._writer = None

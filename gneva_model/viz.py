@@ -299,7 +299,9 @@ def render_sample(
             map re-cropped with :func:`crop_sample_map` and the model re-run.
         predictor: ``batch -> prediction`` (default: :func:`gneva_model.predict.predict`).
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
-        k, radius_m, iou_threshold: Goal sampling options.
+        k: Goals (modes) drawn per sample.
+        radius_m: NMS circle radius of the goal sampling, metres.
+        iou_threshold: NMS IoU threshold of the goal sampling.
         dpi: Figure resolution.
 
     Returns:
