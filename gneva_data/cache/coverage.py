@@ -23,8 +23,10 @@ MANIFEST_KEY = "map_coverage"
 
 
 def nearest_element_m(index: Any, xy: np.ndarray) -> float:
-    """Distance (m) from the world point ``xy`` to the nearest element of ``index``'s map
-    (``inf`` for a map without elements)."""
+    """Distance (m) from the world point ``xy`` to the nearest element of ``index``'s map.
+
+    ``inf`` for a map without elements.
+    """
     import shapely
 
     tree = getattr(index, "tree", None)
@@ -68,11 +70,13 @@ class Coverage:
         self.counts: dict[str, dict[str, int]] = {}
 
     def add(self, location: str, uncovered: bool) -> None:
+        """Count one scenario read at ``location``, and whether the map missed it."""
         c = self.counts.setdefault(str(location), {"scenarios": 0, "uncovered": 0})
         c["scenarios"] += 1
         c["uncovered"] += int(uncovered)
 
     def to_json(self) -> dict[str, dict[str, int]]:
+        """``{location: {"scenarios", "uncovered"}}`` sorted by location (a copy)."""
         return {k: dict(v) for k, v in sorted(self.counts.items())}
 
 
