@@ -89,7 +89,9 @@ class PolylineSubgraph(nn.Module):
 
         The same maths as :meth:`forward` on the valid vectors: per-vector MLP, max-pool per
         polyline, concatenate the pooled copy back; the final max-pool of ``[h, pooled]`` is
-        ``[pooled, pooled]`` of the last layer, so it is not recomputed.
+        ``[pooled, pooled]`` of the last layer, so it is not recomputed, and the next layer's
+        first Linear on ``[h, pooled[index]]`` is split into its two halves, the pooled half
+        computed once per polyline.
 
         Args:
             vectors: (N, in_dim) vectors, polyline after polyline (contiguous).
@@ -101,12 +103,22 @@ class PolylineSubgraph(nn.Module):
         index = torch.repeat_interleave(
             torch.arange(lengths.numel(), device=lengths.device), lengths
         )
-        x = vectors
-        pooled = vectors.new_zeros(lengths.numel(), self.hidden_size // 2)
+        h = vectors
+        pooled: Tensor | None = None
         for layer in self.layers:
-            h = layer(x)
+            lin1, norm, act, lin2 = layer.net
+            if pooled is None:
+                y = lin1(h)
+            else:
+                # Linear([h, pooled[index]]) = h Waᵀ + b + (pooled Wbᵀ)[index]: the pooled half
+                # is multiplied once per polyline, not once per vector (same maths, no concat)
+                half = h.shape[-1]
+                w = lin1.weight
+                wa, wb = w[:, :half].contiguous(), w[:, half:].contiguous()
+                y = F.linear(h, wa, lin1.bias) + F.linear(pooled, wb)[index]
+            h = lin2(act(norm(y)))
             pooled = torch.segment_reduce(h, "max", lengths=lengths)
-            x = torch.cat([h, pooled[index]], dim=-1)
+        assert pooled is not None
         return torch.cat([pooled, pooled], dim=-1)
 
 
