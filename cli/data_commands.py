@@ -63,6 +63,17 @@ def _print_summary(report: Any, strict: bool) -> None:
         more = len(report.rejections) - MAX_REJECTIONS_SHOWN
         if more > 0:
             click.echo(f"  … and {more} more (all listed in {report.cache}/manifest.json)")
+    redone = getattr(report, "redone", [])
+    if redone:
+        click.echo(f"redone ({len(redone)}: their inputs or outputs changed since the last run):")
+        for unit, why in redone[:MAX_REJECTIONS_SHOWN]:
+            click.echo(f"  {unit}: {why}")
+    skipped = getattr(report, "skipped", 0)
+    if skipped:
+        click.echo(f"skipped (not read): {skipped} entries of the split folders, reasons in "
+                   f"{report.cache}/manifest.json")  # fmt: skip
+    for warning in getattr(report, "warnings", []):
+        click.echo(f"warning: {warning}", err=True)
     if not report.merged:
         click.echo(f"when every shard job is done: gneva prep --merge --out {report.cache}")
     if report.samples_written == 0:

@@ -219,5 +219,8 @@ def load_manifest(path: Path) -> dict[str, Any]:
 
 
 def without_volatile(manifest: Mapping[str, Any]) -> dict[str, Any]:
-    """The manifest without fields that legitimately differ between equal runs (``created_utc``)."""
-    return {k: v for k, v in manifest.items() if k != "created_utc"}
+    """The manifest without the fields that legitimately differ between equal runs.
+
+    These are ``created_utc`` and ``manifest_sha256`` (which covers it).
+    """
+    return {k: v for k, v in manifest.items() if k not in ("created_utc", MANIFEST_SHA256_KEY)}

@@ -21,8 +21,12 @@ from tests.conftest import SHARED_DATA
 INTERACTION = SHARED_DATA / "interaction"
 ARGOVERSE1 = SHARED_DATA / "argoverse1"
 AV_CSV_DIR = ARGOVERSE1 / "forecasting_sample" / "data"
+#: The Lanelet2 project's example map (Karlsruhe): a real map of another place.
+LANELET2_EXAMPLE = SHARED_DATA / "lanelet2" / "mapping_example.osm"
 #: The two locations of the real case files.
 LOCATIONS = ("DR_DEU_Roundabout_OF", "DR_USA_Intersection_EP0")
+#: The val case file of :func:`interaction_raw` (relative to the raw root).
+VAL_FILE = "val/DR_DEU_Roundabout_OF_val.csv"
 #: INTERACTION case-file header.
 CASE_HEADER = "case_id,track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width"
 

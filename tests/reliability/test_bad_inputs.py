@@ -23,6 +23,8 @@ import pytest
 
 from tests.reliability.helpers import (
     CASE_HEADER,
+    LANELET2_EXAMPLE,
+    VAL_FILE,
     Result,
     argoverse_raw,
     assert_clean_failure,
@@ -36,7 +38,7 @@ from tests.reliability.helpers import (
 
 pytestmark = pytest.mark.realdata
 
-VAL_KEY = "val/DR_DEU_Roundabout_OF_val.csv"
+VAL_KEY = VAL_FILE
 AV_KEY = "train/data/2.csv"
 
 
@@ -406,12 +408,9 @@ def _(tmp: Path) -> Outcome:
 
 @case("map", "interaction-map-of-another-place", xfail="map coverage: after 17:35")
 def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        for ext in (".osm", ".osm_xy"):
-            src = raw / "maps" / f"DR_USA_Intersection_EP0{ext}"
-            dst = raw / "maps" / f"DR_DEU_Roundabout_OF{ext}"
-            if src.is_file():
-                shutil.copy(src, dst)
+    def edit(raw: Path) -> None:  # the Lanelet2 example map (Karlsruhe) under OF's name
+        (raw / "maps" / "DR_DEU_Roundabout_OF.osm_xy").unlink()
+        shutil.copy(LANELET2_EXAMPLE, raw / "maps" / "DR_DEU_Roundabout_OF.osm")
 
     out = _prep_interaction(tmp, edit)
     out.names = (VAL_KEY, "DR_DEU_Roundabout_OF", "nearest map element")
@@ -495,6 +494,7 @@ def _(tmp: Path) -> Outcome:
 
     out = _prep_interaction(tmp, edit)
     out.names = ("DR_USA_Intersection_EP0_val.csv",)
+    out.rejected = ("val/DR_USA_Intersection_EP0_val.csv",)
     return out
 
 
@@ -505,6 +505,7 @@ def _(tmp: Path) -> Outcome:
 
     out = _prep_interaction(tmp, edit)
     out.names = ("DR_USA_Intersection_EP0_val.csv",)
+    out.rejected = ("val/DR_USA_Intersection_EP0_val.csv",)
     return out
 
 
@@ -518,6 +519,7 @@ def _(tmp: Path) -> Outcome:
 
     out = _prep_interaction(tmp, edit)
     out.names = ("DR_USA_Intersection_EP0_val.csv",)
+    out.rejected = ("val/DR_USA_Intersection_EP0_val.csv",)
     return out
 
 

@@ -1,0 +1,148 @@
+"""When is a prep unit done? When its inputs, options and outputs are what its sidecar says.
+
+A re-run of ``gneva prep`` used to decide from names and options alone, so a fixed or changed
+input, or a damaged shard, kept its old result. :func:`stale_reason` compares everything the
+result depends on:
+
+* the unit's input files: the same keys, and each file's size and sha256 as recorded (an input
+  that was unreadable is recorded with its error and is redone once it can be read);
+* the options: the sidecar's fingerprint (a folder with other options is refused before);
+* the outputs: the sidecar's own checksum (``sidecar_sha256``), and the shard's size and
+  sha256.
+
+Units that are no longer in the plan (the set of inputs changed) are removed
+(:func:`remove_stale_units`), and the plan is written to ``prep_units/plan.json`` so that
+``merge`` only merges the units of the current plan.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from gneva_data.cache.layout import CacheLayout, file_sha256
+from gneva_data.cache.manifest import write_json_atomic
+
+#: Sidecar key of the sidecar's own checksum.
+SIDECAR_SHA256_KEY = "sidecar_sha256"
+PLAN_FILE = "plan.json"
+
+
+def sidecar_content_sha256(sidecar: Mapping[str, Any]) -> str:
+    body = {k: v for k, v in sidecar.items() if k != SIDECAR_SHA256_KEY}
+    blob = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(blob.encode("utf-8")).hexdigest()
+
+
+def seal_sidecar(sidecar: Mapping[str, Any]) -> dict[str, Any]:
+    """``sidecar`` with its own checksum set."""
+    sealed = {k: v for k, v in sidecar.items() if k != SIDECAR_SHA256_KEY}
+    sealed[SIDECAR_SHA256_KEY] = sidecar_content_sha256(sealed)
+    return sealed
+
+
+def source_entry(key: str, path: Path) -> dict[str, Any]:
+    """``{"key", "bytes", "sha256"}`` of an input file, or with ``error`` if it cannot be read."""
+    try:
+        h = hashlib.sha256()
+        size = 0
+        with open(path, "rb") as f:
+            while block := f.read(1 << 20):
+                h.update(block)
+                size += len(block)
+    except OSError as e:
+        return {"key": key, "bytes": None, "sha256": None, "error": e.strerror or str(e)}
+    return {"key": key, "bytes": size, "sha256": h.hexdigest()}
+
+
+def stale_reason(
+    out: Path,
+    items: Sequence[Any],
+    sidecar: Mapping[str, Any],
+    *,
+    current_sources: Mapping[str, Mapping[str, Any]] | None = None,
+) -> str | None:
+    """Why the unit of ``sidecar`` must be redone, or None when its result is current.
+
+    Args:
+        out: The cache folder.
+        items: The unit's input items now (``key``, ``path``).
+        sidecar: The unit's sidecar (already checked for fingerprint and name).
+        current_sources: ``{key: source_entry}`` if already computed.
+    """
+    recorded = sidecar.get(SIDECAR_SHA256_KEY)
+    if recorded is not None and recorded != sidecar_content_sha256(sidecar):
+        return "its sidecar was modified or damaged"
+    keys = [str(it.key) for it in items]
+    if list(sidecar.get("items") or []) != keys:
+        return "its list of inputs changed"
+    by_key = {str(s.get("key")): s for s in sidecar.get("sources") or []}
+    for it in items:
+        now = (current_sources or {}).get(str(it.key)) or source_entry(str(it.key), Path(it.path))
+        then = by_key.get(str(it.key))
+        if then is None:
+            return f"{it.key} was not recorded"
+        if now.get("sha256") != then.get("sha256") or now.get("bytes") != then.get("bytes"):
+            if now.get("sha256") is None:
+                return f"{it.key} cannot be read now ({now.get('error')})"
+            if then.get("sha256") is None:
+                return f"{it.key} can be read now (it could not before)"
+            return f"{it.key} changed (sha256 differs from the recorded one)"
+    shard = sidecar.get("shard")
+    if shard is not None:
+        path = CacheLayout(out).shard_path(str(shard["name"]))
+        if not path.is_file():
+            return f"its shard {shard['name']} is missing"
+        if path.stat().st_size != shard["bytes"]:
+            return f"its shard {shard['name']} has the wrong size (cut off or replaced)"
+        if file_sha256(path) != shard["sha256"]:
+            return f"its shard {shard['name']} was modified or damaged (sha256)"
+    return None
+
+
+def write_plan(out: Path, unit_names: Iterable[str]) -> None:
+    """Record the current plan's unit names (what ``merge`` merges)."""
+    write_json_atomic({"units": list(unit_names)}, Path(out) / "prep_units" / PLAN_FILE)
+
+
+def read_plan(out: Path) -> list[str] | None:
+    """The unit names of the last plan, or None (prep state of an older gneva)."""
+    try:
+        data = json.loads((Path(out) / "prep_units" / PLAN_FILE).read_text(encoding="utf-8"))
+        return [str(u) for u in data["units"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def remove_stale_units(
+    out: Path, plan: Sequence[Any], shard: tuple[int, int] | None = None
+) -> list[str]:
+    """Delete sidecars and shards of units that are not in ``plan`` (the inputs changed).
+
+    With ``shard=(I, N)`` only the stale units numbered ``k % N == I`` are removed (the other
+    jobs clean theirs). Returns the removed unit names.
+    """
+    out = Path(out)
+    names = {str(u.name) for u in plan}
+    removed = []
+    for path in sorted((out / "prep_units").glob("u*.json")):
+        name = path.stem
+        if name in names:
+            continue
+        try:
+            k = int(name[1:6])
+        except ValueError:
+            continue
+        if shard is not None and shard[1] > 1 and k % shard[1] != shard[0]:
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+        for stale in (out / "shards").glob(f"{name}.*"):
+            with contextlib.suppress(FileNotFoundError):
+                stale.unlink()
+        removed.append(name)
+    return removed
