@@ -106,7 +106,7 @@ class PolylineSubgraph(nn.Module):
         h = vectors
         pooled: Tensor | None = None
         for layer in self.layers:
-            lin1, norm, act, lin2 = layer.net
+            lin1, norm, act, lin2 = layer.net  # type: ignore[misc]
             if pooled is None:
                 y = lin1(h)
             else:
