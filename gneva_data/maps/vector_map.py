@@ -106,7 +106,6 @@ class MapIndex:
         self._elem_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         lane_geoms = vector_map.element_geoms[vector_map.element_is_lane]
         self.lane_tree = STRtree(lane_geoms) if len(lane_geoms) else None
-        self._lane_union = None
         # crops by element set (LRU): targets near each other select the same elements
         # (on the real INTERACTION recordings ~85 % of the crops at r = 50 m repeat one of
         # the last CROP_CACHE_SIZE element sets)
