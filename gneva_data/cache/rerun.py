@@ -33,6 +33,7 @@ PLAN_FILE = "plan.json"
 
 
 def sidecar_content_sha256(sidecar: Mapping[str, Any]) -> str:
+    """sha256 of the sidecar's content without its own checksum key (canonical JSON)."""
     body = {k: v for k, v in sidecar.items() if k != SIDECAR_SHA256_KEY}
     blob = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=True)
     return hashlib.sha256(blob.encode("utf-8")).hexdigest()
