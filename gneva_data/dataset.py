@@ -32,7 +32,7 @@ import torch
 from torch.utils.data import Dataset
 
 from gneva_data.batch import DEFAULT_MAX_POLYLINE_POINTS, Batch
-from gneva_data.cache.layout import CacheLayout, read_index
+from gneva_data.cache.layout import CacheLayout, read_index, read_parquet_safely
 from gneva_data.cache.shards import ShardReader
 from gneva_data.errors import CacheError, ConfigError, CorruptShardError, SampleError
 from gneva_data.sample import Sample
@@ -291,8 +291,8 @@ def read_split_file(path: str | Path) -> pl.Series:
     if not path.is_file():
         raise CacheError(f"{path}: split file not found")
     try:
-        df = pl.read_parquet(path, columns=["sample_id"])
-    except Exception as e:  # polars raises various types for missing columns / bad files
+        df = read_parquet_safely(path, columns=["sample_id"])
+    except CacheError as e:  # pyarrow, not polars: a damaged file never panics or aborts
         raise CacheError(f"{path}: cannot read column 'sample_id' of the split file: {e}") from e
     return df["sample_id"].cast(pl.String)
 

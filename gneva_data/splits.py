@@ -25,7 +25,12 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from gneva_data.cache.layout import CacheLayout, read_index
+from gneva_data.cache.layout import (
+    CacheLayout,
+    read_index,
+    read_parquet_safely,
+    write_parquet_sealed,
+)
 from gneva_data.errors import ConfigError
 from gneva_data.types import ScenarioLabel
 
@@ -187,7 +192,9 @@ def write_split_frame(cache: Path, name: str, frame: pl.DataFrame) -> Path:
     path = layout.splits_dir / f"{_check_name(name)}.parquet"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = CacheLayout.tmp_path_for(path)
-    frame.write_parquet(tmp)
+    # sealed (page checksums + content sha256): a damaged split file is an error when read,
+    # never other sample ids
+    write_parquet_sealed(frame, tmp)
     tmp.replace(path)
     return path
 
@@ -241,11 +248,12 @@ def read_split(path: Path) -> pl.DataFrame:
 
     Raises:
         ConfigError: the file does not exist or has no ``sample_id`` column.
+        CacheError: the file is damaged (read with pyarrow: it never panics).
     """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"split file {path} not found")
-    df = pl.read_parquet(path)
+    df = read_parquet_safely(path)
     if "sample_id" not in df.columns:
         raise ConfigError(f"split file {path} has no 'sample_id' column (found {df.columns})")
     return df

@@ -223,6 +223,64 @@ def write_index(rows: list[dict[str, Any]] | pl.DataFrame, path: Path) -> None:
         raise named from exc
 
 
+#: Parquet key-value metadata key of a sealed file's content checksum.
+CONTENT_SHA256_KEY = b"gneva.content_sha256"
+
+
+def frame_content_sha256(df: pl.DataFrame) -> str:
+    """sha256 of a frame's content (column names, then the rows as CSV)."""
+    return hashlib.sha256(df.write_csv().encode("utf-8")).hexdigest()
+
+
+def write_parquet_sealed(df: pl.DataFrame, path: Path) -> None:
+    """Write ``df`` to ``path`` with page checksums and its content's sha256.
+
+    The sha256 goes into the file's key-value metadata; :func:`read_parquet_safely` verifies
+    it. The file is written directly (callers write a temporary name and rename it).
+    """
+    import pyarrow.parquet as pq
+
+    table = df.to_arrow()
+    meta = dict(table.schema.metadata or {})
+    meta[CONTENT_SHA256_KEY] = frame_content_sha256(df).encode()
+    pq.write_table(
+        table.replace_schema_metadata(meta), path, compression="zstd", write_page_checksum=True
+    )
+
+
+def read_parquet_safely(path: str | Path, columns: list[str] | None = None) -> pl.DataFrame:
+    """A Parquet file as a polars frame, read with pyarrow (safe on damaged files).
+
+    polars can panic (a ``BaseException``) or abort the process on a damaged file; pyarrow
+    raises ordinary errors, which become a :class:`CacheError` naming the file. A file
+    written by :func:`write_parquet_sealed` must also match its content checksum.
+
+    Raises:
+        CacheError: unreadable, damaged, or lacking ``columns``.
+    """
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path, page_checksum_verification=True)
+        meta = table.schema.metadata or {}
+        df = pl.from_arrow(table.replace_schema_metadata(None))
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # pyarrow / polars raise many unrelated types (and panics)
+        raise CacheError(f"{path}: unreadable Parquet file (damaged?): {e}") from e
+    if not isinstance(df, pl.DataFrame):
+        raise CacheError(f"{path}: unreadable Parquet file (not a table)")
+    want = meta.get(CONTENT_SHA256_KEY)
+    if want is not None and want.decode("ascii", "replace") != frame_content_sha256(df):
+        raise CacheError(f"{path}: content does not match its checksum (modified or damaged)")
+    if columns is not None:
+        missing = [c for c in columns if c not in df.columns]
+        if missing:
+            raise CacheError(f"{path}: no column(s) {missing} (found {df.columns})")
+        df = df.select(columns)
+    return df
+
+
 def verify_index_checksum(root: str | Path) -> None:
     """Compare ``index.parquet`` with the size and sha256 its manifest records.
 

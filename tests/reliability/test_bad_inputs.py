@@ -770,6 +770,41 @@ def _(tmp: Path) -> Outcome:
     return Outcome(run_cli(*args), 1, ("position", ".mcap"))
 
 
+def _split_file_case(name: str, damage: Callable[[Path], object]) -> None:
+    def run(tmp: Path) -> Outcome:
+        cache = _good_cache(tmp)
+        r = run_cli("split", "--cache", cache, "--scenario", "intersection", "--name", "ix")
+        assert r.code == 0, r.output
+        damage(cache / "splits" / "ix.parquet")
+        args = _train_args(tmp, cache, "--epochs", "1", "--split", "ix")
+        return Outcome(run_cli(*args), 1, ("ix.parquet",))
+
+    case("cache", name)(run)
+
+
+def _flip_content(path: Path) -> None:
+    """Flip the first byte (from the middle on) whose flip changes what a plain read gives."""
+    import pyarrow.parquet as pq
+
+    data = path.read_bytes()
+    want = pq.read_table(path).to_pylist()
+    for i in range(len(data) // 2, len(data)):
+        b = bytearray(data)
+        b[i] ^= 0x04
+        path.write_bytes(bytes(b))
+        try:
+            if pq.read_table(path).to_pylist() != want:
+                return
+        except Exception:
+            return
+    raise AssertionError("no content-changing flip found")
+
+
+_split_file_case("split-file-flipped-train", _flip_content)
+_split_file_case("split-file-truncated-train", lambda p: p.write_bytes(p.read_bytes()[:100]))
+_split_file_case("split-file-not-parquet-train", lambda p: p.write_text("sample_id\nx\n"))
+
+
 @case("cache", "check-not-a-cache")
 def _(tmp: Path) -> Outcome:
     (tmp / "folder").mkdir()
