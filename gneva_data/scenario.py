@@ -141,7 +141,7 @@ def _complete_steps(
     return vel, heading
 
 
-def complete_kinematics(sc: Scenario) -> None:
+def complete_kinematics(sc: Scenario, future_rows: np.ndarray | None = None) -> None:
     """Fill missing velocities and headings of ``sc`` in place, causally.
 
     Velocities come from finite differences, headings from motion; nothing at a history step
@@ -157,17 +157,29 @@ def complete_kinematics(sc: Scenario) -> None:
     target standing still through its history gets its frame heading from the given ``psi``,
     else its last motion heading in the history, else 0 — never from later steps
     (docs/datasets: "Causal features").
+
+    Args:
+        sc: The scenario (``vel`` / ``heading`` are replaced).
+        future_rows: Agent rows whose future steps are completed (default: all). A sample
+            holds only its target's future, so :func:`build_samples` completes the target rows
+            only; other rows keep their future cells as the source gave them.
     """
     h = sc.history_steps
-    fut_vel, fut_heading = _complete_steps(sc.xy, sc.vel, sc.heading, sc.valid, sc.timestamps_s)
-    if 0 < h < sc.num_steps:
-        hist_vel, hist_heading = _complete_steps(
-            sc.xy[:, :h], sc.vel[:, :h], sc.heading[:, :h], sc.valid[:, :h], sc.timestamps_s[:h]
+    if not 0 < h < sc.num_steps:
+        sc.vel, sc.heading = _complete_steps(sc.xy, sc.vel, sc.heading, sc.valid, sc.timestamps_s)
+        return
+    rows = np.arange(sc.xy.shape[0]) if future_rows is None else np.asarray(future_rows)
+    vel, heading = sc.vel.copy(), sc.heading.copy()
+    if rows.size:
+        fut_vel, fut_heading = _complete_steps(
+            sc.xy[rows], sc.vel[rows], sc.heading[rows], sc.valid[rows], sc.timestamps_s
         )
-        fut_vel[:, :h] = hist_vel
-        fut_heading[:, :h] = hist_heading
-    sc.vel = fut_vel
-    sc.heading = fut_heading
+        vel[rows, h:] = fut_vel[:, h:]
+        heading[rows, h:] = fut_heading[:, h:]
+    vel[:, :h], heading[:, :h] = _complete_steps(
+        sc.xy[:, :h], sc.vel[:, :h], sc.heading[:, :h], sc.valid[:, :h], sc.timestamps_s[:h]
+    )
+    sc.vel, sc.heading = vel, heading
 
 
 def sample_id_for(dataset: str, split: str, location: str, scenario_id: str, track_id: str) -> str:
@@ -264,6 +276,6 @@ def build_sample(sc: Scenario, target_row: int, index: MapIndex | None, radius_m
 
 
 def build_samples(sc: Scenario, index: MapIndex | None, radius_m: float) -> list[Sample]:
-    """One Sample per target of ``sc`` (after filling kinematics)."""
-    complete_kinematics(sc)
+    """One Sample per target of ``sc`` (after filling kinematics; futures of the targets only)."""
+    complete_kinematics(sc, future_rows=sc.target_rows)
     return [build_sample(sc, int(r), index, radius_m) for r in sc.target_rows]
