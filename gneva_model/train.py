@@ -43,6 +43,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
 from gneva_data.batch import BatchLike, batch_to
+from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError
 from gneva_model.checkpoint import (
     CHECKPOINT_FORMAT,
@@ -75,7 +76,8 @@ def write_selection(run: Path, sample_ids: np.ndarray) -> Path:
     run.mkdir(parents=True, exist_ok=True)
     path = run / SELECTION_NAME
     tmp = path.with_name(path.name + ".tmp")
-    pl.DataFrame({"sample_id": pl.Series(sample_ids, dtype=pl.String)}).write_parquet(tmp)
+    frame = pl.DataFrame({"sample_id": pl.Series(sample_ids, dtype=pl.String)})
+    write_parquet_sealed(frame, tmp)  # checksummed: a damaged file is an error when read
     os.replace(tmp, path)
     return path
 
@@ -85,7 +87,7 @@ def read_selection(run: Path) -> set[str] | None:
     path = Path(run) / SELECTION_NAME
     if not path.is_file():
         return None
-    return set(pl.read_parquet(path)["sample_id"].to_list())
+    return set(read_parquet_safely(path, columns=["sample_id"])["sample_id"].to_list())
 
 
 SpatialLossFn = Callable[[Tensor, SpatialOutput, Any, Tensor], tuple[Tensor, dict[str, float]]]
