@@ -153,6 +153,8 @@ def prep(
 
     check_out_folder(out)
     if merge_only:
+        if not out.is_dir():
+            raise ConfigError(f"--out {out}: folder not found (nothing to merge)")
         with prep_lock(out):
             report = prep_mod.merge(out)
     else:
