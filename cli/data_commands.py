@@ -68,10 +68,13 @@ def _print_summary(report: Any, strict: bool) -> None:
         click.echo(f"redone ({len(redone)}: their inputs or outputs changed since the last run):")
         for unit, why in redone[:MAX_REJECTIONS_SHOWN]:
             click.echo(f"  {unit}: {why}")
-    skipped = getattr(report, "skipped", 0)
+    skipped = getattr(report, "skipped", [])
     if skipped:
-        click.echo(f"skipped (not read): {skipped} entries of the split folders, reasons in "
-                   f"{report.cache}/manifest.json")  # fmt: skip
+        click.echo(f"skipped ({len(skipped)} entries of the split folders, not read):")
+        for key, why in skipped[:MAX_REJECTIONS_SHOWN]:
+            click.echo(f"  {key}: {why}")
+        if len(skipped) > MAX_REJECTIONS_SHOWN:
+            click.echo(f"  … and {len(skipped) - MAX_REJECTIONS_SHOWN} more (manifest.json)")
     for warning in getattr(report, "warnings", []):
         click.echo(f"warning: {warning}", err=True)
     if not report.merged:
