@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from tests.reliability.helpers import (
+    AV_CSV_DIR,
     CASE_HEADER,
     LANELET2_EXAMPLE,
     VAL_FILE,
@@ -541,6 +542,55 @@ def _(tmp: Path) -> Outcome:
         p.mkdir()
 
     return _prep_argoverse(tmp, edit)
+
+
+# --------------------------------------------------------------------------- skipped entries
+
+
+def _skipped_case(name: str, make: Callable[[Path], object], key: str,
+                  dataset: str = "interaction") -> None:  # fmt: skip
+    """Prep goes on (status 0), the summary and the manifest name the entry with a reason."""
+
+    def run(tmp: Path) -> Outcome:
+        raw = interaction_raw(tmp) if dataset == "interaction" else argoverse_raw(tmp)
+        make(raw)
+        out = tmp / "cache"
+        result = run_cli(*prep_args(raw, out, dataset=dataset))
+
+        def listed() -> None:
+            assert key in {e["key"] for e in manifest(out)["skipped"]}
+
+        return Outcome(result, 0, (key, "skipped"), raw=raw, cache=out, extra=listed)
+
+    case("skipped", name, xfail="skipped entries: after 17:35")(run)
+
+
+_skipped_case("uppercase-CSV", lambda raw: shutil.copy(raw / VAL_KEY, raw / "val" / "X_val.CSV"),
+              "val/X_val.CSV")  # fmt: skip
+_skipped_case("csv-gz", lambda raw: (raw / "val" / "X_val.csv.gz").write_bytes(b"\x1f\x8b"),
+              "val/X_val.csv.gz")  # fmt: skip
+_skipped_case("nested-folder", lambda raw: (raw / "val" / "old").mkdir(), "val/old")
+_skipped_case("hidden-file", lambda raw: (raw / "train" / ".~lock").write_text("x"),
+              "train/.~lock")  # fmt: skip
+_skipped_case("argoverse-txt", lambda raw: (raw / "train" / "data" / "notes.txt").write_text("x"),
+              "train/data/notes.txt", dataset="argoverse")  # fmt: skip
+_skipped_case("argoverse-uppercase-CSV",
+              lambda raw: shutil.copy(AV_CSV_DIR / "1.csv", raw / "train" / "data" / "9.CSV"),
+              "train/data/9.CSV", dataset="argoverse")  # fmt: skip
+
+
+@case("skipped", "same-input-under-two-splits", xfail="duplicate inputs: after 17:35")
+def _(tmp: Path) -> Outcome:
+    raw = interaction_raw(tmp)
+    shutil.copy(raw / VAL_KEY, raw / "train" / "DR_DEU_Roundabout_OF_train.csv")
+    out = tmp / "cache"
+    result = run_cli(*prep_args(raw, out))
+
+    def warned() -> None:
+        assert any("train and val" in w for w in manifest(out)["warnings"])
+
+    return Outcome(result, 0, ("warning", "train and val", VAL_KEY), raw=raw, cache=out,
+                   extra=warned)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- options
