@@ -16,6 +16,7 @@ from gneva_data.cache.layout import (
     is_tmp_path,
     read_index,
     read_manifest,
+    read_parquet_safely,
 )
 from gneva_data.cache.manifest import (
     FILES_KEY,
@@ -148,7 +149,26 @@ def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> Che
             _check_shard(layout, name, listed.get(name), by_shard.get(name), deep, report)
         except OSError as e:  # e.g. a name the file system refuses, a permission
             report.problem(f"shard {name}: cannot be read: {e}")
+    _check_splits(layout, index, report)
     return report
+
+
+def _check_splits(layout: CacheLayout, index: pl.DataFrame, report: CheckReport) -> None:
+    """Every split file reads (its content checksum included) and names indexed samples."""
+    if not layout.splits_dir.is_dir():
+        return
+    known = set(index["sample_id"].to_list())
+    for path in sorted(layout.splits_dir.glob("*.parquet")):
+        try:
+            ids = read_parquet_safely(path, columns=["sample_id"])["sample_id"].to_list()
+        except CacheError as e:
+            report.problem(str(e))
+            continue
+        unknown = [i for i in ids if i not in known]
+        if unknown:
+            report.problem(
+                f"{path}: {len(unknown)} sample id(s) not in the index, e.g. {unknown[0]!r}"
+            )
 
 
 def _check_manifest_checksums(

@@ -46,6 +46,8 @@ def cache(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
     out = tmp / "cache"
     result = run_cli(*prep_args(raw, out, "--format", request.param))
     assert result.code == 0, result.output
+    result = run_cli("split", "--cache", out, "--scenario", "roundabout")
+    assert result.code == 0, result.output
     assert check_cache(out).ok
     return out
 
@@ -54,7 +56,7 @@ def cache_files(cache: Path) -> list[Path]:
     """Every file of the cache, by kind: index, shards, manifest, prep state."""
     files = sorted(p for p in cache.rglob("*") if p.is_file() and not p.name.startswith("."))
     kinds = {kind_of(p, cache) for p in files}
-    assert kinds == {"index", "shard", "manifest", "options", "sidecar"}, kinds
+    assert kinds == {"index", "shard", "manifest", "options", "sidecar", "split"}, kinds
     return files
 
 
@@ -66,6 +68,8 @@ def kind_of(path: Path, cache: Path) -> str:
         return "manifest"
     if rel.startswith("shards/"):
         return "shard"
+    if rel.startswith("splits/"):
+        return "split"
     return "options" if path.name == "options.json" else "sidecar"
 
 
@@ -77,15 +81,28 @@ def mutate(data: bytes, rng: random.Random, k: int) -> tuple[str, bytes]:
     return "flip", bytes(b)
 
 
-def changes_content(kind: str, old: bytes, new: bytes) -> bool:
+def changes_content(kind: str, old: bytes, new: bytes, path: Path) -> bool:
+    """Whether the fault changes what the file says (bytes; JSON for the manifest; the rows
+    of a split file, whose statistics and padding carry no content)."""
     if old == new:
         return False
-    if kind != "manifest":
-        return True
-    try:
-        return bool(json.loads(old) != json.loads(new))
-    except ValueError:
-        return True
+    if kind == "manifest":
+        try:
+            return bool(json.loads(old) != json.loads(new))
+        except ValueError:
+            return True
+    if kind == "split":
+        import pyarrow.parquet as pq
+
+        try:
+            now = pq.read_table(path).to_pylist()
+        except Exception:
+            return True
+        path.write_bytes(old)
+        then = pq.read_table(path).to_pylist()
+        path.write_bytes(new)
+        return bool(now != then)
+    return True
 
 
 def read_everything(cache: Path) -> None:
@@ -111,7 +128,7 @@ def test_every_content_changing_fault_fails_check_and_nothing_crashes(
             shutil.rmtree(work, ignore_errors=True)
             shutil.copytree(cache, work)
             (work / rel).write_bytes(new)
-            changed = changes_content(kind, data, new)
+            changed = changes_content(kind, data, new, work / rel)
             report = check_cache(work)  # must not raise
             figures[f"{kind}:{how}"] += 1
             if changed:
