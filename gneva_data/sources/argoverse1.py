@@ -25,6 +25,7 @@ import numpy as np
 import polars as pl
 import pyarrow.compute as pc
 
+from gneva_data.csv_rows import check_field_counts
 from gneva_data.errors import InputError, MapError, SchemaError
 from gneva_data.maps.argoverse_xml import (
     DEFAULT_LANE_WIDTH_M,
@@ -140,7 +141,9 @@ class Argoverse1Adapter:
     def _csvs_in(folder: Path) -> list[Path]:
         data = folder / "data"
         base = data if data.is_dir() else folder
-        return sorted(p for p in base.glob("*.csv") if p.is_file())
+        # every *.csv entry, also a folder or a broken link of that name: prep rejects those
+        # with their reason instead of leaving them out silently
+        return sorted(base.glob("*.csv"))
 
     def discover(self, splits: tuple[str, ...]) -> list[InputItem]:
         """CSV files of ``splits`` (``train``, ``val``, ``test``), sorted by key.
@@ -195,6 +198,7 @@ class Argoverse1Adapter:
             InputError: NaN coordinates, not exactly one AGENT, wrong number of time steps,
                 several cities.
         """
+        check_field_counts(item.path)  # a row cut short (a cut-off file) names its line
         prepared = self._prefetched(item.path)
         sc = None if prepared is None else _pivot_fast(item.path, item.split, prepared)
         if sc is None:
@@ -751,6 +755,21 @@ def _pivot(
             expected="one row per track and timestamp",
             found=f"{int(counts[dup_cell])} rows",
         )
+    ts = numeric["TIMESTAMP"]  # time never runs backwards
+    if ts.min() < 0:
+        r = int(np.argmax(ts < 0))
+        raise InputError(
+            path, "negative timestamp", line=line_of(r), column="TIMESTAMP",
+            expected="a time >= 0 s", found=repr(float(ts[r])),
+        )  # fmt: skip
+    back = np.flatnonzero(np.diff(ts) < 0)
+    if back.size:
+        r = int(back[0]) + 1
+        raise InputError(
+            path, "time runs backwards (rows must be in time order)", line=line_of(r),
+            column="TIMESTAMP", expected=f">= {float(ts[r - 1])!r} (the row before)",
+            found=repr(float(ts[r])),
+        )  # fmt: skip
     xy = np.zeros((n_agents, n_steps, 2), dtype=np.float64)
     xy[a_row, step, 0] = numeric["X"]
     xy[a_row, step, 1] = numeric["Y"]

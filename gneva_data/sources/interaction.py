@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from gneva_data.csv_rows import check_field_counts
 from gneva_data.errors import ConfigError, InputError, MapError, SchemaError
 from gneva_data.maps.lanelet2 import read_lanelet2_map
 from gneva_data.maps.vector_map import MapIndex
@@ -332,7 +333,8 @@ class InteractionAdapter:
         than strings + cast, same values); anything unusual raises :class:`_NeedStrings`
         and the caller reads the file again as strings, which judges and names every cell.
         """
-        if typed:
+        if typed:  # the first read of every file: rows cut short are an error here
+            check_field_counts(path)
             try:
                 with open(path, encoding="utf-8") as f:
                     names = f.readline().rstrip("\r\n").split(",")
@@ -434,6 +436,8 @@ class InteractionAdapter:
         for c in OPTIONAL_FLOAT_COLUMNS:
             out[c] = self._floats(path, df, c, allow_missing=True, case_col=case_col)
         out["frame_id"] = self._ints(path, df, "frame_id", case_col)
+        if "timestamp_ms" in df.columns:  # not used (steps come from frame_id), but checked
+            self._floats(path, df, "timestamp_ms", allow_missing=False, case_col=case_col)
         tid = df["track_id"].str.strip_chars()
         if tid.is_null().any():
             i = int(tid.is_null().arg_max() or 0)
@@ -502,7 +506,20 @@ class InteractionAdapter:
         heading[t, steps] = cols["psi_rad"][rows]
         valid[t, steps] = True
         agent_type = np.zeros(a, np.uint8)
-        agent_type[t] = cols["agent_type"][rows]
+        codes = cols["agent_type"][rows]
+        agent_type[t] = codes
+        lo, hi = np.full(a, 255, np.int16), np.zeros(a, np.int16)
+        np.minimum.at(lo, t, codes.astype(np.int16))
+        np.maximum.at(hi, t, codes.astype(np.int16))
+        changes = np.flatnonzero(lo != hi)  # a track whose agent_type changes
+        if changes.size:
+            k = int(changes[0])
+            seen = sorted({AgentType.from_code(int(c)).value for c in codes[t == k]})
+            return Rejected(
+                key,
+                f"{item.path}: case {scenario_id}: track {tids[k]} changes agent_type between "
+                f"frames ({' / '.join(seen)}); one track has one type",
+            )
         size = np.full((a, 2), np.nan, np.float32)
         size[t, 0] = cols["length"][rows]
         size[t, 1] = cols["width"][rows]
