@@ -157,7 +157,9 @@ def prep(
     check_out_folder(out)
     if merge_only:
         if not out.is_dir():
-            raise ConfigError(f"--out {out}: folder not found (nothing to merge)")
+            raise ConfigError(
+                f"--out {out}: no prep state found (folder missing); run gneva prep first"
+            )
         with prep_lock(out):
             report = prep_mod.merge(out)
     else:

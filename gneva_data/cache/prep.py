@@ -41,6 +41,16 @@ from typing import Any
 
 import numpy as np
 
+from gneva_data.cache.coverage import MANIFEST_KEY as COVERAGE_KEY
+from gneva_data.cache.coverage import Coverage, merge_coverage, uncovered_reason
+from gneva_data.cache.guard import check_out_folder, prep_lock, validate_prep_options
+from gneva_data.cache.inputs_scan import (
+    SKIPPED_FILE,
+    SKIPPED_KEY,
+    WARNINGS_KEY,
+    duplicate_inputs,
+    skipped_entries,
+)
 from gneva_data.cache.layout import CacheLayout, index_row, is_tmp_path, write_index
 from gneva_data.cache.manifest import (
     STATUS_REJECTED,
@@ -49,8 +59,16 @@ from gneva_data.cache.manifest import (
     write_json_atomic,
     write_manifest,
 )
+from gneva_data.cache.rerun import (
+    read_plan,
+    remove_stale_units,
+    seal_sidecar,
+    source_entry,
+    stale_reason,
+    write_plan,
+)
 from gneva_data.cache.shards import ShardFormat, open_shard_writer
-from gneva_data.errors import CacheError, ConfigError, InputError, SampleError
+from gneva_data.errors import CacheError, ConfigError, InputError, SampleError, os_error_naming
 from gneva_data.scenario import build_samples
 from gneva_data.sources import canonical_dataset, get_adapter
 from gneva_data.sources import items_per_unit as default_items_per_unit
@@ -92,6 +110,11 @@ class PrepReport:
         rejections: ``(key, reason)`` of every rejected input and scenario.
         units_total, units_run, units_skipped: Work units planned (for this shard), run, resumed.
         merged: Whether index.parquet + manifest.json were written by this run.
+        redone: ``(unit, why)`` of every unit done before whose inputs (sha256) or outputs
+            changed since, so this run did it again.
+        warnings: e.g. the same input (sha256) under two splits (also in the manifest).
+        skipped: ``(key, reason)`` of the entries of the split folders that prep does not
+            read (also in the manifest).
     """
 
     cache: Path
@@ -106,6 +129,9 @@ class PrepReport:
     units_run: int = 0
     units_skipped: int = 0
     merged: bool = False
+    redone: list[tuple[str, str]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)
 
     @property
     def anything_rejected(self) -> bool:
@@ -282,6 +308,11 @@ def _read_item(
         except SampleError as exc:
             yield "rejected", {"key": f"{item.key}#{obj.scenario_id}", "reason": str(exc)}
             continue
+        uncovered = uncovered_reason(index, obj.location, samples, radius_m)
+        yield "coverage", (obj.location, uncovered is not None)
+        if uncovered is not None:
+            yield "rejected", {"key": f"{item.key}#{obj.scenario_id}", "reason": uncovered}
+            continue
         for s in samples:
             yield "sample", s
 
@@ -306,13 +337,17 @@ def _run_unit_once(
     inputs: list[dict[str, Any]] = []
     sources: list[dict[str, Any]] = []
     closed = False
+    coverage = Coverage()
     announce = getattr(adapter, "prefetch_inputs", None)
     if callable(announce):  # lets the adapter parse many small files at once
-        announce([it for it in unit.items if it.key not in skip])
+        with contextlib.suppress(OSError, InputError):  # the one-file readers decide
+            announce([it for it in unit.items if it.key not in skip])
     try:
         for item in unit.items:
-            size, sha = _file_digest(item.path)
-            sources.append({"key": item.key, "bytes": size, "sha256": sha})
+            source = source_entry(item.key, item.path)
+            sources.append(source)
+            if source.get("error") and item.key not in skip:
+                skip[item.key] = f"{item.path}: cannot be read: {source['error']}"
             entry: dict[str, Any] = {
                 "key": item.key,
                 "split": item.split,
@@ -331,8 +366,13 @@ def _run_unit_once(
                 for kind, obj in _read_item(adapter, item, ctx.map_radius_m):
                     if kind == "rejected":
                         entry["rejected_scenarios"].append(obj)
+                    elif kind == "coverage":
+                        coverage.add(*obj)
                     else:
-                        pos = writer.write(obj)
+                        try:
+                            pos = writer.write(obj)
+                        except BaseException as exc:  # e.g. a full disk: name the shard
+                            raise _WriteFailed(os_error_naming(exc, tmp)) from exc
                         group = item.group_id(obj.dataset, obj.location, obj.scenario_id)
                         rows.append(
                             index_row(
@@ -343,13 +383,17 @@ def _run_unit_once(
                                 group_id=group,
                             )
                         )
-            except InputError as exc:
+            except (InputError, OSError) as exc:
+                reason = str(exc)
+                if isinstance(exc, OSError):  # unreadable after all (a vanished map, ...)
+                    where = exc.filename if exc.filename is not None else item.path
+                    reason = f"{where}: cannot be read: {exc.strerror or exc}"
                 if len(rows) > n_before:
                     writer.close()
                     closed = True
                     _remove(tmp)
-                    return {}, {item.key: str(exc)}
-                entry.update(status=STATUS_REJECTED, reason=str(exc), rejected_scenarios=[])
+                    return {}, {item.key: reason}
+                entry.update(status=STATUS_REJECTED, reason=reason, rejected_scenarios=[])
             else:
                 entry["samples"] = len(rows) - n_before
                 if entry["samples"] == 0:
@@ -359,8 +403,13 @@ def _run_unit_once(
                         reason=f"no usable scenario in this input ({n_rej} rejected)",
                     )
             inputs.append(entry)
-        writer.close()
+        try:
+            writer.close()
+        except BaseException as exc:
+            raise _WriteFailed(os_error_naming(exc, tmp)) from exc
         closed = True
+    except _WriteFailed as failed:
+        raise failed.error from failed.__cause__
     finally:
         if not closed:
             with contextlib.suppress(Exception):
@@ -392,8 +441,17 @@ def _run_unit_once(
         "index_rows": rows,
         "inputs": inputs,
         "sources": sources,
+        COVERAGE_KEY: coverage.to_json(),
     }
     return sidecar, {}
+
+
+class _WriteFailed(Exception):
+    """Carries an error of the shard writer past the handlers of read errors."""
+
+    def __init__(self, error: BaseException) -> None:
+        super().__init__(str(error))
+        self.error = error
 
 
 def run_unit(adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext) -> dict[str, Any]:
@@ -408,7 +466,8 @@ def run_unit(adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext) -> dict[
     # Compact JSON (C encoder; an indented dump goes through the pure-Python encoder and
     # costs ~5 % of prep time), written as it was serialised.
     blob = json.dumps(sidecar, sort_keys=True, default=_json_default, allow_nan=True)
-    sidecar = json.loads(blob)
+    sidecar = seal_sidecar(json.loads(blob))  # its own sha256: a changed sidecar is redone
+    blob = json.dumps(sidecar, sort_keys=True, allow_nan=True)
     _write_text_atomic(blob + "\n", sidecar_path(ctx.out, unit.name))
     return _summary(sidecar)
 
@@ -556,6 +615,49 @@ def prep(
         InputError: the raw root does not have the layout the adapter expects.
     """
     del strict  # the exit policy is applied by the caller via PrepReport.exit_code
+    validate_prep_options(
+        splits=splits,
+        map_radius_m=map_radius_m,
+        items_per_unit=items_per_unit,
+        workers=workers,
+        limit=limit,
+    )
+    check_out_folder(Path(out))
+    with prep_lock(Path(out), shard):
+        return _prep_locked(
+            dataset,
+            raw,
+            out,
+            splits=splits,
+            map_radius_m=map_radius_m,
+            fmt=fmt,
+            workers=workers,
+            shard=shard,
+            limit=limit,
+            progress=progress,
+            adapter_options=adapter_options,
+            merge_after=merge_after,
+            items_per_unit=items_per_unit,
+        )
+
+
+def _prep_locked(
+    dataset: str,
+    raw: Path,
+    out: Path,
+    *,
+    splits: Sequence[str],
+    map_radius_m: float,
+    fmt: ShardFormat | str,
+    workers: int | None,
+    shard: tuple[int, int] | None,
+    limit: int | None,
+    progress: bool,
+    adapter_options: dict[str, Any] | None,
+    merge_after: bool,
+    items_per_unit: int | None,
+) -> PrepReport:
+    """:func:`prep` under the cache folder's lock."""
     t0 = time.perf_counter()
     fmt = ShardFormat(fmt)
     if map_radius_m < 0:
@@ -575,6 +677,7 @@ def prep(
     adapter_options = dict(adapter_options or {})
     adapter = get_adapter(canonical, raw, **adapter_options)
     items = sorted(adapter.discover(tuple(splits)), key=lambda it: it.key)
+    skipped = skipped_entries(raw, canonical, splits, items)
     if limit is not None:
         items = items[:limit]
     split_report = getattr(adapter, "split_report", None)
@@ -595,16 +698,25 @@ def prep(
     CacheLayout(out).shards_dir.mkdir(parents=True, exist_ok=True)
     units_dir(out).mkdir(parents=True, exist_ok=True)
     write_json_atomic(options, units_dir(out) / "options.json")
+    write_json_atomic(skipped, units_dir(out) / SKIPPED_FILE)
 
     units = plan_units(items, fp, items_per_unit)
+    remove_stale_units(out, units, shard)  # units of inputs that are gone or regrouped
+    write_plan(out, [u.name for u in units])
     mine = [u for u in units if shard is None or u.index % shard[1] == shard[0]]
     todo: list[WorkUnit] = []
-    report = PrepReport(cache=out, units_total=len(mine))
+    report = PrepReport(
+        cache=out, units_total=len(mine), skipped=[(e["key"], e["reason"]) for e in skipped]
+    )
     for unit in mine:
-        if _unit_complete(out, unit, fp) is not None:
+        done = _unit_complete(out, unit, fp)
+        why = None if done is None else stale_reason(out, unit.items, done)
+        if done is not None and why is None:
             report.units_skipped += 1
             _clean_unit(out, unit, fmt, keep_results=True)
         else:
+            if why is not None:
+                report.redone.append((unit.name, why))
             _clean_unit(out, unit, fmt)
             todo.append(unit)
     report.units_run = len(todo)
@@ -643,6 +755,8 @@ def prep(
         report.inputs_rejected = merged.inputs_rejected
         report.scenarios_rejected = merged.scenarios_rejected
         report.rejections = merged.rejections
+        report.warnings = merged.warnings
+        report.skipped = merged.skipped
         report.merged = True
     else:
         _fill_counts_from_sidecars(report, out, [u.name for u in mine])
@@ -707,6 +821,14 @@ def merge(out: Path) -> PrepReport:
     """
     t0 = time.perf_counter()
     out = Path(out)
+    check_out_folder(out)
+    if not out.is_dir():
+        raise CacheError(f"{out}: no prep state found (folder missing); run `gneva prep` first")
+    with prep_lock(out):
+        return _merge_locked(out, t0)
+
+
+def _merge_locked(out: Path, t0: float) -> PrepReport:
     layout = CacheLayout(out)
     opts_path = units_dir(out) / "options.json"
     try:
@@ -718,7 +840,12 @@ def merge(out: Path) -> PrepReport:
     fp = options_fingerprint(options)
     sidecars: dict[int, dict[str, Any]] = {}
     total: int | None = None
-    for path in sorted(units_dir(out).glob("u*.json")):
+    plan = read_plan(out)
+    paths = sorted(units_dir(out).glob("u*.json"))
+    if plan is not None:  # only the current plan's units (stale ones are never merged)
+        wanted = set(plan)
+        paths = [p for p in paths if p.stem in wanted]
+    for path in paths:
         sc = _load_sidecar(path)
         if sc is None:
             raise CacheError(f"{path}: unit sidecar is not readable JSON")
@@ -772,10 +899,23 @@ def merge(out: Path) -> PrepReport:
         inputs=inputs,
         shards=shards,
     )
+    manifest[COVERAGE_KEY] = merge_coverage(sidecars[i].get(COVERAGE_KEY) for i in sidecars)
+    try:
+        skipped = json.loads((units_dir(out) / SKIPPED_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        skipped = []
+    manifest[SKIPPED_KEY] = skipped if isinstance(skipped, list) else []
+    manifest[WARNINGS_KEY] = duplicate_inputs(sources, inputs)
     write_index(rows, layout.index_path)  # tmp + rename inside
     write_manifest(manifest, layout.manifest_path)
 
-    report = PrepReport(cache=out, units_total=total, merged=True)
+    report = PrepReport(
+        cache=out,
+        units_total=total,
+        merged=True,
+        warnings=list(manifest[WARNINGS_KEY]),
+        skipped=[(e["key"], e["reason"]) for e in manifest[SKIPPED_KEY]],
+    )
     counts = manifest["counts"]
     report.samples_written = counts["samples"]
     report.inputs_written = counts["inputs_written"]

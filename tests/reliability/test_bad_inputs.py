@@ -151,7 +151,7 @@ _cell_case("inf-x", "x", "inf")
 _cell_case("non-numeric-frame", "frame_id", "one")
 _cell_case("fractional-frame", "frame_id", "1.5")
 _cell_case("non-numeric-case-id", "case_id", "case")
-_cell_case("non-numeric-timestamp", "timestamp_ms", "noon", xfail="unparsed cells: after 17:35")
+_cell_case("non-numeric-timestamp", "timestamp_ms", "noon")
 _cell_case("empty-track-id", "track_id", "")
 
 
@@ -219,7 +219,7 @@ def _(tmp: Path) -> Outcome:
     return _prep_interaction(tmp, edit)
 
 
-@case("csv", "interaction-short-row-inside", xfail="truncated rows: after 17:35")
+@case("csv", "interaction-short-row-inside")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:
         lines = _val_rows(raw)
@@ -243,7 +243,7 @@ def _(tmp: Path) -> Outcome:
     return out
 
 
-@case("csv", "interaction-cut-inside-last-number", xfail="truncated rows: after 17:35")
+@case("csv", "interaction-cut-inside-last-number")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:
         lines = _val_rows(raw)
@@ -253,7 +253,7 @@ def _(tmp: Path) -> Outcome:
     return _prep_interaction(tmp, edit)
 
 
-@case("csv", "interaction-agent-type-changes", xfail="agent_type change: after 17:35")
+@case("csv", "interaction-agent-type-changes")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:
         lines = _val_rows(raw)
@@ -329,8 +329,8 @@ def _reversed_time(rows: list[list[str]]) -> None:
         r[0] = flip[r[0]]
 
 
-_av_case("negative-timestamps", _negative_time, xfail="time backwards: after 17:35")
-_av_case("time-running-backwards", _reversed_time, xfail="time backwards: after 17:35")
+_av_case("negative-timestamps", _negative_time)
+_av_case("time-running-backwards", _reversed_time)
 
 
 @case("csv", "argoverse-empty-file")
@@ -407,7 +407,7 @@ def _(tmp: Path) -> Outcome:
     return out
 
 
-@case("map", "interaction-map-of-another-place", xfail="map coverage: after 17:35")
+@case("map", "interaction-map-of-another-place")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:  # the Lanelet2 example map (Karlsruhe) under OF's name
         (raw / "maps" / "DR_DEU_Roundabout_OF.osm_xy").unlink()
@@ -418,7 +418,7 @@ def _(tmp: Path) -> Outcome:
     return out
 
 
-@case("map", "interaction-map-without-ways", xfail="map coverage: after 17:35")
+@case("map", "interaction-map-without-ways")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:
         import re
@@ -434,7 +434,7 @@ def _(tmp: Path) -> Outcome:
     return out
 
 
-@case("map", "interaction-coordinates-far-off", xfail="map coverage: after 17:35")
+@case("map", "interaction-coordinates-far-off")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:
         lines = _val_rows(raw)
@@ -472,7 +472,7 @@ def _(tmp: Path) -> Outcome:
     return Outcome(result, 1, ("vector_map.xml",))
 
 
-@case("map", "argoverse-city-label-wrong", xfail="map coverage: after 17:35")
+@case("map", "argoverse-city-label-wrong")
 def _(tmp: Path) -> Outcome:
     def edit(p: Path) -> None:
         lines = _av_lines(p)
@@ -488,7 +488,7 @@ def _(tmp: Path) -> Outcome:
 # --------------------------------------------------------------------------- unreadable inputs
 
 
-@case("unreadable", "directory-named-csv", xfail="unreadable inputs: after 17:35")
+@case("unreadable", "directory-named-csv")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:
         (raw / "val" / "DR_USA_Intersection_EP0_val.csv").mkdir()
@@ -499,7 +499,7 @@ def _(tmp: Path) -> Outcome:
     return out
 
 
-@case("unreadable", "dangling-symlink", xfail="unreadable inputs: after 17:35")
+@case("unreadable", "dangling-symlink")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:
         (raw / "val" / "DR_USA_Intersection_EP0_val.csv").symlink_to(tmp / "gone.csv")
@@ -510,7 +510,7 @@ def _(tmp: Path) -> Outcome:
     return out
 
 
-@case("unreadable", "symlink-loop", xfail="unreadable inputs: after 17:35")
+@case("unreadable", "symlink-loop")
 def _(tmp: Path) -> Outcome:
     def edit(raw: Path) -> None:
         a = raw / "val" / "DR_USA_Intersection_EP0_val.csv"
@@ -524,7 +524,7 @@ def _(tmp: Path) -> Outcome:
     return out
 
 
-@case("unreadable", "no-permission", xfail="unreadable inputs: after 17:35")
+@case("unreadable", "no-permission")
 def _(tmp: Path) -> Outcome:
     if os.geteuid() == 0:
         pytest.skip("running as root: file permissions do not apply")
@@ -535,7 +535,7 @@ def _(tmp: Path) -> Outcome:
     return _prep_interaction(tmp, edit)
 
 
-@case("unreadable", "argoverse-directory-named-csv", xfail="unreadable inputs: after 17:35")
+@case("unreadable", "argoverse-directory-named-csv")
 def _(tmp: Path) -> Outcome:
     def edit(p: Path) -> None:
         p.unlink()
@@ -562,7 +562,7 @@ def _skipped_case(name: str, make: Callable[[Path], object], key: str,
 
         return Outcome(result, 0, (key, "skipped"), raw=raw, cache=out, extra=listed)
 
-    case("skipped", name, xfail="skipped entries: after 17:35")(run)
+    case("skipped", name)(run)
 
 
 _skipped_case("uppercase-CSV", lambda raw: shutil.copy(raw / VAL_KEY, raw / "val" / "X_val.CSV"),
@@ -579,7 +579,7 @@ _skipped_case("argoverse-uppercase-CSV",
               "train/data/9.CSV", dataset="argoverse")  # fmt: skip
 
 
-@case("skipped", "same-input-under-two-splits", xfail="duplicate inputs: after 17:35")
+@case("skipped", "same-input-under-two-splits")
 def _(tmp: Path) -> Outcome:
     raw = interaction_raw(tmp)
     shutil.copy(raw / VAL_KEY, raw / "train" / "DR_DEU_Roundabout_OF_train.csv")
