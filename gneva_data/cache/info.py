@@ -10,6 +10,8 @@ import polars as pl
 
 from gneva_data.cache.coverage import format_coverage
 from gneva_data.cache.layout import CacheLayout, read_index, read_manifest
+from gneva_data.cache.manifest import MANIFEST_SHA256_KEY, manifest_content_sha256
+from gneva_data.errors import CacheError
 
 #: Index columns that ``cache_info`` counts samples by.
 GROUP_COLUMNS = ("dataset", "split", "location", "scenario_label")
@@ -33,10 +35,16 @@ def cache_info(root: str | Path) -> dict[str, Any]:
     split folders prep did not read), ``warnings`` (e.g. the same input under two splits).
 
     Raises:
-        CacheError: Index or manifest missing or invalid.
+        CacheError: Index or manifest missing, invalid, or not matching their checksums.
     """
     layout = CacheLayout(Path(root))
     manifest = read_manifest(layout.root)
+    recorded = manifest.get(MANIFEST_SHA256_KEY)
+    if recorded is not None and recorded != manifest_content_sha256(manifest):
+        raise CacheError(
+            f"{layout.manifest_path}: content does not match its manifest_sha256 (modified or "
+            "damaged); run `gneva check`, re-run the same `gneva prep` command to rebuild it"
+        )
     index = read_index(layout.root)
     n = index.height
 
