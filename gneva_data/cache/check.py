@@ -177,7 +177,13 @@ def _check_manifest_checksums(
     """The manifest's own checksum and those of the index and the prep state files."""
     recorded = manifest.get(MANIFEST_SHA256_KEY)
     files = manifest.get(FILES_KEY)
-    if recorded is None or files is None:
+    if (recorded is None) != (files is None):  # gneva writes both or (before) neither
+        report.problem(
+            f"{layout.manifest_path}: has {FILES_KEY if files is not None else MANIFEST_SHA256_KEY}"
+            f" but not {MANIFEST_SHA256_KEY if files is not None else FILES_KEY} "
+            "(the manifest was modified or damaged)"
+        )
+    elif recorded is None:
         report.warnings.append(
             f"{layout.manifest_path}: no checksums of the manifest, the index and the prep "
             "state (written by an older gneva): changes to them are not detected; re-run the "

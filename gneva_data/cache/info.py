@@ -40,7 +40,8 @@ def cache_info(root: str | Path) -> dict[str, Any]:
     layout = CacheLayout(Path(root))
     manifest = read_manifest(layout.root)
     recorded = manifest.get(MANIFEST_SHA256_KEY)
-    if recorded is not None and recorded != manifest_content_sha256(manifest):
+    sealed = recorded is not None or "files" in manifest  # gneva writes both or neither
+    if sealed and recorded != manifest_content_sha256(manifest):
         raise CacheError(
             f"{layout.manifest_path}: content does not match its manifest_sha256 (modified or "
             "damaged); run `gneva check`, re-run the same `gneva prep` command to rebuild it"

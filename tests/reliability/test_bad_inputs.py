@@ -790,6 +790,10 @@ for _cmd in ("check", "info"):
     _cache_case("manifest-edited", lambda c: (c / "manifest.json").write_text(
         (c / "manifest.json").read_text().replace('"map_radius_m": 50.0', '"map_radius_m": 5.0')),
         _cmd, lambda c: ("manifest.json",))  # fmt: skip
+for _cmd in ("check", "info"):
+    _cache_case("manifest-checksum-key-renamed", lambda c: (c / "manifest.json").write_text(
+        (c / "manifest.json").read_text().replace('"manifest_sha256"', '"manifest_sha257"')),
+        _cmd, lambda c: ("manifest.json",))  # fmt: skip
 _cache_case("manifest-missing", lambda c: (c / "manifest.json").unlink(), "check",
             lambda c: ("manifest.json",))  # fmt: skip
 _cache_case("index-missing", lambda c: (c / "index.parquet").unlink(), "train",

@@ -115,7 +115,17 @@ def read_everything(cache: Path) -> None:
 def test_every_content_changing_fault_fails_check_and_nothing_crashes(
     cache: Path, tmp_path: Path
 ) -> None:
-    rng = random.Random(10)
+    sweep(cache, tmp_path, FAULTS_PER_FILE, seed=10)
+
+
+@pytest.mark.slow
+def test_long_fault_sweep(cache: Path, tmp_path: Path) -> None:
+    """The same, 200 faults per file (``pytest -m slow``)."""
+    sweep(cache, tmp_path, 200, seed=11)
+
+
+def sweep(cache: Path, tmp_path: Path, faults_per_file: int, seed: int) -> None:
+    rng = random.Random(seed)
     figures: Counter[str] = Counter()
     missed: list[str] = []
     work = tmp_path / "work"
@@ -123,7 +133,7 @@ def test_every_content_changing_fault_fails_check_and_nothing_crashes(
         rel = path.relative_to(cache)
         kind = kind_of(path, cache)
         data = path.read_bytes()
-        for k in range(FAULTS_PER_FILE):
+        for k in range(faults_per_file):
             how, new = mutate(data, rng, k)
             shutil.rmtree(work, ignore_errors=True)
             shutil.copytree(cache, work)
