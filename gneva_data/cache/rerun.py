@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -56,7 +57,12 @@ def source_entry(key: str, path: Path) -> dict[str, Any]:
                 h.update(block)
                 size += len(block)
     except OSError as e:
-        return {"key": key, "bytes": None, "sha256": None, "error": e.strerror or str(e)}
+        why = e.strerror or str(e)
+        path = Path(path)
+        if path.is_symlink() and not path.exists():
+            with contextlib.suppress(OSError):
+                why = f"{why} (a symbolic link to {os.readlink(path)}, which cannot be followed)"
+        return {"key": key, "bytes": None, "sha256": None, "error": why}
     return {"key": key, "bytes": size, "sha256": h.hexdigest()}
 
 
