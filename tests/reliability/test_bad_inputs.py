@@ -141,7 +141,12 @@ def _cell_case(name: str, column: str, value: str, row: int = 5, xfail: str | No
         lines[row] = _edit_cell(lines[row], column, value)
         _write_val(raw, lines)
 
-    case("csv", f"interaction-{name}", xfail)(lambda tmp: _prep_interaction(tmp, edit))
+    def run(tmp: Path) -> Outcome:
+        out = _prep_interaction(tmp, edit)
+        out.names = (VAL_KEY, f"line {row + 1}", repr(column))  # file, line and column
+        return out
+
+    case("csv", f"interaction-{name}", xfail)(run)
 
 
 _cell_case("non-numeric-x", "x", "abc")
