@@ -245,6 +245,7 @@ def run_demo(
     batch_size: int = 64,
     progress: bool = True,
     echo: Callable[[str], None] = print,
+    epochs: tuple[int, int] | None = None,
 ) -> DemoReport:
     """Generate data, then prep → split → train → eval → viz into ``out``.
 
@@ -257,6 +258,8 @@ def run_demo(
         batch_size: Training batch size.
         progress: Show progress bars.
         echo: Where status lines go.
+        epochs: (spatial, trajectory) epochs instead of the time budget: a run whose result
+            does not depend on how busy the machine is (tests).
     """
     from gneva_data.dataset import GnevaDataset
     from gneva_data.splits import write_split
@@ -305,7 +308,9 @@ def run_demo(
         "(gneva train --max-minutes: step times measured, both stages fitted to the budget)"
     )
     train_config = TrainConfig(
-        max_minutes=budget_s / 60.0,
+        max_minutes=None if epochs else budget_s / 60.0,
+        epochs=epochs[0] if epochs else 36,
+        trajectory_epochs=epochs[1] if epochs else None,
         batch_size=batch_size,
         warmup_steps=min(1000, max(1, steps_per_epoch)),
         seed=seed,

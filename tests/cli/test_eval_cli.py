@@ -231,6 +231,7 @@ def test_eval_a_trained_run(val_cache: Path, tmp_path: Path) -> None:
         model_config=GnevaConfig(hidden_size=16, subgraph_layers=1, context_layers=1),
         train_config=TrainConfig(epochs=1, batch_size=64),
         progress=False,
+        allow_eval_rows=True,  # a pipeline test on val rows (the eval below warns about it)
     )
     out = tmp_path / "m.json"
     res = CliRunner().invoke(

@@ -43,6 +43,7 @@ def test_demo_runs_end_to_end(tmp_path: Path) -> None:
         minutes=4.0,
         num_vehicles=60,
         hidden_size=32,
+        epochs=(30, 12),  # fixed steps: the result must not depend on the machine's load
         progress=False,
         echo=lambda _: None,
     )
