@@ -53,12 +53,14 @@ def build_scheduler(
 
     ``warmup_steps`` is the configured value; it is capped by :func:`effective_warmup_steps`.
     ``horizon`` (optional) holds the stage length the cosine decays over; moving its ``total``
-    moves the decay (budget runs), the warm-up stays as first computed.
+    moves the decay and the warm-up cap (budget runs).
     """
-    w = effective_warmup_steps(warmup_steps, total_steps)
     horizon = Horizon(total_steps) if horizon is None else horizon
 
     def factor(step: int) -> float:
+        # the warm-up cap follows the horizon: a budget run re-fitted to fewer steps than its
+        # first warm-up still reaches min_lr at its last step
+        w = effective_warmup_steps(warmup_steps, horizon.total)
         return lr_at(step, lr=lr, min_lr=min_lr, warmup_steps=w, total_steps=horizon.total) / lr
 
     return LambdaLR(optimizer, factor)

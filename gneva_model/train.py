@@ -885,6 +885,11 @@ def _run_stage(
         left = max(0.0, deadline - time.monotonic())
         planned = max(stage_step + 1, stage_step + int(BUDGET_SAFETY * left / step_s))
         horizon.total = planned
+        # the scheduler already set the next step's lr with the old horizon: redo it
+        for group, base, fn in zip(
+            optimizer.param_groups, scheduler.base_lrs, scheduler.lr_lambdas
+        ):
+            group["lr"] = base * fn(scheduler.last_epoch)
 
     model.train()
     cut = False
