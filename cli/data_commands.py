@@ -200,7 +200,6 @@ def prep(
                 workers=workers,
                 shard=shard_spec,
                 limit=limit,
-                strict=strict,
                 progress=not no_progress,
                 items_per_unit=items_per_unit,
                 adapter_options=adapter_options,

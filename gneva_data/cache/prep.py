@@ -582,7 +582,6 @@ def prep(
     workers: int | None = None,
     shard: tuple[int, int] | None = None,
     limit: int | None = None,
-    strict: bool = False,
     progress: bool = True,
     adapter_options: dict[str, Any] | None = None,
     merge_after: bool = True,
@@ -600,7 +599,6 @@ def prep(
         workers: Worker processes (default ``os.cpu_count()``); 1 runs in-process.
         shard: ``(I, N)``: process only the units with ``unit_index % N == I`` (0-based).
         limit: Use only the first ``limit`` input items (sorted by key), for quick runs.
-        strict: Only recorded in the report's exit policy (see :meth:`PrepReport.exit_code`).
         progress: Show a tqdm progress bar.
         adapter_options: Extra keyword arguments for the adapter.
         merge_after: Merge sidecars into index + manifest when done (only when not sharded,
@@ -614,7 +612,6 @@ def prep(
         ConfigError: bad option, or ``out`` holds a cache made with other options.
         InputError: the raw root does not have the layout the adapter expects.
     """
-    del strict  # the exit policy is applied by the caller via PrepReport.exit_code
     validate_prep_options(
         splits=splits,
         map_radius_m=map_radius_m,
