@@ -16,43 +16,8 @@ from pyproj import Transformer
 
 from gneva_data.errors import ConfigError
 from gneva_data.sources.interaction import BLOCK_STEPS, BLOCK_STRIDE
-from gneva_data.synth.config import (
-    ARGOVERSE_AV_TRACK_NUMBER,
-    ARGOVERSE_BASE_TIMESTAMP_S,
-    ARGOVERSE_BATCH_SCENARIOS,
-    ARGOVERSE_BATCH_SEED_OFFSET,
-    ARGOVERSE_CITY,
-    ARGOVERSE_LANE_ID_BASE,
-    ARGOVERSE_LANE_IDS_PER_SCENE,
-    ARGOVERSE_MAP_NAME,
-    ARGOVERSE_MAX_OTHERS,
-    ARGOVERSE_MIN_OTHERS,
-    ARGOVERSE_OBS_STEPS,
-    ARGOVERSE_PLACEMENT,
-    ARGOVERSE_SCENARIO_SPACING_S,
-    ARGOVERSE_SPLITS,
-    ARGOVERSE_START_JITTER_S,
-    ARGOVERSE_STEPS,
-    ARGOVERSE_TRACK_ID_PREFIX,
-    ARGOVERSE_TRACK_IDS_PER_SCENARIO,
-    DEVKIT_BLOCKS_PER_FRAME,
-    DEVKIT_GAP_BLOCKS,
-    DEVKIT_TRAIN_FRACTION,
-    DT_S,
-    FIRST_FRAME_ID,
-    INTERACTION_LOCATIONS,
-    INTERACTION_PEDESTRIAN_TRACKS,
-    INTERACTION_PLACEMENT,
-    INTERACTION_VEHICLE_TRACKS,
-    LANELET2_FIRST_NODE_ID,
-    LANELET2_FIRST_RELATION_ID,
-    LANELET2_FIRST_WAY_ID,
-    MAP_POINT_STEP_M,
-    MS_PER_FRAME,
-    SCENES,
-    SynthConfig,
-    _check_scenes,
-)
+from gneva_data.synth import config as C  # the generator's named constants
+from gneva_data.synth.config import SynthConfig, _check_scenes
 from gneva_data.synth.geometry import SceneGeometry, lane_borders, resample
 from gneva_data.synth.scenes import build_scene
 from gneva_data.synth.traffic import (
@@ -68,6 +33,31 @@ from gneva_data.synth.truth import LocationTruth, SynthManifest, _location_truth
 
 #: Header line of every Argoverse 1 scenario file.
 _ARGO_HEADER = b"TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME\n"
+
+
+def _writer_arguments(
+    out_root: Path,
+    scenes: tuple[str, ...] | list[str],
+    config: SynthConfig | None,
+    size_name: str,
+    size: int,
+) -> tuple[Path, tuple[str, ...], SynthConfig]:
+    """The checked arguments of a writer: (output folder, scenes, traffic parameters).
+
+    Args:
+        out_root: Output folder.
+        scenes: Scene names (checked by :func:`~gneva_data.synth.config._check_scenes`).
+        config: Traffic parameters (default :class:`SynthConfig`).
+        size_name: Name of the writer's size argument (``num_vehicles``, ``num_scenarios``).
+        size: Its value; at least 1.
+
+    Raises:
+        ConfigError: bad scene names or a size below 1.
+    """
+    checked = _check_scenes(scenes)
+    if size < 1:
+        raise ConfigError(f"{size_name} must be >= 1, found {size}")
+    return Path(out_root), checked, config or SynthConfig()
 
 
 # ============================================================================ INTERACTION
@@ -100,7 +90,7 @@ def _lanelet2_xml(geom: SceneGeometry) -> tuple[str, str]:
     node_xy: list[np.ndarray] = []
     ways: list[tuple[int, list[int], list[tuple[str, str]]]] = []
     rels: list[tuple[int, int, int]] = []
-    next_node, next_way = [LANELET2_FIRST_NODE_ID], [LANELET2_FIRST_WAY_ID]
+    next_node, next_way = [C.LANELET2_FIRST_NODE_ID], [C.LANELET2_FIRST_WAY_ID]
 
     def add_way(xy: np.ndarray, tags: list[tuple[str, str]]) -> int:
         ids = list(range(next_node[0], next_node[0] + len(xy)))
@@ -112,20 +102,20 @@ def _lanelet2_xml(geom: SceneGeometry) -> tuple[str, str]:
         return wid
 
     for k, ln in enumerate(geom.lanes):
-        left, right = lane_borders(resample(ln.centerline_xy, MAP_POINT_STEP_M))
+        left, right = lane_borders(resample(ln.centerline_xy, C.MAP_POINT_STEP_M))
         if ln.virtual_borders:
             lt, rt = [("type", "virtual")], [("type", "virtual")]
         else:
             lt = [("type", "line_thin"), ("subtype", "dashed")]
             rt = [("type", "line_thin"), ("subtype", "solid")]
         lw, rw = add_way(left, lt), add_way(right, rt)
-        rels.append((LANELET2_FIRST_RELATION_ID + k, lw, rw))
+        rels.append((C.LANELET2_FIRST_RELATION_ID + k, lw, rw))
     for p in geom.stop_lines_xy:
         add_way(p, [("type", "stop_line")])
     for p in geom.crosswalk_edges_xy:
         add_way(p, [("type", "pedestrian_marking")])
     xy = np.concatenate(node_xy)
-    ids = np.arange(LANELET2_FIRST_NODE_ID, LANELET2_FIRST_NODE_ID + len(xy))
+    ids = np.arange(C.LANELET2_FIRST_NODE_ID, C.LANELET2_FIRST_NODE_ID + len(xy))
     lat, lon = xy_to_latlon(xy)
     osm = ['<?xml version="1.0"?>', '<osm version="0.6" generator="lanelet2">']
     oxy = ["<osm_xy>"]
@@ -208,15 +198,15 @@ def _cut_cases(vdf: pl.DataFrame, pdf: pl.DataFrame) -> tuple[pl.DataFrame, pl.D
     rows = pl.concat(parts_in, how="vertical_relaxed")
     last_frame = int(rows["frame_id"].max())  # type: ignore[arg-type]
     n_blocks = max((last_frame - BLOCK_STEPS) // BLOCK_STRIDE + 1, 0)
-    starts = FIRST_FRAME_ID + BLOCK_STRIDE * np.arange(n_blocks)
+    starts = C.FIRST_FRAME_ID + BLOCK_STRIDE * np.arange(n_blocks)
     span = vdf.group_by("track_id").agg(
         pl.col("frame_id").min().alias("f0"), pl.col("frame_id").max().alias("f1")
     )
     f0, f1 = span["f0"].to_numpy(), span["f1"].to_numpy()
     full = (f0[None, :] <= starts[:, None]) & (f1[None, :] >= starts[:, None] + BLOCK_STEPS - 1)
     kept = np.flatnonzero(full.any(axis=1))
-    n_train = math.floor(DEVKIT_TRAIN_FRACTION * len(kept))
-    split_blocks = {"train": kept[:n_train], "val": kept[n_train + DEVKIT_GAP_BLOCKS :]}
+    n_train = math.floor(C.DEVKIT_TRAIN_FRACTION * len(kept))
+    split_blocks = {"train": kept[:n_train], "val": kept[n_train + C.DEVKIT_GAP_BLOCKS :]}
     out = {}
     frames = rows["frame_id"].to_numpy()
     for split, blocks in split_blocks.items():
@@ -224,8 +214,8 @@ def _cut_cases(vdf: pl.DataFrame, pdf: pl.DataFrame) -> tuple[pl.DataFrame, pl.D
         case_of_block[blocks] = np.arange(1, len(blocks) + 1)
         parts = []
         # a frame lies in block (f - 1) // BLOCK_STRIDE and the one(s) before it
-        for back in range(DEVKIT_BLOCKS_PER_FRAME):
-            b = (frames - FIRST_FRAME_ID) // BLOCK_STRIDE - back
+        for back in range(C.DEVKIT_BLOCKS_PER_FRAME):
+            b = (frames - C.FIRST_FRAME_ID) // BLOCK_STRIDE - back
             ok = (b >= 0) & (b < n_blocks)
             b = np.where(ok, b, 0)
             ok &= case_of_block[b] > 0
@@ -233,11 +223,11 @@ def _cut_cases(vdf: pl.DataFrame, pdf: pl.DataFrame) -> tuple[pl.DataFrame, pl.D
             parts.append(
                 rows[sel].with_columns(
                     pl.Series("case_id", case_of_block[b[sel]]),
-                    pl.Series("frame_id", frames[sel] - starts[b[sel]] + FIRST_FRAME_ID),
+                    pl.Series("frame_id", frames[sel] - starts[b[sel]] + C.FIRST_FRAME_ID),
                 )
             )
         df = pl.concat(parts).with_columns(
-            (pl.col("frame_id") * MS_PER_FRAME).alias("timestamp_ms"),
+            (pl.col("frame_id") * C.MS_PER_FRAME).alias("timestamp_ms"),
             pl.col("track_id").str.strip_prefix("P").cast(pl.Int64).alias("_tnum"),
         )
         df = df.sort(["case_id", "frame_id", "_is_ped", "_tnum"]).with_columns(
@@ -253,7 +243,7 @@ def _cut_cases(vdf: pl.DataFrame, pdf: pl.DataFrame) -> tuple[pl.DataFrame, pl.D
 def write_interaction(
     out_root: Path,
     *,
-    scenes: tuple[str, ...] | list[str] = SCENES,
+    scenes: tuple[str, ...] | list[str] = C.SCENES,
     num_vehicles: int,
     seed: int,
     config: SynthConfig | None = None,
@@ -273,20 +263,18 @@ def write_interaction(
     Raises:
         ConfigError: bad scene names, ``num_vehicles < 1`` or invalid configuration.
     """
-    scenes = _check_scenes(scenes)
-    if num_vehicles < 1:
-        raise ConfigError(f"num_vehicles must be >= 1, found {num_vehicles}")
-    cfg = config or SynthConfig()
-    out_root = Path(out_root)
+    out_root, scenes, cfg = _writer_arguments(
+        out_root, scenes, config, "num_vehicles", num_vehicles
+    )
     for sub in ("maps", "train", "val", "recorded_trackfiles"):
         (out_root / sub).mkdir(parents=True, exist_ok=True)
     locations: dict[str, LocationTruth] = {}
-    for si, scene in enumerate(SCENES):
+    for si, scene in enumerate(C.SCENES):
         if scene not in scenes:
             continue
         rng = np.random.default_rng([seed, si])
-        loc = INTERACTION_LOCATIONS[scene]
-        ox, oy, rot = INTERACTION_PLACEMENT[scene]
+        loc = C.INTERACTION_LOCATIONS[scene]
+        ox, oy, rot = C.INTERACTION_PLACEMENT[scene]
         geom = build_scene(scene, (ox, oy), rot, cfg)
         osm, osm_xy = _lanelet2_xml(geom)
         (out_root / "maps" / f"{loc}.osm").write_text(osm)
@@ -294,9 +282,9 @@ def write_interaction(
         vdf, pdf, route, approach = _interaction_tracks(geom, num_vehicles, cfg, rng)
         rec = out_root / "recorded_trackfiles" / loc
         rec.mkdir(parents=True, exist_ok=True)
-        (rec / INTERACTION_VEHICLE_TRACKS).write_bytes(_csv_bytes(vdf))
+        (rec / C.INTERACTION_VEHICLE_TRACKS).write_bytes(_csv_bytes(vdf))
         if pdf.height:
-            (rec / INTERACTION_PEDESTRIAN_TRACKS).write_bytes(_csv_bytes(pdf))
+            (rec / C.INTERACTION_PEDESTRIAN_TRACKS).write_bytes(_csv_bytes(pdf))
         train, val = _cut_cases(vdf, pdf)
         (out_root / "train" / f"{loc}_train.csv").write_bytes(_csv_bytes(train))
         (out_root / "val" / f"{loc}_val.csv").write_bytes(_csv_bytes(val))
@@ -312,7 +300,7 @@ def write_interaction(
 
 # ============================================================================ Argoverse 1
 def _argoverse_lane_id(scene_index: int, local_id: int) -> int:
-    return ARGOVERSE_LANE_ID_BASE + ARGOVERSE_LANE_IDS_PER_SCENE * scene_index + local_id
+    return C.ARGOVERSE_LANE_ID_BASE + C.ARGOVERSE_LANE_IDS_PER_SCENE * scene_index + local_id
 
 
 def _argoverse_xml(geoms: dict[int, SceneGeometry]) -> str:
@@ -322,7 +310,7 @@ def _argoverse_xml(geoms: dict[int, SceneGeometry]) -> str:
     nid = 0
     for si, geom in sorted(geoms.items()):
         for ln in geom.lanes:
-            pts = resample(ln.centerline_xy, MAP_POINT_STEP_M)
+            pts = resample(ln.centerline_xy, C.MAP_POINT_STEP_M)
             refs = list(range(nid, nid + len(pts)))
             nodes += [
                 f'  <node id="{i}" x="{x!r}" y="{y!r}" />'
@@ -356,7 +344,7 @@ def _argoverse_xml(geoms: dict[int, SceneGeometry]) -> str:
 
 def _argoverse_split_of(num_scenarios: int) -> np.ndarray:
     """(S,) split index (0 train, 1 val, 2 test) by consecutive blocks of scenario ids."""
-    bounds = np.cumsum([f for _, _, f in ARGOVERSE_SPLITS])
+    bounds = np.cumsum([f for _, _, f in C.ARGOVERSE_SPLITS])
     cut = np.floor(bounds * num_scenarios + 1e-9).astype(np.int64)
     cut[-1] = num_scenarios
     return np.searchsorted(cut, np.arange(num_scenarios), side="right")
@@ -380,11 +368,11 @@ def _argoverse_batch(
     """
     scn = np.arange(first, first + count)
     scene_of = scn % len(scenes)
-    n_others = rng.integers(ARGOVERSE_MIN_OTHERS, ARGOVERSE_MAX_OTHERS + 1, count)
+    n_others = rng.integers(C.ARGOVERSE_MIN_OTHERS, C.ARGOVERSE_MAX_OTHERS + 1, count)
     base_ts = (
-        ARGOVERSE_BASE_TIMESTAMP_S
-        + ARGOVERSE_SCENARIO_SPACING_S * scn
-        + rng.uniform(0.0, ARGOVERSE_START_JITTER_S, count)
+        C.ARGOVERSE_BASE_TIMESTAMP_S
+        + C.ARGOVERSE_SCENARIO_SPACING_S * scn
+        + rng.uniform(0.0, C.ARGOVERSE_START_JITTER_S, count)
     )
     frames: list[pl.DataFrame] = []
     truth: list[dict[str, Any]] = [{} for _ in range(count)]
@@ -407,18 +395,18 @@ def _argoverse_batch(
         s0, leader = _argoverse_positions(owner, role, j, approach, route, n_app, pk, geom, rng)
         decision = np.array([r.decision_s_m for r in geom.routes])[route]
         tr = _simulate(
-            pk, route, v0, s0, ARGOVERSE_STEPS, cfg, rng,
+            pk, route, v0, s0, C.ARGOVERSE_STEPS, cfg, rng,
             leader=leader, follow_until_s=decision, group=owner,
         )  # fmt: skip
         valid = tr.on_route | (role < 2)[:, None]
         test = split_of[first + owner] == 2
-        valid[test, ARGOVERSE_OBS_STEPS:] = False
+        valid[test, C.ARGOVERSE_OBS_STEPS :] = False
         veh, step = np.nonzero(valid)
         sid = first + owner[veh]
         tid = np.where(
             role[veh] == 1,
-            ARGOVERSE_AV_TRACK_NUMBER,
-            sid.astype(np.int64) * ARGOVERSE_TRACK_IDS_PER_SCENARIO + 1 + j[veh],
+            C.ARGOVERSE_AV_TRACK_NUMBER,
+            sid.astype(np.int64) * C.ARGOVERSE_TRACK_IDS_PER_SCENARIO + 1 + j[veh],
         )
         frames.append(
             pl.DataFrame(
@@ -427,7 +415,7 @@ def _argoverse_batch(
                     "_step": step,
                     "_role": role[veh],
                     "_j": j[veh],
-                    "TIMESTAMP": base_ts[owner[veh]] + DT_S * step,
+                    "TIMESTAMP": base_ts[owner[veh]] + C.DT_S * step,
                     "_tid": tid,
                     "_type": role[veh].astype(np.uint8),
                     "X": tr.xy[veh, step, 0],
@@ -440,9 +428,9 @@ def _argoverse_batch(
             b = int(owner[a])
             truth[b] = {
                 "id": int(first + b + 1),
-                "split": ARGOVERSE_SPLITS[int(split_of[first + b])][0],
-                "location": f"{ARGOVERSE_CITY}/{scene}",
-                "agent_track_id": f"{ARGOVERSE_TRACK_ID_PREFIX}{int(tid_of(first + b, 0)):012d}",
+                "split": C.ARGOVERSE_SPLITS[int(split_of[first + b])][0],
+                "location": f"{C.ARGOVERSE_CITY}/{scene}",
+                "agent_track_id": f"{C.ARGOVERSE_TRACK_ID_PREFIX}{int(tid_of(first + b, 0)):012d}",
                 "approach": geom.approaches[int(approach[a])],
                 "exit": geom.routes[int(route[a])].exit_name,
             }
@@ -451,14 +439,14 @@ def _argoverse_batch(
     out = df.select(
         "TIMESTAMP",
         pl.format(
-            ARGOVERSE_TRACK_ID_PREFIX + "{}", pl.col("_tid").cast(pl.String).str.zfill(12)
+            C.ARGOVERSE_TRACK_ID_PREFIX + "{}", pl.col("_tid").cast(pl.String).str.zfill(12)
         ).alias("TRACK_ID"),
         pl.col("_type")
         .replace_strict({0: "AGENT", 1: "AV", 2: "OTHERS"}, return_dtype=pl.String)
         .alias("OBJECT_TYPE"),
         "X",
         "Y",
-        pl.lit(ARGOVERSE_CITY).alias("CITY_NAME"),
+        pl.lit(C.ARGOVERSE_CITY).alias("CITY_NAME"),
     )
     return out, rows_per, truth
 
@@ -474,7 +462,7 @@ def tid_of(scenario_index: int, j: int) -> int:
         ``ARGOVERSE_TRACK_IDS_PER_SCENARIO * scenario_index + 1 + j``; the track id is
         ``ARGOVERSE_TRACK_ID_PREFIX`` and this number zero-padded to 12 digits.
     """
-    return scenario_index * ARGOVERSE_TRACK_IDS_PER_SCENARIO + 1 + j
+    return scenario_index * C.ARGOVERSE_TRACK_IDS_PER_SCENARIO + 1 + j
 
 
 def write_argoverse1(
@@ -482,7 +470,7 @@ def write_argoverse1(
     *,
     num_scenarios: int,
     seed: int,
-    scenes: tuple[str, ...] | list[str] = SCENES,
+    scenes: tuple[str, ...] | list[str] = C.SCENES,
     config: SynthConfig | None = None,
     write_truth: bool = True,
 ) -> SynthManifest:
@@ -512,30 +500,28 @@ def write_argoverse1(
     Raises:
         ConfigError: bad scene names, ``num_scenarios < 1`` or invalid configuration.
     """
-    scenes = _check_scenes(scenes)
-    if num_scenarios < 1:
-        raise ConfigError(f"num_scenarios must be >= 1, found {num_scenarios}")
-    cfg = config or SynthConfig()
-    out_root = Path(out_root)
+    out_root, scenes, cfg = _writer_arguments(
+        out_root, scenes, config, "num_scenarios", num_scenarios
+    )
     geoms: dict[str, SceneGeometry] = {}
     for scene in scenes:
-        ox, oy, rot = ARGOVERSE_PLACEMENT[scene]
+        ox, oy, rot = C.ARGOVERSE_PLACEMENT[scene]
         geoms[scene] = build_scene(scene, (ox, oy), rot, cfg)
     packed = {s: _pack(g.routes, cfg) for s, g in geoms.items()}
     (out_root / "map_files").mkdir(parents=True, exist_ok=True)
-    (out_root / "map_files" / ARGOVERSE_MAP_NAME).write_text(
-        _argoverse_xml({SCENES.index(s): g for s, g in geoms.items()})
+    (out_root / "map_files" / C.ARGOVERSE_MAP_NAME).write_text(
+        _argoverse_xml({C.SCENES.index(s): g for s, g in geoms.items()})
     )
     dirs = []
-    for _, folder, _ in ARGOVERSE_SPLITS:
+    for _, folder, _ in C.ARGOVERSE_SPLITS:
         d = out_root / folder / "data"
         d.mkdir(parents=True, exist_ok=True)
         dirs.append(d)
     split_of = _argoverse_split_of(num_scenarios)
     records: list[dict[str, Any]] = []
-    for b, first in enumerate(range(0, num_scenarios, ARGOVERSE_BATCH_SCENARIOS)):
-        count = min(ARGOVERSE_BATCH_SCENARIOS, num_scenarios - first)
-        rng = np.random.default_rng([seed, ARGOVERSE_BATCH_SEED_OFFSET + b])
+    for b, first in enumerate(range(0, num_scenarios, C.ARGOVERSE_BATCH_SCENARIOS)):
+        count = min(C.ARGOVERSE_BATCH_SCENARIOS, num_scenarios - first)
+        rng = np.random.default_rng([seed, C.ARGOVERSE_BATCH_SEED_OFFSET + b])
         df, rows_per, truth = _argoverse_batch(
             first, count, scenes, geoms, packed, split_of, cfg, rng
         )
@@ -550,7 +536,7 @@ def write_argoverse1(
             path.write_bytes(_ARGO_HEADER + data[cut[k] : cut[k + 1]])
         records += truth
     locations = {
-        f"{ARGOVERSE_CITY}/{s}": _location_truth(f"{ARGOVERSE_CITY}/{s}", g)
+        f"{C.ARGOVERSE_CITY}/{s}": _location_truth(f"{C.ARGOVERSE_CITY}/{s}", g)
         for s, g in geoms.items()
     }
     manifest = SynthManifest(
