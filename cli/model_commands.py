@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import click
 from gneva_cli.errors import reports_errors
+from gneva_cli.options import BATCH_SIZE, options, shown, unset
 
 from gneva_data.errors import ConfigError
 
@@ -38,89 +41,148 @@ def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
     return {k: data.get(k, {}) for k in CONFIG_SECTIONS}
 
 
+@dataclass(frozen=True)
+class ConfigOverride:
+    """A ``gneva train`` option that overrides one config field (not given: the config's value).
+
+    Attributes:
+        flag: The option flag, e.g. ``"--workers"``.
+        section: The config section it overrides: ``"model"`` (GnevaConfig) or ``"train"``
+            (TrainConfig).
+        field: The config field, e.g. ``"num_workers"``.
+        type: The click type.
+        help: The help text, the library default in brackets.
+    """
+
+    flag: str
+    section: str
+    field: str
+    type: Any
+    help: str
+
+    @property
+    def param(self) -> str:
+        """The click parameter name (``--trajectory-epochs`` → ``trajectory_epochs``)."""
+        return self.flag.removeprefix("--").replace("-", "_")
+
+    def option(self) -> Callable[[Any], Any]:
+        """The click option (default ``None``)."""
+        return unset(self.flag, self.type, self.help)
+
+
+#: The ``gneva train`` options that override the config file's ``model`` / ``train`` fields.
+CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
+    ConfigOverride(
+        "--epochs", "train", "epochs", click.IntRange(min=0), "Stage-1 (spatial model) epochs [36]."
+    ),
+    ConfigOverride(
+        "--trajectory-epochs",
+        "train",
+        "trajectory_epochs",
+        click.IntRange(min=0),
+        "Stage-2 (trajectory network) epochs [= --epochs].",
+    ),
+    ConfigOverride(
+        "--batch-size",
+        "train",
+        "batch_size",
+        click.IntRange(min=1),
+        "Samples per step and process [64].",
+    ),
+    ConfigOverride("--lr", "train", "lr", float, "Peak learning rate [1e-3]."),
+    ConfigOverride("--device", "train", "device", click.Choice(["cpu", "cuda"]), "Device [cpu]."),
+    ConfigOverride("--seed", "train", "seed", int, "Random seed [0]."),
+    ConfigOverride(
+        "--workers", "train", "num_workers", click.IntRange(min=0), "DataLoader workers [0]."
+    ),
+    ConfigOverride(
+        "--max-minutes",
+        "train",
+        "max_minutes",
+        click.FloatRange(min=0, min_open=True),
+        "Wall-clock budget of the whole training (both stages), minutes: step times are "
+        "measured first and both stages' schedules fitted to the budget (epochs are ignored).",
+    ),
+    ConfigOverride(
+        "--head",
+        "model",
+        "head",
+        click.Choice(["gneva", "regression"]),
+        "Goal head: gneva (variational mixture) or regression (the point-estimate "
+        "comparator) [gneva].",
+    ),
+    ConfigOverride(
+        "--hidden-size", "model", "hidden_size", click.IntRange(min=2), "Model width F [128]."
+    ),
+)
+_OVERRIDES = {o.param: o for o in CONFIG_OVERRIDES}
+
+
+def _override_options(*params: str) -> list[Callable[[Any], Any]]:
+    """The click options of the named :data:`CONFIG_OVERRIDES` entries, in that order."""
+    return [_OVERRIDES[p].option() for p in params]
+
+
+def apply_overrides(
+    sections: dict[str, dict[str, Any]], given: dict[str, Any]
+) -> dict[str, dict[str, Any]]:
+    """The config file's sections with the options that were given (not ``None``) on top.
+
+    Args:
+        sections: ``{"model": {...}, "train": {...}}`` (:func:`read_config_file`).
+        given: Click parameter name → value of the :data:`CONFIG_OVERRIDES` options.
+    """
+    out = {name: dict(values) for name, values in sections.items()}
+    for param, value in given.items():
+        o = _OVERRIDES[param]
+        if value is not None:
+            out[o.section][o.field] = value
+    return out
+
+
 @click.command("train")
-@click.option(
-    "--cache",
-    type=click.Path(path_type=Path, file_okay=False),
-    required=True,
-    help="Cache folder (from gneva prep).",
+@options(
+    click.option(
+        "--cache",
+        type=click.Path(path_type=Path, file_okay=False),
+        required=True,
+        help="Cache folder (from gneva prep).",
+    ),
+    shown("--split", "train", help="Training split: train/val/test or a named split."),
+    click.option(
+        "--val-split", default=None, help="Split evaluated (loss) at the end of every epoch."
+    ),
+    click.option(
+        "--out",
+        type=click.Path(path_type=Path, dir_okay=True, file_okay=False),
+        required=True,
+        help="Run directory to create (or continue with --resume).",
+    ),
+    unset(
+        "--config",
+        click.Path(path_type=Path, dir_okay=False),
+        'JSON file with "model" and "train" sections (GnevaConfig / TrainConfig fields).',
+        "config_file",
+    ),
+    *_override_options(
+        "epochs", "trajectory_epochs", "batch_size", "lr", "device", "seed", "workers"
+    ),
+    click.option(
+        "--resume",
+        is_flag=True,
+        help="Continue the run in --out from its last checkpoint (its config.json wins).",
+    ),
+    unset(
+        "--max-steps", click.IntRange(min=0), "Stop after N optimiser steps in total (resumable)."
+    ),
+    *_override_options("max_minutes", "head", "hidden_size"),
+    click.option(
+        "--allow-eval-rows",
+        is_flag=True,
+        help="Train even if the selection contains val / test rows (refused by default).",
+    ),
+    click.option("--no-progress", is_flag=True, help="No progress bars."),
 )
-@click.option(
-    "--split",
-    default="train",
-    show_default=True,
-    help="Training split: train/val/test or a named split.",
-)
-@click.option("--val-split", default=None, help="Split evaluated (loss) at the end of every epoch.")
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path, dir_okay=True, file_okay=False),
-    required=True,
-    help="Run directory to create (or continue with --resume).",
-)
-@click.option(
-    "--config",
-    "config_file",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=None,
-    help='JSON file with "model" and "train" sections (GnevaConfig / TrainConfig fields).',
-)
-@click.option(
-    "--epochs",
-    type=click.IntRange(min=0),
-    default=None,
-    help="Stage-1 (spatial model) epochs [36].",
-)
-@click.option(
-    "--trajectory-epochs",
-    type=click.IntRange(min=0),
-    default=None,
-    help="Stage-2 (trajectory network) epochs [= --epochs].",
-)
-@click.option(
-    "--batch-size",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Samples per step and process [64].",
-)
-@click.option("--lr", type=float, default=None, help="Peak learning rate [1e-3].")
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="Device [cpu].")
-@click.option("--seed", type=int, default=None, help="Random seed [0].")
-@click.option("--workers", type=click.IntRange(min=0), default=None, help="DataLoader workers [0].")
-@click.option(
-    "--resume",
-    is_flag=True,
-    help="Continue the run in --out from its last checkpoint (its config.json wins).",
-)
-@click.option(
-    "--max-steps",
-    type=click.IntRange(min=0),
-    default=None,
-    help="Stop after N optimiser steps in total (resumable).",
-)
-@click.option(
-    "--max-minutes",
-    type=click.FloatRange(min=0, min_open=True),
-    default=None,
-    help="Wall-clock budget of the whole training (both stages), minutes: step times are "
-    "measured first and both stages' schedules fitted to the budget (epochs are ignored).",
-)
-@click.option(
-    "--head",
-    type=click.Choice(["gneva", "regression"]),
-    default=None,
-    help="Goal head: gneva (variational mixture) or regression (the point-estimate "
-    "comparator) [gneva].",
-)
-@click.option(
-    "--hidden-size", type=click.IntRange(min=2), default=None, help="Model width F [128]."
-)
-@click.option(
-    "--allow-eval-rows",
-    is_flag=True,
-    help="Train even if the selection contains val / test rows (refused by default).",
-)
-@click.option("--no-progress", is_flag=True, help="No progress bars.")
 @reports_errors
 def train_cmd(
     cache: Path,
@@ -128,20 +190,11 @@ def train_cmd(
     val_split: str | None,
     out: Path,
     config_file: Path | None,
-    epochs: int | None,
-    trajectory_epochs: int | None,
-    batch_size: int | None,
-    lr: float | None,
-    device: str | None,
-    seed: int | None,
-    workers: int | None,
     resume: bool,
     max_steps: int | None,
-    max_minutes: float | None,
-    head: str | None,
-    hidden_size: int | None,
     allow_eval_rows: bool,
     no_progress: bool,
+    **overrides: Any,
 ) -> None:
     """Train GNeVA (stage 1: spatial goal model; stage 2: trajectory network) on a cache split.
 
@@ -151,23 +204,10 @@ def train_cmd(
     from gneva_model.config import GnevaConfig, TrainConfig
     from gneva_model.train import dist_from_env, train
 
-    sections = read_config_file(config_file) if config_file else {"model": {}, "train": {}}
-    overrides = {
-        "epochs": epochs,
-        "trajectory_epochs": trajectory_epochs,
-        "batch_size": batch_size,
-        "lr": lr,
-        "device": device,
-        "seed": seed,
-        "num_workers": workers,
-        "max_minutes": max_minutes,
-    }
-    train_dict = {**sections["train"], **{k: v for k, v in overrides.items() if v is not None}}
-    model_overrides = {"head": head, "hidden_size": hidden_size}
-    model_dict = {
-        **sections["model"],
-        **{k: v for k, v in model_overrides.items() if v is not None},
-    }
+    sections = apply_overrides(
+        read_config_file(config_file) if config_file else {"model": {}, "train": {}}, overrides
+    )
+    train_dict, model_dict = sections["train"], sections["model"]
     model_config = GnevaConfig.from_dict(model_dict)
     train_config = TrainConfig.from_dict(train_dict)
     if not cache.is_dir():
@@ -205,49 +245,42 @@ def train_cmd(
 
 
 @click.command("protocol")
-@click.argument("name", type=click.Choice(["in-distribution", "cross-scenario", "lolo"]))
-@click.option(
-    "--cache",
-    type=click.Path(path_type=Path, file_okay=False),
-    required=True,
-    help="Cache with train and val rows (e.g. the official INTERACTION validation recordings).",
+@options(
+    click.argument("name", type=click.Choice(["in-distribution", "cross-scenario", "lolo"])),
+    click.option(
+        "--cache",
+        type=click.Path(path_type=Path, file_okay=False),
+        required=True,
+        help="Cache with train and val rows (e.g. the official INTERACTION validation recordings).",
+    ),
+    click.option(
+        "--out",
+        type=click.Path(path_type=Path, file_okay=False),
+        required=True,
+        help="Output folder: runs/, results.md, results.json (finished runs in it are reused).",
+    ),
+    shown(
+        "--heads", "gneva,regression", help="Comma-separated goal heads to train per training set."
+    ),
+    shown(
+        "--max-minutes",
+        12.0,
+        help="Wall-clock budget of every training run.",
+        type=click.FloatRange(min=0, min_open=True),
+    ),
+    shown("--hidden-size", 64, type=click.IntRange(min=2)),
+    BATCH_SIZE,
+    shown("--seed", 0, type=int),
+    shown(
+        "--parallel",
+        2,
+        help="Training runs at once (one CPU thread each).",
+        type=click.IntRange(min=1),
+    ),
+    unset("--nms-radius-m", float, "GNeVA NMS radius (m) [tuned default]."),
+    unset("--nms-iou", float, "GNeVA NMS IoU threshold γ [tuned default]."),
+    click.option("--only", default=None, help="Comma-separated training-set names to run."),
 )
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path, file_okay=False),
-    required=True,
-    help="Output folder: runs/, results.md, results.json (finished runs in it are reused).",
-)
-@click.option(
-    "--heads",
-    default="gneva,regression",
-    show_default=True,
-    help="Comma-separated goal heads to train per training set.",
-)
-@click.option(
-    "--max-minutes",
-    type=click.FloatRange(min=0, min_open=True),
-    default=12.0,
-    show_default=True,
-    help="Wall-clock budget of every training run.",
-)
-@click.option("--hidden-size", type=click.IntRange(min=2), default=64, show_default=True)
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option(
-    "--parallel",
-    type=click.IntRange(min=1),
-    default=2,
-    show_default=True,
-    help="Training runs at once (one CPU thread each).",
-)
-@click.option(
-    "--nms-radius-m", type=float, default=None, help="GNeVA NMS radius (m) [tuned default]."
-)
-@click.option(
-    "--nms-iou", type=float, default=None, help="GNeVA NMS IoU threshold γ [tuned default]."
-)
-@click.option("--only", default=None, help="Comma-separated training-set names to run.")
 @reports_errors
 def protocol_cmd(
     name: str,

@@ -1,0 +1,71 @@
+"""Click option definitions shared by the ``gneva`` commands, and the helpers that apply them.
+
+A command lists its options once, in ``--help`` order, and applies them with :func:`options`;
+an option that several commands offer with the same flag, type, default and help is defined
+here once (``CACHE``, ``BATCH_SIZE``, ``K``, ``NO_PROGRESS``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+F = TypeVar("F", bound=Callable[..., Any])
+#: A click decorator that adds one option (or several) to a command function.
+Decorator = Callable[[F], F]
+
+
+def options(*decorators: Callable[[Any], Any]) -> Callable[[F], F]:
+    """One decorator applying ``decorators`` so that ``--help`` lists them in the given order.
+
+    Args:
+        decorators: Click option (or argument) decorators, first listed first.
+    """
+
+    def apply(f: F) -> F:
+        for decorator in reversed(decorators):
+            f = decorator(f)
+        return f
+
+    return apply
+
+
+def shown(flag: str, default: Any, *, help: str | None = None, **kwargs: Any) -> Decorator[Any]:
+    """An option whose fixed default ``--help`` shows (``show_default=True``).
+
+    Args:
+        flag: The option flag, e.g. ``"--batch-size"``.
+        default: The default value.
+        help: The help text.
+        kwargs: Further ``click.option`` arguments (``type``, a parameter name, ...).
+    """
+    return click.option(flag, default=default, show_default=True, help=help, **kwargs)
+
+
+def unset(flag: str, type: Any, help: str, *param_decls: str) -> Decorator[Any]:
+    """An option with default ``None``: not given, the library's (or config file's) value holds.
+
+    The help text names that value in brackets, e.g. ``"Peak learning rate [1e-3]."``.
+
+    Args:
+        flag: The option flag, e.g. ``"--lr"``.
+        type: The click type.
+        help: The help text.
+        param_decls: Further declarations (e.g. the Python parameter name).
+    """
+    return click.option(flag, *param_decls, type=type, default=None, help=help)
+
+
+#: ``--cache``: an existing cache folder (from ``gneva prep``).
+CACHE = click.option(
+    "--cache", type=click.Path(path_type=Path), required=True, help="Cache folder."
+)
+#: ``--batch-size`` of evaluation-like commands (64).
+BATCH_SIZE = shown("--batch-size", 64, type=click.IntRange(min=1))
+#: ``--k``: the number of goals / modes K.
+K = shown("--k", 6, help="Goals K.", type=click.IntRange(1, 6))
+#: ``--no-progress`` (one progress bar).
+NO_PROGRESS = click.option("--no-progress", is_flag=True, help="No progress bar.")
