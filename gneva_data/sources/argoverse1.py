@@ -34,7 +34,7 @@ from gneva_data.maps.argoverse_xml import (
 )
 from gneva_data.maps.vector_map import MapIndex
 from gneva_data.scenario import Scenario
-from gneva_data.sources.base import InputItem, Rejected
+from gneva_data.sources.base import InputItem, Rejected, check_option
 from gneva_data.types import AgentType, ScenarioLabel
 
 #: Columns every Argoverse 1 forecasting CSV must have (any order; extra columns ignored).
@@ -82,14 +82,7 @@ class Argoverse1Adapter:
         self.raw_root = Path(raw_root)
         self._map_dir_option = None if map_dir is None else Path(map_dir)
         self.lane_width_m = float(lane_width_m)
-        if default_split not in SPLIT_FOLDERS:
-            raise InputError(
-                None,
-                "unknown default_split",
-                column="default_split",
-                expected=sorted(SPLIT_FOLDERS),
-                found=default_split,
-            )
+        check_option("default_split", default_split, sorted(SPLIT_FOLDERS), "unknown default_split")
         self.default_split = default_split
         self._indexes: dict[str, MapIndex] = {}  # per-process cache, city → index
         # prefetch_inputs: paths still to parse (in order) and parsed frames by path
@@ -587,6 +580,13 @@ def _read_careful(path: Path, split: str) -> Scenario:
     def line_of(row: int) -> int:
         return int(row) + 2  # 1-based, after the header line
 
+    def bad_cell(
+        kind: type[InputError], problem: str, expected: str, row: int, column: str
+    ) -> InputError:
+        """``kind`` naming a cell (line, column) and its stripped text as found."""
+        found = repr(df[column][row].strip())
+        return kind(path, problem, line=line_of(row), column=column, expected=expected, found=found)
+
     # one polars pass (one collect): stripped strings, numbers, object-type codes, track ranks
     stripped = {c: pl.col(c).str.strip_chars() for c in REQUIRED_COLUMNS}
     otype_codes = {t: i for i, t in enumerate(OBJECT_TYPES)}
@@ -612,26 +612,12 @@ def _read_careful(path: Path, split: str) -> Scenario:
         bad_mask = cols[c].is_null().to_numpy() if cols[c].null_count() else None
         if bad_mask is not None:
             r = int(np.flatnonzero(bad_mask)[0])
-            raise SchemaError(
-                path,
-                "non-numeric value",
-                line=line_of(r),
-                column=c,
-                expected="a number",
-                found=repr(df[c][r].strip()),
-            )
+            raise bad_cell(SchemaError, "non-numeric value", "a number", r, c)
         arr = arr.astype(np.float64, copy=False)
         nonfinite = np.flatnonzero(~np.isfinite(arr))
         if nonfinite.size:
-            r = int(nonfinite[0])
-            raise InputError(
-                path,
-                "non-finite value (NaN coordinate or timestamp)",
-                line=line_of(r),
-                column=c,
-                expected="a finite number",
-                found=repr(df[c][r].strip()),
-            )
+            problem = "non-finite value (NaN coordinate or timestamp)"
+            raise bad_cell(InputError, problem, "a finite number", int(nonfinite[0]), c)
         numeric[c] = arr
     otype_code = cols["otype"].to_numpy()
     bad_type = np.flatnonzero(otype_code < 0)

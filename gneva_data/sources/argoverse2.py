@@ -40,7 +40,7 @@ from gneva_data.errors import InputError, MapError, SchemaError
 from gneva_data.maps.argoverse2_map import read_av2_map_json
 from gneva_data.maps.vector_map import MapIndex
 from gneva_data.scenario import Scenario
-from gneva_data.sources.base import InputItem, Rejected
+from gneva_data.sources.base import InputItem, Rejected, check_option
 from gneva_data.types import AgentType, ScenarioLabel
 
 #: Columns every AV2 scenario Parquet must have (any order; extra columns ignored).
@@ -118,22 +118,8 @@ class Argoverse2Adapter:
         self, raw_root: Path, *, targets: str = "focal", default_split: str = "train"
     ) -> None:
         self.raw_root = Path(raw_root)
-        if targets not in TARGET_POLICIES:
-            raise InputError(
-                None,
-                "unknown target policy",
-                column="targets",
-                expected=list(TARGET_POLICIES),
-                found=targets,
-            )
-        if default_split not in SPLITS:
-            raise InputError(
-                None,
-                "unknown default_split",
-                column="default_split",
-                expected=list(SPLITS),
-                found=default_split,
-            )
+        check_option("targets", targets, TARGET_POLICIES, "unknown target policy")
+        check_option("default_split", default_split, SPLITS, "unknown default_split")
         self.targets = targets
         self.default_split = default_split
         self._maps: dict[Path, Path] = {}  # scenario parquet → its map json

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
 from typing import Protocol
 
+from gneva_data.errors import InputError
 from gneva_data.maps.vector_map import MapIndex
 from gneva_data.scenario import Scenario
 
@@ -38,6 +39,19 @@ class GroupUnit(StrEnum):
 
     SCENARIO = "scenario"
     INPUT = "input"
+
+
+def check_option(option: str, value: str, allowed: Sequence[str], problem: str) -> None:
+    """Raise :class:`InputError` (no file) when an adapter option is not one of ``allowed``.
+
+    Args:
+        option: The option's name (the error's ``column``), e.g. ``default_split``.
+        value: The value given.
+        allowed: The accepted values, in the order the error lists them.
+        problem: What the error says, e.g. ``unknown default_split``.
+    """
+    if value not in allowed:
+        raise InputError(None, problem, column=option, expected=list(allowed), found=value)
 
 
 @dataclass(frozen=True)
