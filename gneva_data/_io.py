@@ -76,12 +76,23 @@ def fsync_dir(folder: str | Path) -> None:
         os.close(fd)
 
 
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
+def commit_tmp(tmp: str | Path, path: str | Path) -> None:
+    """Make a complete temporary file the final one: fsync it, rename it, fsync the folder.
+
+    For writers that must write the temporary file themselves, over many calls (the prep's
+    shard writer); :func:`atomic_path` does this on the success of its block.
+
+    Args:
+        tmp: The complete temporary file (:func:`tmp_path_for` of ``path``).
+        path: The final file (replaced if it exists).
+    """
+    fd = os.open(tmp, os.O_RDONLY)
     try:
         os.fsync(fd)
     finally:
         os.close(fd)
+    os.replace(tmp, path)
+    fsync_dir(Path(path).parent)
 
 
 @contextlib.contextmanager
@@ -104,9 +115,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         yield tmp
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-        fsync_dir(path.parent)
+        commit_tmp(tmp, path)
     except BaseException as exc:  # e.g. a full disk: never leave a half-written file
         with contextlib.suppress(OSError):
             tmp.unlink()

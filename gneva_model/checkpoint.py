@@ -12,18 +12,18 @@ Layout (``MODEL_API.md``)::
 Checkpoints are ``torch.save`` files of dicts holding only tensors, numbers, strings, lists and
 dicts (model / optimiser / scheduler state dicts, counters, RNG states), so they load with
 ``torch.load(weights_only=True)``. Every file is written to a temporary name and moved into
-place with :func:`os.replace`, so a crash never leaves a half-written checkpoint behind.
+place (:mod:`gneva_data._io`), so a crash never leaves a half-written checkpoint behind.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from gneva_data import _io
 from gneva_data.errors import ConfigError
 from gneva_model.config import GnevaConfig
 from gneva_model.model import GNeVA, GoalRegressor, build_model
@@ -42,16 +42,10 @@ def checkpoint_path(run_dir: Path, name: str) -> Path:
     return Path(run_dir) / CHECKPOINT_DIR / name
 
 
-def _atomic_tmp(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """``torch.save`` ``state`` to ``path`` atomically (temporary file + :func:`os.replace`)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _atomic_tmp(path)
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    """``torch.save`` ``state`` to ``path`` atomically (:func:`gneva_data._io.atomic_path`)."""
+    with _io.atomic_path(path) as tmp:
+        torch.save(state, tmp)
 
 
 def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -79,11 +73,8 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
 
 
 def write_json_atomic(obj: Any, path: Path) -> None:
-    """Write ``obj`` as indented JSON to ``path`` atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _atomic_tmp(path)
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    """Write ``obj`` as JSON to ``path`` atomically, indented by 2 (the run directory's format)."""
+    _io.write_json_atomic(obj, path, indent=2)
 
 
 def read_run_config(run_dir: Path) -> dict[str, Any]:

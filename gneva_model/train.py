@@ -42,6 +42,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
+from gneva_data._io import atomic_path, write_text_atomic
 from gneva_data.batch import BatchLike, batch_to
 from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError
@@ -73,12 +74,10 @@ SELECTION_NAME = "train_selection.parquet"
 
 def write_selection(run: Path, sample_ids: np.ndarray) -> Path:
     """Write the training selection's sample ids to ``run/SELECTION_NAME`` (atomically)."""
-    run.mkdir(parents=True, exist_ok=True)
     path = run / SELECTION_NAME
-    tmp = path.with_name(path.name + ".tmp")
     frame = pl.DataFrame({"sample_id": pl.Series(sample_ids, dtype=pl.String)})
-    write_parquet_sealed(frame, tmp)  # checksummed: a damaged file is an error when read
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        write_parquet_sealed(frame, tmp)  # checksummed: a damaged file is an error when read
     return path
 
 
@@ -440,9 +439,7 @@ def _trim_metrics(path: Path, global_step: int) -> None:
             continue
         if not isinstance(record, dict) or int(record.get("global_step", 0)) <= global_step:
             kept.append(line)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    tmp.write_text("".join(f"{line}\n" for line in kept), encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic("".join(f"{line}\n" for line in kept), path)
 
 
 @dataclass

@@ -7,68 +7,96 @@
     CACHE/shards/<name>     sample shards (.mcap or .parquet)
     CACHE/splits/<name>.parquet   named sample-id selections (column sample_id)
 
-Files are written to ``<final name>.tmp-<pid>`` and renamed when complete; names matching
-:data:`TMP_PATTERN` are never read as valid data.
+Files are written to ``<final name>.tmp-<pid>`` and renamed when complete
+(:mod:`gneva_data._io`); names matching :data:`TMP_PATTERN` are never read as valid data.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import polars as pl
 
-from gneva_data.errors import CacheError, os_error_naming
+from gneva_data._io import TMP_PATTERN as TMP_PATTERN
+from gneva_data._io import atomic_path, is_tmp_path, tmp_path_for
+from gneva_data._io import sha256_file as file_sha256
+from gneva_data.cache.records import ManifestRecord
+from gneva_data.errors import CacheError
 from gneva_data.sample import Sample
 
-#: Cache format written. 2: the index has ``group_id`` (the independent unit of a sample:
-#: a raw recording, a case, a sequence; hash-based held-out divisions group by it).
-FORMAT_VERSION = 2
-#: Cache formats read. A version 1 index (no ``group_id``) gets it derived on reading
-#: (:func:`derive_group_ids`).
-READABLE_FORMAT_VERSIONS = (1, 2)
-TMP_PATTERN = re.compile(r"\.tmp-\d+$")
 
+@dataclass(frozen=True)
+class IndexColumn:
+    """One column of ``index.parquet`` (docs/cache_format.md, "index.parquet").
+
+    Attributes:
+        name: Column name.
+        dtype: Its polars dtype.
+        from_sample: The value from the sample alone (what ``gneva check`` compares with the
+            decoded sample); None for the columns that say where and how the sample is stored
+            (``shard``, ``position``, ``payload_bytes``, ``group_id``: :func:`index_row`'s
+            arguments).
+        doc: What the column holds (units, frames).
+    """
+
+    name: str
+    dtype: Any
+    from_sample: Callable[[Sample], Any] | None
+    doc: str
+
+
+def _label_value(sample: Sample) -> str:
+    label = sample.scenario_label
+    return str(getattr(label, "value", label))
+
+
+#: The index columns, in order: the one table the schema, :func:`index_row` and the deep
+#: check's comparison with the decoded sample derive from.
+INDEX_TABLE: tuple[IndexColumn, ...] = (
+    IndexColumn("sample_id", pl.String, lambda s: s.sample_id, "unique sample id"),
+    IndexColumn("dataset", pl.String, lambda s: s.dataset, "canonical dataset name"),
+    IndexColumn("split", pl.String, lambda s: s.split, "train / val / test"),
+    IndexColumn("location", pl.String, lambda s: s.location, "INTERACTION location or city"),
+    IndexColumn("scenario_label", pl.String, _label_value, "a ScenarioLabel value"),
+    IndexColumn("scenario_id", pl.String, lambda s: s.scenario_id, "case / sequence id"),
+    IndexColumn("target_track_id", pl.String, lambda s: s.target_track_id, "agent row 0"),
+    IndexColumn("shard", pl.String, None, "shard file name, relative to shards/"),
+    IndexColumn("position", pl.Int64, None, "position in the shard (0-based)"),
+    IndexColumn("num_agents", pl.Int32, lambda s: s.num_agents, "A"),
+    IndexColumn("num_polylines", pl.Int32, lambda s: s.num_polylines, "P"),
+    IndexColumn("num_map_points", pl.Int32, lambda s: int(s.map_points.shape[0]), "Npts"),
+    IndexColumn("history_steps", pl.Int32, lambda s: s.history_steps, "H"),
+    IndexColumn("future_steps", pl.Int32, lambda s: s.future_steps, "T (0 on test samples)"),
+    IndexColumn("has_future", pl.Boolean, lambda s: s.has_future, "ground truth present"),
+    IndexColumn("origin_x", pl.Float64, lambda s: float(s.origin_xy[0]), "world x, m"),
+    IndexColumn("origin_y", pl.Float64, lambda s: float(s.origin_xy[1]), "world y, m"),
+    IndexColumn("heading_rad", pl.Float64, lambda s: float(s.heading_rad), "target yaw, rad"),
+    IndexColumn("map_radius_m", pl.Float64, lambda s: float(s.map_radius_m), "crop radius, m"),
+    IndexColumn("payload_bytes", pl.Int64, None, "encoded size (uncompressed), bytes"),
+    IndexColumn("group_id", pl.String, None, "the sample's independent unit"),
+)
 #: Index columns and their polars dtypes, in order.
-INDEX_SCHEMA: dict[str, Any] = {
-    "sample_id": pl.String,
-    "dataset": pl.String,
-    "split": pl.String,
-    "location": pl.String,
-    "scenario_label": pl.String,
-    "scenario_id": pl.String,
-    "target_track_id": pl.String,
-    "shard": pl.String,
-    "position": pl.Int64,
-    "num_agents": pl.Int32,
-    "num_polylines": pl.Int32,
-    "num_map_points": pl.Int32,
-    "history_steps": pl.Int32,
-    "future_steps": pl.Int32,
-    "has_future": pl.Boolean,
-    "origin_x": pl.Float64,
-    "origin_y": pl.Float64,
-    "heading_rad": pl.Float64,
-    "map_radius_m": pl.Float64,
-    "payload_bytes": pl.Int64,
-    "group_id": pl.String,
-}
+INDEX_SCHEMA: dict[str, Any] = {c.name: c.dtype for c in INDEX_TABLE}
 INDEX_COLUMNS: tuple[str, ...] = tuple(INDEX_SCHEMA)
 
-MANIFEST_KEYS = ("format_version", "dataset", "options", "sources", "inputs", "shards", "counts")
-MANIFEST_SHARD_KEYS = ("name", "format", "samples", "bytes", "sha256")
-MANIFEST_COUNT_KEYS = ("inputs", "inputs_written", "inputs_rejected", "samples")
 
+def sample_columns(sample: Sample, payload_bytes: int) -> dict[str, Any]:
+    """The index columns the sample itself records (and its encoded size), in index order.
 
-def is_tmp_path(path: str | Path) -> bool:
-    """True for temporary (incomplete) files, ``*.tmp-<pid>``."""
-    return TMP_PATTERN.search(Path(path).name) is not None
+    What ``gneva check --deep`` compares each index row with (the decoded sample and the
+    length of its payload).
+    """
+    return {
+        c.name: int(payload_bytes) if c.from_sample is None else c.from_sample(sample)
+        for c in INDEX_TABLE
+        if c.from_sample is not None or c.name == "payload_bytes"
+    }
 
 
 @dataclass(frozen=True)
@@ -111,8 +139,7 @@ class CacheLayout:
     @staticmethod
     def tmp_path_for(final: Path) -> Path:
         """Temporary sibling of ``final`` for this process (``name.tmp-<pid>``)."""
-        final = Path(final)
-        return final.with_name(f"{final.name}.tmp-{os.getpid()}")
+        return tmp_path_for(final)
 
     def stray_tmp_files(self) -> list[Path]:
         """Leftover temporary files anywhere in the cache (from an interrupted prep)."""
@@ -170,29 +197,15 @@ def index_row(
         from gneva_data.cache.codec import encode_sample
 
         payload_bytes = len(encode_sample(sample))
-    label = sample.scenario_label
-    return {
-        "sample_id": sample.sample_id,
-        "dataset": sample.dataset,
-        "split": sample.split,
-        "location": sample.location,
-        "scenario_label": str(getattr(label, "value", label)),
-        "scenario_id": sample.scenario_id,
-        "target_track_id": sample.target_track_id,
+    stored = {
         "shard": str(shard),
         "position": int(position),
-        "num_agents": sample.num_agents,
-        "num_polylines": sample.num_polylines,
-        "num_map_points": int(sample.map_points.shape[0]),
-        "history_steps": sample.history_steps,
-        "future_steps": sample.future_steps,
-        "has_future": sample.has_future,
-        "origin_x": float(sample.origin_xy[0]),
-        "origin_y": float(sample.origin_xy[1]),
-        "heading_rad": float(sample.heading_rad),
-        "map_radius_m": float(sample.map_radius_m),
         "payload_bytes": int(payload_bytes),
         "group_id": scenario_group_id(sample) if group_id is None else str(group_id),
+    }
+    return {
+        c.name: stored[c.name] if c.from_sample is None else c.from_sample(sample)
+        for c in INDEX_TABLE
     }
 
 
@@ -209,18 +222,8 @@ def write_index(rows: list[dict[str, Any]] | pl.DataFrame, path: Path) -> None:
         if missing:
             raise CacheError(f"{path}: index rows lack columns {missing}")
         df = pl.from_dicts(rows, schema=INDEX_SCHEMA) if rows else pl.DataFrame(schema=INDEX_SCHEMA)
-    tmp = CacheLayout.tmp_path_for(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    with atomic_path(path) as tmp:  # e.g. a full disk: no half-written index is left behind
         df.write_parquet(tmp, compression="zstd")
-        os.replace(tmp, path)
-    except BaseException as exc:  # e.g. a full disk: no half-written index is left behind
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        named = os_error_naming(exc, path)
-        if named is exc:
-            raise
-        raise named from exc
 
 
 #: Parquet key-value metadata key of a sealed file's content checksum.
@@ -352,68 +355,18 @@ def read_index(root: str | Path, *, verify: bool = True) -> pl.DataFrame:
     return df
 
 
-def read_manifest(root: str | Path) -> dict[str, Any]:
-    """The manifest of the cache at ``root``, with its required keys checked.
+def read_manifest(root: str | Path) -> ManifestRecord:
+    """The manifest of the cache at ``root``, validated (the one manifest reader).
 
     Raises:
-        CacheError: Missing / invalid JSON / missing keys / unsupported format version.
+        CacheError: Missing, invalid JSON, a missing key or a value of the wrong type (naming
+            the key), or a format version not in ``READABLE_FORMAT_VERSIONS``.
     """
     path = CacheLayout(Path(root)).manifest_path
     if not path.is_file():
         raise CacheError(f"{path}: cache manifest not found")
     try:
-        m = json.loads(path.read_text())
+        m = json.loads(path.read_text(encoding="utf-8"))
     except (ValueError, OSError) as e:
         raise CacheError(f"{path}: invalid manifest JSON: {e}") from e
-    if not isinstance(m, dict):
-        raise CacheError(f"{path}: manifest must be a JSON object, found {type(m).__name__}")
-    missing = [k for k in MANIFEST_KEYS if k not in m]
-    if missing:
-        raise CacheError(f"{path}: manifest lacks keys {missing}")
-    if m["format_version"] not in READABLE_FORMAT_VERSIONS:
-        readable = ", ".join(str(v) for v in READABLE_FORMAT_VERSIONS)
-        raise CacheError(
-            f"{path}: cache format version {m['format_version']}, this gneva reads {readable}"
-        )
-    if not isinstance(m["shards"], list) or not isinstance(m["counts"], dict):
-        raise CacheError(f"{path}: manifest 'shards' must be a list and 'counts' an object")
-    for i, s in enumerate(m["shards"]):
-        lack = [k for k in MANIFEST_SHARD_KEYS if not isinstance(s, dict) or k not in s]
-        if lack:
-            raise CacheError(f"{path}: manifest shards[{i}] lacks keys {lack}")
-        for key, typ in _MANIFEST_SHARD_TYPES.items():
-            if not isinstance(s[key], typ) or isinstance(s[key], bool):
-                raise CacheError(
-                    f"{path}: manifest shards[{i}].{key} must be {typ.__name__}, found {s[key]!r}"
-                )
-    lack = [k for k in MANIFEST_COUNT_KEYS if k not in m["counts"]]
-    if lack:
-        raise CacheError(f"{path}: manifest 'counts' lacks keys {lack}")
-    for key in MANIFEST_COUNT_KEYS:
-        value = m["counts"][key]
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise CacheError(f"{path}: manifest counts.{key} must be an integer, found {value!r}")
-    for key, typ in (("sources", list), ("inputs", list), ("options", dict), ("dataset", str)):
-        if not isinstance(m[key], typ):
-            raise CacheError(
-                f"{path}: manifest {key!r} must be a {typ.__name__}, found {type(m[key]).__name__}"
-            )
-    return m
-
-
-_MANIFEST_SHARD_TYPES: dict[str, type] = {
-    "name": str,
-    "format": str,
-    "samples": int,
-    "bytes": int,
-    "sha256": str,
-}
-
-
-def file_sha256(path: Path, block_bytes: int = 1 << 20) -> str:
-    """Hex sha256 of a file, read in blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(block_bytes):
-            h.update(block)
-    return h.hexdigest()
+    return ManifestRecord.from_json(m, source=path)

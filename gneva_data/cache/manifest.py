@@ -1,7 +1,9 @@
 """The cache manifest (``CACHE/manifest.json``): what was prepared, from what, and what was rejected.
 
-Shape (``format_version`` 2; version 1 had no ``split_policy`` per input and no
-``group_id`` index column)::
+The manifest is a :class:`~gneva_data.cache.records.ManifestRecord` (its entries are the
+records of :mod:`gneva_data.cache.records`); JSON shape (``format_version``
+:data:`~gneva_data.cache.records.CACHE_FORMAT_VERSION`; version 1 had no ``split_policy`` per
+input and no ``group_id`` index column)::
 
     {"format_version": 2, "gneva_version": str, "created_utc": str, "dataset": str,
      "options": {...prep options...},
@@ -26,25 +28,27 @@ checksum that ``gneva check`` verifies):
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import hashlib
 import json
-import os
 from collections.abc import Iterable, Mapping
+from dataclasses import replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from gneva_data.errors import CacheError, os_error_naming
-
-MANIFEST_FORMAT_VERSION = 2
-#: Manifest versions :func:`load_manifest` reads.
-READABLE_MANIFEST_VERSIONS = (1, 2)
-
-#: Values of ``inputs[*].status``.
-STATUS_WRITTEN = "written"
-STATUS_REJECTED = "rejected"
+from gneva_data._io import file_digest, write_json_atomic
+from gneva_data.cache.records import (
+    CACHE_FORMAT_VERSION,
+    MANIFEST_SHA256_KEY,
+    Counts,
+    InputEntry,
+    InputStatus,
+    ManifestRecord,
+    ShardEntry,
+    SourceEntry,
+)
+from gneva_data.errors import CacheError
 
 
 def gneva_version() -> str:
@@ -59,93 +63,55 @@ def build_manifest(
     *,
     dataset: str,
     options: Mapping[str, Any],
-    sources: Iterable[Mapping[str, Any]],
-    inputs: Iterable[Mapping[str, Any]],
-    shards: Iterable[Mapping[str, Any]],
+    sources: Iterable[SourceEntry],
+    inputs: Iterable[InputEntry],
+    shards: Iterable[ShardEntry],
     created_utc: str | None = None,
-) -> dict[str, Any]:
-    """Assemble the manifest dict (lists sorted by key / name) and check its counts.
+) -> ManifestRecord:
+    """Assemble the manifest (lists sorted by key / name) and check its counts.
 
     Raises:
-        CacheError: an input has an unknown status, or the counts do not add up.
+        CacheError: an input key appears twice, or the counts do not add up.
     """
-    inputs_l = sorted((dict(i) for i in inputs), key=lambda i: str(i["key"]))
-    sources_l = sorted((dict(s) for s in sources), key=lambda s: str(s["key"]))
-    shards_l = sorted((dict(s) for s in shards), key=lambda s: str(s["name"]))
-    for item in inputs_l:
-        if item["status"] not in (STATUS_WRITTEN, STATUS_REJECTED):
-            raise CacheError(f"manifest input {item['key']}: unknown status {item['status']!r}")
-    keys = [i["key"] for i in inputs_l]
+    inputs_l = tuple(sorted(inputs, key=lambda i: i.key))
+    sources_l = tuple(sorted(sources, key=lambda s: s.key))
+    shards_l = tuple(sorted(shards, key=lambda s: s.name))
+    keys = [i.key for i in inputs_l]
     if len(set(keys)) != len(keys):
         raise CacheError("manifest: an input key appears more than once")
-    written = sum(1 for i in inputs_l if i["status"] == STATUS_WRITTEN)
-    rejected = sum(1 for i in inputs_l if i["status"] == STATUS_REJECTED)
-    samples = sum(int(i["samples"]) for i in inputs_l)
-    scen_rej = sum(len(i["rejected_scenarios"]) for i in inputs_l)
-    shard_samples = sum(int(s["samples"]) for s in shards_l)
-    counts = {
-        "inputs": len(inputs_l),
-        "inputs_written": written,
-        "inputs_rejected": rejected,
-        "samples": samples,
-        "scenarios_rejected": scen_rej,
-    }
+    written = sum(1 for i in inputs_l if i.status == InputStatus.WRITTEN)
+    rejected = sum(1 for i in inputs_l if i.status == InputStatus.REJECTED)
+    samples = sum(i.samples for i in inputs_l)
+    shard_samples = sum(s.samples for s in shards_l)
+    counts = Counts(
+        inputs=len(inputs_l),
+        inputs_written=written,
+        inputs_rejected=rejected,
+        samples=samples,
+        scenarios_rejected=sum(len(i.rejected_scenarios) for i in inputs_l),
+    )
     if written + rejected != len(inputs_l) or shard_samples != samples:
         raise CacheError(
-            f"manifest counts do not add up: {counts}, samples in shards {shard_samples}"
+            f"manifest counts do not add up: {counts.to_json()}, samples in shards {shard_samples}"
         )
-    return {
-        "format_version": MANIFEST_FORMAT_VERSION,
-        "gneva_version": gneva_version(),
-        "created_utc": created_utc
+    return ManifestRecord(
+        format_version=CACHE_FORMAT_VERSION,
+        gneva_version=gneva_version(),
+        created_utc=created_utc
         or _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
-        "dataset": dataset,
-        "options": dict(options),
-        "sources": sources_l,
-        "inputs": inputs_l,
-        "shards": shards_l,
-        "counts": counts,
-    }
+        dataset=dataset,
+        options=dict(options),
+        sources=sources_l,
+        inputs=inputs_l,
+        shards=shards_l,
+        counts=counts,
+    )
 
 
-def write_json_atomic(obj: Any, path: Path) -> None:
-    """Write ``obj`` as JSON to ``path`` via a temporary file + ``os.replace`` (never half-written)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")  # matches layout.TMP_PATTERN
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(obj, f, indent=1, sort_keys=True, allow_nan=True)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:  # e.g. a full disk: never leave a half-written file
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        named = os_error_naming(exc, path)
-        if named is exc:
-            raise
-        raise named from exc
-
-
-#: Key of the manifest's checksum of its own content.
-MANIFEST_SHA256_KEY = "manifest_sha256"
-#: Key of the checksums of the index and the prep state files.
-FILES_KEY = "files"
 #: Cache files (relative to the cache root) whose checksums ``files`` records, besides the
 #: shards (which ``shards`` covers): the index and the prep state.
 INDEX_FILE = "index.parquet"
 PREP_STATE_DIR = "prep_units"
-
-
-def _file_digest(path: Path) -> dict[str, Any]:
-    h = hashlib.sha256()
-    size = 0
-    with open(path, "rb") as f:
-        while block := f.read(1 << 20):
-            h.update(block)
-            size += len(block)
-    return {"bytes": size, "sha256": h.hexdigest()}
 
 
 def checksummed_files(root: Path) -> list[str]:
@@ -165,62 +131,44 @@ def checksummed_files(root: Path) -> list[str]:
 
 def file_checksums(root: Path) -> dict[str, dict[str, Any]]:
     """``{relative path: {"bytes", "sha256"}}`` of :func:`checksummed_files`."""
-    return {rel: _file_digest(Path(root) / rel) for rel in checksummed_files(root)}
+    checksums: dict[str, dict[str, Any]] = {}
+    for rel in checksummed_files(root):
+        size, sha = file_digest(Path(root) / rel)
+        checksums[rel] = {"bytes": size, "sha256": sha}
+    return checksums
 
 
-def manifest_content_sha256(manifest: Mapping[str, Any]) -> str:
+def manifest_content_sha256(manifest: ManifestRecord) -> str:
     """sha256 of the manifest's content without its own checksum key (canonical JSON)."""
-    body = {k: v for k, v in manifest.items() if k != MANIFEST_SHA256_KEY}
+    body = {k: v for k, v in manifest.to_json().items() if k != MANIFEST_SHA256_KEY}
     blob = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=True)
     return hashlib.sha256(blob.encode("utf-8")).hexdigest()
 
 
-def seal_manifest(manifest: Mapping[str, Any], root: Path) -> dict[str, Any]:
-    """Return a copy of ``manifest`` with its checksums set.
+def seal_manifest(manifest: ManifestRecord, root: Path) -> ManifestRecord:
+    """Return ``manifest`` with its checksums set.
 
     ``files`` gets the checksums of the index and prep state under ``root``,
     ``manifest_sha256`` the checksum of the manifest's own content.
     """
-    sealed = {k: v for k, v in manifest.items() if k != MANIFEST_SHA256_KEY}
-    sealed[FILES_KEY] = file_checksums(root)
-    sealed[MANIFEST_SHA256_KEY] = manifest_content_sha256(sealed)
-    return sealed
+    sealed = replace(manifest, files=file_checksums(root), manifest_sha256=None)
+    return replace(sealed, manifest_sha256=manifest_content_sha256(sealed))
 
 
-def write_manifest(manifest: Mapping[str, Any], path: Path) -> None:
+def write_manifest(manifest: ManifestRecord, path: Path) -> None:
     """Write the manifest atomically, sealed (:func:`seal_manifest`).
 
     The checksums cover the files next to ``path`` *as they are now*, so write the index
     (and the prep state) first: ``merge`` writes ``index.parquet``, then the manifest.
     """
     path = Path(path)
-    write_json_atomic(seal_manifest(manifest, path.parent), path)
+    write_json_atomic(seal_manifest(manifest, path.parent).to_json(), path)
 
 
-def load_manifest(path: Path) -> dict[str, Any]:
-    """Read a manifest written by :func:`write_manifest`.
-
-    Raises:
-        CacheError: missing, not JSON, or an unsupported ``format_version``.
-    """
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CacheError(f"{path}: manifest not found (run `gneva prep` first)") from None
-    except (OSError, ValueError) as exc:
-        raise CacheError(f"{path}: manifest is not readable JSON: {exc}") from None
-    if not isinstance(data, dict) or data.get("format_version") not in READABLE_MANIFEST_VERSIONS:
-        found = data.get("format_version") if isinstance(data, dict) else type(data).__name__
-        raise CacheError(
-            f"{path}: unsupported manifest format_version (expected one of "
-            f"{READABLE_MANIFEST_VERSIONS}, found {found})"
-        )
-    return data
-
-
-def without_volatile(manifest: Mapping[str, Any]) -> dict[str, Any]:
-    """The manifest without the fields that legitimately differ between equal runs.
+def without_volatile(manifest: ManifestRecord) -> dict[str, Any]:
+    """The manifest's JSON without the fields that legitimately differ between equal runs.
 
     These are ``created_utc`` and ``manifest_sha256`` (which covers it).
     """
-    return {k: v for k, v in manifest.items() if k not in ("created_utc", MANIFEST_SHA256_KEY)}
+    volatile = ("created_utc", MANIFEST_SHA256_KEY)
+    return {k: v for k, v in manifest.to_json().items() if k not in volatile}

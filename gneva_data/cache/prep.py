@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from gneva_data._io import commit_tmp, file_digest, write_json_atomic, write_text_atomic
 from gneva_data.cache.coverage import MANIFEST_KEY as COVERAGE_KEY
 from gneva_data.cache.coverage import Coverage, merge_coverage, uncovered_reason
 from gneva_data.cache.guard import check_out_folder, prep_lock, validate_prep_options
@@ -56,7 +57,6 @@ from gneva_data.cache.manifest import (
     STATUS_REJECTED,
     STATUS_WRITTEN,
     build_manifest,
-    write_json_atomic,
     write_manifest,
 )
 from gneva_data.cache.rerun import (
@@ -260,16 +260,6 @@ def _shard_file_name(unit: WorkUnit, fmt: ShardFormat) -> str:
     return f"{unit.name}.{ShardFormat(fmt).value}"
 
 
-def _file_digest(path: Path) -> tuple[int, str]:
-    h = hashlib.sha256()
-    size = 0
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            h.update(chunk)
-            size += len(chunk)
-    return size, h.hexdigest()
-
-
 def _remove(path: Path) -> None:
     with contextlib.suppress(FileNotFoundError):
         path.unlink()
@@ -417,8 +407,8 @@ def _run_unit_once(
             _remove(tmp)
     shard_entry: dict[str, Any] | None = None
     if rows:
-        nbytes, sha = _file_digest(tmp)
-        os.replace(tmp, final)
+        nbytes, sha = file_digest(tmp)
+        commit_tmp(tmp, final)
         shard_entry = {
             "name": shard_name,
             "format": ShardFormat(ctx.fmt).value,
@@ -468,19 +458,8 @@ def run_unit(adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext) -> dict[
     blob = json.dumps(sidecar, sort_keys=True, default=_json_default, allow_nan=True)
     sidecar = seal_sidecar(json.loads(blob))  # its own sha256: a changed sidecar is redone
     blob = json.dumps(sidecar, sort_keys=True, allow_nan=True)
-    _write_text_atomic(blob + "\n", sidecar_path(ctx.out, unit.name))
+    write_text_atomic(blob + "\n", sidecar_path(ctx.out, unit.name))
     return _summary(sidecar)
-
-
-def _write_text_atomic(text: str, path: Path) -> None:
-    """Write ``text`` to ``path`` via ``path.tmp-<pid>`` + fsync + ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = CacheLayout.tmp_path_for(path)
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _summary(sidecar: dict[str, Any]) -> dict[str, Any]:

@@ -25,8 +25,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from gneva_data.cache.layout import CacheLayout, file_sha256
-from gneva_data.cache.manifest import write_json_atomic
+from gneva_data._io import file_digest, sha256_file, write_json_atomic
+from gneva_data.cache.layout import CacheLayout
 
 #: Sidecar key of the sidecar's own checksum.
 SIDECAR_SHA256_KEY = "sidecar_sha256"
@@ -50,12 +50,7 @@ def seal_sidecar(sidecar: Mapping[str, Any]) -> dict[str, Any]:
 def source_entry(key: str, path: Path) -> dict[str, Any]:
     """``{"key", "bytes", "sha256"}`` of an input file, or with ``error`` if it cannot be read."""
     try:
-        h = hashlib.sha256()
-        size = 0
-        with open(path, "rb") as f:
-            while block := f.read(1 << 20):
-                h.update(block)
-                size += len(block)
+        size, sha = file_digest(path)
     except OSError as e:
         why = e.strerror or str(e)
         path = Path(path)
@@ -63,7 +58,7 @@ def source_entry(key: str, path: Path) -> dict[str, Any]:
             with contextlib.suppress(OSError):
                 why = f"{why} (a symbolic link to {os.readlink(path)}, which cannot be followed)"
         return {"key": key, "bytes": None, "sha256": None, "error": why}
-    return {"key": key, "bytes": size, "sha256": h.hexdigest()}
+    return {"key": key, "bytes": size, "sha256": sha}
 
 
 def stale_reason(
@@ -106,7 +101,7 @@ def stale_reason(
             return f"its shard {shard['name']} is missing"
         if path.stat().st_size != shard["bytes"]:
             return f"its shard {shard['name']} has the wrong size (cut off or replaced)"
-        if file_sha256(path) != shard["sha256"]:
+        if sha256_file(path) != shard["sha256"]:
             return f"its shard {shard['name']} was modified or damaged (sha256)"
     return None
 

@@ -12,14 +12,13 @@ Parquet shards: one row per sample, columns ``sample_id`` (string) and ``payload
 the same bytes), zstd, row groups of :data:`PARQUET_ROW_GROUP_ROWS` rows, page checksums on;
 file key-value metadata holds the schema name / version / encoding and the schema JSON.
 
-Writers write exactly the path they are given; callers write to
-:meth:`CacheLayout.tmp_path_for` and rename when complete.
+Writers write exactly the path they are given; callers write to a temporary name and
+rename it when complete (:func:`write_shard`, :mod:`gneva_data._io`).
 """
 
 from __future__ import annotations
 
 import io
-import os
 import struct
 import zlib
 from collections import OrderedDict
@@ -38,6 +37,7 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, DataEnd, Header, Schema, Statistics, SummaryOffset
 
+from gneva_data._io import atomic_path
 from gneva_data.cache.codec import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
@@ -664,17 +664,14 @@ class ShardReader:
 
 
 def write_shard(path: Path, samples: Iterable[Sample], fmt: ShardFormat) -> list[int]:
-    """Write ``samples`` to a new shard at ``path`` via ``path.tmp-<pid>`` + rename.
+    """Write ``samples`` to a new shard at ``path`` atomically (:func:`gneva_data._io.atomic_path`).
 
     Returns:
         The encoded size of each sample (``payload_bytes`` of its index row), in order.
     """
-    path = Path(path)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
     sizes: list[int] = []
-    with open_shard_writer(tmp, fmt) as w:
+    with atomic_path(path) as tmp, open_shard_writer(tmp, fmt) as w:
         for s in samples:
             w.write(s)
             sizes.append(w.last_payload_bytes)
-    os.replace(tmp, path)
     return sizes

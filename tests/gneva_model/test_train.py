@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from gneva_data._io import is_tmp_path
 from gneva_data.cache.layout import CacheLayout, index_row, write_index
 from gneva_data.cache.shards import ShardFormat, open_shard_writer
 from gneva_data.dataset import collate
@@ -93,7 +94,7 @@ def test_run_dir_layout_and_load_run(tmp_path: Path) -> None:
     final = _state(checkpoint_path(run, FINAL))
     for k, v in model.state_dict().items():
         assert torch.equal(v, final[k]), k
-    assert not any(p.name.startswith(".") for p in (run / "checkpoints").iterdir())  # no tmp left
+    assert not any(is_tmp_path(p) for p in run.rglob("*"))  # no temporary file left
 
 
 @pytest.mark.parametrize(
