@@ -21,6 +21,7 @@ import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypedDict, Unpack
 
 import numpy as np
 import polars as pl
@@ -60,6 +61,26 @@ def _available(df: pl.DataFrame, column: str) -> list[str]:
 
 def _label_value(label: str | ScenarioLabel) -> str:
     return str(label.value if isinstance(label, ScenarioLabel) else label).strip().lower()
+
+
+class SampleFilters(TypedDict, total=False):
+    """The filters of :func:`select_samples`, as :func:`write_split` passes them on.
+
+    Attributes:
+        scenario: Scenario label to keep (``intersection``, ``roundabout``, ...).
+        from_split: Keep only samples of this data split (``train``, ``val``, ``test``).
+        locations: Keep only these locations / cities (list or comma-separated).
+        exclude_locations: Drop these locations / cities.
+        dataset: Keep only this dataset (``interaction``, ``argoverse1``).
+        hash_range: Keep a deterministic fraction ``[a, b)`` of the selection.
+    """
+
+    scenario: str | ScenarioLabel | None
+    from_split: str | None
+    locations: str | Sequence[str] | None
+    exclude_locations: str | Sequence[str] | None
+    dataset: str | None
+    hash_range: tuple[float, float] | None
 
 
 def select_samples(
@@ -199,29 +220,14 @@ def write_split_frame(cache: Path, name: str, frame: pl.DataFrame) -> Path:
     return path
 
 
-def write_split(
-    cache: Path,
-    name: str | None = None,
-    *,
-    scenario: str | ScenarioLabel | None = None,
-    from_split: str | None = None,
-    locations: str | Sequence[str] | None = None,
-    exclude_locations: str | Sequence[str] | None = None,
-    dataset: str | None = None,
-    hash_range: tuple[float, float] | None = None,
-) -> Path:
+def write_split(cache: Path, name: str | None = None, **filters: Unpack[SampleFilters]) -> Path:
     """Select samples of ``cache`` and write them as split ``name``.
 
     Args:
         cache: Cache folder (with index.parquet).
         name: Split name; default :func:`default_split_name` (e.g. ``roundabout_train``).
-        scenario: Scenario label to keep (``intersection``, ``roundabout``, ...).
-        from_split: Keep only samples of this data split (``train``, ``val``, ``test``).
-        locations: Keep only these locations / cities (list or comma-separated).
-        exclude_locations: Drop these locations / cities.
-        dataset: Keep only this dataset (``interaction``, ``argoverse1``).
-        hash_range: Keep a deterministic fraction ``[a, b)`` of the selection (see
-            :func:`select_samples`).
+        **filters: The filters of :func:`select_samples` (:class:`SampleFilters`: ``scenario``,
+            ``from_split``, ``locations``, ``exclude_locations``, ``dataset``, ``hash_range``).
 
     Returns:
         Path of the written ``CACHE/splits/NAME.parquet``.
@@ -230,17 +236,9 @@ def write_split(
         ConfigError: unknown label / location / split, or an empty selection.
     """
     cache = Path(cache)
-    frame = select_samples(
-        read_index(cache),
-        scenario=scenario,
-        from_split=from_split,
-        locations=locations,
-        exclude_locations=exclude_locations,
-        dataset=dataset,
-        hash_range=hash_range,
-        where=str(cache),
-    )
-    return write_split_frame(cache, name or default_split_name(scenario, from_split), frame)
+    frame = select_samples(read_index(cache), where=str(cache), **filters)
+    name = name or default_split_name(filters.get("scenario"), filters.get("from_split"))
+    return write_split_frame(cache, name, frame)
 
 
 def read_split(path: Path) -> pl.DataFrame:
