@@ -8,15 +8,19 @@ from typing import Any
 
 import click
 from gneva_cli.errors import reports_errors
+from gneva_cli.options import BATCH_SIZE, CACHE, NO_PROGRESS, K, options, shown
 
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
 from gneva_model.config import (
     DEFAULT_NMS_IOU,
     DEFAULT_NMS_RADIUS_M,
+    GROUP_BY,
     PAPER_NMS_IOU,
     PAPER_NMS_RADIUS_M,
+    EvalOptions,
 )
+from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES
 
 SUBMISSION_FUTURE_STEPS = 30  # INTERACTION / Argoverse 1: 3 s at 10 Hz
 
@@ -62,170 +66,181 @@ def _write_text(path: Path, text: str) -> None:
 
 
 @click.command("eval")
-@click.option("--run", "run", type=click.Path(path_type=Path), help="Run directory (gneva train).")
-@click.option("--cache", type=click.Path(path_type=Path), required=True, help="Cache folder.")
-@click.option(
-    "--split",
-    default="val",
-    show_default=True,
-    help="train / val / test, or a split file name under CACHE/splits.",
+@options(
+    click.option(
+        "--run", "run", type=click.Path(path_type=Path), help="Run directory (gneva train)."
+    ),
+    CACHE,
+    shown("--split", "val", help="train / val / test, or a split file name under CACHE/splits."),
+    click.option(
+        "--scenario",
+        type=click.Choice([m.value for m in ScenarioLabel]),
+        help="Keep only samples with this scenario label.",
+    ),
+    click.option("--by", type=click.Choice(list(GROUP_BY)), help="Extra tables per group."),
+    shown("--metrics", "all", help="Metric columns.", type=click.Choice(list(METRIC_SET_NAMES))),
+    click.option("--out", type=click.Path(path_type=Path), help="Write the metrics as JSON."),
+    click.option("--markdown", type=click.Path(path_type=Path), help="Write the markdown tables."),
+    click.option(
+        "--submission",
+        type=click.Path(path_type=Path),
+        help="Also write INTERACTION submission CSVs (<LOCATION>_sub.csv) to this folder.",
+    ),
+    BATCH_SIZE,
+    click.option(
+        "--history-steps",
+        type=click.IntRange(min=1),
+        help="Cut histories to N steps [default: the run's training history].",
+    ),
+    K,
+    shown(
+        "--nms-radius-m",
+        DEFAULT_NMS_RADIUS_M,
+        help=f"NMS goal sampling: circle radius r (paper: {PAPER_NMS_RADIUS_M} m).",
+        type=click.FloatRange(min=0.0, min_open=True),
+    ),
+    shown(
+        "--nms-iou",
+        DEFAULT_NMS_IOU,
+        help=f"NMS goal sampling: IoU threshold γ (paper: {PAPER_NMS_IOU}).",
+        type=click.FloatRange(0.0, 1.0, max_open=True),
+    ),
+    shown("--device", "cpu", help="torch device of the model."),
+    click.option("--baselines-only", is_flag=True, help="Only the constant-velocity baselines."),
+    NO_PROGRESS,
+    click.option(
+        "--runs", help="Cross-scenario matrix: name=RUN,... (rows; use with --matrix-splits)."
+    ),
+    click.option(
+        "--matrix-splits",
+        help="Cross-scenario matrix columns: name=SPLIT,... (e.g. roundabout=val_roundabout).",
+    ),
+    shown("--metric", MATRIX_METRIC, help="Matrix cell metric."),
 )
-@click.option(
-    "--scenario",
-    type=click.Choice([m.value for m in ScenarioLabel]),
-    help="Keep only samples with this scenario label.",
-)
-@click.option("--by", type=click.Choice(["label", "location"]), help="Extra tables per group.")
-@click.option(
-    "--metrics",
-    type=click.Choice(["interaction", "argoverse", "all"]),
-    default="all",
-    show_default=True,
-    help="Metric columns.",
-)
-@click.option("--out", type=click.Path(path_type=Path), help="Write the metrics as JSON.")
-@click.option("--markdown", type=click.Path(path_type=Path), help="Write the markdown tables.")
-@click.option(
-    "--submission",
-    type=click.Path(path_type=Path),
-    help="Also write INTERACTION submission CSVs (<LOCATION>_sub.csv) to this folder.",
-)
-@click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
-@click.option(
-    "--history-steps",
-    type=click.IntRange(min=1),
-    help="Cut histories to N steps [default: the run's training history].",
-)
-@click.option("--k", "k", type=click.IntRange(1, 6), default=6, show_default=True, help="Goals K.")
-@click.option(
-    "--nms-radius-m",
-    type=click.FloatRange(min=0.0, min_open=True),
-    default=DEFAULT_NMS_RADIUS_M,
-    show_default=True,
-    help=f"NMS goal sampling: circle radius r (paper: {PAPER_NMS_RADIUS_M} m).",
-)
-@click.option(
-    "--nms-iou",
-    type=click.FloatRange(0.0, 1.0, max_open=True),
-    default=DEFAULT_NMS_IOU,
-    show_default=True,
-    help=f"NMS goal sampling: IoU threshold γ (paper: {PAPER_NMS_IOU}).",
-)
-@click.option("--device", default="cpu", show_default=True, help="torch device of the model.")
-@click.option("--baselines-only", is_flag=True, help="Only the constant-velocity baselines.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
-@click.option(
-    "--runs",
-    help="Cross-scenario matrix: name=RUN,... (rows; use with --matrix-splits).",
-)
-@click.option(
-    "--matrix-splits",
-    help="Cross-scenario matrix columns: name=SPLIT,... (e.g. roundabout=val_roundabout).",
-)
-@click.option("--metric", default="minFDE6", show_default=True, help="Matrix cell metric.")
 @reports_errors
-def eval_cmd(
-    run: Path | None,
-    cache: Path,
-    split: str,
-    scenario: str | None,
-    by: str | None,
-    metrics: str,
-    out: Path | None,
-    markdown: Path | None,
-    submission: Path | None,
-    batch_size: int,
-    history_steps: int | None,
-    k: int,
-    nms_radius_m: float,
-    nms_iou: float,
-    device: str,
-    baselines_only: bool,
-    no_progress: bool,
-    runs: str | None,
-    matrix_splits: str | None,
-    metric: str,
-) -> None:
+def eval_cmd(**params: Any) -> None:
     """Evaluate a run (and the CV baselines) on a cache split; print markdown tables."""
+    opts = _eval_options(params)
+    if opts.is_matrix:
+        _eval_matrix(opts)
+        return
     from gneva_model import evaluate as ev
 
-    progress = not no_progress
-    if runs is not None or matrix_splits is not None:
-        if runs is None or matrix_splits is None:
-            raise click.UsageError("--runs and --matrix-splits go together")
-        md, table = ev.cross_scenario_matrix(
-            {n: Path(p) for n, p in _pairs(runs, "--runs").items()},
-            cache,
-            _pairs(matrix_splits, "--matrix-splits"),
-            metric=metric,
-            batch_size=batch_size,
-            history_steps=history_steps,
-            progress=progress,
-        )
-        click.echo(md)
-        if out is not None:
-            _write_text(out, json.dumps({"metric": metric, "matrix": table}, indent=2) + "\n")
-        if markdown is not None:
-            _write_text(markdown, md)
-        return
-
-    model = None
-    config: dict[str, Any] | None = None
-    trained_ids: set[str] | None = None
-    if not baselines_only:
-        if run is None:
-            raise click.UsageError("--run is required unless --baselines-only is given")
-        from gneva_model.checkpoint import load_run
-        from gneva_model.train import read_selection
-
-        model, config = load_run(run, map_location=device)
-        trained_ids = read_selection(run)
+    model, config, trained_ids = _load_model(opts)
     dataset = ev.open_dataset(
-        cache, split, scenario=scenario, history_steps=_history_steps(history_steps, config)
+        opts.cache,
+        opts.split,
+        scenario=opts.scenario,
+        history_steps=_history_steps(opts.history_steps, config),
     )
     with_future = int(dataset.index["has_future"].sum())
-    if with_future == 0 and submission is None:
+    if with_future == 0 and opts.submission is None:
         raise GnevaError(
-            f"split {split!r} of {cache} has no ground-truth futures (a test split?): "
+            f"split {opts.split!r} of {opts.cache} has no ground-truth futures (a test split?): "
             "nothing to evaluate; use --submission DIR to write predictions"
         )
     if with_future > 0:
-        result = ev.evaluate(
-            model,
-            dataset,
-            batch_size=batch_size,
-            by=by,
-            metrics=metrics,
-            k=k,
-            radius_m=nms_radius_m,
-            iou_threshold=nms_iou,
-            progress=progress,
-            split=split if scenario is None else f"{split} ({scenario})",
-            trained_ids=trained_ids,
-        )
-        for warning in result.warnings:
-            click.echo(f"warning: {run}: {warning}", err=True)
-        md = result.to_markdown()
-        click.echo(md)
-        if out is not None:
-            js = result.to_json()
-            js.update(run=None if run is None else str(run), cache=str(cache))
-            _write_text(out, json.dumps(js, indent=2, allow_nan=False) + "\n")
-        if markdown is not None:
-            _write_text(markdown, md)
-    if submission is not None:
-        from gneva_model.submission import iter_predictions, write_submission
+        _eval_tables(opts, model, dataset, trained_ids)
+    if opts.submission is not None:
+        _eval_submission(opts, model, dataset, opts.submission)
 
-        if model is not None:
-            predictor = ev.gneva_predictor(model, k=k, radius_m=nms_radius_m, iou_threshold=nms_iou)
-        else:
-            predictor = ev.baseline_predictors(k, SUBMISSION_FUTURE_STEPS)[ev.cv_k_name(k)]
-        paths = write_submission(
-            iter_predictions(predictor, dataset, batch_size=batch_size, progress=progress),
-            submission,
+
+def _eval_options(params: dict[str, Any]) -> EvalOptions:
+    """The :class:`EvalOptions` of ``gneva eval``'s click parameters (``--runs`` etc. parsed)."""
+    runs, matrix_splits = params.pop("runs"), params.pop("matrix_splits")
+    if runs is not None or matrix_splits is not None:
+        if runs is None or matrix_splits is None:
+            raise click.UsageError("--runs and --matrix-splits go together")
+        runs = {n: Path(p) for n, p in _pairs(runs, "--runs").items()}
+        matrix_splits = _pairs(matrix_splits, "--matrix-splits")
+    return EvalOptions(
+        **params,
+        progress=not params.pop("no_progress"),
+        runs=runs,
+        matrix_splits=matrix_splits,
+    )
+
+
+def _eval_matrix(opts: EvalOptions) -> None:
+    """``gneva eval --runs ... --matrix-splits ...``: print (and write) the matrix."""
+    from gneva_model import evaluate as ev
+
+    assert opts.runs is not None and opts.matrix_splits is not None
+    md, table = ev.cross_scenario_matrix(
+        opts.runs,
+        opts.cache,
+        opts.matrix_splits,
+        metric=opts.metric,
+        batch_size=opts.batch_size,
+        history_steps=opts.history_steps,
+        progress=opts.progress,
+    )
+    click.echo(md)
+    if opts.out is not None:
+        _write_text(opts.out, json.dumps({"metric": opts.metric, "matrix": table}, indent=2) + "\n")
+    if opts.markdown is not None:
+        _write_text(opts.markdown, md)
+
+
+def _load_model(opts: EvalOptions) -> tuple[Any, dict[str, Any] | None, set[str] | None]:
+    """(model, its run config, the sample ids it was trained on); all None with --baselines-only."""
+    if opts.baselines_only:
+        return None, None, None
+    if opts.run is None:
+        raise click.UsageError("--run is required unless --baselines-only is given")
+    from gneva_model.checkpoint import load_run
+    from gneva_model.train import read_selection
+
+    model, config = load_run(opts.run, map_location=opts.device)
+    return model, config, read_selection(opts.run)
+
+
+def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[str] | None) -> None:
+    """Evaluate the model and the baselines; print the tables, write --out / --markdown."""
+    from gneva_model import evaluate as ev
+
+    result = ev.evaluate(
+        model,
+        dataset,
+        batch_size=opts.batch_size,
+        by=opts.by,
+        metrics=opts.metrics,
+        k=opts.k,
+        radius_m=opts.nms_radius_m,
+        iou_threshold=opts.nms_iou,
+        progress=opts.progress,
+        split=opts.split_label,
+        trained_ids=trained_ids,
+    )
+    for warning in result.warnings:
+        click.echo(f"warning: {opts.run}: {warning}", err=True)
+    md = result.to_markdown()
+    click.echo(md)
+    if opts.out is not None:
+        js = result.to_json()
+        js.update(run=None if opts.run is None else str(opts.run), cache=str(opts.cache))
+        _write_text(opts.out, json.dumps(js, indent=2, allow_nan=False) + "\n")
+    if opts.markdown is not None:
+        _write_text(opts.markdown, md)
+
+
+def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) -> None:
+    """Write the INTERACTION submission CSVs of the model (else CV-K) into ``folder``."""
+    from gneva_model import evaluate as ev
+    from gneva_model.submission import iter_predictions, write_submission
+
+    if model is not None:
+        predictor = ev.gneva_predictor(
+            model, k=opts.k, radius_m=opts.nms_radius_m, iou_threshold=opts.nms_iou
         )
-        for p in paths:
-            click.echo(f"wrote {p}")
+    else:
+        predictor = ev.baseline_predictors(opts.k, SUBMISSION_FUTURE_STEPS)[ev.cv_k_name(opts.k)]
+    paths = write_submission(
+        iter_predictions(predictor, dataset, batch_size=opts.batch_size, progress=opts.progress),
+        folder,
+    )
+    for p in paths:
+        click.echo(f"wrote {p}")
 
 
 @click.command("viz")

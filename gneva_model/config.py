@@ -1,14 +1,20 @@
-"""Model and training configuration (typed dataclasses with validated dict round trips)."""
+"""Model and training configuration (typed dataclasses with validated dict round trips).
+
+Also the inference defaults (NMS) and :class:`EvalOptions`, the options of ``gneva eval``.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Self
+from pathlib import Path
+from typing import Any, ClassVar, Self
 
 from gneva_data.errors import ConfigError
 from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType
+from gneva_model.metrics import MATRIX_METRIC
 
 
 def _from_dict(cls: type, data: dict[str, Any], section: str) -> Any:
@@ -50,6 +56,22 @@ def _from_dict(cls: type, data: dict[str, Any], section: str) -> Any:
     return obj
 
 
+class _ConfigSection:
+    """The dict round trip of a config dataclass, one section (``SECTION``) of config.json."""
+
+    #: The config.json section (``"model"`` / ``"train"``), also named in error messages.
+    SECTION: ClassVar[str]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable dict."""
+        return dataclasses.asdict(self)  # type: ignore[call-overload]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Self:
+        """Inverse of :meth:`to_dict`; raises :class:`ConfigError` on unknown keys / bad values."""
+        return _from_dict(cls, data, cls.SECTION)  # type: ignore[no-any-return]
+
+
 #: The paper's NMS goal sampling: circle radius r (m) and IoU threshold γ (Algorithm 1).
 PAPER_NMS_RADIUS_M = 2.0
 PAPER_NMS_IOU = 0.0
@@ -66,7 +88,7 @@ HEADS = ("gneva", "regression")
 
 
 @dataclass
-class GnevaConfig:
+class GnevaConfig(_ConfigSection):
     """Sizes of the GNeVA network (paper defaults).
 
     Attributes:
@@ -112,6 +134,8 @@ class GnevaConfig:
     prior_beta0_init: float = 1e-3
     head: str = "gneva"
 
+    SECTION: ClassVar[str] = "model"
+
     def validate(self) -> Self:
         """Raise :class:`ConfigError` if a size is not usable."""
         for name in (
@@ -151,21 +175,14 @@ class GnevaConfig:
             raise ConfigError(f"model config: head must be one of {HEADS}, found {self.head!r}")
         return self
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-serialisable dict."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> GnevaConfig:
-        """Inverse of :meth:`to_dict`; raises :class:`ConfigError` on unknown keys / bad values."""
-        return _from_dict(cls, data, "model")  # type: ignore[no-any-return]
-
 
 DEVICES = ("cpu", "cuda")
+#: Groupings of the evaluation tables (besides "all").
+GROUP_BY = ("label", "location")
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(_ConfigSection):
     """Training schedule of both stages (optimiser, learning rates, epochs, device).
 
     Paper: AdamW, wd 1e-3, batch 64, warm-up 1000 steps to 1e-3, cosine to 3e-7, 36 epochs.
@@ -211,6 +228,8 @@ class TrainConfig:
     checkpoint_every: int = 0
     max_minutes: float | None = None
     trajectory_share: float = 0.15
+
+    SECTION: ClassVar[str] = "train"
 
     @property
     def stage2_epochs(self) -> int:
@@ -259,11 +278,62 @@ class TrainConfig:
             )
         return self
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-serialisable dict."""
-        return dataclasses.asdict(self)
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_dict`; raises :class:`ConfigError` on unknown keys / bad values."""
-        return _from_dict(cls, data, "train")  # type: ignore[no-any-return]
+@dataclass(frozen=True)
+class EvalOptions:
+    """What one ``gneva eval`` call evaluates and writes (its command-line options, parsed).
+
+    Attributes:
+        cache: Cache folder.
+        run: Run directory (``gneva train``); may be None with ``baselines_only`` or a matrix.
+        split: train / val / test, or a split file name under ``CACHE/splits``.
+        scenario: Keep only samples with this :class:`gneva_data.types.ScenarioLabel` value (None: all).
+        by: Extra tables per group: one of :data:`GROUP_BY`, or None.
+        metrics: The metric column set, one of :data:`gneva_model.metrics.METRIC_SET_NAMES`.
+        out: Where the metrics (or the matrix) go as JSON; None: not written.
+        markdown: Where the markdown tables go; None: not written.
+        submission: Folder of the INTERACTION submission CSVs; None: not written.
+        batch_size: Samples per batch.
+        history_steps: Cut histories to N steps (None: the run's training history).
+        k: Goals (modes) K.
+        nms_radius_m: NMS goal sampling circle radius r, metres.
+        nms_iou: NMS goal sampling IoU threshold γ in [0, 1).
+        device: torch device of the model.
+        baselines_only: Only the constant-velocity baselines (no run).
+        progress: Show progress bars.
+        runs: Cross-scenario matrix rows, name → run dir (None: no matrix; goes with
+            ``matrix_splits``).
+        matrix_splits: Cross-scenario matrix columns, name → split.
+        metric: The matrix cell metric (a name of :data:`gneva_model.metrics.METRIC_NAMES`).
+    """
+
+    cache: Path
+    run: Path | None = None
+    split: str = "val"
+    scenario: str | None = None
+    by: str | None = None
+    metrics: str = "all"
+    out: Path | None = None
+    markdown: Path | None = None
+    submission: Path | None = None
+    batch_size: int = 64
+    history_steps: int | None = None
+    k: int = 6
+    nms_radius_m: float = DEFAULT_NMS_RADIUS_M
+    nms_iou: float = DEFAULT_NMS_IOU
+    device: str = "cpu"
+    baselines_only: bool = False
+    progress: bool = True
+    runs: Mapping[str, Path] | None = None
+    matrix_splits: Mapping[str, str] | None = None
+    metric: str = MATRIX_METRIC
+
+    @property
+    def is_matrix(self) -> bool:
+        """Whether this call builds the cross-scenario matrix (``runs`` × ``matrix_splits``)."""
+        return self.runs is not None
+
+    @property
+    def split_label(self) -> str:
+        """The split as the tables name it: ``val``, or ``val (roundabout)`` with a scenario."""
+        return self.split if self.scenario is None else f"{self.split} ({self.scenario})"

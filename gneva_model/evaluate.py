@@ -25,14 +25,14 @@ import torch
 from gneva_data.batch import BatchLike, batch_to
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
-from gneva_model.metrics import METRIC_SET_NAMES, metric_names
+from gneva_model.config import GROUP_BY
+from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES, metric_names
 from gneva_model.sampling import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
 
 #: Table names of the metrics (K = 6) in the order of the table columns.
 ALL_METRICS: tuple[str, ...] = metric_names(6)
 #: Named column sets (K = 6); :func:`gneva_model.metrics.metric_names` gives them for any K.
 METRIC_SETS: dict[str, tuple[str, ...]] = {n: metric_names(6, n) for n in METRIC_SET_NAMES}
-GROUP_BY = ("label", "location")
 GNEVA = "gneva"
 #: Table name of a model with the regression (point-estimate) head.
 REGRESSION = "regression"
@@ -445,7 +445,7 @@ def cross_scenario_matrix(
     runs: Mapping[str, Path],
     cache: Path,
     val_splits: Mapping[str, str],
-    metric: str = "minFDE6",
+    metric: str = MATRIX_METRIC,
     *,
     batch_size: int = 64,
     history_steps: int | None = None,

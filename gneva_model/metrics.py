@@ -18,12 +18,15 @@ from typing import Any
 
 import numpy as np
 
+#: The headline metric's name template (in METRIC_TEMPLATES): the cross-scenario matrix's
+#: default cell.
+HEADLINE_METRIC = "minFDE{k}"
 #: The metrics table: name templates ("{k}" = the number of modes K), in column order, and
 #: the named column sets each belongs to. Every metric name in gneva comes from here.
 METRIC_TEMPLATES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("minADE{k}", ("interaction", "all")),
     ("ADE_of_minFDE{k}", ("argoverse", "all")),
-    ("minFDE{k}", ("interaction", "argoverse", "all")),
+    (HEADLINE_METRIC, ("interaction", "argoverse", "all")),
     ("MR{k}_argoverse", ("argoverse", "all")),
     ("MR{k}_interaction", ("interaction", "all")),
     ("brier-minFDE{k}", ("interaction", "argoverse", "all")),
@@ -42,6 +45,8 @@ def metric_names(k: int = 6, column_set: str = "all") -> tuple[str, ...]:
 
 #: The K = 6 names (the paper's and the benchmarks' K).
 METRIC_NAMES = metric_names(6)
+#: Default cell metric of the cross-scenario matrix (the headline metric at K = 6: minFDE6).
+MATRIX_METRIC = HEADLINE_METRIC.format(k=6)
 
 ARGOVERSE_MISS_THRESHOLD_M = 2.0
 INTERACTION_LATERAL_THRESHOLD_M = 1.0
