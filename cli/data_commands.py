@@ -14,6 +14,7 @@ from typing import Any
 
 import click
 from gneva_cli.errors import reports_errors
+from gneva_cli.options import CACHE, NO_PROGRESS, shown
 
 from gneva_data.errors import ConfigError
 from gneva_data.sources import dataset_choices
@@ -95,26 +96,20 @@ def _print_summary(report: Any, strict: bool) -> None:
     "--raw", "raw", type=click.Path(path_type=Path), help="Raw root folder (see datasets.md)."
 )
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True, help="Cache folder.")
-@click.option("--splits", default="train,val,test", show_default=True, help="Splits to read.")
-@click.option("--map-radius-m", type=float, default=50.0, show_default=True, help="Map crop r.")
-@click.option(
-    "--format",
-    "fmt",
-    type=click.Choice(["mcap", "parquet"]),
-    default="mcap",
-    show_default=True,
-    help="Shard format.",
+@shown("--splits", default="train,val,test", help="Splits to read.")
+@shown("--map-radius-m", default=50.0, help="Map crop r.", type=float)
+@shown(
+    "--format", "fmt", default="mcap", help="Shard format.", type=click.Choice(["mcap", "parquet"])
 )
 @click.option("--workers", type=int, default=None, help="Worker processes [default: all CPUs].")
 @click.option("--shard", "shard", default=None, help="Process only units I mod N (I/N, 0-based).")
 @click.option("--limit", type=int, default=None, help="Use only the first N input files.")
 @click.option("--items-per-unit", type=int, default=None, help="Input files per work unit.")
-@click.option(
+@shown(
     "--recordings",
-    type=click.Choice(["auto", "include", "exclude"]),
     default="auto",
-    show_default=True,
     help="INTERACTION raw recordings: auto = only for locations without case files.",
+    type=click.Choice(["auto", "include", "exclude"]),
 )
 @click.option(
     "--val-list",
@@ -130,7 +125,7 @@ def _print_summary(report: Any, strict: bool) -> None:
 )
 @click.option("--strict", is_flag=True, help="Exit 1 if anything was rejected.")
 @click.option("--merge", "merge_only", is_flag=True, help="Only merge finished shard jobs.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@NO_PROGRESS
 @reports_errors
 def prep(
     dataset: str | None,
@@ -211,7 +206,7 @@ def prep(
 
 
 @click.command("split")
-@click.option("--cache", type=click.Path(path_type=Path), required=True, help="Cache folder.")
+@CACHE
 @click.option("--scenario", default=None, help="Scenario label (roundabout, intersection, ...).")
 @click.option("--name", default=None, help="Split name [default: {scenario}_{from-split|all}].")
 @click.option("--from-split", default=None, help="Only samples of this split (train/val/test).")

@@ -71,14 +71,23 @@ def _write_text(path: Path, text: str) -> None:
         "--run", "run", type=click.Path(path_type=Path), help="Run directory (gneva train)."
     ),
     CACHE,
-    shown("--split", "val", help="train / val / test, or a split file name under CACHE/splits."),
+    shown(
+        "--split",
+        default="val",
+        help="train / val / test, or a split file name under CACHE/splits.",
+    ),
     click.option(
         "--scenario",
         type=click.Choice([m.value for m in ScenarioLabel]),
         help="Keep only samples with this scenario label.",
     ),
     click.option("--by", type=click.Choice(list(GROUP_BY)), help="Extra tables per group."),
-    shown("--metrics", "all", help="Metric columns.", type=click.Choice(list(METRIC_SET_NAMES))),
+    shown(
+        "--metrics",
+        default="all",
+        help="Metric columns.",
+        type=click.Choice(list(METRIC_SET_NAMES)),
+    ),
     click.option("--out", type=click.Path(path_type=Path), help="Write the metrics as JSON."),
     click.option("--markdown", type=click.Path(path_type=Path), help="Write the markdown tables."),
     click.option(
@@ -95,17 +104,17 @@ def _write_text(path: Path, text: str) -> None:
     K,
     shown(
         "--nms-radius-m",
-        DEFAULT_NMS_RADIUS_M,
+        default=DEFAULT_NMS_RADIUS_M,
         help=f"NMS goal sampling: circle radius r (paper: {PAPER_NMS_RADIUS_M} m).",
         type=click.FloatRange(min=0.0, min_open=True),
     ),
     shown(
         "--nms-iou",
-        DEFAULT_NMS_IOU,
+        default=DEFAULT_NMS_IOU,
         help=f"NMS goal sampling: IoU threshold γ (paper: {PAPER_NMS_IOU}).",
         type=click.FloatRange(0.0, 1.0, max_open=True),
     ),
-    shown("--device", "cpu", help="torch device of the model."),
+    shown("--device", default="cpu", help="torch device of the model."),
     click.option("--baselines-only", is_flag=True, help="Only the constant-velocity baselines."),
     NO_PROGRESS,
     click.option(
@@ -115,7 +124,7 @@ def _write_text(path: Path, text: str) -> None:
         "--matrix-splits",
         help="Cross-scenario matrix columns: name=SPLIT,... (e.g. roundabout=val_roundabout).",
     ),
-    shown("--metric", MATRIX_METRIC, help="Matrix cell metric."),
+    shown("--metric", default=MATRIX_METRIC, help="Matrix cell metric."),
 )
 @reports_errors
 def eval_cmd(**params: Any) -> None:

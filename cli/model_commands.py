@@ -148,7 +148,7 @@ def apply_overrides(
         required=True,
         help="Cache folder (from gneva prep).",
     ),
-    shown("--split", "train", help="Training split: train/val/test or a named split."),
+    shown("--split", default="train", help="Training split: train/val/test or a named split."),
     click.option(
         "--val-split", default=None, help="Split evaluated (loss) at the end of every epoch."
     ),
@@ -260,20 +260,22 @@ def train_cmd(
         help="Output folder: runs/, results.md, results.json (finished runs in it are reused).",
     ),
     shown(
-        "--heads", "gneva,regression", help="Comma-separated goal heads to train per training set."
+        "--heads",
+        default="gneva,regression",
+        help="Comma-separated goal heads to train per training set.",
     ),
     shown(
         "--max-minutes",
-        12.0,
+        default=12.0,
         help="Wall-clock budget of every training run.",
         type=click.FloatRange(min=0, min_open=True),
     ),
-    shown("--hidden-size", 64, type=click.IntRange(min=2)),
+    shown("--hidden-size", default=64, type=click.IntRange(min=2)),
     BATCH_SIZE,
-    shown("--seed", 0, type=int),
+    shown("--seed", default=0, type=int),
     shown(
         "--parallel",
-        2,
+        default=2,
         help="Training runs at once (one CPU thread each).",
         type=click.IntRange(min=1),
     ),

@@ -33,16 +33,18 @@ def options(*decorators: Callable[[Any], Any]) -> Callable[[F], F]:
     return apply
 
 
-def shown(flag: str, default: Any, *, help: str | None = None, **kwargs: Any) -> Decorator[Any]:
+def shown(
+    *param_decls: str, default: Any, help: str | None = None, **kwargs: Any
+) -> Decorator[Any]:
     """An option whose fixed default ``--help`` shows (``show_default=True``).
 
     Args:
-        flag: The option flag, e.g. ``"--batch-size"``.
+        param_decls: The option flag (e.g. ``"--batch-size"``), optionally the parameter name.
         default: The default value.
         help: The help text.
-        kwargs: Further ``click.option`` arguments (``type``, a parameter name, ...).
+        kwargs: Further ``click.option`` arguments (``type``, ...).
     """
-    return click.option(flag, default=default, show_default=True, help=help, **kwargs)
+    return click.option(*param_decls, default=default, show_default=True, help=help, **kwargs)
 
 
 def unset(flag: str, type: Any, help: str, *param_decls: str) -> Decorator[Any]:
@@ -64,8 +66,8 @@ CACHE = click.option(
     "--cache", type=click.Path(path_type=Path), required=True, help="Cache folder."
 )
 #: ``--batch-size`` of evaluation-like commands (64).
-BATCH_SIZE = shown("--batch-size", 64, type=click.IntRange(min=1))
+BATCH_SIZE = shown("--batch-size", default=64, type=click.IntRange(min=1))
 #: ``--k``: the number of goals / modes K.
-K = shown("--k", 6, help="Goals K.", type=click.IntRange(1, 6))
+K = shown("--k", default=6, help="Goals K.", type=click.IntRange(1, 6))
 #: ``--no-progress`` (one progress bar).
 NO_PROGRESS = click.option("--no-progress", is_flag=True, help="No progress bar.")
