@@ -174,6 +174,50 @@ def read_argoverse_vector_map(
         raise MapError(path, "lane width must be > 0", expected="> 0", found=lane_width_m)
     if name is None:
         name = city_of_map_file(path) or path.stem
+    col = _parse_xml(path)
+    sorted_ids, order, node_xy = _node_table(col)
+    lane_ids = _lane_ids(col)
+    point_idx, ref_way = _resolve_refs(col, sorted_ids, order)
+
+    counts = np.bincount(ref_way, minlength=len(lane_ids))
+    keep = counts >= 1
+    skipped = [
+        f"{path}: line {col.way_lines[w]}: lane {col.lane_ids[w]} has no nodes"
+        for w in np.flatnonzero(~keep).tolist()
+    ]
+    # refs are grouped by way in file order, so the CSR offsets follow from the counts
+    kept_ways = np.flatnonzero(keep)
+    points_xy = node_xy[point_idx[keep[ref_way]]]
+    offsets = np.concatenate([[0], np.cumsum(counts[kept_ways])]).astype(np.int64)
+    n_lanes = len(kept_ways)
+    attrs, successors, predecessors, neighbors = _lane_attrs_and_topology(col, kept_ways)
+
+    geoms = lane_polygons(points_xy, offsets, lane_width_m / 2.0)
+    ids = lane_ids[kept_ways]
+    return VectorMap(
+        name=name,
+        points_xy=points_xy,
+        offsets=offsets,
+        types=np.full(n_lanes, MapElementType.LANE_CENTERLINE.code, dtype=np.uint8),
+        attrs=attrs,
+        element_of_polyline=np.arange(n_lanes, dtype=np.int64),
+        polyline_ids=ids.copy(),
+        element_ids=ids.copy(),
+        element_is_lane=np.ones(n_lanes, dtype=bool),
+        element_geoms=geoms,
+        skipped=skipped,
+        lane_successors=successors,
+        lane_predecessors=predecessors,
+        lane_neighbors=neighbors,
+    )
+
+
+def _parse_xml(path: Path) -> _Collector:
+    """The nodes and ways of the file, collected by expat (at least one way).
+
+    Raises:
+        MapError: unreadable file, malformed or truncated XML, a bad element, no lanes.
+    """
     parser = xml.parsers.expat.ParserCreate()
     col = _Collector(path, parser)
     parser.StartElementHandler = col.start
@@ -192,8 +236,18 @@ def read_argoverse_vector_map(
         ) from None
     if not col.lane_ids:
         raise MapError(path, "no <way lane_id=...> lanes in the map", expected=">= 1 lane", found=0)
+    return col
 
-    # ---- nodes: ids and coordinates as arrays, sorted by id for lookups
+
+def _node_table(col: _Collector) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nodes as arrays for lookups: (sorted ids (N,) int64, order (N,) int64, xy (N, 2) m).
+
+    ``order`` sorts the file's nodes by id (``sorted ids = ids[order]``); xy is in file order.
+
+    Raises:
+        MapError: a non-integer id, a non-numeric or non-finite coordinate, a duplicate id.
+    """
+    path = col.path
     try:
         node_ids = np.array(col.node_ids, dtype=np.int64)
     except ValueError:
@@ -240,16 +294,34 @@ def read_argoverse_vector_map(
             column="id",
             found=int(sorted_ids[dup[0]]),
         )
+    return sorted_ids, order, node_xy
 
+
+def _lane_ids(col: _Collector) -> np.ndarray:
+    """(W,) int64 lane id of each way, file order.
+
+    Raises:
+        MapError: a duplicate lane id (at its second way).
+    """
     lane_ids = np.array(col.lane_ids, dtype=np.int64)
     lane_sorted = np.sort(lane_ids)
     ldup = np.flatnonzero(lane_sorted[1:] == lane_sorted[:-1])
     if ldup.size:
         lane = int(lane_sorted[ldup[0]])
         line = col.way_lines[int(np.flatnonzero(lane_ids == lane)[1])]
-        raise MapError(path, f"duplicate lane id {lane}", line=line, column="lane_id")
+        raise MapError(col.path, f"duplicate lane id {lane}", line=line, column="lane_id")
+    return lane_ids
 
-    # ---- node references → point indices
+
+def _resolve_refs(
+    col: _Collector, sorted_ids: np.ndarray, order: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ways' node references as (point index into the file's nodes (R,), way index (R,)).
+
+    Raises:
+        MapError: a non-integer reference, or one to a node the file does not define.
+    """
+    path = col.path
     ref_way = np.array(col.ref_way, dtype=np.int64)
     try:
         refs = np.array(col.refs, dtype=np.int64)
@@ -281,23 +353,27 @@ def read_argoverse_vector_map(
             expected="a node id defined in the file",
             found=int(refs[bad]),
         )
-    point_idx = order[pos_c]
-    counts = np.bincount(ref_way, minlength=len(lane_ids))
+    return order[pos_c], ref_way
 
-    skipped: list[str] = []
-    keep = counts >= 1
-    for w in np.flatnonzero(~keep).tolist():
-        skipped.append(f"{path}: line {col.way_lines[w]}: lane {col.lane_ids[w]} has no nodes")
-    # refs are grouped by way in file order, so the CSR offsets follow from the counts
-    kept_ways = np.flatnonzero(keep)
-    ref_keep = keep[ref_way]
-    points_xy = node_xy[point_idx[ref_keep]]
-    lengths = counts[kept_ways]
-    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-    n_lanes = len(kept_ways)
 
-    # ---- attributes and topology
-    attrs = np.zeros((n_lanes, len(MAP_ATTR_NAMES)), dtype=np.float32)
+def _lane_attrs_and_topology(
+    col: _Collector, kept_ways: np.ndarray
+) -> tuple[
+    np.ndarray,
+    dict[int, list[int]],
+    dict[int, list[int]],
+    dict[int, tuple[int | None, int | None]],
+]:
+    """Polyline attrs (L, len(MAP_ATTR_NAMES)) float32 and the topology of the kept ways.
+
+    Returns:
+        (attrs, successors, predecessors, (left, right) neighbours), dicts keyed by lane id.
+
+    Raises:
+        MapError: a bad ``turn_direction``, boolean or neighbour id tag.
+    """
+    path = col.path
+    attrs = np.zeros((len(kept_ways), len(MAP_ATTR_NAMES)), dtype=np.float32)
     a_idx = {n: i for i, n in enumerate(MAP_ATTR_NAMES)}
     successors: dict[int, list[int]] = {}
     predecessors: dict[int, list[int]] = {}
@@ -333,25 +409,7 @@ def read_argoverse_vector_map(
             ),
         )
     attrs[:, a_idx["is_lane"]] = 1.0
-
-    geoms = lane_polygons(points_xy, offsets, lane_width_m / 2.0)
-    ids = lane_ids[kept_ways]
-    return VectorMap(
-        name=name,
-        points_xy=points_xy,
-        offsets=offsets,
-        types=np.full(n_lanes, MapElementType.LANE_CENTERLINE.code, dtype=np.uint8),
-        attrs=attrs,
-        element_of_polyline=np.arange(n_lanes, dtype=np.int64),
-        polyline_ids=ids.copy(),
-        element_ids=ids.copy(),
-        element_is_lane=np.ones(n_lanes, dtype=bool),
-        element_geoms=geoms,
-        skipped=skipped,
-        lane_successors=successors,
-        lane_predecessors=predecessors,
-        lane_neighbors=neighbors,
-    )
+    return attrs, successors, predecessors, neighbors
 
 
 def lane_polygons(points_xy: np.ndarray, offsets: np.ndarray, half_width_m: float) -> np.ndarray:
