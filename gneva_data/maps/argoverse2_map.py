@@ -41,7 +41,7 @@ import numpy as np
 import shapely
 
 from gneva_data.errors import MapError
-from gneva_data.maps.lanelet2 import resample_polyline
+from gneva_data.maps.lanelet2 import between, midline, ring_polygon
 from gneva_data.maps.vector_map import VectorMap
 from gneva_data.types import MAP_ATTR_NAMES, MapElementType
 
@@ -79,28 +79,6 @@ def _points(value: Any, *, path: Path, what: str) -> np.ndarray:
     if not np.isfinite(xy).all():
         raise MapError(path, f"{what}: non-finite coordinate")
     return xy
-
-
-def _polygon(ring: np.ndarray) -> shapely.Geometry | None:
-    """Polygon of a ring, made valid; None when it has no area."""
-    if len(ring) < 3:
-        return None
-    poly = shapely.Polygon(ring)
-    if not poly.is_valid:
-        parts = shapely.get_parts(shapely.make_valid(poly))
-        polys = [p for p in parts if p.geom_type in ("Polygon", "MultiPolygon") and p.area > 0]
-        if not polys:
-            return None
-        poly = shapely.union_all(polys)
-    if poly.is_empty or poly.area <= 0:
-        return None
-    return poly
-
-
-def midline(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """Mid-line of two boundaries running the same way, resampled to max(len) points."""
-    n = max(len(left), len(right), 2)
-    return 0.5 * (resample_polyline(left, n) + resample_polyline(right, n))
 
 
 def read_av2_map_json(path: str | Path, *, name: str | None = None) -> VectorMap:
@@ -166,7 +144,7 @@ def read_av2_map_json(path: str | Path, *, name: str | None = None) -> VectorMap
             center = _points(ls["centerline"], path=path, what=f"{what} centerline")
         else:
             center = midline(left, right)
-        geom = _polygon(np.concatenate([left, right[::-1]]))
+        geom = ring_polygon(between(left, right))
         if geom is None:
             skipped.append(f"{path}: {what}: the polygon between its boundaries has no area")
             continue
@@ -194,7 +172,7 @@ def read_av2_map_json(path: str | Path, *, name: str | None = None) -> VectorMap
         same = np.hypot(*(e1[0] - e2[0])) + np.hypot(*(e1[-1] - e2[-1]))
         flipped = np.hypot(*(e1[0] - e2[-1])) + np.hypot(*(e1[-1] - e2[0]))
         e2o = e2[::-1] if flipped < same else e2
-        geom = _polygon(np.concatenate([e1, e2o[::-1]]))
+        geom = ring_polygon(between(e1, e2o))
         if geom is None:
             geom = shapely.LineString(e1)
         e = len(elements)
@@ -206,7 +184,7 @@ def read_av2_map_json(path: str | Path, *, name: str | None = None) -> VectorMap
     for da in sorted(areas.values(), key=lambda a: int(a.get("id", 0))):
         did = _id(da, "drivable area")
         ring = _points(da.get("area_boundary"), path=path, what=f"drivable area {did} boundary")
-        geom = _polygon(ring)
+        geom = ring_polygon(ring)
         if geom is None:
             skipped.append(f"{path}: drivable area {did}: its boundary has no area")
             continue

@@ -213,14 +213,19 @@ def resample_polyline(xy: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])], axis=1)
 
 
-def _centerline(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+def midline(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Mid-line of two boundaries running the same way, resampled to max(len) points."""
     n = max(len(left), len(right), 2)
     return 0.5 * (resample_polyline(left, n) + resample_polyline(right, n))
 
 
-def _lane_polygon(left: np.ndarray, right: np.ndarray) -> shapely.Geometry | None:
-    """Polygon between oriented borders; made valid; None when it has no area."""
-    ring = np.concatenate([left, right[::-1]])
+def between(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """The closed ring (n + m, 2) between two polylines running the same way."""
+    return np.concatenate([left, right[::-1]])
+
+
+def ring_polygon(ring: np.ndarray) -> shapely.Geometry | None:
+    """Polygon of a ring (n, 2), made valid; None when it has no area."""
     if len(ring) < 3:
         return None
     poly = shapely.Polygon(ring)
@@ -323,12 +328,12 @@ def read_lanelet2_map(
             continue
         if orient_borders:
             right = _orient(left, right)
-        geom = _lane_polygon(left, right)
+        geom = ring_polygon(between(left, right))
         if geom is None:
             skipped.append(f"lanelet {rid}: the polygon between its borders has no area")
             continue
         elements.append((rid, True, geom))
-        add_polyline(_centerline(left, right), MapElementType.LANE_CENTERLINE, rid, True)
+        add_polyline(midline(left, right), MapElementType.LANE_CENTERLINE, rid, True)
         add_polyline(left, way_type(ways[lw][1]), lw, True)
         add_polyline(right, way_type(ways[rw][1]), rw, True)
         used_ways.update((lw, rw))
