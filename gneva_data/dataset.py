@@ -31,7 +31,7 @@ import polars as pl
 import torch
 from torch.utils.data import Dataset
 
-from gneva_data.batch import DEFAULT_MAX_POLYLINE_POINTS, Batch
+from gneva_data.batch import BATCH_KEYS, DEFAULT_MAX_POLYLINE_POINTS, STRING_KEYS, Batch
 from gneva_data.cache.layout import CacheLayout, read_index, read_parquet_safely
 from gneva_data.cache.shards import ShardReader
 from gneva_data.errors import CacheError, ConfigError, CorruptShardError, SampleError
@@ -153,32 +153,46 @@ def collate(
         raise ConfigError("collate: empty batch")
     if max_polyline_points < 2:
         raise ConfigError(f"max_polyline_points must be >= 2, found {max_polyline_points}")
+    arrays = {
+        **_agent_arrays(samples, _history_steps(samples)),
+        **_future_arrays(samples),
+        **_frame_arrays(samples),
+        **_map_arrays(samples, max_polyline_points),
+        "index": _index_array(index, b),
+    }
+    return Batch(
+        **{key: torch.from_numpy(arrays[key]) for key in BATCH_KEYS if key not in STRING_KEYS},
+        sample_id=[s.sample_id for s in samples],
+        location=[s.location for s in samples],
+    )
+
+
+def _history_steps(samples: Sequence[Sample]) -> int:
+    """H, the history length all ``samples`` share.
+
+    Raises:
+        SampleError: Samples with different history lengths.
+    """
     hs = {s.history_steps for s in samples}
     if len(hs) != 1:
         raise SampleError(
             f"collate: samples have different history lengths {sorted(hs)} "
             "(set GnevaDataset(history_steps=...) to cut them to one length)"
         )
-    h = hs.pop()
+    return hs.pop()
+
+
+def _agent_arrays(samples: Sequence[Sample], h: int) -> dict[str, np.ndarray]:
+    """The ``AGENT_KEYS`` arrays of a batch, padded to A = max agents (>= 1)."""
+    b = len(samples)
     n_agents = np.array([s.num_agents for s in samples])
     a = int(max(1, n_agents.max()))
-    t = max(1, max(s.future_steps for s in samples))
-    k = len(MAP_ATTR_NAMES)
-
     agent_xy = np.zeros((b, a, h, 2), np.float32)
     agent_vel = np.zeros((b, a, h, 2), np.float32)
     agent_heading = np.zeros((b, a, h), np.float32)
     agent_valid = np.zeros((b, a, h), np.bool_)
     agent_type = np.zeros((b, a), np.int64)
     agent_size = np.zeros((b, a, 2), np.float32)
-    fut_xy = np.zeros((b, t, 2), np.float32)
-    fut_vel = np.zeros((b, t, 2), np.float32)
-    fut_heading = np.zeros((b, t), np.float32)
-    fut_valid = np.zeros((b, t), np.bool_)
-    has_future = np.zeros(b, np.bool_)
-    origin_xy = np.zeros((b, 2), np.float64)
-    heading_rad = np.zeros(b, np.float64)
-    label = np.zeros(b, np.int64)
     for i, s in enumerate(samples):
         na = s.num_agents
         agent_xy[i, :na] = s.agent_xy
@@ -187,6 +201,28 @@ def collate(
         agent_valid[i, :na] = s.agent_valid
         agent_type[i, :na] = s.agent_type
         agent_size[i, :na] = s.agent_size
+    np.nan_to_num(agent_size, copy=False, nan=0.0)
+    return {
+        "agent_xy": agent_xy,
+        "agent_vel": agent_vel,
+        "agent_heading": agent_heading,
+        "agent_valid": agent_valid,
+        "agent_type": agent_type,
+        "agent_size": agent_size,
+        "agent_mask": np.arange(a)[None, :] < n_agents[:, None],
+    }
+
+
+def _future_arrays(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
+    """The ``FUTURE_KEYS`` arrays, padded to T = max future steps (>= 1; zeros without one)."""
+    b = len(samples)
+    t = max(1, max(s.future_steps for s in samples))
+    fut_xy = np.zeros((b, t, 2), np.float32)
+    fut_vel = np.zeros((b, t, 2), np.float32)
+    fut_heading = np.zeros((b, t), np.float32)
+    fut_valid = np.zeros((b, t), np.bool_)
+    has_future = np.zeros(b, np.bool_)
+    for i, s in enumerate(samples):
         if s.target_future_xy is not None:
             nt = s.target_future_xy.shape[0]
             fut_xy[i, :nt] = s.target_future_xy
@@ -194,14 +230,36 @@ def collate(
             fut_heading[i, :nt] = s.target_future_heading
             fut_valid[i, :nt] = s.target_future_valid
             has_future[i] = True
+    return {
+        "target_future_xy": fut_xy,
+        "target_future_vel": fut_vel,
+        "target_future_heading": fut_heading,
+        "target_future_valid": fut_valid,
+        "has_future": has_future,
+    }
+
+
+def _frame_arrays(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
+    """``origin_xy`` (B, 2), ``heading_rad`` (B,) (world frame) and ``scenario_label`` (B,)."""
+    b = len(samples)
+    origin_xy = np.zeros((b, 2), np.float64)
+    heading_rad = np.zeros(b, np.float64)
+    label = np.zeros(b, np.int64)
+    for i, s in enumerate(samples):
         origin_xy[i] = s.origin_xy
         heading_rad[i] = s.heading_rad
         label[i] = _LABEL_CODES[ScenarioLabel(s.scenario_label)]
-    np.nan_to_num(agent_size, copy=False, nan=0.0)
-    agent_mask = np.arange(a)[None, :] < n_agents[:, None]
+    return {"origin_xy": origin_xy, "heading_rad": heading_rad, "scenario_label": label}
 
-    # ---- map: all samples' polylines at once, cut into pieces, scattered into (B, P, L)
-    lp = max_polyline_points
+
+def _map_arrays(samples: Sequence[Sample], lp: int) -> dict[str, np.ndarray]:
+    """The ``MAP_KEYS`` arrays: every polyline cut into pieces of <= ``lp`` points, (B, P, L).
+
+    All samples' polylines are cut at once and scattered into the padded layout;
+    P = max pieces per sample (>= 1).
+    """
+    b = len(samples)
+    k = len(MAP_ATTR_NAMES)
     n_points = np.array([s.map_points.shape[0] for s in samples], np.int64)
     n_poly = np.array([s.num_polylines for s in samples], np.int64)
     base = np.cumsum(n_points) - n_points
@@ -240,45 +298,27 @@ def collate(
         map_type[dest] = types[piece_poly]
         map_attrs[dest] = attrs[piece_poly]
         map_mask[dest] = True
-    map_points = map_points.reshape(b, p, lp, 2)
-    map_point_valid = map_point_valid.reshape(b, p, lp)
-    map_type = map_type.reshape(b, p)
-    map_attrs = map_attrs.reshape(b, p, k)
-    map_mask = map_mask.reshape(b, p)
+    return {
+        "map_points": map_points.reshape(b, p, lp, 2),
+        "map_point_valid": map_point_valid.reshape(b, p, lp),
+        "map_type": map_type.reshape(b, p),
+        "map_attrs": map_attrs.reshape(b, p, k),
+        "map_mask": map_mask.reshape(b, p),
+    }
 
+
+def _index_array(index: Sequence[int] | np.ndarray | None, b: int) -> np.ndarray:
+    """(B,) int64 dataset index of each sample (-1 when ``index`` is None).
+
+    Raises:
+        ConfigError: ``index`` does not have B entries.
+    """
     if index is None:
-        idx = np.full(b, -1, np.int64)
-    else:
-        idx = np.asarray(index, np.int64).reshape(-1)
-        if idx.shape[0] != b:
-            raise ConfigError(f"collate: {idx.shape[0]} indices for {b} samples")
-
-    t_ = torch.from_numpy
-    return Batch(
-        agent_xy=t_(agent_xy),
-        agent_vel=t_(agent_vel),
-        agent_heading=t_(agent_heading),
-        agent_valid=t_(agent_valid),
-        agent_type=t_(agent_type),
-        agent_size=t_(agent_size),
-        agent_mask=t_(agent_mask),
-        map_points=t_(map_points),
-        map_point_valid=t_(map_point_valid),
-        map_type=t_(map_type),
-        map_attrs=t_(map_attrs),
-        map_mask=t_(map_mask),
-        target_future_xy=t_(fut_xy),
-        target_future_vel=t_(fut_vel),
-        target_future_heading=t_(fut_heading),
-        target_future_valid=t_(fut_valid),
-        has_future=t_(has_future),
-        origin_xy=t_(origin_xy),
-        heading_rad=t_(heading_rad),
-        scenario_label=t_(label),
-        index=t_(idx),
-        sample_id=[s.sample_id for s in samples],
-        location=[s.location for s in samples],
-    )
+        return np.full(b, -1, np.int64)
+    idx = np.asarray(index, np.int64).reshape(-1)
+    if idx.shape[0] != b:
+        raise ConfigError(f"collate: {idx.shape[0]} indices for {b} samples")
+    return idx
 
 
 def read_split_file(path: str | Path) -> pl.Series:

@@ -17,13 +17,10 @@ from gneva_data.cache.layout import (
     read_index,
     read_manifest,
     read_parquet_safely,
+    sample_columns,
 )
-from gneva_data.cache.manifest import (
-    FILES_KEY,
-    MANIFEST_SHA256_KEY,
-    checksummed_files,
-    manifest_content_sha256,
-)
+from gneva_data.cache.manifest import checksummed_files, manifest_content_sha256
+from gneva_data.cache.records import FILES_KEY, MANIFEST_SHA256_KEY, ManifestRecord, ShardEntry
 from gneva_data.cache.shards import ShardFormat, ShardReader
 from gneva_data.errors import CacheError, SampleError
 from gneva_data.sample import Sample
@@ -119,15 +116,15 @@ def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> Che
     for shard, pos, n in dup_pos.sort("shard", "position").iter_rows():
         report.problem(f"shard {shard}: position {pos} is referenced by {n} index rows")
 
-    listed: dict[str, dict[str, Any]] = {}
+    listed: dict[str, ShardEntry] = {}
     if manifest is not None:
-        listed = {str(s["name"]): s for s in manifest["shards"]}
-        n_manifest = manifest["counts"]["samples"]
+        listed = {s.name: s for s in manifest.shards}
+        n_manifest = manifest.counts.samples
         if n_manifest != index.height:
             report.problem(
                 f"index has {index.height} rows but the manifest counts {n_manifest} samples"
             )
-        n_shards = sum(int(s["samples"]) for s in manifest["shards"])
+        n_shards = sum(s.samples for s in manifest.shards)
         if n_shards != index.height:
             report.problem(
                 f"index has {index.height} rows but the manifest's shards hold {n_shards} samples"
@@ -172,11 +169,11 @@ def _check_splits(layout: CacheLayout, index: pl.DataFrame, report: CheckReport)
 
 
 def _check_manifest_checksums(
-    layout: CacheLayout, manifest: dict[str, Any], report: CheckReport
+    layout: CacheLayout, manifest: ManifestRecord, report: CheckReport
 ) -> None:
     """The manifest's own checksum and those of the index and the prep state files."""
-    recorded = manifest.get(MANIFEST_SHA256_KEY)
-    files = manifest.get(FILES_KEY)
+    recorded = manifest.manifest_sha256
+    files = manifest.files
     if (recorded is None) != (files is None):  # gneva writes both or (before) neither
         report.problem(
             f"{layout.manifest_path}: has {FILES_KEY if files is not None else MANIFEST_SHA256_KEY}"
@@ -219,31 +216,6 @@ def _check_manifest_checksums(
             )
 
 
-#: Index columns that the sample itself records, compared in deep mode: column -> getter.
-def _sample_columns(sample: Sample, payload_bytes: int) -> dict[str, Any]:
-    label = sample.scenario_label
-    return {
-        "sample_id": sample.sample_id,
-        "dataset": sample.dataset,
-        "split": sample.split,
-        "location": sample.location,
-        "scenario_label": str(getattr(label, "value", label)),
-        "scenario_id": sample.scenario_id,
-        "target_track_id": sample.target_track_id,
-        "num_agents": sample.num_agents,
-        "num_polylines": sample.num_polylines,
-        "num_map_points": int(sample.map_points.shape[0]),
-        "history_steps": sample.history_steps,
-        "future_steps": sample.future_steps,
-        "has_future": sample.has_future,
-        "origin_x": float(sample.origin_xy[0]),
-        "origin_y": float(sample.origin_xy[1]),
-        "heading_rad": float(sample.heading_rad),
-        "map_radius_m": float(sample.map_radius_m),
-        "payload_bytes": int(payload_bytes),
-    }
-
-
 def _same(a: Any, b: Any) -> bool:
     if isinstance(a, float) or isinstance(b, float):
         try:
@@ -258,7 +230,7 @@ def _compare_row(
     name: str, pos: int, row: dict[str, Any], sample: Sample, nbytes: int, report: CheckReport
 ) -> None:
     """Every index column the sample records must equal the decoded sample's value."""
-    for col, value in _sample_columns(sample, nbytes).items():
+    for col, value in sample_columns(sample, nbytes).items():
         if col in row and not _same(row[col], value):
             report.problem(
                 f"shard {name}, position {pos}: index column {col!r} of {row.get('sample_id')} "
@@ -269,7 +241,7 @@ def _compare_row(
 def _check_shard(
     layout: CacheLayout,
     name: str,
-    entry: dict[str, Any] | None,
+    entry: ShardEntry | None,
     rows: pl.DataFrame | None,
     deep: bool,
     report: CheckReport,
@@ -284,22 +256,20 @@ def _check_shard(
     report.shards_checked += 1
     if entry is not None:
         size = path.stat().st_size
-        if size != int(entry["bytes"]):
-            report.problem(f"shard {name}: {size} bytes, manifest says {entry['bytes']}")
-        elif file_sha256(path) != entry["sha256"]:
+        if size != entry.bytes:
+            report.problem(f"shard {name}: {size} bytes, manifest says {entry.bytes}")
+        elif file_sha256(path) != entry.sha256:
             report.problem(f"shard {name}: sha256 does not match the manifest (file modified)")
     try:
-        fmt = ShardFormat(entry["format"]) if entry is not None else None
+        fmt = ShardFormat(entry.format) if entry is not None else None
         reader = ShardReader(path, fmt)
     except (CacheError, ValueError) as e:
         report.problem(str(e))
         return
     with reader:
         length = len(reader)
-        if entry is not None and length != int(entry["samples"]):
-            report.problem(
-                f"shard {name}: holds {length} samples, manifest says {entry['samples']}"
-            )
+        if entry is not None and length != entry.samples:
+            report.problem(f"shard {name}: holds {length} samples, manifest says {entry.samples}")
         if rows is None:
             if length:
                 report.problem(f"shard {name}: {length} samples but no index rows point to it")

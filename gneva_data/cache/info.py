@@ -10,7 +10,8 @@ import polars as pl
 
 from gneva_data.cache.coverage import format_coverage
 from gneva_data.cache.layout import CacheLayout, read_index, read_manifest
-from gneva_data.cache.manifest import MANIFEST_SHA256_KEY, manifest_content_sha256
+from gneva_data.cache.manifest import manifest_content_sha256
+from gneva_data.cache.records import InputStatus
 from gneva_data.errors import CacheError
 
 #: Index columns that ``cache_info`` counts samples by.
@@ -39,8 +40,8 @@ def cache_info(root: str | Path) -> dict[str, Any]:
     """
     layout = CacheLayout(Path(root))
     manifest = read_manifest(layout.root)
-    recorded = manifest.get(MANIFEST_SHA256_KEY)
-    sealed = recorded is not None or "files" in manifest  # gneva writes both or neither
+    recorded = manifest.manifest_sha256
+    sealed = recorded is not None or manifest.files is not None  # gneva writes both or neither
     if sealed and recorded != manifest_content_sha256(manifest):
         raise CacheError(
             f"{layout.manifest_path}: content does not match its manifest_sha256 (modified or "
@@ -72,57 +73,59 @@ def cache_info(root: str | Path) -> dict[str, Any]:
         return {str(k): int(v) for k, v in index.group_by(col).len().sort(col).rows()}
 
     by_format: dict[str, dict[str, Any]] = {}
-    for s in manifest["shards"]:
-        f = by_format.setdefault(str(s["format"]), {"count": 0, "samples": 0, "bytes": 0})
+    for s in manifest.shards:
+        f = by_format.setdefault(s.format, {"count": 0, "samples": 0, "bytes": 0})
         f["count"] += 1
-        f["samples"] += int(s["samples"])
-        f["bytes"] += int(s["bytes"])
+        f["samples"] += s.samples
+        f["bytes"] += s.bytes
     for f in by_format.values():
         f["bytes_per_sample"] = f["bytes"] / f["samples"] if f["samples"] else None
     shard_bytes = sum(f["bytes"] for f in by_format.values())
 
     reasons: Counter[str] = Counter()
     rejected_scenarios = 0
-    for item in manifest.get("inputs", []):
-        if item.get("status") == "rejected":
-            reasons[str(item.get("reason"))] += 1
-        for r in item.get("rejected_scenarios") or []:
-            reasons[str(r.get("reason"))] += 1
+    for item in manifest.inputs:
+        if item.status == InputStatus.REJECTED:
+            reasons[str(item.reason)] += 1
+        for r in item.rejected_scenarios:
+            reasons[r.reason] += 1
             rejected_scenarios += 1
-    counts = manifest["counts"]
+    counts = manifest.counts
 
     def mean(col: str) -> float | None:
         return float(index[col].mean()) if n else None  # type: ignore[arg-type]
 
     return {
         "root": str(layout.root),
-        "format_version": manifest["format_version"],
-        "gneva_version": manifest.get("gneva_version"),
-        "created_utc": manifest.get("created_utc"),
-        "dataset": manifest["dataset"],
+        "format_version": manifest.format_version,
+        "gneva_version": manifest.gneva_version,
+        "created_utc": manifest.created_utc,
+        "dataset": manifest.dataset,
         "samples": n,
         "counts_by": counts_by,
         "counts_by_split_location": by_split_location,
         "groups": int(index["group_id"].n_unique()),
-        "recording_splits": manifest["options"].get("recording_splits"),
+        "recording_splits": manifest.options.get("recording_splits"),
         "history_steps": steps("history_steps"),
         "future_steps": steps("future_steps"),
         "has_future": int(index["has_future"].sum()),
-        "shards": {"count": len(manifest["shards"]), "bytes": shard_bytes, "by_format": by_format},
+        "shards": {"count": len(manifest.shards), "bytes": shard_bytes, "by_format": by_format},
         "bytes_per_sample": shard_bytes / n if n else None,
         "payload_bytes_mean": mean("payload_bytes"),
         "mean_agents": mean("num_agents"),
         "mean_polylines": mean("num_polylines"),
-        "options": manifest["options"],
+        "options": manifest.options,
         "rejected": {
-            "inputs": int(counts.get("inputs_rejected", 0)),
-            "scenarios": int(counts.get("scenarios_rejected", rejected_scenarios)),
+            "inputs": counts.inputs_rejected,
+            "scenarios": rejected_scenarios
+            if counts.scenarios_rejected is None
+            else counts.scenarios_rejected,
             "reasons": dict(reasons.most_common()),
         },
-        "counts": counts,
-        "map_coverage": manifest.get("map_coverage"),
-        "skipped": manifest.get("skipped") or [],
-        "warnings": manifest.get("warnings") or [],
+        "counts": counts.to_json(),
+        "map_coverage": manifest.map_coverage,
+        "skipped": [s.to_json() for s in manifest.skipped or ()],
+        "warnings": list(manifest.warnings or ()),
     }
 
 

@@ -34,30 +34,29 @@ import json
 import multiprocessing as mp
 import os
 import time
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from gneva_data._io import commit_tmp, file_digest, write_json_atomic, write_text_atomic
-from gneva_data.cache.coverage import MANIFEST_KEY as COVERAGE_KEY
 from gneva_data.cache.coverage import Coverage, merge_coverage, uncovered_reason
 from gneva_data.cache.guard import check_out_folder, prep_lock, validate_prep_options
-from gneva_data.cache.inputs_scan import (
-    SKIPPED_FILE,
-    SKIPPED_KEY,
-    WARNINGS_KEY,
-    duplicate_inputs,
-    skipped_entries,
-)
+from gneva_data.cache.inputs_scan import SKIPPED_FILE, duplicate_inputs, skipped_entries
 from gneva_data.cache.layout import CacheLayout, index_row, is_tmp_path, write_index
-from gneva_data.cache.manifest import (
-    STATUS_REJECTED,
-    STATUS_WRITTEN,
-    build_manifest,
-    write_manifest,
+from gneva_data.cache.manifest import build_manifest, write_manifest
+from gneva_data.cache.records import (
+    SIDECAR_VERSION,
+    InputEntry,
+    InputStatus,
+    KeyReason,
+    RecordedOptions,
+    ShardEntry,
+    SourceEntry,
+    UnitSidecar,
+    rejections,
 )
 from gneva_data.cache.rerun import (
     read_plan,
@@ -76,8 +75,6 @@ from gneva_data.sources.base import InputItem, Rejected, SourceAdapter
 
 #: Folder (inside the cache) holding one sidecar JSON per completed unit.
 UNITS_DIRNAME = "prep_units"
-#: Version of the sidecar layout (part of the options fingerprint).
-SIDECAR_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -165,45 +162,64 @@ def _stable_hash(obj: Any, n: int = 12) -> str:
     return hashlib.sha256(blob).hexdigest()[:n]
 
 
-def prep_options(
-    dataset: str,
-    raw: Path,
-    *,
-    splits: Sequence[str],
-    map_radius_m: float,
-    fmt: ShardFormat,
-    limit: int | None,
-    adapter_options: dict[str, Any] | None,
-    items_per_unit: int | None,
-    recording_splits: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    """The options recorded in the manifest (and, minus ``raw_root``, the unit-name fingerprint).
+@dataclass(frozen=True)
+class PrepOptions:
+    """How :func:`prep` runs (everything but the dataset, the raw root and the cache folder).
 
-    ``recording_splits`` is the adapter's ``split_report()`` (INTERACTION: which policy gave
-    the raw recordings their splits, the validation list's sha256, what in the list does not
-    match the disk); recorded only when the adapter has one.
+    Attributes:
+        splits: Splits to read.
+        map_radius_m: Map crop radius r in metres (0 keeps no map).
+        fmt: Shard format.
+        workers: Worker processes (default ``os.cpu_count()``); 1 runs in-process.
+        shard: ``(I, N)``: process only the units with ``unit_index % N == I`` (0-based).
+        limit: Use only the first ``limit`` input items (sorted by key), for quick runs.
+        progress: Show a tqdm progress bar.
+        adapter_options: Extra keyword arguments for the adapter.
+        merge_after: Merge sidecars into index + manifest when done (only when not sharded,
+            or ``N == 1``).
+        items_per_unit: Override the number of input items per work unit.
     """
-    options = {
-        "dataset": canonical_dataset(dataset),
-        "raw_root": str(Path(raw).resolve()),
-        "splits": list(splits),
-        "map_radius_m": float(map_radius_m),
-        "format": ShardFormat(fmt).value,
-        "limit": limit,
-        "adapter_options": dict(sorted((adapter_options or {}).items())),
-        "items_per_unit": items_per_unit,
-        "sidecar_version": SIDECAR_VERSION,
-    }
-    if recording_splits is not None:
-        options["recording_splits"] = recording_splits
-    # plain JSON values only (Paths → str), so the recorded options equal what a resume reads
-    loaded: dict[str, Any] = json.loads(json.dumps(options, default=_json_default))
-    return loaded
+
+    splits: Sequence[str] = ("train", "val", "test")
+    map_radius_m: float = 50.0
+    fmt: ShardFormat | str = ShardFormat.MCAP
+    workers: int | None = None
+    shard: tuple[int, int] | None = None
+    limit: int | None = None
+    progress: bool = True
+    adapter_options: Mapping[str, Any] | None = None
+    merge_after: bool = True
+    items_per_unit: int | None = None
+
+    def recorded(
+        self, dataset: str, raw: Path, recording_splits: dict[str, Any] | None = None
+    ) -> RecordedOptions:
+        """The options recorded in the prep state and the manifest (they make the fingerprint).
+
+        ``recording_splits`` is the adapter's ``split_report()`` (INTERACTION: which policy
+        gave the raw recordings their splits, the validation list's sha256, what in the list
+        does not match the disk); recorded only when the adapter has one.
+        """
+        options = {
+            "dataset": canonical_dataset(dataset),
+            "raw_root": str(Path(raw).resolve()),
+            "splits": list(self.splits),
+            "map_radius_m": float(self.map_radius_m),
+            "format": ShardFormat(self.fmt).value,
+            "limit": self.limit,
+            "adapter_options": dict(sorted((self.adapter_options or {}).items())),
+            "items_per_unit": self.items_per_unit,
+            "sidecar_version": SIDECAR_VERSION,
+        }
+        if recording_splits is not None:
+            options["recording_splits"] = recording_splits
+        # plain JSON values only (Paths → str), so the recorded options equal what a resume reads
+        return RecordedOptions.from_json(json.loads(json.dumps(options, default=_json_default)))
 
 
-def options_fingerprint(options: dict[str, Any]) -> str:
+def options_fingerprint(options: RecordedOptions) -> str:
     """Hash of the options that determine the cache content (the raw root's path excluded)."""
-    return _stable_hash({k: v for k, v in options.items() if k != "raw_root"}, 16)
+    return _stable_hash({k: v for k, v in options.to_json().items() if k != "raw_root"}, 16)
 
 
 def _items_per_unit(item: InputItem, override: int | None) -> int:
@@ -282,10 +298,14 @@ class _UnitContext:
 def _read_item(
     adapter: SourceAdapter, item: InputItem, radius_m: float
 ) -> Iterator[tuple[str, Any]]:
-    """Yield ``("sample", Sample)`` and ``("rejected", {"key", "reason"})`` for one item."""
+    """Yield the samples, rejections and map-coverage counts of one item.
+
+    As ``("sample", Sample)``, ``("rejected", KeyReason)``, ``("coverage", (location,
+    uncovered))``.
+    """
     for obj in adapter.read(item):
         if isinstance(obj, Rejected):
-            yield "rejected", {"key": obj.key, "reason": obj.reason}
+            yield "rejected", KeyReason(obj.key, obj.reason)
             continue
         try:
             index = adapter.map_index(obj.location) if radius_m > 0 else None
@@ -296,12 +316,12 @@ def _read_item(
             for s in samples:
                 s.validate()
         except SampleError as exc:
-            yield "rejected", {"key": f"{item.key}#{obj.scenario_id}", "reason": str(exc)}
+            yield "rejected", KeyReason(f"{item.key}#{obj.scenario_id}", str(exc))
             continue
         uncovered = uncovered_reason(index, obj.location, samples, radius_m)
         yield "coverage", (obj.location, uncovered is not None)
         if uncovered is not None:
-            yield "rejected", {"key": f"{item.key}#{obj.scenario_id}", "reason": uncovered}
+            yield "rejected", KeyReason(f"{item.key}#{obj.scenario_id}", uncovered)
             continue
         for s in samples:
             yield "sample", s
@@ -309,12 +329,13 @@ def _read_item(
 
 def _run_unit_once(
     adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext, skip: dict[str, str]
-) -> tuple[dict[str, Any], dict[str, str]]:
-    """Write the unit's shard (tmp → final) and return its sidecar dict.
+) -> tuple[UnitSidecar | None, dict[str, str]]:
+    """Write the unit's shard (tmp → final) and return its sidecar.
 
-    Returns ``(sidecar, newly_failed)``; when an input fails with :class:`InputError` after
-    some of its samples were already written, the shard is discarded and the caller re-runs
-    the unit with that input in ``skip`` (so no orphan sample is ever left in a shard).
+    Returns ``(sidecar, {})``, or ``(None, newly_failed)``: when an input fails with
+    :class:`InputError` after some of its samples were already written, the shard is
+    discarded and the caller re-runs the unit with that input in ``skip`` (so no orphan
+    sample is ever left in a shard).
     """
     layout = CacheLayout(ctx.out)
     shard_name = _shard_file_name(unit, ctx.fmt)
@@ -324,8 +345,8 @@ def _run_unit_once(
     _remove(tmp)
     writer = open_shard_writer(tmp, ctx.fmt)
     rows: list[dict[str, Any]] = []
-    inputs: list[dict[str, Any]] = []
-    sources: list[dict[str, Any]] = []
+    inputs: list[InputEntry] = []
+    sources: list[SourceEntry] = []
     closed = False
     coverage = Coverage()
     announce = getattr(adapter, "prefetch_inputs", None)
@@ -334,28 +355,28 @@ def _run_unit_once(
             announce([it for it in unit.items if it.key not in skip])
     try:
         for item in unit.items:
-            source = source_entry(item.key, item.path)
+            source = SourceEntry.from_json(source_entry(item.key, item.path))
             sources.append(source)
-            if source.get("error") and item.key not in skip:
-                skip[item.key] = f"{item.path}: cannot be read: {source['error']}"
-            entry: dict[str, Any] = {
-                "key": item.key,
-                "split": item.split,
-                "status": STATUS_WRITTEN,
-                "samples": 0,
-                "reason": "",
-                "rejected_scenarios": [],
-                "split_policy": str(item.split_policy),
-            }
+            if source.error and item.key not in skip:
+                skip[item.key] = f"{item.path}: cannot be read: {source.error}"
+            entry = InputEntry(
+                key=item.key,
+                split=item.split,
+                status=InputStatus.WRITTEN,
+                samples=0,
+                reason="",
+                rejected_scenarios=(),
+                split_policy=str(item.split_policy),
+            )
             if item.key in skip:
-                entry.update(status=STATUS_REJECTED, reason=skip[item.key])
-                inputs.append(entry)
+                inputs.append(replace(entry, status=InputStatus.REJECTED, reason=skip[item.key]))
                 continue
             n_before = len(rows)
+            rejected: list[KeyReason] = []
             try:
                 for kind, obj in _read_item(adapter, item, ctx.map_radius_m):
                     if kind == "rejected":
-                        entry["rejected_scenarios"].append(obj)
+                        rejected.append(obj)
                     elif kind == "coverage":
                         coverage.add(*obj)
                     else:
@@ -382,15 +403,16 @@ def _run_unit_once(
                     writer.close()
                     closed = True
                     _remove(tmp)
-                    return {}, {item.key: reason}
-                entry.update(status=STATUS_REJECTED, reason=reason, rejected_scenarios=[])
+                    return None, {item.key: reason}
+                entry = replace(entry, status=InputStatus.REJECTED, reason=reason)
             else:
-                entry["samples"] = len(rows) - n_before
-                if entry["samples"] == 0:
-                    n_rej = len(entry["rejected_scenarios"])
-                    entry.update(
-                        status=STATUS_REJECTED,
-                        reason=f"no usable scenario in this input ({n_rej} rejected)",
+                samples = len(rows) - n_before
+                entry = replace(entry, samples=samples, rejected_scenarios=tuple(rejected))
+                if samples == 0:
+                    entry = replace(
+                        entry,
+                        status=InputStatus.REJECTED,
+                        reason=f"no usable scenario in this input ({len(rejected)} rejected)",
                     )
             inputs.append(entry)
         try:
@@ -405,34 +427,34 @@ def _run_unit_once(
             with contextlib.suppress(Exception):
                 writer.close()
             _remove(tmp)
-    shard_entry: dict[str, Any] | None = None
+    shard_entry: ShardEntry | None = None
     if rows:
         nbytes, sha = file_digest(tmp)
         commit_tmp(tmp, final)
-        shard_entry = {
-            "name": shard_name,
-            "format": ShardFormat(ctx.fmt).value,
-            "samples": len(rows),
-            "bytes": nbytes,
-            "sha256": sha,
-        }
+        shard_entry = ShardEntry(
+            name=shard_name,
+            format=ShardFormat(ctx.fmt).value,
+            samples=len(rows),
+            bytes=nbytes,
+            sha256=sha,
+        )
     else:
         _remove(tmp)
         _remove(final)
-    sidecar = {
-        "sidecar_version": SIDECAR_VERSION,
-        "fingerprint": ctx.fingerprint,
-        "dataset": ctx.dataset,
-        "unit": unit.name,
-        "unit_index": unit.index,
-        "units_total": ctx.units_total,
-        "items": [it.key for it in unit.items],
-        "shard": shard_entry,
-        "index_rows": rows,
-        "inputs": inputs,
-        "sources": sources,
-        COVERAGE_KEY: coverage.to_json(),
-    }
+    sidecar = UnitSidecar(
+        sidecar_version=SIDECAR_VERSION,
+        fingerprint=ctx.fingerprint,
+        dataset=ctx.dataset,
+        unit=unit.name,
+        unit_index=unit.index,
+        units_total=ctx.units_total,
+        items=tuple(it.key for it in unit.items),
+        shard=shard_entry,
+        index_rows=tuple(rows),
+        inputs=tuple(inputs),
+        sources=tuple(sources),
+        map_coverage=coverage.to_json(),
+    )
     return sidecar, {}
 
 
@@ -444,36 +466,49 @@ class _WriteFailed(Exception):
         self.error = error
 
 
-def run_unit(adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext) -> dict[str, Any]:
+@dataclass(frozen=True)
+class UnitSummary:
+    """What a worker sends back for one unit it did (small, picklable).
+
+    Attributes:
+        unit: The unit's name.
+        items: Input items in the unit.
+        samples: Samples written.
+        rejections: ``(key, reason)`` of every rejected input and scenario.
+    """
+
+    unit: str
+    items: int
+    samples: int
+    rejections: tuple[tuple[str, str], ...]
+
+    @classmethod
+    def of(cls, sidecar: UnitSidecar) -> UnitSummary:
+        """The summary of a unit's sidecar."""
+        return cls(
+            unit=sidecar.unit,
+            items=len(sidecar.items),
+            samples=len(sidecar.index_rows),
+            rejections=tuple(sidecar.rejections()),
+        )
+
+
+def run_unit(adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext) -> UnitSummary:
     """Process one unit completely (shard, then sidecar) and return a small summary."""
     skip: dict[str, str] = {}
-    while True:
-        sidecar, failed = _run_unit_once(adapter, unit, ctx, skip)
-        if not failed:
-            break
+    sidecar, failed = _run_unit_once(adapter, unit, ctx, skip)
+    while sidecar is None:
         skip.update(failed)
+        sidecar, failed = _run_unit_once(adapter, unit, ctx, skip)
     # JSON round trip before writing so the in-memory summary equals what a resume reads.
     # Compact JSON (C encoder; an indented dump goes through the pure-Python encoder and
     # costs ~5 % of prep time), written as it was serialised.
-    blob = json.dumps(sidecar, sort_keys=True, default=_json_default, allow_nan=True)
-    sidecar = seal_sidecar(json.loads(blob))  # its own sha256: a changed sidecar is redone
-    blob = json.dumps(sidecar, sort_keys=True, allow_nan=True)
-    write_text_atomic(blob + "\n", sidecar_path(ctx.out, unit.name))
-    return _summary(sidecar)
-
-
-def _summary(sidecar: dict[str, Any]) -> dict[str, Any]:
-    rej: list[tuple[str, str]] = []
-    for entry in sidecar["inputs"]:
-        if entry["status"] == STATUS_REJECTED:
-            rej.append((entry["key"], entry["reason"]))
-        rej.extend((r["key"], r["reason"]) for r in entry["rejected_scenarios"])
-    return {
-        "unit": sidecar["unit"],
-        "items": len(sidecar["items"]),
-        "samples": len(sidecar["index_rows"]),
-        "rejections": rej,
-    }
+    path = sidecar_path(ctx.out, unit.name)
+    blob = json.dumps(sidecar.to_json(), sort_keys=True, default=_json_default, allow_nan=True)
+    # its own sha256: a changed sidecar is redone
+    sealed = UnitSidecar.from_json(seal_sidecar(json.loads(blob)), source=path)
+    write_text_atomic(json.dumps(sealed.to_json(), sort_keys=True, allow_nan=True) + "\n", path)
+    return UnitSummary.of(sealed)
 
 
 # Per-process state of a pool worker: the adapter built once by the pool initializer.
@@ -486,29 +521,59 @@ def _worker_init(ctx: _UnitContext) -> None:
     _WORKER_STATE["adapter"] = get_adapter(ctx.dataset, ctx.raw, **ctx.adapter_options)
 
 
-def _worker_run(unit: WorkUnit) -> dict[str, Any]:
+def _worker_run(unit: WorkUnit) -> UnitSummary:
     return run_unit(_WORKER_STATE["adapter"], unit, _WORKER_STATE["ctx"])
 
 
-def _load_sidecar(path: Path) -> dict[str, Any] | None:
+def _read_json(path: Path) -> Any:
+    """The JSON value in ``path``, or None when it is missing or not JSON."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    return data if isinstance(data, dict) else None
 
 
-def _unit_complete(out: Path, unit: WorkUnit, fingerprint: str) -> dict[str, Any] | None:
-    """The unit's sidecar if the unit is complete (sidecar + shard of the recorded size)."""
-    sc = _load_sidecar(sidecar_path(out, unit.name))
-    if sc is None or sc.get("fingerprint") != fingerprint or sc.get("unit") != unit.name:
+def _read_sidecar(path: Path) -> UnitSidecar:
+    """The sidecar at ``path``.
+
+    Raises:
+        CacheError: Not readable JSON, or not a sidecar (naming the key).
+    """
+    data = _read_json(path)
+    if data is None:
+        raise CacheError(f"{path}: unit sidecar is not readable JSON")
+    return UnitSidecar.from_json(data, source=path)
+
+
+def _load_sidecar(path: Path) -> UnitSidecar | None:
+    """The sidecar at ``path``, or None when it is not readable or not a sidecar."""
+    try:
+        return _read_sidecar(path)
+    except CacheError:
         return None
-    shard = sc.get("shard")
-    if shard is not None:
-        path = CacheLayout(out).shard_path(shard["name"])
-        if not path.is_file() or path.stat().st_size != shard["bytes"]:
-            return None
-    return sc
+
+
+def _unit_state(out: Path, unit: WorkUnit, fingerprint: str) -> tuple[bool, str | None]:
+    """Whether an earlier run completed ``unit``, and why it must be redone (None: current).
+
+    Complete: its sidecar (of these options and this unit) exists and its shard has the
+    recorded size; :func:`~gneva_data.cache.rerun.stale_reason` says whether it is current.
+    """
+    path = sidecar_path(out, unit.name)
+    data = _read_json(path)
+    if not isinstance(data, dict) or data.get("fingerprint") != fingerprint:
+        return False, None
+    if data.get("unit") != unit.name:
+        return False, None
+    try:
+        sidecar = UnitSidecar.from_json(data, source=path)
+    except CacheError:
+        return True, "its sidecar was modified or damaged"
+    if sidecar.shard is not None:
+        shard = CacheLayout(out).shard_path(sidecar.shard.name)
+        if not shard.is_file() or shard.stat().st_size != sidecar.shard.bytes:
+            return False, None
+    return True, stale_reason(out, unit.items, sidecar.to_json())
 
 
 def _clean_unit(out: Path, unit: WorkUnit, fmt: ShardFormat, keep_results: bool = False) -> None:
@@ -534,15 +599,18 @@ def _check_existing(out: Path, fingerprint: str) -> None:
     folder = units_dir(out)
     if not folder.is_dir():
         return
-    recorded = _load_sidecar(folder / "options.json")
+    recorded = _read_json(folder / "options.json")
     if recorded is not None:
-        other = options_fingerprint(recorded)
+        try:
+            other: str | None = options_fingerprint(RecordedOptions.from_json(recorded))
+        except CacheError:  # not options this gneva writes: other options
+            other = None
     else:
         first = next(iter(sorted(folder.glob("u*.json"))), None)
         sc = _load_sidecar(first) if first is not None else None
         if sc is None:
             return
-        other = str(sc.get("fingerprint"))
+        other = sc.fingerprint
     if other != fingerprint:
         raise ConfigError(
             f"{out} already holds a cache prepared with other options ({folder / 'options.json'}); "
@@ -554,17 +622,8 @@ def prep(
     dataset: str,
     raw: Path,
     out: Path,
-    *,
-    splits: Sequence[str] = ("train", "val", "test"),
-    map_radius_m: float = 50.0,
-    fmt: ShardFormat | str = ShardFormat.MCAP,
-    workers: int | None = None,
-    shard: tuple[int, int] | None = None,
-    limit: int | None = None,
-    progress: bool = True,
-    adapter_options: dict[str, Any] | None = None,
-    merge_after: bool = True,
-    items_per_unit: int | None = None,
+    options: PrepOptions | None = None,
+    **overrides: Any,
 ) -> PrepReport:
     """Prepare (or resume preparing) a cache from raw dataset files.
 
@@ -572,17 +631,9 @@ def prep(
         dataset: ``interaction``, ``argoverse`` or ``argoverse1``.
         raw: Raw root folder, laid out as the adapter expects (see datasets.md).
         out: Cache folder (created if needed).
-        splits: Splits to read.
-        map_radius_m: Map crop radius r in metres (0 keeps no map).
-        fmt: Shard format.
-        workers: Worker processes (default ``os.cpu_count()``); 1 runs in-process.
-        shard: ``(I, N)``: process only the units with ``unit_index % N == I`` (0-based).
-        limit: Use only the first ``limit`` input items (sorted by key), for quick runs.
-        progress: Show a tqdm progress bar.
-        adapter_options: Extra keyword arguments for the adapter.
-        merge_after: Merge sidecars into index + manifest when done (only when not sharded,
-            or ``N == 1``).
-        items_per_unit: Override the number of input items per work unit.
+        options: How to prepare (default :class:`PrepOptions`).
+        **overrides: :class:`PrepOptions` fields that replace those of ``options``
+            (``prep(d, raw, out, splits=("train",), limit=10)``).
 
     Returns:
         The :class:`PrepReport`; counts cover the whole cache when merged, else this run.
@@ -591,103 +642,65 @@ def prep(
         ConfigError: bad option, or ``out`` holds a cache made with other options.
         InputError: the raw root does not have the layout the adapter expects.
     """
+    opts = replace(options or PrepOptions(), **overrides)
     validate_prep_options(
-        splits=splits,
-        map_radius_m=map_radius_m,
-        items_per_unit=items_per_unit,
-        workers=workers,
-        limit=limit,
+        splits=opts.splits,
+        map_radius_m=opts.map_radius_m,
+        items_per_unit=opts.items_per_unit,
+        workers=opts.workers,
+        limit=opts.limit,
     )
     check_out_folder(Path(out))
-    with prep_lock(Path(out), shard):
-        return _prep_locked(
-            dataset,
-            raw,
-            out,
-            splits=splits,
-            map_radius_m=map_radius_m,
-            fmt=fmt,
-            workers=workers,
-            shard=shard,
-            limit=limit,
-            progress=progress,
-            adapter_options=adapter_options,
-            merge_after=merge_after,
-            items_per_unit=items_per_unit,
-        )
+    with prep_lock(Path(out), opts.shard):
+        return _prep_locked(dataset, Path(raw), Path(out), opts)
 
 
-def _prep_locked(
-    dataset: str,
-    raw: Path,
-    out: Path,
-    *,
-    splits: Sequence[str],
-    map_radius_m: float,
-    fmt: ShardFormat | str,
-    workers: int | None,
-    shard: tuple[int, int] | None,
-    limit: int | None,
-    progress: bool,
-    adapter_options: dict[str, Any] | None,
-    merge_after: bool,
-    items_per_unit: int | None,
-) -> PrepReport:
+def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepReport:
     """:func:`prep` under the cache folder's lock."""
     t0 = time.perf_counter()
-    fmt = ShardFormat(fmt)
-    if map_radius_m < 0:
-        raise ConfigError(f"map radius must be >= 0 m, found {map_radius_m}")
+    fmt = ShardFormat(opts.fmt)
+    splits, limit, shard = opts.splits, opts.limit, opts.shard
+    if opts.map_radius_m < 0:
+        raise ConfigError(f"map radius must be >= 0 m, found {opts.map_radius_m}")
     if limit is not None and limit < 1:
         raise ConfigError(f"limit must be >= 1, found {limit}")
     if shard is not None:
         i, n = shard
         if n < 1 or not 0 <= i < n:
             raise ConfigError(f"--shard I/N needs 0 <= I < N, found {i}/{n}")
-    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    n_workers = opts.workers if opts.workers is not None else (os.cpu_count() or 1)
     if n_workers < 1:
         raise ConfigError(f"workers must be >= 1, found {n_workers}")
-    raw = Path(raw)
-    out = Path(out)
     canonical = canonical_dataset(dataset)
-    adapter_options = dict(adapter_options or {})
+    adapter_options = dict(opts.adapter_options or {})
     adapter = get_adapter(canonical, raw, **adapter_options)
     items = sorted(adapter.discover(tuple(splits)), key=lambda it: it.key)
-    skipped = skipped_entries(raw, canonical, splits, items)
+    skipped = [KeyReason.from_json(e) for e in skipped_entries(raw, canonical, splits, items)]
     if limit is not None:
         items = items[:limit]
     split_report = getattr(adapter, "split_report", None)
-    options = prep_options(
-        canonical,
-        raw,
-        splits=splits,
-        map_radius_m=map_radius_m,
-        fmt=fmt,
-        limit=limit,
-        adapter_options=adapter_options,
-        items_per_unit=items_per_unit,
-        recording_splits=split_report() if callable(split_report) else None,
+    options = opts.recorded(
+        canonical, raw, recording_splits=split_report() if callable(split_report) else None
     )
     fp = options_fingerprint(options)
     out.mkdir(parents=True, exist_ok=True)
     _check_existing(out, fp)
     CacheLayout(out).shards_dir.mkdir(parents=True, exist_ok=True)
     units_dir(out).mkdir(parents=True, exist_ok=True)
-    write_json_atomic(options, units_dir(out) / "options.json")
-    write_json_atomic(skipped, units_dir(out) / SKIPPED_FILE)
+    write_json_atomic(options.to_json(), units_dir(out) / "options.json")
+    write_json_atomic([e.to_json() for e in skipped], units_dir(out) / SKIPPED_FILE)
 
-    units = plan_units(items, fp, items_per_unit)
+    units = plan_units(items, fp, opts.items_per_unit)
     remove_stale_units(out, units, shard)  # units of inputs that are gone or regrouped
     write_plan(out, [u.name for u in units])
     mine = [u for u in units if shard is None or u.index % shard[1] == shard[0]]
     todo: list[WorkUnit] = []
     report = PrepReport(
-        cache=out, units_total=len(mine), skipped=[(e["key"], e["reason"]) for e in skipped]
+        cache=out, units_total=len(mine), skipped=[(e.key, e.reason) for e in skipped]
     )
     for unit in mine:
-        done = _unit_complete(out, unit, fp)
-        why = None if done is None else stale_reason(out, unit.items, done)
-        if done is not None and why is None:
+        done, why = _unit_state(out, unit, fp)
+        if done and why is None:
             report.units_skipped += 1
             _clean_unit(out, unit, fmt, keep_results=True)
         else:
@@ -702,28 +715,28 @@ def _prep_locked(
         dataset=canonical,
         raw=raw,
         adapter_options=adapter_options,
-        map_radius_m=float(map_radius_m),
+        map_radius_m=float(opts.map_radius_m),
         fmt=fmt,
         fingerprint=fp,
         units_total=len(units),
     )
     new_samples = 0
-    bar = _progress_bar(sum(len(u.items) for u in todo), progress)
+    bar = _progress_bar(sum(len(u.items) for u in todo), opts.progress)
     t_run = time.perf_counter()
     try:
         for summary in _run_units(todo, ctx, adapter, n_workers):
-            new_samples += summary["samples"]
-            report.rejections.extend(summary["rejections"])
+            new_samples += summary.samples
+            report.rejections.extend(summary.rejections)
             if bar is not None:
                 rate = new_samples / max(time.perf_counter() - t_run, 1e-9)
-                bar.update(summary["items"])
+                bar.update(summary.items)
                 bar.set_postfix(samples=new_samples, samples_per_s=f"{rate:.0f}")
     finally:
         if bar is not None:
             bar.close()
     run_s = time.perf_counter() - t_run
 
-    do_merge = merge_after and (shard is None or shard[1] == 1)
+    do_merge = opts.merge_after and (shard is None or shard[1] == 1)
     if do_merge:
         merged = merge(out)
         report.samples_written = merged.samples_written
@@ -751,7 +764,7 @@ def _progress_bar(total: int, enabled: bool) -> Any:
 
 def _run_units(
     todo: list[WorkUnit], ctx: _UnitContext, adapter: SourceAdapter, n_workers: int
-) -> Iterator[dict[str, Any]]:
+) -> Iterator[UnitSummary]:
     if not todo:
         return
     if n_workers == 1 or len(todo) == 1:
@@ -773,15 +786,14 @@ def _fill_counts_from_sidecars(report: PrepReport, out: Path, names: list[str]) 
         sc = _load_sidecar(sidecar_path(out, name))
         if sc is None:
             continue
-        s = _summary(sc)
-        report.samples_written += s["samples"]
-        report.rejections.extend(s["rejections"])
-        for entry in sc["inputs"]:
-            if entry["status"] == STATUS_WRITTEN:
+        report.samples_written += len(sc.index_rows)
+        report.rejections.extend(sc.rejections())
+        for entry in sc.inputs:
+            if entry.status == InputStatus.WRITTEN:
                 report.inputs_written += 1
             else:
                 report.inputs_rejected += 1
-            report.scenarios_rejected += len(entry["rejected_scenarios"])
+            report.scenarios_rejected += len(entry.rejected_scenarios)
 
 
 # --------------------------------------------------------------------------- merge
@@ -807,14 +819,14 @@ def merge(out: Path) -> PrepReport:
 def _merge_locked(out: Path, t0: float) -> PrepReport:
     layout = CacheLayout(out)
     opts_path = units_dir(out) / "options.json"
-    try:
-        options = json.loads(opts_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    data = _read_json(opts_path)
+    if data is None:
         raise CacheError(
             f"{out}: no prep state found ({opts_path} missing); run `gneva prep` first"
-        ) from None
+        )
+    options = RecordedOptions.from_json(data, source=opts_path)
     fp = options_fingerprint(options)
-    sidecars: dict[int, dict[str, Any]] = {}
+    sidecars: dict[int, UnitSidecar] = {}
     total: int | None = None
     plan = read_plan(out)
     paths = sorted(units_dir(out).glob("u*.json"))
@@ -822,16 +834,14 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
         wanted = set(plan)
         paths = [p for p in paths if p.stem in wanted]
     for path in paths:
-        sc = _load_sidecar(path)
-        if sc is None:
-            raise CacheError(f"{path}: unit sidecar is not readable JSON")
-        if sc.get("fingerprint") != fp:
+        sc = _read_sidecar(path)
+        if sc.fingerprint != fp:
             raise CacheError(
                 f"{path}: unit was prepared with other options than {opts_path}; "
                 "prepare into a fresh folder"
             )
-        sidecars[int(sc["unit_index"])] = sc
-        total = int(sc["units_total"])
+        sidecars[sc.unit_index] = sc
+        total = sc.units_total
     if total is None:
         raise CacheError(f"{out}: no completed prep units to merge (no input was found?)")
     missing = sorted(set(range(total)) - set(sidecars))
@@ -843,21 +853,21 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
             "(they resume) before merging"
         )
     rows: list[dict[str, Any]] = []
-    inputs: list[dict[str, Any]] = []
-    sources: list[dict[str, Any]] = []
-    shards: list[dict[str, Any]] = []
+    inputs: list[InputEntry] = []
+    sources: list[SourceEntry] = []
+    shards: list[ShardEntry] = []
     for idx in sorted(sidecars):
         sc = sidecars[idx]
-        rows.extend(sc["index_rows"])
-        inputs.extend(sc["inputs"])
-        sources.extend(sc["sources"])
-        if sc["shard"] is not None:
-            shard = sc["shard"]
-            path = layout.shard_path(shard["name"])
-            if not path.is_file() or path.stat().st_size != shard["bytes"]:
+        rows.extend(sc.index_rows)
+        inputs.extend(sc.inputs)
+        sources.extend(sc.sources)
+        if sc.shard is not None:
+            shard = sc.shard
+            path = layout.shard_path(shard.name)
+            if not path.is_file() or path.stat().st_size != shard.bytes:
                 found = path.stat().st_size if path.is_file() else "missing"
                 raise CacheError(
-                    f"shard {shard['name']}: expected {shard['bytes']} bytes, found {found}; "
+                    f"shard {shard.name}: expected {shard.bytes} bytes, found {found}; "
                     "re-run `gneva prep` (it redoes that unit)"
                 )
             shards.append(shard)
@@ -868,20 +878,25 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
                 f"sample id {a['sample_id']} appears twice (shards {a.get('shard')} and "
                 f"{b.get('shard')}); two inputs describe the same scenario"
             )
-    manifest = build_manifest(
-        dataset=options["dataset"],
-        options={k: v for k, v in options.items() if k != "sidecar_version"},
-        sources=sources,
-        inputs=inputs,
-        shards=shards,
+    skipped_path = units_dir(out) / SKIPPED_FILE
+    skipped = _read_json(skipped_path)
+    manifest = replace(
+        build_manifest(
+            dataset=options.dataset,
+            options=options.manifest_json(),
+            sources=sources,
+            inputs=inputs,
+            shards=shards,
+        ),
+        map_coverage=merge_coverage(sidecars[i].map_coverage for i in sidecars),
+        skipped=tuple(
+            KeyReason.from_json(e, source=skipped_path, where=f"skipped[{i}]")
+            for i, e in enumerate(skipped if isinstance(skipped, list) else [])
+        ),
+        warnings=tuple(
+            duplicate_inputs([s.to_json() for s in sources], [i.to_json() for i in inputs])
+        ),
     )
-    manifest[COVERAGE_KEY] = merge_coverage(sidecars[i].get(COVERAGE_KEY) for i in sidecars)
-    try:
-        skipped = json.loads((units_dir(out) / SKIPPED_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        skipped = []
-    manifest[SKIPPED_KEY] = skipped if isinstance(skipped, list) else []
-    manifest[WARNINGS_KEY] = duplicate_inputs(sources, inputs)
     write_index(rows, layout.index_path)  # tmp + rename inside
     write_manifest(manifest, layout.manifest_path)
 
@@ -889,17 +904,14 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
         cache=out,
         units_total=total,
         merged=True,
-        warnings=list(manifest[WARNINGS_KEY]),
-        skipped=[(e["key"], e["reason"]) for e in manifest[SKIPPED_KEY]],
+        warnings=list(manifest.warnings or ()),
+        skipped=[(e.key, e.reason) for e in manifest.skipped or ()],
     )
-    counts = manifest["counts"]
-    report.samples_written = counts["samples"]
-    report.inputs_written = counts["inputs_written"]
-    report.inputs_rejected = counts["inputs_rejected"]
-    report.scenarios_rejected = counts["scenarios_rejected"]
-    for entry in manifest["inputs"]:
-        if entry["status"] == STATUS_REJECTED:
-            report.rejections.append((entry["key"], entry["reason"]))
-        report.rejections.extend((r["key"], r["reason"]) for r in entry["rejected_scenarios"])
+    counts = manifest.counts
+    report.samples_written = counts.samples
+    report.inputs_written = counts.inputs_written
+    report.inputs_rejected = counts.inputs_rejected
+    report.scenarios_rejected = counts.scenarios_rejected or 0
+    report.rejections = rejections(manifest.inputs)
     report.seconds = time.perf_counter() - t0
     return report

@@ -20,6 +20,7 @@ from gneva_data.cache.layout import (
     write_index,
 )
 from gneva_data.cache.manifest import write_manifest
+from gneva_data.cache.records import ManifestRecord
 from gneva_data.cache.shards import ShardFormat, write_shard
 from gneva_data.errors import CacheError
 from gneva_data.sample import Sample
@@ -74,7 +75,7 @@ def build_cache(root: Path, shards: dict[str, list[Sample]], fmt: ShardFormat) -
             "scenarios_rejected": 0,
         },
     }
-    write_manifest(manifest, layout.manifest_path)  # sealed: checksums of index + itself
+    write_manifest(ManifestRecord.from_json(manifest), layout.manifest_path)  # sealed
     return manifest
 
 
@@ -212,7 +213,7 @@ def test_missing_manifest_and_index(cache: Path) -> None:
 def test_read_manifest_validates(cache: Path, edit, match: str) -> None:
     path = CacheLayout(cache).manifest_path
     m = json.loads(path.read_text())
-    assert read_manifest(cache) == m
+    assert read_manifest(cache).to_json() == m
     edit(m)
     path.write_text(json.dumps(m))
     with pytest.raises(CacheError, match=match):

@@ -128,7 +128,7 @@ def test_round_trip_every_real_file(
     assert different == []
     index = read_index(out)
     assert index["sample_id"].to_list() == sorted(expected)
-    manifest = read_manifest(out)
+    manifest = read_manifest(out).to_json()
     discovered = get_adapter(dataset, raw, **options).discover(ALL_SPLITS)
     assert [i["key"] for i in manifest["inputs"]] == sorted(it.key for it in discovered)
     for shard in manifest["shards"]:
@@ -146,7 +146,7 @@ def test_manifest_lists_every_input_and_counts_add_up(
 ) -> None:
     out = tmp_path / "cache"
     prep("interaction", interaction_root, out, workers=1, progress=False, map_radius_m=0.0)
-    m = read_manifest(out)
+    m = read_manifest(out).to_json()
     c = m["counts"]
     assert c["inputs"] == len(m["inputs"]) == c["inputs_written"] + c["inputs_rejected"]
     assert c["samples"] == sum(i["samples"] for i in m["inputs"]) == read_index(out).height
@@ -190,7 +190,9 @@ def test_limit_and_option_mismatch(tmp_path: Path, av_raw: Path) -> None:
     out = tmp_path / "cache"
     report = prep("argoverse", av_raw, out, workers=1, progress=False, limit=5)
     keys = sorted(p.name for p in (av_raw / "train" / "data").glob("*.csv"))[:5]
-    assert [i["key"] for i in read_manifest(out)["inputs"]] == [f"train/data/{k}" for k in keys]
+    assert [i["key"] for i in read_manifest(out).to_json()["inputs"]] == [
+        f"train/data/{k}" for k in keys
+    ]
     assert report.samples_written == 5
     with pytest.raises(ConfigError, match="other options"):
         prep("argoverse", av_raw, out, workers=1, progress=False, limit=5, map_radius_m=20.0)
@@ -284,7 +286,7 @@ def test_every_input_written_or_rejected_with_reason(fake: Any, tmp_path: Path) 
     fake(["bad1", "good1", "late1", "rej1", "unob1"])
     out = tmp_path / "cache"
     report = prep("interaction", tmp_path, out, workers=1, progress=False, map_radius_m=0.0)
-    m = read_manifest(out)
+    m = read_manifest(out).to_json()
     inputs = {Path(i["key"]).stem: i for i in m["inputs"]}
     assert inputs["bad1"]["status"] == "rejected" and "broken header" in inputs["bad1"]["reason"]
     assert inputs["late1"]["status"] == "rejected" and "line 99" in inputs["late1"]["reason"]
@@ -376,7 +378,7 @@ def test_official_val_list_gives_recordings_their_split(tmp_path: Path, corpus: 
         .str.starts_with("interaction/val/DR_USA_Intersection_EP0/007-")
         .all()
     )
-    m = read_manifest(out)
+    m = read_manifest(out).to_json()
     assert {i["key"]: (i["split"], i["split_policy"]) for i in m["inputs"]} == {
         "recorded_trackfiles/DR_USA_Intersection_EP0/vehicle_tracks_000.csv": ("train", "val_list"),
         "recorded_trackfiles/DR_USA_Intersection_EP0/vehicle_tracks_007.csv": ("val", "val_list"),
@@ -402,4 +404,6 @@ def test_official_val_list_gives_recordings_their_split(tmp_path: Path, corpus: 
         adapter_options={"use_val_list": False},
     )  # fmt: skip
     assert set(read_index(off)["split"]) == {"train"}
-    assert {i["split_policy"] for i in read_manifest(off)["inputs"]} == {"recording_split"}
+    assert {i["split_policy"] for i in read_manifest(off).to_json()["inputs"]} == {
+        "recording_split"
+    }
