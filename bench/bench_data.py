@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _common import SHARED, cache_bytes, print_table, write_json
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TARGETS = {
     "argoverse_prep_samples_per_s": 500.0,
     "interaction_prep_samples_per_s": 2000.0,
@@ -112,16 +112,6 @@ def run_prep(dataset: str, raw: Path, out: Path, fmt: str, workers: int, opts: d
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
-
-
-def cache_bytes(out: Path) -> dict[str, float]:
-    from gneva_data.cache.layout import read_manifest
-
-    m = read_manifest(out)
-    shard_bytes = sum(int(s["bytes"]) for s in m["shards"])
-    total = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    n = max(int(m["counts"]["samples"]), 1)
-    return {"shard_bytes_per_sample": shard_bytes / n, "cache_bytes_per_sample": total / n}
 
 
 def dataset_access(out: Path, n: int, batch: int = 64) -> dict[str, float]:
@@ -216,12 +206,9 @@ def main() -> None:
         ("shard_bytes_per_sample", "{:.0f}"), ("getitem_samples_per_s", "{:.0f}"),
         ("getitem_collate_samples_per_s", "{:.0f}"), ("loader2_samples_per_s", "{:.0f}"),
     ]  # fmt: skip
-    print(" | ".join(c for c, _ in cols))
-    for r in results["runs"]:
-        print(" | ".join(f.format(r[c]) if c in r else "-" for c, f in cols))
+    print_table(results["runs"], cols)
     print("targets:", json.dumps(TARGETS))
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=2))
+    write_json(args.json, results)
 
 
 if __name__ == "__main__":

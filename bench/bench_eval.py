@@ -12,13 +12,12 @@ which is how the before / after figures in docs/results.md were taken. Not a tes
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
-import time
-from pathlib import Path
+from functools import partial
 
 import torch
+from _common import cache_parser, code_checkout, int_list, timed_runs
 
 from gneva_data.dataset import GnevaDataset
 from gneva_model.config import GnevaConfig
@@ -27,11 +26,8 @@ from gneva_model.model import GNeVA
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--cache", type=Path, required=True)
-    parser.add_argument("--split", default="val")
+    parser = cache_parser(__doc__, split="val")
     parser.add_argument("--samples", type=int, default=1280)
-    parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--hidden", default="64,128")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
@@ -41,20 +37,15 @@ def main() -> None:
     ids = full.index["sample_id"].to_list()
     step = max(1, len(ids) // args.samples)
     ds = GnevaDataset(args.cache, sample_ids=ids[::step][: args.samples])
-    import gneva_model
-
-    where = Path(gneva_model.__file__).resolve().parent.parent
-    for hidden in (int(h) for h in args.hidden.split(",")):
+    where = code_checkout()
+    for hidden in int_list(args.hidden):
         torch.manual_seed(0)
         model = GNeVA(GnevaConfig(hidden_size=hidden, history_steps=10)).eval()
-        times = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            evaluate(model, ds, batch_size=args.batch_size, progress=False)
-            times.append(time.perf_counter() - t0)
+        run = partial(evaluate, model, ds, batch_size=args.batch_size, progress=False)
+        times, _ = timed_runs(run, args.repeats)
         med = statistics.median(times)
         row = {
-            "code": str(where),
+            "code": where,
             "hidden": hidden,
             "samples": len(ds),
             "eval_median_s": round(med, 3),

@@ -9,13 +9,13 @@ Target: inference ≤ 10 ms per scene on one CPU thread.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from _common import cache_parser, timed_runs
 
 from gneva_data.dataset import GnevaDataset, collate
 from gneva_data.testing import random_sample
@@ -36,20 +36,8 @@ def _samples(cache: Path | None, split: str, n: int, seed: int) -> list:
     return [ds[i % len(ds)] for i in range(n)]
 
 
-def _time(fn, repeats: int) -> list[float]:  # type: ignore[no-untyped-def]
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return out
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--cache", type=Path, default=None)
-    parser.add_argument("--split", default="train")
-    parser.add_argument("--batch-size", type=int, default=64)
+    parser = cache_parser(__doc__, split="train", cache_required=False)
     parser.add_argument("--train-iters", type=int, default=5)
     parser.add_argument("--scenes", type=int, default=50)
     parser.add_argument("--train-threads", type=int, default=0, help="0: torch default")
@@ -78,7 +66,7 @@ def main() -> None:
         loss.backward()
 
     step()  # warm-up
-    times = _time(step, args.train_iters)
+    times, _ = timed_runs(step, args.train_iters)
     print(
         f"stage-1 forward+backward, batch {args.batch_size} ({torch.get_num_threads()} threads): "
         f"median {1e3 * statistics.median(times):.1f} ms, min {1e3 * min(times):.1f} ms"

@@ -45,7 +45,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from _common import SHARED, cache_bytes, print_table, write_json
+
 TARGETS = {
     "interaction_samples_per_s_per_worker": 2000.0,
     "argoverse_samples_per_s_per_worker": 500.0,
@@ -103,16 +104,6 @@ def child_prep(args: argparse.Namespace) -> None:
             }
         )
     )
-
-
-def cache_bytes(out: Path) -> dict[str, float]:
-    from gneva_data.cache.layout import read_manifest
-
-    m = read_manifest(out)
-    shard_bytes = sum(int(s["bytes"]) for s in m["shards"])
-    total = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    n = max(int(m["counts"]["samples"]), 1)
-    return {"shard_bytes_per_sample": shard_bytes / n, "cache_bytes_per_sample": total / n}
 
 
 def run_prep(
@@ -207,12 +198,9 @@ def main() -> None:
         ("peak_rss_mb_worker", "{:.0f}"), ("peak_rss_mb_main", "{:.0f}"),
         ("shard_bytes_per_sample", "{:.0f}"), ("cache_bytes_per_sample", "{:.0f}"),
     ]  # fmt: skip
-    print(" | ".join(c for c, _ in cols))
-    for r in results["runs"]:
-        print(" | ".join(f.format(r[c]) for c, f in cols))
+    print_table(results["runs"], cols)
     print("targets per worker:", json.dumps(TARGETS))
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=2))
+    write_json(args.json, results)
 
 
 if __name__ == "__main__":

@@ -17,26 +17,19 @@ Not a test. Prints one table; ``--json`` also writes the figures.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
-import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from _common import SHARED, timed_runs, write_json
 
 
 def _best(fn: Callable[[], Any], repeat: int) -> tuple[float, float, Any]:
     """(best seconds, median seconds, last result) of ``repeat`` runs of ``fn``."""
-    times: list[float] = []
-    out: Any = None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
+    times, out = timed_runs(fn, repeat)
     return min(times), statistics.median(times), out
 
 
@@ -142,8 +135,7 @@ def main() -> None:
             f"{r['what']:{width}s} | {r['count']:>7d} | {r['best_s']:8.3f} | "
             f"{r['median_s']:8.3f} | {r['per_s']:9.1f} | {r['ms_each']:8.3f}  {r['unit']}"
         )
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=2))
+    write_json(args.json, rows)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from _common import cache_parser, code_checkout, int_list, write_json
 
 from gneva_data.dataset import GnevaDataset
 from gneva_model.config import GnevaConfig
@@ -85,10 +86,7 @@ def _run(
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--cache", type=Path, required=True)
-    parser.add_argument("--split", default="train")
-    parser.add_argument("--batch-size", type=int, default=64)
+    parser = cache_parser(__doc__, split="train")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--hidden", default="64,128")
@@ -101,11 +99,9 @@ def main() -> None:
     ds = GnevaDataset(args.cache, split=args.split)
     order = np.random.default_rng(0).permutation(len(ds))
     rows = []
-    import gneva_model
-
-    code = str(Path(gneva_model.__file__).resolve().parent.parent)
+    code = code_checkout()
     for head in args.heads.split(","):
-        for hidden in (int(h) for h in args.hidden.split(",")):
+        for hidden in int_list(args.hidden):
             row = {"code": code, **_run(ds, order, hidden, head, args)}
             rows.append(row)
             print(json.dumps(row), flush=True)
@@ -117,8 +113,7 @@ def main() -> None:
             f"| {r['head']} | {r['hidden']} | {r['batch_size']} | {r['step_median_s'] * 1e3:.0f} ms "
             f"| {r['samples_per_s']} | {r['data_share']:.0%} |"
         )
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=2))
+    write_json(args.json, rows)
 
 
 if __name__ == "__main__":
