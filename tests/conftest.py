@@ -7,29 +7,43 @@ from pathlib import Path
 import pytest
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+#: The official INTERACTION validation list, beside the recordings of the corpus.
+VAL_LIST = "validation-set-list_INTERACTION-dataset_v1.txt"
 
 
-def _require(path: Path) -> Path:
+def require(path: Path, what: str = "real sample data") -> Path:
+    """``path``, or skip the test (``what`` not found) when it does not exist."""
     if not path.exists():
-        pytest.skip(
-            f"real sample data not found at {path} (expected ../shared/data beside the repo)"
-        )
+        pytest.skip(f"{what} not found at {path} (expected ../shared/data beside the repo)")
     return path
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    return _require(SHARED_DATA)
+    return require(SHARED_DATA)
 
 
 @pytest.fixture(scope="session")
 def interaction_root(shared_data: Path) -> Path:
-    return _require(shared_data / "interaction")
+    return require(shared_data / "interaction")
 
 
 @pytest.fixture(scope="session")
 def argoverse1_root(shared_data: Path) -> Path:
-    return _require(shared_data / "argoverse1")
+    return require(shared_data / "argoverse1")
+
+
+@pytest.fixture(scope="session")
+def argoverse2_root(shared_data: Path) -> Path:
+    return require(shared_data / "argoverse2", "Argoverse 2 sample scenarios")
+
+
+@pytest.fixture(scope="session")
+def recordings_corpus(shared_data: Path) -> Path:
+    """The INTERACTION raw-recording corpus (``interaction_recordings``) with its val list."""
+    root = shared_data / "interaction_recordings"
+    require(root / "recorded_trackfiles" / VAL_LIST, "real recordings corpus")
+    return root
 
 
 def pytest_configure(config: pytest.Config) -> None:

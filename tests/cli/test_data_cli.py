@@ -12,6 +12,8 @@ from click.testing import CliRunner
 from gneva_cli.main import cli
 
 from gneva_data.cache.layout import CacheLayout, read_index
+from tests.conftest import VAL_LIST
+from tests.helpers import link_recordings
 
 
 def _run(*args: str) -> tuple[int, str]:
@@ -126,25 +128,15 @@ def test_bad_invocations(tmp_path: Path) -> None:
     assert code == 1
 
 
-VAL_LIST = "validation-set-list_INTERACTION-dataset_v1.txt"
-
-
 @pytest.mark.realdata
 def test_prep_of_recordings_with_the_official_list_gives_train_and_val(
-    tmp_path: Path, shared_data: Path
+    tmp_path: Path, recordings_corpus: Path
 ) -> None:
-    corpus = shared_data / "interaction_recordings"
-    if not (corpus / "recorded_trackfiles" / VAL_LIST).is_file():
-        pytest.skip(f"real recordings corpus not found at {corpus}")
-    raw = tmp_path / "raw"
-    folder = raw / "recorded_trackfiles" / "DR_USA_Roundabout_EP"
-    folder.mkdir(parents=True)
-    for stem in ("vehicle_tracks_000", "vehicle_tracks_001"):  # 000 is listed (val)
-        (folder / f"{stem}.csv").symlink_to(
-            corpus / "recorded_trackfiles" / folder.name / f"{stem}.csv"
-        )
-    (raw / "recorded_trackfiles" / VAL_LIST).symlink_to(corpus / "recorded_trackfiles" / VAL_LIST)
-    (raw / "maps").symlink_to(corpus / "maps")
+    raw = link_recordings(  # 000 is listed (val)
+        tmp_path / "raw",
+        recordings_corpus,
+        {"DR_USA_Roundabout_EP": ["vehicle_tracks_000", "vehicle_tracks_001"]},
+    )
     # no --splits / --recordings / --val-list: the list next to the recordings is used
     code, text = _run("prep", "--dataset", "interaction", "--raw", raw, "--out", tmp_path / "c",
                       "--workers", "1", "--no-progress", "--map-radius-m", "5")  # fmt: skip

@@ -17,32 +17,20 @@ from gneva_data.cache.layout import CacheLayout, file_sha256, read_index, read_m
 from gneva_data.cache.manifest import without_volatile
 from gneva_data.cache.prep import merge, prep
 from gneva_data.cache.shards import ShardFormat
-from gneva_data.dataset import GnevaDataset
 from gneva_data.errors import CacheError, ConfigError, InputError
 from gneva_data.sample import Sample
 from gneva_data.scenario import Scenario, build_samples
 from gneva_data.sources import canonical_dataset, get_adapter
 from gneva_data.sources.base import InputItem, Rejected
 from gneva_data.types import AgentType, ScenarioLabel
+from tests.conftest import VAL_LIST
+from tests.helpers import link_argoverse, link_recordings, read_back
 
 RADIUS_M = 50.0
 ALL_SPLITS = ("train", "val", "test")
 
 
 # ----------------------------------------------------------------------------- helpers
-def argoverse_raw(tmp: Path, argoverse1_root: Path, copies: int = 1) -> Path:
-    """A raw root in the official layout: train/data/*.csv (symlinks) + map_files (symlink)."""
-    raw = tmp / "av_raw"
-    data = raw / "train" / "data"
-    data.mkdir(parents=True)
-    (raw / "map_files").symlink_to(argoverse1_root / "map_files")
-    for k in range(copies):
-        for src in sorted((argoverse1_root / "forecasting_sample" / "data").glob("*.csv")):
-            name = src.name if copies == 1 else f"{k:03d}{src.stem}.csv"
-            (data / name).symlink_to(src)
-    return raw
-
-
 #: Every real file: the INTERACTION raw recordings too, not only the case files cut from them.
 ADAPTER_OPTIONS: dict[str, dict] = {"interaction": {"include_recordings": True}}
 
@@ -61,15 +49,6 @@ def expected_samples(dataset: str, raw: Path, radius_m: float = RADIUS_M) -> dic
     return out
 
 
-def read_back(cache: Path) -> dict[str, Sample]:
-    """Every sample of a cache, read through the torch Dataset."""
-    ds = GnevaDataset(cache)
-    try:
-        return {ds.sample_id(i): ds[i] for i in range(len(ds))}
-    finally:
-        ds.close()
-
-
 def assert_same_cache(a: Path, b: Path) -> None:
     """Same index, same manifest (minus created_utc), same decoded samples."""
     assert read_index(a).equals(read_index(b))
@@ -82,7 +61,7 @@ def assert_same_cache(a: Path, b: Path) -> None:
 # ----------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def av_raw(tmp_path_factory: pytest.TempPathFactory, argoverse1_root: Path) -> Path:
-    return argoverse_raw(tmp_path_factory.mktemp("av"), argoverse1_root)
+    return link_argoverse(tmp_path_factory.mktemp("av") / "av_raw", argoverse1_root)
 
 
 @pytest.fixture(scope="module")
@@ -338,35 +317,15 @@ def test_unit_names_are_stable_and_depend_on_options(fake: Any, tmp_path: Path) 
 
 
 # ----------------------------------------------------------------------------- official val list
-VAL_LIST = "validation-set-list_INTERACTION-dataset_v1.txt"
-
-
-def recordings_raw(tmp: Path, corpus: Path, stems: dict[str, list[str]]) -> Path:
-    """A raw root with some corpus recordings, the real validation list and the maps (links)."""
-    raw = tmp / "rec_raw"
-    for location, names in stems.items():
-        folder = raw / "recorded_trackfiles" / location
-        folder.mkdir(parents=True)
-        for n in names:
-            (folder / f"{n}.csv").symlink_to(corpus / "recorded_trackfiles" / location / f"{n}.csv")
-    (raw / "recorded_trackfiles" / VAL_LIST).symlink_to(corpus / "recorded_trackfiles" / VAL_LIST)
-    (raw / "maps").symlink_to(corpus / "maps")
-    return raw
-
-
-@pytest.fixture(scope="module")
-def corpus(shared_data: Path) -> Path:
-    root = shared_data / "interaction_recordings"
-    if not (root / "recorded_trackfiles" / VAL_LIST).is_file():
-        pytest.skip(f"real recordings corpus not found at {root}")
-    return root
-
-
 @pytest.mark.realdata
-def test_official_val_list_gives_recordings_their_split(tmp_path: Path, corpus: Path) -> None:
+def test_official_val_list_gives_recordings_their_split(
+    tmp_path: Path, recordings_corpus: Path
+) -> None:
     # EP0 000 is not listed (train), EP0 007 is (val)
-    raw = recordings_raw(
-        tmp_path, corpus, {"DR_USA_Intersection_EP0": ["vehicle_tracks_000", "vehicle_tracks_007"]}
+    raw = link_recordings(
+        tmp_path / "rec_raw",
+        recordings_corpus,
+        {"DR_USA_Intersection_EP0": ["vehicle_tracks_000", "vehicle_tracks_007"]},
     )
     out = tmp_path / "cache"
     prep("interaction", raw, out, workers=1, progress=False, map_radius_m=0.0)
@@ -386,7 +345,9 @@ def test_official_val_list_gives_recordings_their_split(tmp_path: Path, corpus: 
     rs = m["options"]["recording_splits"]
     assert rs["policy"] == "val_list" and rs["recordings"] == {"train": 1, "val": 1}
     assert rs["val_list"] == f"recorded_trackfiles/{VAL_LIST}"
-    assert rs["val_list_sha256"] == file_sha256(corpus / "recorded_trackfiles" / VAL_LIST)
+    assert rs["val_list_sha256"] == file_sha256(
+        recordings_corpus / "recorded_trackfiles" / VAL_LIST
+    )
     # listed locations without recordings here, and listed recordings that are absent
     assert "DR_USA_Roundabout_FT" in rs["missing_locations"]
     assert "DR_USA_Intersection_MA" in rs["missing_locations"]

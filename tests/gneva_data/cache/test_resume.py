@@ -15,30 +15,10 @@ from gneva_data.cache.check import check_cache
 from gneva_data.cache.layout import CacheLayout, read_index, read_manifest
 from gneva_data.cache.manifest import without_volatile
 from gneva_data.cache.prep import prep, units_dir
-from gneva_data.dataset import GnevaDataset
-from gneva_data.sample import Sample
+from tests.helpers import link_argoverse, read_back
 
 COPIES = 20  # 49 real CSVs x 20 symlinked copies = 980 inputs
 ITEMS_PER_UNIT = 20  # -> 49 units
-
-
-def _raw(tmp: Path, argoverse1_root: Path) -> Path:
-    raw = tmp / "raw"
-    data = raw / "train" / "data"
-    data.mkdir(parents=True)
-    (raw / "map_files").symlink_to(argoverse1_root / "map_files")
-    for k in range(COPIES):
-        for src in sorted((argoverse1_root / "forecasting_sample" / "data").glob("*.csv")):
-            (data / f"{k:03d}{src.stem}.csv").symlink_to(src)
-    return raw
-
-
-def _samples(cache: Path) -> dict[str, Sample]:
-    ds = GnevaDataset(cache)
-    try:
-        return {ds.sample_id(i): ds[i] for i in range(len(ds))}
-    finally:
-        ds.close()
 
 
 def _done_units(out: Path) -> int:
@@ -48,7 +28,7 @@ def _done_units(out: Path) -> int:
 
 @pytest.mark.realdata
 def test_kill_9_then_resume_equals_uninterrupted_run(tmp_path: Path, argoverse1_root: Path) -> None:
-    raw = _raw(tmp_path, argoverse1_root)
+    raw = link_argoverse(tmp_path / "raw", argoverse1_root, COPIES)
     killed, clean = tmp_path / "killed", tmp_path / "clean"
     cmd = [
         sys.executable, "-m", "gneva_cli.main", "prep", "--dataset", "argoverse",
@@ -76,7 +56,7 @@ def test_kill_9_then_resume_equals_uninterrupted_run(tmp_path: Path, argoverse1_
 
     assert read_index(killed).equals(read_index(clean))
     assert without_volatile(read_manifest(killed)) == without_volatile(read_manifest(clean))
-    a, b = _samples(killed), _samples(clean)
+    a, b = read_back(killed), read_back(clean)
     assert len(a) == COPIES * 49 and sorted(a) == sorted(b)
     assert all(a[k].equals(b[k]) for k in a)
     assert check_cache(killed).ok

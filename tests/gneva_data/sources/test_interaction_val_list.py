@@ -11,8 +11,9 @@ from gneva_data.errors import ConfigError, InputError
 from gneva_data.sources.base import GroupUnit, SplitPolicy
 from gneva_data.sources.interaction import InteractionAdapter
 from gneva_data.sources.interaction_val_list import find_val_list, read_val_list
+from tests.conftest import VAL_LIST
+from tests.helpers import link_recordings
 
-LIST_NAME = "validation-set-list_INTERACTION-dataset_v1.txt"
 #: Locations of the real list that the corpus in ../shared/data does not have.
 NOT_IN_CORPUS = (
     "DR_CHN_Merging_ZS",
@@ -25,29 +26,8 @@ NOT_IN_CORPUS = (
 
 
 @pytest.fixture(scope="module")
-def corpus(shared_data: Path) -> Path:
-    root = shared_data / "interaction_recordings"
-    if not (root / "recorded_trackfiles" / LIST_NAME).is_file():
-        pytest.skip(f"real recordings corpus not found at {root}")
-    return root
-
-
-@pytest.fixture(scope="module")
-def real_list(corpus: Path) -> Path:
-    return corpus / "recorded_trackfiles" / LIST_NAME
-
-
-def _raw_copy(tmp: Path, corpus: Path, recordings: dict[str, list[str]]) -> Path:
-    """A raw root with symlinks to some of the corpus' recordings and its maps (no list)."""
-    raw = tmp / "raw"
-    for location, stems in recordings.items():
-        folder = raw / "recorded_trackfiles" / location
-        folder.mkdir(parents=True)
-        for stem in stems:
-            src = corpus / "recorded_trackfiles" / location / f"{stem}.csv"
-            (folder / f"{stem}.csv").symlink_to(src)
-    (raw / "maps").symlink_to(corpus / "maps")
-    return raw
+def real_list(recordings_corpus: Path) -> Path:
+    return recordings_corpus / "recorded_trackfiles" / VAL_LIST
 
 
 def test_real_list_parses_as_it_is(real_list: Path) -> None:
@@ -119,8 +99,10 @@ def test_unreadable_and_several_lists(tmp_path: Path) -> None:
 
 
 @pytest.mark.realdata
-def test_corpus_recordings_take_the_official_split(corpus: Path, real_list: Path) -> None:
-    adapter = InteractionAdapter(corpus)
+def test_corpus_recordings_take_the_official_split(
+    recordings_corpus: Path, real_list: Path
+) -> None:
+    adapter = InteractionAdapter(recordings_corpus)
     items = adapter.discover(("train", "val", "test"))
     assert len(items) == 54 and all(i.kind == "recording" for i in items)
     vl = read_val_list(real_list)
@@ -132,7 +114,7 @@ def test_corpus_recordings_take_the_official_split(corpus: Path, real_list: Path
     report = adapter.split_report()
     assert report is not None
     assert report["policy"] == "val_list" and report["recordings"] == {"train": 43, "val": 11}
-    assert report["val_list"] == f"recorded_trackfiles/{LIST_NAME}"
+    assert report["val_list"] == f"recorded_trackfiles/{VAL_LIST}"
     assert tuple(report["missing_locations"]) == NOT_IN_CORPUS
     assert report["missing_locations"]["DR_DEU_Roundabout_OF"] == [
         "vehicle_tracks_002",
@@ -146,8 +128,15 @@ def test_corpus_recordings_take_the_official_split(corpus: Path, real_list: Path
 
 
 @pytest.mark.realdata
-def test_without_a_list_recordings_keep_recording_split(tmp_path: Path, corpus: Path) -> None:
-    raw = _raw_copy(tmp_path, corpus, {"DR_USA_Intersection_EP1": ["vehicle_tracks_000"]})
+def test_without_a_list_recordings_keep_recording_split(
+    tmp_path: Path, recordings_corpus: Path
+) -> None:
+    raw = link_recordings(
+        tmp_path / "raw",
+        recordings_corpus,
+        {"DR_USA_Intersection_EP1": ["vehicle_tracks_000"]},
+        val_list=False,
+    )
     items = InteractionAdapter(raw).discover(("train", "val"))
     assert [(i.split, i.split_policy) for i in items] == [("train", SplitPolicy.RECORDING_SPLIT)]
     ad = InteractionAdapter(raw, recording_split="val")
@@ -167,14 +156,15 @@ def test_without_a_list_recordings_keep_recording_split(tmp_path: Path, corpus: 
 
 
 @pytest.mark.realdata
-def test_given_list_reports_what_the_disk_lacks(tmp_path: Path, corpus: Path) -> None:
-    raw = _raw_copy(
-        tmp_path,
-        corpus,
+def test_given_list_reports_what_the_disk_lacks(tmp_path: Path, recordings_corpus: Path) -> None:
+    raw = link_recordings(
+        tmp_path / "raw",
+        recordings_corpus,
         {
             "DR_USA_Intersection_EP1": ["vehicle_tracks_000", "vehicle_tracks_002"],
             "DR_USA_Roundabout_SR": ["vehicle_tracks_000"],
         },
+        val_list=False,
     )
     own = tmp_path / "my_val.txt"
     own.write_text(
