@@ -703,6 +703,8 @@ def render_export_sample(
     from matplotlib.figure import Figure
     from matplotlib.patches import Polygon
 
+    from gneva_model.viz import draw_density
+
     by_time: dict[int, dict[str, Any]] = {}
     for _name, topic, t, msg in decode_foxglove_mcap(path):
         by_time.setdefault(t, {})[topic] = msg
@@ -775,16 +777,7 @@ def render_export_sample(
         y0 = g.pose.position.y + g.cell_size.y / 2
         x1 = x0 + g.cell_size.x * (g.column_count - 1)
         y1 = y0 + g.cell_size.y * (dens.shape[0] - 1)
-        ax.imshow(
-            np.ma.masked_less(dens, 1e-2),
-            extent=(x0, x1, y0, y1),
-            origin="lower",
-            cmap="magma_r",
-            alpha=0.7,
-            zorder=0,
-            interpolation="bilinear",
-            aspect="auto",
-        )
+        draw_density(ax, dens, (x0, x1, y0, y1))
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
     elif focus:

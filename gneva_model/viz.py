@@ -87,6 +87,26 @@ def _density_grid(
     return dens.reshape(grid_size, grid_size)
 
 
+def draw_density(ax: Any, density: np.ndarray, extent: tuple[float, float, float, float]) -> None:
+    """Draw a goal density grid under everything else (values < 1e-2 left transparent).
+
+    Args:
+        ax: A matplotlib axes.
+        density: (rows = y, columns = x) density, peak-normalised.
+        extent: (x0, x1, y0, y1) of the grid's outer cell centres, target frame, metres.
+    """
+    ax.imshow(
+        np.ma.masked_less(density, 1e-2),
+        extent=extent,
+        origin="lower",
+        cmap="magma_r",
+        alpha=0.7,
+        zorder=0,
+        interpolation="bilinear",
+        aspect="auto",
+    )
+
+
 def plot_sample(
     ax: Any,
     batch: BatchLike,
@@ -172,16 +192,7 @@ def plot_sample(
     if prediction is not None:
         if show_density and getattr(prediction, "mixture", None) is not None:
             dens = _density_grid(prediction, row, extent, grid_size)
-            ax.imshow(
-                np.ma.masked_less(dens, 1e-2),
-                extent=extent,
-                origin="lower",
-                cmap="magma_r",
-                alpha=0.7,
-                zorder=0,
-                interpolation="bilinear",
-                aspect="auto",
-            )
+            draw_density(ax, dens, extent)
         for i in range(traj.shape[0]):
             ax.plot(
                 traj[i, :, 0],
