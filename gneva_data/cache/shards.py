@@ -6,7 +6,8 @@ with ``log_time = publish_time = sequence = position`` (0, 1, 2, ...), zstd-comp
 of about :data:`MCAP_CHUNK_BYTES` uncompressed bytes, and a summary with chunk + message
 indexes. The reader finds the chunk covering ``log_time = position`` from the summary's chunk
 indexes, reads and decompresses only that chunk (checking its CRC) and keeps a small LRU of
-decompressed chunks.
+decompressed chunks. The MCAP records are written and parsed in
+:mod:`gneva_data.cache.mcap_records`.
 
 Parquet shards: one row per sample, columns ``sample_id`` (string) and ``payload`` (binary,
 the same bytes), zstd, row groups of :data:`PARQUET_ROW_GROUP_ROWS` rows, page checksums on;
@@ -19,8 +20,6 @@ rename it when complete (:func:`write_shard`, :mod:`gneva_data._io`).
 from __future__ import annotations
 
 import io
-import struct
-import zlib
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator
 from enum import StrEnum
@@ -32,10 +31,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import zstandard
-from mcap.data_stream import RecordBuilder
-from mcap.exceptions import McapError
-from mcap.reader import SeekingReader
-from mcap.records import Channel, DataEnd, Header, Schema, Statistics, SummaryOffset
 
 from gneva_data._io import atomic_path
 from gneva_data.cache.codec import (
@@ -49,6 +44,12 @@ from gneva_data.cache.codec import (
     peek_sample_id,
     schema_json,
 )
+from gneva_data.cache.mcap_records import (
+    ChunkTable,
+    McapFileWriter,
+    read_chunk_messages,
+    read_summary,
+)
 from gneva_data.errors import CacheError, CorruptShardError
 from gneva_data.sample import Sample
 
@@ -61,21 +62,6 @@ MCAP_CHUNK_BYTES = 16 * 1024
 PARQUET_ROW_GROUP_ROWS = 16
 #: Decompressed chunks / row groups kept per reader.
 CACHE_CHUNKS = 4
-
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-_OP_SCHEMA = 0x03
-_OP_CHANNEL = 0x04
-_OP_CHUNK = 0x06
-_OP_MESSAGE = 0x05
-_OP_MESSAGE_INDEX = 0x07
-_OP_CHUNK_INDEX = 0x08
-_OP_ATTACHMENT_INDEX = 0x0A
-_OP_STATISTICS = 0x0B
-_OP_METADATA_INDEX = 0x0D
-_FOOTER = struct.Struct("<BQQQI")  # opcode, record length, summary_start, summary_offset, crc
-_U64 = struct.Struct("<Q")
-_CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, length, start, end, uncompressed size, crc
-_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish
 
 
 class ShardFormat(StrEnum):
@@ -149,184 +135,6 @@ class ShardWriter:
 
     def _finish(self) -> None:
         raise NotImplementedError
-
-
-def _record(opcode: int, body: bytes) -> bytes:
-    """One MCAP record: opcode, u64 length, body."""
-    return struct.pack("<BQ", opcode, len(body)) + body
-
-
-def _prefixed(text: str) -> bytes:
-    raw = text.encode()
-    return struct.pack("<I", len(raw)) + raw
-
-
-def _rare_record(record: Any) -> bytes:
-    """Bytes of an ``mcap.records`` record (header, schema, channel, summary records)."""
-    builder = RecordBuilder()
-    record.write(builder)
-    return bytes(builder.end())
-
-
-class McapFileWriter:
-    """A chunked MCAP writer for one schema and one channel, fast on many small messages.
-
-    Writes the same bytes as ``mcap.writer.Writer(f, chunk_size=chunk_bytes,
-    compression=ZSTD, index_types=IndexType.ALL)`` with ``start(profile="", library)``, one
-    ``register_schema``, one ``register_channel`` and ``add_message(channel, log_time=t,
-    publish_time=t, sequence=t)`` for ``t = 0, 1, ...`` (checked in
-    tests/gneva_data/cache/test_shards.py): schema and channel records in the first chunk,
-    zstd level 3 chunks closed when they exceed ``chunk_bytes``, a message index after each
-    chunk, and a summary with the schema, channel, statistics, chunk indexes and summary
-    offsets. It costs about a third of the library writer's time per message: one reused
-    zstd compressor instead of one per chunk, records packed with ``struct`` instead of
-    record objects.
-
-    Args:
-        f: Binary file opened for writing (positioned at 0).
-        chunk_bytes: A chunk is closed when its uncompressed records exceed this.
-        library: The header's library string.
-        schema: ``(name, encoding, data)``.
-        channel: ``(topic, message_encoding, metadata)``.
-    """
-
-    _CHANNEL_ID = 1
-    _SCHEMA_ID = 1
-
-    def __init__(
-        self,
-        f: Any,
-        *,
-        chunk_bytes: int,
-        library: str,
-        schema: tuple[str, str, bytes],
-        channel: tuple[str, str, dict[str, str]],
-    ) -> None:
-        self._f = f
-        self._chunk_bytes = int(chunk_bytes)
-        self._cctx = zstandard.ZstdCompressor(level=3)  # what zstandard.compress() uses
-        self._schema = Schema(
-            id=self._SCHEMA_ID, name=schema[0], encoding=schema[1], data=schema[2]
-        )
-        self._channel = Channel(
-            id=self._CHANNEL_ID,
-            topic=channel[0],
-            message_encoding=channel[1],
-            schema_id=self._SCHEMA_ID,
-            metadata=dict(channel[2]),
-        )
-        head = _MCAP_MAGIC + _rare_record(Header(profile="", library=library))
-        f.write(head)
-        self._pos = len(head)
-        self._parts: list[bytes] = [_rare_record(self._schema), _rare_record(self._channel)]
-        self._chunk_size = sum(len(b) for b in self._parts)
-        self._index: list[int] = []  # (log_time, offset in chunk) pairs, flattened
-        self._chunk_start = self._chunk_end = 0
-        self._chunk_indexes: list[bytes] = []
-        self._messages = 0
-        self._chunks = 0
-        self._t_min = self._t_max = 0
-
-    def add(self, log_time: int, data: bytes) -> None:
-        """Append a message with ``log_time = publish_time = sequence = log_time``."""
-        t = int(log_time)
-        if not self._index:
-            self._chunk_start = t
-        self._chunk_start = min(self._chunk_start, t)
-        self._chunk_end = max(self._chunk_end, t)
-        self._index += (t, self._chunk_size)
-        head = _MSG_HEAD.pack(_OP_MESSAGE, 22 + len(data), self._CHANNEL_ID, t, t, t)
-        self._parts += (head, data)
-        self._chunk_size += len(head) + len(data)
-        self._t_min = t if self._messages == 0 else min(self._t_min, t)
-        self._t_max = max(self._t_max, t)
-        self._messages += 1
-        if self._chunk_size > self._chunk_bytes:
-            self._close_chunk()
-
-    def _close_chunk(self) -> None:
-        if not self._index:
-            return
-        data = b"".join(self._parts)
-        packed = self._cctx.compress(data)
-        body_head = struct.pack(
-            "<QQQI", self._chunk_start, self._chunk_end, len(data), zlib.crc32(data)
-        )
-        tail = _prefixed("zstd") + _U64.pack(len(packed))
-        length = len(body_head) + len(tail) + len(packed)
-        chunk_head = struct.pack("<BQ", _OP_CHUNK, length) + body_head + tail
-        n = len(self._index) // 2
-        msg_index = struct.pack(
-            f"<BQHI{2 * n}Q", _OP_MESSAGE_INDEX, 6 + 16 * n, self._CHANNEL_ID, 16 * n, *self._index
-        )
-        self._f.write(chunk_head)
-        self._f.write(packed)
-        self._f.write(msg_index)
-        chunk_offset = self._pos
-        chunk_length = len(chunk_head) + len(packed)
-        self._pos += chunk_length + len(msg_index)
-        body = (
-            struct.pack(
-                "<QQQQIHQQ",
-                self._chunk_start,
-                self._chunk_end,
-                chunk_offset,
-                chunk_length,
-                10,
-                self._CHANNEL_ID,
-                chunk_offset + chunk_length,
-                len(msg_index),
-            )
-            + tail[:-8]
-            + struct.pack("<QQ", len(packed), len(data))
-        )
-        self._chunk_indexes.append(_record(_OP_CHUNK_INDEX, body))
-        self._chunks += 1
-        self._parts, self._index, self._chunk_size = [], [], 0
-        self._chunk_start = self._chunk_end = 0
-
-    def finish(self) -> None:
-        """Close the last chunk and write the data end, summary and footer (file left open)."""
-        self._close_chunk()
-        data_end = _rare_record(DataEnd(0))
-        self._f.write(data_end)
-        summary_start = self._pos + len(data_end)
-        n = self._messages
-        stats = Statistics(
-            attachment_count=0,
-            channel_count=1,
-            channel_message_counts={self._CHANNEL_ID: n} if n else {},
-            chunk_count=self._chunks,
-            message_count=n,
-            message_end_time=self._t_max,
-            message_start_time=self._t_min,
-            metadata_count=0,
-            schema_count=1,
-        )
-        groups = [
-            (_OP_SCHEMA, _rare_record(self._schema)),
-            (_OP_CHANNEL, _rare_record(self._channel)),
-            (_OP_STATISTICS, _rare_record(stats)),
-            (_OP_CHUNK_INDEX, b"".join(self._chunk_indexes)),
-            (_OP_ATTACHMENT_INDEX, b""),
-            (_OP_METADATA_INDEX, b""),
-        ]
-        summary = bytearray()
-        offsets = bytearray()
-        for opcode, blob in groups:
-            offsets += _rare_record(
-                SummaryOffset(
-                    group_opcode=opcode,
-                    group_start=summary_start + len(summary),
-                    group_length=len(blob),
-                )
-            )
-            summary += blob
-        offsets_start = summary_start + len(summary)
-        summary += offsets
-        footer_head = struct.pack("<BQQQ", 0x02, 20, summary_start, offsets_start)
-        crc = zlib.crc32(footer_head, zlib.crc32(summary))
-        self._f.write(bytes(summary) + footer_head + struct.pack("<I", crc) + _MCAP_MAGIC)
 
 
 class McapShardWriter(ShardWriter):
@@ -421,60 +229,23 @@ def open_shard_writer(path: Path, fmt: ShardFormat) -> ShardWriter:
 
 
 # ---------------------------------------------------------------------------- readers
-class _McapIndex:
-    """Chunk table of an MCAP shard, from its summary (validated)."""
+def _mcap_chunk_table(f: io.BufferedReader, name: str) -> ChunkTable:
+    """The chunk table of a gneva MCAP shard, from its summary (validated).
 
-    def __init__(self, f: io.BufferedReader, name: str) -> None:
-        def bad(problem: str) -> CorruptShardError:
-            return CorruptShardError(name, problem)
-
-        size = f.seek(0, io.SEEK_END)
-        if size < 2 * len(_MCAP_MAGIC) + _FOOTER.size:
-            raise bad(f"truncated: {size} bytes is too short for an MCAP file")
-        f.seek(0)
-        if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
-            raise bad("bad MCAP magic at start of file")
-        f.seek(size - len(_MCAP_MAGIC) - _FOOTER.size)
-        tail = f.read(_FOOTER.size + len(_MCAP_MAGIC))
-        if tail[_FOOTER.size :] != _MCAP_MAGIC:
-            raise bad("truncated: MCAP magic missing at end of file (file not finished?)")
-        op, _, summary_start, _, summary_crc = _FOOTER.unpack(tail[: _FOOTER.size])
-        if op != 0x02 or summary_start == 0 or summary_start >= size:
-            raise bad("footer has no summary section (chunk indexes missing)")
-        if summary_crc:
-            f.seek(summary_start)
-            covered = f.read(size - len(_MCAP_MAGIC) - 4 - summary_start)
-            if zlib.crc32(covered) != summary_crc:
-                raise bad("summary section CRC mismatch")
-        try:
-            f.seek(0)
-            summary = SeekingReader(f).get_summary()  # type: ignore[arg-type]
-        except (McapError, ValueError, struct.error, EOFError) as e:
-            raise bad(f"unreadable summary: {e}") from e
-        if summary is None or summary.statistics is None:
-            raise bad("summary or statistics record missing")
-        schemas = [s for s in summary.schemas.values() if s.name == SCHEMA_NAME]
-        channels = [c for c in summary.channels.values() if c.topic == TOPIC]
-        if not schemas or not channels or channels[0].message_encoding != MESSAGE_ENCODING:
-            raise CacheError(
-                f"shard {name}: not a gneva shard (expected schema {SCHEMA_NAME}, topic {TOPIC}, "
-                f"encoding {MESSAGE_ENCODING})"
-            )
-        cis = sorted(summary.chunk_indexes, key=lambda c: c.message_start_time)
-        self.start = np.array([c.message_start_time for c in cis], np.int64)
-        self.end = np.array([c.message_end_time for c in cis], np.int64)
-        self.offset = np.array([c.chunk_start_offset for c in cis], np.int64)
-        self.length = np.array([c.chunk_length for c in cis], np.int64)
-        self.count = int(summary.statistics.message_count)
-        if self.count and not cis:
-            raise bad(f"{self.count} messages but no chunk indexes (not a chunked shard)")
-        if self.count and (int(self.end.max(initial=-1)) + 1 != self.count or self.start[0] != 0):
-            raise bad(
-                f"chunk indexes cover log times {self.start[:1]}..{self.end.max(initial=-1)} "
-                f"but the file has {self.count} messages"
-            )
-        if int((self.offset + self.length).max(initial=0)) > summary_start:
-            raise bad("chunk index points past the data section")
+    Raises:
+        CorruptShardError: The file is damaged (:func:`mcap_records.read_summary`,
+            :meth:`ChunkTable.from_summary`).
+        CacheError: The file is an MCAP file but not a gneva shard.
+    """
+    summary, summary_start = read_summary(f, name)
+    schemas = [s for s in summary.schemas.values() if s.name == SCHEMA_NAME]
+    channels = [c for c in summary.channels.values() if c.topic == TOPIC]
+    if not schemas or not channels or channels[0].message_encoding != MESSAGE_ENCODING:
+        raise CacheError(
+            f"shard {name}: not a gneva shard (expected schema {SCHEMA_NAME}, topic {TOPIC}, "
+            f"encoding {MESSAGE_ENCODING})"
+        )
+    return ChunkTable.from_summary(summary, summary_start, name)
 
 
 class ShardReader:
@@ -500,7 +271,7 @@ class ShardReader:
             raise CacheError(f"shard {self.path}: cannot open: {e.strerror}") from e
         try:
             if self.format is ShardFormat.MCAP:
-                self._mcap = _McapIndex(self._file, self._name)
+                self._mcap = _mcap_chunk_table(self._file, self._name)
                 self._len = self._mcap.count
                 self._dctx = zstandard.ZstdDecompressor()
             else:
@@ -579,8 +350,7 @@ class ShardReader:
     def _payload(self, position: int, sample_id: str | None) -> Any:
         try:
             if self.format is ShardFormat.MCAP:
-                k = int(np.searchsorted(self._mcap.start, position, side="right")) - 1
-                messages = self._cached(k, self._load_chunk)
+                messages = self._cached(self._mcap.chunk_of(position), self._load_chunk)
                 return messages[position]
             k = int(np.searchsorted(self._rg_start, position, side="right")) - 1
             payloads = self._cached(k, self._load_row_group)
@@ -595,47 +365,7 @@ class ShardReader:
             ) from e
 
     def _load_chunk(self, k: int) -> dict[int, memoryview]:
-        idx = self._mcap
-        self._file.seek(int(idx.offset[k]))
-        raw = self._file.read(int(idx.length[k]))
-        where = f"chunk {k} at byte {int(idx.offset[k])}"
-        if len(raw) != idx.length[k] or len(raw) < _CHUNK_HEAD.size + 4:
-            raise CorruptShardError(self._name, f"truncated {where}")
-        op, _, _, _, usize, crc = _CHUNK_HEAD.unpack_from(raw, 0)
-        if op != _OP_CHUNK:
-            raise CorruptShardError(self._name, f"{where}: not a chunk record (opcode {op})")
-        p = _CHUNK_HEAD.size
-        (clen,) = struct.unpack_from("<I", raw, p)
-        compression = raw[p + 4 : p + 4 + clen].decode("utf-8", "replace")
-        p += 4 + clen
-        (dlen,) = _U64.unpack_from(raw, p)
-        data = memoryview(raw)[p + 8 : p + 8 + dlen]
-        try:
-            if compression == "zstd":
-                out = self._dctx.decompress(data, max_output_size=usize)
-            elif compression == "":
-                out = bytes(data)
-            else:
-                raise CorruptShardError(
-                    self._name, f"{where}: unsupported compression {compression}"
-                )
-        except zstandard.ZstdError as e:
-            raise CorruptShardError(self._name, f"{where}: zstd decompression failed: {e}") from e
-        if len(out) != usize or (crc and zlib.crc32(out) != crc):
-            raise CorruptShardError(self._name, f"{where}: CRC / size mismatch (corrupt data)")
-        messages: dict[int, memoryview] = {}
-        view = memoryview(out)
-        i, n = 0, len(out)
-        while i + 9 <= n:
-            op = out[i]
-            (length,) = _U64.unpack_from(out, i + 1)
-            if op == _OP_MESSAGE:
-                log_time = _MSG_HEAD.unpack_from(out, i)[4]
-                messages[log_time] = view[i + 9 + 22 : i + 9 + length]
-            i += 9 + length
-        if i != n:
-            raise CorruptShardError(self._name, f"{where}: records overrun the chunk")
-        return messages
+        return read_chunk_messages(self._file, self._mcap, k, self._dctx, self._name)
 
     def _open_parquet(self) -> None:
         try:
