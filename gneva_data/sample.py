@@ -9,13 +9,20 @@ world and target frame (and back, to write predictions in world coordinates).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from functools import cached_property
 
 import numpy as np
 
 from gneva_data.errors import SampleError
-from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType, ScenarioLabel
+from gneva_data.types import (
+    MAP_ATTR_NAMES,
+    AgentType,
+    DatasetName,
+    MapElementType,
+    ScenarioLabel,
+    Split,
+)
 
 _F32, _F64, _I32, _I64, _U8, _BOOL = (
     np.dtype(t) for t in (np.float32, np.float64, np.int32, np.int64, np.uint8, np.bool_)
@@ -81,8 +88,8 @@ class Sample:
 
     Attributes:
         sample_id: ``{dataset}/{split}/{location}/{scenario_id}/{target_track_id}``.
-        dataset: Dataset name (``interaction``, ``argoverse1``).
-        split: ``train``, ``val`` or ``test``.
+        dataset: :class:`DatasetName` (``interaction``, ``argoverse1``, ``argoverse2``).
+        split: :class:`Split` (``train``, ``val`` or ``test``).
         location: INTERACTION location or Argoverse city (``PIT``, ``MIA``).
         scenario_id: Case id / Argoverse sequence id, as a string.
         scenario_label: :class:`ScenarioLabel`.
@@ -109,8 +116,8 @@ class Sample:
     """
 
     sample_id: str
-    dataset: str
-    split: str
+    dataset: DatasetName
+    split: Split
     location: str
     scenario_id: str
     scenario_label: ScenarioLabel
@@ -134,7 +141,6 @@ class Sample:
     heading_rad: float
     map_radius_m: float
     timestamps_s: np.ndarray
-    extras: dict[str, str] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -206,6 +212,8 @@ class Sample:
     def _valid_fast(self) -> bool:
         """True when every check of :meth:`_validate_by_field` passes (False: look closer)."""
         if not isinstance(self.scenario_label, ScenarioLabel):
+            return False
+        if not isinstance(self.dataset, DatasetName) or not isinstance(self.split, Split):
             return False
         xy, valid = self.agent_xy, self.agent_valid
         a, h, two = xy.shape
@@ -288,6 +296,11 @@ class Sample:
             ):
                 fail(name, f"expected shape {shape}, found {arr.shape}")
 
+        for name, enum in (("dataset", DatasetName), ("split", Split)):
+            value = getattr(self, name)
+            if not isinstance(value, enum):
+                known = ", ".join(m.value for m in enum)
+                fail(name, f"expected a {enum.__name__} ({known}), found {value!r}")
         if not isinstance(self.scenario_label, ScenarioLabel):
             fail("scenario_label", f"expected ScenarioLabel, found {self.scenario_label!r}")
         if self.agent_xy.ndim != 3 or self.agent_xy.shape[0] < 1:

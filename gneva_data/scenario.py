@@ -15,7 +15,7 @@ import numpy as np
 from gneva_data.errors import SampleError
 from gneva_data.maps.vector_map import MapIndex
 from gneva_data.sample import FrameTransform, Sample
-from gneva_data.types import MAP_ATTR_NAMES, ScenarioLabel
+from gneva_data.types import MAP_ATTR_NAMES, DatasetName, ScenarioLabel, Split
 
 #: Below this speed (m/s) a heading "from motion" is not trusted and the last one is held.
 MIN_SPEED_FOR_HEADING_MPS = 0.5
@@ -194,8 +194,13 @@ def build_sample(sc: Scenario, target_row: int, index: MapIndex | None, radius_m
     history, in their scenario order. Call :func:`complete_kinematics` on ``sc`` first.
 
     Raises:
-        SampleError: the target is not observed at the last history step.
+        SampleError: the scenario's dataset or split is not a :class:`DatasetName` /
+            :class:`Split` value, or the target is not observed at the last history step.
     """
+    try:
+        dataset, split = DatasetName(sc.dataset), Split(sc.split)
+    except ValueError as e:  # "'dev' is not a valid Split"
+        raise SampleError(f"{sc.source}: scenario {sc.scenario_id}: {e}") from None
     h = sc.history_steps
     if not sc.valid[target_row, h - 1]:
         raise SampleError(
@@ -247,8 +252,8 @@ def build_sample(sc: Scenario, target_row: int, index: MapIndex | None, radius_m
     track_id = str(sc.track_ids[target_row])
     return Sample(
         sample_id=sample_id_for(sc.dataset, sc.split, sc.location, sc.scenario_id, track_id),
-        dataset=sc.dataset,
-        split=sc.split,
+        dataset=dataset,
+        split=split,
         location=sc.location,
         scenario_id=sc.scenario_id,
         scenario_label=sc.scenario_label,

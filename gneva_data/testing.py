@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from gneva_data.sample import Sample
-from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType, ScenarioLabel
+from gneva_data.types import (
+    MAP_ATTR_NAMES,
+    AgentType,
+    DatasetName,
+    MapElementType,
+    ScenarioLabel,
+    Split,
+)
 
 
 def random_sample(
@@ -36,8 +43,8 @@ def random_sample(
     sid = sample_id or f"interaction/train/DR_Test/{rng.integers(10**9)}/1"
     return Sample(
         sample_id=sid,
-        dataset="interaction",
-        split="train" if fut else "test",
+        dataset=DatasetName.INTERACTION,
+        split=Split.TRAIN if fut else Split.TEST,
         location="DR_Test",
         scenario_id=sid.split("/")[3],
         scenario_label=ScenarioLabel.from_code(int(rng.integers(len(ScenarioLabel)))),

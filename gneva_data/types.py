@@ -95,14 +95,6 @@ class MapElementType(CodedEnum):
     BUS_LANE_CENTERLINE = "bus_lane_centerline"
 
 
-class TurnDirection(CodedEnum):
-    """Turn direction of a lane (Argoverse ``turn_direction`` tag)."""
-
-    NONE = "none"
-    LEFT = "left"
-    RIGHT = "right"
-
-
 #: Columns of ``Sample.map_attrs`` / ``VectorMap.attrs`` ([P, len(MAP_ATTR_NAMES)] float32).
 #: turn_left / turn_right: 1 for a centreline of a turning lane; is_intersection,
 #: has_traffic_control: 0/1 (Argoverse tags; 0 where the format does not say);

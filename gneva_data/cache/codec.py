@@ -12,8 +12,8 @@ Byte layout of one encoded sample (all integers little-endian)::
 
 JSON header keys: ``v`` (= :data:`SCHEMA_VERSION`), the scalar fields (``sample_id``,
 ``dataset``, ``split``, ``location``, ``scenario_id``, ``scenario_label`` as its str value,
-``heading_rad``, ``map_radius_m``), ``extras`` (str -> str), ``agent_track_id`` (list of
-str) with ``agent_track_id_dtype`` (numpy dtype str of the original array, e.g. ``<U3``),
+``heading_rad``, ``map_radius_m``), ``agent_track_id`` (list of str) with
+``agent_track_id_dtype`` (numpy dtype str of the original array, e.g. ``<U3``),
 ``data_bytes`` (bytes after data_start, so the payload is exactly data_start + data_bytes
 long) and ``arrays``: a list of ``[name, dtype, shape, offset, nbytes]`` with dtype one of
 ``<f4 <f8 <i4 <i8 |u1 |b1``. The ``target_future_*`` arrays are absent on test samples
@@ -32,12 +32,21 @@ import numpy as np
 
 from gneva_data.errors import CacheError
 from gneva_data.sample import Sample
-from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType, ScenarioLabel
+from gneva_data.types import (
+    MAP_ATTR_NAMES,
+    AgentType,
+    DatasetName,
+    MapElementType,
+    ScenarioLabel,
+    Split,
+)
 
 SCHEMA_NAME = "gneva.Sample"
-SCHEMA_VERSION = 2  # 2: AgentType / MapElementType codes added for Argoverse 2 (append-only)
+#: 2: AgentType / MapElementType codes added for Argoverse 2 (append-only); 3: the header
+#: no longer has ``extras`` (it was always ``{}``; decoding ignores it).
+SCHEMA_VERSION = 3
 #: Payload versions this gneva decodes (version 1 payloads only use a subset of the codes).
-READABLE_SCHEMA_VERSIONS = (1, 2)
+READABLE_SCHEMA_VERSIONS = (1, 2, 3)
 MESSAGE_ENCODING = "gneva-ndarray-v1"
 #: Encoding string of the MCAP schema record (its data is :func:`schema_json`).
 SCHEMA_ENCODING = "gneva-schema-json"
@@ -70,6 +79,8 @@ _SCALARS = ("sample_id", "dataset", "split", "location", "scenario_id")
 _FLOATS = ("heading_rad", "map_radius_m")
 _DTYPES = {name: np.dtype(spec[0]) for name, spec in ARRAY_FIELDS.items()}
 _LABELS = {m.value: m for m in ScenarioLabel}
+_DATASETS = {m.value: m for m in DatasetName}
+_SPLITS = {m.value: m for m in Split}
 
 
 class SampleDecodeError(CacheError):
@@ -108,7 +119,6 @@ def schema_json() -> bytes:
             "scenario_label": "str, a ScenarioLabel value",
             "heading_rad": "float, world yaw of the target at step H",
             "map_radius_m": "float, map crop radius",
-            "extras": "object str -> str",
             "agent_track_id": "list of str (A,), raw track ids; dtype in agent_track_id_dtype",
         },
         "arrays": [
@@ -163,7 +173,6 @@ def encode_sample(s: Sample) -> bytes:
         "scenario_label": str(label.value if isinstance(label, ScenarioLabel) else label),
         "heading_rad": float(s.heading_rad),
         "map_radius_m": float(s.map_radius_m),
-        "extras": {str(k): str(v) for k, v in s.extras.items()},
         "agent_track_id": [str(t) for t in s.agent_track_id.tolist()],
         "agent_track_id_dtype": s.agent_track_id.dtype.str,
     }
@@ -220,15 +229,14 @@ def decode_sample(b: bytes | bytearray | memoryview) -> Sample:
                 raise SampleDecodeError(f"array {name!r} missing from payload")
         return Sample(
             sample_id=h["sample_id"],
-            dataset=h["dataset"],
-            split=h["split"],
+            dataset=_DATASETS[h["dataset"]],
+            split=_SPLITS[h["split"]],
             location=h["location"],
             scenario_id=h["scenario_id"],
             scenario_label=_LABELS[h["scenario_label"]],
             agent_track_id=np.array(h["agent_track_id"], dtype=h["agent_track_id_dtype"]),
             heading_rad=h["heading_rad"],
             map_radius_m=h["map_radius_m"],
-            extras=h["extras"],
             **out,
         )
     except SampleDecodeError:

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from gneva_data.errors import SampleError
 from gneva_data.sample import FrameTransform, Sample, wrap_angle
 from gneva_data.testing import random_sample
-from gneva_data.types import AgentType, MapElementType
+from gneva_data.types import AgentType, DatasetName, MapElementType
 
 finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
 angles = st.floats(-20.0, 20.0, allow_nan=False)
@@ -107,6 +107,9 @@ BROKEN = [
         _set("origin_xy", lambda s: np.array([np.nan, 0.0])), "origin_xy", id="nan_origin"
     ),
     pytest.param(_set("scenario_label", lambda s: "urban"), "scenario_label", id="label_str"),
+    pytest.param(_set("dataset", lambda s: "nuscenes"), "dataset", id="unknown_dataset"),
+    pytest.param(_set("split", lambda s: "dev"), "split", id="unknown_split"),
+    pytest.param(_set("split", lambda s: "val"), "split", id="split_str"),
     pytest.param(
         _set("map_points", lambda s: np.full_like(s.map_points, np.inf)), "map_points", id="inf_pts"
     ),
@@ -156,6 +159,13 @@ def test_fast_validation_refuses_what_the_field_checks_refuse(
     except (AttributeError, TypeError, ValueError, IndexError):
         fast = False
     assert not fast, field_name
+
+
+def test_unknown_dataset_message_lists_the_known_ones() -> None:
+    s = dataclasses.replace(_sample(7), dataset="nuscenes")
+    with pytest.raises(SampleError, match="expected a DatasetName") as info:
+        s.validate()
+    assert all(m.value in str(info.value) for m in DatasetName)
 
 
 def test_equals() -> None:

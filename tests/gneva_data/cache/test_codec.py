@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 from gneva_data.cache.codec import (
     ARRAY_FIELDS,
     MAGIC,
+    READABLE_SCHEMA_VERSIONS,
+    SCHEMA_VERSION,
     SampleDecodeError,
     decode_sample,
     encode_sample,
@@ -21,7 +23,7 @@ from gneva_data.cache.codec import (
 )
 from gneva_data.errors import CacheError
 from gneva_data.testing import random_sample
-from gneva_data.types import AgentType, MapElementType, ScenarioLabel
+from gneva_data.types import AgentType, DatasetName, MapElementType, ScenarioLabel, Split
 
 
 @settings(max_examples=60, deadline=None)
@@ -66,13 +68,15 @@ def test_round_trip_cases(kwargs: dict) -> None:
         assert back.target_future_xy is None and back.target_future_valid is None
 
 
-def test_round_trip_keeps_extras_track_dtype_and_nan_sizes() -> None:
+def test_round_trip_keeps_enums_track_dtype_and_nan_sizes() -> None:
     s = random_sample(np.random.default_rng(5), num_agents=4)
-    s.extras = {"city": "PIT", "note": "ünïcode"}
+    s.location = "ünïcode"
+    s.dataset, s.split = DatasetName.ARGOVERSE2, Split.VAL
     s.agent_track_id = np.array(["00000000-0000-0000-0000-000000000001", "AV", "x", "y"])
     s.agent_size[1] = np.nan
     back = decode_sample(encode_sample(s))
-    assert back.extras == s.extras
+    assert back.location == s.location
+    assert back.dataset is DatasetName.ARGOVERSE2 and back.split is Split.VAL
     assert back.agent_track_id.dtype == s.agent_track_id.dtype
     assert np.isnan(back.agent_size[1]).all()
     assert back.equals(s)
@@ -99,6 +103,38 @@ def test_layout_matches_documentation() -> None:
         ).reshape(shape)
         assert arr.nbytes == nbytes
         np.testing.assert_array_equal(arr, getattr(s, name))
+
+
+def _with_header(payload: bytes, **changes: object) -> bytes:
+    """``payload`` with its JSON header updated by ``changes`` (arrays unchanged)."""
+    (hlen,) = struct.unpack("<I", payload[4:8])
+    header = {**json.loads(payload[8 : 8 + hlen]), **changes}
+    hb = json.dumps(header).encode()
+    out = MAGIC + struct.pack("<I", len(hb)) + hb
+    return out + b"\0" * (-len(out) % 8) + payload[(8 + hlen + 7) // 8 * 8 :]
+
+
+def test_header_has_no_extras_and_older_versions_with_extras_decode() -> None:
+    """Version 3 dropped the always-empty ``extras``; versions 1 and 2 payloads still decode."""
+    s = random_sample(np.random.default_rng(6))
+    payload = encode_sample(s)
+    (hlen,) = struct.unpack("<I", payload[4:8])
+    header = json.loads(payload[8 : 8 + hlen])
+    assert header["v"] == SCHEMA_VERSION == 3 and "extras" not in header
+    assert READABLE_SCHEMA_VERSIONS == (1, 2, 3)
+    for v in (1, 2):
+        back = decode_sample(_with_header(payload, v=v, extras={"note": "ignored"}))
+        assert back.equals(s) and not hasattr(back, "extras")
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("dataset", "nuscenes"), ("split", "dev"), ("scenario_label", "tunnel")],
+)
+def test_unknown_enum_value_in_header_raises(field: str, value: str) -> None:
+    payload = _with_header(encode_sample(random_sample(np.random.default_rng(6))), **{field: value})
+    with pytest.raises(SampleDecodeError, match=value):
+        decode_sample(payload)
 
 
 @pytest.mark.parametrize("cut", [1, 3, 8, 100], ids=lambda c: f"cut{c}")
@@ -130,9 +166,7 @@ def test_tampered_array_table_raises() -> None:
     (hlen,) = struct.unpack("<I", b[4:8])
     header = json.loads(b[8 : 8 + hlen])
     header["arrays"][0][2] = [10**4, 10, 2]  # shape no longer matches its bytes
-    hb = json.dumps(header).encode()
-    forged = MAGIC + struct.pack("<I", len(hb)) + hb
-    forged += b"\0" * (-len(forged) % 8) + b[(8 + hlen + 7) // 8 * 8 :]
+    forged = _with_header(b, arrays=header["arrays"])
     with pytest.raises(SampleDecodeError, match="agent_xy"):
         decode_sample(forged)
 
@@ -185,7 +219,7 @@ def test_header_is_compact_json_dumps_of_itself(
         future_steps=future,
         sample_id=f'interaction/train/L/"{track}"/{track}',
     )
-    s.extras = {"note": track, "ü": "\n"}
+    s.location = f"ü\n{track}"  # non-ASCII and control characters in the header
     payload = encode_sample(s)
     (hlen,) = struct.unpack_from("<I", payload, 4)
     text = payload[8 : 8 + hlen].decode()

@@ -372,14 +372,14 @@ def test_cross_dataset_protocol_with_argoverse1(
     assert batch["agent_xy"].shape[2] == 20 and batch["target_future_xy"].shape[1] == 30
 
 
-def test_schema_version_2_and_version_1_payloads_decode(expected: dict) -> None:
+def test_current_schema_version_and_version_1_payloads_decode(expected: dict) -> None:
     from gneva_data.cache.codec import SCHEMA_VERSION, decode_sample, encode_sample
 
-    assert SCHEMA_VERSION == 2  # AV2 added AgentType / MapElementType codes
+    assert SCHEMA_VERSION == 3  # 2: AV2 added AgentType / MapElementType codes; 3: no extras
     s = next(iter(expected.values()))
     assert int(s.map_type.max()) >= MapElementType.DRIVABLE_AREA_BOUNDARY.code  # a new code
     blob = bytes(encode_sample(s))
-    for old, new in ((b'"v": 2', b'"v": 1'), (b'"v":2', b'"v":1')):
+    for old, new in ((b'"v": 3', b'"v": 1'), (b'"v":3', b'"v":1')):
         if old in blob:
             v1 = blob.replace(old, new, 1)
             break
