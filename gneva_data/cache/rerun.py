@@ -27,9 +27,8 @@ from typing import Any
 
 from gneva_data._io import file_digest, sha256_file, write_json_atomic
 from gneva_data.cache.layout import CacheLayout
+from gneva_data.cache.records import SIDECAR_SHA256_KEY
 
-#: Sidecar key of the sidecar's own checksum.
-SIDECAR_SHA256_KEY = "sidecar_sha256"
 PLAN_FILE = "plan.json"
 
 
