@@ -5,29 +5,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
 from gneva_cli.main import cli
 
-from gneva_data.cache.layout import CacheLayout, index_row, write_index
-from gneva_data.cache.shards import ShardFormat, open_shard_writer
-from gneva_data.testing import random_sample
+from tests.helpers import random_samples, write_cache
 
 TINY_MODEL = {"hidden_size": 16, "num_heads": 2, "subgraph_layers": 2, "context_layers": 1}
 
 
 def _cache(root: Path, n: int = 6) -> Path:
-    rng = np.random.default_rng(0)
-    layout = CacheLayout(root)
-    layout.shards_dir.mkdir(parents=True)
-    rows = []
-    with open_shard_writer(layout.shard_path("a.mcap"), ShardFormat.MCAP) as writer:
-        for _ in range(n):
-            s = random_sample(rng, num_polylines=int(rng.integers(0, 3)))
-            rows.append(index_row(s, "a.mcap", writer.write(s)))
-    write_index(rows, layout.index_path)
-    return root
+    return write_cache(root, random_samples(n), shard="a.mcap")
 
 
 def _config(path: Path, train: dict | None = None) -> Path:

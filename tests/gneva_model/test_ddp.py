@@ -10,35 +10,19 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
-from gneva_data.cache.layout import CacheLayout, index_row, write_index
-from gneva_data.cache.shards import ShardFormat, open_shard_writer
-from gneva_data.testing import random_sample
 from gneva_model.checkpoint import load_run
+from tests.helpers import random_samples, write_cache
 
 N_SAMPLES, BATCH, WORLD = 10, 2, 2
-
-
-def _cache(root: Path) -> Path:
-    rng = np.random.default_rng(0)
-    layout = CacheLayout(root)
-    layout.shards_dir.mkdir(parents=True)
-    rows = []
-    with open_shard_writer(layout.shard_path("a.mcap"), ShardFormat.MCAP) as writer:
-        for _ in range(N_SAMPLES):
-            s = random_sample(rng, num_polylines=int(rng.integers(0, 3)))
-            rows.append(index_row(s, "a.mcap", writer.write(s)))
-    write_index(rows, layout.index_path)
-    return root
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed missing")
 def test_torchrun_two_cpu_processes(tmp_path: Path) -> None:
-    cache = _cache(tmp_path / "cache")
+    cache = write_cache(tmp_path / "cache", random_samples(N_SAMPLES), shard="a.mcap")
     cfg = tmp_path / "cfg.json"
     cfg.write_text(
         json.dumps(

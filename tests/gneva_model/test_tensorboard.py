@@ -7,13 +7,8 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from gneva_data.cache.layout import CacheLayout, index_row, write_index
-from gneva_data.cache.shards import ShardFormat, open_shard_writer
-from gneva_data.sample import Sample
-from gneva_data.testing import random_sample
 from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.tensorboard import (
     COUNTER_FIELDS,
@@ -22,6 +17,7 @@ from gneva_model.tensorboard import (
     tensorboard_available,
 )
 from gneva_model.train import train
+from tests.helpers import random_samples, write_cache
 
 TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)
 
@@ -29,18 +25,6 @@ needs_tensorboard = pytest.mark.skipif(
     not tensorboard_available(),
     reason="the optional tensorboard package is not installed (pip install gneva[tensorboard])",
 )
-
-
-def write_tiny_cache(root: Path, samples: list[Sample]) -> Path:
-    layout = CacheLayout(root)
-    layout.shards_dir.mkdir(parents=True)
-    rows = []
-    with open_shard_writer(layout.shard_path("tiny.mcap"), ShardFormat.MCAP) as writer:
-        for s in samples:
-            pos = writer.write(s)
-            rows.append(index_row(s, "tiny.mcap", pos, payload_bytes=writer.last_payload_bytes))
-    write_index(rows, layout.index_path)
-    return root
 
 
 def test_scalars_of_records() -> None:
@@ -77,9 +61,7 @@ def test_disabled_writer_writes_nothing(tmp_path: Path) -> None:
 def test_event_file_holds_every_logged_scalar(tmp_path: Path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    rng = np.random.default_rng(3)
-    samples = [random_sample(rng, num_polylines=int(rng.integers(0, 4))) for _ in range(6)]
-    cache = write_tiny_cache(tmp_path / "cache", samples)
+    cache = write_cache(tmp_path / "cache", random_samples(6, seed=3, max_polylines=4))
     tc = {"epochs": 2, "trajectory_epochs": 1, "batch_size": 4, "warmup_steps": 2, "log_every": 1}
     run = train(
         cache,

@@ -11,8 +11,6 @@ import pytest
 import torch
 
 from gneva_data._io import is_tmp_path
-from gneva_data.cache.layout import CacheLayout, index_row, write_index
-from gneva_data.cache.shards import ShardFormat, open_shard_writer
 from gneva_data.dataset import collate
 from gneva_data.errors import ConfigError
 from gneva_data.sample import Sample
@@ -27,6 +25,7 @@ from gneva_model.checkpoint import (
 )
 from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.train import fit, train
+from tests.helpers import random_samples, write_cache
 
 TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)
 OVERFIT_SPATIAL_STEPS = 400  # one step per epoch (batch = all 32 samples)
@@ -34,22 +33,7 @@ OVERFIT_TRAJECTORY_STEPS = 100
 
 
 def _samples(n: int, seed: int = 0, **kwargs: int) -> list[Sample]:
-    rng = np.random.default_rng(seed)
-    return [random_sample(rng, num_polylines=int(rng.integers(0, 4)), **kwargs) for _ in range(n)]
-
-
-def write_tiny_cache(root: Path, samples: list[Sample]) -> Path:
-    """A cache (one MCAP shard + index) holding ``samples``, via gneva_data.cache writers."""
-    layout = CacheLayout(root)
-    layout.shards_dir.mkdir(parents=True)
-    name = "tiny.mcap"
-    rows = []
-    with open_shard_writer(layout.shard_path(name), ShardFormat.MCAP) as writer:
-        for s in samples:
-            pos = writer.write(s)
-            rows.append(index_row(s, name, pos, payload_bytes=writer.last_payload_bytes))
-    write_index(rows, layout.index_path)
-    return root
+    return random_samples(n, seed=seed, max_polylines=4, **kwargs)
 
 
 def _fit(samples: list[Sample], out: Path, tc: TrainConfig, **kwargs: object) -> Path:
@@ -187,7 +171,7 @@ def test_config_from_dict_rejects_bad_input() -> None:
 
 
 def test_train_on_cache_with_val_split(tmp_path: Path) -> None:
-    cache = write_tiny_cache(tmp_path / "cache", _samples(6, seed=4))
+    cache = write_cache(tmp_path / "cache", _samples(6, seed=4))
     run = train(
         cache,
         tmp_path / "run",
@@ -207,7 +191,7 @@ def test_train_on_cache_with_val_split(tmp_path: Path) -> None:
 
 
 def test_empty_split_is_config_error(tmp_path: Path) -> None:
-    cache = write_tiny_cache(tmp_path / "cache", _samples(3))
+    cache = write_cache(tmp_path / "cache", _samples(3))
     with pytest.raises(ConfigError):
         train(
             cache,
@@ -418,7 +402,7 @@ def test_train_refuses_eval_rows_and_records_the_selection(tmp_path: Path) -> No
     ]
     for s in samples:
         s.split = s.sample_id.split("/")[1]
-    cache = write_tiny_cache(tmp_path / "cache", samples)
+    cache = write_cache(tmp_path / "cache", samples)
     kw = {
         "model_config": TINY,
         "train_config": _tc(epochs=1, trajectory_epochs=1),
@@ -458,7 +442,7 @@ def test_train_takes_future_steps_from_the_data_and_validates_on_another_split(
     ]
     for s in samples:
         s.split = s.sample_id.split("/")[1]
-    cache = write_tiny_cache(tmp_path / "cache", samples)
+    cache = write_cache(tmp_path / "cache", samples)
     run = train(
         cache,
         tmp_path / "run",
