@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -262,32 +263,77 @@ def run_demo(
             does not depend on how busy the machine is (tests).
     """
     from gneva_data.dataset import GnevaDataset
-    from gneva_data.splits import write_split
     from gneva_data.synth import write_interaction
     from gneva_model.checkpoint import load_run
-    from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.evaluate import evaluate
-    from gneva_model.train import train
-    from gneva_model.viz import render_sample
 
     if minutes <= 0:
         raise ConfigError(f"--minutes must be > 0, found {minutes}")
-    t_start = time.perf_counter()
+    clock = _StageClock(echo)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     raw, cache, run = out / "raw", out / "cache", out / "run"
-    stages: dict[str, float] = {}
 
-    def stage(name: str, t0: float) -> None:
-        stages[name] = time.perf_counter() - t0
-        echo(f"[demo] {name}: {stages[name]:.1f} s")
+    with clock.stage("generate synthetic INTERACTION-format data"):
+        if not (raw / "synth_truth.json").exists():
+            write_interaction(raw, num_vehicles=num_vehicles, seed=seed)
+    with clock.stage("prep + split"):
+        _prep_and_split(raw, cache, progress, echo)
+    with clock.stage("train"):
+        _train_run(cache, run, minutes, clock, hidden_size, batch_size, seed, epochs, progress)
+    with clock.stage("eval"):
+        model, _ = load_run(run)
+        val_ds = GnevaDataset(cache, "val")
+        metrics_json, markdown = _evaluate_run(model, val_ds, out, progress)
+        exit_mass, fresh_cache = _held_out_exit_mass(model, out, num_vehicles, seed)
+    with clock.stage("viz"):
+        figure = out / "figure.png"
+        sample_id = _render_figure(model, exit_mass, fresh_cache, val_ds, figure)
 
-    t0 = time.perf_counter()
-    if not (raw / "synth_truth.json").exists():
-        write_interaction(raw, num_vehicles=num_vehicles, seed=seed)
-    stage("generate synthetic INTERACTION-format data", t0)
+    demo = DemoReport(
+        out_dir=out,
+        raw=raw,
+        cache=cache,
+        run=run,
+        figure=figure,
+        metrics_json=metrics_json,
+        eval_markdown=markdown,
+        exit_mass=exit_mass,
+        stage_seconds=clock.seconds,
+    )
+    _write_summary(demo, sample_id)
+    return demo
 
-    t0 = time.perf_counter()
+
+class _StageClock:
+    """Wall time of each demo stage (``seconds``), echoed as ``[demo] <stage>: <s> s``.
+
+    Args:
+        echo: Where the status lines go.
+    """
+
+    def __init__(self, echo: Callable[[str], None]) -> None:
+        self.echo = echo
+        self.seconds: dict[str, float] = {}
+        self._start = time.perf_counter()
+
+    @property
+    def elapsed_s(self) -> float:
+        """Seconds since the clock was made."""
+        return time.perf_counter() - self._start
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        """Time the body as stage ``name`` (not recorded when it raises)."""
+        t0 = time.perf_counter()
+        yield
+        self.seconds[name] = time.perf_counter() - t0
+        self.echo(f"[demo] {name}: {self.seconds[name]:.1f} s")
+
+
+def _prep_and_split(raw: Path, cache: Path, progress: bool, echo: Callable[[str], None]) -> None:
+    """The demo cache of ``raw`` and its ``{label}_val`` splits."""
+    from gneva_data.splits import write_split
+
     report = _prep_case_files(raw, cache, progress)
     echo(
         f"[demo] cache {cache}: {report.samples_written} samples, "
@@ -295,14 +341,35 @@ def run_demo(
     )
     for label in ("intersection", "roundabout", "merging"):
         write_split(cache, f"{label}_val", scenario=label, from_split="val")
-    stage("prep + split", t0)
 
-    t0 = time.perf_counter()
+
+def _train_run(
+    cache: Path,
+    run: Path,
+    minutes: float,
+    clock: _StageClock,
+    hidden_size: int,
+    batch_size: int,
+    seed: int,
+    epochs: tuple[int, int] | None,
+    progress: bool,
+) -> None:
+    """Train the demo model into ``run`` (``epochs``, else what the demo's budget leaves).
+
+    The budget: ``minutes`` less the time spent so far (``clock``) and a reserve for the
+    later stages, at least 30 s. A finished run already in ``run`` is reused; an unfinished
+    one is removed first.
+    """
+    from gneva_data.dataset import GnevaDataset
+    from gneva_model.config import GnevaConfig, TrainConfig
+    from gneva_model.train import train
+
     train_ds = GnevaDataset(cache, "train")
     model_config = GnevaConfig(hidden_size=hidden_size)
     reserve_s = 75.0  # eval + exit analysis + figure
-    budget_s = max(30.0, minutes * 60.0 - (time.perf_counter() - t_start) - reserve_s)
+    budget_s = max(30.0, minutes * 60.0 - clock.elapsed_s - reserve_s)
     steps_per_epoch = math.ceil(len(train_ds) / batch_size)
+    echo = clock.echo
     echo(
         f"[demo] training: {len(train_ds)} samples, budget {budget_s:.0f} s "
         "(gneva train --max-minutes: step times measured, both stages fitted to the budget)"
@@ -317,24 +384,30 @@ def run_demo(
     )
     if run.exists() and (run / "checkpoints" / "final.pt").exists():
         echo(f"[demo] reusing the trained run in {run}")
-    else:
-        if run.exists():
-            import shutil
+        return
+    if run.exists():
+        import shutil
 
-            shutil.rmtree(run)
-        train(
-            cache,
-            run,
-            split="train",
-            model_config=model_config,
-            train_config=train_config,
-            progress=progress,
-        )
-    stage("train", t0)
+        shutil.rmtree(run)
+    train(
+        cache,
+        run,
+        split="train",
+        model_config=model_config,
+        train_config=train_config,
+        progress=progress,
+    )
 
-    t0 = time.perf_counter()
-    model, _ = load_run(run)
-    val_ds = GnevaDataset(cache, "val")
+
+def _evaluate_run(
+    model: torch.nn.Module, val_ds: Any, out: Path, progress: bool
+) -> tuple[Path, str]:
+    """Metrics of the model on the val split per label: (out/eval.json, the markdown tables).
+
+    The markdown also goes to out/eval.md.
+    """
+    from gneva_model.evaluate import evaluate
+
     result = evaluate(
         model, val_ds, by="label", metrics="interaction", progress=progress, split="val"
     )
@@ -342,8 +415,18 @@ def run_demo(
     metrics_json.write_text(json.dumps(result.to_json(), indent=2))
     markdown = result.to_markdown()
     (out / "eval.md").write_text(markdown)
-    # the interpretability check on fresh, held-out traffic: a new intersection recording
-    # drawn with another seed (every target of it is unseen)
+    return metrics_json, markdown
+
+
+def _held_out_exit_mass(
+    model: torch.nn.Module, out: Path, num_vehicles: int, seed: int
+) -> tuple[ExitMassReport, Path]:
+    """The interpretability check on fresh, held-out traffic: (its report, its cache).
+
+    A new intersection recording drawn with another seed (every target of it is unseen).
+    """
+    from gneva_data.synth import write_interaction
+
     fresh_raw, fresh_cache = out / "raw_fresh_intersection", out / "cache_fresh_intersection"
     if not (fresh_raw / "synth_truth.json").exists():
         write_interaction(
@@ -351,36 +434,41 @@ def run_demo(
         )
     _prep_case_files(fresh_raw, fresh_cache, progress=False)
     exit_mass = exit_mass_report(model, fresh_cache, fresh_raw / "synth_truth.json", split=None)
-    stage("eval", t0)
+    return exit_mass, fresh_cache
 
-    t0 = time.perf_counter()
-    figure = out / "figure.png"
-    # an intersection target before the decision point (the multi-modal case), held out
+
+def _render_figure(
+    model: torch.nn.Module,
+    exit_mass: ExitMassReport,
+    fresh_cache: Path,
+    val_ds: Any,
+    figure: Path,
+) -> str:
+    """Draw the demo figure; returns the sample drawn.
+
+    A held-out intersection target before the decision point (the multi-modal case), else
+    the first val sample.
+    """
+    from gneva_data.dataset import GnevaDataset
+    from gneva_model.viz import render_sample
+
     if exit_mass.sample_ids:
         sample_id = exit_mass.sample_ids[len(exit_mass.sample_ids) // 2]
         render_sample(model, GnevaDataset(fresh_cache), sample_id, figure)
     else:
         sample_id = str(val_ds.sample_id(0))
         render_sample(model, val_ds, sample_id, figure)
-    stage("viz", t0)
+    return sample_id
 
-    demo = DemoReport(
-        out_dir=out,
-        raw=raw,
-        cache=cache,
-        run=run,
-        figure=figure,
-        metrics_json=metrics_json,
-        eval_markdown=markdown,
-        exit_mass=exit_mass,
-        stage_seconds=stages,
-    )
+
+def _write_summary(demo: DemoReport, sample_id: str) -> None:
+    """out/demo.json: stage times, wall time, the figure and its sample, the exit-mass table."""
+    exit_mass = demo.exit_mass
     summary = {
-        "stage_seconds": stages,
+        "stage_seconds": demo.stage_seconds,
         "wall_s": demo.wall_s,
-        "figure": str(figure),
+        "figure": str(demo.figure),
         "sample_id": sample_id,
         "exit_mass": None if exit_mass is None else asdict(exit_mass),
     }
-    (out / "demo.json").write_text(json.dumps(summary, indent=2))
-    return demo
+    (demo.out_dir / "demo.json").write_text(json.dumps(summary, indent=2))
