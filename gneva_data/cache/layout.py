@@ -19,7 +19,7 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import polars as pl
 
@@ -99,34 +99,43 @@ def sample_columns(sample: Sample, payload_bytes: int) -> dict[str, Any]:
     }
 
 
+class _Entry:
+    """A fixed entry of the cache folder: read on a :class:`CacheLayout`, ``CACHE/<name>``.
+
+    Args:
+        name: The file or folder name inside the cache folder.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    @overload
+    def __get__(self, layout: None, owner: type) -> _Entry: ...
+
+    @overload
+    def __get__(self, layout: CacheLayout, owner: type) -> Path: ...
+
+    def __get__(self, layout: CacheLayout | None, owner: type) -> Path | _Entry:
+        return self if layout is None else layout.root / self.name
+
+
 @dataclass(frozen=True)
 class CacheLayout:
-    """Paths inside one cache folder."""
+    """Paths inside one cache folder (docs/cache_format.md)."""
 
     root: Path
 
+    #: ``CACHE/index.parquet``.
+    index_path = _Entry("index.parquet")
+    #: ``CACHE/manifest.json``.
+    manifest_path = _Entry("manifest.json")
+    #: ``CACHE/shards``.
+    shards_dir = _Entry("shards")
+    #: ``CACHE/splits``.
+    splits_dir = _Entry("splits")
+
     def __post_init__(self) -> None:
         object.__setattr__(self, "root", Path(self.root))
-
-    @property
-    def index_path(self) -> Path:
-        """``CACHE/index.parquet``."""
-        return self.root / "index.parquet"
-
-    @property
-    def manifest_path(self) -> Path:
-        """``CACHE/manifest.json``."""
-        return self.root / "manifest.json"
-
-    @property
-    def shards_dir(self) -> Path:
-        """``CACHE/shards``."""
-        return self.root / "shards"
-
-    @property
-    def splits_dir(self) -> Path:
-        """``CACHE/splits``."""
-        return self.root / "splits"
 
     def shard_path(self, name: str) -> Path:
         """Path of shard ``name`` (a file name relative to :attr:`shards_dir`)."""
