@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import os
 from collections import defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
+
+from gneva_data.cache.records import InputEntry, KeyReason, SourceEntry
 
 #: Manifest keys.
 SKIPPED_KEY = "skipped"
@@ -61,7 +63,7 @@ def _reason(path: Path) -> str:
 
 def skipped_entries(
     raw: Path, dataset: str, splits: Sequence[str], items: Iterable[Any]
-) -> list[dict[str, str]]:
+) -> list[KeyReason]:
     """Entries of the split folders of ``splits`` that are not among ``items``, with reasons.
 
     Args:
@@ -97,7 +99,7 @@ def skipped_entries(
             if key in keys or (p.name in AUX_NAMES and p.is_dir()):
                 continue
             out[key] = _reason(p)
-    return [{"key": k, "reason": r} for k, r in sorted(out.items())]
+    return [KeyReason(k, r) for k, r in sorted(out.items())]
 
 
 def _key(path: Path, raw: Path) -> str:
@@ -107,15 +109,13 @@ def _key(path: Path, raw: Path) -> str:
         return path.as_posix()
 
 
-def duplicate_inputs(
-    sources: Iterable[Mapping[str, Any]], inputs: Iterable[Mapping[str, Any]]
-) -> list[str]:
+def duplicate_inputs(sources: Iterable[SourceEntry], inputs: Iterable[InputEntry]) -> list[str]:
     """Warnings for inputs whose content (sha256) is the same, naming the keys and splits."""
-    split_of = {str(i["key"]): str(i.get("split")) for i in inputs}
+    split_of = {i.key: i.split for i in inputs}
     by_sha: dict[str, list[str]] = defaultdict(list)
     for s in sources:
-        if s.get("sha256"):
-            by_sha[str(s["sha256"])].append(str(s["key"]))
+        if s.sha256:
+            by_sha[s.sha256].append(s.key)
     warnings = []
     for sha, keys in sorted(by_sha.items(), key=lambda kv: sorted(kv[1])):
         if len(keys) < 2:

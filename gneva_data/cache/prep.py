@@ -281,7 +281,7 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
-@dataclass
+@dataclass(frozen=True)
 class _UnitContext:
     """Everything a worker needs besides the unit itself (picklable)."""
 
@@ -675,7 +675,7 @@ def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepR
     adapter_options = dict(opts.adapter_options or {})
     adapter = get_adapter(canonical, raw, **adapter_options)
     items = sorted(adapter.discover(tuple(splits)), key=lambda it: it.key)
-    skipped = [KeyReason.from_json(e) for e in skipped_entries(raw, canonical, splits, items)]
+    skipped = skipped_entries(raw, canonical, splits, items)
     if limit is not None:
         items = items[:limit]
     split_report = getattr(adapter, "split_report", None)
@@ -893,9 +893,7 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
             KeyReason.from_json(e, source=skipped_path, where=f"skipped[{i}]")
             for i, e in enumerate(skipped if isinstance(skipped, list) else [])
         ),
-        warnings=tuple(
-            duplicate_inputs([s.to_json() for s in sources], [i.to_json() for i in inputs])
-        ),
+        warnings=tuple(duplicate_inputs(sources, inputs)),
     )
     write_index(rows, layout.index_path)  # tmp + rename inside
     write_manifest(manifest, layout.manifest_path)

@@ -14,6 +14,7 @@ import pytest
 
 from gneva_data.cache.coverage import Coverage, format_coverage, merge_coverage
 from gneva_data.cache.inputs_scan import duplicate_inputs, skipped_entries
+from gneva_data.cache.records import InputEntry, InputStatus, SourceEntry
 from gneva_data.csv_rows import check_field_counts
 from gneva_data.errors import SchemaError
 from tests.reliability.helpers import (
@@ -134,14 +135,15 @@ def test_skipped_entries_and_duplicates(tmp_path: Path) -> None:
     (raw / "val" / "D_val.csv").symlink_to(tmp_path / "gone")
     items = [InputItem(key="val/A_val.csv", path=raw / "val" / "A_val.csv", split="val",
                        kind="case_file")]  # fmt: skip
-    got = {s["key"]: s["reason"] for s in skipped_entries(raw, "interaction", ["val"], items)}
+    got = {s.key: s.reason for s in skipped_entries(raw, "interaction", ["val"], items)}
     assert set(got) == {"val/nested", "val/B_val.CSV", "val/C_val.csv.gz", "val/notes.txt",
                         "val/D_val.csv"}  # fmt: skip
     assert "lower case" in got["val/B_val.CSV"] and "decompress" in got["val/C_val.csv.gz"]
     assert "subfolders" in got["val/nested"] and "symbolic link" in got["val/D_val.csv"]
-    sources = [{"key": "train/a.csv", "sha256": "f" * 64}, {"key": "val/a.csv", "sha256": "f" * 64},
-               {"key": "val/b.csv", "sha256": "e" * 64}]  # fmt: skip
-    inputs = [{"key": "train/a.csv", "split": "train"}, {"key": "val/a.csv", "split": "val"}]
+    sources = [SourceEntry("train/a.csv", 1, "f" * 64), SourceEntry("val/a.csv", 1, "f" * 64),
+               SourceEntry("val/b.csv", 1, "e" * 64)]  # fmt: skip
+    inputs = [InputEntry(k, split, InputStatus.WRITTEN, 1, "", ())
+              for k, split in (("train/a.csv", "train"), ("val/a.csv", "val"))]  # fmt: skip
     (warning,) = duplicate_inputs(sources, inputs)
     assert "train and val" in warning and "train/a.csv" in warning and "val/a.csv" in warning
 
