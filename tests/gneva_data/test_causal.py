@@ -9,6 +9,7 @@ as the full file.
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -22,20 +23,14 @@ from gneva_data.sources.base import Rejected
 from gneva_data.sources.interaction import InteractionAdapter
 from gneva_data.types import ScenarioLabel
 
-#: Every field computed from steps <= H: these must not change when the future changes.
+#: Every field computed from steps <= H: these must not change when the future changes (the
+#: agent and map arrays of a Sample, and the target frame; map_radius_m is an option).
 HISTORY_FIELDS = (
-    "agent_xy",
-    "agent_vel",
-    "agent_heading",
-    "agent_valid",
-    "agent_type",
-    "agent_size",
-    "agent_track_id",
-    "map_points",
-    "map_offsets",
-    "map_type",
-    "map_attrs",
-    "map_element_id",
+    *(
+        f.name
+        for f in fields(Sample)
+        if f.name.startswith(("agent_", "map_")) and f.name != "map_radius_m"
+    ),
     "origin_xy",
     "heading_rad",
 )
@@ -68,6 +63,29 @@ def _assert_history_identical(a: dict, b: dict) -> None:
             assert x.tobytes() == y.tobytes(), f"{k}: {name} depends on the future"
 
 
+def _assert_only_the_future_changed(orig: dict, pert: dict) -> None:
+    """History features bit-identical while the future did change (the test can fail: the
+    perturbation is visible)."""
+    _assert_history_identical(orig, pert)
+    changed = [not np.array_equal(orig[k].target_future_xy, pert[k].target_future_xy) for k in orig]
+    assert all(changed)
+
+
+def _perturb_future(
+    df: pl.DataFrame,
+    columns: tuple[str, ...],
+    future: np.ndarray,
+    rng: np.random.Generator,
+    sd: float,
+) -> pl.DataFrame:
+    """``df`` with N(0, ``sd``) noise added to ``columns`` in the ``future`` rows (as text)."""
+    for col in columns:
+        v = df[col].cast(pl.Float64).to_numpy()
+        v = np.where(future, v + rng.normal(0.0, sd, v.size), v)
+        df = df.with_columns(pl.Series(col, [repr(float(x)) for x in v]))
+    return df
+
+
 # ---------------------------------------------------------------- Argoverse 1
 def _argoverse_copy(src: Path, dst_root: Path, perturb: bool, history_only: bool) -> None:
     folder = dst_root / ("test_obs" if history_only else "train") / "data"
@@ -84,10 +102,7 @@ def _argoverse_copy(src: Path, dst_root: Path, perturb: bool, history_only: bool
         if history_only:
             df = df.filter(pl.Series(~future))
         elif perturb:
-            for col in ("X", "Y"):
-                v = df[col].cast(pl.Float64).to_numpy()
-                v = np.where(future, v + rng.normal(0.0, 3.0, v.size), v)
-                df = df.with_columns(pl.Series(col, [repr(float(x)) for x in v]))
+            df = _perturb_future(df, ("X", "Y"), future, rng, 3.0)
         df.write_csv(folder / csv.name)
 
 
@@ -108,11 +123,7 @@ def argoverse_variants(argoverse1_root: Path, tmp_path_factory: pytest.TempPathF
 
 
 def test_argoverse_history_ignores_future_rows(argoverse_variants: dict) -> None:
-    orig, pert = argoverse_variants["orig"], argoverse_variants["perturbed"]
-    _assert_history_identical(orig, pert)
-    # ... while the future did change (the test can fail: the perturbation is visible)
-    changed = [not np.array_equal(orig[k].target_future_xy, pert[k].target_future_xy) for k in orig]
-    assert all(changed)
+    _assert_only_the_future_changed(argoverse_variants["orig"], argoverse_variants["perturbed"])
 
 
 def test_argoverse_test_split_file_gives_train_history(argoverse_variants: dict) -> None:
@@ -144,10 +155,7 @@ def _interaction_copy(
         name = f"{IA_LOCATION}_obs.csv"
     else:
         if perturb:
-            for col in ("x", "y", "vx", "vy"):
-                v = df[col].cast(pl.Float64).to_numpy()
-                v = np.where(future, v + rng.normal(0.0, 2.0, v.size), v)
-                df = df.with_columns(pl.Series(col, [repr(float(x)) for x in v]))
+            df = _perturb_future(df, ("x", "y", "vx", "vy"), future, rng, 2.0)
         name = f"{IA_LOCATION}_val.csv"
     df.write_csv(split_dir / name)
 
@@ -169,9 +177,7 @@ def test_interaction_history_ignores_future_rows(interaction_variants: dict) -> 
     orig, pert = interaction_variants["orig"], interaction_variants["perturbed"]
     # psi was dropped: headings come from motion, where a future leak would show
     assert all(np.isfinite(s.heading_rad) for s in orig.values())
-    _assert_history_identical(orig, pert)
-    changed = [not np.array_equal(orig[k].target_future_xy, pert[k].target_future_xy) for k in orig]
-    assert all(changed)
+    _assert_only_the_future_changed(orig, pert)
 
 
 def test_interaction_test_split_file_gives_val_history(interaction_variants: dict) -> None:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from gneva_data.batch import AGENT_KEYS, MAP_KEYS
 from gneva_data.dataset import collate
 from gneva_data.testing import random_sample
 from gneva_model.config import GnevaConfig
@@ -92,17 +93,9 @@ def test_permutation_invariance_of_others_and_map() -> None:
     perm_a = torch.tensor([0, 3, 5, 1, 4, 2])  # target stays row 0
     perm_p = torch.randperm(batch["map_mask"].shape[1], generator=torch.Generator().manual_seed(0))
     permuted = dict(batch)
-    for key in (
-        "agent_xy",
-        "agent_vel",
-        "agent_heading",
-        "agent_valid",
-        "agent_type",
-        "agent_size",
-        "agent_mask",
-    ):
+    for key in AGENT_KEYS:
         permuted[key] = batch[key][:, perm_a]
-    for key in ("map_points", "map_point_valid", "map_type", "map_attrs", "map_mask"):
+    for key in MAP_KEYS:
         permuted[key] = batch[key][:, perm_p]
     model = _model()
     for a, b in zip(_rows(model(batch), 0), _rows(model(permuted), 0)):
