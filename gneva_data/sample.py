@@ -18,11 +18,20 @@ from gneva_data.errors import SampleError
 from gneva_data.types import (
     MAP_ATTR_NAMES,
     AgentType,
+    CodedEnum,
     DatasetName,
     MapElementType,
     ScenarioLabel,
     Split,
 )
+
+#: The enum-valued scalar fields of a :class:`Sample` and their enums (payloads and the index
+#: store the members' str values: docs/cache_format.md; decoding turns them back into members).
+ENUM_FIELDS: dict[str, type[CodedEnum]] = {
+    "dataset": DatasetName,
+    "split": Split,
+    "scenario_label": ScenarioLabel,
+}
 
 _F32, _F64, _I32, _I64, _U8, _BOOL = (
     np.dtype(t) for t in (np.float32, np.float64, np.int32, np.int64, np.uint8, np.bool_)
@@ -211,9 +220,7 @@ class Sample:
 
     def _valid_fast(self) -> bool:
         """True when every check of :meth:`_validate_by_field` passes (False: look closer)."""
-        if not isinstance(self.scenario_label, ScenarioLabel):
-            return False
-        if not isinstance(self.dataset, DatasetName) or not isinstance(self.split, Split):
+        if not all(isinstance(getattr(self, n), enum) for n, enum in ENUM_FIELDS.items()):
             return False
         xy, valid = self.agent_xy, self.agent_valid
         a, h, two = xy.shape
@@ -296,13 +303,11 @@ class Sample:
             ):
                 fail(name, f"expected shape {shape}, found {arr.shape}")
 
-        for name, enum in (("dataset", DatasetName), ("split", Split)):
+        for name, enum in ENUM_FIELDS.items():
             value = getattr(self, name)
             if not isinstance(value, enum):
                 known = ", ".join(m.value for m in enum)
                 fail(name, f"expected a {enum.__name__} ({known}), found {value!r}")
-        if not isinstance(self.scenario_label, ScenarioLabel):
-            fail("scenario_label", f"expected ScenarioLabel, found {self.scenario_label!r}")
         if self.agent_xy.ndim != 3 or self.agent_xy.shape[0] < 1:
             fail("agent_xy", f"expected (A>=1, H, 2), found {self.agent_xy.shape}")
         a, h = self.agent_xy.shape[:2]

@@ -31,15 +31,8 @@ from typing import Any
 import numpy as np
 
 from gneva_data.errors import CacheError
-from gneva_data.sample import Sample
-from gneva_data.types import (
-    MAP_ATTR_NAMES,
-    AgentType,
-    DatasetName,
-    MapElementType,
-    ScenarioLabel,
-    Split,
-)
+from gneva_data.sample import ENUM_FIELDS, Sample
+from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType, ScenarioLabel
 
 SCHEMA_NAME = "gneva.Sample"
 #: 2: AgentType / MapElementType codes added for Argoverse 2 (append-only); 3: the header
@@ -78,9 +71,10 @@ ARRAY_FIELDS: dict[str, tuple[str, tuple[str | int, ...], bool, str]] = {
 _SCALARS = ("sample_id", "dataset", "split", "location", "scenario_id")
 _FLOATS = ("heading_rad", "map_radius_m")
 _DTYPES = {name: np.dtype(spec[0]) for name, spec in ARRAY_FIELDS.items()}
-_LABELS = {m.value: m for m in ScenarioLabel}
-_DATASETS = {m.value: m for m in DatasetName}
-_SPLITS = {m.value: m for m in Split}
+#: Field -> (str value -> member) of the enum-valued header scalars (:data:`ENUM_FIELDS`).
+_ENUM_MEMBERS: dict[str, dict[str, Any]] = {
+    name: {m.value: m for m in enum} for name, enum in ENUM_FIELDS.items()
+}
 
 
 class SampleDecodeError(CacheError):
@@ -229,11 +223,9 @@ def decode_sample(b: bytes | bytearray | memoryview) -> Sample:
                 raise SampleDecodeError(f"array {name!r} missing from payload")
         return Sample(
             sample_id=h["sample_id"],
-            dataset=_DATASETS[h["dataset"]],
-            split=_SPLITS[h["split"]],
             location=h["location"],
             scenario_id=h["scenario_id"],
-            scenario_label=_LABELS[h["scenario_label"]],
+            **{name: members[h[name]] for name, members in _ENUM_MEMBERS.items()},
             agent_track_id=np.array(h["agent_track_id"], dtype=h["agent_track_id_dtype"]),
             heading_rad=h["heading_rad"],
             map_radius_m=h["map_radius_m"],
