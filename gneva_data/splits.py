@@ -26,6 +26,7 @@ from typing import TypedDict, Unpack
 import numpy as np
 import polars as pl
 
+from gneva_data._io import atomic_path
 from gneva_data.cache.layout import (
     CacheLayout,
     read_index,
@@ -211,12 +212,10 @@ def write_split_frame(cache: Path, name: str, frame: pl.DataFrame) -> Path:
     """Write ``frame`` (split columns) as ``CACHE/splits/NAME.parquet`` atomically."""
     layout = CacheLayout(Path(cache))
     path = layout.splits_dir / f"{_check_name(name)}.parquet"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = CacheLayout.tmp_path_for(path)
-    # sealed (page checksums + content sha256): a damaged split file is an error when read,
-    # never other sample ids
-    write_parquet_sealed(frame, tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        # sealed (page checksums + content sha256): a damaged split file is an error when read,
+        # never other sample ids
+        write_parquet_sealed(frame, tmp)
     return path
 
 

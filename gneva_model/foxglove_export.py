@@ -26,7 +26,6 @@ panel with display frame ``world`` (or ``target`` to follow the target), and scr
 from __future__ import annotations
 
 import math
-import os
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -35,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from gneva_data._io import commit_tmp, tmp_path_for
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.sample import FrameTransform, Sample
 from gneva_data.types import AgentType, MapElementType
@@ -551,7 +551,7 @@ def export_foxglove(
     collate_fn = default_collate(dataset)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
+    tmp = tmp_path_for(out)
     ctx = fg.Context()
     from foxglove.channels import FrameTransformChannel, GridChannel, SceneUpdateChannel
 
@@ -576,7 +576,7 @@ def export_foxglove(
                 i += 1
     finally:
         writer.close()
-    tmp.replace(out)
+    commit_tmp(tmp, out)
     return ExportReport(out, n, dict(counts), predictor is not None)
 
 

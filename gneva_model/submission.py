@@ -24,6 +24,7 @@ import numpy as np
 import polars as pl
 import torch
 
+from gneva_data._io import atomic_path
 from gneva_data.errors import GnevaError
 from gneva_data.types import AgentType
 
@@ -159,9 +160,9 @@ def write_submission(
     written: list[Path] = []
     for location in sorted(df["location"].unique().to_list()):
         path = out_dir / f"{location}_sub.csv"
-        tmp = path.with_suffix(".csv.tmp")
-        df.filter(pl.col("location") == location).drop("location").write_csv(tmp, float_precision=6)
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            rows = df.filter(pl.col("location") == location).drop("location")
+            rows.write_csv(tmp, float_precision=6)
         written.append(path)
     return written
 
