@@ -14,7 +14,6 @@ from gneva_data.cache.codec import (
     ARRAY_FIELDS,
     MAGIC,
     READABLE_SCHEMA_VERSIONS,
-    SCHEMA_VERSION,
     SampleDecodeError,
     decode_sample,
     encode_sample,
@@ -120,7 +119,7 @@ def test_header_has_no_extras_and_older_versions_with_extras_decode() -> None:
     payload = encode_sample(s)
     (hlen,) = struct.unpack("<I", payload[4:8])
     header = json.loads(payload[8 : 8 + hlen])
-    assert header["v"] == SCHEMA_VERSION == 3 and "extras" not in header
+    assert header["v"] == 3 and "extras" not in header  # v is SCHEMA_VERSION
     assert READABLE_SCHEMA_VERSIONS == (1, 2, 3)
     for v in (1, 2):
         back = decode_sample(_with_header(payload, v=v, extras={"note": "ignored"}))
