@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -162,12 +163,8 @@ def _eval_options(params: dict[str, Any]) -> EvalOptions:
             raise click.UsageError("--runs and --matrix-splits go together")
         runs = {n: Path(p) for n, p in _pairs(runs, "--runs").items()}
         matrix_splits = _pairs(matrix_splits, "--matrix-splits")
-    return EvalOptions(
-        **params,
-        progress=not params.pop("no_progress"),
-        runs=runs,
-        matrix_splits=matrix_splits,
-    )
+    progress = not params.pop("no_progress")
+    return EvalOptions(**params, progress=progress, runs=runs, matrix_splits=matrix_splits)
 
 
 def _eval_matrix(opts: EvalOptions) -> None:
@@ -184,11 +181,7 @@ def _eval_matrix(opts: EvalOptions) -> None:
         history_steps=opts.history_steps,
         progress=opts.progress,
     )
-    click.echo(md)
-    if opts.out is not None:
-        _write_text(opts.out, json.dumps({"metric": opts.metric, "matrix": table}, indent=2) + "\n")
-    if opts.markdown is not None:
-        _write_text(opts.markdown, md)
+    _emit(opts, md, lambda: json.dumps({"metric": opts.metric, "matrix": table}, indent=2))
 
 
 def _load_model(opts: EvalOptions) -> tuple[Any, dict[str, Any] | None, set[str] | None]:
@@ -223,12 +216,20 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
     )
     for warning in result.warnings:
         click.echo(f"warning: {opts.run}: {warning}", err=True)
-    md = result.to_markdown()
-    click.echo(md)
-    if opts.out is not None:
+
+    def to_json() -> str:
         js = result.to_json()
         js.update(run=None if opts.run is None else str(opts.run), cache=str(opts.cache))
-        _write_text(opts.out, json.dumps(js, indent=2, allow_nan=False) + "\n")
+        return json.dumps(js, indent=2, allow_nan=False)
+
+    _emit(opts, result.to_markdown(), to_json)
+
+
+def _emit(opts: EvalOptions, md: str, to_json: Callable[[], str]) -> None:
+    """Print the markdown ``md``; write it to --markdown and the JSON text to --out."""
+    click.echo(md)
+    if opts.out is not None:
+        _write_text(opts.out, to_json() + "\n")
     if opts.markdown is not None:
         _write_text(opts.markdown, md)
 
