@@ -68,17 +68,92 @@ def cache_bytes(out: Path) -> dict[str, float]:
     return {"shard_bytes_per_sample": shard_bytes / n, "cache_bytes_per_sample": total / n}
 
 
-def print_table(rows: Iterable[Mapping[str, Any]], cols: Sequence[tuple[str, str]]) -> None:
+def print_table(
+    rows: Iterable[Mapping[str, Any]],
+    columns: Sequence[str],
+    formats: Mapping[str, str] | None = None,
+) -> None:
     """Prints ``rows`` as ``" | "``-separated lines under a header of the column keys.
 
     Args:
         rows: one mapping per line.
-        cols: ``(key, format)`` per column, e.g. ``("samples_per_s", "{:.0f}")``; a row without
-            the key shows ``-``.
+        columns: the keys to show; a row without the key shows ``-``.
+        formats: format per key (e.g. ``{"wall_s": "{:.1f}"}``); otherwise floats are shown
+            rounded to whole numbers and everything else as it is.
     """
-    print(" | ".join(c for c, _ in cols))
+    formats = formats or {}
+    print(" | ".join(columns))
     for r in rows:
-        print(" | ".join(f.format(r[c]) if c in r else "-" for c, f in cols))
+        cells = []
+        for c in columns:
+            if c not in r:
+                cells.append("-")
+                continue
+            default = "{:.0f}" if isinstance(r[c], float) else "{}"
+            cells.append(formats.get(c, default).format(r[c]))
+        print(" | ".join(cells))
+
+
+def print_runs(
+    results: Mapping[str, Any],
+    columns: Sequence[str],
+    json_path: Path | None,
+    *,
+    targets_label: str = "targets",
+    formats: Mapping[str, str] | None = None,
+) -> None:
+    """The end of a prep bench: ``results["runs"]`` as a table, the targets, the JSON file.
+
+    Args:
+        results: ``{"targets": ..., "runs": [row, ...], ...}``.
+        columns: the table's columns (:func:`print_table`).
+        json_path: where to write ``results`` (``--json``; nothing when None).
+        targets_label: the label of the targets line.
+        formats: :func:`print_table` formats.
+    """
+    print_table(results["runs"], columns, formats)
+    print(f"{targets_label}:", json.dumps(results["targets"]))
+    write_json(json_path, results)
+
+
+def print_rows(header: Sequence[str], rows: Iterable[Any], line: Callable[[Any], str]) -> None:
+    """Prints the ``header`` lines, then ``line(row)`` for every row."""
+    for text in header:
+        print(text)
+    for r in rows:
+        print(line(r))
+
+
+def timed_child_prep(args: argparse.Namespace, **options: Any) -> tuple[Any, float]:
+    """The child mode's one prep (:func:`add_child_prep_args`): its report and wall seconds.
+
+    Args:
+        args: the parsed options (``--dataset``, ``--raw``, ``--out``, ``--workers`` and the
+            bench's ``--map-radius-m``).
+        **options: further keywords of ``gneva_data.cache.prep.prep``.
+    """
+    from gneva_data.cache.prep import prep
+
+    t0 = time.perf_counter()
+    report = prep(
+        args.dataset,
+        Path(args.raw),
+        Path(args.out),
+        workers=args.workers,
+        progress=False,
+        map_radius_m=args.map_radius_m,
+        **options,
+    )
+    return report, time.perf_counter() - t0
+
+
+def add_child_prep_args(parser: argparse.ArgumentParser) -> None:
+    """The hidden options of a prep bench's child mode (one prep in a fresh process)."""
+    parser.add_argument("--child-prep", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--dataset", help=argparse.SUPPRESS)
+    parser.add_argument("--raw", help=argparse.SUPPRESS)
+    parser.add_argument("--out", help=argparse.SUPPRESS)
+    parser.add_argument("--workers", type=int, default=1, help=argparse.SUPPRESS)
 
 
 def write_json(path: Path | None, figures: Any) -> None:

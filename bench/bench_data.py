@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _common import SHARED, cache_bytes, print_table, write_json
+from _common import SHARED, add_child_prep_args, cache_bytes, print_runs, timed_child_prep
 
 TARGETS = {
     "argoverse_prep_samples_per_s": 500.0,
@@ -33,6 +33,12 @@ TARGETS = {
     "dataset_samples_per_s": 5000.0,
     "peak_rss_mb_per_worker": 1536.0,
 }
+#: The columns of the summary table (floats shown rounded).
+COLUMNS = (
+    "dataset", "format", "workers", "samples", "samples_per_s_total", "samples_per_s_units",
+    "peak_rss_mb_main", "peak_rss_mb_worker_max", "shard_bytes_per_sample",
+    "getitem_samples_per_s", "getitem_collate_samples_per_s", "loader2_samples_per_s",
+)  # fmt: skip
 
 
 def build_argoverse_raw(work: Path, n: int) -> Path:
@@ -70,21 +76,8 @@ def build_interaction_raw(work: Path, copies: int) -> Path:
 
 def child_prep(args: argparse.Namespace) -> None:
     """Runs in a fresh process: one prep, then prints its figures as JSON."""
-    from gneva_data.cache.prep import prep
-
     opts = json.loads(args.adapter_options)
-    t0 = time.perf_counter()
-    rep = prep(
-        args.dataset,
-        Path(args.raw),
-        Path(args.out),
-        fmt=args.format,
-        workers=args.workers,
-        progress=False,
-        adapter_options=opts,
-        map_radius_m=args.map_radius_m,
-    )
-    wall = time.perf_counter() - t0
+    rep, wall = timed_child_prep(args, fmt=args.format, adapter_options=opts)
     self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     print(
@@ -159,13 +152,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None, help="where to write the figures")
     ap.add_argument("--formats", default="mcap,parquet")
     ap.add_argument("--map-radius-m", type=float, default=50.0)
-    # child mode (internal)
-    ap.add_argument("--child-prep", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--dataset", help=argparse.SUPPRESS)
-    ap.add_argument("--raw", help=argparse.SUPPRESS)
-    ap.add_argument("--out", help=argparse.SUPPRESS)
+    add_child_prep_args(ap)  # child mode (internal), with:
     ap.add_argument("--format", help=argparse.SUPPRESS)
-    ap.add_argument("--workers", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--adapter-options", default="{}", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child_prep:
@@ -199,16 +187,7 @@ def main() -> None:
     two = run_prep("argoverse", av_raw, work / "cache_argoverse_w2", "mcap", 2, {})
     results["runs"].append({"dataset": "argoverse", "format": "mcap", "workers": 2, **two})
 
-    cols = [
-        ("dataset", "{}"), ("format", "{}"), ("workers", "{}"), ("samples", "{}"),
-        ("samples_per_s_total", "{:.0f}"), ("samples_per_s_units", "{:.0f}"),
-        ("peak_rss_mb_main", "{:.0f}"), ("peak_rss_mb_worker_max", "{:.0f}"),
-        ("shard_bytes_per_sample", "{:.0f}"), ("getitem_samples_per_s", "{:.0f}"),
-        ("getitem_collate_samples_per_s", "{:.0f}"), ("loader2_samples_per_s", "{:.0f}"),
-    ]  # fmt: skip
-    print_table(results["runs"], cols)
-    print("targets:", json.dumps(TARGETS))
-    write_json(args.json, results)
+    print_runs(results, COLUMNS, args.json)
 
 
 if __name__ == "__main__":

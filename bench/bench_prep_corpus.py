@@ -41,16 +41,20 @@ import resource
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-from _common import SHARED, cache_bytes, print_table, write_json
+from _common import SHARED, add_child_prep_args, cache_bytes, print_runs, timed_child_prep
 
 TARGETS = {
     "interaction_samples_per_s_per_worker": 2000.0,
     "argoverse_samples_per_s_per_worker": 500.0,
 }
+#: The columns of the summary table (floats shown rounded, wall_s to 0.1 s).
+COLUMNS = (
+    "input", "workers", "samples", "wall_s", "samples_per_s", "samples_per_cpu_s",
+    "peak_rss_mb_worker", "peak_rss_mb_main", "shard_bytes_per_sample", "cache_bytes_per_sample",
+)  # fmt: skip
 
 
 def _raw_inputs(work: Path, data: Path, case_samples: int, av_scenarios: int) -> dict[str, Path]:
@@ -70,19 +74,7 @@ def _dataset(name: str) -> str:
 
 def child_prep(args: argparse.Namespace) -> None:
     """Runs in a fresh process: one prep, then its figures as one JSON line."""
-    from gneva_data.cache.prep import prep
-
-    t0 = time.perf_counter()
-    rep = prep(
-        args.dataset,
-        Path(args.raw),
-        Path(args.out),
-        workers=args.workers,
-        progress=False,
-        map_radius_m=args.map_radius_m,
-        limit=args.limit,
-    )
-    wall = time.perf_counter() - t0
+    rep, wall = timed_child_prep(args, limit=args.limit)
     me = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
@@ -160,12 +152,7 @@ def main() -> None:
     ap.add_argument("--profile", default=None, help="cProfile one input (1 worker) instead")
     ap.add_argument("--profile-rows", type=int, default=30)
     ap.add_argument("--json", type=Path, default=None, help="where to write the figures")
-    # child mode (internal)
-    ap.add_argument("--child-prep", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--dataset", help=argparse.SUPPRESS)
-    ap.add_argument("--raw", help=argparse.SUPPRESS)
-    ap.add_argument("--out", help=argparse.SUPPRESS)
-    ap.add_argument("--workers", type=int, default=1, help=argparse.SUPPRESS)
+    add_child_prep_args(ap)  # child mode (internal)
     args = ap.parse_args()
     if args.child_prep:
         child_prep(args)
@@ -192,15 +179,13 @@ def main() -> None:
             row["load_avg_1min"] = os.getloadavg()[0]
             results["runs"].append(row)
             print(json.dumps(row), flush=True)
-    cols = [
-        ("input", "{}"), ("workers", "{}"), ("samples", "{}"), ("wall_s", "{:.1f}"),
-        ("samples_per_s", "{:.0f}"), ("samples_per_cpu_s", "{:.0f}"),
-        ("peak_rss_mb_worker", "{:.0f}"), ("peak_rss_mb_main", "{:.0f}"),
-        ("shard_bytes_per_sample", "{:.0f}"), ("cache_bytes_per_sample", "{:.0f}"),
-    ]  # fmt: skip
-    print_table(results["runs"], cols)
-    print("targets per worker:", json.dumps(TARGETS))
-    write_json(args.json, results)
+    print_runs(
+        results,
+        COLUMNS,
+        args.json,
+        targets_label="targets per worker",
+        formats={"wall_s": "{:.1f}"},
+    )
 
 
 if __name__ == "__main__":

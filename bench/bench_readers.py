@@ -24,7 +24,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from _common import SHARED, timed_runs, write_json
+from _common import SHARED, print_rows, timed_runs, write_json
 
 
 def _best(fn: Callable[[], Any], repeat: int) -> tuple[float, float, Any]:
@@ -127,14 +127,15 @@ def main() -> None:
     best, med, n = _best(lambda: build_all(next(it_it), it_index), args.repeat)
     add(f"interaction build samples r={args.radius_m:g}", best, med, n, "samples")
 
-    width = max(len(r["what"]) for r in rows)
-    print(f"{'what':{width}s} | {'count':>7s} | {'best s':>8s} | {'median s':>8s} | "
-          f"{'per s':>9s} | {'ms each':>8s}")  # fmt: skip
-    for r in rows:
-        print(
-            f"{r['what']:{width}s} | {r['count']:>7d} | {r['best_s']:8.3f} | "
-            f"{r['median_s']:8.3f} | {r['per_s']:9.1f} | {r['ms_each']:8.3f}  {r['unit']}"
-        )
+    w = max(len(r["what"]) for r in rows)
+    header = (
+        f"{'what':{w}s} | {'count':>7s} | {'best s':>8s} | {'median s':>8s} | {'per s':>9s} | "
+        f"{'ms each':>8s}"
+    )
+    print_rows([header], rows, lambda r: (
+        f"{r['what']:{w}s} | {r['count']:>7d} | {r['best_s']:8.3f} | {r['median_s']:8.3f} | "
+        f"{r['per_s']:9.1f} | {r['ms_each']:8.3f}  {r['unit']}"
+    ))  # fmt: skip
     write_json(args.json, rows)
 
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from _common import cache_parser, code_checkout, int_list, write_json
+from _common import cache_parser, code_checkout, int_list, print_rows, write_json
 
 from gneva_data.dataset import GnevaDataset
 from gneva_model.config import GnevaConfig
@@ -41,6 +41,19 @@ except ImportError:  # an older checkout (PYTHONPATH=...): the same step with it
 
     def spatial_objective(model: Any, batch: Any, goal: Any, has: Any) -> Any:  # type: ignore[misc]
         return spatial_loss(goal, model(batch), model.prior, has)
+
+
+MARKDOWN_HEADER = (
+    "| head | hidden | batch | step (median) | samples/s | data share |",
+    "|---|---:|---:|---:|---:|---:|",
+)
+
+
+def _markdown_row(r: dict) -> str:
+    return (
+        f"| {r['head']} | {r['hidden']} | {r['batch_size']} | {r['step_median_s'] * 1e3:.0f} ms "
+        f"| {r['samples_per_s']} | {r['data_share']:.0%} |"
+    )
 
 
 def _run(
@@ -106,13 +119,7 @@ def main() -> None:
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"threads {torch.get_num_threads()}, split {args.split!r} ({len(ds)} samples)")
-    print("| head | hidden | batch | step (median) | samples/s | data share |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for r in rows:
-        print(
-            f"| {r['head']} | {r['hidden']} | {r['batch_size']} | {r['step_median_s'] * 1e3:.0f} ms "
-            f"| {r['samples_per_s']} | {r['data_share']:.0%} |"
-        )
+    print_rows(MARKDOWN_HEADER, rows, _markdown_row)
     write_json(args.json, rows)
 
 
