@@ -56,6 +56,7 @@ def _from_dict(cls: type, data: dict[str, Any], section: str) -> Any:
     return obj
 
 
+@dataclass
 class _ConfigSection:
     """The dict round trip of a config dataclass, one section (``SECTION``) of config.json."""
 
@@ -64,7 +65,7 @@ class _ConfigSection:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable dict."""
-        return dataclasses.asdict(self)  # type: ignore[call-overload]
+        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Self:
