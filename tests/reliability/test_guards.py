@@ -19,9 +19,7 @@ from gneva_data.csv_rows import check_field_counts
 from gneva_data.errors import SchemaError
 from tests.reliability.helpers import (
     assert_clean_failure,
-    interaction_raw,
     prep_args,
-    require_shared,
     run_cli,
 )
 
@@ -52,10 +50,9 @@ class Holder:
 
 
 @pytest.mark.realdata
-def test_second_prep_into_the_same_out_refuses_and_leaves_the_first_alone(tmp_path: Path) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
-    out = tmp_path / "cache"
+def test_second_prep_into_the_same_out_refuses_and_leaves_the_first_alone(
+    raw: Path, out: Path
+) -> None:
     holder = Holder(out)
     try:
         # the first prep's temporary shard, which a second prep used to delete
@@ -74,10 +71,7 @@ def test_second_prep_into_the_same_out_refuses_and_leaves_the_first_alone(tmp_pa
 
 
 @pytest.mark.realdata
-def test_shard_jobs_run_side_by_side_but_not_twice(tmp_path: Path) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
-    out = tmp_path / "cache"
+def test_shard_jobs_run_side_by_side_but_not_twice(raw: Path, out: Path) -> None:
     holder = Holder(out, "0/2")
     try:
         assert run_cli(*prep_args(raw, out, "--shard", "1/2")).code == 0
@@ -91,11 +85,8 @@ def test_shard_jobs_run_side_by_side_but_not_twice(tmp_path: Path) -> None:
 
 @pytest.mark.realdata
 def test_full_disk_while_the_index_is_written(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    raw: Path, out: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
-    out = tmp_path / "cache"
     original = pl.DataFrame.write_parquet
 
     def full(self: pl.DataFrame, file: object, *a: object, **k: object) -> None:

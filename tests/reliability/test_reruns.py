@@ -19,10 +19,8 @@ from tests.reliability.helpers import (
     VAL_FILE,
     assert_clean_failure,
     assert_manifest_accounts,
-    interaction_raw,
     manifest,
     prep_args,
-    require_shared,
     run_cli,
 )
 
@@ -44,12 +42,9 @@ def _val_samples(out: Path) -> int:
     return int((read_index(out)["split"] == "val").sum())
 
 
-def test_fixed_input_is_redone(tmp_path: Path) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
+def test_fixed_input_is_redone(raw: Path, out: Path) -> None:
     good = (raw / VAL_FILE).read_text()
     (raw / VAL_FILE).write_text(good.replace("case_id", "caseid", 1))  # broken header
-    out = tmp_path / "cache"
     _prep(raw, out)
     assert _status(out, VAL_FILE)["status"] == "rejected"
     (raw / VAL_FILE).write_text(good)  # the user fixes it
@@ -58,10 +53,7 @@ def test_fixed_input_is_redone(tmp_path: Path) -> None:
     assert _status(out, VAL_FILE)["status"] == "written" and _val_samples(out) > 0
 
 
-def test_changed_input_is_redone(tmp_path: Path) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
-    out = tmp_path / "cache"
+def test_changed_input_is_redone(raw: Path, out: Path) -> None:
     _prep(raw, out)
     before = _val_samples(out)
     # the same file name, now with three cases instead of two
@@ -75,10 +67,7 @@ def test_changed_input_is_redone(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("what", ["shard-flipped", "shard-truncated", "shard-deleted", "sidecar"])
-def test_damaged_output_is_redone(tmp_path: Path, what: str) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
-    out = tmp_path / "cache"
+def test_damaged_output_is_redone(raw: Path, out: Path, what: str) -> None:
     _prep(raw, out)
     index_before = read_index(out).drop("shard")
     shard = sorted((out / "shards").iterdir())[-1]
@@ -100,10 +89,7 @@ def test_damaged_output_is_redone(tmp_path: Path, what: str) -> None:
     assert read_index(out).drop("shard").equals(index_before)
 
 
-def test_removed_and_added_inputs_leave_no_stale_unit(tmp_path: Path) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
-    out = tmp_path / "cache"
+def test_removed_and_added_inputs_leave_no_stale_unit(raw: Path, out: Path) -> None:
     _prep(raw, out)
     (raw / "train" / "DR_USA_Intersection_EP0_train.csv").unlink()
     _prep(raw, out)
@@ -115,10 +101,7 @@ def test_removed_and_added_inputs_leave_no_stale_unit(tmp_path: Path) -> None:
     assert len(list((out / "prep_units").glob("u*.json"))) == 2
 
 
-def test_unchanged_rerun_resumes_everything(tmp_path: Path) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
-    out = tmp_path / "cache"
+def test_unchanged_rerun_resumes_everything(raw: Path, out: Path) -> None:
     _prep(raw, out)
     first = manifest(out)
     text = _prep(raw, out)
@@ -129,16 +112,13 @@ def test_unchanged_rerun_resumes_everything(tmp_path: Path) -> None:
     }
 
 
-def test_skipped_entries_and_duplicate_inputs_are_in_the_manifest(tmp_path: Path) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
+def test_skipped_entries_and_duplicate_inputs_are_in_the_manifest(raw: Path, out: Path) -> None:
     (raw / "val" / "nested").mkdir()
     shutil.copy(raw / VAL_FILE, raw / "val" / "nested" / "DR_DEU_Roundabout_OF_val.csv")
     shutil.copy(raw / VAL_FILE, raw / "val" / "DR_USA_Intersection_EP0_val.CSV")
     (raw / "val" / "DR_USA_Intersection_EP0_val.csv.gz").write_bytes(b"\x1f\x8b")
     # the same content under two splits (renamed so the location differs)
     shutil.copy(raw / VAL_FILE, raw / "train" / "DR_DEU_Roundabout_OF_train.csv")
-    out = tmp_path / "cache"
     text = _prep(raw, out)
     m = manifest(out)
     skipped = {s["key"]: s["reason"] for s in m["skipped"]}
@@ -151,13 +131,10 @@ def test_skipped_entries_and_duplicate_inputs_are_in_the_manifest(tmp_path: Path
     assert info.code == 0 and "skipped" in info.output and "nested" in info.output
 
 
-def test_map_coverage_is_reported_and_strict_fails(tmp_path: Path) -> None:
-    require_shared()
-    raw = interaction_raw(tmp_path)
+def test_map_coverage_is_reported_and_strict_fails(raw: Path, out: Path, tmp_path: Path) -> None:
     # a map of another place (the Lanelet2 example, Karlsruhe) under the roundabout's name
     (raw / "maps" / "DR_DEU_Roundabout_OF.osm_xy").unlink()
     shutil.copy(LANELET2_EXAMPLE, raw / "maps" / "DR_DEU_Roundabout_OF.osm")
-    out = tmp_path / "cache"
     result = run_cli(*prep_args(raw, out))
     assert result.code == 0, result.output  # the intersection is still written
     cov = manifest(out)["map_coverage"]
@@ -171,13 +148,10 @@ def test_map_coverage_is_reported_and_strict_fails(tmp_path: Path) -> None:
 
 
 def test_full_disk_while_a_shard_is_written(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    raw: Path, out: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    require_shared()
     from gneva_data.cache import shards
 
-    raw = interaction_raw(tmp_path)
-    out = tmp_path / "cache"
     original = shards.McapShardWriter._write_payload
 
     def full(self: object, sample_id: str, payload: bytes) -> None:
