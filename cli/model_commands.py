@@ -132,7 +132,7 @@ def apply_overrides(
         sections: ``{"model": {...}, "train": {...}}`` (:func:`read_config_file`).
         given: Click parameter name → value of the :data:`CONFIG_OVERRIDES` options.
     """
-    out = {name: dict(values) for name, values in sections.items()}
+    out = {name: {**values} for name, values in sections.items()}
     for param, value in given.items():
         o = _OVERRIDES[param]
         if value is not None:
