@@ -10,21 +10,31 @@ frozen dataclasses (docs/cache_format.md describes the files):
 * :class:`RecordedOptions`: ``CACHE/prep_units/options.json``, the options that determine the
   cache content (the manifest's ``options`` without ``sidecar_version``).
 
-``to_json()`` gives exactly the JSON object that is written (same keys, in the same order,
-same values), so existing caches read and re-write byte for byte and the checksums over
-canonical JSON (``manifest_sha256``, ``sidecar_sha256``) stay valid. ``from_json(d,
-source=path)`` validates: a missing key or a value of the wrong type is a
-:class:`~gneva_data.errors.CacheError` naming the file, the key, what was expected and what
-was found. Values are kept as read (an ``int`` stays an ``int``), never coerced.
+A record's fields are its JSON keys, and their annotations its JSON types (:class:`_Record`):
+``str``, ``int`` (never a boolean), ``float`` (an integer too), ``dict[str, Any]`` (an
+object), ``tuple[T, ...]`` (a list), a nested record (an object), a ``StrEnum`` (one of its
+values), ``X | None`` (null allowed). A field without a default is a required key; a field
+that defaults to None is a key older files lack, absent from the JSON while it is None.
+
+``to_json()`` gives exactly the JSON object that is written (same keys, same values), so
+existing caches read and re-write byte for byte and the checksums over canonical JSON
+(``manifest_sha256``, ``sidecar_sha256``) stay valid. ``from_json(d, source=path)``
+validates: a missing or unknown key or a value of the wrong type is a
+:class:`~gneva_data.errors.CacheError` naming the file, the place and the key, what was
+expected and what was found. Values are kept as read (an ``int`` stays an ``int``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
-from enum import StrEnum
+import dataclasses
+import functools
+import types
+import typing
+from collections.abc import Hashable, Iterable, Mapping
+from dataclasses import dataclass, field
+from enum import Enum, StrEnum
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
 from gneva_data.errors import CacheError
 
@@ -37,6 +47,14 @@ CACHE_FORMAT_VERSION = 2
 READABLE_FORMAT_VERSIONS = (1, 2)
 #: Version of the unit sidecar layout (part of the options, hence of the fingerprint).
 SIDECAR_VERSION = 2
+#: Key of the manifest's checksum of its own content.
+MANIFEST_SHA256_KEY = "manifest_sha256"
+#: Key of the manifest's checksums of the index and the prep state files.
+FILES_KEY = "files"
+#: Sidecar key of the sidecar's own checksum.
+SIDECAR_SHA256_KEY = "sidecar_sha256"
+#: Field metadata of a record field that is not a JSON key.
+_NOT_JSON = {"json": False}
 
 
 class InputStatus(StrEnum):
@@ -46,66 +64,156 @@ class InputStatus(StrEnum):
     REJECTED = "rejected"
 
 
-def _type_name(typ: type | tuple[type, ...]) -> str:
-    types = typ if isinstance(typ, tuple) else (typ,)
-    names = {str: "a string", int: "an integer", list: "a list", dict: "an object"}
-    names |= {float: "a number", bool: "a boolean", type(None): "null"}
-    return " or ".join(names.get(t, t.__name__) for t in types)
+_TYPE_NAMES: dict[Any, str] = {str: "a string", int: "an integer", float: "a number"}
+_TYPE_NAMES |= {dict: "an object", tuple: "a list"}
 
 
-class _Fields:
-    """Checked access to the keys of one JSON object (errors name file, place and key).
+class _Place:
+    """Where a JSON value is, for error messages: the file and the place inside it.
 
     Args:
-        data: The parsed JSON value that should be an object.
-        source: The file it was read from (None: named ``<json>``).
-        where: The place inside the file, e.g. ``manifest shards[0]``.
-        required: Keys that must be present (all missing ones are listed together).
+        source: The file (None: named ``<json>``).
+        where: The place, e.g. ``manifest shards[0]``.
     """
 
-    def __init__(
-        self, data: Any, source: Path | None, where: str, required: Iterable[str] = ()
-    ) -> None:
-        self.source = "<json>" if source is None else str(source)
+    def __init__(self, source: Path | None, where: str) -> None:
+        self.source = source
         self.where = where
-        if not isinstance(data, dict):
-            raise CacheError(
-                f"{self.source}: {where} must be a JSON object, found {type(data).__name__}"
-            )
-        self.data: dict[str, Any] = data
-        missing = [k for k in required if k not in data]
-        if missing:
-            raise CacheError(f"{self.source}: {where} lacks keys {missing}")
 
-    def get(self, key: str, typ: type | tuple[type, ...], default: Any = None) -> Any:
-        """``data[key]`` checked to be of type ``typ`` (``bool`` is never an ``int``)."""
-        if key not in self.data:
-            return default
-        value = self.data[key]
-        types = typ if isinstance(typ, tuple) else (typ,)
-        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
-            raise CacheError(
-                f"{self.source}: {self.where}.{key} must be {_type_name(typ)}, found {value!r}"
-            )
+    def at(self, where: str) -> _Place:
+        """The same file, another place."""
+        return _Place(self.source, where)
+
+    def error(self, problem: str) -> CacheError:
+        """A :class:`CacheError` naming the file and the place."""
+        return CacheError(f"{'<json>' if self.source is None else self.source}: {problem}")
+
+
+def _is_record(hint: Any) -> bool:
+    return isinstance(hint, type) and issubclass(hint, _Record)
+
+
+def _convert(value: Any, hint: Any, place: _Place) -> Any:
+    """``value`` checked against the annotation ``hint`` (a list becomes a tuple)."""
+    if hint is Any:
         return value
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (hint,) = [a for a in args if a is not type(None)]
+        if value is None:
+            raise place.error(f"{place.where} must be {_expected(hint)} or null, found None")
+        return _convert(value, hint, place)
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise place.error(f"{place.where} must be a list, found {value!r}")
+        return tuple(
+            _convert(v, args[0], place.at(f"{place.where}[{i}]")) for i, v in enumerate(value)
+        )
+    if _is_record(hint):
+        return hint.from_json(value, source=place.source, where=place.where)
+    if isinstance(hint, type) and issubclass(hint, Enum):
+        if value not in [m.value for m in hint]:
+            allowed = [m.value for m in hint]
+            raise place.error(f"{place.where} must be one of {allowed}, found {value!r}")
+        return hint(value)
+    plain = origin or hint
+    accepted = (int, float) if plain is float else (plain,)
+    if not isinstance(value, accepted) or isinstance(value, bool):
+        raise place.error(f"{place.where} must be {_expected(hint)}, found {value!r}")
+    return value
 
-    def items(self, key: str) -> list[Any]:
-        """``data[key]``, checked to be a list."""
-        return list(self.get(key, list, []))
 
-    def place(self, key: str, i: int | None = None) -> str:
-        """Where ``data[key]`` (or its ``i``-th element) is, for nested records' errors."""
-        return f"{self.where} {key}" if i is None else f"{self.where} {key}[{i}]"
+def _expected(hint: Any) -> str:
+    plain = typing.get_origin(hint) or hint
+    return _TYPE_NAMES.get(plain, getattr(plain, "__name__", str(plain)))
 
 
-def _optional(out: dict[str, Any], key: str, value: Any) -> None:
-    """Set ``out[key]`` unless ``value`` is None (a key older files lack, or written only then)."""
-    if value is not None:
-        out[key] = value
+def _dump(value: Any) -> Any:
+    """The JSON value of a field value (records, enums, tuples, dicts)."""
+    if isinstance(value, _Record):
+        return value.to_json()
+    if isinstance(value, Enum):
+        return value.value
+    if isinstance(value, tuple):
+        return [_dump(v) for v in value]
+    if isinstance(value, dict):
+        return dict(value)
+    return value
+
+
+@functools.cache
+def _fields_of(cls: Any) -> tuple[tuple[str, Any, bool], ...]:
+    hints = typing.get_type_hints(cls)
+    return tuple(
+        (f.name, hints[f.name], f.default is dataclasses.MISSING)
+        for f in dataclasses.fields(cls)
+        if f.metadata.get("json", True)
+    )
+
+
+def _json_fields(cls: type[_Record]) -> tuple[tuple[str, Any, bool], ...]:
+    """``(key, annotation, required)`` of each JSON field of the record class ``cls``, in order.
+
+    Computed once per class (the annotations resolved, the ``_NOT_JSON`` fields left out).
+    """
+    return _fields_of(typing.cast(Hashable, cls))
+
+
+class _Record:
+    """A frozen dataclass whose fields are the keys of a JSON object (see the module doc)."""
+
+    #: The place named in errors when ``from_json`` is given none.
+    WHERE: ClassVar[str] = "entry"
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object (optional keys only when set)."""
+        out: dict[str, Any] = {}
+        for key, _hint, required in _json_fields(type(self)):
+            value = getattr(self, key)
+            if required or value is not None:
+                out[key] = _dump(value)
+        return out
+
+    @classmethod
+    def from_json(cls, d: Any, *, source: Path | None = None, where: str | None = None) -> Self:
+        """Validate and read a JSON object.
+
+        Args:
+            d: The parsed JSON value.
+            source: The file it was read from (named in errors).
+            where: The place in the file (default :attr:`WHERE`).
+
+        Raises:
+            CacheError: Not an object, a missing or unknown key, or a value of the wrong type.
+        """
+        place = _Place(source, cls.WHERE if where is None else where)
+        if not isinstance(d, dict):
+            raise place.error(f"{place.where} must be a JSON object, found {type(d).__name__}")
+        fields = _json_fields(cls)
+        missing = [key for key, _hint, required in fields if required and key not in d]
+        if missing:
+            raise place.error(f"{place.where} lacks keys {missing}")
+        unknown = cls._unknown_keys(d, {key for key, _hint, _required in fields}, place)
+        values = {
+            key: _convert(d[key], hint, place.at(f"{place.where}.{key}"))
+            for key, hint, _required in fields
+            if key in d
+        }
+        return cls(**values, **unknown)
+
+    @classmethod
+    def _unknown_keys(cls, d: dict[str, Any], known: set[str], place: _Place) -> dict[str, Any]:
+        """Constructor arguments for the keys this record does not know (default: an error)."""
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise place.error(f"{place.where} has unknown keys {unknown} (known: {sorted(known)})")
+        return {}
 
 
 @dataclass(frozen=True)
-class KeyReason:
+class KeyReason(_Record):
     """A named thing and why it was rejected or skipped (``{"key", "reason"}``).
 
     Used for an input's rejected scenarios (``key`` = ``<input key>#<scenario id>``) and the
@@ -115,19 +223,9 @@ class KeyReason:
     key: str
     reason: str
 
-    def to_json(self) -> dict[str, Any]:
-        """``{"key", "reason"}``."""
-        return {"key": self.key, "reason": self.reason}
-
-    @classmethod
-    def from_json(cls, d: Any, *, source: Path | None = None, where: str = "entry") -> Self:
-        """Validate and read one entry (see :class:`_Fields` for the errors)."""
-        f = _Fields(d, source, where, ("key", "reason"))
-        return cls(key=f.get("key", str), reason=f.get("reason", str))
-
 
 @dataclass(frozen=True)
-class SourceEntry:
+class SourceEntry(_Record):
     """An input file's size and sha256 (``sources[*]``), or why it could not be read.
 
     Attributes:
@@ -137,31 +235,16 @@ class SourceEntry:
         error: Why the file could not be read (only then present).
     """
 
+    WHERE: ClassVar[str] = "source"
+
     key: str
     bytes: int | None
     sha256: str | None
     error: str | None = None
 
-    def to_json(self) -> dict[str, Any]:
-        """``{"key", "bytes", "sha256"}`` (+ ``"error"`` for an unreadable file)."""
-        out: dict[str, Any] = {"key": self.key, "bytes": self.bytes, "sha256": self.sha256}
-        _optional(out, "error", self.error)
-        return out
-
-    @classmethod
-    def from_json(cls, d: Any, *, source: Path | None = None, where: str = "source") -> Self:
-        """Validate and read one entry."""
-        f = _Fields(d, source, where, ("key", "bytes", "sha256"))
-        return cls(
-            key=f.get("key", str),
-            bytes=f.get("bytes", (int, type(None))),
-            sha256=f.get("sha256", (str, type(None))),
-            error=f.get("error", (str, type(None))),
-        )
-
 
 @dataclass(frozen=True)
-class InputEntry:
+class InputEntry(_Record):
     """What prep did with one input file (``inputs[*]``).
 
     Attributes:
@@ -175,6 +258,8 @@ class InputEntry:
             None in format version 1.
     """
 
+    WHERE: ClassVar[str] = "input"
+
     key: str
     split: str
     status: InputStatus
@@ -183,48 +268,9 @@ class InputEntry:
     rejected_scenarios: tuple[KeyReason, ...]
     split_policy: str | None = None
 
-    def to_json(self) -> dict[str, Any]:
-        """The entry as written (``split_policy`` absent when None)."""
-        out: dict[str, Any] = {
-            "key": self.key,
-            "split": self.split,
-            "status": str(self.status),
-            "samples": self.samples,
-            "reason": self.reason,
-            "rejected_scenarios": [r.to_json() for r in self.rejected_scenarios],
-        }
-        _optional(out, "split_policy", self.split_policy)
-        return out
-
-    @classmethod
-    def from_json(cls, d: Any, *, source: Path | None = None, where: str = "input") -> Self:
-        """Validate and read one entry."""
-        f = _Fields(
-            d, source, where, ("key", "split", "status", "samples", "reason", "rejected_scenarios")
-        )
-        status = f.get("status", str)
-        if status not in tuple(InputStatus):
-            raise CacheError(
-                f"{f.source}: {where}.status must be one of {[str(s) for s in InputStatus]}, "
-                f"found {status!r}"
-            )
-        rejected = f.items("rejected_scenarios")
-        return cls(
-            key=f.get("key", str),
-            split=f.get("split", str),
-            status=InputStatus(status),
-            samples=f.get("samples", int),
-            reason=f.get("reason", (str, type(None))),
-            rejected_scenarios=tuple(
-                KeyReason.from_json(r, source=source, where=f.place("rejected_scenarios", i))
-                for i, r in enumerate(rejected)
-            ),
-            split_policy=f.get("split_policy", str),
-        )
-
 
 @dataclass(frozen=True)
-class ShardEntry:
+class ShardEntry(_Record):
     """One shard file (``shards[*]``, and a sidecar's ``shard``).
 
     Attributes:
@@ -235,37 +281,17 @@ class ShardEntry:
         sha256: Hex sha256 of the file.
     """
 
+    WHERE: ClassVar[str] = "shard"
+
     name: str
     format: str
     samples: int
     bytes: int
     sha256: str
 
-    def to_json(self) -> dict[str, Any]:
-        """``{"name", "format", "samples", "bytes", "sha256"}``."""
-        return {
-            "name": self.name,
-            "format": self.format,
-            "samples": self.samples,
-            "bytes": self.bytes,
-            "sha256": self.sha256,
-        }
-
-    @classmethod
-    def from_json(cls, d: Any, *, source: Path | None = None, where: str = "shard") -> Self:
-        """Validate and read one entry."""
-        f = _Fields(d, source, where, ("name", "format", "samples", "bytes", "sha256"))
-        return cls(
-            name=f.get("name", str),
-            format=f.get("format", str),
-            samples=f.get("samples", int),
-            bytes=f.get("bytes", int),
-            sha256=f.get("sha256", str),
-        )
-
 
 @dataclass(frozen=True)
-class Counts:
+class Counts(_Record):
     """The manifest's ``counts`` (they add up: checked when the manifest is built).
 
     Attributes:
@@ -275,38 +301,17 @@ class Counts:
         scenarios_rejected: Scenarios rejected inside inputs (None: not recorded).
     """
 
+    WHERE: ClassVar[str] = "counts"
+
     inputs: int
     inputs_written: int
     inputs_rejected: int
     samples: int
     scenarios_rejected: int | None = None
 
-    def to_json(self) -> dict[str, Any]:
-        """The counts as written."""
-        out: dict[str, Any] = {
-            "inputs": self.inputs,
-            "inputs_written": self.inputs_written,
-            "inputs_rejected": self.inputs_rejected,
-            "samples": self.samples,
-        }
-        _optional(out, "scenarios_rejected", self.scenarios_rejected)
-        return out
-
-    @classmethod
-    def from_json(cls, d: Any, *, source: Path | None = None, where: str = "counts") -> Self:
-        """Validate and read the counts."""
-        f = _Fields(d, source, where, ("inputs", "inputs_written", "inputs_rejected", "samples"))
-        return cls(
-            inputs=f.get("inputs", int),
-            inputs_written=f.get("inputs_written", int),
-            inputs_rejected=f.get("inputs_rejected", int),
-            samples=f.get("samples", int),
-            scenarios_rejected=f.get("scenarios_rejected", int),
-        )
-
 
 @dataclass(frozen=True)
-class RecordedOptions:
+class RecordedOptions(_Record):
     """The prep options that determine a cache's content (``prep_units/options.json``).
 
     The manifest records them without ``sidecar_version``; all of them but ``raw_root`` make
@@ -325,6 +330,8 @@ class RecordedOptions:
         recording_splits: The adapter's ``split_report()`` (INTERACTION), else None.
     """
 
+    WHERE: ClassVar[str] = "options"
+
     dataset: str
     raw_root: str
     splits: tuple[str, ...]
@@ -333,61 +340,16 @@ class RecordedOptions:
     limit: int | None
     adapter_options: dict[str, Any]
     items_per_unit: int | None
-    sidecar_version: int = SIDECAR_VERSION
+    sidecar_version: int
     recording_splits: dict[str, Any] | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        """The options as ``options.json`` holds them."""
-        out: dict[str, Any] = {
-            "dataset": self.dataset,
-            "raw_root": self.raw_root,
-            "splits": list(self.splits),
-            "map_radius_m": self.map_radius_m,
-            "format": self.format,
-            "limit": self.limit,
-            "adapter_options": dict(self.adapter_options),
-            "items_per_unit": self.items_per_unit,
-            "sidecar_version": self.sidecar_version,
-        }
-        _optional(out, "recording_splits", self.recording_splits)
-        return out
 
     def manifest_json(self) -> dict[str, Any]:
         """The options as the manifest records them (without ``sidecar_version``)."""
         return {k: v for k, v in self.to_json().items() if k != "sidecar_version"}
 
-    @classmethod
-    def from_json(cls, d: Any, *, source: Path | None = None, where: str = "options") -> Self:
-        """Validate and read the options."""
-        keys: tuple[str, ...] = ("dataset", "raw_root", "splits", "map_radius_m", "format")
-        keys += ("limit", "adapter_options", "items_per_unit", "sidecar_version")
-        f = _Fields(d, source, where, keys)
-        splits = f.items("splits")
-        for i, s in enumerate(splits):
-            if not isinstance(s, str):
-                raise CacheError(f"{f.source}: {where}.splits[{i}] must be a string, found {s!r}")
-        return cls(
-            dataset=f.get("dataset", str),
-            raw_root=f.get("raw_root", str),
-            splits=tuple(splits),
-            map_radius_m=f.get("map_radius_m", (int, float)),
-            format=f.get("format", str),
-            limit=f.get("limit", (int, type(None))),
-            adapter_options=f.get("adapter_options", dict),
-            items_per_unit=f.get("items_per_unit", (int, type(None))),
-            sidecar_version=f.get("sidecar_version", int),
-            recording_splits=f.get("recording_splits", dict),
-        )
-
-
-#: Key of the manifest's checksum of its own content.
-MANIFEST_SHA256_KEY = "manifest_sha256"
-#: Key of the manifest's checksums of the index and the prep state files.
-FILES_KEY = "files"
-
 
 @dataclass(frozen=True)
-class ManifestRecord:
+class ManifestRecord(_Record):
     """``CACHE/manifest.json`` (docs/cache_format.md, "manifest.json" and "Integrity").
 
     Attributes:
@@ -410,6 +372,8 @@ class ManifestRecord:
         extra: Keys this gneva does not know, kept as read so that the checksum covers them.
     """
 
+    WHERE: ClassVar[str] = "manifest"
+
     format_version: int
     dataset: str
     options: dict[str, Any]
@@ -424,92 +388,36 @@ class ManifestRecord:
     warnings: tuple[str, ...] | None = None
     files: Any = None
     manifest_sha256: Any = None
-    extra: Mapping[str, Any] | None = None
+    extra: Mapping[str, Any] | None = field(default=None, metadata=_NOT_JSON)
 
     def to_json(self) -> dict[str, Any]:
-        """The manifest as written (optional keys only when set, in the order merge adds them)."""
-        out: dict[str, Any] = {"format_version": self.format_version}
-        _optional(out, "gneva_version", self.gneva_version)
-        _optional(out, "created_utc", self.created_utc)
-        out |= {
-            "dataset": self.dataset,
-            "options": dict(self.options),
-            "sources": [s.to_json() for s in self.sources],
-            "inputs": [i.to_json() for i in self.inputs],
-            "shards": [s.to_json() for s in self.shards],
-            "counts": self.counts.to_json(),
-        }
-        _optional(out, "map_coverage", self.map_coverage)
-        if self.skipped is not None:
-            out["skipped"] = [s.to_json() for s in self.skipped]
-        if self.warnings is not None:
-            out["warnings"] = list(self.warnings)
-        out |= dict(self.extra or {})
-        _optional(out, FILES_KEY, self.files)
-        _optional(out, MANIFEST_SHA256_KEY, self.manifest_sha256)
-        return out
+        """The manifest as written (optional keys only when set, unknown keys as read)."""
+        return {**super().to_json(), **(self.extra or {})}
 
     @classmethod
-    def from_json(cls, d: Any, *, source: Path | None = None) -> Self:
+    def from_json(cls, d: Any, *, source: Path | None = None, where: str | None = None) -> Self:
         """Validate and read a manifest.
 
         Raises:
             CacheError: A missing key, a value of the wrong type, or a format version this
                 gneva does not read (naming ``source`` and the key).
         """
-        keys = ("format_version", "dataset", "options", "sources", "inputs", "shards", "counts")
-        f = _Fields(d, source, "manifest", keys)
-        version = d["format_version"]
-        if version not in READABLE_FORMAT_VERSIONS or isinstance(version, bool):
+        record = super().from_json(d, source=source, where=where)
+        if record.format_version not in READABLE_FORMAT_VERSIONS:
             readable = ", ".join(str(v) for v in READABLE_FORMAT_VERSIONS)
-            raise CacheError(
-                f"{f.source}: cache format version {version}, this gneva reads {readable}"
+            raise _Place(source, cls.WHERE).error(
+                f"cache format version {record.format_version}, this gneva reads {readable}"
             )
-        warnings = f.get("warnings", list)
-        if warnings is not None and not all(isinstance(w, str) for w in warnings):
-            raise CacheError(f"{f.source}: manifest.warnings must be a list of strings")
-        skipped = f.get("skipped", list)
-        known = {*keys, "gneva_version", "created_utc", "map_coverage", "skipped", "warnings"}
-        known |= {FILES_KEY, MANIFEST_SHA256_KEY}
-        return cls(
-            format_version=version,
-            dataset=f.get("dataset", str),
-            options=f.get("options", dict),
-            sources=tuple(
-                SourceEntry.from_json(s, source=source, where=f.place("sources", i))
-                for i, s in enumerate(f.items("sources"))
-            ),
-            inputs=tuple(
-                InputEntry.from_json(s, source=source, where=f.place("inputs", i))
-                for i, s in enumerate(f.items("inputs"))
-            ),
-            shards=tuple(
-                ShardEntry.from_json(s, source=source, where=f.place("shards", i))
-                for i, s in enumerate(f.items("shards"))
-            ),
-            counts=Counts.from_json(d["counts"], source=source, where="manifest 'counts'"),
-            gneva_version=f.get("gneva_version", str),
-            created_utc=f.get("created_utc", str),
-            map_coverage=f.get("map_coverage", dict),
-            skipped=None
-            if skipped is None
-            else tuple(
-                KeyReason.from_json(s, source=source, where=f.place("skipped", i))
-                for i, s in enumerate(skipped)
-            ),
-            warnings=None if warnings is None else tuple(warnings),
-            files=d.get(FILES_KEY),
-            manifest_sha256=d.get(MANIFEST_SHA256_KEY),
-            extra={k: v for k, v in d.items() if k not in known} or None,
-        )
+        return record
 
-
-#: Sidecar key of the sidecar's own checksum.
-SIDECAR_SHA256_KEY = "sidecar_sha256"
+    @classmethod
+    def _unknown_keys(cls, d: dict[str, Any], known: set[str], place: _Place) -> dict[str, Any]:
+        extra = {k: v for k, v in d.items() if k not in known}
+        return {"extra": extra or None}
 
 
 @dataclass(frozen=True)
-class UnitSidecar:
+class UnitSidecar(_Record):
     """``CACHE/prep_units/<unit>.json``: what one work unit wrote.
 
     A unit is complete iff its sidecar exists and its shard has the recorded size.
@@ -531,6 +439,8 @@ class UnitSidecar:
         sidecar_sha256: Checksum of the other keys (``gneva_data.cache.rerun``), None unsealed.
     """
 
+    WHERE: ClassVar[str] = "sidecar"
+
     sidecar_version: int
     fingerprint: str
     dataset: str
@@ -544,67 +454,6 @@ class UnitSidecar:
     sources: tuple[SourceEntry, ...]
     map_coverage: dict[str, Any] | None = None
     sidecar_sha256: str | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        """The sidecar as written."""
-        out: dict[str, Any] = {
-            "sidecar_version": self.sidecar_version,
-            "fingerprint": self.fingerprint,
-            "dataset": self.dataset,
-            "unit": self.unit,
-            "unit_index": self.unit_index,
-            "units_total": self.units_total,
-            "items": list(self.items),
-            "shard": None if self.shard is None else self.shard.to_json(),
-            "index_rows": [dict(r) for r in self.index_rows],
-            "inputs": [i.to_json() for i in self.inputs],
-            "sources": [s.to_json() for s in self.sources],
-        }
-        _optional(out, "map_coverage", self.map_coverage)
-        _optional(out, SIDECAR_SHA256_KEY, self.sidecar_sha256)
-        return out
-
-    @classmethod
-    def from_json(cls, d: Any, *, source: Path | None = None) -> Self:
-        """Validate and read a sidecar.
-
-        Raises:
-            CacheError: A missing key or a value of the wrong type (naming ``source``).
-        """
-        keys: tuple[str, ...] = ("sidecar_version", "fingerprint", "dataset", "unit")
-        keys += ("unit_index",)
-        keys += ("units_total", "items", "shard", "index_rows", "inputs", "sources")
-        f = _Fields(d, source, "sidecar", keys)
-        items = f.items("items")
-        rows = f.items("index_rows")
-        if not all(isinstance(k, str) for k in items):
-            raise CacheError(f"{f.source}: sidecar.items must be a list of strings")
-        if not all(isinstance(r, dict) for r in rows):
-            raise CacheError(f"{f.source}: sidecar.index_rows must be a list of objects")
-        shard = d["shard"]
-        return cls(
-            sidecar_version=f.get("sidecar_version", int),
-            fingerprint=f.get("fingerprint", str),
-            dataset=f.get("dataset", str),
-            unit=f.get("unit", str),
-            unit_index=f.get("unit_index", int),
-            units_total=f.get("units_total", int),
-            items=tuple(items),
-            shard=None
-            if shard is None
-            else ShardEntry.from_json(shard, source=source, where="sidecar shard"),
-            index_rows=tuple(rows),
-            inputs=tuple(
-                InputEntry.from_json(s, source=source, where=f.place("inputs", i))
-                for i, s in enumerate(f.items("inputs"))
-            ),
-            sources=tuple(
-                SourceEntry.from_json(s, source=source, where=f.place("sources", i))
-                for i, s in enumerate(f.items("sources"))
-            ),
-            map_coverage=f.get("map_coverage", dict),
-            sidecar_sha256=f.get(SIDECAR_SHA256_KEY, str),
-        )
 
     def rejections(self) -> list[tuple[str, str]]:
         """``(key, reason)`` of every input rejected as a whole and every rejected scenario."""

@@ -129,7 +129,7 @@ def test_sidecar_validation_names_the_file(cache: Path) -> None:
     path = sorted(units_dir(cache).glob("u*.json"))[0]
     sc = _json(path)
     sc["shard"] = {**sc["shard"], "samples": -0.5} if sc["shard"] else {"name": "x"}
-    with pytest.raises(CacheError, match="sidecar shard") as info:
+    with pytest.raises(CacheError, match=r"sidecar\.shard") as info:
         UnitSidecar.from_json(sc, source=path)
     assert str(path) in str(info.value)
     entry = ShardEntry("a.mcap", "mcap", 1, 2, "0" * 64)
