@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 from gneva_cli.errors import reports_errors
+from gneva_cli.options import NO_PROGRESS_BARS, SEED
 
 
 @click.command("demo")
@@ -23,10 +24,10 @@ from gneva_cli.errors import reports_errors
     show_default=True,
     help="Wall-time budget; training gets what the other steps leave.",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@SEED
 @click.option("--vehicles", type=int, default=120, show_default=True, help="Vehicles per location.")
 @click.option("--hidden-size", type=int, default=64, show_default=True, help="Model width.")
-@click.option("--no-progress", is_flag=True, help="No progress bars.")
+@NO_PROGRESS_BARS
 @reports_errors
 def demo(
     out: Path, minutes: float, seed: int, vehicles: int, hidden_size: int, no_progress: bool

@@ -255,7 +255,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
 
 @click.command("viz")
 @click.option("--run", "run", type=click.Path(path_type=Path), required=True, help="Run dir.")
-@click.option("--cache", type=click.Path(path_type=Path), required=True, help="Cache folder.")
+@CACHE
 @click.option("--sample", "sample_id", required=True, help="Sample id (see CACHE/index.parquet).")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Output PNG.")
 @click.option(
@@ -263,7 +263,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     help="Comma-separated map radii in metres (e.g. 0,5,10,20): one panel per radius.",
 )
 @click.option("--history-steps", type=click.IntRange(min=1), help="Cut histories to N steps.")
-@click.option("--k", "k", type=click.IntRange(1, 6), default=6, show_default=True, help="Goals K.")
+@K
 @reports_errors
 def viz(
     run: Path,

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 from gneva_cli.errors import reports_errors
+from gneva_cli.options import CACHE, K
 
 
 @click.group("export")
@@ -14,14 +15,14 @@ def export() -> None:
 
 
 @export.command("foxglove")
-@click.option("--cache", type=click.Path(path_type=Path), required=True, help="Cache folder.")
+@CACHE
 @click.option("--split", default=None, help="Split (train/val/test or a named split) [all].")
 @click.option("--run", "run", type=click.Path(path_type=Path), help="Run dir: add predictions.")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Output .mcap file.")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="At most N samples.")
 @click.option("--sample", "sample_ids", multiple=True, help="Only these sample ids (repeatable).")
 @click.option("--history-steps", type=click.IntRange(min=1), help="Cut histories to N steps.")
-@click.option("--k", "k", type=click.IntRange(1, 6), default=6, show_default=True, help="Goals K.")
+@K
 @click.option("--nms-radius-m", type=float, default=None, help="NMS radius (m) [model default].")
 @click.option("--nms-iou", type=float, default=None, help="NMS IoU threshold [model default].")
 @click.option(

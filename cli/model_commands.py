@@ -10,7 +10,7 @@ from typing import Any
 
 import click
 from gneva_cli.errors import reports_errors
-from gneva_cli.options import BATCH_SIZE, options, shown, unset
+from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, SEED, options, shown, unset
 
 from gneva_data.errors import ConfigError
 
@@ -181,7 +181,7 @@ def apply_overrides(
         is_flag=True,
         help="Train even if the selection contains val / test rows (refused by default).",
     ),
-    click.option("--no-progress", is_flag=True, help="No progress bars."),
+    NO_PROGRESS_BARS,
 )
 @reports_errors
 def train_cmd(
@@ -272,7 +272,7 @@ def train_cmd(
     ),
     shown("--hidden-size", default=64, type=click.IntRange(min=2)),
     BATCH_SIZE,
-    shown("--seed", default=0, type=int),
+    SEED,
     shown(
         "--parallel",
         default=2,

@@ -2,7 +2,7 @@
 
 A command lists its options once, in ``--help`` order, and applies them with :func:`options`;
 an option that several commands offer with the same flag, type, default and help is defined
-here once (``CACHE``, ``BATCH_SIZE``, ``K``, ``NO_PROGRESS``).
+here once (``CACHE``, ``BATCH_SIZE``, ``K``, ``NO_PROGRESS``, ``NO_PROGRESS_BARS``, ``SEED``).
 """
 
 from __future__ import annotations
@@ -71,3 +71,7 @@ BATCH_SIZE = shown("--batch-size", default=64, type=click.IntRange(min=1))
 K = shown("--k", default=6, help="Goals K.", type=click.IntRange(1, 6))
 #: ``--no-progress`` (one progress bar).
 NO_PROGRESS = click.option("--no-progress", is_flag=True, help="No progress bar.")
+#: ``--no-progress`` of the training commands (a bar per stage / epoch).
+NO_PROGRESS_BARS = click.option("--no-progress", is_flag=True, help="No progress bars.")
+#: ``--seed`` of the commands that train (0).
+SEED = shown("--seed", default=0, type=int)
