@@ -12,18 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from gneva_data.cache import records
 from gneva_data.cache.layout import CacheLayout, read_manifest
 from gneva_data.cache.manifest import manifest_content_sha256
 from gneva_data.cache.prep import PrepOptions, prep, units_dir
-from gneva_data.cache.records import (
-    CACHE_FORMAT_VERSION,
-    READABLE_FORMAT_VERSIONS,
-    KeyReason,
-    ManifestRecord,
-    RecordedOptions,
-    ShardEntry,
-    UnitSidecar,
-)
 from gneva_data.cache.rerun import sidecar_content_sha256
 from gneva_data.errors import CacheError
 
@@ -45,10 +37,10 @@ def test_manifest_round_trip_is_exact(cache: Path) -> None:
     path = CacheLayout(cache).manifest_path
     on_disk = _json(path)
     record = read_manifest(cache)
-    assert isinstance(record, ManifestRecord)
+    assert isinstance(record, records.ManifestRecord)
     assert record.to_json() == on_disk
-    assert ManifestRecord.from_json(on_disk, source=path) == record
-    assert record.format_version == CACHE_FORMAT_VERSION
+    assert records.ManifestRecord.from_json(on_disk, source=path) == record
+    assert record.format_version == records.CACHE_FORMAT_VERSION
     assert manifest_content_sha256(record) == on_disk["manifest_sha256"]
     # written as the JSON of the record (sorted keys, indent 1), byte for byte
     text = json.dumps(record.to_json(), indent=1, sort_keys=True, allow_nan=True) + "\n"
@@ -58,14 +50,14 @@ def test_manifest_round_trip_is_exact(cache: Path) -> None:
 def test_prep_state_round_trip_is_exact(cache: Path) -> None:
     state = units_dir(cache)
     options = _json(state / "options.json")
-    assert RecordedOptions.from_json(options).to_json() == options
+    assert records.RecordedOptions.from_json(options).to_json() == options
     skipped = _json(state / "skipped.json")
-    assert [KeyReason.from_json(e).to_json() for e in skipped] == skipped
+    assert [records.KeyReason.from_json(e).to_json() for e in skipped] == skipped
     sidecars = sorted(state.glob("u*.json"))
     assert sidecars
     for path in sidecars:
         on_disk = _json(path)
-        record = UnitSidecar.from_json(on_disk, source=path)
+        record = records.UnitSidecar.from_json(on_disk, source=path)
         assert record.to_json() == on_disk
         assert sidecar_content_sha256(record.to_json()) == record.sidecar_sha256
         text = json.dumps(record.to_json(), sort_keys=True, allow_nan=True) + "\n"
@@ -81,8 +73,8 @@ def test_older_manifest_versions_read(cache: Path) -> None:
     for entry in old["inputs"]:
         entry.pop("split_policy")
     del old["counts"]["scenarios_rejected"]
-    assert 1 in READABLE_FORMAT_VERSIONS
-    record = ManifestRecord.from_json(old)
+    assert 1 in records.READABLE_FORMAT_VERSIONS
+    record = records.ManifestRecord.from_json(old)
     assert record.to_json() == old and record.files is None and record.counts.samples > 0
 
 
@@ -90,7 +82,7 @@ def test_unknown_manifest_keys_are_kept(cache: Path) -> None:
     """Keys this gneva does not know are kept, so the content checksum still covers them."""
     m = _json(CacheLayout(cache).manifest_path)
     m["added_later"] = {"x": 1}
-    record = ManifestRecord.from_json(m)
+    record = records.ManifestRecord.from_json(m)
     assert record.to_json() == m
     assert manifest_content_sha256(record) != m["manifest_sha256"]
 
@@ -114,6 +106,9 @@ def test_unknown_manifest_keys_are_kept(cache: Path) -> None:
             lambda m: m["sources"][0].update(sha256=7), r"sources\[0\]\.sha256 must be a string"
         ),
         pytest.param(lambda m: m.update(dataset=None), r"manifest\.dataset must be a string"),
+        pytest.param(
+            lambda m: m["shards"][0].update(rows=1), r"shards\[0\] has unknown keys \['rows'\]"
+        ),
     ],
 )
 def test_from_json_names_file_key_expected_and_found(cache: Path, edit, match: str) -> None:
@@ -121,7 +116,7 @@ def test_from_json_names_file_key_expected_and_found(cache: Path, edit, match: s
     m = _json(path)
     edit(m)
     with pytest.raises(CacheError, match=match) as info:
-        ManifestRecord.from_json(m, source=path)
+        records.ManifestRecord.from_json(m, source=path)
     assert str(path) in str(info.value)
 
 
@@ -130,7 +125,7 @@ def test_sidecar_validation_names_the_file(cache: Path) -> None:
     sc = _json(path)
     sc["shard"] = {**sc["shard"], "samples": -0.5} if sc["shard"] else {"name": "x"}
     with pytest.raises(CacheError, match=r"sidecar\.shard") as info:
-        UnitSidecar.from_json(sc, source=path)
+        records.UnitSidecar.from_json(sc, source=path)
     assert str(path) in str(info.value)
-    entry = ShardEntry("a.mcap", "mcap", 1, 2, "0" * 64)
-    assert ShardEntry.from_json(entry.to_json()) == entry
+    entry = records.ShardEntry("a.mcap", "mcap", 1, 2, "0" * 64)
+    assert records.ShardEntry.from_json(entry.to_json()) == entry
