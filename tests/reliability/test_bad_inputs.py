@@ -79,12 +79,39 @@ def case(group: str, name: str, xfail: str | None = None) -> Callable:
 # --------------------------------------------------------------------------- raw helpers
 
 
+def _lines(path: Path) -> list[str]:
+    return path.read_text().splitlines()
+
+
+def _write_lines(path: Path, lines: list[str], newline: bool = True) -> None:
+    path.write_text("\n".join(lines) + ("\n" if newline else ""))
+
+
 def _val_rows(raw: Path) -> list[str]:
-    return (raw / VAL_KEY).read_text().splitlines()
+    return _lines(raw / VAL_KEY)
 
 
 def _write_val(raw: Path, lines: list[str], newline: bool = True) -> None:
-    (raw / VAL_KEY).write_text("\n".join(lines) + ("\n" if newline else ""))
+    _write_lines(raw / VAL_KEY, lines, newline)
+
+
+LinesEdit = Callable[[list[str]], list[str]]
+
+
+def _with_line(i: int, fn: Callable[[str], str]) -> LinesEdit:
+    """A lines edit: line ``i`` (negative from the end) replaced by ``fn(line)``."""
+
+    def change(lines: list[str]) -> list[str]:
+        lines = list(lines)
+        lines[i] = fn(lines[i])
+        return lines
+
+    return change
+
+
+def _cut(line: str, fields: slice) -> str:
+    """The ``fields`` of a CSV line, e.g. ``slice(None, 7)``: the first seven."""
+    return ",".join(line.split(",")[fields])
 
 
 def _edit_cell(line: str, column: str, value: str, header: str = CASE_HEADER) -> str:
@@ -110,13 +137,8 @@ def _prep_argoverse(tmp: Path, edit: Callable[[Path], object], *extra: object) -
     return Outcome(result, 1, ("2.csv",), raw=raw, cache=out, rejected=(AV_KEY,))
 
 
-def _av_lines(path: Path) -> list[str]:
-    return path.read_text().splitlines()
-
-
-def _av_write(path: Path, lines: list[str], newline: bool = True) -> None:
-    path.write_text("\n".join(lines) + ("\n" if newline else ""))
-
+_av_lines = _lines
+_av_write = _write_lines
 
 AV_HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"
 
@@ -132,21 +154,42 @@ def _agent_rows(rows: list[list[str]]) -> list[list[str]]:
     return [r for r in rows if r[2] == "AGENT"]
 
 
+def _lines_case(
+    name: str,
+    change: LinesEdit,
+    *,
+    group: str = "csv",
+    dataset: str = "interaction",
+    newline: bool = True,
+    names: tuple[object, ...] | Callable[[Path], tuple[object, ...]] | None = None,
+    xfail: str | None = None,
+) -> None:
+    """A case that rewrites the bad file (the val case file, or Argoverse ``2.csv``) with
+    ``change`` of its lines (``newline``: with a final newline) and preps it next to a good one;
+    ``names``: what the message must name (default: the file), or a function of the raw root
+    that gives it."""
+
+    def rewrite(path: Path) -> None:
+        _write_lines(path, change(_lines(path)), newline)
+
+    def run(tmp: Path) -> Outcome:
+        if dataset == "interaction":
+            out = _prep_interaction(tmp, lambda raw: rewrite(raw / VAL_KEY))
+        else:
+            out = _prep_argoverse(tmp, rewrite)
+        if names is not None:
+            out.names = names(out.raw or tmp) if callable(names) else names
+        return out
+
+    case(group, f"{dataset}-{name}", xfail)(run)
+
+
 # --------------------------------------------------------------------------- CSV: INTERACTION
 
 
 def _cell_case(name: str, column: str, value: str, row: int = 5, xfail: str | None = None) -> None:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        lines[row] = _edit_cell(lines[row], column, value)
-        _write_val(raw, lines)
-
-    def run(tmp: Path) -> Outcome:
-        out = _prep_interaction(tmp, edit)
-        out.names = (VAL_KEY, f"line {row + 1}", repr(column))  # file, line and column
-        return out
-
-    case("csv", f"interaction-{name}", xfail)(run)
+    _lines_case(name, _with_line(row, lambda ln: _edit_cell(ln, column, value)), xfail=xfail,
+                names=(VAL_KEY, f"line {row + 1}", repr(column)))  # fmt: skip  # file, line, column
 
 
 _cell_case("non-numeric-x", "x", "abc")
@@ -160,25 +203,13 @@ _cell_case("non-numeric-timestamp", "timestamp_ms", "noon")
 _cell_case("empty-track-id", "track_id", "")
 
 
-@case("csv", "interaction-missing-column")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        drop = CASE_HEADER.split(",").index("y")
-        _write_val(raw, [",".join(c for i, c in enumerate(ln.split(",")) if i != drop)
-                         for ln in lines])  # fmt: skip
-
-    return _prep_interaction(tmp, edit)
+def _drop_y(lines: list[str]) -> list[str]:
+    drop = CASE_HEADER.split(",").index("y")
+    return [",".join(c for i, c in enumerate(ln.split(",")) if i != drop) for ln in lines]
 
 
-@case("csv", "interaction-renamed-column")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        lines[0] = lines[0].replace("frame_id", "frame")
-        _write_val(raw, lines)
-
-    return _prep_interaction(tmp, edit)
+_lines_case("missing-column", _drop_y)
+_lines_case("renamed-column", _with_line(0, lambda ln: ln.replace("frame_id", "frame")))
 
 
 @case("csv", "interaction-empty-file")
@@ -205,57 +236,16 @@ def _(tmp: Path) -> Outcome:
     return _prep_interaction(tmp, edit)
 
 
-@case("csv", "interaction-duplicate-row")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        _write_val(raw, [*lines[:6], lines[5], *lines[6:]])
-
-    return _prep_interaction(tmp, edit)
+_lines_case("duplicate-row", lambda lines: [*lines[:6], lines[5], *lines[6:]])
+_lines_case("row-with-extra-field", _with_line(7, lambda ln: ln + ",9.9"))
+_lines_case("short-row-inside", _with_line(7, lambda ln: _cut(ln, slice(9))),
+            names=(VAL_KEY, "line 8"))  # fmt: skip
 
 
-@case("csv", "interaction-row-with-extra-field")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        lines[7] += ",9.9"
-        _write_val(raw, lines)
-
-    return _prep_interaction(tmp, edit)
-
-
-@case("csv", "interaction-short-row-inside")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        lines[7] = ",".join(lines[7].split(",")[:9])
-        _write_val(raw, lines)
-
-    out = _prep_interaction(tmp, edit)
-    out.names = (VAL_KEY, "line 8")
-    return out
-
-
-@case("csv", "interaction-cut-inside-last-row")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        lines[-1] = ",".join(lines[-1].split(",")[:7])  # cut after y: no vx ... width
-        _write_val(raw, lines, newline=False)
-
-    out = _prep_interaction(tmp, edit)
-    out.names = (VAL_KEY, f"line {len(_val_rows(out.raw or tmp))}")  # type: ignore[arg-type]
-    return out
-
-
-@case("csv", "interaction-cut-inside-last-number")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        lines[-1] = ",".join(lines[-1].split(",")[:-1])  # the width field is gone
-        _write_val(raw, lines, newline=False)
-
-    return _prep_interaction(tmp, edit)
+_lines_case("cut-inside-last-row", _with_line(-1, lambda ln: _cut(ln, slice(7))), newline=False,
+            names=lambda raw: (VAL_KEY, f"line {len(_val_rows(raw))}"))  # fmt: skip  # cut after y
+_lines_case("cut-inside-last-number", _with_line(-1, lambda ln: _cut(ln, slice(-1))),
+            newline=False)  # fmt: skip  # the width field is gone
 
 
 @case("csv", "interaction-agent-type-changes")
@@ -348,68 +338,49 @@ def _(tmp: Path) -> Outcome:
     return _prep_argoverse(tmp, lambda p: p.write_text(AV_HEADER + "\n"))
 
 
-@case("csv", "argoverse-missing-column")
-def _(tmp: Path) -> Outcome:
-    def edit(p: Path) -> None:
-        _av_write(p, [",".join(ln.split(",")[:5]) for ln in _av_lines(p)])
-
-    return _prep_argoverse(tmp, edit)
-
-
-@case("csv", "argoverse-duplicate-row")
-def _(tmp: Path) -> Outcome:
-    def edit(p: Path) -> None:
-        lines = _av_lines(p)
-        _av_write(p, [*lines[:4], lines[3], *lines[4:]])
-
-    return _prep_argoverse(tmp, edit)
-
-
-@case("csv", "argoverse-cut-inside-last-row")
-def _(tmp: Path) -> Outcome:
-    def edit(p: Path) -> None:
-        lines = _av_lines(p)
-        lines[-1] = ",".join(lines[-1].split(",")[:4])
-        _av_write(p, lines, newline=False)
-
-    return _prep_argoverse(tmp, edit)
+_lines_case("missing-column", lambda lines: [_cut(ln, slice(5)) for ln in lines],
+            dataset="argoverse")  # fmt: skip
+_lines_case("duplicate-row", lambda lines: [*lines[:4], lines[3], *lines[4:]], dataset="argoverse")
+_lines_case("cut-inside-last-row", _with_line(-1, lambda ln: _cut(ln, slice(4))),
+            dataset="argoverse", newline=False)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- maps
 
 
-@case("map", "interaction-map-missing")
-def _(tmp: Path) -> Outcome:
+def _map_case(name: str, damage: Callable[[Path], object], *names: object) -> None:
+    """A case that applies ``damage`` to each file (``.osm``, ``.osm_xy``) of the roundabout's
+    map; the message must name the val case file and ``names``."""
+
     def edit(raw: Path) -> None:
         for p in (raw / "maps").glob("DR_DEU_Roundabout_OF.*"):
-            p.unlink()
+            damage(p)
 
-    out = _prep_interaction(tmp, edit)
-    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF")
-    return out
+    def run(tmp: Path) -> Outcome:
+        out = _prep_interaction(tmp, edit)
+        out.names = (VAL_KEY, *names)
+        return out
 
-
-@case("map", "interaction-map-truncated-xml")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        for p in (raw / "maps").glob("DR_DEU_Roundabout_OF.*"):
-            data = p.read_bytes()
-            p.write_bytes(data[: len(data) // 2])
-
-    out = _prep_interaction(tmp, edit)
-    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF.osm")
-    return out
+    case("map", f"interaction-{name}")(run)
 
 
-@case("map", "interaction-map-not-xml")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        for p in (raw / "maps").glob("DR_DEU_Roundabout_OF.*"):
-            p.write_text("this is not a map\n")
+def _first_half(p: Path) -> None:
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) // 2])
 
-    out = _prep_interaction(tmp, edit)
-    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF.osm")
-    return out
+
+def _without_ways(p: Path) -> None:
+    import re
+
+    text = p.read_text()
+    text = re.sub(r"<way .*?</way>", "", text, flags=re.S)
+    text = re.sub(r"<relation .*?</relation>", "", text, flags=re.S)
+    p.write_text(text)
+
+
+_map_case("map-missing", Path.unlink, "DR_DEU_Roundabout_OF")
+_map_case("map-truncated-xml", _first_half, "DR_DEU_Roundabout_OF.osm")
+_map_case("map-not-xml", lambda p: p.write_text("this is not a map\n"), "DR_DEU_Roundabout_OF.osm")
 
 
 @case("map", "interaction-map-of-another-place")
@@ -423,35 +394,21 @@ def _(tmp: Path) -> Outcome:
     return out
 
 
-@case("map", "interaction-map-without-ways")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        import re
+_map_case("map-without-ways", _without_ways, "DR_DEU_Roundabout_OF")
 
-        for p in (raw / "maps").glob("DR_DEU_Roundabout_OF.*"):
-            text = p.read_text()
-            text = re.sub(r"<way .*?</way>", "", text, flags=re.S)
-            text = re.sub(r"<relation .*?</relation>", "", text, flags=re.S)
-            p.write_text(text)
 
-    out = _prep_interaction(tmp, edit)
-    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF")
+def _far_off(lines: list[str]) -> list[str]:
+    """Every row's x 50 km off."""
+    out = [lines[0]]
+    for line in lines[1:]:
+        cells = line.split(",")
+        cells[5] = f"{float(cells[5]) + 50000:.3f}"
+        out.append(",".join(cells))
     return out
 
 
-@case("map", "interaction-coordinates-far-off")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        lines = _val_rows(raw)
-        for i in range(1, len(lines)):
-            cells = lines[i].split(",")
-            cells[5] = f"{float(cells[5]) + 50000:.3f}"
-            lines[i] = ",".join(cells)
-        _write_val(raw, lines)
-
-    out = _prep_interaction(tmp, edit)
-    out.names = (VAL_KEY, "DR_DEU_Roundabout_OF", "nearest map element")
-    return out
+_lines_case("coordinates-far-off", _far_off, group="map",
+            names=(VAL_KEY, "DR_DEU_Roundabout_OF", "nearest map element"))  # fmt: skip
 
 
 @case("map", "argoverse-map-missing")
@@ -477,56 +434,42 @@ def _(tmp: Path) -> Outcome:
     return Outcome(result, 1, ("vector_map.xml",))
 
 
-@case("map", "argoverse-city-label-wrong")
-def _(tmp: Path) -> Outcome:
-    def edit(p: Path) -> None:
-        lines = _av_lines(p)
-        city = lines[1].rsplit(",", 1)[1]
-        other = "MIA" if city == "PIT" else "PIT"
-        _av_write(p, [lines[0]] + [ln.rsplit(",", 1)[0] + "," + other for ln in lines[1:]])
+def _other_city(lines: list[str]) -> list[str]:
+    city = lines[1].rsplit(",", 1)[1]
+    other = "MIA" if city == "PIT" else "PIT"
+    return [lines[0]] + [ln.rsplit(",", 1)[0] + "," + other for ln in lines[1:]]
 
-    out = _prep_argoverse(tmp, edit)
-    out.names = ("2.csv", "nearest map element")
-    return out
+
+_lines_case("city-label-wrong", _other_city, group="map", dataset="argoverse",
+            names=("2.csv", "nearest map element"))  # fmt: skip
 
 
 # --------------------------------------------------------------------------- unreadable inputs
 
 
-@case("unreadable", "directory-named-csv")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        (raw / "val" / "DR_USA_Intersection_EP0_val.csv").mkdir()
+def _unreadable_case(name: str, make: Callable[[Path, Path], object]) -> None:
+    """A case whose second val input ``val/DR_USA_Intersection_EP0_val.csv`` is made by
+    ``make(path, tmp)`` into something that cannot be read: it must be rejected and named."""
+    key = "val/DR_USA_Intersection_EP0_val.csv"
 
-    out = _prep_interaction(tmp, edit)
-    out.names = ("DR_USA_Intersection_EP0_val.csv",)
-    out.rejected = ("val/DR_USA_Intersection_EP0_val.csv",)
-    return out
+    def run(tmp: Path) -> Outcome:
+        out = _prep_interaction(tmp, lambda raw: make(raw / key, tmp))
+        out.names = (Path(key).name,)
+        out.rejected = (key,)
+        return out
 
-
-@case("unreadable", "dangling-symlink")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        (raw / "val" / "DR_USA_Intersection_EP0_val.csv").symlink_to(tmp / "gone.csv")
-
-    out = _prep_interaction(tmp, edit)
-    out.names = ("DR_USA_Intersection_EP0_val.csv",)
-    out.rejected = ("val/DR_USA_Intersection_EP0_val.csv",)
-    return out
+    case("unreadable", name)(run)
 
 
-@case("unreadable", "symlink-loop")
-def _(tmp: Path) -> Outcome:
-    def edit(raw: Path) -> None:
-        a = raw / "val" / "DR_USA_Intersection_EP0_val.csv"
-        b = raw / "val" / "loop.lnk"
-        b.symlink_to(a)
-        a.symlink_to(b)
+def _symlink_loop(a: Path, tmp: Path) -> None:
+    b = a.parent / "loop.lnk"
+    b.symlink_to(a)
+    a.symlink_to(b)
 
-    out = _prep_interaction(tmp, edit)
-    out.names = ("DR_USA_Intersection_EP0_val.csv",)
-    out.rejected = ("val/DR_USA_Intersection_EP0_val.csv",)
-    return out
+
+_unreadable_case("directory-named-csv", lambda p, tmp: p.mkdir())
+_unreadable_case("dangling-symlink", lambda p, tmp: p.symlink_to(tmp / "gone.csv"))
+_unreadable_case("symlink-loop", _symlink_loop)
 
 
 @case("unreadable", "no-permission")
@@ -706,32 +649,20 @@ def _(tmp: Path) -> Outcome:
     return Outcome(result, 1, ("not complete", "--shard"))
 
 
-@case("option", "split-name-too-long")
-def _(tmp: Path) -> Outcome:
-    cache = _good_cache(tmp)
-    result = run_cli("split", "--cache", cache, "--scenario", "roundabout", "--name", "x" * 300)
-    return Outcome(result, 1, ("--name", "100 characters"))
+def _split_option_case(name: str, args: tuple[object, ...], names: tuple[object, ...]) -> None:
+    """``gneva split --cache GOOD ARGS`` fails with status 1 and names ``names``."""
+
+    def run(tmp: Path) -> Outcome:
+        return Outcome(run_cli("split", "--cache", _good_cache(tmp), *args), 1, names)
+
+    case("option", f"split-{name}")(run)
 
 
-@case("option", "split-name-with-slash")
-def _(tmp: Path) -> Outcome:
-    cache = _good_cache(tmp)
-    result = run_cli("split", "--cache", cache, "--scenario", "roundabout", "--name", "../up")
-    return Outcome(result, 1, ("--name",))
-
-
-@case("option", "split-bad-hash-range")
-def _(tmp: Path) -> Outcome:
-    cache = _good_cache(tmp)
-    result = run_cli("split", "--cache", cache, "--hash-range", "0.9:0.1", "--name", "h")
-    return Outcome(result, 1, ("0.9",))
-
-
-@case("option", "split-unknown-scenario")
-def _(tmp: Path) -> Outcome:
-    cache = _good_cache(tmp)
-    result = run_cli("split", "--cache", cache, "--scenario", "airport")
-    return Outcome(result, 1, ("airport",))
+_split_option_case("name-too-long", ("--scenario", "roundabout", "--name", "x" * 300),
+                   ("--name", "100 characters"))  # fmt: skip
+_split_option_case("name-with-slash", ("--scenario", "roundabout", "--name", "../up"), ("--name",))
+_split_option_case("bad-hash-range", ("--hash-range", "0.9:0.1", "--name", "h"), ("0.9",))
+_split_option_case("unknown-scenario", ("--scenario", "airport"), ("airport",))
 
 
 # --------------------------------------------------------------------------- caches
@@ -914,20 +845,20 @@ def _(tmp: Path) -> Outcome:
     return Outcome(run_cli(*_train_args(tmp, tmp / "nocache")), 1, ("nocache",))
 
 
-@case("run", "train-config-bad-json")
-def _(tmp: Path) -> Outcome:
-    cfg = tmp / "bad.json"
-    cfg.write_text('{"model": {')
-    args = ("train", "--cache", _good_cache(tmp), "--out", tmp / "run", "--config", cfg)
-    return Outcome(run_cli(*args), 1, ("bad.json", "line 1"))
+def _train_config_case(name: str, text: str, names: tuple[object, ...]) -> None:
+    """``gneva train --config bad.json`` holding ``text`` fails with status 1, naming ``names``."""
+
+    def run(tmp: Path) -> Outcome:
+        cfg = tmp / "bad.json"
+        cfg.write_text(text)
+        args = ("train", "--cache", _good_cache(tmp), "--out", tmp / "run", "--config", cfg)
+        return Outcome(run_cli(*args), 1, names)
+
+    case("run", f"train-config-{name}")(run)
 
 
-@case("run", "train-config-unknown-section")
-def _(tmp: Path) -> Outcome:
-    cfg = tmp / "bad.json"
-    cfg.write_text('{"optimizer": {}}')
-    args = ("train", "--cache", _good_cache(tmp), "--out", tmp / "run", "--config", cfg)
-    return Outcome(run_cli(*args), 1, ("bad.json", "optimizer"))
+_train_config_case("bad-json", '{"model": {', ("bad.json", "line 1"))
+_train_config_case("unknown-section", '{"optimizer": {}}', ("bad.json", "optimizer"))
 
 
 @case("run", "eval-run-missing")
