@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -12,19 +11,10 @@ from hypothesis import strategies as st
 
 from gneva_data.sample import FrameTransform
 from gneva_model.distributions import posterior_predictive, predictive_params
+from gneva_model.model import SpatialOutput
 from gneva_model.predict import last_valid_future, predict, to_world
 
 F64 = torch.float64
-
-
-@dataclass
-class FakeOut:
-    eta: torch.Tensor
-    beta: torch.Tensor
-    V_tril: torch.Tensor
-    nu: torch.Tensor
-    z_logits: torch.Tensor
-    context: torch.Tensor
 
 
 class FakeModel:
@@ -40,12 +30,12 @@ class FakeModel:
         self.modes.append(mode)
         return self
 
-    def __call__(self, batch: dict) -> FakeOut:
+    def __call__(self, batch: dict) -> SpatialOutput:
         b = batch["origin_xy"].shape[0]
         eta = torch.tensor([[20.0, 0.0], [10.0, 8.0]], dtype=F64).expand(b, 2, 2).clone()
         eta[:, :, 0] += torch.arange(b, dtype=F64)[:, None]
         tril = torch.eye(2, dtype=F64).expand(b, 2, 2, 2) * 2.0
-        return FakeOut(
+        return SpatialOutput(
             eta=eta,
             beta=torch.full((b, 2), 4.0, dtype=F64),
             V_tril=tril.clone(),
