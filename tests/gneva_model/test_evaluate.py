@@ -19,6 +19,7 @@ from gneva_model.evaluate import (
     CV_K,
     GNEVA,
     METRIC_SETS,
+    EvalResult,
     aggregate,
     cross_scenario_matrix,
     evaluate,
@@ -118,15 +119,17 @@ def offset_predictor(offset_xy: tuple[float, float], k: int = 6):
     return run
 
 
+def evaluate_fake(data: Any, **kwargs: Any) -> EvalResult:
+    """:func:`evaluate` without a model (the predictor or baselines only) on plain dict samples."""
+    return evaluate(None, data, collate_fn=stack_collate, progress=False, **kwargs)
+
+
 def test_perfect_predictor_has_zero_error_and_baselines_are_reported() -> None:
     ds = make_dataset(0, 10)
-    res = evaluate(
-        None,
+    res = evaluate_fake(
         ds,
         predictor=offset_predictor((0, 0)),
-        collate_fn=stack_collate,
         batch_size=4,
-        progress=False,
     )
     row = res.models[GNEVA]["all"]
     assert row["minFDE6"] == pytest.approx(0, abs=1e-6)
@@ -144,14 +147,11 @@ def test_perfect_predictor_has_zero_error_and_baselines_are_reported() -> None:
 
 def test_offset_predictor_metrics_match_hand_values() -> None:
     k = 6
-    res = evaluate(
-        None,
+    res = evaluate_fake(
         make_dataset(1, 7),
         predictor=offset_predictor((3.0, 4.0), k),
         baselines={},
-        collate_fn=stack_collate,
         batch_size=3,
-        progress=False,
     )
     row = res.models[GNEVA]["all"]
     assert row["minFDE6"] == pytest.approx(5.0, rel=1e-5)
@@ -164,9 +164,7 @@ def test_offset_predictor_metrics_match_hand_values() -> None:
 
 
 def test_constant_velocity_is_exact_on_straight_constant_speed_targets() -> None:
-    res = evaluate(
-        None, make_dataset(2, 6, straight=True), collate_fn=stack_collate, progress=False
-    )
+    res = evaluate_fake(make_dataset(2, 6, straight=True))
     assert res.models[CV]["all"]["minFDE6"] == pytest.approx(0, abs=1e-3)
     assert res.models[CV]["all"]["MR6_interaction"] == 0
     assert GNEVA not in res.models
@@ -178,14 +176,11 @@ def test_constant_velocity_is_exact_on_straight_constant_speed_targets() -> None
 def test_group_counts_add_up(by: str) -> None:
     n, no_future = 11, 2
     ds = make_dataset(3, n, no_future=no_future)
-    res = evaluate(
-        None,
+    res = evaluate_fake(
         ds,
         by=by,
         predictor=offset_predictor((1.0, 0.0)),
-        collate_fn=stack_collate,
         batch_size=4,
-        progress=False,
     )
     groups = res.models[GNEVA]
     expected_keys = {
@@ -205,13 +200,10 @@ def test_group_counts_add_up(by: str) -> None:
 
 @pytest.mark.parametrize("metrics", [pytest.param(m, id=m) for m in METRIC_SETS])
 def test_metric_sets_select_columns(metrics: str) -> None:
-    res = evaluate(
-        None,
+    res = evaluate_fake(
         make_dataset(4, 3),
         metrics=metrics,
         predictor=offset_predictor((0.5, 0.0)),
-        collate_fn=stack_collate,
-        progress=False,
     )
     cols = set(res.models[GNEVA]["all"]) - {"count"}
     assert cols == set(METRIC_SETS[metrics])
@@ -229,13 +221,13 @@ def test_aggregate_means_per_group() -> None:
 
 def test_bad_options_and_empty_inputs_raise_gneva_errors() -> None:
     with pytest.raises(GnevaError, match="grouping"):
-        evaluate(None, make_dataset(5, 2), by="city", collate_fn=stack_collate, progress=False)
+        evaluate_fake(make_dataset(5, 2), by="city")
     with pytest.raises(GnevaError, match="metric set"):
-        evaluate(None, make_dataset(5, 2), metrics="x", collate_fn=stack_collate, progress=False)
+        evaluate_fake(make_dataset(5, 2), metrics="x")
     with pytest.raises(GnevaError, match="empty"):
-        evaluate(None, [], collate_fn=stack_collate, progress=False)
+        evaluate_fake([])
     with pytest.raises(GnevaError, match="ground-truth future"):
-        evaluate(None, make_dataset(5, 0, no_future=3), collate_fn=stack_collate, progress=False)
+        evaluate_fake(make_dataset(5, 0, no_future=3))
 
 
 def test_real_untrained_gneva_runs_through_evaluate() -> None:
