@@ -40,12 +40,9 @@ TINY = GnevaConfig(
 
 
 @pytest.fixture(scope="module")
-def av2_cache(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> Path:
-    raw = shared_data / "argoverse2"
-    if not raw.is_dir():
-        pytest.skip(f"Argoverse 2 sample scenarios not found in {raw}")
+def av2_cache(tmp_path_factory: pytest.TempPathFactory, argoverse2_root: Path) -> Path:
     out = tmp_path_factory.mktemp("fg") / "cache"
-    prep("argoverse2", raw, out, workers=1, progress=False, map_radius_m=30.0)
+    prep("argoverse2", argoverse2_root, out, workers=1, progress=False, map_radius_m=30.0)
     return out
 
 

@@ -75,11 +75,15 @@ def test_random_forecasts_agree_with_av2(k: int) -> None:
     assert 0 < misses < b  # both outcomes of the 2 m threshold occur
 
 
-def test_real_av2_samples_agree_with_av2(tmp_path: Path, shared_data: Path) -> None:
-    raw = shared_data / "argoverse2"
-    if not raw.is_dir():
-        pytest.skip(f"Argoverse 2 sample scenarios not found in {raw}")
-    prep("argoverse2", raw, tmp_path / "c", workers=1, progress=False, splits=("train", "val"))
+def test_real_av2_samples_agree_with_av2(tmp_path: Path, argoverse2_root: Path) -> None:
+    prep(
+        "argoverse2",
+        argoverse2_root,
+        tmp_path / "c",
+        workers=1,
+        progress=False,
+        splits=("train", "val"),
+    )
     ds = GnevaDataset(tmp_path / "c")
     batch = collate([ds[i] for i in range(len(ds))])
     assert batch["target_future_xy"].shape[1] == 60

@@ -17,6 +17,7 @@ from gneva_data.maps.argoverse_xml import (
 )
 from gneva_data.maps.vector_map import VectorMap
 from gneva_data.types import MAP_ATTR_NAMES, MapElementType
+from tests.conftest import require
 
 CITY_FILES = {
     "PIT": "pruned_argoverse_PIT_10314_vector_map.xml",
@@ -64,10 +65,7 @@ SMALL_XML = """<ArgoverseVectorMap>
 
 @pytest.fixture(scope="module")
 def map_dir(argoverse1_root: Path) -> Path:
-    d = argoverse1_root / "map_files"
-    if not d.is_dir():
-        pytest.skip(f"Argoverse map files not found in {d}")
-    return d
+    return require(argoverse1_root / "map_files", "Argoverse map files")
 
 
 @pytest.fixture(scope="module")

@@ -43,16 +43,8 @@ ALL_IDS = [(s, i) for s, ids in SCENARIOS.items() for i in ids]
 
 
 @pytest.fixture(scope="module")
-def av2_root(shared_data: Path) -> Path:
-    root = shared_data / "argoverse2"
-    if not root.is_dir():
-        pytest.skip(f"Argoverse 2 sample scenarios not found in {root}")
-    return root
-
-
-@pytest.fixture(scope="module")
-def adapter(av2_root: Path) -> Argoverse2Adapter:
-    ad = get_adapter("argoverse2", av2_root)
+def adapter(argoverse2_root: Path) -> Argoverse2Adapter:
+    ad = get_adapter("argoverse2", argoverse2_root)
     assert isinstance(ad, Argoverse2Adapter)
     return ad
 
@@ -94,10 +86,10 @@ def test_discover_all_four_and_units(adapter: Argoverse2Adapter) -> None:
     assert [len(u.items) for u in units] == [1, 1, 2]
 
 
-def test_both_parquet_schemas_read(av2_root: Path) -> None:
+def test_both_parquet_schemas_read(argoverse2_root: Path) -> None:
     schemas = set()
     for split, sid in ALL_IDS:
-        pq, _ = _files(av2_root, split, sid)
+        pq, _ = _files(argoverse2_root, split, sid)
         df = pl.read_parquet(pq)
         schemas.add(tuple(df.columns))
         sc = read_scenario_parquet(pq, split=split)
@@ -127,8 +119,8 @@ def test_every_sample_validates_and_test_is_history_only(expected: dict) -> None
         assert s.future_steps == 60 and bool(s.target_future_valid.all())
 
 
-def test_targets_scored_adds_scored_tracks(av2_root: Path) -> None:
-    ad = Argoverse2Adapter(av2_root, targets="scored")
+def test_targets_scored_adds_scored_tracks(argoverse2_root: Path) -> None:
+    ad = Argoverse2Adapter(argoverse2_root, targets="scored")
     n_focal = n_scored = 0
     for item in ad.discover(("train", "val")):
         for sc in ad.read(item):
@@ -141,7 +133,7 @@ def test_targets_scored_adds_scored_tracks(av2_root: Path) -> None:
             n_scored += len(sc.target_rows) - 1
     assert n_focal == 3 and n_scored > 0
     with pytest.raises(InputError, match="target policy"):
-        Argoverse2Adapter(av2_root, targets="all")
+        Argoverse2Adapter(argoverse2_root, targets="all")
 
 
 def test_adapter_pickles_without_indexes(adapter: Argoverse2Adapter) -> None:
@@ -154,10 +146,10 @@ def test_adapter_pickles_without_indexes(adapter: Argoverse2Adapter) -> None:
 # ------------------------------------------------------------------ caches
 @pytest.mark.parametrize("fmt", [ShardFormat.MCAP, ShardFormat.PARQUET], ids=["mcap", "parquet"])
 def test_round_trip_through_cache(
-    tmp_path: Path, av2_root: Path, expected: dict, fmt: ShardFormat
+    tmp_path: Path, argoverse2_root: Path, expected: dict, fmt: ShardFormat
 ) -> None:
     out = tmp_path / "cache"
-    report = prep("argoverse2", av2_root, out, fmt=fmt, workers=1, progress=False)
+    report = prep("argoverse2", argoverse2_root, out, fmt=fmt, workers=1, progress=False)
     assert report.merged and report.samples_written == 4 and not report.rejections
     index = read_index(out)
     assert sorted(index["sample_id"].to_list()) == sorted(expected)
@@ -170,9 +162,9 @@ def test_round_trip_through_cache(
     assert checked.ok and checked.problems == [] and checked.samples_checked == 4
 
 
-def test_history_and_future_cuts(tmp_path: Path, av2_root: Path) -> None:
+def test_history_and_future_cuts(tmp_path: Path, argoverse2_root: Path) -> None:
     out = tmp_path / "cache"
-    prep("argoverse2", av2_root, out, workers=1, progress=False, map_radius_m=10.0)
+    prep("argoverse2", argoverse2_root, out, workers=1, progress=False, map_radius_m=10.0)
     full = GnevaDataset(out, "val")
     cut = GnevaDataset(out, "val", history_steps=10, future_steps=30)
     for i in range(len(full)):
@@ -191,14 +183,14 @@ def test_history_and_future_cuts(tmp_path: Path, av2_root: Path) -> None:
 
 
 # ------------------------------------------------------------------ the av2 package as oracle
-def test_tracks_agree_with_av2_loader(av2_root: Path) -> None:
+def test_tracks_agree_with_av2_loader(argoverse2_root: Path) -> None:
     ser = pytest.importorskip(
         "av2.datasets.motion_forecasting.scenario_serialization",
         reason="the av2 package (pip install av2) is the oracle",
     )
     n_states = 0
     for split, sid in ALL_IDS:
-        pq, _ = _files(av2_root, split, sid)
+        pq, _ = _files(argoverse2_root, split, sid)
         ref = ser.load_argoverse_scenario_parquet(pq)
         sc = read_scenario_parquet(pq, split=split)
         assert ref.scenario_id == sc.scenario_id and ref.city_name == sc.location
@@ -223,14 +215,14 @@ def test_tracks_agree_with_av2_loader(av2_root: Path) -> None:
     assert n_states > 5000
 
 
-def test_lane_geometry_agrees_with_av2_map(av2_root: Path) -> None:
+def test_lane_geometry_agrees_with_av2_map(argoverse2_root: Path) -> None:
     map_api = pytest.importorskip(
         "av2.map.map_api", reason="the av2 package (pip install av2) is the oracle"
     )
     worst_center = 0.0
     n_lanes = 0
     for split, sid in ALL_IDS:
-        _, js = _files(av2_root, split, sid)
+        _, js = _files(argoverse2_root, split, sid)
         ref = map_api.ArgoverseStaticMap.from_json(js)
         vm = read_av2_map_json(js)
         lane_ids = set(ref.get_scenario_lane_segment_ids())
@@ -269,8 +261,8 @@ def test_lane_geometry_agrees_with_av2_map(av2_root: Path) -> None:
     assert worst_center < 0.5, worst_center  # 0.36 m on the 4 real maps
 
 
-def test_map_types_and_crop(expected: dict, av2_root: Path) -> None:
-    _, js = _files(av2_root, "val", SCENARIOS["val"][1])
+def test_map_types_and_crop(expected: dict, argoverse2_root: Path) -> None:
+    _, js = _files(argoverse2_root, "val", SCENARIOS["val"][1])
     vm = read_av2_map_json(js)
     kinds = set(MapElementType.decode(vm.types))
     assert {
@@ -294,17 +286,17 @@ def test_map_types_and_crop(expected: dict, av2_root: Path) -> None:
 
 
 # ------------------------------------------------------------------ bad input
-def _copy_scenario(av2_root: Path, tmp_path: Path, split: str = "val") -> tuple[Path, Path]:
+def _copy_scenario(argoverse2_root: Path, tmp_path: Path, split: str = "val") -> tuple[Path, Path]:
     sid = SCENARIOS[split][0]
     dst = tmp_path / "raw" / split / sid
-    shutil.copytree(av2_root / split / sid, dst)
+    shutil.copytree(argoverse2_root / split / sid, dst)
     for f in dst.iterdir():
         f.chmod(0o644)
     return _files(tmp_path / "raw", split, sid)
 
 
-def test_bad_parquet_is_named(av2_root: Path, tmp_path: Path) -> None:
-    pq, _ = _copy_scenario(av2_root, tmp_path)
+def test_bad_parquet_is_named(argoverse2_root: Path, tmp_path: Path) -> None:
+    pq, _ = _copy_scenario(argoverse2_root, tmp_path)
     df = pl.read_parquet(pq)
     df.drop("heading").write_parquet(pq)
     with pytest.raises(SchemaError, match="missing columns"):
@@ -320,8 +312,8 @@ def test_bad_parquet_is_named(av2_root: Path, tmp_path: Path) -> None:
         read_scenario_parquet(pq, split="val")
 
 
-def test_missing_or_bad_map(av2_root: Path, tmp_path: Path) -> None:
-    pq, js = _copy_scenario(av2_root, tmp_path)
+def test_missing_or_bad_map(argoverse2_root: Path, tmp_path: Path) -> None:
+    pq, js = _copy_scenario(argoverse2_root, tmp_path)
     ad = Argoverse2Adapter(tmp_path / "raw")
     (item,) = ad.discover(("val",))
     data = json.loads(js.read_text())
@@ -342,8 +334,8 @@ def test_missing_or_bad_map(av2_root: Path, tmp_path: Path) -> None:
     del pq
 
 
-def test_focal_not_observed_at_h_is_rejected(av2_root: Path, tmp_path: Path) -> None:
-    pq, _ = _copy_scenario(av2_root, tmp_path)
+def test_focal_not_observed_at_h_is_rejected(argoverse2_root: Path, tmp_path: Path) -> None:
+    pq, _ = _copy_scenario(argoverse2_root, tmp_path)
     df = pl.read_parquet(pq)
     focal = df["focal_track_id"][0]
     df.filter(~((pl.col("track_id") == focal) & (pl.col("timestep") == 49))).write_parquet(pq)
@@ -354,13 +346,13 @@ def test_focal_not_observed_at_h_is_rejected(av2_root: Path, tmp_path: Path) -> 
 
 
 def test_cross_dataset_protocol_with_argoverse1(
-    tmp_path: Path, av2_root: Path, argoverse1_root: Path
+    tmp_path: Path, argoverse2_root: Path, argoverse1_root: Path
 ) -> None:
     av1_raw = argoverse1_root / "forecasting_sample"
     av1 = tmp_path / "av1"
     prep("argoverse", av1_raw, av1, workers=1, progress=False, limit=3, map_radius_m=10.0)
     av2 = tmp_path / "av2"
-    prep("argoverse2", av2_root, av2, workers=1, progress=False, map_radius_m=10.0)
+    prep("argoverse2", argoverse2_root, av2, workers=1, progress=False, map_radius_m=10.0)
     proto = cross_dataset_protocol(av1, av2, train_split="train", test_split="val")
     assert (proto.history_steps, proto.future_steps) == (20, 30)
     assert (proto.train_dataset, proto.test_dataset) == ("argoverse1", "argoverse2")
