@@ -25,42 +25,39 @@ CITY_FILES = {
 }
 ATTR = {n: i for i, n in enumerate(MAP_ATTR_NAMES)}
 
-SMALL_XML = """<ArgoverseVectorMap>
-  <node id="1" x="0.0" y="0.0" />
-  <node id="2" x="10.0" y="0.0" />
-  <node id="3" x="20.0" y="0.0" />
-  <node id="4" x="20.0" y="10.0" />
-  <node id="5" x="0.0" y="3.8" />
-  <node id="6" x="10.0" y="3.8" />
-  <way lane_id="100">
-    <tag k="has_traffic_control" v="True" />
-    <tag k="turn_direction" v="NONE" />
-    <tag k="is_intersection" v="False" />
-    <tag k="l_neighbor_id" v="300" />
-    <tag k="r_neighbor_id" v="None" />
-    <nd ref="1" />
-    <nd ref="2" />
-    <tag k="successor" v="200" />
-  </way>
-  <way lane_id="200">
-    <tag k="has_traffic_control" v="False" />
-    <tag k="turn_direction" v="LEFT" />
-    <tag k="is_intersection" v="True" />
-    <tag k="l_neighbor_id" v="None" />
-    <tag k="r_neighbor_id" v="None" />
-    <nd ref="2" />
-    <nd ref="3" />
-    <nd ref="4" />
-    <tag k="predecessor" v="100" />
-  </way>
-  <way lane_id="300">
-    <tag k="turn_direction" v="RIGHT" />
-    <tag k="r_neighbor_id" v="100" />
-    <nd ref="5" />
-    <nd ref="6" />
-  </way>
-</ArgoverseVectorMap>
-"""
+
+def _way(lane_id: int, refs: list[int], tags: dict[str, str], after: dict[str, str]) -> str:
+    """A ``<way>`` of a vector-map XML: ``tags``, the node refs, then the ``after`` tags."""
+    lines = [f'  <way lane_id="{lane_id}">']
+    lines += [f'    <tag k="{k}" v="{v}" />' for k, v in tags.items()]
+    lines += [f'    <nd ref="{r}" />' for r in refs]
+    lines += [f'    <tag k="{k}" v="{v}" />' for k, v in after.items()]
+    return "\n".join([*lines, "  </way>\n"])
+
+
+def _lane_tags(control: str, turn: str, intersection: str, left: str) -> dict[str, str]:
+    return {"has_traffic_control": control, "turn_direction": turn,
+            "is_intersection": intersection, "l_neighbor_id": left, "r_neighbor_id": "None"}  # fmt: skip
+
+
+_NODES = {
+    1: (0.0, 0.0),
+    2: (10.0, 0.0),
+    3: (20.0, 0.0),
+    4: (20.0, 10.0),
+    5: (0.0, 3.8),
+    6: (10.0, 3.8),
+}
+#: A hand-written map: lane 100 (straight, 10 m, traffic control) → lane 200 (left turn in an
+#: intersection); lane 300 (right turn) to the left of 100.
+SMALL_XML = (
+    "<ArgoverseVectorMap>\n"
+    + "".join(f'  <node id="{i}" x="{x}" y="{y}" />\n' for i, (x, y) in _NODES.items())
+    + _way(100, [1, 2], _lane_tags("True", "NONE", "False", "300"), {"successor": "200"})
+    + _way(200, [2, 3, 4], _lane_tags("False", "LEFT", "True", "None"), {"predecessor": "100"})
+    + _way(300, [5, 6], {"turn_direction": "RIGHT", "r_neighbor_id": "100"}, {})
+    + "</ArgoverseVectorMap>\n"
+)
 
 
 @pytest.fixture(scope="module")
