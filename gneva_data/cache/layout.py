@@ -260,6 +260,32 @@ def write_parquet_sealed(df: pl.DataFrame, path: Path) -> None:
     )
 
 
+def _read_with_pyarrow(
+    path: str | Path, what: str, **read_options: Any
+) -> tuple[pl.DataFrame, dict[bytes, bytes]]:
+    """A Parquet file as a polars frame, and its key-value metadata, read with pyarrow.
+
+    pyarrow, not polars: on a damaged file polars can panic (a ``BaseException``) or abort the
+    process on an absurd allocation; pyarrow raises ordinary errors.
+
+    Raises:
+        CacheError: Unreadable (naming the file and ``what`` it is).
+    """
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path, **read_options)
+        meta = dict(table.schema.metadata or {})
+        df = pl.from_arrow(table.replace_schema_metadata(None))
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # pyarrow / polars raise many unrelated types (and panics)
+        raise CacheError(f"{path}: unreadable {what} (damaged file?): {e}") from e
+    if not isinstance(df, pl.DataFrame):
+        raise CacheError(f"{path}: unreadable {what} (not a table)")
+    return df, meta
+
+
 def read_parquet_safely(path: str | Path, columns: list[str] | None = None) -> pl.DataFrame:
     """A Parquet file as a polars frame, read with pyarrow (safe on damaged files).
 
@@ -270,18 +296,7 @@ def read_parquet_safely(path: str | Path, columns: list[str] | None = None) -> p
     Raises:
         CacheError: unreadable, damaged, or lacking ``columns``.
     """
-    import pyarrow.parquet as pq
-
-    try:
-        table = pq.read_table(path, page_checksum_verification=True)
-        meta = table.schema.metadata or {}
-        df = pl.from_arrow(table.replace_schema_metadata(None))
-    except (KeyboardInterrupt, SystemExit):
-        raise
-    except BaseException as e:  # pyarrow / polars raise many unrelated types (and panics)
-        raise CacheError(f"{path}: unreadable Parquet file (damaged?): {e}") from e
-    if not isinstance(df, pl.DataFrame):
-        raise CacheError(f"{path}: unreadable Parquet file (not a table)")
+    df, meta = _read_with_pyarrow(path, "Parquet file", page_checksum_verification=True)
     want = meta.get(CONTENT_SHA256_KEY)
     if want is not None and want.decode("ascii", "replace") != frame_content_sha256(df):
         raise CacheError(f"{path}: content does not match its checksum (modified or damaged)")
@@ -335,18 +350,7 @@ def read_index(root: str | Path, *, verify: bool = True) -> pl.DataFrame:
         raise CacheError(f"{path}: cache index not found (is {root} a gneva cache? run gneva prep)")
     if verify:
         verify_index_checksum(root)
-    import pyarrow.parquet as pq
-
-    try:
-        # pyarrow, not polars: on a damaged file polars can panic (a BaseException) or abort
-        # the process on an absurd allocation; pyarrow raises an ordinary error
-        df = pl.from_arrow(pq.read_table(path))
-    except (KeyboardInterrupt, SystemExit):
-        raise
-    except BaseException as e:  # pyarrow / polars raise many unrelated types (and panics)
-        raise CacheError(f"{path}: unreadable index (damaged file?): {e}") from e
-    if not isinstance(df, pl.DataFrame):
-        raise CacheError(f"{path}: unreadable index (not a table)")
+    df, _meta = _read_with_pyarrow(path, "index")
     if "group_id" not in df.columns and all(
         c in df.columns for c in ("dataset", "split", "location", "scenario_id")
     ):
