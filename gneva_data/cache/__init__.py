@@ -1,1 +1,1 @@
-"""The sample cache: prep (raw files → shards + index + manifest), reading, checking, locking."""
+"""The sample cache: prep (raw → shards, index, manifest), records, reading, checking, locking."""

@@ -6,6 +6,10 @@ Orchestration only; reading is done by the dataset adapters, sample building by
 
 How it works:
 
+* :func:`prep` runs with a :class:`PrepOptions` (keyword overrides allowed); what
+  determines the content is recorded as a :class:`~gneva_data.cache.records.RecordedOptions`
+  (``prep_units/options.json``, the manifest's ``options``), whose fingerprint names the units.
+  Every JSON file prep and merge write is a record of :mod:`gneva_data.cache.records`.
 * The adapter discovers the input items (files) under the raw root, sorted by key.
   ``limit`` keeps the first N. The sorted items are grouped into *work units*
   (:func:`plan_units`): as many items per unit as the adapter registry says
