@@ -8,10 +8,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pytest
 
 from gneva_data.cache.layout import CacheLayout, index_row, write_index
+from gneva_data.cache.prep import prep
 from gneva_data.cache.shards import ShardFormat, open_shard_writer
 from gneva_data.dataset import GnevaDataset
 from gneva_data.sample import Sample
@@ -93,3 +96,13 @@ def read_back(cache: Path) -> dict[str, Sample]:
         return {ds.sample_id(i): ds[i] for i in range(len(ds))}
     finally:
         ds.close()
+
+
+def prep_real(
+    tmp_path_factory: pytest.TempPathFactory, name: str, dataset: str, raw: Path, **options: Any
+) -> Path:
+    """A cache of the real files under ``raw``, prepared by one worker (no progress bar) into
+    ``cache`` of a new temporary folder ``name``; ``options``: further prep options."""
+    out = tmp_path_factory.mktemp(name) / "cache"
+    prep(dataset, raw, out, workers=1, progress=False, **options)
+    return out

@@ -9,7 +9,6 @@ import polars as pl
 import pytest
 
 from gneva_data.cache.layout import read_index
-from gneva_data.cache.prep import prep
 from gneva_data.dataset import GnevaDataset
 from gneva_data.errors import ConfigError
 from gneva_data.splits import (
@@ -20,21 +19,18 @@ from gneva_data.splits import (
     select_samples,
     write_split,
 )
+from tests.helpers import prep_real
 
 
 @pytest.fixture(scope="module")
 def inter_cache(tmp_path_factory: pytest.TempPathFactory, interaction_root: Path) -> Path:
-    out = tmp_path_factory.mktemp("splits") / "inter"
-    prep("interaction", interaction_root, out, workers=1, progress=False, map_radius_m=10.0)
-    return out
+    return prep_real(tmp_path_factory, "inter", "interaction", interaction_root, map_radius_m=10.0)
 
 
 @pytest.fixture(scope="module")
 def av_cache(tmp_path_factory: pytest.TempPathFactory, argoverse1_root: Path) -> Path:
-    out = tmp_path_factory.mktemp("splits") / "av"
     raw = argoverse1_root / "forecasting_sample" / "data"  # flat folder → default_split train
-    prep("argoverse", raw, out, workers=1, progress=False, map_radius_m=10.0, splits=("train",))
-    return out
+    return prep_real(tmp_path_factory, "av", "argoverse", raw, map_radius_m=10.0, splits=("train",))
 
 
 def _ids_where(cache: Path, part: int, value: str) -> list[str]:
@@ -154,18 +150,15 @@ _RECORDING_BLOCK = re.compile(r"^(\d+)-(\d+)$")  # scenario id NNN-<case> of a r
 @pytest.fixture(scope="module")
 def rec_cache(tmp_path_factory: pytest.TempPathFactory, interaction_root: Path) -> Path:
     """Case files and the two raw recordings they were cut from (both read)."""
-    out = tmp_path_factory.mktemp("splits") / "rec"
-    prep(
+    return prep_real(
+        tmp_path_factory,
+        "rec",
         "interaction",
         interaction_root,
-        out,
-        workers=1,
-        progress=False,
         map_radius_m=10.0,
         splits=("train", "val"),
         adapter_options={"include_recordings": True},
     )
-    return out
 
 
 def _cut_between_groups(index: pl.DataFrame) -> float:

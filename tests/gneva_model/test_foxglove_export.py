@@ -12,7 +12,6 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from gneva_data.cache.prep import prep
 from gneva_data.dataset import GnevaDataset
 from gneva_data.errors import ConfigError
 from gneva_data.sample import FrameTransform
@@ -29,6 +28,7 @@ from gneva_model.foxglove_export import (
     validate_foxglove_mcap,
 )
 from gneva_model.train import train
+from tests.helpers import prep_real
 
 pytest.importorskip("foxglove", reason="the optional foxglove-sdk package (gneva[foxglove])")
 pytest.importorskip("google.protobuf", reason="protobuf (installed with foxglove-sdk)")
@@ -41,9 +41,7 @@ TINY = GnevaConfig(
 
 @pytest.fixture(scope="module")
 def av2_cache(tmp_path_factory: pytest.TempPathFactory, argoverse2_root: Path) -> Path:
-    out = tmp_path_factory.mktemp("fg") / "cache"
-    prep("argoverse2", argoverse2_root, out, workers=1, progress=False, map_radius_m=30.0)
-    return out
+    return prep_real(tmp_path_factory, "fg", "argoverse2", argoverse2_root, map_radius_m=30.0)
 
 
 @pytest.fixture(scope="module")
