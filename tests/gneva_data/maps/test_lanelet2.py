@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -262,29 +263,23 @@ def test_broken_elements_are_skipped(tmp_path: Path, case: str, content: str) ->
     assert any("201" in s for s in vm.skipped), vm.skipped
 
 
+#: test id -> (edit of a real map's text, a word the MapError must contain besides the path)
+BAD_MAP_EDITS: dict[str, tuple[Callable[[str], str], str]] = {
+    "truncated-xml": (lambda text: text[: len(text) // 2], "truncated"),
+    "wrong-root": (lambda text: "<?xml version='1.0'?><gpx></gpx>", "Lanelet2"),
+    "node-without-lat": (lambda text: text.replace('lat="', 'latitude="', 1), "lacks"),
+    "node-non-numeric": (lambda text: text.replace('lon="', 'lon="abc', 1), "non-numeric"),
+}
+
+
 @pytest.mark.parametrize(
-    ("case", "expected_word"),
-    [
-        pytest.param("truncated", "truncated", id="truncated-xml"),
-        pytest.param("not-osm", "Lanelet2", id="wrong-root"),
-        pytest.param("no-lat", "lacks", id="node-without-lat"),
-        pytest.param("bad-number", "non-numeric", id="node-non-numeric"),
-    ],
+    ("edit", "expected_word"), list(BAD_MAP_EDITS.values()), ids=list(BAD_MAP_EDITS)
 )
 def test_bad_map_files_raise_map_error(
-    maps_dir: Path, tmp_path: Path, case: str, expected_word: str
+    maps_dir: Path, tmp_path: Path, edit: Callable[[str], str], expected_word: str
 ) -> None:
-    text = (maps_dir / "DR_USA_Intersection_EP0.osm").read_text()
-    if case == "truncated":
-        text = text[: len(text) // 2]
-    elif case == "not-osm":
-        text = "<?xml version='1.0'?><gpx></gpx>"
-    elif case == "no-lat":
-        text = text.replace('lat="', 'latitude="', 1)
-    else:
-        text = text.replace('lon="', 'lon="abc', 1)
-    p = tmp_path / f"{case}.osm"
-    p.write_text(text)
+    p = tmp_path / "bad.osm"
+    p.write_text(edit((maps_dir / "DR_USA_Intersection_EP0.osm").read_text()))
     with pytest.raises(MapError) as err:
         read_lanelet2_map(p)
     assert str(p) in str(err.value) and expected_word in str(err.value)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pickle
 import shutil
+from collections.abc import Callable
+from functools import reduce
 from pathlib import Path
 
 import numpy as np
@@ -295,29 +297,32 @@ def test_bad_case_files(
         assert w in msg, msg
 
 
+def _extra_column(text: str) -> str:
+    rows = text.splitlines()
+    return "\n".join([rows[0] + ",comment"] + [r + ",hello" for r in rows[1:]]) + "\n"
+
+
+#: test id -> (edit of the case file's text, whether it drops psi_rad / length / width)
+ACCEPTED_VARIANTS: dict[str, tuple[Callable[[str], str], bool]] = {
+    "crlf": (lambda text: text.replace("\n", "\r\n"), False),
+    "extra-unknown-column": (_extra_column, False),
+    "missing-agent-type": (lambda text: _drop_column(text, "agent_type"), False),
+    "missing-psi-length-width": (
+        lambda text: reduce(_drop_column, ("psi_rad", "length", "width"), text),
+        True,
+    ),
+}
+
+
 @pytest.mark.parametrize(
-    "case",
-    [
-        pytest.param("crlf", id="crlf"),
-        pytest.param("extra-column", id="extra-unknown-column"),
-        pytest.param("no-agent-type", id="missing-agent-type"),
-        pytest.param("no-psi-size", id="missing-psi-length-width"),
-    ],
+    ("edit", "no_psi_size"), list(ACCEPTED_VARIANTS.values()), ids=list(ACCEPTED_VARIANTS)
 )
-def test_accepted_variants(tmp_path: Path, interaction_root: Path, case: str) -> None:
+def test_accepted_variants(
+    tmp_path: Path, interaction_root: Path, edit: Callable[[str], str], no_psi_size: bool
+) -> None:
     text = _first_cases(interaction_root)
     reference = _read(_write(tmp_path / "ref", text))
-    if case == "crlf":
-        text = text.replace("\n", "\r\n")
-    elif case == "extra-column":
-        rows = text.splitlines()
-        text = "\n".join([rows[0] + ",comment"] + [r + ",hello" for r in rows[1:]]) + "\n"
-    elif case == "no-agent-type":
-        text = _drop_column(text, "agent_type")
-    else:
-        for col in ("psi_rad", "length", "width"):
-            text = _drop_column(text, col)
-    got = _read(_write(tmp_path / "mod", text))
+    got = _read(_write(tmp_path / "mod", edit(text)))
     assert len(got) == len(reference) == 3
     for a, b in zip(got, reference):
         assert isinstance(a, Scenario) and isinstance(b, Scenario)
@@ -325,7 +330,7 @@ def test_accepted_variants(tmp_path: Path, interaction_root: Path, case: str) ->
         np.testing.assert_array_equal(a.track_ids, b.track_ids)
         np.testing.assert_array_equal(a.target_rows, b.target_rows)
         np.testing.assert_array_equal(a.agent_type, b.agent_type)
-        if case == "no-psi-size":
+        if no_psi_size:
             assert np.isnan(a.heading[a.valid]).all() and np.isnan(a.size).all()
             samples = build_samples(a, None, 0.0)
             for s in samples:
