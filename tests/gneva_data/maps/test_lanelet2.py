@@ -117,39 +117,24 @@ def test_projected_distance_matches_geodesic(
     assert np.allclose(project_latlon(np.zeros(1), np.zeros(1)), 0.0)
 
 
-@pytest.mark.parametrize(
-    ("tags", "expected"),
-    [
-        pytest.param(
-            {"type": "line_thin", "subtype": "solid"}, "LANE_BOUNDARY_SOLID", id="thin-solid"
-        ),
-        pytest.param(
-            {"type": "line_thick", "subtype": "solid_solid"},
-            "LANE_BOUNDARY_SOLID",
-            id="thick-solid-solid",
-        ),
-        pytest.param(
-            {"type": "line_thin", "subtype": "dashed"}, "LANE_BOUNDARY_DASHED", id="dashed"
-        ),
-        pytest.param(
-            {"type": "line_thin", "subtype": "dashed_solid"},
-            "LANE_BOUNDARY_DASHED",
-            id="dashed-solid",
-        ),
-        pytest.param(
-            {"type": "line_thin", "subtype": "solid_dashed"},
-            "LANE_BOUNDARY_DASHED",
-            id="solid-dashed",
-        ),
-        pytest.param({"type": "virtual"}, "LANE_BOUNDARY_VIRTUAL", id="virtual"),
-        pytest.param({"type": "curbstone", "subtype": "low"}, "CURB", id="curb"),
-        pytest.param({"type": "stop_line"}, "STOP_LINE", id="stop-line"),
-        pytest.param({"type": "pedestrian_marking"}, "CROSSWALK", id="pedestrian-marking"),
-        pytest.param({"type": "zebra_marking"}, "CROSSWALK", id="zebra"),
-        pytest.param({"type": "guard_rail"}, "OTHER", id="guard-rail"),
-        pytest.param({"type": "line_thin"}, "OTHER", id="thin-no-subtype"),
-    ],
-)
+#: test id -> (way tags, the MapElementType it is read as)
+WAY_TYPES: dict[str, tuple[dict[str, str], str]] = {
+    "thin-solid": ({"type": "line_thin", "subtype": "solid"}, "LANE_BOUNDARY_SOLID"),
+    "thick-solid-solid": ({"type": "line_thick", "subtype": "solid_solid"}, "LANE_BOUNDARY_SOLID"),
+    "dashed": ({"type": "line_thin", "subtype": "dashed"}, "LANE_BOUNDARY_DASHED"),
+    "dashed-solid": ({"type": "line_thin", "subtype": "dashed_solid"}, "LANE_BOUNDARY_DASHED"),
+    "solid-dashed": ({"type": "line_thin", "subtype": "solid_dashed"}, "LANE_BOUNDARY_DASHED"),
+    "virtual": ({"type": "virtual"}, "LANE_BOUNDARY_VIRTUAL"),
+    "curb": ({"type": "curbstone", "subtype": "low"}, "CURB"),
+    "stop-line": ({"type": "stop_line"}, "STOP_LINE"),
+    "pedestrian-marking": ({"type": "pedestrian_marking"}, "CROSSWALK"),
+    "zebra": ({"type": "zebra_marking"}, "CROSSWALK"),
+    "guard-rail": ({"type": "guard_rail"}, "OTHER"),
+    "thin-no-subtype": ({"type": "line_thin"}, "OTHER"),
+}
+
+
+@pytest.mark.parametrize(("tags", "expected"), list(WAY_TYPES.values()), ids=list(WAY_TYPES))
 def test_way_type(tags: dict[str, str], expected: str) -> None:
     assert way_type(tags) is MapElementType[expected]
 
