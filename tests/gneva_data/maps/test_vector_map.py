@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -64,18 +65,7 @@ def test_vector_map_shapes() -> None:
     assert m.num_elements == len(m.element_ids)
     assert m.polyline(0).shape[1] == 2
     with pytest.raises(AssertionError):
-        VectorMap(
-            name="bad",
-            points_xy=m.points_xy,
-            offsets=m.offsets,
-            types=m.types[:-1],
-            attrs=m.attrs,
-            element_of_polyline=m.element_of_polyline,
-            polyline_ids=m.polyline_ids,
-            element_ids=m.element_ids,
-            element_is_lane=m.element_is_lane,
-            element_geoms=m.element_geoms,
-        )
+        replace(m, name="bad", types=m.types[:-1])  # one type fewer than polylines
 
 
 @settings(max_examples=80, deadline=None)
