@@ -24,22 +24,25 @@ HEADLINE_METRIC = "minFDE{k}"
 #: The metrics table: name templates ("{k}" = the number of modes K), in column order, and
 #: the named column sets each belongs to. Every metric name in gneva comes from here.
 METRIC_TEMPLATES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("minADE{k}", ("interaction", "all")),
+    ("minADE{k}", ("interaction", "all", "protocol")),
     ("ADE_of_minFDE{k}", ("argoverse", "all")),
-    (HEADLINE_METRIC, ("interaction", "argoverse", "all")),
-    ("MR{k}_argoverse", ("argoverse", "all")),
-    ("MR{k}_interaction", ("interaction", "all")),
-    ("brier-minFDE{k}", ("interaction", "argoverse", "all")),
+    (HEADLINE_METRIC, ("interaction", "argoverse", "all", "protocol")),
+    ("MR{k}_argoverse", ("argoverse", "all", "protocol")),
+    ("MR{k}_interaction", ("interaction", "all", "protocol")),
+    ("brier-minFDE{k}", ("interaction", "argoverse", "all", "protocol")),
     ("goalNLL", ("interaction", "argoverse", "all")),
 )
-#: Names of the column sets.
+#: Names of the column sets offered by ``gneva eval --metrics``.
 METRIC_SET_NAMES = ("interaction", "argoverse", "all")
+#: The column set of the ``gneva protocol`` result tables (not a ``--metrics`` choice).
+PROTOCOL_SET = "protocol"
 
 
 def metric_names(k: int = 6, column_set: str = "all") -> tuple[str, ...]:
     """Metric names for K modes in table order, e.g. ``minADE3`` for ``k = 3``."""
-    if column_set not in METRIC_SET_NAMES:
-        raise ValueError(f"unknown metric set {column_set!r} (expected one of {METRIC_SET_NAMES})")
+    known = (*METRIC_SET_NAMES, PROTOCOL_SET)
+    if column_set not in known:
+        raise ValueError(f"unknown metric set {column_set!r} (expected one of {known})")
     return tuple(t.format(k=k) for t, sets in METRIC_TEMPLATES if column_set in sets)
 
 

@@ -32,10 +32,11 @@ from pathlib import Path
 from typing import Any
 
 from gneva_data.errors import ConfigError, GnevaError
+from gneva_model.metrics import MATRIX_METRIC, PROTOCOL_SET, metric_names
 
 PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
-#: Metrics shown in the protocol tables (K = 6).
-TABLE_METRICS = ("minADE6", "minFDE6", "MR6_argoverse", "MR6_interaction", "brier-minFDE6")
+#: Metrics shown in the protocol tables (K = 6; the ``protocol`` set of METRIC_TEMPLATES).
+TABLE_METRICS = metric_names(6, PROTOCOL_SET)
 #: Prefix of the named splits the protocols write into the cache.
 SPLIT_PREFIX = "proto_"
 
@@ -426,9 +427,9 @@ def ood_drops(
             if own is None or not others:
                 continue
             row = results.get(es.name, {})
-            idv = row.get(f"{own.name}__{head}", {}).get("minFDE6")
+            idv = row.get(f"{own.name}__{head}", {}).get(MATRIX_METRIC)
             for other in others:
-                oodv = row.get(f"{other.name}__{head}", {}).get("minFDE6")
+                oodv = row.get(f"{other.name}__{head}", {}).get(MATRIX_METRIC)
                 if idv and oodv is not None:
                     drops.setdefault(head, {})[f"{other.name}→{es.name}"] = (oodv - idv) / idv
     return drops
@@ -466,20 +467,20 @@ def results_markdown(payload: dict[str, Any]) -> str:
         rows = payload["results"].get(es["name"], {})
         if not rows:
             continue
-        cv_fde = rows.get("constant_velocity_k6", {}).get("minFDE6")
+        cv_fde = rows.get("constant_velocity_k6", {}).get(MATRIX_METRIC)
         lines += [
             f"### {es['name']} (n = {es['n']})",
             "",
-            "| model | " + " | ".join(TABLE_METRICS) + " | minFDE6 / CV-K6 |",
+            "| model | " + " | ".join(TABLE_METRICS) + f" | {MATRIX_METRIC} / CV-K6 |",
             "|---|" + "---:|" * (len(TABLE_METRICS) + 1),
         ]
         for name, m in rows.items():
-            ratio = m.get("minFDE6") / cv_fde if cv_fde else None
+            ratio = m.get(MATRIX_METRIC) / cv_fde if cv_fde else None
             cells = [_f(m.get(k)) for k in TABLE_METRICS]
             lines.append(f"| {name} | " + " | ".join(cells) + f" | {_f(ratio)} |")
         lines.append("")
     if payload.get("ood_drop"):
-        lines += ["### Relative OOD drop of minFDE6, (OOD − ID) / ID", ""]
+        lines += [f"### Relative OOD drop of {MATRIX_METRIC}, (OOD − ID) / ID", ""]
         lines += ["| model | " + " | ".join(next(iter(payload["ood_drop"].values()))) + " |"]
         lines += ["|---|" + "---:|" * len(next(iter(payload["ood_drop"].values())))]
         for head, d in payload["ood_drop"].items():

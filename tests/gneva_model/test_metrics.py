@@ -219,3 +219,18 @@ def test_metrics_match_brute_force_and_are_rigid_invariant(seed: int, angle: flo
     np.testing.assert_allclose(
         M.min_fde(move(pred), move(gt), valid), M.min_fde(pred, gt, valid), atol=1e-9
     )
+
+
+@pytest.mark.parametrize("k", [1, 3, 6])
+def test_protocol_and_cli_column_sets_come_from_the_one_table(k: int) -> None:
+    from gneva_model.metrics import METRIC_SET_NAMES, PROTOCOL_SET, metric_names
+    from gneva_model.protocols import TABLE_METRICS
+
+    everything = metric_names(k, "all")
+    for column_set in (*METRIC_SET_NAMES, PROTOCOL_SET):
+        names = metric_names(k, column_set)
+        assert names and set(names) <= set(everything)
+        assert f"minFDE{k}" in names
+    assert metric_names(6, PROTOCOL_SET) == TABLE_METRICS
+    with pytest.raises(ValueError, match="unknown metric set"):
+        metric_names(k, "paper")
