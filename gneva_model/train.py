@@ -153,11 +153,6 @@ def resolve_device(name: str, info: DistInfo) -> torch.device:
     raise ConfigError(f"device must be 'cpu' or 'cuda', found {name!r}")
 
 
-def to_device(batch: BatchLike, device: torch.device) -> BatchLike:
-    """Move the tensors of a batch to ``device`` (:func:`gneva_data.batch.batch_to`)."""
-    return batch_to(batch, device)
-
-
 # --------------------------------------------------------------------------- losses
 def goal_from_future(batch: BatchLike) -> tuple[Tensor, Tensor]:
     """Ground-truth goal = last valid future point.
@@ -681,7 +676,7 @@ def probe_step_seconds(ctx: _Context, stage: str, repeats: int = 3) -> tuple[flo
         for i in range(repeats + 1):
             idx = torch.randint(0, n, (bs,), generator=gen).tolist()
             t0 = time.perf_counter()
-            batch = to_device(ctx.collate_fn([ctx.dataset[j] for j in idx]), ctx.device)
+            batch = batch_to(ctx.collate_fn([ctx.dataset[j] for j in idx]), ctx.device)
             loss, _ = _stage_loss(probe_ctx, stage, core, batch)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -911,7 +906,7 @@ def _run_stage(
         loss_sum, loss_n = 0.0, 0
         hit_max_steps = False
         for raw in bar:
-            batch = to_device(raw, ctx.device)
+            batch = batch_to(raw, ctx.device)
             loss, logs = _stage_loss(ctx, stage, module, batch)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -999,7 +994,7 @@ def _evaluate(ctx: _Context, stage: str, core: nn.Module) -> float:
     ctx.model.eval()
     try:
         for raw in loader:
-            batch = to_device(raw, ctx.device)
+            batch = batch_to(raw, ctx.device)
             _, logs = _stage_loss(ctx, stage, core, batch)
             n = len(batch["sample_id"]) if "sample_id" in batch else 1
             total += logs["loss"] * n
