@@ -10,6 +10,7 @@ from typing import Any
 
 from gneva_data.errors import ConfigError
 from gneva_data.sources.base import InputItem, Rejected, SourceAdapter
+from gneva_data.types import DatasetName
 
 
 @dataclass(frozen=True)
@@ -17,14 +18,15 @@ class AdapterSpec:
     """One dataset adapter in the registry.
 
     Attributes:
-        name: Canonical dataset name (``Sample.dataset``, sample ids).
+        name: Canonical dataset name (``Sample.dataset``, sample ids): a
+            :class:`~gneva_data.types.DatasetName` member, so a new adapter adds its name there.
         aliases: Other names accepted by ``get_adapter`` and ``gneva prep --dataset``.
         target: ``module:Class`` of the :class:`SourceAdapter` (imported on first use).
         items_per_unit: Input items per prep work unit, by ``InputItem.kind`` (default 1): small
             one-scenario files are grouped so that a unit amortises its start-up.
     """
 
-    name: str
+    name: DatasetName
     aliases: tuple[str, ...]
     target: str
     items_per_unit: Mapping[str, int] = field(default_factory=dict)
@@ -41,15 +43,15 @@ ARGOVERSE_ITEMS_PER_UNIT = 500
 #: The adapter registry: adding a dataset means adding its adapter module and one entry here
 #: (docs/extending.md "A new dataset adapter").
 ADAPTERS: tuple[AdapterSpec, ...] = (
-    AdapterSpec("interaction", (), "gneva_data.sources.interaction:InteractionAdapter"),
+    AdapterSpec(DatasetName.INTERACTION, (), "gneva_data.sources.interaction:InteractionAdapter"),
     AdapterSpec(
-        "argoverse1",
+        DatasetName.ARGOVERSE1,
         ("argoverse",),
         "gneva_data.sources.argoverse1:Argoverse1Adapter",
         {"forecasting_csv": ARGOVERSE_ITEMS_PER_UNIT},
     ),
     AdapterSpec(
-        "argoverse2",
+        DatasetName.ARGOVERSE2,
         ("av2",),
         "gneva_data.sources.argoverse2:Argoverse2Adapter",
         {"av2_scenario": ARGOVERSE_ITEMS_PER_UNIT},
@@ -58,9 +60,9 @@ ADAPTERS: tuple[AdapterSpec, ...] = (
 
 #: CLI / user-facing dataset names → canonical dataset name.
 DATASET_ALIASES: dict[str, str] = {
-    alias: spec.name for spec in ADAPTERS for alias in (spec.name, *spec.aliases)
+    alias: spec.name.value for spec in ADAPTERS for alias in (spec.name.value, *spec.aliases)
 }
-_BY_NAME = {spec.name: spec for spec in ADAPTERS}
+_BY_NAME = {spec.name.value: spec for spec in ADAPTERS}
 
 
 def dataset_choices() -> list[str]:
