@@ -802,185 +802,247 @@ def _run_stage(
             safeguard against a machine slower than the probe measured; logged).
         state: The stage's checkpoint to resume from, or None to start it fresh.
     """
-    model, tc, info = ctx.model, ctx.tc, ctx.info
-    params = _set_trainable(model, stage)
-    optimizer = torch.optim.AdamW(
-        decay_param_groups(model, params, tc.weight_decay), lr=tc.lr, weight_decay=tc.weight_decay
-    )
-    spe = ctx.steps_per_epoch
-    if state is not None and state.get("total_steps") is not None:
-        total_steps = int(state["total_steps"])
-    planned = epochs * spe if total_steps is None else total_steps
-    epochs = math.ceil(planned / spe) if spe else 0
-    horizon = Horizon(planned)
-    scheduler = build_scheduler(
-        optimizer,
-        lr=tc.lr,
-        min_lr=tc.min_lr,
-        warmup_steps=tc.warmup_steps,
-        total_steps=planned,
-        horizon=horizon,
-    )
-    ckpt_name = SPATIAL_LAST if stage == STAGE_SPATIAL else TRAJECTORY_LAST
-    epoch, batch_in_epoch, stage_step = 0, 0, 0
-    if state is not None:
-        model.load_state_dict(state["model"])
-        if state.get("stage_done"):
-            return True
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        epoch, batch_in_epoch = int(state["epoch"]), int(state["batch_in_epoch"])
-        stage_step, ctx.global_step = int(state["stage_step"]), int(state["global_step"])
-        set_rng_state(state["rng"])
-    core: nn.Module = model if stage == STAGE_SPATIAL else model.trajectory_net
-    module: nn.Module = core
-    if info.enabled:
-        ids = [ctx.device.index] if ctx.device.type == "cuda" else None
-        module = DistributedDataParallel(core, device_ids=ids)
+    run = _StageRun(ctx, stage, epochs, state, total_steps, deadline)
+    if state is not None and state.get("stage_done"):
+        return True
+    return run.train()
 
-    def save(done: bool) -> None:
-        if not info.is_main:
+
+class _StageRun:
+    """One stage's optimiser, schedule and position (epoch, batch, step); see :func:`_run_stage`."""
+
+    def __init__(
+        self,
+        ctx: _Context,
+        stage: str,
+        epochs: int,
+        state: dict[str, Any] | None,
+        total_steps: int | None,
+        deadline: float | None,
+    ) -> None:
+        self.ctx, self.stage, self.state, self.deadline = ctx, stage, state, deadline
+        model, tc = ctx.model, ctx.tc
+        self.params = _set_trainable(model, stage)
+        self.optimizer = torch.optim.AdamW(
+            decay_param_groups(model, self.params, tc.weight_decay),
+            lr=tc.lr,
+            weight_decay=tc.weight_decay,
+        )
+        spe = ctx.steps_per_epoch
+        if state is not None and state.get("total_steps") is not None:
+            total_steps = int(state["total_steps"])
+        self.planned = epochs * spe if total_steps is None else total_steps
+        self.epochs = math.ceil(self.planned / spe) if spe else 0
+        self.horizon = Horizon(self.planned)
+        self.scheduler = build_scheduler(
+            self.optimizer,
+            lr=tc.lr,
+            min_lr=tc.min_lr,
+            warmup_steps=tc.warmup_steps,
+            total_steps=self.planned,
+            horizon=self.horizon,
+        )
+        self.ckpt_name = SPATIAL_LAST if stage == STAGE_SPATIAL else TRAJECTORY_LAST
+        self.epoch, self.batch_in_epoch, self.stage_step = 0, 0, 0
+        if state is not None:
+            model.load_state_dict(state["model"])
+            if state.get("stage_done"):
+                return
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+            self.epoch, self.batch_in_epoch = int(state["epoch"]), int(state["batch_in_epoch"])
+            self.stage_step, ctx.global_step = int(state["stage_step"]), int(state["global_step"])
+            set_rng_state(state["rng"])
+        self.core: nn.Module = model if stage == STAGE_SPATIAL else model.trajectory_net
+        self.module: nn.Module = self.core
+        if ctx.info.enabled:
+            ids = [ctx.device.index] if ctx.device.type == "cuda" else None
+            self.module = DistributedDataParallel(self.core, device_ids=ids)
+        self.t_stage, self.step_at_start = time.monotonic(), self.stage_step
+
+    # ------------------------------------------------------------------ bookkeeping
+    def save(self, done: bool) -> None:
+        """Write the stage's checkpoint (rank 0 only)."""
+        ctx = self.ctx
+        if not ctx.info.is_main:
             return
         save_checkpoint(
-            checkpoint_path(ctx.out, ckpt_name),
+            checkpoint_path(ctx.out, self.ckpt_name),
             {
                 **ctx.base_state,
-                "stage": stage,
+                "stage": self.stage,
                 "stage_done": done,
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(),
-                "epoch": epoch,
-                "batch_in_epoch": batch_in_epoch,
-                "stage_step": stage_step,
-                "total_steps": planned,
+                "model": ctx.model.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(),
+                "epoch": self.epoch,
+                "batch_in_epoch": self.batch_in_epoch,
+                "stage_step": self.stage_step,
+                "total_steps": self.planned,
                 "global_step": ctx.global_step,
                 "rng": rng_state(),
             },
         )
 
-    def past_deadline() -> bool:
-        return deadline is not None and time.monotonic() >= deadline
+    def _stopped(self) -> bool:
+        """Save and log a ``max_steps`` stop; returns False (the stage did not finish)."""
+        self.save(done=False)
+        self.ctx.logger.log(
+            {"event": "stopped", "stage": self.stage, "global_step": self.ctx.global_step}
+        )
+        return False
 
-    t_stage, step_at_start = time.monotonic(), stage_step
+    def past_deadline(self) -> bool:
+        """Whether the stage's deadline has passed."""
+        return self.deadline is not None and time.monotonic() >= self.deadline
 
-    def refit() -> None:
+    def refit(self) -> None:
         """Budget runs: fit the remaining steps to the time left at the measured step time.
 
         The machine may be slower or faster than the probe said; the cosine follows.
         """
-        nonlocal planned
-        done_here = stage_step - step_at_start
-        if deadline is None or done_here < REFIT_EVERY:
+        done_here = self.stage_step - self.step_at_start
+        if self.deadline is None or done_here < REFIT_EVERY:
             return
-        step_s = (time.monotonic() - t_stage) / done_here
-        left = max(0.0, deadline - time.monotonic())
-        planned = max(stage_step + 1, stage_step + int(BUDGET_SAFETY * left / step_s))
-        horizon.total = planned
+        step_s = (time.monotonic() - self.t_stage) / done_here
+        left = max(0.0, self.deadline - time.monotonic())
+        self.planned = max(
+            self.stage_step + 1, self.stage_step + int(BUDGET_SAFETY * left / step_s)
+        )
+        self.horizon.total = self.planned
         # the scheduler already set the next step's lr with the old horizon: redo it
-        for group, base, fn in zip(
-            optimizer.param_groups, scheduler.base_lrs, scheduler.lr_lambdas
-        ):
-            group["lr"] = base * fn(scheduler.last_epoch)
+        sched = self.scheduler
+        for group, base, fn in zip(self.optimizer.param_groups, sched.base_lrs, sched.lr_lambdas):
+            group["lr"] = base * fn(sched.last_epoch)
 
-    model.train()
-    cut = False
-    while stage_step < planned and not cut:
-        if batch_in_epoch >= spe:
-            epoch, batch_in_epoch = epoch + 1, 0
-            continue
-        if ctx.max_steps is not None and ctx.global_step >= ctx.max_steps:
-            save(done=False)
-            ctx.logger.log({"event": "stopped", "stage": stage, "global_step": ctx.global_step})
-            return False
-        indices = _epoch_indices(ctx, stage, epoch)[batch_in_epoch * tc.batch_size :]
-        loader = _loader(ctx, ctx.dataset, indices, tc.seed + epoch)
-        in_epoch = min(spe, batch_in_epoch + planned - stage_step)
+    # ------------------------------------------------------------------ training
+    def train(self) -> bool:
+        """Run the stage from its position to its end; False when stopped by ``max_steps``."""
+        ctx = self.ctx
+        ctx.model.train()
+        cut = False
+        while self.stage_step < self.planned and not cut:
+            if self.batch_in_epoch >= ctx.steps_per_epoch:
+                self.epoch, self.batch_in_epoch = self.epoch + 1, 0
+                continue
+            if ctx.max_steps is not None and ctx.global_step >= ctx.max_steps:
+                return self._stopped()
+            outcome = self._run_epoch()
+            if outcome == "max_steps":
+                return self._stopped()
+            cut = outcome == "deadline"
+            self._end_epoch(cut)
+        if self.planned == 0 or (self.state is not None and self.stage_step >= self.planned):
+            self.save(done=True)
+        ctx.logger.log(
+            {
+                "event": "stage_end",
+                "stage": self.stage,
+                "stage_step": self.stage_step,
+                "planned_steps": self.planned,
+            }
+        )
+        return True
+
+    def _step(self, raw: BatchLike) -> dict[str, float]:
+        """One optimiser step on one batch; returns the loss terms (logged every log_every)."""
+        ctx, tc = self.ctx, self.ctx.tc
+        batch = batch_to(raw, ctx.device)
+        loss, logs = _stage_loss(ctx, self.stage, self.module, batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if tc.grad_clip_norm is not None:
+            torch.nn.utils.clip_grad_norm_(self.params, tc.grad_clip_norm)
+        lr_used = float(self.optimizer.param_groups[0]["lr"])
+        self.optimizer.step()
+        self.scheduler.step()
+        self.stage_step += 1
+        ctx.global_step += 1
+        self.batch_in_epoch += 1
+        if self.stage_step % tc.log_every == 0 or self.stage_step == 1:
+            ctx.logger.log(
+                {
+                    "event": "step",
+                    "stage": self.stage,
+                    "epoch": self.epoch,
+                    "stage_step": self.stage_step,
+                    "global_step": ctx.global_step,
+                    "lr": lr_used,
+                    **logs,
+                }
+            )
+        if tc.checkpoint_every and self.stage_step % tc.checkpoint_every == 0:
+            self.save(done=False)
+        if self.deadline is not None and self.stage_step % REFIT_EVERY == 0:
+            self.refit()
+        return logs
+
+    def _run_epoch(self) -> str:
+        """Train the rest of the current epoch (or up to the plan's end).
+
+        Returns:
+            ``"max_steps"`` when ``max_steps`` stopped it inside the epoch, ``"deadline"`` when
+            the stage's deadline passed, else ``"done"``.
+        """
+        ctx, spe = self.ctx, self.ctx.steps_per_epoch
+        start = self.batch_in_epoch
+        indices = _epoch_indices(ctx, self.stage, self.epoch)[start * ctx.tc.batch_size :]
+        loader = _loader(ctx, ctx.dataset, indices, ctx.tc.seed + self.epoch)
+        in_epoch = min(spe, start + self.planned - self.stage_step)
         bar = tqdm(
             loader,
-            total=in_epoch - batch_in_epoch,
-            desc=f"{stage} epoch {epoch + 1}/{epochs}",
+            total=in_epoch - start,
+            desc=f"{self.stage} epoch {self.epoch + 1}/{self.epochs}",
             disable=not ctx.progress,
             leave=False,
         )
-        loss_sum, loss_n = 0.0, 0
-        hit_max_steps = False
+        self.loss_sum, self.loss_n = 0.0, 0
+        outcome = "done"
         for raw in bar:
-            batch = batch_to(raw, ctx.device)
-            loss, logs = _stage_loss(ctx, stage, module, batch)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if tc.grad_clip_norm is not None:
-                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip_norm)
-            lr_used = float(optimizer.param_groups[0]["lr"])
-            optimizer.step()
-            scheduler.step()
-            stage_step += 1
-            ctx.global_step += 1
-            batch_in_epoch += 1
-            loss_sum += logs["loss"]
-            loss_n += 1
+            logs = self._step(raw)
+            self.loss_sum += logs["loss"]
+            self.loss_n += 1
             bar.set_postfix(loss=f"{logs['loss']:.3f}")
-            if stage_step % tc.log_every == 0 or stage_step == 1:
-                ctx.logger.log(
-                    {
-                        "event": "step",
-                        "stage": stage,
-                        "epoch": epoch,
-                        "stage_step": stage_step,
-                        "global_step": ctx.global_step,
-                        "lr": lr_used,
-                        **logs,
-                    }
-                )
-            if tc.checkpoint_every and stage_step % tc.checkpoint_every == 0:
-                save(done=False)
-            if deadline is not None and stage_step % REFIT_EVERY == 0:
-                refit()
             if ctx.max_steps is not None and ctx.global_step >= ctx.max_steps:
-                hit_max_steps = stage_step < planned
+                if self.stage_step < self.planned and self.batch_in_epoch < spe:
+                    outcome = "max_steps"
                 break
-            if stage_step >= planned:
+            if self.stage_step >= self.planned:
                 break
-            if past_deadline():
-                cut = True
+            if self.past_deadline():
+                outcome = "deadline"
                 ctx.logger.log(
                     {
                         "event": "deadline",
-                        "stage": stage,
-                        "stage_step": stage_step,
-                        "planned_steps": planned,
+                        "stage": self.stage,
+                        "stage_step": self.stage_step,
+                        "planned_steps": self.planned,
                         "global_step": ctx.global_step,
                     }
                 )
                 break
         bar.close()
-        if hit_max_steps and batch_in_epoch < spe:  # stopped by max_steps inside the epoch
-            save(done=False)
-            ctx.logger.log({"event": "stopped", "stage": stage, "global_step": ctx.global_step})
-            return False
+        return outcome
+
+    def _end_epoch(self, cut: bool) -> None:
+        """Log the epoch record (with the validation loss) and checkpoint."""
+        ctx, spe = self.ctx, self.ctx.steps_per_epoch
         record: dict[str, Any] = {
             "event": "epoch",
-            "stage": stage,
-            "epoch": epoch,
+            "stage": self.stage,
+            "epoch": self.epoch,
             "global_step": ctx.global_step,
-            "train_loss": loss_sum / max(loss_n, 1),
+            "train_loss": self.loss_sum / max(self.loss_n, 1),
         }
-        if batch_in_epoch < spe:
-            record["partial_batches"] = batch_in_epoch
-        if ctx.val_dataset is not None and info.is_main and len(ctx.val_dataset) > 0:
-            record["val_loss"] = _evaluate(ctx, stage, core)
+        if self.batch_in_epoch < spe:
+            record["partial_batches"] = self.batch_in_epoch
+        if ctx.val_dataset is not None and ctx.info.is_main and len(ctx.val_dataset) > 0:
+            record["val_loss"] = _evaluate(ctx, self.stage, self.core)
         ctx.logger.log(record)
-        finished = stage_step >= planned or cut
-        if batch_in_epoch >= spe:
-            epoch, batch_in_epoch = epoch + 1, 0
-        save(done=finished)
-    if planned == 0 or (state is not None and stage_step >= planned):
-        save(done=True)
-    ctx.logger.log(
-        {"event": "stage_end", "stage": stage, "stage_step": stage_step, "planned_steps": planned}
-    )
-    return True
+        finished = self.stage_step >= self.planned or cut
+        if self.batch_in_epoch >= spe:
+            self.epoch, self.batch_in_epoch = self.epoch + 1, 0
+        self.save(done=finished)
 
 
 @torch.no_grad()
