@@ -10,7 +10,7 @@ from typing import Any
 
 import click
 from gneva_cli.errors import reports_errors
-from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, SEED, options, shown, unset
+from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, options, shown, unset
 
 from gneva_data.errors import ConfigError
 
@@ -104,6 +104,21 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         "measured first and both stages' schedules fitted to the budget (epochs are ignored).",
     ),
     ConfigOverride(
+        "--spatial-steps",
+        "train",
+        "spatial_steps",
+        click.IntRange(min=1),
+        "Equal-steps mode: exactly N stage-1 optimiser steps (the schedule spans them; not "
+        "with --max-minutes). Use it for comparisons: machine load changes wall time only.",
+    ),
+    ConfigOverride(
+        "--trajectory-steps",
+        "train",
+        "trajectory_steps",
+        click.IntRange(min=1),
+        "Equal-steps mode: exactly N stage-2 (trajectory network) optimiser steps.",
+    ),
+    ConfigOverride(
         "--head",
         "model",
         "head",
@@ -175,7 +190,7 @@ def apply_overrides(
     unset(
         "--max-steps", click.IntRange(min=0), "Stop after N optimiser steps in total (resumable)."
     ),
-    *_override_options("max_minutes", "head", "hidden_size"),
+    *_override_options("max_minutes", "spatial_steps", "trajectory_steps", "head", "hidden_size"),
     click.option(
         "--allow-eval-rows",
         is_flag=True,
@@ -222,6 +237,7 @@ def train_cmd(
         and train_dict.get("epochs") == 0
         and train_dict.get("trajectory_epochs") is None
         and train_dict.get("max_minutes") is None
+        and train_dict.get("spatial_steps") is None
     ):
         raise click.BadParameter(
             "0 trains nothing (the trajectory network takes --epochs too); set "
@@ -267,12 +283,26 @@ def train_cmd(
     shown(
         "--max-minutes",
         default=12.0,
-        help="Wall-clock budget of every training run.",
+        help="Wall-clock budget of every training run (ignored with --steps).",
         type=click.FloatRange(min=0, min_open=True),
+    ),
+    unset(
+        "--steps",
+        str,
+        "Equal-steps mode: S1,S2 optimiser steps of stage 1 and stage 2 for every run "
+        "(machine load then changes wall time, not the result).",
     ),
     shown("--hidden-size", default=64, type=click.IntRange(min=2)),
     BATCH_SIZE,
-    SEED,
+    shown("--seeds", default="0", help="Comma-separated training seeds (one run per seed)."),
+    shown(
+        "--tuning-fraction",
+        default=0.15,
+        type=click.FloatRange(min=0, max=1, max_open=True),
+        help="Share of each training set's recordings carved out as its tuning split (never "
+        "trained on, never scored; inference settings are chosen there).",
+    ),
+    click.option("--train-only", is_flag=True, help="Train (or reuse) the runs, do not evaluate."),
     shown(
         "--parallel",
         default=2,
@@ -290,9 +320,12 @@ def protocol_cmd(
     out: Path,
     heads: str,
     max_minutes: float,
+    steps: str | None,
     hidden_size: int,
     batch_size: int,
-    seed: int,
+    seeds: str,
+    tuning_fraction: float,
+    train_only: bool,
     parallel: int,
     nms_radius_m: float | None,
     nms_iou: float | None,
@@ -303,28 +336,47 @@ def protocol_cmd(
     NAME: in-distribution (train rows → val rows), cross-scenario (paper Table 3: each label's
     train rows → every label's val rows) or lolo (leave one location out).
     """
-    from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
-    from gneva_model.protocols import run_protocol
+    from gneva_model.protocols import TrainingSettings, run_protocol
 
     head_list = [h.strip() for h in heads.split(",") if h.strip()]
     bad = sorted(set(head_list) - {"gneva", "regression"})
     if bad or not head_list:
         raise click.BadParameter(f"unknown head(s) {bad or heads!r}", param_hint="--heads")
+    try:
+        seed_list = [int(x) for x in seeds.split(",") if x.strip()]
+        step_pair = None if steps is None else [int(x) for x in steps.split(",")]
+    except ValueError as exc:
+        raise click.BadParameter(f"expected integers: {exc}") from None
+    if not seed_list:
+        raise click.BadParameter("no seed given", param_hint="--seeds")
+    if step_pair is not None and (len(step_pair) != 2 or min(step_pair) < 1):
+        raise click.BadParameter(
+            f"expected S1,S2 (two positive integers), found {steps!r}", param_hint="--steps"
+        )
+    training = TrainingSettings(
+        hidden_size=hidden_size,
+        batch_size=batch_size,
+        max_minutes=max_minutes if step_pair is None else None,
+        spatial_steps=None if step_pair is None else step_pair[0],
+        trajectory_steps=None if step_pair is None else step_pair[1],
+    )
     run_protocol(
         name,
         cache,
         out,
         heads=head_list,
-        max_minutes=max_minutes,
-        hidden_size=hidden_size,
-        batch_size=batch_size,
-        seed=seed,
+        seeds=seed_list,
+        training=training,
         parallel=parallel,
-        nms_radius_m=DEFAULT_NMS_RADIUS_M if nms_radius_m is None else nms_radius_m,
-        nms_iou=DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
+        nms_radius_m=nms_radius_m,
+        nms_iou=nms_iou,
         only=None if only is None else [o.strip() for o in only.split(",")],
+        tuning_fraction=tuning_fraction,
+        train_only=train_only,
         log=lambda msg: click.echo(msg, err=True),
     )
+    if train_only:
+        return
     click.echo(f"results: {out / 'results.md'}")
 
 

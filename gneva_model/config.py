@@ -211,6 +211,11 @@ class TrainConfig(_ConfigSection):
             ``None``: epoch-based training.
         trajectory_share: Share of a ``max_minutes`` budget given to stage 2 (the trajectory
             network); stage 1 gets the rest.
+        spatial_steps, trajectory_steps: Equal-steps mode: train each stage for exactly this
+            many optimiser steps (the warm-up + cosine schedule spans them; ``epochs`` is
+            ignored for that stage). Unlike ``max_minutes`` the result does not depend on the
+            machine's load, so comparisons use it (docs/design.md "Training"). ``None``:
+            epochs (or the budget) decide. Cannot be combined with ``max_minutes``.
     """
 
     epochs: int = 36
@@ -229,6 +234,8 @@ class TrainConfig(_ConfigSection):
     checkpoint_every: int = 0
     max_minutes: float | None = None
     trajectory_share: float = 0.15
+    spatial_steps: int | None = None
+    trajectory_steps: int | None = None
 
     SECTION: ClassVar[str] = "train"
 
@@ -269,6 +276,15 @@ class TrainConfig(_ConfigSection):
             math.isfinite(self.max_minutes) and self.max_minutes > 0
         ):
             raise ConfigError(f"train config: max_minutes must be > 0, found {self.max_minutes}")
+        for name in ("spatial_steps", "trajectory_steps"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ConfigError(f"train config: {name} must be >= 1, found {value}")
+            if value is not None and self.max_minutes is not None:
+                raise ConfigError(
+                    f"train config: {name} and max_minutes cannot be combined (equal steps "
+                    "or a wall-clock budget, not both)"
+                )
         if not 0.0 < self.trajectory_share < 1.0:
             raise ConfigError(
                 f"train config: trajectory_share must be in (0, 1), found {self.trajectory_share}"

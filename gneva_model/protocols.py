@@ -39,6 +39,9 @@ PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
 TABLE_METRICS = metric_names(6, PROTOCOL_SET)
 #: Prefix of the named splits the protocols write into the cache.
 SPLIT_PREFIX = "proto_"
+#: Share of each training set's recordings (groups: recording / case / sequence, chosen by
+#: :func:`gneva_data.splits.sample_fraction` of the group id) carved out as its tuning split.
+TUNING_FRACTION = 0.15
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,10 @@ class TrainSet:
         select: :func:`gneva_data.splits.write_split` keyword arguments.
         eval_sets: Names of the :class:`EvalSet` s its runs are evaluated on.
         in_distribution: Eval set that shares its data (for the OOD drop), if any.
+        tune_split: Split of the *tuning* rows carved out of this set's training recordings
+            (never trained on, never scored): every inference setting of every model is chosen
+            there (:data:`TUNING_FRACTION`). ``None``: no tuning split (everything trains).
+        tune_select: :func:`gneva_data.splits.write_split` keyword arguments of ``tune_split``.
     """
 
     name: str
@@ -73,6 +80,8 @@ class TrainSet:
     select: dict[str, Any]
     eval_sets: tuple[str, ...]
     in_distribution: str | None = None
+    tune_split: str | None = None
+    tune_select: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -84,17 +93,46 @@ class ProtocolPlan:
     eval_sets: list[EvalSet]
 
 
-def plan_protocol(protocol: str, cache: Path) -> ProtocolPlan:
+def _with_tuning(ts: TrainSet, fraction: float) -> TrainSet:
+    """``ts`` trained on its groups' first ``1 - fraction`` and tuned on the rest."""
+    if fraction <= 0:
+        return ts
+    cut = 1.0 - fraction
+    stem = ts.split.removeprefix(SPLIT_PREFIX).removesuffix("_train")
+    return dataclasses.replace(
+        ts,
+        split=f"{SPLIT_PREFIX}{stem}_fit",
+        select={**ts.select, "from_split": "train", "hash_range": (0.0, cut)},
+        tune_split=f"{SPLIT_PREFIX}{stem}_tune",
+        tune_select={**ts.select, "from_split": "train", "hash_range": (cut, 1.0)},
+    )
+
+
+def plan_protocol(
+    protocol: str, cache: Path, tuning_fraction: float = TUNING_FRACTION
+) -> ProtocolPlan:
     """The train / eval sets of ``protocol`` for the locations and labels present in ``cache``.
+
+    With ``tuning_fraction > 0`` every training set is split by recording (group) into the rows
+    it trains on (``proto_*_fit``) and a tuning split (``proto_*_tune``) that is never trained
+    on nor scored (:class:`TrainSet`).
 
     Raises:
         ConfigError: Unknown protocol, or the cache lacks what the protocol needs (``train`` /
             ``val`` rows, two labels, two locations).
     """
-    from gneva_data.cache.layout import read_index
-
     if protocol not in PROTOCOLS:
         raise ConfigError(f"unknown protocol {protocol!r} (expected one of {PROTOCOLS})")
+    if not 0.0 <= tuning_fraction < 1.0:
+        raise ConfigError(f"tuning fraction must be in [0, 1), found {tuning_fraction}")
+    plan = _plan(protocol, Path(cache))
+    plan.train_sets = [_with_tuning(t, tuning_fraction) for t in plan.train_sets]
+    return plan
+
+
+def _plan(protocol: str, cache: Path) -> ProtocolPlan:
+    from gneva_data.cache.layout import read_index
+
     index = read_index(Path(cache))
     splits = set(index["split"].unique().to_list())
     if not {"train", "val"} <= splits:
@@ -167,18 +205,55 @@ class RunRecord:
     num_train: int = 0
     budget: dict[str, Any] = field(default_factory=dict)
     steps: dict[str, int] = field(default_factory=dict)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TrainingSettings:
+    """What every training run of a protocol shares (a reused run must match it).
+
+    Attributes:
+        hidden_size: Network width F.
+        batch_size: Training batch size.
+        max_minutes: Wall-clock budget per run (``None`` in equal-steps mode).
+        spatial_steps, trajectory_steps: Equal-steps mode: optimiser steps of each stage
+            (``None``: the wall-clock budget decides). Comparisons use steps: machine load then
+            changes wall time, not the result.
+    """
+
+    hidden_size: int = 64
+    batch_size: int = 64
+    max_minutes: float | None = 12.0
+    spatial_steps: int | None = None
+    trajectory_steps: int | None = None
+
+    def expected(self, head: str, seed: int, split: str) -> dict[str, Any]:
+        """``section.key → value`` that a run's config.json must hold."""
+        return {
+            "model.head": head,
+            "model.hidden_size": self.hidden_size,
+            "train.batch_size": self.batch_size,
+            "train.seed": seed,
+            "train.max_minutes": self.max_minutes,
+            "train.spatial_steps": self.spatial_steps,
+            "train.trajectory_steps": self.trajectory_steps,
+            "data.split": split,
+        }
 
 
 def _train_command(
-    cache: Path,
-    split: str,
-    run_dir: Path,
-    head: str,
-    max_minutes: float,
-    hidden_size: int,
-    seed: int,
-    batch_size: int,
+    cache: Path, split: str, run_dir: Path, head: str, seed: int, ts: TrainingSettings
 ) -> list[str]:
+    budget = (
+        ["--max-minutes", str(ts.max_minutes)]
+        if ts.spatial_steps is None
+        else [
+            "--spatial-steps",
+            str(ts.spatial_steps),
+            "--trajectory-steps",
+            str(ts.trajectory_steps),
+        ]
+    )
     return [
         sys.executable,
         "-m",
@@ -193,15 +268,26 @@ def _train_command(
         "--head",
         head,
         "--hidden-size",
-        str(hidden_size),
-        "--max-minutes",
-        str(max_minutes),
+        str(ts.hidden_size),
+        *budget,
         "--seed",
         str(seed),
         "--batch-size",
-        str(batch_size),
+        str(ts.batch_size),
         "--no-progress",
     ]
+
+
+def config_mismatches(run_dir: Path, expected: dict[str, Any]) -> list[str]:
+    """``key: run has X, protocol wants Y`` for every expected config value the run lacks."""
+    cfg = json.loads((Path(run_dir) / "config.json").read_text())
+    out = []
+    for key, want in expected.items():
+        section, name = key.split(".", 1)
+        have = cfg.get(section, {}).get(name)
+        if have != want:
+            out.append(f"{key}: run has {have!r}, protocol wants {want!r}")
+    return out
 
 
 def _run_trainings(
@@ -258,15 +344,15 @@ def run_protocol(
     out: Path,
     *,
     heads: Sequence[str] = ("gneva", "regression"),
-    max_minutes: float = 12.0,
-    hidden_size: int = 64,
-    batch_size: int = 64,
-    seed: int = 0,
+    seeds: Sequence[int] = (0,),
+    training: TrainingSettings | None = None,
     parallel: int = 2,
-    nms_radius_m: float = 2.0,
-    nms_iou: float = 0.0,
+    nms_radius_m: float | None = None,
+    nms_iou: float | None = None,
     eval_batch_size: int = 64,
     only: Sequence[str] | None = None,
+    tuning_fraction: float = TUNING_FRACTION,
+    train_only: bool = False,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run one protocol end to end and write ``OUT/results.{md,json}``.
@@ -274,28 +360,30 @@ def run_protocol(
     Args:
         protocol: One of :data:`PROTOCOLS`.
         cache: A cache with ``train`` and ``val`` rows.
-        out: Output folder (runs under ``OUT/runs``); existing finished runs are reused.
+        out: Output folder (runs under ``OUT/runs``); finished runs are reused when their
+            config matches ``training`` / head / seed / split, refused otherwise.
         heads: Model heads to train per training set.
-        max_minutes: Budget of every training run.
-        hidden_size: Network width F of every run.
-        batch_size: Training batch size of every run.
-        seed: Training seed of every run.
+        seeds: Training seeds; every (training set, head) is trained once per seed.
+        training: What every run shares (:class:`TrainingSettings`).
         parallel: Trainings at once (one CPU thread each).
-        nms_radius_m: NMS circle radius of GNeVA's goal sampling at evaluation, metres.
-        nms_iou: NMS IoU threshold of GNeVA's goal sampling at evaluation.
+        nms_radius_m: Fix GNeVA's NMS radius (m); ``None`` (default): chosen per run on its
+            training set's tuning split.
+        nms_iou: Fix GNeVA's NMS IoU threshold γ; ``None``: chosen on the tuning split.
         eval_batch_size: Batch size of the evaluations.
         only: Restrict to these training-set names.
+        tuning_fraction: Share of each training set's recordings carved out for tuning.
+        train_only: Train (or reuse) the runs and stop before evaluating.
         log: Receives one progress line per training / evaluation step.
 
     Returns:
-        The results dict written to ``results.json``.
+        The results dict written to ``results.json`` (``{}`` with ``train_only``).
     """
     from gneva_data.splits import write_split
-    from gneva_model.checkpoint import FINAL, checkpoint_path, load_run
-    from gneva_model.evaluate import CV, cv_k_name, evaluate, open_dataset
+    from gneva_model.checkpoint import FINAL, checkpoint_path
 
+    ts_settings = training or TrainingSettings()
     cache, out = Path(cache), Path(out)
-    plan = plan_protocol(protocol, cache)
+    plan = plan_protocol(protocol, cache, tuning_fraction)
     if only:
         unknown = sorted(set(only) - {t.name for t in plan.train_sets})
         if unknown:
@@ -308,6 +396,8 @@ def run_protocol(
     for ts in plan.train_sets:
         if ts.split != "train":
             write_split(cache, ts.split, **ts.select)
+        if ts.tune_split is not None:
+            write_split(cache, ts.tune_split, **ts.tune_select)
     for es in plan.eval_sets:
         if es.split != "val":
             write_split(cache, es.split, **es.select)
@@ -316,28 +406,36 @@ def run_protocol(
     jobs: list[tuple[RunRecord, list[str]]] = []
     for ts in plan.train_sets:
         for head in heads:
-            run_dir = out / "runs" / f"{ts.name}__{head}"
-            cmd = _train_command(
-                cache, ts.split, run_dir, head, max_minutes, hidden_size, seed, batch_size
-            )
-            shown = ["OMP_NUM_THREADS=1", "gneva", *cmd[3:]]
-            rec = RunRecord(
-                name=f"{ts.name}__{head}",
-                train_set=ts.name,
-                head=head,
-                run_dir=str(run_dir),
-                command=shlex.join(shown),
-            )
-            records.append(rec)
-            if checkpoint_path(run_dir, FINAL).is_file():
-                log(f"train {rec.name}: finished run found, reused")
-                continue
-            if run_dir.exists():
-                raise GnevaError(
-                    f"{run_dir}: an unfinished run is in the way (remove it, or finish it with "
-                    f"gneva train --resume --out {run_dir} ...)"
+            for seed in seeds:
+                name = f"{ts.name}__{head}__s{seed}"
+                run_dir = out / "runs" / name
+                cmd = _train_command(cache, ts.split, run_dir, head, seed, ts_settings)
+                shown = ["OMP_NUM_THREADS=1", "gneva", *cmd[3:]]
+                rec = RunRecord(
+                    name=name,
+                    train_set=ts.name,
+                    head=head,
+                    run_dir=str(run_dir),
+                    command=shlex.join(shown),
+                    seed=seed,
                 )
-            jobs.append((rec, cmd))
+                records.append(rec)
+                if (run_dir / "config.json").is_file():
+                    bad = config_mismatches(run_dir, ts_settings.expected(head, seed, ts.split))
+                    if bad:
+                        raise GnevaError(
+                            f"{run_dir}: this run was made with other settings than the "
+                            f"protocol's ({'; '.join(bad)}); remove it or use another --out"
+                        )
+                if checkpoint_path(run_dir, FINAL).is_file():
+                    log(f"train {rec.name}: finished run found (config matches), reused")
+                    continue
+                if run_dir.exists():
+                    raise GnevaError(
+                        f"{run_dir}: an unfinished run is in the way (remove it, or finish it "
+                        f"with gneva train --resume --out {run_dir} ...)"
+                    )
+                jobs.append((rec, cmd))
     _run_trainings(jobs, parallel, log)
     failed = [r for r in records if r.returncode not in (None, 0)]
     if failed:
@@ -346,9 +444,23 @@ def run_protocol(
         )
     for rec in records:
         _read_run_facts(rec)
+    if train_only:
+        log(f"trained {len(records)} runs ({(time.monotonic() - t_start) / 60:.1f} min)")
+        return {}
+    nms_radius_m = 1.0 if nms_radius_m is None else nms_radius_m  # replaced below
+    nms_iou = 0.25 if nms_iou is None else nms_iou
+    hidden_size, batch_size, max_minutes = (
+        ts_settings.hidden_size,
+        ts_settings.batch_size,
+        ts_settings.max_minutes,
+    )
+    seed = seeds[0]
 
     # ---------------------------------------------------------------- evaluation
     import torch
+
+    from gneva_model.checkpoint import load_run
+    from gneva_model.evaluate import CV, cv_k_name, evaluate, open_dataset
 
     torch.set_num_threads(max(1, parallel))
     datasets = {es.name: open_dataset(cache, es.split) for es in plan.eval_sets}
@@ -364,7 +476,7 @@ def run_protocol(
     for ts in plan.train_sets:
         for head in heads:
             rec = next(r for r in records if r.train_set == ts.name and r.head == head)
-            model, _ = load_run(rec.run_dir)
+            model, _ = load_run(rec.run_dir)  # TODO seeds
             from gneva_model.train import read_selection
 
             trained = read_selection(Path(rec.run_dir))

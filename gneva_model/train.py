@@ -559,7 +559,7 @@ def _fit(
             STAGE_SPATIAL,
             tc.epochs,
             spatial_state,
-            total_steps=None if budget is None else budget.spatial_steps,
+            total_steps=tc.spatial_steps if budget is None else budget.spatial_steps,
             deadline=None
             if budget is None or resumed_plan
             else t_start + budget.spatial_deadline_s,
@@ -568,7 +568,7 @@ def _fit(
             return out
     else:
         ctx.global_step = int(traj_state["global_step"])
-    traj_steps: int | None = None
+    traj_steps: int | None = tc.trajectory_steps
     traj_deadline: float | None = None
     if budget is not None:
         traj_steps = budget.trajectory_steps
