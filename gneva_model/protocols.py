@@ -19,7 +19,9 @@ and ``gneva train`` refuses ``val`` / ``test`` rows). Results go to ``OUT/result
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import math
 import os
 import platform
 import shlex
@@ -31,8 +33,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import polars as pl
+
 from gneva_data.errors import ConfigError, GnevaError
+from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
 from gneva_model.metrics import MATRIX_METRIC, PROTOCOL_SET, metric_names
+from gneva_model.tuning import InferenceSettings
 
 PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
 #: Metrics shown in the protocol tables (K = 6; the ``protocol`` set of METRIC_TEMPLATES).
@@ -206,6 +213,7 @@ class RunRecord:
     budget: dict[str, Any] = field(default_factory=dict)
     steps: dict[str, int] = field(default_factory=dict)
     seed: int = 0
+    inference: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -447,55 +455,15 @@ def run_protocol(
     if train_only:
         log(f"trained {len(records)} runs ({(time.monotonic() - t_start) / 60:.1f} min)")
         return {}
-    nms_radius_m = 1.0 if nms_radius_m is None else nms_radius_m  # replaced below
-    nms_iou = 0.25 if nms_iou is None else nms_iou
-    hidden_size, batch_size, max_minutes = (
-        ts_settings.hidden_size,
-        ts_settings.batch_size,
-        ts_settings.max_minutes,
+    fixed = None
+    if nms_radius_m is not None or nms_iou is not None:
+        fixed = InferenceSettings(
+            DEFAULT_NMS_RADIUS_M if nms_radius_m is None else nms_radius_m,
+            DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
+        )
+    evaluation = _evaluate_protocol(
+        plan, cache, out, records, fixed=fixed, batch_size=eval_batch_size, log=log
     )
-    seed = seeds[0]
-
-    # ---------------------------------------------------------------- evaluation
-    import torch
-
-    from gneva_model.checkpoint import load_run
-    from gneva_model.evaluate import CV, cv_k_name, evaluate, open_dataset
-
-    torch.set_num_threads(max(1, parallel))
-    datasets = {es.name: open_dataset(cache, es.split) for es in plan.eval_sets}
-    results: dict[str, dict[str, dict[str, Any]]] = {}  # eval set -> model row -> metrics
-    counts = {name: len(ds) for name, ds in datasets.items()}
-    needed = {n for ts in plan.train_sets for n in ts.eval_sets}
-    for name in sorted(needed):
-        log(f"eval baselines on {name} (n = {counts[name]})")
-        res = evaluate(None, datasets[name], batch_size=eval_batch_size, progress=False)
-        results.setdefault(name, {})
-        results[name][CV] = res.models[CV]["all"]
-        results[name][cv_k_name(6)] = res.models[cv_k_name(6)]["all"]
-    for ts in plan.train_sets:
-        for head in heads:
-            rec = next(r for r in records if r.train_set == ts.name and r.head == head)
-            model, _ = load_run(rec.run_dir)  # TODO seeds
-            from gneva_model.train import read_selection
-
-            trained = read_selection(Path(rec.run_dir))
-            for name in ts.eval_sets:
-                log(f"eval {rec.name} on {name}")
-                res = evaluate(
-                    model,
-                    datasets[name],
-                    batch_size=eval_batch_size,
-                    radius_m=nms_radius_m,
-                    iou_threshold=nms_iou,
-                    progress=False,
-                    baselines={},
-                    name=rec.name,
-                    trained_ids=trained,
-                )
-                if res.num_seen_in_training:
-                    raise GnevaError(f"{rec.name}: {res.warnings[0]} ({name})")
-                results[name][rec.name] = res.models[rec.name]["all"]
     total_s = time.monotonic() - t_start
     payload = {
         "protocol": protocol,
@@ -503,19 +471,24 @@ def run_protocol(
         "machine": machine_description(),
         "settings": {
             "heads": list(heads),
-            "max_minutes": max_minutes,
-            "hidden_size": hidden_size,
-            "batch_size": batch_size,
-            "seed": seed,
+            "seeds": list(seeds),
+            **dataclasses.asdict(ts_settings),
             "parallel": parallel,
-            "nms_radius_m": nms_radius_m,
-            "nms_iou": nms_iou,
+            "tuning_fraction": tuning_fraction,
+            "inference": "fixed" if fixed else "tuned on each training set's tuning split",
+            **({"fixed_inference": fixed.to_json()} if fixed else {}),
         },
         "train_sets": [dataclasses.asdict(t) for t in plan.train_sets],
-        "eval_sets": [{**dataclasses.asdict(e), "n": counts[e.name]} for e in plan.eval_sets],
+        "eval_sets": [
+            {**dataclasses.asdict(e), "n": evaluation.counts[e.name]} for e in plan.eval_sets
+        ],
         "runs": [dataclasses.asdict(r) for r in records],
-        "results": results,
-        "ood_drop": ood_drops(plan, results, heads),
+        "results": evaluation.mean_rows,
+        "results_std": evaluation.std_rows,
+        "results_per_seed": evaluation.seed_rows,
+        "comparisons": evaluation.comparisons,
+        "ood_drop": ood_drops(plan, evaluation.mean_rows, heads),
+        "ood_drop_intervals": evaluation.drop_intervals,
         "total_wall_s": round(total_s, 1),
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -523,6 +496,302 @@ def run_protocol(
     (out / "results.md").write_text(results_markdown(payload))
     log(f"wrote {out / 'results.md'} ({total_s / 60:.1f} min)")
     return payload
+
+
+#: Metrics compared with paired bootstrap intervals (GNeVA − comparator).
+COMPARED_METRICS = (MATRIX_METRIC, "MR6_argoverse", "MR6_interaction")
+#: The row names of the two heads' means over seeds: ``{train set}__{head}``.
+EVAL_DIR = "evals"
+
+
+@dataclass
+class ProtocolEvaluation:
+    """What :func:`_evaluate_protocol` computes.
+
+    Attributes:
+        counts: Eval set → scored scenes.
+        mean_rows: Eval set → row (``{train set}__{head}`` or a baseline) → metric → mean over
+            seeds (baselines: their value).
+        std_rows: The same with the standard deviation over seeds.
+        seed_rows: Eval set → run name → metric → value.
+        comparisons: GNeVA − comparator intervals: one dict per (train set, eval set, metric).
+        drop_intervals: Relative OOD drop intervals per eval set (cross-scenario).
+        tuning: Run name → :class:`gneva_model.tuning.TuningResult` JSON.
+    """
+
+    counts: dict[str, int]
+    mean_rows: dict[str, dict[str, dict[str, Any]]]
+    std_rows: dict[str, dict[str, dict[str, Any]]]
+    seed_rows: dict[str, dict[str, dict[str, Any]]]
+    comparisons: list[dict[str, Any]]
+    drop_intervals: list[dict[str, Any]]
+    tuning: dict[str, Any]
+
+
+def _run_settings(
+    rec: RunRecord,
+    ts: TrainSet,
+    cache: Path,
+    out: Path,
+    model: Any,
+    fixed: InferenceSettings | None,
+    batch_size: int,
+    log: Callable[[str], None],
+) -> tuple[InferenceSettings, dict[str, Any] | None]:
+    """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached)."""
+    from gneva_model.evaluate import open_dataset
+    from gneva_model.tuning import TuningResult, tune
+
+    has_density = rec.head == "gneva"
+    if fixed is not None:
+        return (fixed if has_density else InferenceSettings(None, None)), None
+    if ts.tune_split is None:
+        raise ConfigError(
+            f"{ts.name}: no tuning split (tuning fraction 0): pass fixed NMS settings"
+        )
+    path = out / EVAL_DIR / f"{rec.name}__tuning.json"
+    if path.is_file():
+        result = TuningResult.from_json(json.loads(path.read_text()))
+    else:
+        log(f"tune {rec.name} on {ts.tune_split}")
+        result = tune(
+            model,
+            open_dataset(cache, ts.tune_split),
+            has_density=has_density,
+            batch_size=batch_size,
+            split=ts.tune_split,
+        )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result.to_json(), indent=1) + "\n")
+    return result.settings, result.to_json()
+
+
+def _scores(
+    out: Path,
+    key: str,
+    settings: dict[str, Any],
+    compute: Callable[[], tuple[list[str], dict[str, np.ndarray]]],
+) -> pl.DataFrame:
+    """Per-scene scores (``sample_id`` + metric columns), cached in ``OUT/evals/KEY.parquet``.
+
+    The cache is used when its sidecar records the same ``settings`` and metric names.
+    """
+    from gneva_model.metrics import metric_names
+
+    names = sorted(metric_names(6))
+    path, meta = out / EVAL_DIR / f"{key}.parquet", out / EVAL_DIR / f"{key}.json"
+    want = {"settings": settings, "metrics": names}
+    if path.is_file() and meta.is_file() and json.loads(meta.read_text()) == want:
+        return pl.read_parquet(path)
+    ids, per = compute()
+    frame = pl.DataFrame(
+        {"sample_id": ids, **{m: np.asarray(v, np.float64) for m, v in per.items()}}
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frame.write_parquet(path)
+    meta.write_text(json.dumps(want) + "\n")
+    return frame
+
+
+def _evaluate_protocol(
+    plan: ProtocolPlan,
+    cache: Path,
+    out: Path,
+    records: list[RunRecord],
+    *,
+    fixed: InferenceSettings | None,
+    batch_size: int,
+    log: Callable[[str], None],
+) -> ProtocolEvaluation:
+    """Tune, score every run on its eval sets, aggregate seeds, compute the intervals."""
+    import torch
+
+    from gneva_model.checkpoint import load_run
+    from gneva_model.evaluate import CV, cv_k_name, evaluate, open_dataset
+    from gneva_model.train import read_selection
+
+    torch.set_num_threads(1)
+    datasets = {es.name: open_dataset(cache, es.split) for es in plan.eval_sets}
+    counts = {name: len(ds) for name, ds in datasets.items()}
+    units = {
+        name: dict(
+            zip(
+                ds.index["sample_id"].to_list(),
+                [_unit(g) for g in ds.index["group_id"].cast(pl.Utf8).to_list()],
+            )
+        )
+        for name, ds in datasets.items()
+    }
+    scores: dict[str, dict[str, pl.DataFrame]] = {}  # eval set -> row -> per-scene scores
+    needed = sorted({n for ts in plan.train_sets for n in ts.eval_sets})
+    for name in needed:
+
+        def base(name: str = name) -> tuple[list[str], dict[str, np.ndarray]]:
+            log(f"eval baselines on {name} (n = {counts[name]})")
+            res = evaluate(None, datasets[name], batch_size=batch_size, progress=False)
+            return res.sample_ids, {
+                f"{m}|{k}": v for m in (CV, cv_k_name(6)) for k, v in res.per_sample[m].items()
+            }
+
+        frame = _scores(out, f"baselines__{name}", {}, base)
+        for m in (CV, cv_k_name(6)):
+            cols = [c for c in frame.columns if c.startswith(f"{m}|")]
+            scores.setdefault(name, {})[m] = frame.select(
+                "sample_id", *[pl.col(c).alias(c.split("|", 1)[1]) for c in cols]
+            )
+    tuning: dict[str, Any] = {}
+    seed_scores: dict[str, dict[str, pl.DataFrame]] = {}
+    for rec in records:
+        ts = next(t for t in plan.train_sets if t.name == rec.train_set)
+        model, _ = load_run(rec.run_dir)
+        settings, tried = _run_settings(rec, ts, cache, out, model, fixed, batch_size, log)
+        if tried is not None:
+            tuning[rec.name] = tried
+        rec.inference = settings.to_json()
+        trained = read_selection(Path(rec.run_dir))
+        for name in ts.eval_sets:
+            compute = functools.partial(
+                _score_run, rec, model, settings, trained, datasets[name], name, batch_size, log
+            )
+            seed_scores.setdefault(name, {})[rec.name] = _scores(
+                out, f"{rec.name}__{name}", settings.to_json(), compute
+            )
+    return _aggregate(plan, records, scores, seed_scores, units, counts, tuning)
+
+
+def _score_run(
+    rec: RunRecord,
+    model: Any,
+    settings: InferenceSettings,
+    trained: set[str] | None,
+    dataset: Any,
+    name: str,
+    batch_size: int,
+    log: Callable[[str], None],
+) -> tuple[list[str], dict[str, np.ndarray]]:
+    """Per-scene scores of one run on one eval set with its inference settings."""
+    from gneva_model.evaluate import evaluate, gneva_predictor
+    from gneva_model.tuning import tempered
+
+    log(f"eval {rec.name} on {name} ({settings.to_json()})")
+    pred = gneva_predictor(
+        model,
+        radius_m=DEFAULT_NMS_RADIUS_M if settings.nms_radius_m is None else settings.nms_radius_m,
+        iou_threshold=settings.nms_iou or 0.0,
+    )
+    res = evaluate(
+        None,
+        dataset,
+        batch_size=batch_size,
+        predictor=tempered(pred, settings.confidence_temperature),
+        progress=False,
+        baselines={},
+        name=rec.name,
+        trained_ids=trained,
+    )
+    if res.num_seen_in_training:
+        raise GnevaError(f"{rec.name}: {res.warnings[0]} ({name})")
+    return res.sample_ids, res.per_sample[rec.name]
+
+
+def _unit(group_id: str) -> str:
+    """The recording / case / sequence of a group id, without its split component."""
+    parts = group_id.split("/")
+    return "/".join(parts[:1] + parts[2:]) if len(parts) > 2 else group_id
+
+
+def _means(frame: pl.DataFrame) -> dict[str, float]:
+    out = {}
+    for c in frame.columns:
+        if c != "sample_id":
+            v = frame[c].drop_nulls().to_numpy()
+            v = v[np.isfinite(v)]
+            out[c] = float(v.mean()) if v.size else math.nan
+    return out
+
+
+def _aggregate(
+    plan: ProtocolPlan,
+    records: list[RunRecord],
+    scores: dict[str, dict[str, pl.DataFrame]],
+    seed_scores: dict[str, dict[str, pl.DataFrame]],
+    units: dict[str, dict[str, str]],
+    counts: dict[str, int],
+    tuning: dict[str, Any],
+) -> ProtocolEvaluation:
+    from gneva_model.intervals import mean_std, paired_difference, relative_drop_difference
+
+    mean_rows: dict[str, dict[str, dict[str, Any]]] = {}
+    std_rows: dict[str, dict[str, dict[str, Any]]] = {}
+    seed_rows: dict[str, dict[str, dict[str, Any]]] = {}
+    avg: dict[str, dict[str, pl.DataFrame]] = {}  # eval set -> row -> seed-averaged scores
+    for name, rows in scores.items():
+        for row, frame in rows.items():
+            mean_rows.setdefault(name, {})[row] = {**_means(frame), "count": frame.height}
+    for name, runs in seed_scores.items():
+        groups: dict[str, list[str]] = {}
+        for rec in records:
+            if rec.name in runs:
+                groups.setdefault(f"{rec.train_set}__{rec.head}", []).append(rec.name)
+                seed_rows.setdefault(name, {})[rec.name] = _means(runs[rec.name])
+        for row, names in groups.items():
+            per_seed = [seed_rows[name][n] for n in names]
+            metrics = per_seed[0].keys()
+            stats = {m: mean_std([d[m] for d in per_seed]) for m in metrics}
+            mean_rows[name][row] = {
+                **{m: v[0] for m, v in stats.items()},
+                "count": runs[names[0]].height,
+                "seeds": len(names),
+            }
+            std_rows.setdefault(name, {})[row] = {m: v[1] for m, v in stats.items()}
+            stacked = pl.concat([runs[n] for n in names]).group_by("sample_id").mean()
+            avg.setdefault(name, {})[row] = stacked.sort("sample_id")
+    comparisons: list[dict[str, Any]] = []
+    for ts in plan.train_sets:
+        for name in ts.eval_sets:
+            a = avg.get(name, {}).get(f"{ts.name}__gneva")
+            b = avg.get(name, {}).get(f"{ts.name}__regression")
+            if a is None or b is None:
+                continue
+            joined = a.join(b, on="sample_id", suffix="__b")
+            groups_ = [units[name][s] for s in joined["sample_id"].to_list()]
+            for metric in COMPARED_METRICS:
+                iv = paired_difference(
+                    joined[metric].to_numpy(), joined[f"{metric}__b"].to_numpy(), groups_
+                )
+                comparisons.append(
+                    {"train_set": ts.name, "eval_set": name, "metric": metric, **iv.to_json()}
+                )
+    drops: list[dict[str, Any]] = []
+    if plan.protocol == "cross-scenario":
+        for es in plan.eval_sets:
+            own = next((t for t in plan.train_sets if t.in_distribution == es.name), None)
+            rows = avg.get(es.name, {})
+            for other in plan.train_sets:
+                if own is None or other is own:
+                    continue
+                keys = [
+                    f"{t}__{h}" for t in (other.name, own.name) for h in ("gneva", "regression")
+                ]
+                if not all(k in rows for k in keys):
+                    continue
+                frames = [rows[k].select("sample_id", MATRIX_METRIC) for k in keys]
+                j = frames[0]
+                for i, f in enumerate(frames[1:], 1):
+                    j = j.join(f, on="sample_id", suffix=f"__{i}")
+                cols = [MATRIX_METRIC, *[f"{MATRIX_METRIC}__{i}" for i in (1, 2, 3)]]
+                ood_g, ood_r, id_g, id_r = (j[c].to_numpy() for c in cols)
+                groups_ = [units[es.name][s] for s in j["sample_id"].to_list()]
+                dg, dr, diff = relative_drop_difference(ood_g, id_g, ood_r, id_r, groups_)
+                drops.append(
+                    {
+                        "direction": f"{other.name}→{es.name}",
+                        "gneva": dg.to_json(),
+                        "regression": dr.to_json(),
+                        "gneva_minus_regression": diff.to_json(),
+                    }
+                )
+    return ProtocolEvaluation(counts, mean_rows, std_rows, seed_rows, comparisons, drops, tuning)
 
 
 def ood_drops(
@@ -562,19 +831,40 @@ def _f(v: Any) -> str:
     return "—" if v is None or v != v else f"{v:.3f}"
 
 
+def _pm(mean: Any, std: Any) -> str:
+    if std is None or std != std:
+        return _f(mean)
+    return f"{_f(mean)} ± {std:.3f}"
+
+
+def _ci(iv: dict[str, Any], pct: bool = False) -> str:
+    fmt = (lambda v: f"{v:+.1%}") if pct else (lambda v: f"{v:+.3f}")
+    mark = " *" if iv["excludes_zero"] else ""
+    return f"{fmt(iv['estimate'])} [{fmt(iv['low'])}, {fmt(iv['high'])}]{mark}"
+
+
+def _budget_text(s: dict[str, Any]) -> str:
+    if s.get("spatial_steps") is not None:
+        return f"equal steps: {s['spatial_steps']} + {s['trajectory_steps']} (stage 1 + stage 2)"
+    return f"`--max-minutes {s.get('max_minutes')}`"
+
+
 def results_markdown(payload: dict[str, Any]) -> str:
     """The protocol's results as markdown tables (one per eval set), plus runs and commands."""
     s = payload["settings"]
+    seeds = s.get("seeds", [s.get("seed", 0)])
     lines = [
         f"## Protocol `{payload['protocol']}`",
         "",
         f"Machine: {payload['machine']}. Cache: `{payload['cache']}`. Every run: "
-        f"`--max-minutes {s['max_minutes']}`, hidden {s['hidden_size']}, batch {s['batch_size']}, "
-        f"seed {s['seed']}, one torch thread, {s['parallel']} runs at a time. GNeVA goals: NMS "
-        f"r = {s['nms_radius_m']} m, γ = {s['nms_iou']}. Total wall time "
-        f"{payload['total_wall_s'] / 60:.1f} min.",
+        f"{_budget_text(s)}, hidden {s['hidden_size']}, batch {s['batch_size']}, seeds "
+        f"{', '.join(map(str, seeds))}, one torch thread, {s['parallel']} runs at a time. "
+        f"Inference: {s.get('inference', '')}. Total wall time "
+        f"{payload['total_wall_s'] / 60:.1f} min. Model rows are means ± standard deviation "
+        "over seeds.",
         "",
     ]
+    std = payload.get("results_std", {})
     for es in payload["eval_sets"]:
         rows = payload["results"].get(es["name"], {})
         if not rows:
@@ -588,8 +878,22 @@ def results_markdown(payload: dict[str, Any]) -> str:
         ]
         for name, m in rows.items():
             ratio = m.get(MATRIX_METRIC) / cv_fde if cv_fde else None
-            cells = [_f(m.get(k)) for k in TABLE_METRICS]
+            sd = std.get(es["name"], {}).get(name, {})
+            cells = [_pm(m.get(k), sd.get(k)) for k in TABLE_METRICS]
             lines.append(f"| {name} | " + " | ".join(cells) + f" | {_f(ratio)} |")
+        lines.append("")
+    if payload.get("comparisons"):
+        lines += [
+            "### GNeVA − comparator (seed-averaged per scene; paired bootstrap 95 % interval "
+            "over scenes grouped by recording; * = excludes 0)",
+            "",
+            "| trained on | evaluated on | metric | GNeVA − comparator [95 % CI] | recordings |",
+            "|---|---|---|---:|---:|",
+        ]
+        for c in payload["comparisons"]:
+            lines.append(
+                f"| {c['train_set']} | {c['eval_set']} | {c['metric']} | {_ci(c)} | {c['groups']} |"
+            )
         lines.append("")
     if payload.get("ood_drop"):
         lines += [f"### Relative OOD drop of {MATRIX_METRIC}, (OOD − ID) / ID", ""]
@@ -598,16 +902,30 @@ def results_markdown(payload: dict[str, Any]) -> str:
         for head, d in payload["ood_drop"].items():
             lines.append(f"| {head} | " + " | ".join(f"{v:+.1%}" for v in d.values()) + " |")
         lines.append("")
+    if payload.get("ood_drop_intervals"):
+        lines += [
+            "| direction | GNeVA drop | comparator drop | GNeVA − comparator [95 % CI] |",
+            "|---|---:|---:|---:|",
+        ]
+        for d in payload["ood_drop_intervals"]:
+            lines.append(
+                f"| {d['direction']} | {_ci(d['gneva'], True)} | {_ci(d['regression'], True)} | "
+                f"{_ci(d['gneva_minus_regression'], True)} |"
+            )
+        lines.append("")
     lines += [
         "### Runs",
         "",
-        "| run | train n | stage-1 steps | stage-2 steps | wall s | command |",
-        "|---|---:|---:|---:|---:|---|",
+        "| run | train n | stage-1 steps | stage-2 steps | wall s | inference (tuned) | command |",
+        "|---|---:|---:|---:|---:|---|---|",
     ]
     for r in payload["runs"]:
+        inf = r.get("inference") or {}
+        inf_text = ", ".join(f"{k} {v}" for k, v in inf.items() if v is not None)
         lines.append(
             f"| {r['name']} | {r['num_train']} | {r['steps'].get('spatial', 0)} | "
-            f"{r['steps'].get('trajectory', 0)} | {r['wall_s']:.0f} | `{r['command']}` |"
+            f"{r['steps'].get('trajectory', 0)} | {r['wall_s']:.0f} | {inf_text} | "
+            f"`{r['command']}` |"
         )
     lines.append("")
     return "\n".join(lines)

@@ -9,7 +9,7 @@ from pathlib import Path
 import polars as pl
 import pytest
 
-from gneva_data.errors import ConfigError
+from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.splits import select_samples
 from gneva_model.protocols import PROTOCOLS, plan_protocol, run_protocol
 
@@ -77,16 +77,47 @@ def test_unknown_protocol_and_missing_val_rows(cache: Path, tmp_path: Path) -> N
         plan_protocol("in-distribution", only_train)
 
 
+def test_tuning_split_is_carved_from_the_training_recordings(cache: Path) -> None:
+    """fit ∪ tune = the training set's rows; fit, tune and every eval set share no recording."""
+    index = pl.read_parquet(cache / "index.parquet")
+    untuned = {
+        t.name: t for t in plan_protocol("cross-scenario", cache, tuning_fraction=0.0).train_sets
+    }
+    for ts in plan_protocol("cross-scenario", cache).train_sets:
+        assert ts.tune_split is not None and ts.split.endswith("_fit")
+        fit = _rows(cache, ts.select)
+        tune = _rows(cache, ts.tune_select)
+        whole = _rows(cache, untuned[ts.name].select)
+        assert fit.height and tune.height
+        assert sorted(fit["sample_id"].to_list() + tune["sample_id"].to_list()) == sorted(
+            whole["sample_id"].to_list()
+        )
+        fit_groups = set(fit.join(index, on="sample_id")["group_id"])
+        tune_groups = set(tune.join(index, on="sample_id")["group_id"])
+        assert not fit_groups & tune_groups
+        assert set(tune.join(index, on="sample_id")["split"]) == {"train"}
+
+
+def test_bad_tuning_fraction(cache: Path) -> None:
+    with pytest.raises(ConfigError, match="tuning fraction"):
+        plan_protocol("in-distribution", cache, tuning_fraction=1.0)
+
+
 @pytest.mark.slow
 def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None:
+    from gneva_model.protocols import TrainingSettings
+
     out = tmp_path / "proto"
+    training = TrainingSettings(
+        hidden_size=16, max_minutes=None, spatial_steps=6, trajectory_steps=3
+    )
     payload = run_protocol(
         "cross-scenario",
         cache,
         out,
         heads=("gneva", "regression"),
-        max_minutes=0.1,
-        hidden_size=16,
+        seeds=(0, 1),
+        training=training,
         parallel=2,
         log=lambda _: None,
     )
@@ -95,11 +126,33 @@ def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None
     for name in ("intersection_val", "roundabout_val"):
         rows = results["results"][name]
         assert {"constant_velocity", "constant_velocity_k6"} <= set(rows)
-        for run in ("intersection__gneva", "roundabout__regression"):
-            assert rows[run]["count"] > 0 and rows[run]["minFDE6"] > 0
-    assert set(payload["ood_drop"]) == {"gneva", "regression"}
-    assert len(payload["ood_drop"]["gneva"]) == 2
-    md = (out / "results.md").read_text()
-    assert "Relative OOD drop" in md and "gneva train --cache" in md
+        for row in ("intersection__gneva", "roundabout__regression"):
+            assert rows[row]["count"] > 0 and rows[row]["minFDE6"] > 0 and rows[row]["seeds"] == 2
+            per_seed = [
+                results["results_per_seed"][name][f"{row}__s{s}"]["minFDE6"] for s in (0, 1)
+            ]
+            assert rows[row]["minFDE6"] == pytest.approx(sum(per_seed) / 2)
+    # every run's inference settings were chosen on its own tuning split
     for r in results["runs"]:
-        assert r["returncode"] == 0 and r["steps"]["spatial"] >= 1 and r["num_train"] > 0
+        assert r["returncode"] == 0 and r["steps"] == {"spatial": 6, "trajectory": 3}
+        tuned = json.loads((out / "evals" / f"{r['name']}__tuning.json").read_text())
+        assert tuned["split"] == f"proto_{r['train_set']}_tune"
+        assert (tuned["settings"]["nms_radius_m"] is None) == (r["head"] == "regression")
+    assert {c["metric"] for c in payload["comparisons"]} == {
+        "minFDE6",
+        "MR6_argoverse",
+        "MR6_interaction",
+    }
+    for c in payload["comparisons"]:
+        assert c["low"] <= c["estimate"] <= c["high"]
+    assert len(payload["ood_drop_intervals"]) == 2
+    md = (out / "results.md").read_text()
+    assert "Relative OOD drop" in md and "gneva train --cache" in md and "95 %" in md
+    # a rerun reuses everything; other settings are refused, not silently reused
+    again = run_protocol(
+        "cross-scenario", cache, out, seeds=(0, 1), training=training, log=lambda _: None
+    )
+    assert again["results"] == payload["results"]
+    other = TrainingSettings(hidden_size=16, max_minutes=None, spatial_steps=7, trajectory_steps=3)
+    with pytest.raises(GnevaError, match="other settings"):
+        run_protocol("cross-scenario", cache, out, seeds=(0,), training=other, log=lambda _: None)

@@ -1,0 +1,254 @@
+"""Inference settings chosen on a tuning split, never on scored rows (docs/design.md "Protocols").
+
+Every model gets its knobs tried on the tuning rows of its own training set (recordings carved
+out of the training recordings: never trained on, never scored):
+
+* GNeVA: the NMS goal sampling (radius r, IoU threshold γ) over :data:`NMS_GRID`, chosen by
+  minFDE6 (the knob moves the goals), then a confidence temperature over
+  :data:`TEMPERATURE_GRID`, chosen by brier-minFDE6 (the knob only re-weights the K goals).
+* The point-estimate comparator has no goal-sampling knob; it gets the confidence temperature
+  with as many tries as GNeVA gets in total (:data:`COMPARATOR_TEMPERATURE_GRID`).
+
+The temperature ``t`` re-weights the K confidences ``c_k`` as ``c_k^{1/t} / Σ_j c_j^{1/t}``
+(``softmax(log c / t)``: the same as dividing the logits by ``t``); slots with confidence 0 stay 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from gneva_model.metrics import MATRIX_METRIC
+
+#: GNeVA's NMS settings tried on the tuning split: (radius m, IoU γ).
+NMS_GRID: tuple[tuple[float, float], ...] = tuple(
+    (r, g) for r in (1.0, 1.5, 2.0) for g in (0.0, 0.25, 0.5)
+)
+#: Confidence temperatures tried for GNeVA (after the NMS choice).
+TEMPERATURE_GRID: tuple[float, ...] = (0.25, 0.5, 0.7, 0.85, 1.0, 1.2, 1.5, 2.0, 3.0)
+#: Confidence temperatures tried for the comparator: as many tries as GNeVA's two grids.
+COMPARATOR_TEMPERATURE_GRID: tuple[float, ...] = tuple(
+    float(np.round(v, 3)) for v in np.geomspace(0.2, 5.0, len(NMS_GRID) + len(TEMPERATURE_GRID))
+)
+#: Metric that chooses the goal-sampling knob (lower is better).
+GOAL_CRITERION = MATRIX_METRIC
+#: Metric that chooses the confidence temperature (lower is better).
+CONFIDENCE_CRITERION = "brier-minFDE6"
+#: Tuning rows evaluated per try at most (an evenly spaced subset of the sorted sample ids).
+DEFAULT_MAX_TUNING_SAMPLES = 1500
+
+
+@dataclass(frozen=True)
+class InferenceSettings:
+    """How one run predicts (chosen by :func:`tune` or given).
+
+    Attributes:
+        nms_radius_m: GNeVA's NMS circle radius (m); None for a model without a density.
+        nms_iou: GNeVA's NMS IoU threshold γ; None for a model without a density.
+        confidence_temperature: Temperature of the K confidences (1: as the model gives them).
+    """
+
+    nms_radius_m: float | None
+    nms_iou: float | None
+    confidence_temperature: float = 1.0
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain dict."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> InferenceSettings:
+        """Inverse of :meth:`to_json`."""
+        return cls(**data)
+
+
+@dataclass
+class TuningResult:
+    """The choice and every try.
+
+    Attributes:
+        settings: The chosen settings.
+        tries: One dict per try: the knob values and the criterion's value.
+        num_samples: Tuning rows evaluated per try.
+        split: The tuning split's name.
+    """
+
+    settings: InferenceSettings
+    tries: list[dict[str, Any]] = field(default_factory=list)
+    num_samples: int = 0
+    split: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain dict."""
+        return {
+            "settings": self.settings.to_json(),
+            "tries": self.tries,
+            "num_samples": self.num_samples,
+            "split": self.split,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> TuningResult:
+        """Inverse of :meth:`to_json`."""
+        return cls(
+            settings=InferenceSettings.from_json(data["settings"]),
+            tries=list(data["tries"]),
+            num_samples=int(data["num_samples"]),
+            split=str(data["split"]),
+        )
+
+
+def temper_confidence(conf: np.ndarray, temperature: float) -> np.ndarray:
+    """``softmax(log conf / t)`` over the last axis; zero confidences stay zero.
+
+    Args:
+        conf: (..., K) confidences (rows sum to 1; zeros allowed).
+        temperature: t > 0.
+
+    Raises:
+        ValueError: t is not a positive finite number.
+    """
+    if not (math.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"temperature must be > 0, found {temperature}")
+    conf = np.asarray(conf, np.float64)
+    with np.errstate(divide="ignore"):
+        logc = np.where(conf > 0, np.log(np.maximum(conf, 1e-300)), -np.inf) / temperature
+    top = np.max(np.where(np.isfinite(logc), logc, -np.inf), axis=-1, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    w = np.where(np.isfinite(logc), np.exp(logc - top), 0.0)
+    s = w.sum(-1, keepdims=True)
+    return np.where(s > 0, w / np.where(s > 0, s, 1.0), conf)
+
+
+def _numpy(x: Any) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def tempered(predictor: Callable[[Any], Any], temperature: float) -> Callable[[Any], Any]:
+    """A predictor whose confidences are :func:`temper_confidence` of ``predictor``'s."""
+    from gneva_model.evaluate import SimpleOutput
+
+    if temperature == 1.0:
+        return predictor
+
+    def run(batch: Any) -> Any:
+        out = predictor(batch)
+        nll = getattr(out, "goal_nll", None)
+        return SimpleOutput(
+            trajectories=_numpy(out.trajectories),
+            goal_confidence=temper_confidence(_numpy(out.goal_confidence), temperature),
+            goal_nll=None if nll is None else _numpy(nll),
+        )
+
+    return run
+
+
+def _replay(outputs: list[Any]) -> Callable[[Any], Any]:
+    """A predictor that returns ``outputs`` in order (the batches are replayed in order)."""
+    it = iter(outputs)
+    return lambda _batch: next(it)
+
+
+def tuning_subset(dataset: Any, max_samples: int) -> list[int]:
+    """Evenly spaced positions of at most ``max_samples`` rows of ``dataset``."""
+    n = len(dataset)
+    if n <= max_samples:
+        return list(range(n))
+    return np.linspace(0, n - 1, max_samples).round().astype(int).tolist()
+
+
+def tune(
+    model: torch.nn.Module,
+    dataset: Any,
+    *,
+    has_density: bool,
+    k: int = 6,
+    batch_size: int = 64,
+    max_samples: int = DEFAULT_MAX_TUNING_SAMPLES,
+    split: str = "",
+    nms_grid: Sequence[tuple[float, float]] = NMS_GRID,
+    temperature_grid: Sequence[float] | None = None,
+) -> TuningResult:
+    """Choose a run's inference settings on tuning rows (see the module docstring).
+
+    Args:
+        model: The trained model (GNeVA or the comparator).
+        dataset: The tuning rows (a ``GnevaDataset``); never rows that are scored later.
+        has_density: The model has a goal density (GNeVA): tune its NMS too.
+        k: Number of goals.
+        batch_size: Samples per batch.
+        max_samples: At most this many tuning rows (an evenly spaced subset).
+        split: The tuning split's name (recorded).
+        nms_grid: (radius m, γ) pairs tried for GNeVA.
+        temperature_grid: Temperatures tried; default :data:`TEMPERATURE_GRID` for GNeVA,
+            :data:`COMPARATOR_TEMPERATURE_GRID` for the comparator.
+
+    Returns:
+        The chosen settings and every try.
+    """
+    from gneva_model.evaluate import default_collate, evaluate, gneva_predictor
+
+    model.eval()
+    positions = tuning_subset(dataset, max_samples)
+    collate = default_collate(dataset)
+    batches = [
+        collate([dataset[i] for i in positions[s : s + batch_size]])
+        for s in range(0, len(positions), batch_size)
+    ]
+
+    class _Sized:
+        def __len__(self) -> int:
+            return len(positions)
+
+    sized = _Sized()
+
+    def score(pred: Callable[[Any], Any], metric: str) -> float:
+        res = evaluate(
+            None,
+            sized,
+            batch_size=batch_size,
+            k=k,
+            predictor=pred,
+            baselines={},
+            batches=batches,
+            progress=False,
+            name="tuned",
+        )
+        return float(res.models["tuned"]["all"][metric])
+
+    tries: list[dict[str, Any]] = []
+    radius: float | None = None
+    iou: float | None = None
+    if has_density:
+        best = math.inf
+        for r, g in nms_grid:
+            v = score(gneva_predictor(model, k=k, radius_m=r, iou_threshold=g), GOAL_CRITERION)
+            tries.append({"nms_radius_m": r, "nms_iou": g, GOAL_CRITERION: v})
+            if v < best:
+                best, radius, iou = v, r, g
+    base = gneva_predictor(
+        model, k=k, radius_m=1.0 if radius is None else radius, iou_threshold=iou or 0.0
+    )
+    with torch.no_grad():
+        outputs = [base(b) for b in batches]
+    grid = temperature_grid or (TEMPERATURE_GRID if has_density else COMPARATOR_TEMPERATURE_GRID)
+    best_t, best_v = 1.0, math.inf
+    for t in grid:
+        v = score(tempered(_replay(outputs), t), CONFIDENCE_CRITERION)
+        tries.append({"confidence_temperature": t, CONFIDENCE_CRITERION: v})
+        if v < best_v:
+            best_t, best_v = t, v
+    return TuningResult(
+        settings=InferenceSettings(radius, iou, best_t),
+        tries=tries,
+        num_samples=len(positions),
+        split=split,
+    )
