@@ -176,6 +176,7 @@ def tune(
     split: str = "",
     nms_grid: Sequence[tuple[float, float]] = NMS_GRID,
     temperature_grid: Sequence[float] | None = None,
+    collate_fn: Callable[[list[Any]], Any] | None = None,
 ) -> TuningResult:
     """Choose a run's inference settings on tuning rows (see the module docstring).
 
@@ -190,6 +191,7 @@ def tune(
         nms_grid: (radius m, γ) pairs tried for GNeVA.
         temperature_grid: Temperatures tried; default :data:`TEMPERATURE_GRID` for GNeVA,
             :data:`COMPARATOR_TEMPERATURE_GRID` for the comparator.
+        collate_fn: Batches the rows (default: the dataset's own).
 
     Returns:
         The chosen settings and every try.
@@ -198,7 +200,7 @@ def tune(
 
     model.eval()
     positions = tuning_subset(dataset, max_samples)
-    collate = default_collate(dataset)
+    collate = collate_fn or default_collate(dataset)
     batches = [
         collate([dataset[i] for i in positions[s : s + batch_size]])
         for s in range(0, len(positions), batch_size)

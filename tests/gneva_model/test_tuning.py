@@ -1,0 +1,104 @@
+"""Inference settings chosen on tuning rows (``gneva_model.tuning``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gneva_model.tuning import (
+    COMPARATOR_TEMPERATURE_GRID,
+    CONFIDENCE_CRITERION,
+    GOAL_CRITERION,
+    NMS_GRID,
+    TEMPERATURE_GRID,
+    InferenceSettings,
+    TuningResult,
+    temper_confidence,
+    tune,
+    tuning_subset,
+)
+from tests.gneva_model.test_evaluate import H, T, make_dataset, stack_collate
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.one_of(st.just(0.0), st.floats(1e-4, 1.0)), min_size=2, max_size=8).filter(
+        lambda v: sum(v) > 1e-3
+    ),
+    st.floats(0.05, 20.0),
+)
+def test_tempered_confidences_are_a_distribution_with_the_same_order(
+    raw: list[float], t: float
+) -> None:
+    conf = np.asarray(raw) / sum(raw)
+    out = temper_confidence(conf[None], t)[0]
+    assert out.sum() == pytest.approx(1.0)
+    assert ((out == 0) == (conf == 0)).all()  # zero slots stay zero
+    nz = conf > 0
+    # order of the non-zero slots is kept (ties allowed)
+    order = np.argsort(conf[nz], kind="stable")
+    assert np.all(np.diff(out[nz][order]) >= -1e-12)
+
+
+def test_temperature_one_is_identity_and_extremes() -> None:
+    conf = np.array([[0.5, 0.3, 0.2, 0.0]])
+    np.testing.assert_allclose(temper_confidence(conf, 1.0), conf)
+    np.testing.assert_allclose(temper_confidence(conf, 0.01), [[1.0, 0.0, 0.0, 0.0]], atol=1e-9)
+    np.testing.assert_allclose(
+        temper_confidence(conf, 1e6), [[1 / 3, 1 / 3, 1 / 3, 0.0]], atol=1e-5
+    )
+    # the same as dividing the logits by t
+    logits = np.log(conf[0, :3])
+    want = np.exp(logits / 2.0) / np.exp(logits / 2.0).sum()
+    np.testing.assert_allclose(temper_confidence(conf, 2.0)[0, :3], want)
+    with pytest.raises(ValueError, match="temperature"):
+        temper_confidence(conf, 0.0)
+
+
+def test_comparator_gets_as_many_tries_as_gneva() -> None:
+    assert len(COMPARATOR_TEMPERATURE_GRID) == len(NMS_GRID) + len(TEMPERATURE_GRID)
+    assert 1.0 in TEMPERATURE_GRID  # the model's own confidences are one of the tries
+
+
+def test_tuning_subset_is_even_and_bounded() -> None:
+    assert tuning_subset(list(range(10)), 20) == list(range(10))
+    sub = tuning_subset(list(range(1000)), 5)
+    assert sub == [0, 250, 500, 749, 999]
+
+
+@pytest.mark.parametrize("head", ["gneva", "regression"])
+def test_tune_picks_the_best_try_of_each_knob(head: str) -> None:
+    from gneva_model.config import GnevaConfig
+    from gneva_model.model import build_model
+
+    torch.manual_seed(0)
+    model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T, head=head))
+    data = make_dataset(3, 12)
+    res = tune(model, data, has_density=head == "gneva", batch_size=6, collate_fn=stack_collate)
+    goal_tries = [t for t in res.tries if GOAL_CRITERION in t]
+    temp_tries = [t for t in res.tries if CONFIDENCE_CRITERION in t]
+    if head == "gneva":
+        assert len(goal_tries) == len(NMS_GRID) and len(temp_tries) == len(TEMPERATURE_GRID)
+        best = min(goal_tries, key=lambda t: t[GOAL_CRITERION])
+        assert (res.settings.nms_radius_m, res.settings.nms_iou) == (
+            best["nms_radius_m"],
+            best["nms_iou"],
+        )
+    else:
+        assert not goal_tries and len(temp_tries) == len(COMPARATOR_TEMPERATURE_GRID)
+        assert res.settings.nms_radius_m is None and res.settings.nms_iou is None
+    best_t = min(temp_tries, key=lambda t: t[CONFIDENCE_CRITERION])
+    assert res.settings.confidence_temperature == best_t["confidence_temperature"]
+    assert res.num_samples == 12
+    # the temperature moves brier-minFDE (else tuning it would be pointless)
+    assert len({round(t[CONFIDENCE_CRITERION], 9) for t in temp_tries}) > 1
+    again = TuningResult.from_json(res.to_json())
+    assert again.settings == res.settings and again.tries == res.tries
+
+
+def test_settings_round_trip() -> None:
+    s = InferenceSettings(1.5, 0.25, 0.7)
+    assert InferenceSettings.from_json(s.to_json()) == s
