@@ -380,4 +380,22 @@ def protocol_cmd(
     click.echo(f"results: {out / 'results.md'}")
 
 
-COMMANDS: list[click.Command] = [train_cmd, protocol_cmd]
+@click.command("protocol-curves")
+@click.argument("results", nargs=-1, required=True, type=click.Path(path_type=Path, exists=True))
+@click.option(
+    "--out", type=click.Path(path_type=Path, dir_okay=False), required=True, help="PNG to write."
+)
+@reports_errors
+def protocol_curves_cmd(results: tuple[Path, ...], out: Path) -> None:
+    """Learning curves (minFDE6, MR6_interaction vs steps) from protocol outputs.
+
+    RESULTS: output folders (or results.json files) of the same protocol run with different
+    ``--steps`` budgets.
+    """
+    from gneva_model.protocol_plots import plot_learning_curves, read_results
+
+    path = plot_learning_curves([read_results(r) for r in results], out)
+    click.echo(f"wrote {path}")
+
+
+COMMANDS: list[click.Command] = [train_cmd, protocol_cmd, protocol_curves_cmd]

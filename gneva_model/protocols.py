@@ -494,6 +494,10 @@ def run_protocol(
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=True) + "\n")
     (out / "results.md").write_text(results_markdown(payload))
+    if protocol == "cross-scenario":
+        from gneva_model.protocol_plots import plot_matrix
+
+        plot_matrix(payload, out / "matrix.png")
     log(f"wrote {out / 'results.md'} ({total_s / 60:.1f} min)")
     return payload
 

@@ -148,6 +148,7 @@ def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None
     assert len(payload["ood_drop_intervals"]) == 2
     md = (out / "results.md").read_text()
     assert "Relative OOD drop" in md and "gneva train --cache" in md and "95 %" in md
+    assert (out / "matrix.png").stat().st_size > 1000
     # a rerun reuses everything; other settings are refused, not silently reused
     again = run_protocol(
         "cross-scenario", cache, out, seeds=(0, 1), training=training, log=lambda _: None
