@@ -592,7 +592,9 @@ def _scores(
         {"sample_id": ids, **{m: np.asarray(v, np.float64) for m, v in per.items()}}
     )
     path.parent.mkdir(parents=True, exist_ok=True)
-    frame.write_parquet(path)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    frame.write_parquet(tmp)
+    os.replace(tmp, path)  # another protocol process (--only) may write the same key
     meta.write_text(json.dumps(want) + "\n")
     return frame
 

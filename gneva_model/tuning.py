@@ -31,17 +31,17 @@ NMS_GRID: tuple[tuple[float, float], ...] = tuple(
     (r, g) for r in (1.0, 1.5, 2.0) for g in (0.0, 0.25, 0.5)
 )
 #: Confidence temperatures tried for GNeVA (after the NMS choice).
-TEMPERATURE_GRID: tuple[float, ...] = (0.25, 0.5, 0.7, 0.85, 1.0, 1.2, 1.5, 2.0, 3.0)
+TEMPERATURE_GRID: tuple[float, ...] = (0.1, 0.15, 0.25, 0.35, 0.5, 0.7, 1.0, 1.5, 2.0)
 #: Confidence temperatures tried for the comparator: as many tries as GNeVA's two grids.
 COMPARATOR_TEMPERATURE_GRID: tuple[float, ...] = tuple(
-    float(np.round(v, 3)) for v in np.geomspace(0.2, 5.0, len(NMS_GRID) + len(TEMPERATURE_GRID))
+    float(np.round(v, 3)) for v in np.geomspace(0.05, 5.0, len(NMS_GRID) + len(TEMPERATURE_GRID))
 )
 #: Metric that chooses the goal-sampling knob (lower is better).
 GOAL_CRITERION = MATRIX_METRIC
 #: Metric that chooses the confidence temperature (lower is better).
 CONFIDENCE_CRITERION = "brier-minFDE6"
 #: Tuning rows evaluated per try at most (an evenly spaced subset of the sorted sample ids).
-DEFAULT_MAX_TUNING_SAMPLES = 1500
+DEFAULT_MAX_TUNING_SAMPLES = 1000
 
 
 @dataclass(frozen=True)
