@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -172,16 +173,25 @@ def _eval_matrix(opts: EvalOptions) -> None:
     from gneva_model import evaluate as ev
 
     assert opts.runs is not None and opts.matrix_splits is not None
-    md, table = ev.cross_scenario_matrix(
+    md, table, warnings = ev.cross_scenario_matrix(
         opts.runs,
         opts.cache,
         opts.matrix_splits,
         metric=opts.metric,
+        sampling=opts.sampling,
         batch_size=opts.batch_size,
         history_steps=opts.history_steps,
         progress=opts.progress,
     )
-    _emit(opts, md, lambda: json.dumps({"metric": opts.metric, "matrix": table}, indent=2))
+    for warning in warnings:
+        click.echo(f"warning: {warning}", err=True)
+    sampling = dataclasses.asdict(opts.sampling)
+
+    def to_json() -> str:
+        js = {"metric": opts.metric, "sampling": sampling, "matrix": table, "warnings": warnings}
+        return json.dumps(js, indent=2)
+
+    _emit(opts, md, to_json)
 
 
 def _load_model(opts: EvalOptions) -> tuple[Any, dict[str, Any] | None, set[str] | None]:
@@ -201,15 +211,16 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
     """Evaluate the model and the baselines; print the tables, write --out / --markdown."""
     from gneva_model import evaluate as ev
 
+    sampling = opts.sampling
     result = ev.evaluate(
         model,
         dataset,
         batch_size=opts.batch_size,
         by=opts.by,
         metrics=opts.metrics,
-        k=opts.k,
-        radius_m=opts.nms_radius_m,
-        iou_threshold=opts.nms_iou,
+        k=sampling.k,
+        radius_m=sampling.radius_m,
+        iou_threshold=sampling.iou,
         progress=opts.progress,
         split=opts.split_label,
         trained_ids=trained_ids,
@@ -240,9 +251,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     from gneva_model.submission import iter_predictions, write_submission
 
     if model is not None:
-        predictor = ev.gneva_predictor(
-            model, k=opts.k, radius_m=opts.nms_radius_m, iou_threshold=opts.nms_iou
-        )
+        predictor = ev.sampling_predictor(model, opts.sampling)
     else:
         predictor = ev.baseline_predictors(opts.k, SUBMISSION_FUTURE_STEPS)[ev.cv_k_name(opts.k)]
     paths = write_submission(

@@ -184,6 +184,70 @@ def sample_fraction(key: str) -> float:
     return int.from_bytes(digest[:8], "big") / 2.0**64
 
 
+#: Stem of an INTERACTION raw recording's vehicle file (``vehicle_tracks_NNN``): the unit of a
+#: recording's samples (``GroupUnit.INPUT``), named the same whatever split it was given.
+_RECORDING_STEM = re.compile(r"vehicle_tracks_\d+")
+
+
+def unit_key(group_id: str) -> str:
+    """The independent unit of a sample, without the split it was given: ``group_id`` minus its split.
+
+    ``group_id`` (index column) is ``{dataset}/{split}/{location}/{unit}`` (see
+    ``gneva_data.sources.base.GroupUnit``): the split is the one the unit was *given*, so
+    comparing ``group_id`` (or ``sample_id``, which also holds the split) across a train and an
+    evaluation set can never find a shared unit. The unit key drops it: a raw INTERACTION
+    recording ``interaction/train/LOC/vehicle_tracks_007`` and ``interaction/val/LOC/
+    vehicle_tracks_007`` are the same recording, key ``interaction/LOC/vehicle_tracks_007``; an
+    Argoverse sequence keeps its (file-name) sequence id, e.g. ``argoverse1/PIT/1234``.
+
+    One exception: the cases of INTERACTION's official case files (``LOC_train.csv``,
+    ``LOC_val.csv``) are numbered 1.. per *file*, and the file is per split: case 5 of the train
+    file and case 5 of the val file are different cases, so their key keeps the split
+    (``interaction/LOC/train:5``). (A case file carries no recording id: a recording behind cases
+    of both files cannot be detected from ids.)
+
+    Leak checks (:func:`shared_units`, ``gneva_model.protocols.check_no_overlap``, the
+    training-row warning of ``gneva eval``) compare these keys.
+
+    Raises:
+        ConfigError: ``group_id`` does not have the four components.
+    """
+    parts = str(group_id).split("/", 3)
+    if len(parts) != 4 or not all(parts):
+        raise ConfigError(
+            f"group id {group_id!r}: expected dataset/split/location/unit (index column group_id)"
+        )
+    dataset, split, location, unit = parts
+    if dataset == "interaction" and _RECORDING_STEM.fullmatch(unit) is None:
+        return f"{dataset}/{location}/{split}:{unit}"
+    return f"{dataset}/{location}/{unit}"
+
+
+def unit_keys(index: pl.DataFrame, sample_ids: Iterable[str] | None = None) -> set[str]:
+    """The :func:`unit_key` of every row of ``index`` (or of its rows among ``sample_ids``).
+
+    Raises:
+        ConfigError: the index has no ``group_id`` column.
+    """
+    if "group_id" not in index.columns:
+        raise ConfigError(
+            f"a leak check needs the index column 'group_id' (found {index.columns}); "
+            "read the index with gneva_data.cache.layout.read_index"
+        )
+    if sample_ids is not None:
+        wanted = pl.DataFrame({"sample_id": list(sample_ids)}, schema={"sample_id": pl.String})
+        index = index.join(wanted.unique(), on="sample_id", how="semi")
+    return {unit_key(g) for g in index["group_id"].unique().to_list()}
+
+
+def shared_units(a: pl.DataFrame, b: pl.DataFrame) -> list[str]:
+    """Sorted unit keys (recordings / cases / sequences) that rows of both ``a`` and ``b`` hold.
+
+    Both frames need ``group_id`` (index rows); an empty list means no unit is on both sides.
+    """
+    return sorted(unit_keys(a) & unit_keys(b))
+
+
 def default_split_name(scenario: str | ScenarioLabel | None, from_split: str | None) -> str:
     """``{scenario}_{from_split or 'all'}`` (``all_{...}`` without a scenario)."""
     label = _label_value(scenario) if scenario is not None else "all"

@@ -84,6 +84,27 @@ PAPER_NMS_IOU = 0.0
 DEFAULT_NMS_RADIUS_M = 1.0
 DEFAULT_NMS_IOU = 0.25
 
+
+@dataclass(frozen=True)
+class GoalSampling:
+    """How GNeVA's goal distribution becomes K goals at inference (NMS, paper Algorithm 1).
+
+    One value serves every path that scores a run (``gneva eval``'s tables and submission, the
+    cross-scenario matrix ``gneva eval --runs ... --matrix-splits ...``), so they cannot drift
+    apart; the defaults are gneva's inference defaults (:data:`DEFAULT_NMS_RADIUS_M`,
+    :data:`DEFAULT_NMS_IOU`, K = 6).
+
+    Attributes:
+        k: Goals (modes) K.
+        radius_m: NMS circle radius r, metres.
+        iou: NMS IoU threshold γ in [0, 1).
+    """
+
+    k: int = 6
+    radius_m: float = DEFAULT_NMS_RADIUS_M
+    iou: float = DEFAULT_NMS_IOU
+
+
 #: The goal heads a model config can name (``GnevaConfig.head``).
 HEADS = ("gneva", "regression")
 
@@ -344,6 +365,11 @@ class EvalOptions:
     runs: Mapping[str, Path] | None = None
     matrix_splits: Mapping[str, str] | None = None
     metric: str = MATRIX_METRIC
+
+    @property
+    def sampling(self) -> GoalSampling:
+        """The goal sampling of every GNeVA prediction of this call (``--k``, ``--nms-*``)."""
+        return GoalSampling(k=self.k, radius_m=self.nms_radius_m, iou=self.nms_iou)
 
     @property
     def is_matrix(self) -> bool:

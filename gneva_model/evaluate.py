@@ -25,9 +25,11 @@ import torch
 from gneva_data.batch import BatchLike, batch_to
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
-from gneva_model.config import GROUP_BY
+from gneva_model.config import GROUP_BY, GoalSampling
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES, metric_names
-from gneva_model.sampling import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
+
+#: The goal sampling of every scoring path unless told otherwise (gneva's inference defaults).
+DEFAULT_SAMPLING = GoalSampling()
 
 #: Table names of the metrics (K = 6) in the order of the table columns.
 ALL_METRICS: tuple[str, ...] = metric_names(6)
@@ -104,11 +106,15 @@ def _np(x: Any) -> np.ndarray:
 def gneva_predictor(
     model: torch.nn.Module,
     *,
-    k: int = 6,
-    radius_m: float = DEFAULT_NMS_RADIUS_M,
-    iou_threshold: float = 0.0,
+    k: int = DEFAULT_SAMPLING.k,
+    radius_m: float = DEFAULT_SAMPLING.radius_m,
+    iou_threshold: float = DEFAULT_SAMPLING.iou,
 ) -> Predictor:
-    """Predictor that runs :func:`gneva_model.predict.predict` on the model's device."""
+    """Predictor that runs :func:`gneva_model.predict.predict` on the model's device.
+
+    The defaults are :data:`DEFAULT_SAMPLING` (:class:`gneva_model.config.GoalSampling`);
+    :func:`sampling_predictor` takes one ``GoalSampling``.
+    """
     from gneva_model.predict import predict
 
     device = next(model.parameters()).device
@@ -123,6 +129,13 @@ def gneva_predictor(
         )
 
     return run
+
+
+def sampling_predictor(model: torch.nn.Module, sampling: GoalSampling) -> Predictor:
+    """:func:`gneva_predictor` with the K, r and γ of ``sampling``."""
+    return gneva_predictor(
+        model, k=sampling.k, radius_m=sampling.radius_m, iou_threshold=sampling.iou
+    )
 
 
 def baseline_predictors(k: int = 6, future_steps: int | None = None) -> dict[str, Predictor]:
@@ -161,6 +174,11 @@ class EvalResult:
         metric_names: Metric columns in table order.
         per_sample: model name → metric name → (N_eval,) values (in dataset order).
         sample_ids: (N_eval,) ids of the evaluated samples.
+        num_seen_in_training: Scored samples that are in the run's training selection (None:
+            not checked).
+        num_units_in_training: Scored samples whose recording / case / sequence
+            (:func:`gneva_data.splits.unit_key`) is also in the training selection, whatever
+            split each side gave it (None: not checked).
     """
 
     models: dict[str, dict[str, dict[str, float]]]
@@ -172,6 +190,7 @@ class EvalResult:
     per_sample: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     sample_ids: list[str] = field(default_factory=list, repr=False)
     num_seen_in_training: int | None = None
+    num_units_in_training: int | None = None
 
     @property
     def k(self) -> int:
@@ -189,6 +208,12 @@ class EvalResult:
             out.append(
                 f"{self.num_seen_in_training} of the {len(self.sample_ids)} scored samples are "
                 "in the run's training selection: these figures are not held-out results"
+            )
+        if self.num_units_in_training:
+            out.append(
+                f"{self.num_units_in_training} of the {len(self.sample_ids)} scored samples come "
+                "from a recording / case / sequence that the run's training selection also holds "
+                "(under another split): these figures are not held-out results"
             )
         return out
 
@@ -211,6 +236,7 @@ class EvalResult:
             "num_without_future": self.num_without_future,
             "metrics": list(self.metric_names),
             "num_seen_in_training": self.num_seen_in_training,
+            "num_units_in_training": self.num_units_in_training,
             "warnings": self.warnings,
         }
 
@@ -287,9 +313,9 @@ def evaluate(
     batch_size: int = 64,
     by: str | None = None,
     metrics: str = "all",
-    k: int = 6,
-    radius_m: float = DEFAULT_NMS_RADIUS_M,
-    iou_threshold: float = DEFAULT_NMS_IOU,
+    k: int = DEFAULT_SAMPLING.k,
+    radius_m: float = DEFAULT_SAMPLING.radius_m,
+    iou_threshold: float = DEFAULT_SAMPLING.iou,
     progress: bool = True,
     split: str | None = None,
     predictor: Predictor | None = None,
@@ -319,7 +345,10 @@ def evaluate(
         batches: Pre-made batches (then ``dataset`` is only used for its length).
         name: Table name of the model (default: ``gneva`` / ``regression`` from its head).
         trained_ids: Sample ids the model was trained on (``gneva_model.train.read_selection``):
-            the result counts the scored samples among them (``num_seen_in_training``).
+            the result counts the scored samples among them (``num_seen_in_training``) and,
+            for a cached dataset, the scored samples whose unit (recording / case / sequence,
+            :func:`gneva_data.splits.unit_key`) a trained sample of the same cache shares
+            (``num_units_in_training``).
 
     Returns:
         The aggregated :class:`EvalResult`.
@@ -401,6 +430,9 @@ def evaluate(
         num_seen_in_training=None
         if trained_ids is None
         else sum(1 for i in ids if i in trained_ids),
+        num_units_in_training=None
+        if trained_ids is None
+        else count_shared_units(dataset, ids, trained_ids),
     )
     if not keys:
         raise GnevaError(
@@ -408,6 +440,28 @@ def evaluate(
             "(test split?); use --submission to write predictions instead"
         )
     return result
+
+
+def count_shared_units(dataset: Any, ids: Iterable[str], trained_ids: set[str]) -> int | None:
+    """How many of ``ids`` (samples of ``dataset``) share a unit with a trained sample.
+
+    The units (:func:`gneva_data.splits.unit_key`: a recording, case or sequence without its
+    split) of the trained ids are looked up in the index of ``dataset``'s cache; trained ids
+    that cache lacks count for nothing. None when ``dataset`` is not a cached
+    ``GnevaDataset`` (no ``index`` / ``layout``).
+    """
+    index, layout = getattr(dataset, "index", None), getattr(dataset, "layout", None)
+    if index is None or layout is None or "group_id" not in getattr(index, "columns", ()):
+        return None
+    from gneva_data.cache.layout import read_index
+    from gneva_data.splits import unit_key, unit_keys
+
+    trained = unit_keys(read_index(layout.root), trained_ids)
+    unit_of = {
+        s: unit_key(g)
+        for s, g in zip(index["sample_id"].to_list(), index["group_id"].to_list(), strict=True)
+    }
+    return sum(1 for i in ids if unit_of.get(i) in trained)
 
 
 def aggregate(
@@ -447,6 +501,7 @@ def cross_scenario_matrix(
     val_splits: Mapping[str, str],
     metric: str = MATRIX_METRIC,
     *,
+    sampling: GoalSampling = DEFAULT_SAMPLING,
     batch_size: int = 64,
     history_steps: int | None = None,
     progress: bool = False,
@@ -454,27 +509,38 @@ def cross_scenario_matrix(
     open_split: Callable[[Path, str], Any] | None = None,
     make_predictor: Callable[[Any], Predictor] | None = None,
     collate_fn: Callable[[list[Any]], BatchLike] | None = None,
-) -> tuple[str, dict[str, dict[str, float]]]:
+) -> tuple[str, dict[str, dict[str, float]], list[str]]:
     """Paper Table 3: each trained run (rows) evaluated on each validation split (columns).
+
+    Every cell scores the run like ``gneva eval`` does: the same goal sampling (K, r, γ) and
+    the same check of the scored samples against the run's training selection
+    (``RUN/train_selection.parquet``: samples, and samples sharing a recording / case /
+    sequence); its warnings are returned and listed under the table.
 
     Args:
         runs: training-set name → run dir.
         cache: Cache dir.
         val_splits: column name (e.g. scenario label) → split name or split file in the cache.
-        metric: Metric shown in the cells.
+        metric: Metric shown in the cells (a name of ``metric_names(sampling.k)``).
+        sampling: GNeVA's goal sampling (K, NMS radius and IoU); the K-metric columns use its K.
         batch_size: Samples per batch.
         history_steps: Cut histories (cross-dataset).
         progress: Progress bars.
         load: run dir → model; default :func:`gneva_model.checkpoint.load_run`.
         open_split: (cache, split) → dataset; default :func:`open_dataset`.
-        make_predictor: model → predictor; default :func:`gneva_predictor`.
+        make_predictor: model → predictor; default :func:`sampling_predictor` with ``sampling``.
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
 
     Returns:
-        (markdown table, {run name: {column: value}}).
+        (markdown table, {run name: {column: value}}, warnings as ``run, column: text``).
     """
-    if metric not in ALL_METRICS:
-        raise GnevaError(f"unknown metric {metric!r} (expected one of {ALL_METRICS})")
+    from gneva_model.train import read_selection
+
+    allowed = metric_names(sampling.k)
+    if metric not in allowed:
+        raise GnevaError(
+            f"unknown metric {metric!r} for K = {sampling.k} (expected one of {allowed})"
+        )
     names: dict[str, str] = {}
     if load is None:
         from gneva_model.checkpoint import load_run
@@ -489,23 +555,33 @@ def cross_scenario_matrix(
 
     datasets = {col: open_split(Path(cache), s) for col, s in val_splits.items()}
     table: dict[str, dict[str, float]] = {}
+    warnings: list[str] = []
     for run_name, run_dir in runs.items():
         model = load(Path(run_dir))
-        pred_fn = gneva_predictor(model) if make_predictor is None else make_predictor(model)
+        if make_predictor is None:
+            model.eval()
+            pred_fn = sampling_predictor(model, sampling)
+        else:
+            pred_fn = make_predictor(model)
         names[run_name] = model_name(model)
+        trained_ids = read_selection(Path(run_dir))
         table[run_name] = {}
         for col, ds in datasets.items():
             res = evaluate(
                 None,
                 ds,
                 batch_size=batch_size,
+                k=sampling.k,
                 predictor=pred_fn,
                 baselines={},
                 progress=progress,
                 split=col,
                 collate_fn=collate_fn,
+                name=names[run_name],
+                trained_ids=trained_ids,
             )
             table[run_name][col] = res.models[names[run_name]]["all"][metric]
+            warnings.extend(f"{run_name}, {col}: {w}" for w in res.warnings)
     cols = list(val_splits)
     lines = [
         f"| train \\ val ({metric}) | " + " | ".join(cols) + " |",
@@ -513,7 +589,8 @@ def cross_scenario_matrix(
     ]
     for run_name, row in table.items():
         lines.append(f"| {run_name} | " + " | ".join(_fmt(row[c]) for c in cols) + " |")
-    return "\n".join(lines) + "\n", table
+    lines.extend(f"\n**Warning:** {w}" for w in warnings)
+    return "\n".join(lines) + "\n", table, warnings
 
 
 def open_dataset(

@@ -290,6 +290,42 @@ def config_mismatches(run_dir: Path, expected: dict[str, Any]) -> list[str]:
     return out
 
 
+def check_no_overlap(train_ids: set[str] | None, eval_dataset: Any, *, what: str) -> None:
+    """Refuse to score ``eval_dataset`` when a training sample shares its independent unit.
+
+    The unit is the recording / case / sequence *without its split*
+    (:func:`gneva_data.splits.unit_key` of ``group_id``): ``sample_id`` and ``group_id`` both
+    contain the split, so comparing them can never find a recording given ``train`` on one side
+    and ``val`` on the other. The training ids are looked up in the index of
+    ``eval_dataset``'s cache (ids of another cache share no unit with it).
+
+    Args:
+        train_ids: The run's training selection (``gneva_model.train.read_selection``); None
+            (a run without the file) is refused too: its training data is unknown.
+        eval_dataset: A cached ``GnevaDataset`` (``index`` with ``group_id``, ``layout``).
+        what: Names the run and the evaluation set in the error.
+
+    Raises:
+        GnevaError: No training selection, or units on both sides (up to 5 named, with the
+            number of evaluation samples they hold).
+    """
+    from gneva_data.cache.layout import read_index
+    from gneva_data.splits import unit_key, unit_keys
+
+    if train_ids is None:
+        raise GnevaError(f"{what}: the run has no training selection: cannot check for leaks")
+    trained = unit_keys(read_index(eval_dataset.layout.root), train_ids)
+    units = [unit_key(g) for g in eval_dataset.index["group_id"].to_list()]
+    shared = sorted(set(units) & trained)
+    if shared:
+        n = sum(1 for u in units if u in trained)
+        raise GnevaError(
+            f"{what}: {len(shared)} recording(s) / case(s) / sequence(s) are in both the "
+            f"training selection and the evaluation set ({n} of its {len(units)} samples), "
+            f"e.g. {shared[:5]}: these figures would not be held-out results"
+        )
+
+
 def _run_trainings(
     jobs: list[tuple[RunRecord, list[str]]], parallel: int, log: Callable[[str], None]
 ) -> None:
@@ -481,6 +517,7 @@ def run_protocol(
 
             trained = read_selection(Path(rec.run_dir))
             for name in ts.eval_sets:
+                check_no_overlap(trained, datasets[name], what=f"{rec.name} on {name}")
                 log(f"eval {rec.name} on {name}")
                 res = evaluate(
                     model,

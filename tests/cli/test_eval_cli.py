@@ -218,6 +218,92 @@ def test_cross_scenario_matrix_cli(val_cache: Path, tiny_run: Path, tmp_path: Pa
     assert set(table) == {"a", "b"} and table["a"]["val"] == pytest.approx(table["b"]["val"])
 
 
+def _cell(cache: Path, run: Path, tmp_path: Path, *args: str) -> tuple[float, float, str]:
+    """(matrix cell, ``gneva eval``'s value of the same metric, matrix stderr) for ``args``."""
+    metric = args[args.index("--metric") + 1] if "--metric" in args else "minFDE6"
+    matrix, tables = tmp_path / "matrix.json", tmp_path / "eval.json"
+    common = ["--cache", str(cache), "--no-progress", "--batch-size", "32"]
+    res = CliRunner().invoke(
+        cli,
+        ["eval", *common, "--runs", f"a={run}", "--matrix-splits", "val=small_val",
+         "--out", str(matrix), *args],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    eval_args = [a for a in args if a not in ("--metric", metric)]
+    ev = CliRunner().invoke(
+        cli,
+        ["eval", *common, "--run", str(run), "--split", "small_val", "--out", str(tables),
+         *eval_args],
+    )  # fmt: skip
+    assert ev.exit_code == 0, ev.output
+    cell = json.loads(matrix.read_text())["matrix"]["a"]["val"]
+    return cell, json.loads(tables.read_text())["models"]["gneva"]["all"][metric], res.stderr
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        pytest.param((), id="defaults"),
+        pytest.param(("--nms-radius-m", "3", "--nms-iou", "0"), id="r3-gamma0"),
+        pytest.param(("--nms-radius-m", "0.5", "--nms-iou", "0.5"), id="r0.5-gamma0.5"),
+        pytest.param(("--k", "3", "--metric", "minFDE3"), id="k3"),
+    ],
+)
+def test_matrix_scores_with_the_settings_of_gneva_eval(
+    val_cache: Path, tiny_run: Path, tmp_path: Path, args: tuple[str, ...]
+) -> None:
+    """A real (untrained) GNeVA: the matrix cell is ``gneva eval``'s figure for the same K, r, γ."""
+    cell, expected, _ = _cell(val_cache, tiny_run, tmp_path, *args)
+    assert cell == pytest.approx(expected, rel=1e-9)
+
+
+def test_matrix_settings_change_the_cells(val_cache: Path, tiny_run: Path, tmp_path: Path) -> None:
+    default, _, _ = _cell(val_cache, tiny_run, tmp_path)
+    wide, _, _ = _cell(val_cache, tiny_run, tmp_path, "--nms-radius-m", "3", "--nms-iou", "0")
+    assert abs(default - wide) > 1e-3
+
+
+def test_matrix_warns_about_samples_the_run_was_trained_on(
+    val_cache: Path, tiny_run: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from gneva_model.train import write_selection
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    small = pl.read_parquet(val_cache / "splits" / SMALL)["sample_id"].to_numpy()
+    write_selection(run, small[:3])
+    _, _, stderr = _cell(val_cache, run, tmp_path)
+    assert f"3 of the {len(small)} scored samples are in the run's training selection" in stderr
+
+
+def test_eval_warns_about_a_recording_the_run_was_trained_on(
+    leaked_cache: Path, tiny_run: Path, tmp_path: Path
+) -> None:
+    """Trained on a recording's ``train`` half, scored on its ``val`` half: no id is shared."""
+    import shutil
+
+    from gneva_model.train import write_selection
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    index = pl.read_parquet(leaked_cache / "index.parquet")
+    train = index.filter(pl.col("split") == "train")["sample_id"].to_numpy()
+    n_val = index.filter(pl.col("split") == "val").height
+    write_selection(run, train)
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(
+        cli,
+        ["eval", "--run", str(run), "--cache", str(leaked_cache), "--split", "val",
+         "--out", str(out), "--no-progress", "--batch-size", "64"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    js = json.loads(out.read_text())
+    assert js["num_seen_in_training"] == 0 and js["num_units_in_training"] == n_val
+    assert f"{n_val} of the {n_val} scored samples come from a recording" in res.stderr
+
+
 @pytest.mark.slow
 def test_eval_a_trained_run(val_cache: Path, tmp_path: Path) -> None:
     """End to end with gneva_model.train (one short epoch) and load_run."""

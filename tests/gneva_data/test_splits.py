@@ -17,6 +17,8 @@ from gneva_data.splits import (
     cross_scenario_protocol,
     read_split,
     select_samples,
+    shared_units,
+    unit_key,
     write_split,
 )
 from tests.helpers import prep_real
@@ -250,3 +252,51 @@ def test_version_1_index_gets_the_same_groups(rec_cache: Path, av_cache: Path) -
     for cache in (rec_cache, av_cache):
         index = read_index(cache)
         assert derive_group_ids(index.drop("group_id")).to_list() == index["group_id"].to_list()
+
+
+@pytest.mark.parametrize(
+    ("group_id", "key"),
+    [
+        pytest.param(
+            "interaction/train/DR_USA_Intersection_EP0/vehicle_tracks_007",
+            "interaction/DR_USA_Intersection_EP0/vehicle_tracks_007",
+            id="recording-train",
+        ),
+        pytest.param(
+            "interaction/val/DR_USA_Intersection_EP0/vehicle_tracks_007",
+            "interaction/DR_USA_Intersection_EP0/vehicle_tracks_007",
+            id="recording-val-same-key",
+        ),
+        pytest.param(
+            "interaction/train/DR_USA_Intersection_EP0/5",
+            "interaction/DR_USA_Intersection_EP0/train:5",
+            id="case-of-the-train-case-file",
+        ),
+        pytest.param(
+            "interaction/val/DR_USA_Intersection_EP0/5",
+            "interaction/DR_USA_Intersection_EP0/val:5",
+            id="case-5-of-the-val-file-is-another-case",
+        ),
+        pytest.param("argoverse1/val/PIT/1234", "argoverse1/PIT/1234", id="argoverse-sequence"),
+    ],
+)
+def test_unit_key_drops_the_split_of_recordings_and_sequences(group_id: str, key: str) -> None:
+    assert unit_key(group_id) == key
+
+
+def test_unit_key_rejects_a_malformed_group_id() -> None:
+    with pytest.raises(ConfigError, match="dataset/split/location/unit"):
+        unit_key("interaction/train/DR_USA_Intersection_EP0")
+
+
+def test_shared_units_finds_a_recording_given_both_splits(leaked_cache: Path) -> None:
+    from tests.conftest import LEAKED_RECORDING
+
+    index = read_index(leaked_cache)
+    train, val = (index.filter(pl.col("split") == s) for s in ("train", "val"))
+    assert train.height and val.height
+    # what the old checks compared: ids that contain the split never meet
+    assert set(train["group_id"]).isdisjoint(val["group_id"])
+    assert set(train["sample_id"]).isdisjoint(val["sample_id"])
+    assert shared_units(train, val) == [f"interaction/{LEAKED_RECORDING}"]
+    assert shared_units(train, train.head(0)) == []

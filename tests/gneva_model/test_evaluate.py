@@ -249,7 +249,7 @@ def test_real_untrained_gneva_runs_through_evaluate() -> None:
 def test_cross_scenario_matrix_rows_and_columns(tmp_path: Path) -> None:
     """Runs named A (offset 1 m) and B (offset 2 m): every cell's minFDE6 is the run's offset."""
     splits = {"r": make_dataset(7, 3), "m": make_dataset(8, 4)}
-    md, table = cross_scenario_matrix(
+    md, table, warnings = cross_scenario_matrix(
         {"A": tmp_path / "1", "B": tmp_path / "2"},
         tmp_path,
         {"roundabout": "r", "merging": "m"},
@@ -262,6 +262,7 @@ def test_cross_scenario_matrix_rows_and_columns(tmp_path: Path) -> None:
         "A": {"roundabout": pytest.approx(1.0), "merging": pytest.approx(1.0)},
         "B": {"roundabout": pytest.approx(2.0), "merging": pytest.approx(2.0)},
     }
+    assert warnings == []  # no RUN/train_selection.parquet: nothing to check
     lines = md.splitlines()
     assert "roundabout" in lines[0] and "merging" in lines[0]
     assert lines[2].startswith("| A |") and lines[3].startswith("| B |")

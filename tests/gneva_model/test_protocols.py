@@ -9,9 +9,9 @@ from pathlib import Path
 import polars as pl
 import pytest
 
-from gneva_data.errors import ConfigError
-from gneva_data.splits import select_samples
-from gneva_model.protocols import PROTOCOLS, plan_protocol, run_protocol
+from gneva_data.errors import ConfigError, GnevaError
+from gneva_data.splits import select_samples, shared_units
+from gneva_model.protocols import PROTOCOLS, check_no_overlap, plan_protocol, run_protocol
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +48,8 @@ def test_train_sets_hold_train_rows_and_eval_sets_val_rows(cache: Path, protocol
                 else _rows(cache, es.select).join(index, on="sample_id")
             )
             assert set(ev["split"].unique()) == {"val"}
-            # no case / recording on both sides
-            assert not set(ev["group_id"]) & set(rows["group_id"]), (ts.name, name)
+            # no case / recording on both sides (compared without the split: unit keys)
+            assert not shared_units(ev, rows), (ts.name, name)
 
 
 def test_cross_scenario_and_lolo_plans(cache: Path) -> None:
@@ -103,3 +103,26 @@ def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None
     assert "Relative OOD drop" in md and "gneva train --cache" in md
     for r in results["runs"]:
         assert r["returncode"] == 0 and r["steps"]["spatial"] >= 1 and r["num_train"] > 0
+
+
+def test_check_no_overlap_refuses_a_recording_in_both_sides(leaked_cache: Path) -> None:
+    """One recording, its first half ``train`` and second half ``val`` (ids all differ)."""
+    from gneva_model.evaluate import open_dataset
+    from tests.conftest import LEAKED_RECORDING
+
+    index = pl.read_parquet(leaked_cache / "index.parquet")
+    train_ids = set(index.filter(pl.col("split") == "train")["sample_id"])
+    val = open_dataset(leaked_cache, "val")
+    assert not train_ids & set(val.index["sample_id"])  # what evaluate's trained_ids compared
+    with pytest.raises(GnevaError, match=rf"in both .*{LEAKED_RECORDING}"):
+        check_no_overlap(train_ids, val, what="run on val")
+    with pytest.raises(GnevaError, match="no training selection"):
+        check_no_overlap(None, val, what="run on val")
+
+
+def test_check_no_overlap_passes_held_out_recordings(cache: Path) -> None:
+    from gneva_model.evaluate import open_dataset
+
+    index = pl.read_parquet(cache / "index.parquet")
+    train_ids = set(index.filter(pl.col("split") == "train")["sample_id"])
+    check_no_overlap(train_ids, open_dataset(cache, "val"), what="run on val")
