@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import polars as pl
@@ -45,7 +45,7 @@ from tqdm import tqdm
 from gneva_data._io import atomic_path, write_text_atomic
 from gneva_data.batch import BatchLike, batch_to
 from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
-from gneva_data.errors import ConfigError
+from gneva_data.errors import ConfigError, GnevaError
 from gneva_model.checkpoint import (
     CHECKPOINT_FORMAT,
     CONFIG_NAME,
@@ -63,7 +63,7 @@ from gneva_model.checkpoint import (
 )
 from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.model import GNeVA, GoalRegressor, SpatialOutput, build_model, regression_loss
-from gneva_model.schedule import Horizon, build_scheduler
+from gneva_model.schedule import Horizon, build_scheduler, effective_warmup_steps
 from gneva_model.tensorboard import TensorBoardScalars  # no-op without the extra
 
 #: Index ``split`` values that are evaluation data (refused in a training selection by default).
@@ -99,6 +99,8 @@ class MapDataset(Protocol):
 
     def __getitem__(self, i: int) -> Any: ...
 
+
+_T = TypeVar("_T")
 
 STAGE_SPATIAL = "spatial"
 STAGE_TRAJECTORY = "trajectory"
@@ -151,6 +153,30 @@ def resolve_device(name: str, info: DistInfo) -> torch.device:
             raise ConfigError("device 'cuda' requested but torch.cuda.is_available() is False")
         return torch.device("cuda", info.local_rank % torch.cuda.device_count())
     raise ConfigError(f"device must be 'cpu' or 'cuda', found {name!r}")
+
+
+def broadcast_from_main(info: DistInfo, value: _T) -> _T:
+    """Rank 0's ``value`` on every rank (``value`` itself when not distributed).
+
+    Budget runs decide on rank 0's clock only (the plan, every deadline stop, every re-fit) and
+    send the decision to all ranks, so that every rank runs the same steps (ranks that stopped
+    on their own clocks would disagree and hang in the next collective).
+    """
+    if not info.enabled:
+        return value
+    box = [value]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def _main_flag(info: DistInfo, device: torch.device, flag: bool) -> bool:
+    """Rank 0's ``flag`` on every rank (one tiny broadcast; ``flag`` when not distributed)."""
+    if not info.enabled:
+        return flag
+    where = device if dist.get_backend() == "nccl" else torch.device("cpu")
+    t = torch.tensor([1 if flag else 0], dtype=torch.int32, device=where)
+    dist.broadcast(t, src=0)
+    return bool(t.item())
 
 
 # --------------------------------------------------------------------------- losses
@@ -453,6 +479,10 @@ class _Context:
     loss_fn: SpatialLossFn
     base_state: dict[str, Any]
     global_step: int = 0
+    #: How the stage lengths were set: ``budget`` (max_minutes), ``steps`` or ``epochs``.
+    mode: str = "epochs"
+    #: stage → what it ran (:data:`SCHEDULE_NAME` entries; rank 0 measures, every rank has it)
+    schedule: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
 
     @property
     def steps_per_epoch(self) -> int:
@@ -548,11 +578,14 @@ def _fit(
         if resuming and budget_file.is_file():
             budget = BudgetPlan.from_json(json.loads(budget_file.read_text()))
         else:
-            budget = plan_budget(ctx, t_start)
+            plan = plan_budget(ctx, t_start).to_json() if info.is_main else None
+            budget = BudgetPlan.from_json(broadcast_from_main(info, plan))  # type: ignore[arg-type]
             ctx.logger.log({"event": "budget", **budget.to_json()})
             if info.is_main:
                 write_json_atomic(budget.to_json(), budget_file)
     resumed_plan = resuming and budget is not None
+    ctx.schedule = _read_schedule(out) if resuming else {}
+    ctx.mode = "budget" if budget is not None else "steps" if tc.spatial_steps else "epochs"
     if traj_state is None:
         done = _run_stage(
             ctx,
@@ -573,12 +606,13 @@ def _fit(
     if budget is not None:
         traj_steps = budget.trajectory_steps
         if not resumed_plan and traj_state is None:
-            # re-fit stage 2 to the time actually left (stage 1 may have run faster or slower
-            # than the probe said)
+            # re-fit stage 2 to the time actually left, at the speed stage 1 really ran
+            # (rank 0's clock and measurements; every rank gets the same steps)
             left = t_start + budget.trajectory_deadline_s - time.monotonic()
-            traj_steps = max(1, int(BUDGET_SAFETY * left / budget.trajectory_step_s))
+            refit = refit_trajectory_steps(budget, ctx.schedule.get(STAGE_SPATIAL, {}), left, ctx)
+            traj_steps = int(broadcast_from_main(info, refit["trajectory_steps"]))
             budget = dataclasses.replace(budget, trajectory_steps=traj_steps)
-            ctx.logger.log({"event": "budget_stage2", "trajectory_steps": traj_steps})
+            ctx.logger.log({"event": "budget_stage2", **refit, "trajectory_steps": traj_steps})
             if info.is_main:
                 write_json_atomic(budget.to_json(), budget_file)
             traj_deadline = t_start + budget.trajectory_deadline_s
@@ -592,6 +626,13 @@ def _fit(
         )
         ctx.logger.log({"event": "finished", "global_step": ctx.global_step})
     if info.enabled:
+        # every stop was rank 0's decision: the ranks must have run the same steps
+        steps: list[int] = [0] * info.world_size
+        dist.all_gather_object(steps, ctx.global_step)
+        if len(set(steps)) > 1:
+            raise GnevaError(f"ranks ended at different steps {steps} (a bug in gneva)")
+        if info.is_main:
+            ctx.logger.log({"event": "ranks_agree", "global_step": ctx.global_step, "ranks": steps})
         dist.barrier()
     return out
 
@@ -731,6 +772,54 @@ def plan_budget(ctx: _Context, t_start: float) -> BudgetPlan:
     )
 
 
+def refit_trajectory_steps(
+    budget: BudgetPlan, spatial: dict[str, Any], left_s: float, ctx: _Context
+) -> dict[str, Any]:
+    """Stage-2 steps that fit ``left_s`` seconds, at the speed stage 1 really ran.
+
+    The probe's stage-2 step time is scaled by how much slower (or faster) stage 1's steps
+    were than the probe's stage-1 step time (``spatial``: stage 1's :data:`SCHEDULE_NAME`
+    entry, ``train_s`` / ``session_steps``); the validation passes at the stage's epoch ends
+    are taken off at the measured seconds per validation batch (the probe's without one).
+
+    Returns:
+        ``trajectory_steps``, ``speed_factor`` (measured / probed stage-1 step time) and
+        ``trajectory_step_s`` (the step time used).
+    """
+    steps_run = int(spatial.get("session_steps", 0))
+    factor = 1.0
+    if steps_run > 0 and budget.spatial_step_s > 0:
+        factor = (float(spatial["train_s"]) / steps_run) / budget.spatial_step_s
+    step_s = max(budget.trajectory_step_s * factor, 1e-9)
+    val_batches = 0
+    if ctx.val_dataset is not None and len(ctx.val_dataset) > 0:
+        val_batches = math.ceil(len(ctx.val_dataset) / ctx.tc.batch_size)
+    done_val = int(spatial.get("val_batches", 0))
+    val_batch_s = float(spatial["val_s"]) / done_val if done_val else budget.eval_batch_s
+    spe, left = ctx.steps_per_epoch, max(0.0, left_s)
+    steps = max(1, int(BUDGET_SAFETY * left / step_s))
+    for _ in range(3):
+        evals = math.ceil(steps / spe) * val_batches * val_batch_s
+        steps = max(1, int(BUDGET_SAFETY * max(0.0, left - evals) / step_s))
+    return {
+        "trajectory_steps": steps,
+        "speed_factor": round(factor, 4),
+        "trajectory_step_s": round(step_s, 6),
+    }
+
+
+#: The run file that records what each stage ran (JSON): steps, warm-up, epochs, wall times.
+SCHEDULE_NAME = "schedule.json"
+
+
+def _read_schedule(out: Path) -> dict[str, dict[str, Any]]:
+    """The stages of ``out/SCHEDULE_NAME`` ({} when absent)."""
+    path = out / SCHEDULE_NAME
+    if not path.is_file():
+        return {}
+    return dict(json.loads(path.read_text(encoding="utf-8")).get("stages", {}))
+
+
 def _set_trainable(model: GNeVA | GoalRegressor, stage: str) -> list[nn.Parameter]:
     traj = {id(p) for p in model.trajectory_parameters()}
     for p in model.parameters():
@@ -859,6 +948,8 @@ class _StageRun:
             ids = [ctx.device.index] if ctx.device.type == "cuda" else None
             self.module = DistributedDataParallel(self.core, device_ids=ids)
         self.t_stage, self.step_at_start = time.monotonic(), self.stage_step
+        # this session's seconds in optimiser steps (data loading included) and validation
+        self.train_s, self.val_s, self.val_batches = 0.0, 0.0, 0
 
     # ------------------------------------------------------------------ bookkeeping
     def save(self, done: bool) -> None:
@@ -884,8 +975,37 @@ class _StageRun:
             },
         )
 
+    def record(self, stopped_by: str) -> None:
+        """Put what the stage ran into ``ctx.schedule`` and write :data:`SCHEDULE_NAME`.
+
+        Wall, step and validation seconds add up over resumed sessions (rank 0 measures).
+        """
+        ctx, spe = self.ctx, self.ctx.steps_per_epoch
+        before = ctx.schedule.get(self.stage, {})
+        prev = {k: float(before.get(k, 0.0)) for k in ("wall_s", "train_s", "val_s")}
+        wall = time.monotonic() - self.t_stage
+        entry = {
+            "mode": ctx.mode,
+            "planned_steps": self.planned,
+            "steps": self.stage_step,
+            "warmup_steps": effective_warmup_steps(ctx.tc.warmup_steps, self.planned),
+            "steps_per_epoch": spe,
+            "epochs": round(self.stage_step / spe, 4) if spe else 0.0,
+            "epochs_started": self.epoch + (1 if 0 < self.batch_in_epoch < spe else 0),
+            "stopped_by": stopped_by,
+            "wall_s": round(prev["wall_s"] + wall, 3),
+            "train_s": round(prev["train_s"] + self.train_s, 3),
+            "val_s": round(prev["val_s"] + self.val_s, 3),
+            "val_batches": int(before.get("val_batches", 0)) + self.val_batches,
+            "session_steps": self.stage_step - self.step_at_start,
+        }
+        ctx.schedule = {**ctx.schedule, self.stage: entry}
+        if ctx.info.is_main:
+            write_json_atomic({"stages": ctx.schedule}, ctx.out / SCHEDULE_NAME)
+
     def _stopped(self) -> bool:
         """Save and log a ``max_steps`` stop; returns False (the stage did not finish)."""
+        self.record("max_steps")
         self.save(done=False)
         self.ctx.logger.log(
             {"event": "stopped", "stage": self.stage, "global_step": self.ctx.global_step}
@@ -893,8 +1013,14 @@ class _StageRun:
         return False
 
     def past_deadline(self) -> bool:
-        """Whether the stage's deadline has passed."""
+        """Whether the stage's deadline has passed (this rank's clock)."""
         return self.deadline is not None and time.monotonic() >= self.deadline
+
+    def deadline_stop(self) -> bool:
+        """Whether the stage stops now: rank 0's :meth:`past_deadline`, sent to every rank."""
+        if self.deadline is None:
+            return False
+        return _main_flag(self.ctx.info, self.ctx.device, self.past_deadline())
 
     def refit(self) -> None:
         """Budget runs: fit the remaining steps to the time left at the measured step time.
@@ -906,9 +1032,8 @@ class _StageRun:
             return
         step_s = (time.monotonic() - self.t_stage) / done_here
         left = max(0.0, self.deadline - time.monotonic())
-        self.planned = max(
-            self.stage_step + 1, self.stage_step + int(BUDGET_SAFETY * left / step_s)
-        )
+        planned = max(self.stage_step + 1, self.stage_step + int(BUDGET_SAFETY * left / step_s))
+        self.planned = int(broadcast_from_main(self.ctx.info, planned))  # rank 0's clock
         self.horizon.total = self.planned
         # the scheduler already set the next step's lr with the old horizon: redo it
         sched = self.scheduler
@@ -932,6 +1057,7 @@ class _StageRun:
                 return self._stopped()
             cut = outcome == "deadline"
             self._end_epoch(cut)
+        self.record("deadline" if cut else "plan")
         if self.planned == 0 or (self.state is not None and self.stage_step >= self.planned):
             self.save(done=True)
         ctx.logger.log(
@@ -998,6 +1124,7 @@ class _StageRun:
         )
         self.loss_sum, self.loss_n = 0.0, 0
         outcome = "done"
+        t0 = time.monotonic()
         for raw in bar:
             logs = self._step(raw)
             self.loss_sum += logs["loss"]
@@ -1009,7 +1136,7 @@ class _StageRun:
                 break
             if self.stage_step >= self.planned:
                 break
-            if self.past_deadline():
+            if self.deadline_stop():
                 outcome = "deadline"
                 ctx.logger.log(
                     {
@@ -1022,6 +1149,7 @@ class _StageRun:
                 )
                 break
         bar.close()
+        self.train_s += time.monotonic() - t0
         return outcome
 
     def _end_epoch(self, cut: bool) -> None:
@@ -1037,7 +1165,18 @@ class _StageRun:
         if self.batch_in_epoch < spe:
             record["partial_batches"] = self.batch_in_epoch
         if ctx.val_dataset is not None and ctx.info.is_main and len(ctx.val_dataset) > 0:
-            record["val_loss"] = _evaluate(ctx, self.stage, self.core)
+            # validation counts against the budget: skipped past the deadline, else cut at it
+            if self.past_deadline():
+                record["val_skipped"] = "deadline"
+            else:
+                t0 = time.monotonic()
+                loss, done, total = _evaluate(ctx, self.stage, self.core, self.deadline)
+                self.val_s += time.monotonic() - t0
+                self.val_batches += done
+                if done:
+                    record["val_loss"] = loss
+                if done < total:
+                    record["val_cut"] = {"batches": done, "of": total}
         ctx.logger.log(record)
         finished = self.stage_step >= self.planned or cut
         if self.batch_in_epoch >= spe:
@@ -1046,16 +1185,31 @@ class _StageRun:
 
 
 @torch.no_grad()
-def _evaluate(ctx: _Context, stage: str, core: nn.Module) -> float:
-    """Mean stage loss over the validation samples (rank 0, no shuffling)."""
+def _evaluate(
+    ctx: _Context, stage: str, core: nn.Module, deadline: float | None = None
+) -> tuple[float, int, int]:
+    """Mean stage loss over the validation samples (rank 0, no shuffling).
+
+    Args:
+        ctx: The run's shared state (validation samples, device).
+        stage: Whose loss (:data:`STAGE_SPATIAL` / :data:`STAGE_TRAJECTORY`).
+        core: The stage's module (not DDP-wrapped).
+        deadline: ``time.monotonic()`` at which the pass stops (budget runs; None: never).
+
+    Returns:
+        (mean loss over the batches done, batches done, batches in a full pass).
+    """
     assert ctx.val_dataset is not None
     indices = list(range(len(ctx.val_dataset)))
     loader = _loader(ctx, ctx.val_dataset, indices, ctx.tc.seed)
-    total, count = 0.0, 0
+    total, count, done = 0.0, 0, 0
     was_training = ctx.model.training
     ctx.model.eval()
     try:
         for raw in loader:
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            done += 1
             batch = batch_to(raw, ctx.device)
             _, logs = _stage_loss(ctx, stage, core, batch)
             n = len(batch["sample_id"]) if "sample_id" in batch else 1
@@ -1063,4 +1217,4 @@ def _evaluate(ctx: _Context, stage: str, core: nn.Module) -> float:
             count += n
     finally:
         ctx.model.train(was_training)
-    return total / max(count, 1)
+    return total / max(count, 1), done, len(loader)
