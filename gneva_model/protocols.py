@@ -298,6 +298,42 @@ def config_mismatches(run_dir: Path, expected: dict[str, Any]) -> list[str]:
     return out
 
 
+def check_no_overlap(train_ids: set[str] | None, eval_dataset: Any, *, what: str) -> None:
+    """Refuse to score ``eval_dataset`` when a training sample shares its independent unit.
+
+    The unit is the recording / case / sequence *without its split*
+    (:func:`gneva_data.splits.unit_key` of ``group_id``): ``sample_id`` and ``group_id`` both
+    contain the split, so comparing them can never find a recording given ``train`` on one side
+    and ``val`` on the other. The training ids are looked up in the index of
+    ``eval_dataset``'s cache (ids of another cache share no unit with it).
+
+    Args:
+        train_ids: The run's training selection (``gneva_model.train.read_selection``); None
+            (a run without the file) is refused too: its training data is unknown.
+        eval_dataset: A cached ``GnevaDataset`` (``index`` with ``group_id``, ``layout``).
+        what: Names the run and the evaluation set in the error.
+
+    Raises:
+        GnevaError: No training selection, or units on both sides (up to 5 named, with the
+            number of evaluation samples they hold).
+    """
+    from gneva_data.cache.layout import read_index
+    from gneva_data.splits import unit_key, unit_keys
+
+    if train_ids is None:
+        raise GnevaError(f"{what}: the run has no training selection: cannot check for leaks")
+    trained = unit_keys(read_index(eval_dataset.layout.root), train_ids)
+    units = [unit_key(g) for g in eval_dataset.index["group_id"].to_list()]
+    shared = sorted(set(units) & trained)
+    if shared:
+        n = sum(1 for u in units if u in trained)
+        raise GnevaError(
+            f"{what}: {len(shared)} recording(s) / case(s) / sequence(s) are in both the "
+            f"training selection and the evaluation set ({n} of its {len(units)} samples), "
+            f"e.g. {shared[:5]}: these figures would not be held-out results"
+        )
+
+
 def _run_trainings(
     jobs: list[tuple[RunRecord, list[str]]], parallel: int, log: Callable[[str], None]
 ) -> None:
@@ -612,6 +648,7 @@ def _evaluate_protocol(
     """Tune, score every run on its eval sets, aggregate seeds, compute the intervals."""
     import torch
 
+    from gneva_data.splits import unit_key
     from gneva_model.checkpoint import load_run
     from gneva_model.evaluate import CV, cv_k_name, evaluate, open_dataset
     from gneva_model.train import read_selection
@@ -623,7 +660,7 @@ def _evaluate_protocol(
         name: dict(
             zip(
                 ds.index["sample_id"].to_list(),
-                [_unit(g) for g in ds.index["group_id"].cast(pl.Utf8).to_list()],
+                [unit_key(g) for g in ds.index["group_id"].cast(pl.Utf8).to_list()],
             )
         )
         for name, ds in datasets.items()
@@ -656,6 +693,7 @@ def _evaluate_protocol(
         rec.inference = settings.to_json()
         trained = read_selection(Path(rec.run_dir))
         for name in ts.eval_sets:
+            check_no_overlap(trained, datasets[name], what=f"{rec.name} on {name}")
             compute = functools.partial(
                 _score_run, rec, model, settings, trained, datasets[name], name, batch_size, log
             )
@@ -698,12 +736,6 @@ def _score_run(
     if res.num_seen_in_training:
         raise GnevaError(f"{rec.name}: {res.warnings[0]} ({name})")
     return res.sample_ids, res.per_sample[rec.name]
-
-
-def _unit(group_id: str) -> str:
-    """The recording / case / sequence of a group id, without its split component."""
-    parts = group_id.split("/")
-    return "/".join(parts[:1] + parts[2:]) if len(parts) > 2 else group_id
 
 
 def _means(frame: pl.DataFrame) -> dict[str, float]:
