@@ -180,3 +180,32 @@ def test_check_no_overlap_passes_held_out_recordings(cache: Path) -> None:
     index = pl.read_parquet(cache / "index.parquet")
     train_ids = set(index.filter(pl.col("split") == "train")["sample_id"])
     check_no_overlap(train_ids, open_dataset(cache, "val"), what="run on val")
+
+
+def test_config_mismatches_names_every_difference(tmp_path: Path) -> None:
+    """A reused run must have been trained the way the protocol says (else it is refused)."""
+    from gneva_model.protocols import TrainingSettings, config_mismatches
+
+    ts = TrainingSettings(hidden_size=64, max_minutes=None, spatial_steps=560, trajectory_steps=160)
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = {
+        "model": {"head": "gneva", "hidden_size": 64},
+        "train": {
+            "batch_size": 64,
+            "seed": 1,
+            "max_minutes": None,
+            "spatial_steps": 560,
+            "trajectory_steps": 160,
+        },
+        "data": {"split": "proto_train_fit"},
+    }
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert config_mismatches(run, ts.expected("gneva", 1, "proto_train_fit")) == []
+    bad = config_mismatches(run, ts.expected("regression", 2, "proto_other_fit"))
+    assert [b.split(":")[0] for b in bad] == ["model.head", "train.seed", "data.split"]
+    cfg["train"]["spatial_steps"] = 500
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert config_mismatches(run, ts.expected("gneva", 1, "proto_train_fit")) == [
+        "train.spatial_steps: run has 500, protocol wants 560"
+    ]
