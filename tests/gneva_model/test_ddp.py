@@ -62,3 +62,33 @@ def test_torchrun_two_cpu_processes(tmp_path: Path) -> None:
     model, config = load_run(run)
     assert config["train"]["batch_size"] == BATCH
     assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed missing")
+def test_torchrun_budget_run_ends_with_both_ranks_at_the_same_step(tmp_path: Path) -> None:
+    """``--max-minutes 0.25`` on 2 gloo ranks: rank 0 plans and decides every stop.
+
+    Ranks that planned and stopped on their own clocks disagreed on the steps and hung in the
+    next collective (at the start of stage 2); the subprocess timeout catches a hang.
+    """
+    cache = write_cache(tmp_path / "cache", random_samples(40), shard="a.mcap")
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
+    cmd += [f"--nproc_per_node={WORLD}", "-m", "gneva_cli.main", "train"]
+    cmd += ["--cache", str(cache), "--out", str(run), "--max-minutes", "0.25"]
+    cmd += ["--hidden-size", "16", "--batch-size", str(BATCH), "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    for key in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        env.pop(key, None)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"the 15 s budget run hung (ranks disagree): {exc.stderr!r}")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    agree = next(x for x in lines if x["event"] == "ranks_agree")
+    finished = next(x for x in lines if x["event"] == "finished")
+    assert agree["ranks"] == [finished["global_step"]] * WORLD
+    stages = json.loads((run / "schedule.json").read_text())["stages"]
+    assert stages["spatial"]["steps"] + stages["trajectory"]["steps"] == finished["global_step"]

@@ -459,3 +459,93 @@ def test_train_takes_future_steps_from_the_data_and_validates_on_another_split(
     assert len(epochs) == 2 and all(np.isfinite(x["val_loss"]) for x in epochs)
     model, _ = load_run(run)
     assert model.trajectory(torch.zeros(1, TINY.hidden_size), torch.zeros(1, 2, 2)).shape[2] == 60
+
+
+class _SlowSamples:
+    """Samples whose reading takes ``delay_s`` each (a validation split slower than the probe)."""
+
+    def __init__(self, samples: list[Sample], delay_s: float) -> None:
+        self.samples, self.delay_s = samples, delay_s
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, i: int) -> Sample:
+        import time
+
+        time.sleep(self.delay_s)
+        return self.samples[i]
+
+
+def test_budget_validation_is_cut_at_the_deadline(tmp_path: Path) -> None:
+    """A full validation pass takes ~8 s, the budget 3 s: the run still ends within it."""
+    val = _SlowSamples(_samples(80, seed=1), delay_s=0.1)
+    tc = _tc(max_minutes=0.05, epochs=1000, trajectory_epochs=1000)
+    run = _fit(_samples(8), tmp_path / "run", tc, val_dataset=val)
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    epochs = [x for x in lines if x["event"] == "epoch"]
+    assert any("val_cut" in x or "val_skipped" in x for x in epochs)
+    assert lines[-1]["event"] == "finished"
+    assert lines[-1]["time_s"] <= 60 * 0.05 + 2.0
+
+
+def test_refit_trajectory_steps_uses_stage_1_speed() -> None:
+    from gneva_model.train import BudgetPlan, refit_trajectory_steps
+
+    plan = BudgetPlan(
+        minutes=1.0, spatial_step_s=0.01, trajectory_step_s=0.02, eval_batch_s=0.0, probe_s=1.0,
+        spatial_steps=100, trajectory_steps=50, spatial_deadline_s=50.0,
+        trajectory_deadline_s=58.0, trajectory_share=0.15,
+    )  # fmt: skip
+
+    class Ctx:
+        val_dataset = None
+        steps_per_epoch = 1000
+        tc = TrainConfig()
+
+    # stage 1 ran at 0.02 s / step, twice the probe's 0.01: stage 2 is planned at 0.04 s / step
+    spatial = {"session_steps": 100, "train_s": 2.0, "val_s": 0.0, "val_batches": 0}
+    out = refit_trajectory_steps(plan, spatial, 10.0, Ctx())  # type: ignore[arg-type]
+    assert out["speed_factor"] == pytest.approx(2.0)
+    assert out["trajectory_steps"] == int(0.95 * 10.0 / 0.04)
+
+
+@pytest.mark.parametrize(
+    ("tc_kwargs", "mode", "steps"),
+    [
+        pytest.param({}, "epochs", {"spatial": 2 * 3, "trajectory": 3}, id="epochs"),
+        pytest.param(
+            {"spatial_steps": 5, "trajectory_steps": 2},
+            "steps",
+            {"spatial": 5, "trajectory": 2},
+            id="equal-steps",
+        ),
+    ],
+)
+def test_schedule_records_steps_and_wall_time_per_stage(
+    tmp_path: Path, tc_kwargs: dict, mode: str, steps: dict[str, int]
+) -> None:
+    run = _fit(_samples(12), tmp_path / "run", _tc(**tc_kwargs))
+    stages = json.loads((run / "schedule.json").read_text())["stages"]
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    for stage, n in steps.items():
+        entry = stages[stage]
+        assert entry["mode"] == mode and entry["stopped_by"] == "plan"
+        assert entry["steps"] == entry["planned_steps"] == n
+        assert entry["steps_per_epoch"] == 3 and entry["epochs"] == pytest.approx(n / 3, abs=1e-3)
+        assert entry["warmup_steps"] == 1  # 2 configured, capped at 10 % of the stage
+        logged = [x for x in lines if x["event"] == "step" and x["stage"] == stage]
+        assert logged[-1]["stage_step"] == n
+        assert 0 < entry["train_s"] <= entry["wall_s"]
+
+
+def test_schedule_of_a_budget_run(tmp_path: Path) -> None:
+    run = _fit(_samples(12), tmp_path / "run", _tc(max_minutes=0.05, epochs=1000))
+    stages = json.loads((run / "schedule.json").read_text())["stages"]
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    refit = next(x for x in lines if x["event"] == "budget_stage2")
+    assert refit["speed_factor"] > 0
+    for stage in ("spatial", "trajectory"):
+        assert stages[stage]["mode"] == "budget" and stages[stage]["steps"] >= 1
+        assert stages[stage]["stopped_by"] in ("plan", "deadline")
+    assert sum(s["wall_s"] for s in stages.values()) <= 60 * 0.05 + 1.0
