@@ -303,6 +303,11 @@ def train_cmd(
         "trained on, never scored; inference settings are chosen there).",
     ),
     click.option("--train-only", is_flag=True, help="Train (or reuse) the runs, do not evaluate."),
+    click.option(
+        "--rescore",
+        is_flag=True,
+        help="Recompute the cached per-scene scores in OUT/evals (e.g. after new metrics).",
+    ),
     shown(
         "--parallel",
         default=2,
@@ -326,6 +331,7 @@ def protocol_cmd(
     seeds: str,
     tuning_fraction: float,
     train_only: bool,
+    rescore: bool,
     parallel: int,
     nms_radius_m: float | None,
     nms_iou: float | None,
@@ -373,6 +379,7 @@ def protocol_cmd(
         only=None if only is None else [o.strip() for o in only.split(",")],
         tuning_fraction=tuning_fraction,
         train_only=train_only,
+        rescore=rescore,
         log=lambda msg: click.echo(msg, err=True),
     )
     if train_only:

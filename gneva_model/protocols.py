@@ -397,6 +397,7 @@ def run_protocol(
     only: Sequence[str] | None = None,
     tuning_fraction: float = TUNING_FRACTION,
     train_only: bool = False,
+    rescore: bool = False,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run one protocol end to end and write ``OUT/results.{md,json}``.
@@ -417,6 +418,8 @@ def run_protocol(
         only: Restrict to these training-set names.
         tuning_fraction: Share of each training set's recordings carved out for tuning.
         train_only: Train (or reuse) the runs and stop before evaluating.
+        rescore: Recompute the cached per-scene scores in ``OUT/evals`` (tuning choices are
+            kept).
         log: Receives one progress line per training / evaluation step.
 
     Returns:
@@ -498,7 +501,7 @@ def run_protocol(
             DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
         )
     evaluation = _evaluate_protocol(
-        plan, cache, out, records, fixed=fixed, batch_size=eval_batch_size, log=log
+        plan, cache, out, records, fixed=fixed, batch_size=eval_batch_size, log=log, rescore=rescore
     )
     total_s = time.monotonic() - t_start
     payload = {
@@ -611,18 +614,21 @@ def _scores(
     key: str,
     settings: dict[str, Any],
     compute: Callable[[], tuple[list[str], dict[str, np.ndarray]]],
+    rescore: bool = False,
 ) -> pl.DataFrame:
     """Per-scene scores (``sample_id`` + metric columns), cached in ``OUT/evals/KEY.parquet``.
 
-    The cache is used when its sidecar records the same ``settings`` and metric names.
+    The cache is used when its sidecar records the same ``settings`` (metric columns added to
+    the code later are then missing: the tables show "—"; ``rescore`` recomputes).
     """
     from gneva_model.metrics import metric_names
 
     names = sorted(metric_names(6))
     path, meta = out / EVAL_DIR / f"{key}.parquet", out / EVAL_DIR / f"{key}.json"
     want = {"settings": settings, "metrics": names}
-    if path.is_file() and meta.is_file() and json.loads(meta.read_text()) == want:
-        return pl.read_parquet(path)
+    if not rescore and path.is_file() and meta.is_file():
+        if json.loads(meta.read_text()).get("settings") == settings:
+            return pl.read_parquet(path)
     ids, per = compute()
     frame = pl.DataFrame(
         {"sample_id": ids, **{m: np.asarray(v, np.float64) for m, v in per.items()}}
@@ -644,6 +650,7 @@ def _evaluate_protocol(
     fixed: InferenceSettings | None,
     batch_size: int,
     log: Callable[[str], None],
+    rescore: bool = False,
 ) -> ProtocolEvaluation:
     """Tune, score every run on its eval sets, aggregate seeds, compute the intervals."""
     import torch
@@ -676,7 +683,7 @@ def _evaluate_protocol(
                 f"{m}|{k}": v for m in (CV, cv_k_name(6)) for k, v in res.per_sample[m].items()
             }
 
-        frame = _scores(out, f"baselines__{name}", {}, base)
+        frame = _scores(out, f"baselines__{name}", {}, base, rescore)
         for m in (CV, cv_k_name(6)):
             cols = [c for c in frame.columns if c.startswith(f"{m}|")]
             scores.setdefault(name, {})[m] = frame.select(
@@ -698,7 +705,7 @@ def _evaluate_protocol(
                 _score_run, rec, model, settings, trained, datasets[name], name, batch_size, log
             )
             seed_scores.setdefault(name, {})[rec.name] = _scores(
-                out, f"{rec.name}__{name}", settings.to_json(), compute
+                out, f"{rec.name}__{name}", settings.to_json(), compute, rescore
             )
     return _aggregate(plan, records, scores, seed_scores, units, counts, tuning)
 
