@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,8 +20,16 @@ from gneva_data.cache.layout import (
     read_parquet_safely,
     sample_columns,
 )
-from gneva_data.cache.manifest import checksummed_files, manifest_content_sha256
-from gneva_data.cache.records import FILES_KEY, MANIFEST_SHA256_KEY, ManifestRecord, ShardEntry
+from gneva_data.cache.manifest import PREP_STATE_DIR, checksummed_files, manifest_content_sha256
+from gneva_data.cache.records import (
+    FILES_KEY,
+    MANIFEST_SHA256_KEY,
+    SIDECAR_SHA256_KEY,
+    ManifestRecord,
+    ShardEntry,
+    UnitSidecar,
+)
+from gneva_data.cache.rerun import seals_required, sidecar_seal_problem
 from gneva_data.cache.shards import ShardFormat, ShardReader
 from gneva_data.errors import CacheError, SampleError
 from gneva_data.sample import Sample
@@ -96,6 +105,7 @@ def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> Che
         manifest = None
     if manifest is not None:
         _check_manifest_checksums(layout, manifest, report)
+    _check_sidecars(layout, report)
     try:
         index = read_index(layout.root, verify=False)  # the checksum is reported above
     except CacheError as e:
@@ -165,6 +175,41 @@ def _check_splits(layout: CacheLayout, index: pl.DataFrame, report: CheckReport)
         if unknown:
             report.problem(
                 f"{path}: {len(unknown)} sample id(s) not in the index, e.g. {unknown[0]!r}"
+            )
+
+
+def _check_sidecars(layout: CacheLayout, report: CheckReport) -> None:
+    """Every unit sidecar's own checksum (``sidecar_sha256``) matches its content.
+
+    The manifest's ``files`` only say what the sidecars were at the last merge; their own
+    checksums also catch a sidecar that was edited before a merge that recorded it.
+    """
+    folder = layout.root / PREP_STATE_DIR
+    if not folder.is_dir():
+        return
+    required = seals_required(layout.root)
+    for path in sorted(folder.glob("u*.json")):
+        if is_tmp_path(path):
+            continue
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as e:
+            report.problem(f"{path}: unit sidecar is not readable JSON: {e}")
+            continue
+        if not isinstance(data, dict):
+            report.problem(f"{path}: unit sidecar is not a JSON object")
+            continue
+        try:
+            sealed = UnitSidecar.from_json(data, source=path).to_json()
+        except CacheError as e:
+            report.problem(str(e))
+            continue
+        problem = sidecar_seal_problem(sealed, required=required)
+        if problem is not None:
+            report.problem(f"{path}: unit sidecar {problem}")
+        elif sealed.get(SIDECAR_SHA256_KEY) is None:
+            report.warnings.append(
+                f"{path}: unit sidecar without its own checksum (written by an older gneva)"
             )
 
 

@@ -74,12 +74,63 @@ def validate_prep_options(
         raise ConfigError(f"--limit: must be >= 1, found {limit}")
 
 
+#: Keys every gneva manifest has (another tool's ``manifest.json`` is not a cache's).
+_MANIFEST_KEYS = frozenset({"format_version", "dataset", "options", "inputs", "shards", "counts"})
+
+
+def _is_gneva_manifest(path: Path) -> bool:
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and _MANIFEST_KEYS <= set(data)
+
+
 def is_gneva_cache(folder: Path) -> bool:
-    """True when ``folder`` holds a cache or the prep state of one."""
+    """True when ``folder`` holds a cache (a gneva ``manifest.json``) or the prep state of one.
+
+    A ``manifest.json`` of another tool (a web app's, a package's) does not make a cache.
+    """
     folder = Path(folder)
-    return (folder / "manifest.json").is_file() or (
-        folder / "prep_units" / "options.json"
-    ).is_file()
+    return (
+        _is_gneva_manifest(folder / "manifest.json")
+        or (folder / "prep_units" / "options.json").is_file()
+    )
+
+
+def _foreign_entries(out: Path) -> list[str]:
+    """What in a folder that is not a cache gneva did not write (relative names).
+
+    The names gneva uses count only as what gneva writes there: the folders ``shards``,
+    ``splits`` and ``prep_units`` holding only shard / split / prep-state names (an
+    interrupted first prep leaves ``prep_units/.lock-all``), never a ``manifest.json`` (a
+    gneva one makes a cache) or a folder where a file belongs.
+    """
+    from gneva_data._io import is_tmp_path
+
+    inside = {
+        "shards": lambda p: p.is_file() and (p.suffix in (".mcap", ".parquet") or is_tmp_path(p)),
+        "splits": lambda p: p.is_file() and (p.suffix == ".parquet" or is_tmp_path(p)),
+        "prep_units": lambda p: (
+            p.is_file() and (p.suffix == ".json" or p.name.startswith(".lock-") or is_tmp_path(p))
+        ),
+    }
+    foreign: list[str] = []
+    for p in sorted(out.iterdir()):
+        if p.name not in CACHE_ENTRIES or p.name == "manifest.json":
+            foreign.append(p.name)
+        elif p.name in inside:
+            if not p.is_dir():
+                foreign.append(p.name)
+            else:
+                foreign += [
+                    f"{p.name}/{q.name}" for q in sorted(p.iterdir()) if not inside[p.name](q)
+                ]
+        elif not p.is_file():  # index.parquet that is a folder
+            foreign.append(p.name)
+    return foreign
 
 
 def check_out_folder(out: Path) -> None:
@@ -98,7 +149,7 @@ def check_out_folder(out: Path) -> None:
             break
     if not out.is_dir() or is_gneva_cache(out):
         return
-    foreign = sorted(p.name for p in out.iterdir() if p.name not in CACHE_ENTRIES)
+    foreign = _foreign_entries(out)
     if foreign:
         shown = ", ".join(foreign[:5]) + (
             f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""

@@ -266,7 +266,9 @@ def _read_with_pyarrow(
     """A Parquet file as a polars frame, and its key-value metadata, read with pyarrow.
 
     pyarrow, not polars: on a damaged file polars can panic (a ``BaseException``) or abort the
-    process on an absurd allocation; pyarrow raises ordinary errors.
+    process on an absurd allocation; pyarrow raises ordinary errors. The table is validated in
+    full before polars sees it: pyarrow does not check the UTF-8 of string pages while it
+    reads, and polars panics later (``PyObject pointer is null``) on a string that is not.
 
     Raises:
         CacheError: Unreadable (naming the file and ``what`` it is).
@@ -275,6 +277,7 @@ def _read_with_pyarrow(
 
     try:
         table = pq.read_table(path, **read_options)
+        table.validate(full=True)  # UTF-8 of strings, offsets, lengths
         meta = dict(table.schema.metadata or {})
         df = pl.from_arrow(table.replace_schema_metadata(None))
     except (KeyboardInterrupt, SystemExit):

@@ -66,6 +66,8 @@ from gneva_data.cache.rerun import (
     read_plan,
     remove_stale_units,
     seal_sidecar,
+    seals_required,
+    sidecar_seal_problem,
     source_entry,
     stale_reason,
     write_plan,
@@ -598,17 +600,57 @@ def _clean_unit(out: Path, unit: WorkUnit, fmt: ShardFormat, keep_results: bool 
                     _remove(stray)
 
 
-def _check_existing(out: Path, fingerprint: str) -> None:
-    """Refuse to mix two option sets in one cache folder."""
+#: Recorded option -> the ``gneva prep`` option that sets it (for the refusal's message).
+_OPTION_FLAGS = {
+    "dataset": "--dataset",
+    "splits": "--splits",
+    "map_radius_m": "--map-radius-m",
+    "format": "--format",
+    "limit": "--limit",
+    "items_per_unit": "--items-per-unit",
+    "adapter_options": "adapter options (--val-list, --recordings, --targets, ...)",
+    "recording_splits": "the recordings' splits (--val-list and its content, the raw files)",
+    "sidecar_version": "the prep state's version (another gneva)",
+}
+
+
+def options_differences(recorded: Mapping[str, Any], requested: RecordedOptions) -> list[str]:
+    """``option (recorded X, requested Y)`` for every content option that differs.
+
+    ``raw_root`` is not compared (a moved raw root is the same cache).
+    """
+    now = requested.to_json()
+    out: list[str] = []
+    for key in sorted(set(recorded) | set(now)):
+        if key == "raw_root" or recorded.get(key) == now.get(key):
+            continue
+        flag = _OPTION_FLAGS.get(key, key)
+        out.append(
+            f"{flag} (recorded {_short(recorded.get(key))}, requested {_short(now.get(key))})"
+        )
+    return out
+
+
+def _short(value: Any, limit: int = 120) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _check_existing(out: Path, options: RecordedOptions) -> None:
+    """Refuse to mix two option sets in one cache folder (naming each option that differs)."""
+    fingerprint = options_fingerprint(options)
     folder = units_dir(out)
     if not folder.is_dir():
         return
     recorded = _read_json(folder / "options.json")
+    differs: list[str] = []
     if recorded is not None:
         try:
             other: str | None = options_fingerprint(RecordedOptions.from_json(recorded))
         except CacheError:  # not options this gneva writes: other options
             other = None
+        if isinstance(recorded, dict):
+            differs = options_differences(recorded, options)
     else:
         first = next(iter(sorted(folder.glob("u*.json"))), None)
         sc = _load_sidecar(first) if first is not None else None
@@ -616,9 +658,11 @@ def _check_existing(out: Path, fingerprint: str) -> None:
             return
         other = sc.fingerprint
     if other != fingerprint:
+        what = "; ".join(differs) if differs else "options.json is missing or not readable"
         raise ConfigError(
-            f"{out} already holds a cache prepared with other options ({folder / 'options.json'}); "
-            "use a new --out folder, or delete this one to start over"
+            f"{out} already holds a cache prepared with other options ({folder / 'options.json'}):"
+            f" {what}; use a new --out folder, repeat the recorded options, or delete this "
+            "folder to start over"
         )
 
 
@@ -688,7 +732,7 @@ def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepR
     )
     fp = options_fingerprint(options)
     out.mkdir(parents=True, exist_ok=True)
-    _check_existing(out, fp)
+    _check_existing(out, options)
     CacheLayout(out).shards_dir.mkdir(parents=True, exist_ok=True)
     units_dir(out).mkdir(parents=True, exist_ok=True)
     write_json_atomic(options.to_json(), units_dir(out) / "options.json")
@@ -837,8 +881,15 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
     if plan is not None:  # only the current plan's units (stale ones are never merged)
         wanted = set(plan)
         paths = [p for p in paths if p.stem in wanted]
+    required = seals_required(out)
     for path in paths:
         sc = _read_sidecar(path)
+        problem = sidecar_seal_problem(sc.to_json(), required=required)
+        if problem is not None:  # an edited sidecar never becomes index rows
+            raise CacheError(
+                f"{path}: unit sidecar {problem}; re-run the same `gneva prep` command "
+                "(it redoes that unit), then merge"
+            )
         if sc.fingerprint != fp:
             raise CacheError(
                 f"{path}: unit was prepared with other options than {opts_path}; "

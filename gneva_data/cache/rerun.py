@@ -46,6 +46,28 @@ def seal_sidecar(sidecar: Mapping[str, Any]) -> dict[str, Any]:
     return sealed
 
 
+def sidecar_seal_problem(sidecar: Mapping[str, Any], *, required: bool = True) -> str | None:
+    """What is wrong with a sidecar's own checksum, or None when it matches.
+
+    Args:
+        sidecar: The sidecar's JSON.
+        required: A sidecar without ``sidecar_sha256`` is a problem (every sidecar of a prep
+            state with ``plan.json`` is sealed: both came with the same gneva version); False
+            for the prep state of an older gneva, whose sidecars have no checksum.
+    """
+    recorded = sidecar.get(SIDECAR_SHA256_KEY)
+    if recorded is None:
+        return f"has no {SIDECAR_SHA256_KEY} (modified, or unsealed)" if required else None
+    if recorded != sidecar_content_sha256(sidecar):
+        return f"content does not match its {SIDECAR_SHA256_KEY} (modified or damaged)"
+    return None
+
+
+def seals_required(out: Path) -> bool:
+    """Whether every sidecar under ``out`` must be sealed (the prep state has ``plan.json``)."""
+    return (Path(out) / "prep_units" / PLAN_FILE).is_file()
+
+
 def source_entry(key: str, path: Path) -> dict[str, Any]:
     """``{"key", "bytes", "sha256"}`` of an input file, or with ``error`` if it cannot be read."""
     try:
@@ -75,8 +97,7 @@ def stale_reason(
         sidecar: The unit's sidecar (already checked for fingerprint and name).
         current_sources: ``{key: source_entry}`` if already computed.
     """
-    recorded = sidecar.get(SIDECAR_SHA256_KEY)
-    if recorded is not None and recorded != sidecar_content_sha256(sidecar):
+    if sidecar_seal_problem(sidecar) is not None:  # unsealed: redone (sealed) too
         return "its sidecar was modified or damaged"
     keys = [str(it.key) for it in items]
     if list(sidecar.get("items") or []) != keys:

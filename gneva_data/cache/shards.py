@@ -372,8 +372,10 @@ class ShardReader:
             self._pq = pq.ParquetFile(self._file, page_checksum_verification=True)
             meta = self._pq.metadata
             kv = self._pq.schema_arrow.metadata or {}
-        except (pa.ArrowException, OSError) as e:
-            raise CorruptShardError(self._name, f"unreadable Parquet file: {e}") from e
+        except Exception as e:  # pyarrow raises more than ArrowException (UnicodeDecodeError ...)
+            raise CorruptShardError(
+                self._name, f"unreadable Parquet file ({type(e).__name__}: {e})"
+            ) from e
         if (
             kv.get(b"gneva.schema_name") != SCHEMA_NAME.encode()
             or kv.get(b"gneva.message_encoding") != MESSAGE_ENCODING.encode()
@@ -389,8 +391,10 @@ class ShardReader:
         try:
             table = self._pq.read_row_group(k, columns=["payload"])
             return table.column("payload").to_pylist()  # type: ignore[no-any-return]
-        except (pa.ArrowException, OSError) as e:
-            raise CorruptShardError(self._name, f"row group {k} unreadable: {e}") from e
+        except Exception as e:  # as in _open_parquet: not only ArrowException
+            raise CorruptShardError(
+                self._name, f"row group {k} unreadable ({type(e).__name__}: {e})"
+            ) from e
 
 
 def write_shard(path: Path, samples: Iterable[Sample], fmt: ShardFormat) -> list[int]:

@@ -24,6 +24,8 @@ Map elements (see :class:`~gneva_data.maps.vector_map.VectorMap`):
   is a stand-alone element (its LineString) with one polyline. ``traffic_sign`` /
   ``traffic_light`` ways (sign positions, not road geometry) are not polylines; their count
   is recorded in ``VectorMap.skipped``.
+* a map without a usable lanelet is a :class:`MapError` naming the file (its samples would
+  keep only stand-alone ways, and every lane feature would be 0).
 * anything unusable (a lanelet without exactly one left/right way, ways with missing nodes,
   broken multipolygons, degenerate polygons) is skipped, with its reason in
   ``VectorMap.skipped``. Multipolygon areas (keep-out, free space) are not turned into
@@ -261,7 +263,8 @@ def read_lanelet2_map(
             to show why it is needed).
 
     Raises:
-        MapError: the file is not readable XML, not a Lanelet2 map, or has bad nodes.
+        MapError: the file is not readable XML, not a Lanelet2 map, has bad nodes, or has no
+            usable lanelet (stand-alone ways alone are no road map).
     """
     path = Path(path)
     root = _parse(path)
@@ -338,6 +341,21 @@ def read_lanelet2_map(
         add_polyline(right, way_type(ways[rw][1]), rw, True)
         used_ways.update((lw, rw))
 
+    if not used_ways:  # only stand-alone ways: no lane would be a lane, the map is not usable
+        n_lanelets = sum(
+            1
+            for rel in root.iter("relation")
+            for t in rel.iter("tag")
+            if t.get("k") == "type" and t.get("v") == "lanelet"
+        )
+        why = next((r for r in skipped if r.startswith("lanelet ")), None)
+        raise MapError(
+            path,
+            "no usable lanelet: a Lanelet2 map needs relations type=lanelet with a left and a "
+            f"right way ({len(ways)} ways, {n_lanelets} lanelet relation(s)"
+            + (f", e.g. {why}" if why else "")
+            + ")",
+        )
     n_signs = 0
     for wid, (xy, wtags) in ways.items():
         if wid in used_ways:
