@@ -256,6 +256,9 @@ def split(
             n = splits_mod.read_split(path).height
             click.echo(f"{key}: {path} ({n} samples)")
         return
+    before = _existing_split_size(
+        cache, name or splits_mod.default_split_name(scenario, from_split)
+    )
     path = splits_mod.write_split(
         cache,
         name,
@@ -266,6 +269,25 @@ def split(
         hash_range=fraction,
     )
     click.echo(f"{path} ({splits_mod.read_split(path).height} samples)")
+    if before is not None:  # a split of that name existed: say so (nothing else is replaced)
+        click.echo(f"notice: replaced the existing split {path.stem} ({before} before)", err=True)
+
+
+def _existing_split_size(cache: Path, name: str) -> str | None:
+    """``"N samples"`` of the split ``name`` if it exists already (``"an unreadable file"``)."""
+    from gneva_data import splits as splits_mod
+    from gneva_data.cache.layout import CacheLayout
+    from gneva_data.errors import GnevaError
+
+    try:
+        path = CacheLayout(Path(cache)).split_path(name)
+        if "/" in name or not path.is_file():
+            return None
+        return f"{splits_mod.read_split(path).height} samples"
+    except OSError:  # a name too long for the file system: write_split refuses it
+        return None
+    except GnevaError:
+        return "an unreadable file"
 
 
 @click.command("info")

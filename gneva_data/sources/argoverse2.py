@@ -29,6 +29,7 @@ that city (prep asks for it right after reading a scenario).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -187,8 +188,11 @@ class Argoverse2Adapter:
 
         Raises:
             SchemaError: missing columns, wrong types, nulls, unknown object type, several
-                scenario ids / cities / focal tracks in the file, duplicate (track, timestep).
-            InputError: bad step count, timesteps out of range, no focal track rows.
+                scenario ids / cities / focal tracks in the file, duplicate (track, timestep),
+                a track whose object_type or object_category changes.
+            InputError: bad step count, timesteps out of range, no focal track rows, time
+                running backwards (a negative start, an end not after the start, a track's
+                rows out of timestep order), a non-finite value (row and column named).
             MapError: the scenario's map is missing or malformed.
         """
         sc = read_scenario_parquet(item.path, split=item.split, targets=self.targets)
@@ -232,6 +236,112 @@ def _one_value(df: pl.DataFrame, col: str, path: Path) -> Any:
             path, f"column {col} must hold one value", column=col, found=values.to_list()[:5]
         )
     return values[0]
+
+
+#: Columns that must be finite numbers in every row.
+FINITE_COLUMNS: tuple[str, ...] = (
+    "position_x",
+    "position_y",
+    "heading",
+    "velocity_x",
+    "velocity_y",
+)
+
+
+def _row_where(df: pl.DataFrame, row: int) -> str:
+    """``row R (track T, timestep S)`` of a 0-based row (rows counted from 1, as a reader would)."""
+    return f"row {row + 1} (track {df['track_id'][row]}, timestep {df['timestep'][row]})"
+
+
+def _check_time(path: Path, t0: float, t1: float) -> None:
+    """The scenario's time runs forwards: ``0 <= start_timestamp < end_timestamp``.
+
+    Step t's time is ``linspace(start, end, num_timestamps)[t]``: an end before the start runs
+    time backwards for every step (what Argoverse 1's ``TIMESTAMP`` check refuses per row).
+
+    Raises:
+        InputError: naming the column and both values.
+    """
+    if not (math.isfinite(t0) and math.isfinite(t1)):
+        raise InputError(path, "non-finite timestamp", column="start_timestamp / end_timestamp",
+                         expected="finite ns", found=[t0, t1])  # fmt: skip
+    if t0 < 0:
+        raise InputError(path, "negative timestamp", column="start_timestamp",
+                         expected=">= 0 ns", found=t0)  # fmt: skip
+    if t1 <= t0:
+        raise InputError(
+            path,
+            "time runs backwards (end_timestamp not after start_timestamp)",
+            column="end_timestamp",
+            expected=f"> start_timestamp {t0:.0f}",
+            found=f"{t1:.0f}",
+        )
+
+
+def _check_tracks(
+    path: Path, df: pl.DataFrame, agent: np.ndarray, ts: np.ndarray, tracks: np.ndarray
+) -> None:
+    """Each track keeps one ``object_type`` and ``object_category``, its rows in time order.
+
+    Args:
+        path: The scenario Parquet (for messages).
+        df: Its rows, typed.
+        agent: (N,) agent row of each file row.
+        ts: (N,) timestep of each file row.
+        tracks: (A,) track ids, by agent row.
+
+    Raises:
+        SchemaError: a track whose type or category changes (naming the track and the values).
+        InputError: a track whose timesteps decrease from one of its rows to the next (time
+            runs backwards), naming the row.
+    """
+    for col in ("object_type", "object_category"):
+        values = df[col].to_numpy()
+        first = np.full(len(tracks), len(values), np.int64)  # the first row of every agent
+        np.minimum.at(first, agent, np.arange(len(values)))
+        changed = np.flatnonzero(values != values[first[agent]])
+        if changed.size:
+            r = int(changed[0])
+            k = int(agent[r])
+            seen = sorted({str(v) for v in values[agent == k]})
+            raise SchemaError(
+                path,
+                f"track {tracks[k]} changes {col} ({' / '.join(seen)}; first at "
+                f"{_row_where(df, r)}); one track has one {col}",
+                column=col,
+            )
+    order = np.argsort(agent, kind="stable")  # each track's rows, in file order
+    same = agent[order][1:] == agent[order][:-1]
+    back = np.flatnonzero(same & (ts[order][1:] <= ts[order][:-1]))
+    if back.size:
+        r = int(order[back[0] + 1])
+        prev = int(ts[order][back[0]])
+        raise InputError(
+            path,
+            f"time runs backwards at {_row_where(df, r)}: the track's previous row has "
+            f"timestep {prev} (a track's rows must be in timestep order)",
+            column="timestep",
+        )
+
+
+def _check_finite(path: Path, df: pl.DataFrame) -> None:
+    """Positions, headings and velocities are finite (NaN, ±inf: the row and column named).
+
+    Raises:
+        InputError: the first non-finite value in row order.
+    """
+    for col in FINITE_COLUMNS:
+        values = df[col].to_numpy()
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            r = int(bad[0])
+            raise InputError(
+                path,
+                f"non-finite value at {_row_where(df, r)}",
+                column=col,
+                expected="a finite number",
+                found=repr(float(values[r])),
+            )
 
 
 def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> Scenario:
@@ -285,6 +395,7 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
     n_ts = int(_one_value(df, "num_timestamps", path))
     t0 = float(_one_value(df, "start_timestamp", path))
     t1 = float(_one_value(df, "end_timestamp", path))
+    _check_time(path, t0, t1)
     if n_ts <= HISTORY_STEPS:
         raise InputError(
             path, "too few time steps", column="num_timestamps", expected="> 50", found=n_ts
@@ -320,6 +431,7 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
     flat = agent * steps + ts
     if np.unique(flat).size != flat.size:
         raise SchemaError(path, "duplicate (track_id, timestep) rows", column="timestep")
+    _check_tracks(path, df, agent, ts, tracks)
     valid = np.zeros(a * steps, dtype=bool)
     valid[flat] = True
     observed = df["observed"].to_numpy()
@@ -339,8 +451,7 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
     xy = grid(("position_x", "position_y"))
     vel = grid(("velocity_x", "velocity_y"))
     heading = grid(("heading",))[..., 0]
-    if not (np.isfinite(xy).all() and np.isfinite(vel).all() and np.isfinite(heading).all()):
-        raise InputError(path, "non-finite position, velocity or heading")
+    _check_finite(path, df)
     type_codes = {k: v.code for k, v in OBJECT_TYPES.items()}
     agent_type = np.zeros(a, dtype=np.uint8)
     agent_type[agent] = [type_codes[t] for t in types.tolist()]

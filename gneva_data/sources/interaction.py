@@ -386,23 +386,23 @@ class InteractionAdapter:
             return np.full(df.height, np.nan)
         if df[column].dtype == pl.Float64:  # typed read: only numbers and empty cells
             typed = df[column]
-            if not allow_missing and (
-                typed.is_null().any() or typed.is_nan().any() or typed.is_infinite().any()
+            if typed.is_infinite().any() or (
+                not allow_missing and (typed.is_null().any() or typed.is_nan().any())
             ):
                 raise _NeedStrings  # the string read names the cell as it is written
             return typed.fill_null(np.nan).to_numpy().astype(np.float64)
         raw = df[column].str.strip_chars()
         vals = raw.cast(pl.Float64, strict=False)
-        bad = vals.is_null() & raw.is_not_null()
-        if not allow_missing:  # NaN and ±inf are no coordinate / velocity / frame either
-            bad = bad | raw.is_null() | vals.is_nan() | vals.is_infinite()
+        bad = (vals.is_null() & raw.is_not_null()) | vals.is_infinite()  # ±inf is never a value
+        if not allow_missing:  # NaN is no coordinate / velocity / frame either
+            bad = bad | raw.is_null() | vals.is_nan()
         if bad.any():
             i = int(bad.arg_max() or 0)
             raise InputError(
                 path,
                 "non-numeric, missing or infinite value"
                 if not allow_missing
-                else "non-numeric value",
+                else "non-numeric or infinite value",
                 line=int(df["_line"][i]),
                 column=column,
                 case=None if case_col is None else str(df[case_col][i]),
