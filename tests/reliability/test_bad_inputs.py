@@ -19,8 +19,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import polars as pl
 import pytest
 
+from tests.conftest import SHARED_DATA
 from tests.reliability.helpers import (
     AV_CSV_DIR,
     CASE_HEADER,
@@ -345,6 +347,98 @@ _lines_case("cut-inside-last-row", _with_line(-1, lambda ln: _cut(ln, slice(4)))
             dataset="argoverse", newline=False)  # fmt: skip
 
 
+# --------------------------------------------------------------------------- CSV: INTERACTION, ±inf
+
+
+# psi_rad, length and width may be empty (NaN: not recorded), but never infinite
+_cell_case("inf-psi", "psi_rad", "inf")
+_cell_case("minus-inf-length", "length", "-inf")
+
+
+# --------------------------------------------------------------------------- Argoverse 2
+
+AV2 = SHARED_DATA / "argoverse2"
+
+
+def _av2_raw(tmp: Path) -> tuple[Path, str]:
+    """An AV2 raw root: the real train scenario and one real val scenario (copies); the key of
+    the val scenario's Parquet, the one the cases modify."""
+    raw = tmp / "av2_raw"
+    for split in ("train", "val"):
+        sid = sorted(p.name for p in (AV2 / split).iterdir())[0]
+        shutil.copytree(AV2 / split / sid, raw / split / sid)
+        for f in (raw / split / sid).iterdir():
+            f.chmod(0o644)
+    sid = sorted(p.name for p in (raw / "val").iterdir())[0]
+    return raw, f"val/{sid}/scenario_{sid}.parquet"
+
+
+def _av2_track(df: pl.DataFrame) -> str:
+    """A non-focal track with at least 3 rows (the first by id)."""
+    counts = df.filter(pl.col("track_id") != df["focal_track_id"][0]).group_by("track_id").len()
+    return str(counts.filter(pl.col("len") >= 3).sort("track_id")["track_id"][0])
+
+
+def _av2_case(name: str, edit: Callable[[pl.DataFrame, str], pl.DataFrame],
+              *names: str) -> None:  # fmt: skip
+    """Prep (``--strict``) the AV2 root with the val scenario's rows changed by ``edit(df,
+    track)``: the scenario is rejected, the message names the file and ``names``."""
+
+    def run(tmp: Path) -> Outcome:
+        require_av2()
+        raw, key = _av2_raw(tmp)
+        df = pl.read_parquet(raw / key)
+        edit(df, _av2_track(df)).write_parquet(raw / key)
+        out = tmp / "cache"
+        result = run_cli(*prep_args(raw, out, "--strict", dataset="argoverse2"))
+
+        def rejected() -> None:  # (scenario folders are no split-folder entries to account for)
+            status = {i["key"]: i["status"] for i in manifest(out)["inputs"]}
+            assert status[key] == "rejected" and len(status) == 2, status
+
+        return Outcome(result, 1, (Path(key).name, *names), extra=rejected)
+
+    case("csv", f"argoverse2-{name}")(run)
+
+
+def require_av2() -> None:
+    if not AV2.is_dir():
+        pytest.skip(f"Argoverse 2 sample scenarios not found at {AV2}")
+
+
+def _av2_rows(col: str, value: object, from_row: int = 1) -> Callable:
+    """An edit: ``col`` := ``value`` on the track's rows from its ``from_row``-th row on."""
+
+    def edit(df: pl.DataFrame, track: str) -> pl.DataFrame:
+        nth = pl.int_range(pl.len()).over("track_id")
+        hit = (pl.col("track_id") == track) & (nth >= from_row)
+        changed = pl.when(hit).then(pl.lit(value)).otherwise(pl.col(col))
+        return df.with_columns(changed.cast(df.schema[col]).alias(col))
+
+    return edit
+
+
+def _av2_swap_rows(df: pl.DataFrame, track: str) -> pl.DataFrame:
+    rows = df.with_row_index("_r").filter(pl.col("track_id") == track)["_r"].to_list()
+    order = list(range(df.height))
+    order[rows[0]], order[rows[1]] = order[rows[1]], order[rows[0]]
+    return df[order]
+
+
+_av2_case("negative-start-timestamp", lambda df, t: df.with_columns(-pl.col("start_timestamp")),
+          "negative timestamp", "start_timestamp")  # fmt: skip
+_av2_case("time-running-backwards", lambda df, t: df.with_columns(
+    pl.col("start_timestamp").alias("end_timestamp"),
+    pl.col("end_timestamp").alias("start_timestamp")), "time runs backwards", "end_timestamp")  # fmt: skip
+_av2_case("track-rows-out-of-time-order", _av2_swap_rows, "time runs backwards", "timestep")
+_av2_case("object-type-changes", _av2_rows("object_type", "pedestrian"),
+          "changes object_type")  # fmt: skip
+_av2_case("object-category-changes", _av2_rows("object_category", 2),
+          "changes object_category")  # fmt: skip
+_av2_case("inf-position", _av2_rows("position_x", float("inf"), 2), "row ", "'position_x'")
+_av2_case("nan-heading", _av2_rows("heading", float("nan"), 2), "row ", "'heading'")
+
+
 # --------------------------------------------------------------------------- maps
 
 
@@ -395,6 +489,18 @@ def _(tmp: Path) -> Outcome:
 
 
 _map_case("map-without-ways", _without_ways, "DR_DEU_Roundabout_OF")
+
+
+def _without_lanelets(p: Path) -> None:
+    import re
+
+    p.write_text(re.sub(r"<relation .*?</relation>", "", p.read_text(), flags=re.S))
+
+
+# the ways are kept: samples would have only stand-alone ways, no lane
+_map_case(
+    "map-without-lanelets", _without_lanelets, "DR_DEU_Roundabout_OF.osm", "no usable lanelet"
+)
 
 
 def _far_off(lines: list[str]) -> list[str]:
@@ -629,8 +735,44 @@ def _(tmp: Path) -> Outcome:
 def _(tmp: Path) -> Outcome:
     raw = interaction_raw(tmp)
     assert run_cli(*prep_args(raw, tmp / "c")).code == 0
-    result = run_cli(*prep_args(raw, tmp / "c", "--map-radius-m", "20"))
-    return Outcome(result, 1, ("other options", str(tmp / "c")))
+    result = run_cli(*prep_args(raw, tmp / "c", "--map-radius-m", "20", "--format", "parquet"))
+    return Outcome(result, 1, ("other options", str(tmp / "c"), "--map-radius-m (recorded 50.0, "
+                               "requested 20.0)", "--format (recorded 'mcap', requested "
+                               "'parquet')"))  # fmt: skip
+
+
+@case("option", "out-holds-another-tools-manifest-json")
+def _(tmp: Path) -> Outcome:
+    out = tmp / "webapp"
+    out.mkdir()
+    (out / "manifest.json").write_text('{"name": "my app", "icons": []}')
+    (out / "index.html").write_text("precious")
+    result = run_cli(*prep_args(interaction_raw(tmp), out))
+
+    def untouched() -> None:
+        _assert_only(out, {"manifest.json", "index.html"})
+        _assert_text(out / "manifest.json", '{"name": "my app", "icons": []}')
+
+    return Outcome(result, 1, ("--out", "manifest.json", "not a gneva cache"), extra=untouched)
+
+
+@case("option", "out-holds-own-files-in-a-shards-folder")
+def _(tmp: Path) -> Outcome:
+    out = tmp / "mine"
+    (out / "shards").mkdir(parents=True)
+    (out / "shards" / "photo.jpg").write_text("precious")
+    result = run_cli(*prep_args(interaction_raw(tmp), out))
+    return Outcome(result, 1, ("--out", "shards/photo.jpg"),
+                   extra=lambda: _assert_only(out / "shards", {"photo.jpg"}))  # fmt: skip
+
+
+@case("option", "split-name-over-an-existing-split")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp)
+    first = run_cli("split", "--cache", cache, "--scenario", "roundabout", "--name", "mine")
+    assert first.code == 0 and "notice" not in first.output, first.output
+    result = run_cli("split", "--cache", cache, "--scenario", "intersection", "--name", "mine")
+    return Outcome(result, 0, ("notice: replaced the existing split mine", "samples before"))
 
 
 @case("option", "merge-without-prep")
@@ -743,6 +885,81 @@ for _fmt in ("mcap", "parquet"):
         _shard(c).read_bytes()[:3000]), "train", lambda c: (_shard(c).name,), fmt=_fmt)  # fmt: skip
     _cache_case(f"{_fmt}-shard-missing", lambda c: _shard(c).unlink(), "check",
                 lambda c: ("missing",), fmt=_fmt)  # fmt: skip
+
+
+def _sidecar_rows_edited(cache: Path) -> Path:
+    """Change one index row of the first unit sidecar (its label), keeping its old seal."""
+    path = sorted((cache / "prep_units").glob("u*.json"))[0]
+    data = json.loads(path.read_text())
+    data["index_rows"][0]["scenario_label"] = "merging"
+    path.write_text(json.dumps(data, sort_keys=True))
+    return path
+
+
+@case("cache", "sidecar-rows-edited-merge")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp)
+    path = _sidecar_rows_edited(cache)
+    index = (cache / "index.parquet").read_bytes()
+
+    def index_kept() -> None:
+        assert (cache / "index.parquet").read_bytes() == index
+
+    result = run_cli("prep", "--merge", "--out", cache)
+    return Outcome(result, 1, (path.name, "sidecar_sha256"), extra=index_kept)
+
+
+@case("cache", "sidecar-seal-removed-merge")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp)
+    path = _sidecar_rows_edited(cache)
+    data = json.loads(path.read_text())
+    del data["sidecar_sha256"]
+    path.write_text(json.dumps(data, sort_keys=True))
+    return Outcome(run_cli("prep", "--merge", "--out", cache), 1, (path.name, "sidecar_sha256"))
+
+
+@case("cache", "sidecar-rows-edited-then-recorded-check")
+def _(tmp: Path) -> Outcome:
+    """The manifest re-records the edited sidecar (what a merge that trusted it would write):
+    check still finds it by the sidecar's own checksum."""
+    from gneva_data.cache.layout import read_manifest
+    from gneva_data.cache.manifest import write_manifest
+
+    cache = _good_cache(tmp)
+    path = _sidecar_rows_edited(cache)
+    write_manifest(read_manifest(cache), cache / "manifest.json")
+    return Outcome(run_cli("check", cache), 1, (path.name, "sidecar_sha256"))
+
+
+def _flip_parquet_footer(path: Path) -> None:
+    """Flip the first byte of a column name in the footer so that it is no longer UTF-8: the
+    first flip that makes pyarrow raise UnicodeDecodeError while opening the file."""
+    import re
+
+    import pyarrow.parquet as pq
+
+    data = path.read_bytes()
+    for i in (m.start() for m in re.finditer(b"sample_id|payload", data)):
+        b = bytearray(data)
+        b[i] ^= 0xFF
+        path.write_bytes(bytes(b))
+        try:
+            pq.ParquetFile(path).schema_arrow  # noqa: B018
+        except UnicodeDecodeError:
+            return
+        except Exception:
+            pass
+    raise AssertionError("no column-name flip found that pyarrow reports as UnicodeDecodeError")
+
+
+@case("cache", "parquet-shard-footer-not-utf8-train")
+def _(tmp: Path) -> Outcome:
+    cache = _good_cache(tmp, "parquet")
+    shard = _shard(cache)
+    _flip_parquet_footer(shard)
+    args = _train_args(tmp, cache, "--epochs", "1")
+    return Outcome(run_cli(*args), 1, (shard.name, "sample ", "unreadable Parquet file"))
 
 
 @case("cache", "index-position-out-of-range-train")

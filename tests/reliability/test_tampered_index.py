@@ -111,3 +111,62 @@ def test_train_refuses_a_tampered_index(cache: Path, tmp_path: Path) -> None:
                      "--no-progress")  # fmt: skip
     assert_clean_failure(result, 1, "index.parquet")
     assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+#: Every n-th byte of ``index.parquet`` is flipped by the default test (all with ``-m slow``).
+FLIP_EVERY = 23
+#: XOR masks of the flips: every bit of a byte, and single bits at both ends.
+FLIP_MASKS = (0xFF, 0x01, 0x80)
+#: Every n-th flip also runs ``gneva check`` through the CLI.
+FLIP_CLI_EVERY = 40
+
+
+def _flip_sweep(work: Path, cache: Path, positions: range, masks: tuple[int, ...]) -> None:
+    """Flip each byte at ``positions`` with each mask: check reports, never raises or panics.
+
+    polars panics (``PanicException``, a ``BaseException``: the CLI's exit 70) on string data
+    that is not UTF-8, which pyarrow hands on unless the table is validated in full.
+    """
+    work = _copy(cache, work)
+    index = work / "index.parquet"
+    data = (cache / "index.parquet").read_bytes()
+    raised: list[str] = []
+    passed: list[int] = []
+    n = 0
+    for mask in masks:
+        for pos in positions:
+            if pos >= len(data):
+                break
+            b = bytearray(data)
+            b[pos] ^= mask
+            index.write_bytes(bytes(b))
+            try:
+                report = check_cache(work)
+            except BaseException as e:  # a panic, or any error: check must never raise
+                raised.append(f"byte {pos} ^ {mask:#x}: {type(e).__name__}: {e}"[:200])
+                continue
+            if report.ok:
+                passed.append(pos)
+            if n % FLIP_CLI_EVERY == 0:
+                result = run_cli("check", work)
+                assert result.code != 70, (pos, mask, result.output[-2000:])
+                assert_clean_failure(result, 1, "index.parquet")
+            n += 1
+    assert not raised, f"{len(raised)} flips made check raise: {raised[:5]}"
+    assert not passed, f"check passed {len(passed)} damaged indexes, e.g. byte {passed[:5]}"
+    assert n > 0
+
+
+def test_flipped_index_bytes_never_crash_check(cache: Path, tmp_path: Path) -> None:
+    """A dense sample of single-byte flips of a real index (every :data:`FLIP_EVERY`-th)."""
+    size = (cache / "index.parquet").stat().st_size
+    _flip_sweep(tmp_path / "sampled", cache, range(0, size, FLIP_EVERY), (0xFF,))
+    # the first data pages (sample ids, datasets, splits: strings): where polars panicked
+    _flip_sweep(tmp_path / "strings", cache, range(4, min(size, 400)), (0xFF,))
+
+
+@pytest.mark.slow
+def test_every_flipped_index_byte_never_crashes_check(cache: Path, tmp_path: Path) -> None:
+    """Every byte of the index, each of :data:`FLIP_MASKS` (``pytest -m slow``)."""
+    size = (cache / "index.parquet").stat().st_size
+    _flip_sweep(tmp_path / "all", cache, range(size), FLIP_MASKS)

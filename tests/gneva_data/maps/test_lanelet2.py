@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -254,6 +255,16 @@ BAD_MAP_EDITS: dict[str, tuple[Callable[[str], str], str]] = {
     "wrong-root": (lambda text: "<?xml version='1.0'?><gpx></gpx>", "Lanelet2"),
     "node-without-lat": (lambda text: text.replace('lat="', 'latitude="', 1), "lacks"),
     "node-non-numeric": (lambda text: text.replace('lon="', 'lon="abc', 1), "non-numeric"),
+    # ways kept, every lanelet relation gone: only stand-alone ways would be left
+    "no-lanelets": (
+        lambda text: re.sub(r"<relation .*?</relation>", "", text, flags=re.S),
+        "no usable lanelet",
+    ),
+    # lanelets whose borders are all missing: every lanelet is skipped
+    "no-usable-lanelet": (
+        lambda text: re.sub(r'role="(left|right)"', 'role="border"', text),
+        "no usable lanelet",
+    ),
 }
 
 

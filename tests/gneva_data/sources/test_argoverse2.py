@@ -380,3 +380,91 @@ def test_current_schema_version_and_version_1_payloads_decode(expected: dict) ->
     assert decode_sample(blob).equals(s) and decode_sample(v1).equals(s)
     with pytest.raises(Exception, match="schema version"):
         decode_sample(v1.replace(b'"v": 1', b'"v": 9', 1).replace(b'"v":1', b'"v":9', 1))
+
+
+def _other_track(df: pl.DataFrame) -> str:
+    """A non-focal track with at least 3 rows."""
+    focal = df["focal_track_id"][0]
+    counts = df.filter(pl.col("track_id") != focal).group_by("track_id").len()
+    return str(counts.filter(pl.col("len") >= 3).sort("track_id")["track_id"][0])
+
+
+def _set_rows(
+    df: pl.DataFrame, track: str, col: str, value: object, from_row: int = 1
+) -> pl.DataFrame:
+    """``col`` := ``value`` on the rows of ``track`` from its ``from_row``-th row on."""
+    nth = pl.int_range(pl.len()).over("track_id")
+    hit = (pl.col("track_id") == track) & (nth >= from_row)
+    return df.with_columns(pl.when(hit).then(pl.lit(value)).otherwise(pl.col(col)).alias(col))
+
+
+def _swap_two_rows(df: pl.DataFrame, track: str) -> pl.DataFrame:
+    rows = df.with_row_index("_r").filter(pl.col("track_id") == track)["_r"].to_list()
+    order = list(range(df.height))
+    order[rows[0]], order[rows[1]] = order[rows[1]], order[rows[0]]
+    return df[order]
+
+
+#: name -> (edit of the scenario's rows given a non-focal track, error type, message parts)
+TIME_AND_TYPE_EDITS = {
+    "negative-start": (
+        lambda df, t: df.with_columns(-pl.col("start_timestamp")),
+        InputError,
+        ("negative timestamp", "start_timestamp"),
+    ),
+    "end-before-start": (
+        lambda df, t: df.with_columns(
+            pl.col("start_timestamp").alias("end_timestamp"),
+            pl.col("end_timestamp").alias("start_timestamp"),
+        ),
+        InputError,
+        ("time runs backwards", "end_timestamp"),
+    ),
+    "rows-out-of-timestep-order": (
+        _swap_two_rows,
+        InputError,
+        ("time runs backwards", "timestep", "row "),
+    ),
+    "object-type-changes": (
+        lambda df, t: _set_rows(df, t, "object_type", "pedestrian"),
+        SchemaError,
+        ("changes object_type", "object_type", "row "),
+    ),
+    "object-category-changes": (
+        lambda df, t: _set_rows(df, t, "object_category", 2).with_columns(
+            pl.col("object_category").cast(pl.Int64)
+        ),
+        SchemaError,
+        ("changes object_category", "object_category"),
+    ),
+    "infinite-position": (
+        lambda df, t: _set_rows(df, t, "position_x", float("inf"), 2),
+        InputError,
+        ("non-finite value", "row ", "'position_x'", "inf"),
+    ),
+    "nan-heading": (
+        lambda df, t: _set_rows(df, t, "heading", float("nan"), 2),
+        InputError,
+        ("non-finite value", "row ", "'heading'", "nan"),
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(TIME_AND_TYPE_EDITS))
+def test_time_and_track_checks(argoverse2_root: Path, tmp_path: Path, name: str) -> None:
+    """Time running backwards, a track changing type / category, a non-finite value: each
+    an error naming the file and where (row, track, timestep, column)."""
+    edit, error, parts = TIME_AND_TYPE_EDITS[name]
+    pq, _ = _copy_scenario(argoverse2_root, tmp_path)
+    df = pl.read_parquet(pq)
+    track = _other_track(df)
+    read_scenario_parquet(pq, split="val")  # the unmodified copy reads
+    edit(df, track).write_parquet(pq)
+    with pytest.raises(error) as info:
+        read_scenario_parquet(pq, split="val")
+    message = str(info.value)
+    assert str(pq) in message
+    for part in parts:
+        assert part in message, (part, message)
+    if "track" in name or "changes" in name or "position" in name or "heading" in name:
+        assert f"track {track}" in message, message
