@@ -113,15 +113,19 @@ def test_train_refuses_a_tampered_index(cache: Path, tmp_path: Path) -> None:
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
-#: Every n-th byte of ``index.parquet`` is flipped by the default test (all with ``-m slow``).
-FLIP_EVERY = 23
+#: The default test flips every n-th of the first :data:`FLIP_HEAD` bytes of ``index.parquet``
+#: (the first data pages: sample ids, datasets, splits, strings where polars panicked), then
+#: every :data:`FLIP_EVERY`-th byte of the rest; ``-m slow`` flips every byte.
+FLIP_HEAD, FLIP_HEAD_EVERY, FLIP_EVERY = 600, 7, 61
 #: XOR masks of the flips: every bit of a byte, and single bits at both ends.
 FLIP_MASKS = (0xFF, 0x01, 0x80)
 #: Every n-th flip also runs ``gneva check`` through the CLI.
 FLIP_CLI_EVERY = 40
 
 
-def _flip_sweep(work: Path, cache: Path, positions: range, masks: tuple[int, ...]) -> None:
+def _flip_sweep(
+    work: Path, cache: Path, positions: range, masks: tuple[int, ...], *, deep: bool
+) -> None:
     """Flip each byte at ``positions`` with each mask: check reports, never raises or panics.
 
     polars panics (``PanicException``, a ``BaseException``: the CLI's exit 70) on string data
@@ -141,7 +145,7 @@ def _flip_sweep(work: Path, cache: Path, positions: range, masks: tuple[int, ...
             b[pos] ^= mask
             index.write_bytes(bytes(b))
             try:
-                report = check_cache(work)
+                report = check_cache(work, deep=deep)
             except BaseException as e:  # a panic, or any error: check must never raise
                 raised.append(f"byte {pos} ^ {mask:#x}: {type(e).__name__}: {e}"[:200])
                 continue
@@ -158,15 +162,16 @@ def _flip_sweep(work: Path, cache: Path, positions: range, masks: tuple[int, ...
 
 
 def test_flipped_index_bytes_never_crash_check(cache: Path, tmp_path: Path) -> None:
-    """A dense sample of single-byte flips of a real index (every :data:`FLIP_EVERY`-th)."""
+    """A dense sample of single-byte flips of a real index (quick check: the index is read
+    and grouped as in deep mode; the slow test decodes the samples too)."""
     size = (cache / "index.parquet").stat().st_size
-    _flip_sweep(tmp_path / "sampled", cache, range(0, size, FLIP_EVERY), (0xFF,))
-    # the first data pages (sample ids, datasets, splits: strings): where polars panicked
-    _flip_sweep(tmp_path / "strings", cache, range(4, min(size, 400)), (0xFF,))
+    _flip_sweep(tmp_path / "head", cache, range(4, FLIP_HEAD, FLIP_HEAD_EVERY), (0xFF,),
+                deep=False)  # fmt: skip
+    _flip_sweep(tmp_path / "rest", cache, range(FLIP_HEAD, size, FLIP_EVERY), (0xFF,), deep=False)
 
 
 @pytest.mark.slow
 def test_every_flipped_index_byte_never_crashes_check(cache: Path, tmp_path: Path) -> None:
     """Every byte of the index, each of :data:`FLIP_MASKS` (``pytest -m slow``)."""
     size = (cache / "index.parquet").stat().st_size
-    _flip_sweep(tmp_path / "all", cache, range(size), FLIP_MASKS)
+    _flip_sweep(tmp_path / "all", cache, range(size), FLIP_MASKS, deep=True)
