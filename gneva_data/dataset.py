@@ -33,7 +33,7 @@ from torch.utils.data import Dataset
 
 from gneva_data.batch import BATCH_KEYS, DEFAULT_MAX_POLYLINE_POINTS, STRING_KEYS, Batch
 from gneva_data.cache.layout import CacheLayout, read_index, read_parquet_safely
-from gneva_data.cache.shards import ShardReader
+from gneva_data.cache.shards import CHUNK_CACHE_CHUNKS, ChunkCache, ShardReader
 from gneva_data.errors import CacheError, ConfigError, CorruptShardError, SampleError
 from gneva_data.sample import Sample
 from gneva_data.types import MAP_ATTR_NAMES, ScenarioLabel, Split
@@ -369,6 +369,9 @@ class GnevaDataset(Dataset[Sample]):
         future_steps: Cut every sample's ground truth to its first ``future_steps`` steps
             (see :func:`cut_future`), e.g. 30 to score Argoverse 2 like the other datasets.
         max_polyline_points: L of :attr:`collate_fn`.
+        chunk_cache_chunks: Decompressed, CRC-verified MCAP chunks this dataset keeps per
+            process (:class:`~gneva_data.cache.shards.ChunkCache`; 0: none). A chunk is
+            served from it only while its shard file is unchanged since it was verified.
 
     Attributes:
         index: The selected index rows (polars), row i = dataset item i.
@@ -388,6 +391,7 @@ class GnevaDataset(Dataset[Sample]):
         history_steps: int | None = None,
         max_polyline_points: int = DEFAULT_MAX_POLYLINE_POINTS,
         future_steps: int | None = None,
+        chunk_cache_chunks: int = CHUNK_CACHE_CHUNKS,
     ) -> None:
         self.layout = CacheLayout(Path(cache))
         index = read_index(self.layout.root)
@@ -436,6 +440,7 @@ class GnevaDataset(Dataset[Sample]):
         self._id_order = np.argsort(self._sample_ids, kind="stable")
         self._sorted_ids = self._sample_ids[self._id_order]
         self._readers: dict[int, ShardReader] = {}
+        self._chunk_cache = ChunkCache(max_chunks=chunk_cache_chunks)
         self._pid = os.getpid()
 
     # ------------------------------------------------------------------ access
@@ -470,6 +475,24 @@ class GnevaDataset(Dataset[Sample]):
         if self.future_steps is not None:
             sample = cut_future(sample, self.future_steps)
         return sample
+
+    def chunk_ids(self) -> np.ndarray:
+        """(N,) int64: item i's storage chunk, the same number for items of one chunk.
+
+        Items of one MCAP chunk (Parquet row group) of one shard share a number; numbers grow
+        with (shard, chunk), so sorting items by it and their ``position`` is storage order.
+        Opens every shard's reader in this process (:class:`~gneva_data.samplers.ChunkOrderSampler`).
+        """
+        out = np.zeros(len(self), np.int64)
+        base = 0
+        for code in range(len(self._shard_names)):
+            rows = np.flatnonzero(self._shard_code == code)
+            if rows.size == 0:
+                continue
+            reader = self._reader(code)
+            out[rows] = base + reader.chunk_numbers(self._position[rows])
+            base += reader.num_chunks
+        return out
 
     def sample_id(self, i: int) -> str:
         """The sample id of dataset index ``i`` (without reading the sample)."""
@@ -513,14 +536,17 @@ class GnevaDataset(Dataset[Sample]):
     def _reader(self, code: int) -> ShardReader:
         if self._pid != os.getpid():  # forked: never share the parent's file handles
             self._readers = {}
+            self._chunk_cache = ChunkCache(self._chunk_cache.max_chunks)
             self._pid = os.getpid()
         reader = self._readers.get(code)
         if reader is None:
-            reader = ShardReader(self.layout.shard_path(str(self._shard_names[code])))
+            path = self.layout.shard_path(str(self._shard_names[code]))
+            reader = ShardReader(path, chunk_cache=self._chunk_cache)
             self._readers[code] = reader
         return reader
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_readers"] = {}
+        state["_chunk_cache"] = ChunkCache(self._chunk_cache.max_chunks)
         return state

@@ -176,10 +176,21 @@ def encode_sample(s: Sample) -> bytes:
     return b"".join([_PREFIX.pack(MAGIC, len(hb)), hb, _ZEROS[:pad], *blobs])
 
 
+#: Array fields a payload may leave out (they decode to None) and those it must hold.
+_OPTIONAL_NONE: dict[str, None] = {n: None for n, spec in ARRAY_FIELDS.items() if spec[2]}
+_REQUIRED = tuple(n for n, spec in ARRAY_FIELDS.items() if not spec[2])
+#: The C scanner of ``json.loads`` without its per-call Python layers (``detect_encoding``,
+#: ``JSONDecoder.decode``); a read-only object, built once.
+_SCAN_JSON = json.JSONDecoder().scan_once
+
+
 def decode_sample(b: bytes | bytearray | memoryview) -> Sample:
     """Decode bytes written by :func:`encode_sample`.
 
-    Arrays are writable and own a private copy of the payload.
+    Arrays are writable and own a private copy of the payload (one ``bytearray`` that every
+    array is a view of). The header is parsed by ``json``'s C scanner directly and each array
+    is one ``np.ndarray(shape, dtype, buffer, offset)``: about 2x faster than ``json.loads``
+    + ``np.frombuffer(...).reshape`` (docs/cache_format.md, "Chunking and random access").
 
     Raises:
         SampleDecodeError: Bad magic, truncated payload, malformed header or array table.
@@ -195,7 +206,15 @@ def decode_sample(b: bytes | bytearray | memoryview) -> Sample:
     if hend > n:
         raise SampleDecodeError(f"payload truncated: header needs {hend} bytes, found {n}")
     try:
-        h = json.loads(buf[_PREFIX.size : hend])
+        text = buf[_PREFIX.size : hend].decode("utf-8")
+        try:
+            h, end = _SCAN_JSON(text, 0)
+        except StopIteration as e:  # what the scanner raises where no JSON value starts
+            raise ValueError(f"no JSON value at character {e.value}") from None
+        if end != len(text) and text[end:].strip():
+            raise ValueError(f"extra data after the JSON header at character {end}")
+        if not isinstance(h, dict):
+            raise TypeError(f"header is a JSON {type(h).__name__}, not an object")
         if h["v"] not in READABLE_SCHEMA_VERSIONS:
             raise SampleDecodeError(
                 f"payload schema version {h['v']}, this gneva reads {SCHEMA_VERSION}"
@@ -205,21 +224,20 @@ def decode_sample(b: bytes | bytearray | memoryview) -> Sample:
             raise SampleDecodeError(
                 f"payload is {n} bytes, header says {data_start + h['data_bytes']} (truncated?)"
             )
-        out: dict[str, Any] = dict.fromkeys(ARRAY_FIELDS)
+        out: dict[str, Any] = dict(_OPTIONAL_NONE)
         for name, dts, shape, off, nbytes in h["arrays"]:
             dt = _DTYPES[name]
             if dts != dt.str:
                 raise SampleDecodeError(f"array {name!r}: dtype {dts}, expected {dt.str}")
-            count = math.prod(shape)
             start = data_start + off
-            if count * dt.itemsize != nbytes or off < 0 or start + nbytes > n:
+            if off < 0 or start + nbytes > n or math.prod(shape) * dt.itemsize != nbytes:
                 raise SampleDecodeError(
                     f"array {name!r}: shape {shape} / {nbytes} bytes at offset {off} "
                     f"do not fit the {n}-byte payload"
                 )
-            out[name] = np.frombuffer(buf, dt, count, start).reshape(shape)
-        for name, (_, _, optional, _) in ARRAY_FIELDS.items():
-            if out[name] is None and not optional:
+            out[name] = np.ndarray(shape, dt, buf, start)
+        for name in _REQUIRED:
+            if name not in out:
                 raise SampleDecodeError(f"array {name!r} missing from payload")
         return Sample(
             sample_id=h["sample_id"],

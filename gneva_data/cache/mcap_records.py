@@ -6,8 +6,9 @@ once per file). Two hot paths are written by hand, with :mod:`struct`:
 
 * :class:`McapFileWriter`: message and chunk records (one reused zstd compressor); it
   writes the same bytes as ``mcap.writer.Writer`` (tests/gneva_data/cache/test_shards.py);
-* :func:`read_chunk_messages`: one chunk record, decompressed and CRC-checked, split into its
-  messages by ``log_time`` (tests/gneva_data/cache/test_mcap_records.py checks every
+* :func:`read_chunk_messages`: one chunk record, read with one ``pread``
+  (:func:`read_chunk_record`), decompressed and CRC-checked, split into its messages by
+  ``log_time`` (:func:`chunk_messages`) (tests/gneva_data/cache/test_mcap_records.py checks every
   message's chunk, offset and bytes against ``mcap.reader.SeekingReader``).
 
 :func:`read_summary` and :class:`ChunkTable` validate a file's footer and summary once, on
@@ -17,6 +18,7 @@ open. Damage is reported as :class:`CorruptShardError` naming the file.
 from __future__ import annotations
 
 import io
+import os
 import struct
 import zlib
 from dataclasses import dataclass
@@ -332,31 +334,41 @@ class ChunkTable:
         return int(np.searchsorted(self.start, log_time, side="right")) - 1
 
 
-def read_chunk_messages(
-    f: io.BufferedIOBase,
-    table: ChunkTable,
-    k: int,
-    dctx: zstandard.ZstdDecompressor,
-    name: str,
-) -> dict[int, memoryview]:
-    """The messages of chunk ``k``: ``{log_time: data}``, views into the decompressed chunk.
+def read_chunk_record(f: io.BufferedIOBase | int, table: ChunkTable, k: int) -> bytes:
+    """The bytes of chunk record ``k`` (``table.length[k]`` of them, fewer if truncated).
 
-    Reads only the chunk record, decompresses it (zstd or uncompressed) and checks its size
-    and CRC; message records of any channel are returned, other records are skipped.
+    A file with a descriptor is read with one ``os.pread`` (no seek, no buffer copy); a file
+    object without one (``io.BytesIO``) with seek + read.
 
     Args:
-        f: The file, opened for binary reading (seekable).
+        f: The file, opened for binary reading (seekable), or its descriptor.
         table: Its chunk table.
         k: Chunk number (index into ``table``).
-        dctx: A zstd decompressor (reused across calls).
-        name: The file's name in error messages.
+    """
+    offset, length = int(table.offset[k]), int(table.length[k])
+    if isinstance(f, int):
+        return os.pread(f, length, offset)
+    try:
+        fd = f.fileno()
+    except (OSError, AttributeError):  # io.UnsupportedOperation is an OSError
+        f.seek(offset)
+        return f.read(length)
+    return os.pread(fd, length, offset)
+
+
+def chunk_messages(
+    raw: bytes, table: ChunkTable, k: int, dctx: zstandard.ZstdDecompressor, name: str
+) -> dict[int, memoryview]:
+    """The messages of chunk record ``raw`` (chunk ``k`` of ``table``): ``{log_time: data}``.
+
+    Decompresses the chunk (zstd or uncompressed) and checks its size and CRC before
+    anything is returned: the views are of verified bytes only. Message records of any
+    channel are returned, other records are skipped.
 
     Raises:
         CorruptShardError: A truncated chunk, another record type, an unsupported
             compression, or data that does not decompress / match its size and CRC.
     """
-    f.seek(int(table.offset[k]))
-    raw = f.read(int(table.length[k]))
     where = f"chunk {k} at byte {int(table.offset[k])}"
     if len(raw) != table.length[k] or len(raw) < _CHUNK_HEAD.size + 4:
         raise CorruptShardError(name, f"truncated {where}")
@@ -394,3 +406,29 @@ def read_chunk_messages(
     if i != n:
         raise CorruptShardError(name, f"{where}: records overrun the chunk")
     return messages
+
+
+def read_chunk_messages(
+    f: io.BufferedIOBase | int,
+    table: ChunkTable,
+    k: int,
+    dctx: zstandard.ZstdDecompressor,
+    name: str,
+) -> dict[int, memoryview]:
+    """The messages of chunk ``k``: ``{log_time: data}``, views into the decompressed chunk.
+
+    Reads only the chunk record (:func:`read_chunk_record`), decompresses it and checks its
+    size and CRC (:func:`chunk_messages`).
+
+    Args:
+        f: The file, opened for binary reading (seekable), or its descriptor.
+        table: Its chunk table.
+        k: Chunk number (index into ``table``).
+        dctx: A zstd decompressor (reused across calls).
+        name: The file's name in error messages.
+
+    Raises:
+        CorruptShardError: A truncated chunk, another record type, an unsupported
+            compression, or data that does not decompress / match its size and CRC.
+    """
+    return chunk_messages(read_chunk_record(f, table, k), table, k, dctx, name)

@@ -5,9 +5,10 @@ channel ``/gneva/sample`` with message encoding ``gneva-ndarray-v1``, one messag
 with ``log_time = publish_time = sequence = position`` (0, 1, 2, ...), zstd-compressed chunks
 of about :data:`MCAP_CHUNK_BYTES` uncompressed bytes, and a summary with chunk + message
 indexes. The reader finds the chunk covering ``log_time = position`` from the summary's chunk
-indexes, reads and decompresses only that chunk (checking its CRC) and keeps a small LRU of
-decompressed chunks. The MCAP records are written and parsed in
-:mod:`gneva_data.cache.mcap_records`.
+indexes, reads only that chunk record (one ``pread``), decompresses it and checks its CRC,
+and keeps the verified chunk in a small LRU (:class:`ChunkCache`, shared by the readers of
+one dataset) that is consulted only while the file is unchanged since the chunk was
+verified. The MCAP records are written and parsed in :mod:`gneva_data.cache.mcap_records`.
 
 Parquet shards: one row per sample, columns ``sample_id`` (string) and ``payload`` (binary,
 the same bytes), zstd, row groups of :data:`PARQUET_ROW_GROUP_ROWS` rows, page checksums on;
@@ -20,6 +21,7 @@ rename it when complete (:func:`write_shard`, :mod:`gneva_data._io`).
 from __future__ import annotations
 
 import io
+import os
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator
 from enum import StrEnum
@@ -47,21 +49,27 @@ from gneva_data.cache.codec import (
 from gneva_data.cache.mcap_records import (
     ChunkTable,
     McapFileWriter,
-    read_chunk_messages,
+    chunk_messages,
+    read_chunk_record,
     read_summary,
 )
 from gneva_data.errors import CacheError, CorruptShardError
 from gneva_data.sample import Sample
 
 TOPIC = "/gneva/sample"
-#: Uncompressed chunk size target of MCAP shards. Small chunks keep random access cheap:
-#: on real INTERACTION samples (15.5 KB payload) 16 / 32 / 64 KiB gave 8.8 / 8.4 / 8.1 KB per
-#: sample on disk and 10.4k / 8.7k / 6.7k random reads + decodes per s (loaded 2-core box).
-MCAP_CHUNK_BYTES = 16 * 1024
+#: Uncompressed chunk size target of MCAP shards: a chunk is closed once its records exceed
+#: it, so 0 gives one sample per chunk. One sample per chunk makes a random read decompress
+#: and CRC-check that sample only; the trade-off (chunk size -> random / sequential reads per
+#: s, bytes per sample) is measured by bench/bench_random_access.py --chunk-sweep and
+#: tabulated in docs/cache_format.md ("Chunking and random access").
+MCAP_CHUNK_BYTES = 0
 #: Rows per Parquet row group (16: 1.2k random reads/s, 64: 0.5k; MCAP is the fast format).
 PARQUET_ROW_GROUP_ROWS = 16
-#: Decompressed chunks / row groups kept per reader.
+#: Decompressed Parquet row groups kept per reader.
 CACHE_CHUNKS = 4
+#: Verified MCAP chunks kept by a :class:`ChunkCache` (per dataset / reader), and its byte cap.
+CHUNK_CACHE_CHUNKS = 16
+CHUNK_CACHE_BYTES = 8 << 20
 
 
 class ShardFormat(StrEnum):
@@ -229,6 +237,97 @@ def open_shard_writer(path: Path, fmt: ShardFormat) -> ShardWriter:
 
 
 # ---------------------------------------------------------------------------- readers
+#: What identifies the content of an open file: (size, mtime ns, ctime ns) from ``fstat``.
+FileStamp = tuple[int, int, int]
+
+
+def file_stamp(fd: int) -> FileStamp:
+    """Size, mtime and ctime (ns) of the open file ``fd``: any write to the file changes it."""
+    st = os.fstat(fd)
+    return (st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
+class ChunkCache:
+    """A small LRU of decompressed, CRC-verified MCAP chunks (one per dataset instance).
+
+    Keys are ``(st_dev, st_ino, chunk offset)`` of the shard file, so the readers of one
+    dataset share it and two files never share an entry. Only chunks that passed their size
+    and CRC check are stored (:func:`mcap_records.chunk_messages` verifies before it
+    returns), together with the :func:`file_stamp` the file had before the chunk was read; a
+    lookup hands an entry back only if the caller's current stamp is the same (the file was
+    not written since), otherwise the entry is dropped and the chunk is read and verified
+    again. The stored bytes are immutable (``bytes`` and read-only views of them) and
+    :func:`codec.decode_sample` copies a payload before making arrays of it, so no caller
+    can change a cached chunk.
+
+    Args:
+        max_chunks: Most chunks kept (0 keeps none).
+        max_bytes: Most decompressed bytes kept (the newest chunk is kept even if larger).
+
+    Attributes:
+        hits: Lookups answered from the cache.
+        misses: Lookups that were not (absent or stale).
+    """
+
+    def __init__(
+        self, max_chunks: int = CHUNK_CACHE_CHUNKS, max_bytes: int = CHUNK_CACHE_BYTES
+    ) -> None:
+        if max_chunks < 0 or max_bytes < 0:
+            raise CacheError(f"chunk cache limits must be >= 0, found {max_chunks}, {max_bytes}")
+        self.max_chunks = int(max_chunks)
+        self.max_bytes = int(max_bytes)
+        self.hits = 0
+        self.misses = 0
+        self._bytes = 0
+        self._entries: OrderedDict[tuple[int, int, int], tuple[FileStamp, Any, int]] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @property
+    def nbytes(self) -> int:
+        """Decompressed bytes held."""
+        return self._bytes
+
+    def get(self, key: tuple[int, int, int], stamp: FileStamp) -> Any:
+        """The messages stored under ``key`` if stored with ``stamp``, else None."""
+        entry = self._entries.get(key)
+        if entry is not None:
+            if entry[0] == stamp:
+                self._entries.move_to_end(key)
+                self.hits += 1
+                return entry[1]
+            self._drop(key)  # the file was written since this chunk was verified
+        self.misses += 1
+        return None
+
+    def put(self, key: tuple[int, int, int], stamp: FileStamp, messages: Any, nbytes: int) -> None:
+        """Store verified ``messages`` (``nbytes`` decompressed) read while the file had ``stamp``."""
+        if self.max_chunks == 0:
+            return
+        if key in self._entries:
+            self._drop(key)
+        self._entries[key] = (stamp, messages, nbytes)
+        self._bytes += nbytes
+        while len(self._entries) > 1 and (
+            len(self._entries) > self.max_chunks or self._bytes > self.max_bytes
+        ):
+            self._drop(next(iter(self._entries)))
+
+    def discard_file(self, dev: int, ino: int) -> None:
+        """Drop the entries of the file ``(st_dev, st_ino)`` (its reader is closing)."""
+        for key in [k for k in self._entries if k[0] == dev and k[1] == ino]:
+            self._drop(key)
+
+    def clear(self) -> None:
+        """Drop every entry."""
+        self._entries.clear()
+        self._bytes = 0
+
+    def _drop(self, key: tuple[int, int, int]) -> None:
+        self._bytes -= self._entries.pop(key)[2]
+
+
 def _mcap_chunk_table(f: io.BufferedReader, name: str) -> ChunkTable:
     """The chunk table of a gneva MCAP shard, from its summary (validated).
 
@@ -254,13 +353,17 @@ class ShardReader:
     Args:
         path: The shard file.
         fmt: Its format; from the suffix when None (temporary names are refused).
+        chunk_cache: Where verified MCAP chunks are kept (shared by the readers of a
+            dataset); a reader of its own (:data:`CHUNK_CACHE_CHUNKS`) when None.
 
     Raises:
         CorruptShardError: Truncated or corrupt file (on open or on read), naming the shard
             and, on read, the sample.
     """
 
-    def __init__(self, path: Path, fmt: ShardFormat | None = None) -> None:
+    def __init__(
+        self, path: Path, fmt: ShardFormat | None = None, *, chunk_cache: ChunkCache | None = None
+    ) -> None:
         self.path = Path(path)
         self.format = format_from_path(self.path) if fmt is None else ShardFormat(fmt)
         self._name = str(self.path)
@@ -274,6 +377,15 @@ class ShardReader:
                 self._mcap = _mcap_chunk_table(self._file, self._name)
                 self._len = self._mcap.count
                 self._dctx = zstandard.ZstdDecompressor()
+                self._fd = self._file.fileno()
+                st = os.fstat(self._fd)
+                self._dev, self._ino = st.st_dev, st.st_ino
+                self._chunk_cache = ChunkCache() if chunk_cache is None else chunk_cache
+                # chunk of every position (ChunkTable.chunk_of, at once) and chunk offsets
+                self._chunk_at: np.ndarray = (
+                    np.searchsorted(self._mcap.start, np.arange(self._len), side="right") - 1
+                ).astype(np.int32)
+                self._chunk_offset: list[int] = self._mcap.offset.tolist()
             else:
                 self._open_parquet()
         except BaseException:
@@ -283,6 +395,26 @@ class ShardReader:
     # ------------------------------------------------------------------ public
     def __len__(self) -> int:
         return self._len
+
+    @property
+    def num_chunks(self) -> int:
+        """Number of MCAP chunks (Parquet row groups)."""
+        if self.format is ShardFormat.MCAP:
+            return len(self._chunk_offset)
+        return int(self._rg_start.shape[0])
+
+    def chunk_numbers(self, positions: np.ndarray) -> np.ndarray:
+        """(N,) int64 number of the MCAP chunk (Parquet row group) holding each position.
+
+        Raises:
+            IndexError: A position outside the shard.
+        """
+        pos = np.asarray(positions, np.int64)
+        if pos.size and (pos.min() < 0 or pos.max() >= self._len):
+            raise IndexError(f"shard {self.path}: positions outside [0, {self._len})")
+        if self.format is ShardFormat.MCAP:
+            return self._chunk_at[pos].astype(np.int64)
+        return np.searchsorted(self._rg_start, pos, side="right").astype(np.int64) - 1
 
     def read(self, position: int, sample_id: str | None = None) -> Sample:
         """The sample at ``position``; if ``sample_id`` is given it must match."""
@@ -308,8 +440,10 @@ class ShardReader:
             yield self._decode(self._payload(p, None), p, None)
 
     def close(self) -> None:
-        """Drop the chunk cache and close the file."""
+        """Drop the cached chunks / row groups of this file and close it."""
         self._lru.clear()
+        if self.format is ShardFormat.MCAP and not self._file.closed:
+            self._chunk_cache.discard_file(self._dev, self._ino)
         self._file.close()
 
     def __enter__(self) -> Self:
@@ -350,8 +484,7 @@ class ShardReader:
     def _payload(self, position: int, sample_id: str | None) -> Any:
         try:
             if self.format is ShardFormat.MCAP:
-                messages = self._cached(self._mcap.chunk_of(position), self._load_chunk)
-                return messages[position]
+                return self._mcap_messages(int(self._chunk_at[position]))[position]
             k = int(np.searchsorted(self._rg_start, position, side="right")) - 1
             payloads = self._cached(k, self._load_row_group)
             return payloads[position - int(self._rg_start[k])]
@@ -364,8 +497,20 @@ class ShardReader:
                 self._name, f"position {position} not found in its chunk / row group", sample_id
             ) from e
 
-    def _load_chunk(self, k: int) -> dict[int, memoryview]:
-        return read_chunk_messages(self._file, self._mcap, k, self._dctx, self._name)
+    def _mcap_messages(self, k: int) -> dict[int, memoryview]:
+        """The verified messages of chunk ``k``: from the chunk cache or read and checked.
+
+        The file's stamp is taken before the chunk is read, so a write during the read leaves
+        an entry that no later lookup accepts.
+        """
+        key = (self._dev, self._ino, self._chunk_offset[k])
+        stamp = file_stamp(self._fd)
+        messages = self._chunk_cache.get(key, stamp)
+        if messages is None:
+            raw = read_chunk_record(self._fd, self._mcap, k)
+            messages = chunk_messages(raw, self._mcap, k, self._dctx, self._name)
+            self._chunk_cache.put(key, stamp, messages, sum(len(m) for m in messages.values()))
+        return messages  # type: ignore[no-any-return]
 
     def _open_parquet(self) -> None:
         try:

@@ -228,3 +228,30 @@ def test_header_is_compact_json_dumps_of_itself(
         n for n in ARRAY_FIELDS if getattr(s, n) is not None
     ]
     assert decode_sample(payload).equals(s)
+
+
+@pytest.mark.parametrize(
+    "header",
+    [
+        pytest.param(b"[1,2]", id="json-list"),
+        pytest.param(b'{"v":3} x', id="extra-data"),
+        pytest.param(b"\xff\xfe{}", id="not-utf8"),
+        pytest.param(b"   ", id="blank"),
+    ],
+)
+def test_malformed_header_text_raises(header: bytes) -> None:
+    pad = -(len(header) + 8) % 8
+    payload = MAGIC + struct.pack("<I", len(header)) + header + b"\0" * pad
+    with pytest.raises(SampleDecodeError, match="malformed payload header"):
+        decode_sample(payload)
+
+
+def test_decoded_arrays_are_writable_private_copies() -> None:
+    s = random_sample(np.random.default_rng(9))
+    payload = bytearray(encode_sample(s))
+    back = decode_sample(payload)
+    assert all(
+        getattr(back, n).flags.writeable for n in ARRAY_FIELDS if getattr(back, n) is not None
+    )
+    payload[-8:] = b"\xff" * 8  # the caller's buffer changes; the sample does not
+    assert back.equals(s)

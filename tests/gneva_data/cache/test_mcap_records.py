@@ -76,6 +76,7 @@ FILES = [
     pytest.param(lambda p: _gneva_shard(p, 30, 100), id="gneva-chunk-per-message"),
     pytest.param(lambda p: _gneva_shard(p, 120, shards.MCAP_CHUNK_BYTES), id="gneva-default"),
     pytest.param(lambda p: _gneva_shard(p, 60, 1 << 20), id="gneva-one-chunk"),
+    pytest.param(lambda p: _gneva_shard(p, 60, 16 * 1024), id="gneva-16KiB"),
     pytest.param(lambda p: _library_file(p, 50, 20_000, CompressionType.ZSTD), id="library-zstd"),
     pytest.param(
         lambda p: _library_file(p, 50, 40_000, CompressionType.NONE), id="library-uncompressed"

@@ -211,7 +211,6 @@ def test_writer_closed_refuses(tmp_path: Path, samples: list[Sample]) -> None:
     w.close()
     with pytest.raises(CacheError, match="closed"):
         w.write(samples[0])
-    assert shards.MCAP_CHUNK_BYTES >= 16 * 1024
 
 
 def test_unchunked_mcap_is_refused(tmp_path: Path, samples: list[Sample]) -> None:
@@ -235,6 +234,7 @@ def test_unchunked_mcap_is_refused(tmp_path: Path, samples: list[Sample]) -> Non
         pytest.param(0, shards.MCAP_CHUNK_BYTES, id="empty"),
         pytest.param(1, shards.MCAP_CHUNK_BYTES, id="one"),
         pytest.param(40, 100, id="chunk-per-message"),
+        pytest.param(40, 16 * 1024, id="16KiB"),
         pytest.param(150, shards.MCAP_CHUNK_BYTES, id="default"),
         pytest.param(150, 1 << 20, id="one-chunk"),
     ],
@@ -283,3 +283,118 @@ def test_fast_mcap_writer_writes_what_the_mcap_library_writes(
     ours.seek(0)
     got = [(m.log_time, m.data) for _, _, m in make_reader(ours).iter_messages()]
     assert got == list(enumerate(payloads))
+
+
+# ------------------------------------------------------------------ chunk cache (issue 21)
+def _damage_chunk_in_place(path: Path, reader: ShardReader, k: int) -> None:
+    """Flip a byte inside chunk ``k``'s zstd frame, writing the file in place (same inode)."""
+    at = int(reader._mcap.offset[k]) + int(reader._mcap.length[k]) - 5
+    with open(path, "r+b") as f:
+        f.seek(at)
+        byte = f.read(1)
+        f.seek(at)
+        f.write(bytes([byte[0] ^ 0xFF]))
+
+
+def test_default_chunking_is_one_sample_per_chunk(tmp_path: Path, samples: list[Sample]) -> None:
+    path = _write(tmp_path / "one.mcap", samples[:20], ShardFormat.MCAP)
+    with ShardReader(path) as r:
+        assert r.num_chunks == 20
+        assert r.chunk_numbers(np.arange(20)).tolist() == list(range(20))
+
+
+def test_chunk_cache_serves_verified_chunks_and_counts(
+    tmp_path: Path, samples: list[Sample]
+) -> None:
+    path = tmp_path / "big.mcap"
+    with shards.McapShardWriter(path, chunk_bytes=1 << 20) as w:  # one chunk for all
+        for s in samples[:30]:
+            w.write(s)
+    cache = shards.ChunkCache(max_chunks=2)
+    with ShardReader(path, chunk_cache=cache) as r:
+        assert r.num_chunks == 1
+        for p in range(30):
+            assert r.read(p, samples[p].sample_id).equals(samples[p])
+        assert (cache.misses, cache.hits, len(cache)) == (1, 29, 1)
+        # a decoded sample is a private copy: writing to it leaves the cached chunk as it was
+        got = r.read(3)
+        got.agent_xy[:] = 1e6
+        assert r.read(3).equals(samples[3])
+    assert len(cache) == 0  # closing a reader drops its file's entries
+
+
+def test_chunk_cache_limits(tmp_path: Path, samples: list[Sample]) -> None:
+    path = _write(tmp_path / "lim.mcap", samples[:12], ShardFormat.MCAP)
+    cache = shards.ChunkCache(max_chunks=3)
+    with ShardReader(path, chunk_cache=cache) as r:
+        for p in range(12):
+            r.read(p)
+        assert len(cache) == 3
+        r.read(11)  # the newest entries are kept
+        assert cache.hits == 1
+        r.read(0)  # the oldest were dropped
+        assert cache.hits == 1
+    tiny = shards.ChunkCache(max_chunks=10, max_bytes=1)
+    with ShardReader(path, chunk_cache=tiny) as r:
+        r.read(0)
+        r.read(1)
+        assert len(tiny) == 1 and tiny.nbytes > 1  # the newest chunk is kept, even if larger
+    off = shards.ChunkCache(max_chunks=0)
+    with ShardReader(path, chunk_cache=off) as r:
+        assert r.read(2).equals(samples[2]) and r.read(2).equals(samples[2])
+        assert len(off) == 0
+    with pytest.raises(CacheError, match=">= 0"):
+        shards.ChunkCache(max_chunks=-1)
+
+
+@pytest.mark.parametrize(
+    "read",
+    [
+        pytest.param(lambda r, p: r.read(p), id="read"),
+        pytest.param(lambda r, p: r.read(p, f"interaction/train/DR_T/{p}/1"), id="read-with-id"),
+        pytest.param(lambda r, p: r.read_payload(p), id="read_payload"),
+        pytest.param(lambda r, p: list(r.iter_samples()), id="iter_samples"),
+    ],
+)
+def test_a_chunk_damaged_after_it_was_cached_is_detected_on_every_read_path(
+    tmp_path: Path, samples: list[Sample], read: object
+) -> None:
+    """A cached chunk is served only while the file is unchanged: damage is seen at once."""
+    path = _write(tmp_path / "late.mcap", samples[:10], ShardFormat.MCAP)
+    cache = shards.ChunkCache(max_chunks=64)
+    with ShardReader(path, chunk_cache=cache) as r:
+        for p in range(10):
+            r.read(p)  # every chunk verified and cached
+        assert len(cache) == 10
+        _damage_chunk_in_place(path, r, 4)
+        with pytest.raises(CorruptShardError, match="chunk 4 at byte"):
+            read(r, 4)  # type: ignore[operator]
+        with pytest.raises(CorruptShardError, match="chunk 4 at byte"):
+            read(r, 4)  # and again: a damaged chunk never enters the cache
+        assert r.read(5).equals(samples[5])  # intact chunks still read (re-verified)
+
+
+def test_a_damaged_chunk_never_enters_the_cache(tmp_path: Path, samples: list[Sample]) -> None:
+    path = _write(tmp_path / "early.mcap", samples[:6], ShardFormat.MCAP)
+    cache = shards.ChunkCache()
+    with ShardReader(path, chunk_cache=cache) as r:
+        _damage_chunk_in_place(path, r, 2)
+        for _ in range(3):
+            with pytest.raises(CorruptShardError, match=r"CRC|zstd"):
+                r.read(2)
+        assert len(cache) == 0 and cache.hits == 0
+
+
+def test_a_replaced_shard_is_never_served_from_the_cache(
+    tmp_path: Path, samples: list[Sample]
+) -> None:
+    """Readers of two files at the same path (one replaced by rename) share no entries."""
+    path = _write(tmp_path / "same.mcap", samples[:5], ShardFormat.MCAP)
+    cache = shards.ChunkCache()
+    old = ShardReader(path, chunk_cache=cache)
+    assert old.read(1).equals(samples[1])
+    _write(tmp_path / "new.mcap", samples[5:10], ShardFormat.MCAP).rename(path)
+    with ShardReader(path, chunk_cache=cache) as new:
+        assert new.read(1).equals(samples[6])
+    assert old.read(1).equals(samples[1])  # the open file is still the old one
+    old.close()

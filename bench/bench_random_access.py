@@ -1,0 +1,377 @@
+"""Random and sequential ``GnevaDataset.__getitem__`` speed, side by side (issue 21).
+
+Measures, on one thread, in fresh child processes:
+
+* ``random``: ``ds[i]`` for ``--reads`` seeded random indices; ``sequential``: ``ds[i]`` in
+  (shard, position) order. ``warm``: the files are in the page cache and the readers open
+  (after one untimed pass); ``cold``: a fresh process right after the cache's shard files
+  were evicted from the page cache (``posix_fadvise(DONTNEED)`` on a private copy; the
+  corpus cache is copied first, it is never written to).
+* on a cache of the shared INTERACTION case files repeated ``--copies`` times (5: 4,820
+  targets, prepared here by each checkout) and on ``--corpus`` (read-only, copied for cold);
+* for every checkout given (``--before DIR``: a ``git archive`` of the old commit; this
+  checkout is ``after``), runs interleaved before / after so that load drifting over the
+  minutes hits both; medians of ``--repeats`` runs of wall-clock and of CPU (process) time;
+* ``--chunk-sweep 0,16384,...``: the case-file cache re-chunked with each MCAP chunk size
+  (same payloads, same positions): random / sequential reads/s and shard bytes per sample;
+* ``--prep``: the whole ``gneva prep`` process (CLI, one worker) on the case files, per
+  checkout, samples/s;
+* with ``--peers-python PY`` (a Python with trajdata, the ``peers`` extra, in its own venv):
+  trajdata's ``UnifiedDataset`` on the same case files in the same run (its prep, random and
+  sequential ``__getitem__``, its cache bytes per sample) and the ratios gneva / trajdata.
+
+    OMP_NUM_THREADS=1 nice -n 15 python bench/bench_random_access.py --work /tmp/gneva-ra \\
+        --before /tmp/perf-before --corpus /work/caches/corpus --chunk-sweep 0,16384,65536 \\
+        --prep --peers-python /tmp/peers/bin/python --json ra.json
+
+Not a test; needs ../shared/data. On a shared machine compare only rows of the same run;
+``cpu_per_s`` (reads per CPU second of the reading process) is what load changes least.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from _common import print_table, write_json
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+#: The issue's targets (reads per second, one thread, warm).
+TARGETS = {
+    "case_files_random_warm_per_s": 10_000.0,
+    "corpus_random_warm_per_s": 5_000.0,
+    "prep_samples_per_s": 1_300.0,
+}
+
+# One measurement in a fresh process with one checkout first on sys.path. argv: code root,
+# cache, mode (random / sequential), reads, repeats, seed, warm (1 / 0). Prints JSON.
+_READ_CHILD = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+import gneva_data
+from gneva_data.dataset import GnevaDataset
+assert gneva_data.__file__.startswith(sys.argv[1]), gneva_data.__file__
+cache, mode, reads, repeats, seed, warm = sys.argv[2], sys.argv[3], *map(int, sys.argv[4:8])
+ds = GnevaDataset(cache)
+n = len(ds)
+rng = np.random.default_rng(seed)
+order = np.lexsort((ds.index["position"].to_numpy(), ds.index["shard"].to_numpy()))
+def indices(rep):
+    if mode == "random":
+        return rng.integers(0, n, reads)
+    start = (rep * reads) % max(1, n - reads) if n > reads else 0
+    return order[start:start + reads]
+if warm:  # the shard files into the page cache, the readers open
+    import pathlib
+    for f in sorted(pathlib.Path(cache, "shards").iterdir()):
+        f.read_bytes()
+    for i in rng.integers(0, n, min(n, 2000)):
+        ds[int(i)]
+walls, cpus = [], []
+for rep in range(repeats):
+    idx = [int(i) for i in indices(rep)]
+    t0, c0 = time.perf_counter(), time.process_time()
+    for i in idx:
+        ds[i]
+    walls.append(len(idx) / (time.perf_counter() - t0))
+    cpus.append(len(idx) / max(time.process_time() - c0, 1e-9))
+print(json.dumps({"per_s": float(np.median(walls)), "cpu_per_s": float(np.median(cpus)),
+                  "all_per_s": [round(w) for w in walls], "samples": n}))
+"""
+
+# trajdata on the same raw case files (argv: raw root, trajdata cache, reads, repeats, seed).
+_TRAJDATA_CHILD = r"""
+import json, sys, time, os
+import numpy as np
+raw, cache, reads, repeats, seed = sys.argv[1], sys.argv[2], *map(int, sys.argv[3:6])
+from trajdata import UnifiedDataset
+t0 = time.perf_counter()
+ds = UnifiedDataset(
+    desired_data=["interaction_multi-train", "interaction_multi-val"],
+    data_dirs={"interaction_multi": raw},
+    cache_location=cache, centric="agent", history_sec=(1.0, 1.0), future_sec=(3.0, 3.0),
+    incl_vector_map=True, vector_map_params={"incl_road_lanes": True, "incl_road_areas": False,
+    "incl_ped_crosswalks": False, "incl_ped_walkways": False, "collate": False},
+    num_workers=0, verbose=False,
+)
+prep_s = time.perf_counter() - t0
+n = len(ds)
+rng = np.random.default_rng(seed)
+out = {"samples": n, "prep_s": prep_s, "prep_per_s": n / prep_s}
+for mode in ("random", "sequential"):
+    walls, cpus = [], []
+    for rep in range(repeats):
+        idx = rng.integers(0, n, reads) if mode == "random" else range(rep * reads % max(1, n - reads), rep * reads % max(1, n - reads) + min(reads, n))
+        idx = [int(i) for i in idx]
+        t0, c0 = time.perf_counter(), time.process_time()
+        for i in idx:
+            ds[i]
+        walls.append(len(idx) / (time.perf_counter() - t0))
+        cpus.append(len(idx) / max(time.process_time() - c0, 1e-9))
+    out[mode] = {"per_s": float(np.median(walls)), "cpu_per_s": float(np.median(cpus))}
+size = sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(cache) for f in fs)
+out["bytes_per_sample"] = size / max(n, 1)
+print(json.dumps(out))
+"""
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "POLARS_MAX_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _child(argv: list[str], what: str) -> dict[str, Any]:
+    done = subprocess.run(argv, capture_output=True, text=True, env=_env(), check=False)
+    if done.returncode:
+        raise SystemExit(f"{what} failed:\n{done.stderr[-4000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def evict(folder: Path) -> None:
+    """Drop the page-cache pages of every file under ``folder`` (fsync first, then DONTNEED)."""
+    for p in folder.rglob("*"):
+        if p.is_file():
+            fd = os.open(p, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+                os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+            finally:
+                os.close(fd)
+
+
+def read_rate(
+    code: Path, cache: Path, mode: str, *, reads: int, repeats: int, seed: int, warm: bool
+) -> dict[str, Any]:
+    """One child's reads/s (:data:`_READ_CHILD`); cold: ``cache`` evicted first, one pass."""
+    if not warm:
+        evict(cache / "shards")
+    argv = [sys.executable, "-c", _READ_CHILD, str(code), str(cache), mode, str(reads)]
+    argv += [str(repeats if warm else 1), str(seed), str(int(warm))]
+    return _child(argv, f"reads with {code} on {cache}")
+
+
+def build_case_raw(work: Path, copies: int) -> Path:
+    """The shared INTERACTION case files repeated ``copies`` times (bench_data's builder)."""
+    raw = work / f"raw_interaction_x{copies}"
+    if not (raw / "train").is_dir():
+        sys.path.insert(0, str(HERE))
+        from bench_data import build_interaction_raw
+
+        built = build_interaction_raw(work / "tmp_raw", copies)
+        shutil.move(str(built), raw)
+    return raw
+
+
+def prep_cli(code: Path, raw: Path, out: Path) -> dict[str, float]:
+    """The whole ``gneva prep`` process of ``code`` (CLI, one worker): samples/s, wall s."""
+    shutil.rmtree(out, ignore_errors=True)
+    env = {**_env(), "PYTHONPATH": str(code)}
+    argv = [sys.executable, "-m", "gneva_cli.main", "prep", "--dataset", "interaction"]
+    argv += ["--raw", str(raw), "--out", str(out), "--workers", "1", "--no-progress"]
+    t0 = time.perf_counter()
+    done = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=code, check=False)
+    wall = time.perf_counter() - t0
+    if done.returncode:
+        raise SystemExit(f"prep with {code} failed:\n{done.stderr[-4000:]}")
+    n = int(_child([sys.executable, "-c", _COUNT, str(out)], "count"))  # type: ignore[call-overload]
+    return {"samples": n, "wall_s": wall, "per_s": n / wall}
+
+
+_COUNT = "import sys, pyarrow.parquet as pq; print(pq.read_metadata(sys.argv[1] + '/index.parquet').num_rows)"
+
+
+def rechunk(src: Path, dst: Path, chunk_bytes: int) -> float:
+    """A copy of cache ``src`` whose MCAP shards have ``chunk_bytes`` chunks; shard bytes/sample.
+
+    Same payloads at the same positions (the index stays valid; the manifest's shard
+    checksums do not, so the copy is for reading benchmarks only).
+    """
+    from gneva_data.cache.codec import (
+        MESSAGE_ENCODING,
+        SCHEMA_ENCODING,
+        SCHEMA_NAME,
+        SCHEMA_VERSION,
+        schema_json,
+    )
+    from gneva_data.cache.shards import TOPIC, McapFileWriter, ShardReader
+
+    shutil.rmtree(dst, ignore_errors=True)
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*.mcap"))
+    total = samples = 0
+    for shard in sorted((src / "shards").glob("*.mcap")):
+        out = dst / "shards" / shard.name
+        with ShardReader(shard) as r, open(out, "wb") as f:
+            w = McapFileWriter(
+                f,
+                chunk_bytes=chunk_bytes,
+                library="gneva",
+                schema=(SCHEMA_NAME, SCHEMA_ENCODING, schema_json()),
+                channel=(TOPIC, MESSAGE_ENCODING, {"schema_version": str(SCHEMA_VERSION)}),
+            )
+            for p in range(len(r)):
+                w.add(p, r.read_payload(p))
+            w.finish()
+            samples += len(r)
+        total += out.stat().st_size
+    return total / max(samples, 1)
+
+
+def shard_bytes_per_sample(cache: Path) -> float:
+    files = list((cache / "shards").glob("*"))
+    n = int(_child([sys.executable, "-c", _COUNT, str(cache)], "count"))  # type: ignore[call-overload]
+    return sum(p.stat().st_size for p in files) / max(n, 1)
+
+
+def main() -> None:
+    """Run the measurements and print the tables."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--work", type=Path, default=Path("/tmp/gneva-bench-ra"))
+    parser.add_argument("--before", type=Path, default=None, help="the old checkout's root")
+    parser.add_argument("--corpus", type=Path, default=None, help="a prepared cache (read only)")
+    parser.add_argument("--copies", type=int, default=5)
+    parser.add_argument("--reads", type=int, default=1000)
+    parser.add_argument("--repeats", type=int, default=5, help="timed passes per child")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved children per case")
+    parser.add_argument("--chunk-sweep", default="", help="MCAP chunk bytes, e.g. 0,16384")
+    parser.add_argument("--prep", action="store_true", help="also time gneva prep (CLI)")
+    parser.add_argument("--no-cold", action="store_true")
+    parser.add_argument("--peers-python", default=None, help="a Python with trajdata")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    work: Path = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    codes = {"after": ROOT}
+    if args.before is not None:
+        codes = {"before": args.before.resolve(), "after": ROOT}
+    raw = build_case_raw(work, args.copies)
+    results: dict[str, Any] = {"targets": TARGETS, "codes": {k: str(v) for k, v in codes.items()}}
+
+    # caches of the case files, each prepared by its own checkout (and prep timed)
+    prep_rows: list[dict[str, Any]] = []
+    caches: dict[str, Path] = {}
+    for rnd in range(args.rounds if args.prep else 1):
+        for name in codes if rnd % 2 == 0 else reversed(list(codes)):
+            out = work / f"cache_{name}"
+            r = prep_cli(codes[name], raw, out)
+            prep_rows.append({"code": name, **r})
+            caches[name] = out
+            print(f"prep {name}: {r['samples']} samples {r['per_s']:.0f}/s", flush=True)
+    if args.prep:
+        results["prep"] = {
+            name: {
+                "median_per_s": statistics.median(
+                    r["per_s"] for r in prep_rows if r["code"] == name
+                ),
+                "all_per_s": [round(r["per_s"]) for r in prep_rows if r["code"] == name],
+                "samples": prep_rows[-1]["samples"],
+            }
+            for name in codes
+        }
+
+    cases: list[tuple[str, str, Path]] = [(name, "case files", caches[name]) for name in codes]
+    if "before" in codes:  # the new reader on the old chunking (what the corpus cache is)
+        cases.append(("after", "case files, before's chunking", caches["before"]))
+    corpus_copy: Path | None = None
+    if args.corpus is not None:
+        cases += [(name, "corpus", args.corpus) for name in codes]
+        if not args.no_cold:
+            corpus_copy = work / "corpus_copy"
+            if not (corpus_copy / "index.parquet").is_file():
+                shutil.copytree(args.corpus, corpus_copy, dirs_exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    temps = ["warm"] if args.no_cold else ["warm", "cold"]
+    for name, label, cache in cases:
+        for temp in temps:
+            target = corpus_copy if (temp == "cold" and label == "corpus") else cache
+            if target is None:
+                continue
+            for mode in ("random", "sequential"):
+                runs = [
+                    read_rate(codes[name], target, mode, reads=args.reads, seed=args.seed + k,
+                              repeats=args.repeats, warm=temp == "warm")
+                    for k in range(args.rounds if temp == "warm" else args.repeats)
+                ]  # fmt: skip
+                row = {
+                    "cache": label, "code": name, "temp": temp, "mode": mode,
+                    "per_s": statistics.median(r["per_s"] for r in runs),
+                    "cpu_per_s": statistics.median(r["cpu_per_s"] for r in runs),
+                    "runs": [round(r["per_s"]) for r in runs],
+                }  # fmt: skip
+                rows.append(row)
+                print(" | ".join(str(row[k]) if not isinstance(row[k], float) else f"{row[k]:.0f}"
+                                 for k in row), flush=True)  # fmt: skip
+    results["reads"] = rows
+    print("\n## reads (medians; per_s = wall, cpu_per_s = per CPU second of the reader)")
+    print_table(rows, ["cache", "code", "temp", "mode", "per_s", "cpu_per_s", "runs"])
+
+    sweep: list[dict[str, Any]] = []
+    if args.chunk_sweep:
+        src = caches["after"]
+        for cb in [int(x) for x in args.chunk_sweep.split(",")]:
+            dst = work / f"sweep_{cb}"
+            bps = rechunk(src, dst, cb)
+            row: dict[str, Any] = {"chunk_bytes": cb, "shard_bytes_per_sample": bps}
+            for mode in ("random", "sequential"):
+                runs = [
+                    read_rate(ROOT, dst, mode, reads=args.reads, seed=args.seed + k,
+                              repeats=args.repeats, warm=True)
+                    for k in range(args.rounds)
+                ]  # fmt: skip
+                row[f"{mode}_per_s"] = statistics.median(r["per_s"] for r in runs)
+                row[f"{mode}_cpu_per_s"] = statistics.median(r["cpu_per_s"] for r in runs)
+            sweep.append(row)
+            print(row, flush=True)
+        results["chunk_sweep"] = sweep
+        print("\n## chunk size trade-off (this checkout's reader, warm, case files)")
+        print_table(sweep, ["chunk_bytes", "shard_bytes_per_sample", "random_per_s",
+                            "random_cpu_per_s", "sequential_per_s", "sequential_cpu_per_s"])  # fmt: skip
+
+    if args.peers_python:
+        tcache = work / "trajdata_cache"
+        shutil.rmtree(tcache, ignore_errors=True)
+        argv = [args.peers_python, "-c", _TRAJDATA_CHILD, str(raw), str(tcache)]
+        try:
+            t = _child([*argv, str(args.reads), str(args.repeats), str(args.seed)], "trajdata")
+        except SystemExit as e:  # report why, keep the other figures
+            print(f"\ntrajdata could not be measured: {e}")
+            results["trajdata_error"] = str(e)[-2000:]
+            write_json(args.json, results)
+            return
+        results["trajdata"] = t
+        mine = {(r["cache"], r["code"], r["temp"], r["mode"]): r for r in rows}
+        ratios = []
+        for mode in ("random", "sequential"):
+            g = mine[("case files", "after", "warm", mode)]
+            ratios.append({"figure": f"{mode} __getitem__/s (warm)", "gneva": g["per_s"],
+                           "trajdata": t[mode]["per_s"], "ratio": g["per_s"] / t[mode]["per_s"]})  # fmt: skip
+        if args.prep:
+            g_prep = results["prep"]["after"]["median_per_s"]
+            ratios.append({"figure": "prep samples/s", "gneva": g_prep,
+                           "trajdata": t["prep_per_s"], "ratio": g_prep / t["prep_per_s"]})  # fmt: skip
+        g_bytes = shard_bytes_per_sample(caches["after"])
+        ratios.append({"figure": "cache bytes/sample", "gneva": g_bytes,
+                       "trajdata": t["bytes_per_sample"], "ratio": g_bytes / t["bytes_per_sample"]})  # fmt: skip
+        results["ratios"] = ratios
+        print(
+            f"\n## gneva (after) / trajdata, same files, same run (trajdata: {t['samples']} samples)"
+        )
+        print_table(ratios, ["figure", "gneva", "trajdata", "ratio"], {"ratio": "{:.2f}"})
+    if args.prep:
+        print("\n## gneva prep (whole CLI process, one worker), medians")
+        print_table([{"code": k, **v} for k, v in results["prep"].items()],
+                    ["code", "samples", "median_per_s", "all_per_s"])  # fmt: skip
+    write_json(args.json, results)
+
+
+if __name__ == "__main__":
+    main()
