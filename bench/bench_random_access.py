@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -52,41 +53,49 @@ TARGETS = {
     "prep_samples_per_s": 1_300.0,
 }
 
-# One measurement in a fresh process with one checkout first on sys.path. argv: code root,
-# cache, mode (random / sequential), reads, repeats, seed, warm (1 / 0). Prints JSON.
+# One child: a fresh process with one checkout first on sys.path. argv: code root, cache,
+# reads, repeats, seed, cold (1 / 0). With cold, the first pass of each mode runs on files
+# the parent evicted from the page cache (random first, then sequential on other shards'
+# pages: the sequential cold pass starts where the random one did not read much). Then the
+# shard files are read into the page cache and ``repeats`` warm passes of each mode are
+# timed. Prints JSON.
 _READ_CHILD = r"""
-import json, sys, time
+import json, pathlib, sys, time
 sys.path.insert(0, sys.argv[1])
 import numpy as np
 import gneva_data
 from gneva_data.dataset import GnevaDataset
 assert gneva_data.__file__.startswith(sys.argv[1]), gneva_data.__file__
-cache, mode, reads, repeats, seed, warm = sys.argv[2], sys.argv[3], *map(int, sys.argv[4:8])
+cache = sys.argv[2]
+reads, repeats, seed, cold = map(int, sys.argv[3:7])
 ds = GnevaDataset(cache)
 n = len(ds)
 rng = np.random.default_rng(seed)
-order = np.lexsort((ds.index["position"].to_numpy(), ds.index["shard"].to_numpy()))
-def indices(rep):
+storage = np.lexsort((ds.index["position"].to_numpy(), ds.index["shard"].to_numpy()))
+def indices(mode, rep):
     if mode == "random":
-        return rng.integers(0, n, reads)
+        return [int(i) for i in rng.integers(0, n, reads)]
     start = (rep * reads) % max(1, n - reads) if n > reads else 0
-    return order[start:start + reads]
-if warm:  # the shard files into the page cache, the readers open
-    import pathlib
-    for f in sorted(pathlib.Path(cache, "shards").iterdir()):
-        f.read_bytes()
-    for i in rng.integers(0, n, min(n, 2000)):
-        ds[int(i)]
-walls, cpus = [], []
-for rep in range(repeats):
-    idx = [int(i) for i in indices(rep)]
+    return [int(i) for i in storage[start:start + reads]]
+def timed(idx):
     t0, c0 = time.perf_counter(), time.process_time()
     for i in idx:
         ds[i]
-    walls.append(len(idx) / (time.perf_counter() - t0))
-    cpus.append(len(idx) / max(time.process_time() - c0, 1e-9))
-print(json.dumps({"per_s": float(np.median(walls)), "cpu_per_s": float(np.median(cpus)),
-                  "all_per_s": [round(w) for w in walls], "samples": n}))
+    return len(idx) / (time.perf_counter() - t0), len(idx) / max(time.process_time() - c0, 1e-9)
+out = {"samples": n}
+if cold:
+    for mode, rep in (("random", 0), ("sequential", n // (2 * reads) if n > 2 * reads else 0)):
+        w, c = timed(indices(mode, rep))
+        out[f"cold_{mode}"] = {"per_s": w, "cpu_per_s": c, "all_per_s": [round(w)]}
+for f in sorted(pathlib.Path(cache, "shards").iterdir()):  # warm: files in the page cache
+    f.read_bytes()
+timed(indices("random", 0)[:500])
+for mode in ("random", "sequential"):
+    runs = [timed(indices(mode, rep)) for rep in range(repeats)]
+    out[f"warm_{mode}"] = {"per_s": float(np.median([w for w, _ in runs])),
+                           "cpu_per_s": float(np.median([c for _, c in runs])),
+                           "all_per_s": [round(w) for w, _ in runs]}
+print(json.dumps(out))
 """
 
 # trajdata on the same raw case files (argv: raw root, trajdata cache, reads, repeats, seed).
@@ -148,14 +157,14 @@ def evict(folder: Path) -> None:
                 os.close(fd)
 
 
-def read_rate(
-    code: Path, cache: Path, mode: str, *, reads: int, repeats: int, seed: int, warm: bool
+def read_rates(
+    code: Path, cache: Path, *, reads: int, repeats: int, seed: int, cold: bool
 ) -> dict[str, Any]:
-    """One child's reads/s (:data:`_READ_CHILD`); cold: ``cache`` evicted first, one pass."""
-    if not warm:
+    """One child's reads/s (:data:`_READ_CHILD`); cold: ``cache``'s shards evicted first."""
+    if cold:
         evict(cache / "shards")
-    argv = [sys.executable, "-c", _READ_CHILD, str(code), str(cache), mode, str(reads)]
-    argv += [str(repeats if warm else 1), str(seed), str(int(warm))]
+    argv = [sys.executable, "-c", _READ_CHILD, str(code), str(cache), str(reads)]
+    argv += [str(repeats), str(seed), str(int(cold))]
     return _child(argv, f"reads with {code} on {cache}")
 
 
@@ -167,6 +176,10 @@ def build_case_raw(work: Path, copies: int) -> Path:
         from bench_data import build_interaction_raw
 
         built = build_interaction_raw(work / "tmp_raw", copies)
+        maps = built / "maps"
+        target = maps.resolve()
+        maps.unlink()  # a real folder: trajdata's glob("**/*.osm") does not follow links
+        shutil.copytree(target, maps)
         shutil.move(str(built), raw)
     return raw
 
@@ -177,13 +190,15 @@ def prep_cli(code: Path, raw: Path, out: Path) -> dict[str, float]:
     env = {**_env(), "PYTHONPATH": str(code)}
     argv = [sys.executable, "-m", "gneva_cli.main", "prep", "--dataset", "interaction"]
     argv += ["--raw", str(raw), "--out", str(out), "--workers", "1", "--no-progress"]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     done = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=code, check=False)
     wall = time.perf_counter() - t0
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
     if done.returncode:
         raise SystemExit(f"prep with {code} failed:\n{done.stderr[-4000:]}")
     n = int(_child([sys.executable, "-c", _COUNT, str(out)], "count"))  # type: ignore[call-overload]
-    return {"samples": n, "wall_s": wall, "per_s": n / wall}
+    return {"samples": n, "wall_s": wall, "per_s": n / wall, "cpu_per_s": n / cpu}
 
 
 _COUNT = "import sys, pyarrow.parquet as pq; print(pq.read_metadata(sys.argv[1] + '/index.parquet').num_rows)"
@@ -272,6 +287,9 @@ def main() -> None:
                 "median_per_s": statistics.median(
                     r["per_s"] for r in prep_rows if r["code"] == name
                 ),
+                "median_cpu_per_s": statistics.median(
+                    r["cpu_per_s"] for r in prep_rows if r["code"] == name
+                ),
                 "all_per_s": [round(r["per_s"]) for r in prep_rows if r["code"] == name],
                 "samples": prep_rows[-1]["samples"],
             }
@@ -289,27 +307,26 @@ def main() -> None:
             if not (corpus_copy / "index.parquet").is_file():
                 shutil.copytree(args.corpus, corpus_copy, dirs_exist_ok=True)
     rows: list[dict[str, Any]] = []
-    temps = ["warm"] if args.no_cold else ["warm", "cold"]
     for name, label, cache in cases:
-        for temp in temps:
-            target = corpus_copy if (temp == "cold" and label == "corpus") else cache
-            if target is None:
-                continue
-            for mode in ("random", "sequential"):
-                runs = [
-                    read_rate(codes[name], target, mode, reads=args.reads, seed=args.seed + k,
-                              repeats=args.repeats, warm=temp == "warm")
-                    for k in range(args.rounds if temp == "warm" else args.repeats)
-                ]  # fmt: skip
-                row = {
-                    "cache": label, "code": name, "temp": temp, "mode": mode,
-                    "per_s": statistics.median(r["per_s"] for r in runs),
-                    "cpu_per_s": statistics.median(r["cpu_per_s"] for r in runs),
-                    "runs": [round(r["per_s"]) for r in runs],
-                }  # fmt: skip
-                rows.append(row)
-                print(" | ".join(str(row[k]) if not isinstance(row[k], float) else f"{row[k]:.0f}"
-                                 for k in row), flush=True)  # fmt: skip
+        cold = not args.no_cold
+        target = cache
+        if label == "corpus" and cold:
+            target = corpus_copy if corpus_copy is not None else cache
+        runs = [
+            read_rates(codes[name], target, reads=args.reads, repeats=args.repeats,
+                       seed=args.seed + k, cold=cold)
+            for k in range(args.rounds)
+        ]  # fmt: skip
+        for key in [k for k in runs[0] if k != "samples"]:
+            temp, mode = key.split("_")
+            row = {
+                "cache": label, "code": name, "temp": temp, "mode": mode,
+                "per_s": statistics.median(r[key]["per_s"] for r in runs),
+                "cpu_per_s": statistics.median(r[key]["cpu_per_s"] for r in runs),
+                "runs": [x for r in runs for x in r[key]["all_per_s"]],
+            }  # fmt: skip
+            rows.append(row)
+            print(row, flush=True)
     results["reads"] = rows
     print("\n## reads (medians; per_s = wall, cpu_per_s = per CPU second of the reader)")
     print_table(rows, ["cache", "code", "temp", "mode", "per_s", "cpu_per_s", "runs"])
@@ -321,14 +338,15 @@ def main() -> None:
             dst = work / f"sweep_{cb}"
             bps = rechunk(src, dst, cb)
             row: dict[str, Any] = {"chunk_bytes": cb, "shard_bytes_per_sample": bps}
+            runs = [
+                read_rates(ROOT, dst, reads=args.reads, repeats=args.repeats,
+                           seed=args.seed + k, cold=False)
+                for k in range(args.rounds)
+            ]  # fmt: skip
             for mode in ("random", "sequential"):
-                runs = [
-                    read_rate(ROOT, dst, mode, reads=args.reads, seed=args.seed + k,
-                              repeats=args.repeats, warm=True)
-                    for k in range(args.rounds)
-                ]  # fmt: skip
-                row[f"{mode}_per_s"] = statistics.median(r["per_s"] for r in runs)
-                row[f"{mode}_cpu_per_s"] = statistics.median(r["cpu_per_s"] for r in runs)
+                key = f"warm_{mode}"
+                row[f"{mode}_per_s"] = statistics.median(r[key]["per_s"] for r in runs)
+                row[f"{mode}_cpu_per_s"] = statistics.median(r[key]["cpu_per_s"] for r in runs)
             sweep.append(row)
             print(row, flush=True)
         results["chunk_sweep"] = sweep
@@ -369,7 +387,7 @@ def main() -> None:
     if args.prep:
         print("\n## gneva prep (whole CLI process, one worker), medians")
         print_table([{"code": k, **v} for k, v in results["prep"].items()],
-                    ["code", "samples", "median_per_s", "all_per_s"])  # fmt: skip
+                    ["code", "samples", "median_per_s", "median_cpu_per_s", "all_per_s"])  # fmt: skip
     write_json(args.json, results)
 
 
