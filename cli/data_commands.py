@@ -17,6 +17,7 @@ from gneva_cli.errors import reports_errors
 from gneva_cli.options import CACHE, NO_PROGRESS, shown
 
 from gneva_data.errors import ConfigError
+from gneva_data.progress import Reporter
 from gneva_data.sources import dataset_choices
 
 #: Rejections printed in the prep summary (the rest are counted; all are in manifest.json).
@@ -45,7 +46,10 @@ def _csv_list(value: str | None) -> list[str] | None:
     return items or None
 
 
-def _print_summary(report: Any, strict: bool) -> None:
+def _print_summary(report: Any, strict: bool, progress: Reporter) -> None:
+    if progress.quiet:  # --quiet: errors only
+        _print_errors(report, strict)
+        return
     verb = "merged" if report.merged else "written by this shard job (not merged yet)"
     click.echo(f"cache: {report.cache}")
     click.echo(
@@ -80,6 +84,10 @@ def _print_summary(report: Any, strict: bool) -> None:
         click.echo(f"warning: {warning}", err=True)
     if not report.merged:
         click.echo(f"when every shard job is done: gneva prep --merge --out {report.cache}")
+    _print_errors(report, strict)
+
+
+def _print_errors(report: Any, strict: bool) -> None:
     if report.samples_written == 0:
         click.echo("error: no sample was written", err=True)
     elif strict and report.anything_rejected:
@@ -143,7 +151,7 @@ def prep(
     no_val_list: bool,
     strict: bool,
     merge_only: bool,
-    no_progress: bool,
+    progress: Reporter,
 ) -> None:
     """Turn raw dataset files into a cache (resumable: re-run the same command after a crash)."""
     from gneva_data.cache import prep as prep_mod
@@ -195,11 +203,11 @@ def prep(
                 workers=workers,
                 shard=shard_spec,
                 limit=limit,
-                progress=not no_progress,
+                progress=progress,
                 items_per_unit=items_per_unit,
                 adapter_options=adapter_options,
             )
-    _print_summary(report, strict)
+    _print_summary(report, strict, progress)
     code = report.exit_code(strict)
     if code:
         sys.exit(code)

@@ -8,6 +8,8 @@ import click
 from gneva_cli.errors import reports_errors
 from gneva_cli.options import NO_PROGRESS_BARS, SEED
 
+from gneva_data.progress import Reporter
+
 
 @click.command("demo")
 @click.option(
@@ -30,7 +32,7 @@ from gneva_cli.options import NO_PROGRESS_BARS, SEED
 @NO_PROGRESS_BARS
 @reports_errors
 def demo(
-    out: Path, minutes: float, seed: int, vehicles: int, hidden_size: int, no_progress: bool
+    out: Path, minutes: float, seed: int, vehicles: int, hidden_size: int, progress: Reporter
 ) -> None:
     """Generate a synthetic INTERACTION-format dataset, then prep → split → train → eval → viz."""
     from gneva_model.demo import run_demo
@@ -41,7 +43,7 @@ def demo(
         seed=seed,
         num_vehicles=vehicles,
         hidden_size=hidden_size,
-        progress=not no_progress,
+        progress=progress,
         echo=click.echo,
     )
     click.echo("\n## Metrics on the synthetic val split (GNeVA vs constant-velocity baselines)\n")

@@ -163,8 +163,7 @@ def _eval_options(params: dict[str, Any]) -> EvalOptions:
             raise click.UsageError("--runs and --matrix-splits go together")
         runs = {n: Path(p) for n, p in _pairs(runs, "--runs").items()}
         matrix_splits = _pairs(matrix_splits, "--matrix-splits")
-    progress = not params.pop("no_progress")
-    return EvalOptions(**params, progress=progress, runs=runs, matrix_splits=matrix_splits)
+    return EvalOptions(**params, runs=runs, matrix_splits=matrix_splits)
 
 
 def _eval_matrix(opts: EvalOptions) -> None:

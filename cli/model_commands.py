@@ -13,6 +13,7 @@ from gneva_cli.errors import reports_errors
 from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, options, shown, unset
 
 from gneva_data.errors import ConfigError
+from gneva_data.progress import Reporter
 
 CONFIG_SECTIONS = ("model", "train")
 
@@ -208,7 +209,7 @@ def train_cmd(
     resume: bool,
     max_steps: int | None,
     allow_eval_rows: bool,
-    no_progress: bool,
+    progress: Reporter,
     **overrides: Any,
 ) -> None:
     """Train GNeVA (stage 1: spatial goal model; stage 2: trajectory network) on a cache split.
@@ -252,11 +253,11 @@ def train_cmd(
         model_config=model_config,
         train_config=train_config,
         resume=resume,
-        progress=not no_progress,
+        progress=progress,
         max_steps=max_steps,
         allow_eval_rows=allow_eval_rows,
     )
-    if dist_from_env().is_main:
+    if dist_from_env().is_main and not progress.quiet:
         click.echo(f"run: {run}")
 
 
@@ -312,6 +313,7 @@ def train_cmd(
     unset("--nms-radius-m", float, "GNeVA NMS radius (m) [tuned default]."),
     unset("--nms-iou", float, "GNeVA NMS IoU threshold γ [tuned default]."),
     click.option("--only", default=None, help="Comma-separated training-set names to run."),
+    NO_PROGRESS_BARS,
 )
 @reports_errors
 def protocol_cmd(
@@ -330,6 +332,7 @@ def protocol_cmd(
     nms_radius_m: float | None,
     nms_iou: float | None,
     only: str | None,
+    progress: Reporter,
 ) -> None:
     """Run one of the paper's protocols (train every run, evaluate, write results.md).
 
@@ -373,9 +376,10 @@ def protocol_cmd(
         only=None if only is None else [o.strip() for o in only.split(",")],
         tuning_fraction=tuning_fraction,
         train_only=train_only,
-        log=lambda msg: click.echo(msg, err=True),
+        log=progress.line,
+        status_interval_s=max(progress.interval_s, 1.0) * 6,
     )
-    if train_only:
+    if train_only or progress.quiet:
         return
     click.echo(f"results: {out / 'results.md'}")
 

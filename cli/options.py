@@ -7,11 +7,14 @@ here once (``CACHE``, ``BATCH_SIZE``, ``K``, ``NO_PROGRESS``, ``NO_PROGRESS_BARS
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 import click
+
+from gneva_data.progress import DEFAULT_INTERVAL_S, ProgressMode, Reporter, auto_mode
 
 F = TypeVar("F", bound=Callable[..., Any])
 #: A click decorator that adds one option (or several) to a command function.
@@ -69,9 +72,59 @@ CACHE = click.option(
 BATCH_SIZE = shown("--batch-size", default=64, type=click.IntRange(min=1))
 #: ``--k``: the number of goals / modes K.
 K = shown("--k", default=6, help="Goals K.", type=click.IntRange(1, 6))
-#: ``--no-progress`` (one progress bar).
-NO_PROGRESS = click.option("--no-progress", is_flag=True, help="No progress bar.")
-#: ``--no-progress`` of the training commands (a bar per stage / epoch).
-NO_PROGRESS_BARS = click.option("--no-progress", is_flag=True, help="No progress bars.")
+
+
+def reporter_for(no_progress: bool, quiet: bool, interval_s: float) -> Reporter:
+    """The :class:`~gneva_data.progress.Reporter` of the progress options.
+
+    ``--quiet`` wins; ``--no-progress`` gives plain lines; neither: bars on a terminal,
+    plain lines otherwise (standard error redirected to a file or a pipe).
+    """
+    if quiet:
+        mode = ProgressMode.QUIET
+    elif no_progress:
+        mode = ProgressMode.LINES
+    else:
+        mode = auto_mode()
+    return Reporter(mode, interval_s=interval_s)
+
+
+def progress_options(func: F) -> F:
+    """Add ``--no-progress``, ``--quiet`` / ``-q`` and ``--progress-interval`` to a command.
+
+    The command receives them as one ``progress`` argument (a
+    :class:`~gneva_data.progress.Reporter`, :func:`reporter_for`).
+    """
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        kwargs["progress"] = reporter_for(
+            kwargs.pop("no_progress"), kwargs.pop("quiet"), kwargs.pop("progress_interval")
+        )
+        return func(*args, **kwargs)
+
+    decorated = options(
+        click.option(
+            "--no-progress",
+            is_flag=True,
+            help="No progress bars: plain progress lines (the default when standard error "
+            "is not a terminal).",
+        ),
+        click.option(
+            "--quiet", "-q", is_flag=True, help="Print no progress and no summary; errors only."
+        ),
+        shown(
+            "--progress-interval",
+            default=DEFAULT_INTERVAL_S,
+            type=click.FloatRange(min=0),
+            help="Seconds between two plain progress lines.",
+        ),
+    )(wrapper)
+    return decorated  # type: ignore[return-value]
+
+
+#: The progress options (see :func:`progress_options`); kept under the old names.
+NO_PROGRESS = progress_options
+NO_PROGRESS_BARS = progress_options
 #: ``--seed`` of the commands that train (0).
 SEED = shown("--seed", default=0, type=int)

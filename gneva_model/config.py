@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, ClassVar, Self
 
 from gneva_data.errors import ConfigError
+from gneva_data.progress import Reporter
 from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType
 from gneva_model.metrics import MATRIX_METRIC
 
@@ -317,7 +318,7 @@ class EvalOptions:
         nms_iou: NMS goal sampling IoU threshold γ in [0, 1).
         device: torch device of the model.
         baselines_only: Only the constant-velocity baselines (no run).
-        progress: Show progress bars.
+        progress: Progress (a :class:`gneva_data.progress.Reporter`, or True / False).
         runs: Cross-scenario matrix rows, name → run dir (None: no matrix; goes with
             ``matrix_splits``).
         matrix_splits: Cross-scenario matrix columns, name → split.
@@ -340,7 +341,7 @@ class EvalOptions:
     nms_iou: float = DEFAULT_NMS_IOU
     device: str = "cpu"
     baselines_only: bool = False
-    progress: bool = True
+    progress: bool | Reporter = True
     runs: Mapping[str, Path] | None = None
     matrix_splits: Mapping[str, str] | None = None
     metric: str = MATRIX_METRIC

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from gneva_data.errors import ConfigError
+from gneva_data.progress import Reporter
 
 #: Synthetic intersection location written by :func:`gneva_data.synth.write_interaction`.
 INTERSECTION = "SY_SYN_Intersection_IX"
@@ -220,7 +221,7 @@ def exit_mass_report(
     )
 
 
-def _prep_case_files(raw: Path, cache: Path, progress: bool) -> Any:
+def _prep_case_files(raw: Path, cache: Path, progress: bool | Reporter) -> Any:
     """Cache of a synthetic release's case files (its recordings hold the same cases)."""
     from gneva_data.cache.prep import prep
 
@@ -244,7 +245,7 @@ def run_demo(
     num_vehicles: int = 120,
     hidden_size: int = 64,
     batch_size: int = 64,
-    progress: bool = True,
+    progress: bool | Reporter = True,
     echo: Callable[[str], None] = print,
     epochs: tuple[int, int] | None = None,
 ) -> DemoReport:
@@ -330,7 +331,9 @@ class _StageClock:
         self.echo(f"[demo] {name}: {self.seconds[name]:.1f} s")
 
 
-def _prep_and_split(raw: Path, cache: Path, progress: bool, echo: Callable[[str], None]) -> None:
+def _prep_and_split(
+    raw: Path, cache: Path, progress: bool | Reporter, echo: Callable[[str], None]
+) -> None:
     """The demo cache of ``raw`` and its ``{label}_val`` splits."""
     from gneva_data.splits import write_split
 
@@ -352,7 +355,7 @@ def _train_run(
     batch_size: int,
     seed: int,
     epochs: tuple[int, int] | None,
-    progress: bool,
+    progress: bool | Reporter,
 ) -> None:
     """Train the demo model into ``run`` (``epochs``, else what the demo's budget leaves).
 
@@ -400,7 +403,7 @@ def _train_run(
 
 
 def _evaluate_run(
-    model: torch.nn.Module, val_ds: Any, out: Path, progress: bool
+    model: torch.nn.Module, val_ds: Any, out: Path, progress: bool | Reporter
 ) -> tuple[Path, str]:
     """Metrics of the model on the val split per label: (out/eval.json, the markdown tables).
 

@@ -24,6 +24,7 @@ import torch
 
 from gneva_data.batch import BatchLike, batch_to
 from gneva_data.errors import GnevaError
+from gneva_data.progress import Reporter, as_reporter
 from gneva_data.types import ScenarioLabel
 from gneva_model.config import GROUP_BY
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES, metric_names
@@ -290,7 +291,7 @@ def evaluate(
     k: int = 6,
     radius_m: float = DEFAULT_NMS_RADIUS_M,
     iou_threshold: float = DEFAULT_NMS_IOU,
-    progress: bool = True,
+    progress: bool | Reporter = True,
     split: str | None = None,
     predictor: Predictor | None = None,
     baselines: Mapping[str, Predictor] | None = None,
@@ -310,7 +311,8 @@ def evaluate(
         k: Number of goals (K) for GNeVA and the K-mode baseline.
         radius_m: NMS circle radius (m).
         iou_threshold: NMS IoU threshold γ.
-        progress: Show a tqdm progress bar.
+        progress: Progress over batches (:func:`gneva_data.progress.as_reporter`: a bar on a
+            terminal, a plain line every interval otherwise; False: quiet).
         split: Split name recorded in the result.
         predictor: Overrides the GNeVA predictor (``batch -> output``), e.g. a fake in tests;
             used even when ``model_or_none`` is None.
@@ -324,8 +326,6 @@ def evaluate(
     Returns:
         The aggregated :class:`EvalResult`.
     """
-    from tqdm import tqdm
-
     from gneva_model.metrics import compute_metrics
 
     names = _check_options(by, metrics, k)
@@ -356,7 +356,7 @@ def evaluate(
     ids: list[str] = []
     skipped = 0
     total = math.ceil(num_samples / batch_size)
-    for batch in tqdm(loader, total=total, disable=not progress, desc="eval", unit="batch"):
+    for batch in as_reporter(progress).iterate(loader, total, "eval", "batch"):
         has_future = _np(batch["has_future"]).astype(bool)
         skipped += int((~has_future).sum())
         if not has_future.any():
@@ -449,7 +449,7 @@ def cross_scenario_matrix(
     *,
     batch_size: int = 64,
     history_steps: int | None = None,
-    progress: bool = False,
+    progress: bool | Reporter = False,
     load: Callable[[Path], Any] | None = None,
     open_split: Callable[[Path, str], Any] | None = None,
     make_predictor: Callable[[Any], Predictor] | None = None,

@@ -290,10 +290,30 @@ def config_mismatches(run_dir: Path, expected: dict[str, Any]) -> list[str]:
     return out
 
 
+def _last_line(path: Path) -> str:
+    """The last non-empty line of a text file ("" when there is none yet)."""
+    try:
+        with path.open("rb") as fh:
+            fh.seek(max(0, fh.seek(0, os.SEEK_END) - 4096))
+            tail = fh.read().decode("utf-8", errors="replace")
+    except OSError:
+        return ""
+    lines = [ln.strip() for ln in tail.replace("\r", "\n").splitlines() if ln.strip()]
+    return lines[-1] if lines else ""
+
+
 def _run_trainings(
-    jobs: list[tuple[RunRecord, list[str]]], parallel: int, log: Callable[[str], None]
+    jobs: list[tuple[RunRecord, list[str]]],
+    parallel: int,
+    log: Callable[[str], None],
+    status_interval_s: float = 60.0,
 ) -> None:
-    """Run the training commands, ``parallel`` at a time, one torch thread each."""
+    """Run the training commands, ``parallel`` at a time, one torch thread each.
+
+    Every ``status_interval_s`` seconds ``log`` gets one line per running training: its name,
+    its time so far and the last line of its log (``RUN.log``: the plain training log).
+    """
+    last_status = time.monotonic()
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     pending = list(jobs)
     running: list[tuple[RunRecord, subprocess.Popen[bytes], float, Any]] = []
@@ -316,6 +336,11 @@ def _run_trainings(
             rec.returncode = proc.returncode
             log(f"train {rec.name}: exit {proc.returncode} after {rec.wall_s:.0f} s")
         running = still
+        if running and time.monotonic() - last_status >= status_interval_s:
+            last_status = time.monotonic()
+            for rec, _, t0, _ in running:
+                status = _last_line(Path(f"{rec.run_dir}.log"))
+                log(f"train {rec.name}: {time.monotonic() - t0:.0f} s; {status}")
 
 
 def _read_run_facts(rec: RunRecord) -> None:
@@ -354,6 +379,7 @@ def run_protocol(
     tuning_fraction: float = TUNING_FRACTION,
     train_only: bool = False,
     log: Callable[[str], None] = print,
+    status_interval_s: float = 60.0,
 ) -> dict[str, Any]:
     """Run one protocol end to end and write ``OUT/results.{md,json}``.
 
@@ -373,7 +399,9 @@ def run_protocol(
         only: Restrict to these training-set names.
         tuning_fraction: Share of each training set's recordings carved out for tuning.
         train_only: Train (or reuse) the runs and stop before evaluating.
-        log: Receives one progress line per training / evaluation step.
+        log: Receives one progress line per training / evaluation step, and the status
+            lines of the running trainings.
+        status_interval_s: Seconds between two status lines of the running trainings.
 
     Returns:
         The results dict written to ``results.json`` (``{}`` with ``train_only``).
@@ -436,7 +464,7 @@ def run_protocol(
                         f"with gneva train --resume --out {run_dir} ...)"
                     )
                 jobs.append((rec, cmd))
-    _run_trainings(jobs, parallel, log)
+    _run_trainings(jobs, parallel, log, status_interval_s)
     failed = [r for r in records if r.returncode not in (None, 0)]
     if failed:
         raise GnevaError(

@@ -15,6 +15,7 @@ have history frames 1..10, so the future is 11..40 and ``timestamp_ms = 100 × f
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,7 @@ import torch
 
 from gneva_data._io import atomic_path
 from gneva_data.errors import GnevaError
+from gneva_data.progress import Reporter, as_reporter
 from gneva_data.types import AgentType
 
 #: Fixed leading columns of the submission layout.
@@ -173,11 +175,9 @@ def iter_predictions(
     *,
     batch_size: int = 64,
     collate_fn: Any | None = None,
-    progress: bool = False,
+    progress: bool | Reporter = False,
 ) -> Iterable[tuple[dict[str, Any], Any]]:
     """(batch, predictor(batch)) over a dataset in order, for :func:`write_submission`."""
-    from tqdm import tqdm
-
     from gneva_model.evaluate import default_collate
 
     loader = torch.utils.data.DataLoader(
@@ -186,5 +186,6 @@ def iter_predictions(
         shuffle=False,
         collate_fn=collate_fn if collate_fn is not None else default_collate(dataset),
     )
-    for batch in tqdm(loader, disable=not progress, desc="predict", unit="batch"):
+    total = math.ceil(len(dataset) / batch_size)
+    for batch in as_reporter(progress).iterate(loader, total, "predict", "batch"):
         yield batch, predictor(batch)

@@ -46,6 +46,7 @@ from gneva_data._io import atomic_path, write_text_atomic
 from gneva_data.batch import BatchLike, batch_to
 from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError
+from gneva_data.progress import ProgressMode, Reporter, as_reporter
 from gneva_model.checkpoint import (
     CHECKPOINT_FORMAT,
     CONFIG_NAME,
@@ -63,8 +64,9 @@ from gneva_model.checkpoint import (
 )
 from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.model import GNeVA, GoalRegressor, SpatialOutput, build_model, regression_loss
-from gneva_model.schedule import Horizon, build_scheduler
+from gneva_model.schedule import Horizon, build_scheduler, effective_warmup_steps
 from gneva_model.tensorboard import TensorBoardScalars  # no-op without the extra
+from gneva_model.train_log import TrainLog
 
 #: Index ``split`` values that are evaluation data (refused in a training selection by default).
 EVAL_SPLIT_VALUES = ("val", "test")
@@ -256,7 +258,7 @@ def train(
     model_config: GnevaConfig | None = None,
     train_config: TrainConfig | None = None,
     resume: bool = False,
-    progress: bool = True,
+    progress: bool | Reporter = True,
     max_steps: int | None = None,
     allow_eval_rows: bool = False,
 ) -> Path:
@@ -270,7 +272,10 @@ def train(
         model_config: Network sizes (ignored on resume: the run's config.json wins).
         train_config: Schedule (ignored on resume: the run's config.json wins).
         resume: Continue from the run's latest checkpoint.
-        progress: Show tqdm progress bars (rank 0 only).
+        progress: How progress is shown (rank 0 only): a
+            :class:`~gneva_data.progress.Reporter` (bars, plain lines: the plan, a line per
+            interval, each epoch, a summary; or quiet), True (bars on a terminal, lines
+            otherwise) or False (quiet); :mod:`gneva_model.train_log`.
         max_steps: Stop after this many optimiser steps in total (both stages), writing a
             resumable checkpoint; the schedule still spans the configured epochs.
         allow_eval_rows: Train even if the selection holds ``val`` / ``test`` rows (refused
@@ -350,7 +355,7 @@ def fit(
     model_config: GnevaConfig | None = None,
     train_config: TrainConfig | None = None,
     resume: bool = False,
-    progress: bool = True,
+    progress: bool | Reporter = True,
     max_steps: int | None = None,
     spatial_loss_fn: SpatialLossFn | None = None,
 ) -> Path:
@@ -365,7 +370,10 @@ def fit(
         model_config: Network sizes, as in :func:`train`.
         train_config: Schedule, as in :func:`train`.
         resume: Continue from the run's latest checkpoint.
-        progress: Show tqdm progress bars (rank 0 only).
+        progress: How progress is shown (rank 0 only): a
+            :class:`~gneva_data.progress.Reporter` (bars, plain lines: the plan, a line per
+            interval, each epoch, a summary; or quiet), True (bars on a terminal, lines
+            otherwise) or False (quiet); :mod:`gneva_model.train_log`.
         max_steps: Stop after this many optimiser steps in total, as in :func:`train`.
         spatial_loss_fn: Stage-1 loss (default :func:`gneva_model.distributions.spatial_loss`).
     """
@@ -401,13 +409,16 @@ def fit(
 
 # --------------------------------------------------------------------------- internals
 class _Logger:
-    """Appends JSON lines to RUN/metrics.jsonl (rank 0 only)."""
+    """Appends JSON lines to RUN/metrics.jsonl (rank 0 only) and shows them (``echo``)."""
 
-    def __init__(self, path: Path, enabled: bool) -> None:
+    def __init__(
+        self, path: Path, enabled: bool, echo: Callable[[dict[str, Any]], None] | None = None
+    ) -> None:
         self.path = path
         self.enabled = enabled
         self.start = time.monotonic()
         self.tensorboard = TensorBoardScalars(path.parent, enabled)
+        self.echo = echo
 
     def log(self, record: dict[str, Any]) -> None:
         if not self.enabled:
@@ -416,6 +427,13 @@ class _Logger:
         with self.path.open("a") as fh:
             fh.write(json.dumps(record) + "\n")
         self.tensorboard.log(record)
+        if self.echo is not None:
+            self.echo(record)
+
+    def show(self, record: dict[str, Any]) -> None:
+        """Show a record without writing it to metrics.jsonl (the stage plan)."""
+        if self.enabled and self.echo is not None:
+            self.echo({**record, "time_s": round(time.monotonic() - self.start, 3)})
 
 
 def _trim_metrics(path: Path, global_step: int) -> None:
@@ -448,7 +466,7 @@ class _Context:
     device: torch.device
     out: Path
     logger: _Logger
-    progress: bool
+    progress: Reporter
     max_steps: int | None
     loss_fn: SpatialLossFn
     base_state: dict[str, Any]
@@ -471,7 +489,7 @@ def _fit(
     model_config: GnevaConfig,
     train_config: TrainConfig,
     resume: bool,
-    progress: bool,
+    progress: bool | Reporter,
     max_steps: int | None,
     loss_fn: SpatialLossFn | None,
 ) -> Path:
@@ -504,6 +522,7 @@ def _fit(
             {**model_config.to_dict(), "history_steps": int(first["agent_xy"].shape[2])}
         )
     model = build_model(model_config).to(device)
+    reporter = as_reporter(progress) if info.is_main else Reporter(ProgressMode.QUIET)
     config = {
         "model": model_config.to_dict(),
         "train": tc.to_dict(),
@@ -522,8 +541,8 @@ def _fit(
         info=info,
         device=device,
         out=out,
-        logger=_Logger(out / METRICS_NAME, info.is_main),
-        progress=progress and info.is_main,
+        logger=_Logger(out / METRICS_NAME, info.is_main, TrainLog(reporter, out)),
+        progress=reporter,
         max_steps=max_steps,
         loss_fn=loss_fn or _default_spatial_loss(model),
         base_state={"format": CHECKPOINT_FORMAT, "config_json": json.dumps(config)},
@@ -920,6 +939,20 @@ class _StageRun:
         """Run the stage from its position to its end; False when stopped by ``max_steps``."""
         ctx = self.ctx
         ctx.model.train()
+        ctx.logger.show(
+            {
+                "event": "stage_start",
+                "stage": self.stage,
+                "planned_steps": self.planned,
+                "epochs": self.epochs,
+                "steps_per_epoch": ctx.steps_per_epoch,
+                "stage_step": self.stage_step,
+                "batch_size": ctx.tc.batch_size,
+                "world_size": ctx.info.world_size,
+                "warmup_steps": effective_warmup_steps(ctx.tc.warmup_steps, self.planned),
+                "lr": ctx.tc.lr,
+            }
+        )
         cut = False
         while self.stage_step < self.planned and not cut:
             if self.batch_in_epoch >= ctx.steps_per_epoch:
@@ -993,7 +1026,7 @@ class _StageRun:
             loader,
             total=in_epoch - start,
             desc=f"{self.stage} epoch {self.epoch + 1}/{self.epochs}",
-            disable=not ctx.progress,
+            disable=not ctx.progress.bars,
             leave=False,
         )
         self.loss_sum, self.loss_n = 0.0, 0

@@ -23,6 +23,7 @@ from gneva_data.cache.manifest import checksummed_files, manifest_content_sha256
 from gneva_data.cache.records import FILES_KEY, MANIFEST_SHA256_KEY, ManifestRecord, ShardEntry
 from gneva_data.cache.shards import ShardFormat, ShardReader
 from gneva_data.errors import CacheError, SampleError
+from gneva_data.progress import Reporter, as_reporter
 from gneva_data.sample import Sample
 
 #: At most this many problems are listed; the rest are counted.
@@ -68,7 +69,7 @@ class CheckReport:
         )
 
 
-def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> CheckReport:
+def check_cache(root: Path, *, deep: bool = True, progress: bool | Reporter = False) -> CheckReport:
     """Check a cache: shard files against the manifest, index rows against shards.
 
     The manifest's own checksum and the checksums it records of the index and of the prep
@@ -80,7 +81,7 @@ def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> Che
         deep: Also decode every sample, validate it and compare every index column that the
             sample records (id, split, label, target, sizes, steps, pose, radius, payload
             size) with the decoded sample.
-        progress: Show a tqdm progress bar over shards.
+        progress: Progress over shards (:func:`gneva_data.progress.as_reporter`).
 
     Returns:
         A :class:`CheckReport`; never raises for problems inside the cache.
@@ -136,12 +137,7 @@ def check_cache(root: Path, *, deep: bool = True, progress: bool = False) -> Che
 
     by_shard = {str(k[0]): g for k, g in index.group_by("shard")}
     names = sorted(set(listed) | set(by_shard))
-    iterator: Any = names
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(names, desc="check", unit="shard")
-    for name in iterator:
+    for name in as_reporter(progress).iterate(names, len(names), "check", "shard"):
         try:
             _check_shard(layout, name, listed.get(name), by_shard.get(name), deep, report)
         except OSError as e:  # e.g. a name the file system refuses, a permission

@@ -72,6 +72,7 @@ from gneva_data.cache.rerun import (
 )
 from gneva_data.cache.shards import ShardFormat, open_shard_writer
 from gneva_data.errors import CacheError, ConfigError, InputError, SampleError, os_error_naming
+from gneva_data.progress import Counter, Reporter, as_reporter
 from gneva_data.scenario import build_samples
 from gneva_data.sources import canonical_dataset, get_adapter
 from gneva_data.sources import items_per_unit as default_items_per_unit
@@ -177,7 +178,8 @@ class PrepOptions:
         workers: Worker processes (default ``os.cpu_count()``); 1 runs in-process.
         shard: ``(I, N)``: process only the units with ``unit_index % N == I`` (0-based).
         limit: Use only the first ``limit`` input items (sorted by key), for quick runs.
-        progress: Show a tqdm progress bar.
+        progress: How progress is shown: a :class:`gneva_data.progress.Reporter`, True
+            (a bar on a terminal, a plain line every interval otherwise) or False (quiet).
         adapter_options: Extra keyword arguments for the adapter.
         merge_after: Merge sidecars into index + manifest when done (only when not sharded,
             or ``N == 1``).
@@ -190,7 +192,7 @@ class PrepOptions:
     workers: int | None = None
     shard: tuple[int, int] | None = None
     limit: int | None = None
-    progress: bool = True
+    progress: bool | Reporter = True
     adapter_options: Mapping[str, Any] | None = None
     merge_after: bool = True
     items_per_unit: int | None = None
@@ -733,8 +735,7 @@ def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepR
             report.rejections.extend(summary.rejections)
             if bar is not None:
                 rate = new_samples / max(time.perf_counter() - t_run, 1e-9)
-                bar.update(summary.items)
-                bar.set_postfix(samples=new_samples, samples_per_s=f"{rate:.0f}")
+                bar.update(summary.items, samples=new_samples, samples_per_s=round(rate))
     finally:
         if bar is not None:
             bar.close()
@@ -758,12 +759,11 @@ def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepR
     return report
 
 
-def _progress_bar(total: int, enabled: bool) -> Any:
-    if not enabled or total == 0:
+def _progress_bar(total: int, progress: bool | Reporter) -> Counter | None:
+    reporter = as_reporter(progress)
+    if reporter.quiet or total == 0:
         return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="input", desc="gneva prep", dynamic_ncols=True)
+    return reporter.counter(total, "gneva prep", "input")
 
 
 def _run_units(
