@@ -133,6 +133,14 @@ def _print_errors(report: Any, strict: bool) -> None:
 )
 @click.option("--strict", is_flag=True, help="Exit 1 if anything was rejected.")
 @click.option("--merge", "merge_only", is_flag=True, help="Only merge finished shard jobs.")
+@click.option(
+    "--ray",
+    "ray_tasks",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Run the work as N Ray tasks (shard I/N each; --workers per task, default 1) on the "
+    "Ray cluster of RAY_ADDRESS or a local one, then merge (pip install 'gneva[ray]').",
+)
 @NO_PROGRESS
 @reports_errors
 def prep(
@@ -151,6 +159,7 @@ def prep(
     no_val_list: bool,
     strict: bool,
     merge_only: bool,
+    ray_tasks: int | None,
     progress: Reporter,
 ) -> None:
     """Turn raw dataset files into a cache (resumable: re-run the same command after a crash)."""
@@ -192,6 +201,35 @@ def prep(
         if no_val_list:
             adapter_options["use_val_list"] = False
         shard_spec = _parse_shard(shard)
+        if ray_tasks is not None:
+            if shard_spec is not None:
+                raise click.UsageError("--ray runs every shard itself: drop --shard")
+            from gneva_data.cache.distributed import prep_on_ray
+
+            report, jobs = prep_on_ray(
+                dataset,
+                raw,
+                out,
+                shards=ray_tasks,
+                cpus_per_task=float(workers or 1),
+                splits=split_names,
+                map_radius_m=map_radius_m,
+                fmt=fmt,
+                workers=workers or 1,
+                limit=limit,
+                items_per_unit=items_per_unit,
+                adapter_options=adapter_options,
+            )
+            for job in jobs:
+                progress.line(
+                    f"ray task {job.shard[0]}/{job.shard[1]}: {job.units_run} units, "
+                    f"{job.samples_written} samples, {job.seconds:.1f} s"
+                )
+            _print_summary(report, strict, progress)
+            code = report.exit_code(strict)
+            if code:
+                sys.exit(code)
+            return
         with prep_lock(out, shard_spec):
             report = prep_mod.prep(
                 dataset,
