@@ -359,4 +359,17 @@ def check(cache: Path, quick: bool, as_json: bool) -> None:
         sys.exit(1)
 
 
-COMMANDS: list[click.Command] = [prep, split, info, check]
+@click.command("ls")
+@click.argument("cache", type=click.Path(path_type=Path))
+@click.option("--split", default=None, help="train / val / test or a named split.")
+@click.option("--location", default=None, help="Only this location / city.")
+@reports_errors
+def ls(cache: Path, split: str | None, location: str | None) -> None:
+    """List the sample ids of a cache, one per line (for gneva viz --sample, grep, wc -l)."""
+    from gneva_data.listing import list_sample_ids
+
+    ids = list_sample_ids(cache, split=split, location=location)
+    click.echo("\n".join(ids))
+
+
+COMMANDS: list[click.Command] = [prep, split, info, check, ls]

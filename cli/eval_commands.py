@@ -255,7 +255,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
 @click.command("viz")
 @click.option("--run", "run", type=click.Path(path_type=Path), required=True, help="Run dir.")
 @CACHE
-@click.option("--sample", "sample_id", required=True, help="Sample id (see CACHE/index.parquet).")
+@click.option("--sample", "sample_id", required=True, help="Sample id (gneva ls CACHE lists them).")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Output PNG.")
 @click.option(
     "--radius-panel",

@@ -13,9 +13,13 @@ from gneva_cli import (
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(package_name="gneva")
+@click.version_option(None, "-V", "--version", package_name="gneva", prog_name="gneva")
 def cli() -> None:
-    """gneva: goal-based motion prediction (Argoverse 1 / INTERACTION → cache → GNeVA)."""
+    """gneva: goal-based motion prediction (Argoverse 1 / 2, INTERACTION → cache → GNeVA).
+
+    Shell completion (bash): eval "$(_GNEVA_COMPLETE=bash_source gneva)" in ~/.bashrc
+    (zsh: zsh_source, fish: fish_source).
+    """
 
 
 for _cmd in (

@@ -16,10 +16,14 @@ from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
 
 CONFIG_SECTIONS = ("model", "train")
+#: A config file section that is read and ignored: the meanings ``--print-config`` writes.
+DOC_SECTION = "doc"
 
 
 def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
     """``{"model": {...}, "train": {...}}`` from a JSON file (both sections optional).
+
+    A ``"doc"`` section (the meanings ``gneva train --print-config`` writes) is ignored.
 
     Raises:
         ConfigError: Unreadable file, invalid JSON, or unknown top-level keys.
@@ -34,7 +38,7 @@ def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
         ) from exc
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a JSON object with 'model' / 'train' sections")
-    unknown = sorted(set(data) - set(CONFIG_SECTIONS))
+    unknown = sorted(set(data) - {*CONFIG_SECTIONS, DOC_SECTION})
     if unknown:
         raise ConfigError(
             f"{path}: unknown section(s) {unknown} (expected some of {list(CONFIG_SECTIONS)})"
@@ -156,8 +160,27 @@ def apply_overrides(
     return out
 
 
+def _print_config(ctx: click.Context, _param: click.Parameter, value: bool) -> None:
+    """``--print-config``: the full default config (values and meanings) as JSON; exit."""
+    if not value or ctx.resilient_parsing:
+        return
+    from gneva_model.config_doc import default_config
+
+    click.echo(json.dumps(default_config(), indent=2, ensure_ascii=False))
+    ctx.exit()
+
+
 @click.command("train")
 @options(
+    click.option(
+        "--print-config",
+        is_flag=True,
+        is_eager=True,
+        expose_value=False,
+        callback=_print_config,
+        help='Print the full default config (every "model" / "train" key with its default, '
+        'and its meaning under "doc") as JSON, a valid --config file, and exit.',
+    ),
     click.option(
         "--cache",
         type=click.Path(path_type=Path, file_okay=False),

@@ -267,9 +267,8 @@ def find_sample_index(dataset: Any, sample_id: str) -> int:
     raise GnevaError(
         f"sample id {sample_id!r} is not in this dataset ({len(dataset)} samples; e.g. "
         f"{', '.join(ids) or 'none'}). `gneva info CACHE` summarises the cache's splits, labels "
-        "and locations; the ids are the sample_id column of CACHE/index.parquet (e.g. "
-        "`python -c \"import polars as pl; print(pl.read_parquet('CACHE/index.parquet')"
-        "['sample_id'])\"`); they look like {dataset}/{split}/{location}/{case_id}/{track_id}"
+        "and locations; `gneva ls CACHE --split S --location L` lists the ids; they look like "
+        "{dataset}/{split}/{location}/{case_id}/{track_id}"
     )
 
 
