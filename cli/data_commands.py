@@ -17,6 +17,7 @@ from gneva_cli.errors import reports_errors
 from gneva_cli.options import CACHE, NO_PROGRESS, shown
 
 from gneva_data.errors import ConfigError
+from gneva_data.progress import Reporter
 from gneva_data.sources import dataset_choices
 
 #: Rejections printed in the prep summary (the rest are counted; all are in manifest.json).
@@ -45,7 +46,10 @@ def _csv_list(value: str | None) -> list[str] | None:
     return items or None
 
 
-def _print_summary(report: Any, strict: bool) -> None:
+def _print_summary(report: Any, strict: bool, progress: Reporter) -> None:
+    if progress.quiet:  # --quiet: errors only
+        _print_errors(report, strict)
+        return
     verb = "merged" if report.merged else "written by this shard job (not merged yet)"
     click.echo(f"cache: {report.cache}")
     click.echo(
@@ -80,6 +84,10 @@ def _print_summary(report: Any, strict: bool) -> None:
         click.echo(f"warning: {warning}", err=True)
     if not report.merged:
         click.echo(f"when every shard job is done: gneva prep --merge --out {report.cache}")
+    _print_errors(report, strict)
+
+
+def _print_errors(report: Any, strict: bool) -> None:
     if report.samples_written == 0:
         click.echo("error: no sample was written", err=True)
     elif strict and report.anything_rejected:
@@ -125,6 +133,14 @@ def _print_summary(report: Any, strict: bool) -> None:
 )
 @click.option("--strict", is_flag=True, help="Exit 1 if anything was rejected.")
 @click.option("--merge", "merge_only", is_flag=True, help="Only merge finished shard jobs.")
+@click.option(
+    "--ray",
+    "ray_tasks",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Run the work as N Ray tasks (shard I/N each; --workers per task, default 1) on the "
+    "Ray cluster of RAY_ADDRESS or a local one, then merge (pip install 'gneva[ray]').",
+)
 @NO_PROGRESS
 @reports_errors
 def prep(
@@ -143,7 +159,8 @@ def prep(
     no_val_list: bool,
     strict: bool,
     merge_only: bool,
-    no_progress: bool,
+    ray_tasks: int | None,
+    progress: Reporter,
 ) -> None:
     """Turn raw dataset files into a cache (resumable: re-run the same command after a crash)."""
     from gneva_data.cache import prep as prep_mod
@@ -184,6 +201,35 @@ def prep(
         if no_val_list:
             adapter_options["use_val_list"] = False
         shard_spec = _parse_shard(shard)
+        if ray_tasks is not None:
+            if shard_spec is not None:
+                raise click.UsageError("--ray runs every shard itself: drop --shard")
+            from gneva_data.cache.distributed import prep_on_ray
+
+            report, jobs = prep_on_ray(
+                dataset,
+                raw,
+                out,
+                shards=ray_tasks,
+                cpus_per_task=float(workers or 1),
+                splits=split_names,
+                map_radius_m=map_radius_m,
+                fmt=fmt,
+                workers=workers or 1,
+                limit=limit,
+                items_per_unit=items_per_unit,
+                adapter_options=adapter_options,
+            )
+            for job in jobs:
+                progress.line(
+                    f"ray task {job.shard[0]}/{job.shard[1]}: {job.units_run} units, "
+                    f"{job.samples_written} samples, {job.seconds:.1f} s"
+                )
+            _print_summary(report, strict, progress)
+            code = report.exit_code(strict)
+            if code:
+                sys.exit(code)
+            return
         with prep_lock(out, shard_spec):
             report = prep_mod.prep(
                 dataset,
@@ -195,11 +241,11 @@ def prep(
                 workers=workers,
                 shard=shard_spec,
                 limit=limit,
-                progress=not no_progress,
+                progress=progress,
                 items_per_unit=items_per_unit,
                 adapter_options=adapter_options,
             )
-    _print_summary(report, strict)
+    _print_summary(report, strict, progress)
     code = report.exit_code(strict)
     if code:
         sys.exit(code)
@@ -335,4 +381,17 @@ def check(cache: Path, quick: bool, as_json: bool) -> None:
         sys.exit(1)
 
 
-COMMANDS: list[click.Command] = [prep, split, info, check]
+@click.command("ls")
+@click.argument("cache", type=click.Path(path_type=Path))
+@click.option("--split", default=None, help="train / val / test or a named split.")
+@click.option("--location", default=None, help="Only this location / city.")
+@reports_errors
+def ls(cache: Path, split: str | None, location: str | None) -> None:
+    """List the sample ids of a cache, one per line (for gneva viz --sample, grep, wc -l)."""
+    from gneva_data.listing import list_sample_ids
+
+    ids = list_sample_ids(cache, split=split, location=location)
+    click.echo("\n".join(ids))
+
+
+COMMANDS: list[click.Command] = [prep, split, info, check, ls]

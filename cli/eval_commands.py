@@ -164,8 +164,7 @@ def _eval_options(params: dict[str, Any]) -> EvalOptions:
             raise click.UsageError("--runs and --matrix-splits go together")
         runs = {n: Path(p) for n, p in _pairs(runs, "--runs").items()}
         matrix_splits = _pairs(matrix_splits, "--matrix-splits")
-    progress = not params.pop("no_progress")
-    return EvalOptions(**params, progress=progress, runs=runs, matrix_splits=matrix_splits)
+    return EvalOptions(**params, runs=runs, matrix_splits=matrix_splits)
 
 
 def _eval_matrix(opts: EvalOptions) -> None:
@@ -265,7 +264,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
 @click.command("viz")
 @click.option("--run", "run", type=click.Path(path_type=Path), required=True, help="Run dir.")
 @CACHE
-@click.option("--sample", "sample_id", required=True, help="Sample id (see CACHE/index.parquet).")
+@click.option("--sample", "sample_id", required=True, help="Sample id (gneva ls CACHE lists them).")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Output PNG.")
 @click.option(
     "--radius-panel",

@@ -13,12 +13,17 @@ from gneva_cli.errors import reports_errors
 from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, options, shown, unset
 
 from gneva_data.errors import ConfigError
+from gneva_data.progress import Reporter
 
 CONFIG_SECTIONS = ("model", "train")
+#: A config file section that is read and ignored: the meanings ``--print-config`` writes.
+DOC_SECTION = "doc"
 
 
 def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
     """``{"model": {...}, "train": {...}}`` from a JSON file (both sections optional).
+
+    A ``"doc"`` section (the meanings ``gneva train --print-config`` writes) is ignored.
 
     Raises:
         ConfigError: Unreadable file, invalid JSON, or unknown top-level keys.
@@ -33,7 +38,7 @@ def read_config_file(path: Path) -> dict[str, dict[str, Any]]:
         ) from exc
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a JSON object with 'model' / 'train' sections")
-    unknown = sorted(set(data) - set(CONFIG_SECTIONS))
+    unknown = sorted(set(data) - {*CONFIG_SECTIONS, DOC_SECTION})
     if unknown:
         raise ConfigError(
             f"{path}: unknown section(s) {unknown} (expected some of {list(CONFIG_SECTIONS)})"
@@ -155,8 +160,27 @@ def apply_overrides(
     return out
 
 
+def _print_config(ctx: click.Context, _param: click.Parameter, value: bool) -> None:
+    """``--print-config``: the full default config (values and meanings) as JSON; exit."""
+    if not value or ctx.resilient_parsing:
+        return
+    from gneva_model.config_doc import default_config
+
+    click.echo(json.dumps(default_config(), indent=2, ensure_ascii=False))
+    ctx.exit()
+
+
 @click.command("train")
 @options(
+    click.option(
+        "--print-config",
+        is_flag=True,
+        is_eager=True,
+        expose_value=False,
+        callback=_print_config,
+        help='Print the full default config (every "model" / "train" key with its default, '
+        'and its meaning under "doc") as JSON, a valid --config file, and exit.',
+    ),
     click.option(
         "--cache",
         type=click.Path(path_type=Path, file_okay=False),
@@ -208,7 +232,7 @@ def train_cmd(
     resume: bool,
     max_steps: int | None,
     allow_eval_rows: bool,
-    no_progress: bool,
+    progress: Reporter,
     **overrides: Any,
 ) -> None:
     """Train GNeVA (stage 1: spatial goal model; stage 2: trajectory network) on a cache split.
@@ -252,11 +276,11 @@ def train_cmd(
         model_config=model_config,
         train_config=train_config,
         resume=resume,
-        progress=not no_progress,
+        progress=progress,
         max_steps=max_steps,
         allow_eval_rows=allow_eval_rows,
     )
-    if dist_from_env().is_main:
+    if dist_from_env().is_main and not progress.quiet:
         click.echo(f"run: {run}")
 
 
@@ -317,6 +341,7 @@ def train_cmd(
     unset("--nms-radius-m", float, "GNeVA NMS radius (m) [tuned default]."),
     unset("--nms-iou", float, "GNeVA NMS IoU threshold γ [tuned default]."),
     click.option("--only", default=None, help="Comma-separated training-set names to run."),
+    NO_PROGRESS_BARS,
 )
 @reports_errors
 def protocol_cmd(
@@ -336,6 +361,7 @@ def protocol_cmd(
     nms_radius_m: float | None,
     nms_iou: float | None,
     only: str | None,
+    progress: Reporter,
 ) -> None:
     """Run one of the paper's protocols (train every run, evaluate, write results.md).
 
@@ -380,9 +406,10 @@ def protocol_cmd(
         tuning_fraction=tuning_fraction,
         train_only=train_only,
         rescore=rescore,
-        log=lambda msg: click.echo(msg, err=True),
+        log=progress.line,
+        status_interval_s=max(progress.interval_s, 1.0) * 6,
     )
-    if train_only:
+    if train_only or progress.quiet:
         return
     click.echo(f"results: {out / 'results.md'}")
 

@@ -181,7 +181,7 @@ _OPTIONAL_NONE: dict[str, None] = {n: None for n, spec in ARRAY_FIELDS.items() i
 _REQUIRED = tuple(n for n, spec in ARRAY_FIELDS.items() if not spec[2])
 #: The C scanner of ``json.loads`` without its per-call Python layers (``detect_encoding``,
 #: ``JSONDecoder.decode``); a read-only object, built once.
-_SCAN_JSON = json.JSONDecoder().scan_once
+_SCAN_JSON = json.JSONDecoder().scan_once  # type: ignore[attr-defined]
 
 
 def decode_sample(b: bytes | bytearray | memoryview) -> Sample:
