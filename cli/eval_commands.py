@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -9,6 +10,7 @@ from typing import Any
 
 import click
 from gneva_cli.errors import reports_errors
+from gneva_cli.horizons import FUTURE_STEPS_HELP, echo_notices, horizons
 from gneva_cli.options import BATCH_SIZE, CACHE, NO_PROGRESS, K, options, shown
 
 from gneva_data.errors import GnevaError
@@ -48,17 +50,6 @@ def _floats(value: str, option: str) -> list[float]:
         raise click.BadParameter(
             f"expected comma-separated numbers, found {value!r}", param_hint=option
         ) from exc
-
-
-def _history_steps(option: int | None, config: dict[str, Any] | None) -> int | None:
-    """--history-steps, else the run's training history length (so the model's input fits)."""
-    if option is not None or config is None:
-        return option
-    for section in ("data", "model"):
-        h = (config.get(section) or {}).get("history_steps")
-        if h is not None:
-            return int(h)
-    return None
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -102,6 +93,13 @@ def _write_text(path: Path, text: str) -> None:
         type=click.IntRange(min=1),
         help="Cut histories to N steps [default: the run's training history].",
     ),
+    click.option("--future-steps", type=click.IntRange(min=1), help=FUTURE_STEPS_HELP),
+    click.option(
+        "--allow-nonfinite",
+        is_flag=True,
+        help="Score NaN / inf predictions as misses with infinite errors (counted in the "
+        "output) instead of failing.",
+    ),
     K,
     shown(
         "--nms-radius-m",
@@ -137,12 +135,23 @@ def eval_cmd(**params: Any) -> None:
     from gneva_model import evaluate as ev
 
     model, config, trained_ids = _load_model(opts)
+    whole = ev.open_dataset(opts.cache, opts.split, scenario=opts.scenario)
+    h = horizons(
+        whole.index,
+        config,
+        history_option=opts.history_steps,
+        future_option=opts.future_steps,
+        cache=opts.cache,
+    )
+    echo_notices(h)
     dataset = ev.open_dataset(
         opts.cache,
         opts.split,
         scenario=opts.scenario,
-        history_steps=_history_steps(opts.history_steps, config),
+        history_steps=h.history_steps,
+        future_steps=h.future_steps,
     )
+    opts = dataclasses.replace(opts, future_steps=h.future_steps)
     with_future = int(dataset.index["has_future"].sum())
     if with_future == 0 and opts.submission is None:
         raise GnevaError(
@@ -213,6 +222,8 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
         progress=opts.progress,
         split=opts.split_label,
         trained_ids=trained_ids,
+        allow_nonfinite=opts.allow_nonfinite,
+        future_steps=opts.future_steps,
     )
     for warning in result.warnings:
         click.echo(f"warning: {opts.run}: {warning}", err=True)
@@ -257,30 +268,55 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
 @click.option("--run", "run", type=click.Path(path_type=Path), required=True, help="Run dir.")
 @CACHE
 @click.option("--sample", "sample_id", required=True, help="Sample id (see CACHE/index.parquet).")
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Output PNG.")
+@click.option(
+    "--out",
+    type=click.Path(),
+    required=True,
+    help="Output image (.png when the name has no extension), or a folder (an existing one, "
+    "or a name ending in /): <sample id>.png inside.",
+)
 @click.option(
     "--radius-panel",
     help="Comma-separated map radii in metres (e.g. 0,5,10,20): one panel per radius.",
 )
-@click.option("--history-steps", type=click.IntRange(min=1), help="Cut histories to N steps.")
+@click.option(
+    "--history-steps",
+    type=click.IntRange(min=1),
+    help="Cut histories to N steps [default: the run's training history].",
+)
+@click.option("--future-steps", type=click.IntRange(min=1), help=FUTURE_STEPS_HELP)
 @K
 @reports_errors
 def viz(
     run: Path,
     cache: Path,
     sample_id: str,
-    out: Path,
+    out: str,
     radius_panel: str | None,
     history_steps: int | None,
+    future_steps: int | None,
     k: int,
 ) -> None:
     """Draw one sample: map, agents, ground truth, goal density, goals and trajectories."""
+    import polars as pl
+
     from gneva_data.dataset import GnevaDataset
     from gneva_model.checkpoint import load_run
-    from gneva_model.viz import render_sample
+    from gneva_model.viz import png_path, render_sample
 
+    png_path(out, sample_id)  # a bad extension fails before the model is loaded
     model, config = load_run(run)
-    dataset = GnevaDataset(cache, history_steps=_history_steps(history_steps, config))
+    whole = GnevaDataset(cache)
+    rows = whole.index.filter(pl.col("sample_id") == sample_id)
+    h = horizons(
+        rows if rows.height else whole.index,
+        config,
+        history_option=history_steps,
+        future_option=future_steps,
+        cache=cache,
+    )
+    echo_notices(h)
+    dataset = GnevaDataset(cache, history_steps=h.history_steps, future_steps=h.future_steps)
     radii = None if radius_panel is None else _floats(radius_panel, "--radius-panel")
     path = render_sample(model, dataset, sample_id, out, radius_panel=radii, k=k)
     click.echo(f"wrote {path}")

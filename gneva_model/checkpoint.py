@@ -100,6 +100,31 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     return None
 
 
+def check_device(device: str | torch.device) -> torch.device:
+    """``device`` as a :class:`torch.device`, refused when this machine cannot use it.
+
+    Raises:
+        ConfigError: Not a device name, or a CUDA device while CUDA is not available (or
+            an index beyond the GPUs present).
+    """
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ConfigError(f"device {device!r}: not a torch device name ({exc})") from exc
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                f"device {str(device)!r}: CUDA is not available on this machine "
+                "(torch.cuda.is_available() is False); use --device cpu"
+            )
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ConfigError(
+                f"device {str(device)!r}: this machine has {torch.cuda.device_count()} CUDA "
+                "device(s)"
+            )
+    return dev
+
+
 def load_run(
     run_dir: str | Path, map_location: str | torch.device = "cpu"
 ) -> tuple[GNeVA | GoalRegressor, dict[str, Any]]:
@@ -108,8 +133,10 @@ def load_run(
     Uses ``final.pt`` when present, else the latest stage checkpoint.
 
     Raises:
-        ConfigError: Not a run directory, or no checkpoint in it.
+        ConfigError: Not a run directory, no checkpoint in it, or a ``map_location`` this
+            machine cannot use (e.g. ``cuda`` without a GPU).
     """
+    check_device(map_location)
     run = Path(run_dir)
     config = read_run_config(run)
     path = latest_checkpoint(run)

@@ -322,6 +322,10 @@ class EvalOptions:
             ``matrix_splits``).
         matrix_splits: Cross-scenario matrix columns, name → split.
         metric: The matrix cell metric (a name of :data:`gneva_model.metrics.METRIC_NAMES`).
+        future_steps: Score the first N future steps (None: the run's T when the samples are
+            longer, e.g. a T = 30 run on Argoverse 2's T = 60 samples).
+        allow_nonfinite: Score NaN / inf predictions as misses (counted in the output)
+            instead of failing.
     """
 
     cache: Path
@@ -344,6 +348,8 @@ class EvalOptions:
     runs: Mapping[str, Path] | None = None
     matrix_splits: Mapping[str, str] | None = None
     metric: str = MATRIX_METRIC
+    future_steps: int | None = None
+    allow_nonfinite: bool = False
 
     @property
     def is_matrix(self) -> bool:

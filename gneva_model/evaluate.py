@@ -13,6 +13,7 @@ output has ``trajectories`` (B, K, T, 2) target frame, ``goal_confidence`` (B, K
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -22,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from gneva_data.batch import BatchLike, batch_to
+from gneva_data.batch import Batch, BatchLike, batch_to
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
 from gneva_model.config import GROUP_BY
@@ -161,6 +162,10 @@ class EvalResult:
         metric_names: Metric columns in table order.
         per_sample: model name → metric name → (N_eval,) values (in dataset order).
         sample_ids: (N_eval,) ids of the evaluated samples.
+        num_seen_in_training: Scored samples the run was trained on (None: not known).
+        num_nonfinite: model name → scored samples whose prediction held a NaN / inf value
+            (non-zero only with ``allow_nonfinite``: they are scored as misses with infinite
+            errors, the worst case, never as hits).
     """
 
     models: dict[str, dict[str, dict[str, float]]]
@@ -172,6 +177,7 @@ class EvalResult:
     per_sample: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     sample_ids: list[str] = field(default_factory=list, repr=False)
     num_seen_in_training: int | None = None
+    num_nonfinite: dict[str, int] = field(default_factory=dict)
 
     @property
     def k(self) -> int:
@@ -190,6 +196,12 @@ class EvalResult:
                 f"{self.num_seen_in_training} of the {len(self.sample_ids)} scored samples are "
                 "in the run's training selection: these figures are not held-out results"
             )
+        for model, n in self.num_nonfinite.items():
+            if n:
+                out.append(
+                    f"{model}: {n} of the {len(self.sample_ids)} scored samples have non-finite "
+                    "(NaN / inf) predictions, scored as misses with infinite errors"
+                )
         return out
 
     def to_json(self) -> dict[str, Any]:
@@ -211,6 +223,7 @@ class EvalResult:
             "num_without_future": self.num_without_future,
             "metrics": list(self.metric_names),
             "num_seen_in_training": self.num_seen_in_training,
+            "num_nonfinite": {m: self.num_nonfinite.get(m, 0) for m in self.models},
             "warnings": self.warnings,
         }
 
@@ -247,6 +260,8 @@ class EvalResult:
 
 
 def _fmt(v: float) -> str:
+    if v is not None and math.isinf(v):
+        return "inf"  # a non-finite prediction scored as the worst case (allow_nonfinite)
     return "—" if v is None or not math.isfinite(v) else f"{v:.3f}"
 
 
@@ -268,6 +283,54 @@ def _group_keys(batch: BatchLike, by: str | None) -> list[str]:
         codes = _np(batch["scenario_label"]).astype(np.int64)
         return [ScenarioLabel.from_code(int(c)).value for c in codes]
     return [str(loc) for loc in batch["location"]]
+
+
+class NonFinitePredictionError(GnevaError):
+    """A model predicted NaN / inf for scored samples (``evaluate(allow_nonfinite=False)``)."""
+
+
+class FutureStepsMismatchError(GnevaError):
+    """The predictions' T is not the ground truth's T (e.g. a T = 30 run on T = 60 data)."""
+
+
+#: The batch keys of the ground-truth future (time on axis 1).
+FUTURE_KEYS = ("target_future_xy", "target_future_valid", "target_future_heading", "target_future_vel")
+
+
+def cut_future_batch(batch: BatchLike, future_steps: int) -> BatchLike:
+    """The batch with its ground-truth future cut to the first ``future_steps`` steps.
+
+    Raises:
+        FutureStepsMismatchError: The batch's future is shorter than ``future_steps``.
+    """
+    t = int(batch["target_future_xy"].shape[1])
+    if t < future_steps:
+        raise FutureStepsMismatchError(
+            f"evaluate: the samples have T = {t} future steps, fewer than future_steps = "
+            f"{future_steps}"
+        )
+    if t == future_steps:
+        return batch
+    cut = {key: batch[key][:, :future_steps] for key in FUTURE_KEYS if key in batch}
+    if isinstance(batch, Batch):
+        return dataclasses.replace(batch, **cut)
+    return {**batch, **cut}
+
+
+def _check_shapes(name: str, traj: np.ndarray, batch: BatchLike) -> None:
+    """Refuse predictions whose (B, K, T, 2) does not fit the batch's (B, T, 2) ground truth."""
+    gt_shape = tuple(batch["target_future_xy"].shape)
+    if traj.ndim != 4 or traj.shape[0] != gt_shape[0] or traj.shape[3] != 2:
+        raise GnevaError(
+            f"evaluate: {name} predicted shape {traj.shape}, expected (B, K, T, 2) with "
+            f"B = {gt_shape[0]}"
+        )
+    if traj.shape[2] != gt_shape[1]:
+        raise FutureStepsMismatchError(
+            f"evaluate: {name} predicts T = {traj.shape[2]} future steps, the samples have "
+            f"T = {gt_shape[1]}: evaluate with future_steps={traj.shape[2]} (gneva eval "
+            f"--future-steps {traj.shape[2]}) to score the first {traj.shape[2]} steps"
+        )
 
 
 def _check_options(by: str | None, metrics: str, k: int = 6) -> tuple[str, ...]:
@@ -298,6 +361,8 @@ def evaluate(
     batches: Iterable[BatchLike] | None = None,
     name: str | None = None,
     trained_ids: set[str] | None = None,
+    allow_nonfinite: bool = False,
+    future_steps: int | None = None,
 ) -> EvalResult:
     """Evaluate GNeVA (if given) and the constant-velocity baselines.
 
@@ -320,13 +385,25 @@ def evaluate(
         name: Table name of the model (default: ``gneva`` / ``regression`` from its head).
         trained_ids: Sample ids the model was trained on (``gneva_model.train.read_selection``):
             the result counts the scored samples among them (``num_seen_in_training``).
+        allow_nonfinite: Score samples whose prediction holds a NaN / inf value (a real mode's
+            point or confidence, or goalNLL) as misses with infinite errors and count them
+            per model (``num_nonfinite``); without it such predictions raise.
+        future_steps: Score the first N future steps: longer ground truth and predictions
+            are cut to N (e.g. a T = 30 run on Argoverse 2's T = 60 samples); None: every
+            model must predict the samples' T.
 
     Returns:
         The aggregated :class:`EvalResult`.
+
+    Raises:
+        NonFinitePredictionError: A model predicted NaN / inf for a scored sample and
+            ``allow_nonfinite`` is False (every model and sample is counted first).
+        FutureStepsMismatchError: A model's T differs from the samples' T (after the cut to
+            ``future_steps``), or the samples are shorter than ``future_steps``.
     """
     from tqdm import tqdm
 
-    from gneva_model.metrics import compute_metrics
+    from gneva_model.metrics import compute_metrics, nonfinite_samples
 
     names = _check_options(by, metrics, k)
     models: dict[str, Predictor] = {}
@@ -352,11 +429,16 @@ def evaluate(
         loader = batches
 
     values: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in models}
+    nonfinite: dict[str, list[str]] = {m: [] for m in models}
     keys: list[str] = []
     ids: list[str] = []
     skipped = 0
     total = math.ceil(num_samples / batch_size)
+    if future_steps is not None and future_steps < 1:
+        raise GnevaError(f"evaluate: future_steps must be >= 1, found {future_steps}")
     for batch in tqdm(loader, total=total, disable=not progress, desc="eval", unit="batch"):
+        if future_steps is not None:
+            batch = cut_future_batch(batch, future_steps)
         has_future = _np(batch["has_future"]).astype(bool)
         skipped += int((~has_future).sum())
         if not has_future.any():
@@ -366,25 +448,41 @@ def evaluate(
         for name, pred_fn in models.items():
             out = pred_fn(batch)
             traj = _np(out.trajectories).astype(np.float64)
+            if future_steps is not None and traj.ndim == 4:
+                traj = traj[:, :, :future_steps]
             conf = _np(out.goal_confidence).astype(np.float64)
             nll = getattr(out, "goal_nll", None)
             mode_valid = getattr(out, "goal_valid", None)
-            per = compute_metrics(
-                traj,
-                conf,
-                batch,
-                goal_nll=None if nll is None else _np(nll).astype(np.float64),
-                mode_valid=None if mode_valid is None else _np(mode_valid).astype(bool),
-                k=k,
+            nll_np = None if nll is None else _np(nll).astype(np.float64)
+            mv_np = None if mode_valid is None else _np(mode_valid).astype(bool)
+            _check_shapes(name, traj, batch)
+            bad = nonfinite_samples(
+                traj, conf, mv_np, None if nll_np is None else np.where(has_future, nll_np, 0.0)
             )
+            nonfinite[name].extend(s for s, b in zip(batch["sample_id"], bad & has_future) if b)
+            per = compute_metrics(traj, conf, batch, goal_nll=nll_np, mode_valid=mv_np, k=k)
             if nll is None:
                 per.pop("goalNLL", None)
+            elif bad.any():  # the worst case, never dropped from the mean by nanmean
+                per["goalNLL"] = np.where(
+                    np.isfinite(per["goalNLL"]) | ~has_future, per["goalNLL"], np.inf
+                )
             for metric, arr in per.items():
                 if metric in names:
                     values[name].setdefault(metric, []).append(
                         np.asarray(arr, np.float64)[has_future]
                     )
 
+    if not allow_nonfinite and any(nonfinite.values()):
+        raise NonFinitePredictionError(
+            "evaluate: non-finite (NaN / inf) predictions for "
+            + ", ".join(
+                f"{m}: {len(ids_)} of {len(ids)} scored samples (first {ids_[0]})"
+                for m, ids_ in nonfinite.items()
+                if ids_
+            )
+            + "; pass --allow-nonfinite (allow_nonfinite=True) to score them as misses"
+        )
     per_sample = {
         m: {metric: np.concatenate(chunks) for metric, chunks in d.items()}
         for m, d in values.items()
@@ -401,6 +499,7 @@ def evaluate(
         num_seen_in_training=None
         if trained_ids is None
         else sum(1 for i in ids if i in trained_ids),
+        num_nonfinite={m: len(v) for m, v in nonfinite.items()},
     )
     if not keys:
         raise GnevaError(
@@ -522,6 +621,7 @@ def open_dataset(
     *,
     scenario: str | None = None,
     history_steps: int | None = None,
+    future_steps: int | None = None,
 ) -> Any:
     """Open a ``GnevaDataset`` on a split, optionally keeping one scenario label.
 
@@ -530,13 +630,14 @@ def open_dataset(
         split: A named split (``CACHE/splits/<split>.parquet``) or train / val / test.
         scenario: Keep only samples with this :class:`ScenarioLabel` value.
         history_steps: Cut histories to the last N steps.
+        future_steps: Cut ground-truth futures to the first N steps.
 
     Raises:
         GnevaError: Unknown scenario label, or nothing left after the filter.
     """
     from gneva_data.dataset import GnevaDataset
 
-    ds = GnevaDataset(cache, split, history_steps=history_steps)
+    ds = GnevaDataset(cache, split, history_steps=history_steps, future_steps=future_steps)
     if scenario is None:
         return ds
     labels = [m.value for m in ScenarioLabel]
@@ -548,4 +649,6 @@ def open_dataset(
         raise GnevaError(
             f"split {split!r} of {cache} has no {scenario!r} samples (labels present: {found})"
         )
-    return GnevaDataset(cache, split, sample_ids=ids, history_steps=history_steps)
+    return GnevaDataset(
+        cache, split, sample_ids=ids, history_steps=history_steps, future_steps=future_steps
+    )

@@ -9,6 +9,11 @@ use the *last valid* future step as "T". A sample with no valid future step gets
 metric (excluded: aggregate with :func:`summarize`, which uses nan-means and reports the count).
 Optional ``mode_valid`` (B, K) bool marks real modes (e.g. NMS returned fewer than K): invalid
 modes can never be the best mode.
+
+Non-finite predictions: a mode with a NaN or infinite point is treated like an invalid mode (it
+never hits and is never the best mode), so a sample whose every mode is non-finite is a miss with
+infinite minADE / minFDE (the worst case), never a hit and never dropped from a mean.
+:func:`nonfinite_samples` finds such samples (``gneva_model.evaluate`` counts and refuses them).
 """
 
 from __future__ import annotations
@@ -71,6 +76,9 @@ def _prepare(
     b, k, t, _ = p.shape
     v = np.ones((b, t), bool) if valid is None else _np(valid, bool)
     mv = np.ones((b, k), bool) if mode_valid is None else _np(mode_valid, bool)
+    finite = np.isfinite(p).all(axis=(2, 3))  # (B, K): a NaN / inf mode never hits
+    mv = mv & finite
+    p = np.where(finite[..., None, None], p, 0.0)  # its error is replaced by inf below
     err = np.linalg.norm(p - g[:, None], axis=-1)  # (B, K, T)
     has = np.asarray(v.any(1), bool)
     last = np.where(has, t - 1 - np.argmax(v[:, ::-1], axis=1), 0)
@@ -152,6 +160,7 @@ def miss_rate_interaction(
     """
     p, g = _np(pred), _np(gt)
     _, _, last, has, mv = _prepare(p, g, valid, mode_valid)
+    p = np.where(np.isfinite(p), p, 0.0)  # non-finite modes are ~mv: misses
     rows = np.arange(p.shape[0])
     d = p[rows, :, last] - g[rows, last][:, None]  # (B, K, 2)
     yaw = _np(gt_heading)[rows, last]
@@ -171,10 +180,37 @@ def brier_min_fde(
     err, _, last, has, mv = _prepare(pred, gt, valid, mode_valid)
     fde = _fde_per_mode(err, last, mv)
     best = fde.argmin(1)
-    c = np.where(mv, _np(conf), 0.0)
+    conf_np = _np(conf)
+    c = np.where(mv & np.isfinite(conf_np), conf_np, 0.0)
     total = c.sum(1)
     p = c[np.arange(len(best)), best] / np.where(total > 0, total, 1.0)
     return _nan_where(fde.min(1) + (1.0 - p) ** 2, has)
+
+
+def nonfinite_samples(
+    pred: Any,
+    conf: Any | None = None,
+    mode_valid: Any | None = None,
+    goal_nll: Any | None = None,
+) -> np.ndarray:
+    """(B,) bool: samples with a NaN or infinite value in a real mode's prediction.
+
+    Args:
+        pred: (B, K, T, 2) predictions.
+        conf: Optional (B, K) confidences (a non-finite confidence of a real mode counts).
+        mode_valid: Optional (B, K) bool real modes (the values of other modes do not count).
+        goal_nll: Optional (B,) −ln p(g_gt); a non-finite value counts only where it is
+            not NaN-by-design, so pass it only for samples with a ground-truth future.
+    """
+    p = _np(pred)
+    b, k = p.shape[:2]
+    mv = np.ones((b, k), bool) if mode_valid is None else _np(mode_valid, bool)
+    bad = (~np.isfinite(p).all(axis=(2, 3)) & mv).any(1)
+    if conf is not None:
+        bad |= (~np.isfinite(_np(conf)) & mv).any(1)
+    if goal_nll is not None:
+        bad |= ~np.isfinite(_np(goal_nll).reshape(b))
+    return np.asarray(bad, bool)
 
 
 def compute_metrics(

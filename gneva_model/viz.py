@@ -273,6 +273,34 @@ def find_sample_index(dataset: Any, sample_id: str) -> int:
     )
 
 
+def png_path(out: str | Path, sample_id: str) -> Path:
+    """Where :func:`render_sample` writes for ``out`` (what ``gneva viz --out`` accepts).
+
+    An existing folder, or a name ending in ``/``, gets ``<sample id>.png`` inside (the id's
+    ``/`` become ``_``); a name without an extension gets ``.png``; a name with an extension
+    must be an image format matplotlib writes (png, pdf, svg, jpg, ...).
+
+    Raises:
+        GnevaError: An extension matplotlib cannot write.
+    """
+    text = str(out)
+    path = Path(text)
+    if path.is_dir() or text.endswith(("/", "\\")):
+        return path / (sample_id.replace("/", "_").replace("\\", "_") + ".png")
+    if not path.suffix:
+        return path.with_name(path.name + ".png")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    formats = FigureCanvasAgg(Figure()).get_supported_filetypes()
+    if path.suffix[1:].lower() not in formats:
+        raise GnevaError(
+            f"{path}: matplotlib cannot write {path.suffix!r} files (formats: "
+            f"{', '.join(sorted(formats))}); use a .png name or a folder"
+        )
+    return path
+
+
 def _min_fde(prediction: Any, batch: BatchLike) -> float:
     if not bool(_np(batch["has_future"])[0]):
         return float("nan")
@@ -281,6 +309,15 @@ def _min_fde(prediction: Any, batch: BatchLike) -> float:
         return float("nan")
     last = int(np.flatnonzero(valid)[-1])
     traj = _np(prediction.trajectories)[0]  # (K, T, 2)
+    t_gt = int(batch["target_future_xy"].shape[1])
+    if traj.shape[1] != t_gt:
+        from gneva_model.evaluate import FutureStepsMismatchError
+
+        raise FutureStepsMismatchError(
+            f"render_sample: the model predicts T = {traj.shape[1]} future steps, the sample "
+            f"has {t_gt}; open the dataset with future_steps={traj.shape[1]} (gneva viz "
+            f"--future-steps {traj.shape[1]})"
+        )
     gt = _np(batch["target_future_xy"][0])[last]
     return float(np.min(np.linalg.norm(traj[:, last] - gt, axis=-1)))
 
@@ -289,7 +326,7 @@ def render_sample(
     model: torch.nn.Module | None,
     dataset: Any,
     sample_id: str,
-    out_png: Path,
+    out_png: str | Path,
     *,
     radius_panel: Sequence[float] | None = None,
     predictor: Callable[[BatchLike], Any] | None = None,
@@ -305,7 +342,7 @@ def render_sample(
         model: GNeVA model (ignored when ``predictor`` is given).
         dataset: ``GnevaDataset`` whose items are :class:`Sample` s.
         sample_id: Id of the sample to draw.
-        out_png: Output file.
+        out_png: Output file, or a folder (see :func:`png_path`).
         radius_panel: Map radii in metres (e.g. ``[0, 5, 10, 20]``): one subplot per radius,
             map re-cropped with :func:`crop_sample_map` and the model re-run.
         predictor: ``batch -> prediction`` (default: :func:`gneva_model.predict.predict`).
@@ -316,11 +353,12 @@ def render_sample(
         dpi: Figure resolution.
 
     Returns:
-        ``out_png``.
+        The file written (:func:`png_path` of ``out_png``).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    target = png_path(out_png, sample_id)
     if predictor is None:
         if model is None:
             raise GnevaError("render_sample: need a model or a predictor")
@@ -355,7 +393,6 @@ def render_sample(
         plot_sample(ax, batch, pred, 0, title=f"{label}, minFDE{k} {fde_txt}", legend=ax is axes[0])
     fig.suptitle(sample_id, fontsize=9)
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=dpi)
-    return out_png
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(target, dpi=dpi)
+    return target
