@@ -318,7 +318,9 @@ def viz(
     echo_notices(h)
     dataset = GnevaDataset(cache, history_steps=h.history_steps, future_steps=h.future_steps)
     radii = None if radius_panel is None else _floats(radius_panel, "--radius-panel")
-    path = render_sample(model, dataset, sample_id, out, radius_panel=radii, k=k)
+    path = render_sample(
+        model, dataset, sample_id, out, radius_panel=radii, k=k, future_steps=h.future_steps
+    )
     click.echo(f"wrote {path}")
 
 

@@ -104,7 +104,7 @@ def horizons(
             )
         if t_range is not None and future < t_range[1]:
             notices.append(
-                f"notice: scoring the first {future} of {t_range[1]} future steps (--future-steps)"
+                f"notice: futures cut to the first {future} of {t_range[1]} steps (--future-steps)"
             )
     elif run_t is not None and t_range is not None and t_range != (run_t, run_t):
         if t_range[0] < run_t:
@@ -115,8 +115,7 @@ def horizons(
         future = run_t
         notices.append(
             f"notice: futures cut to the run's T = {run_t} steps (the samples of {cache} have "
-            f"{t_range[1]}): the metrics score the first {run_t} steps; --future-steps N to "
-            "choose"
+            f"{t_range[1]}); --future-steps N to choose"
         )
     return Horizons(history, future, tuple(notices))
 

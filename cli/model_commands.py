@@ -232,16 +232,11 @@ def train_cmd(
             f"--resume: {out} holds no run to resume (no config.json); drop --resume to start "
             "a new run there"
         )
-    if (
-        not resume
-        and train_dict.get("epochs") == 0
-        and train_dict.get("trajectory_epochs") is None
-        and train_dict.get("max_minutes") is None
-        and train_dict.get("spatial_steps") is None
-    ):
+    if not resume and train_config.trains_nothing:
         raise click.BadParameter(
             "0 trains nothing (the trajectory network takes --epochs too); set "
-            "--trajectory-epochs N to train only the trajectory network",
+            "--trajectory-epochs N (or --trajectory-steps N) to train only the trajectory "
+            "network",
             param_hint="--epochs",
         )
     run = train(

@@ -244,6 +244,17 @@ class TrainConfig(_ConfigSection):
         """Trajectory-network epochs (``trajectory_epochs`` or ``epochs``)."""
         return self.epochs if self.trajectory_epochs is None else self.trajectory_epochs
 
+    @property
+    def trains_nothing(self) -> bool:
+        """Whether neither stage has a step to take (0 epochs each, no steps, no budget)."""
+        if self.max_minutes is not None:
+            return False
+        spatial = self.spatial_steps if self.spatial_steps is not None else self.epochs
+        trajectory = (
+            self.trajectory_steps if self.trajectory_steps is not None else self.stage2_epochs
+        )
+        return spatial == 0 and trajectory == 0
+
     def validate(self) -> Self:
         """Raise :class:`ConfigError` if a value is not usable."""
         if self.epochs < 0 or self.stage2_epochs < 0:

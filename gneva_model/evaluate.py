@@ -294,7 +294,12 @@ class FutureStepsMismatchError(GnevaError):
 
 
 #: The batch keys of the ground-truth future (time on axis 1).
-FUTURE_KEYS = ("target_future_xy", "target_future_valid", "target_future_heading", "target_future_vel")
+FUTURE_KEYS = (
+    "target_future_xy",
+    "target_future_valid",
+    "target_future_heading",
+    "target_future_vel",
+)
 
 
 def cut_future_batch(batch: BatchLike, future_steps: int) -> BatchLike:

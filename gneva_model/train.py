@@ -42,11 +42,12 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from gneva_data._io import atomic_path, write_text_atomic
+from gneva_data._io import atomic_path, is_tmp_path, write_text_atomic
 from gneva_data.batch import BatchLike, batch_to
 from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError
 from gneva_model.checkpoint import (
+    CHECKPOINT_DIR,
     CHECKPOINT_FORMAT,
     CONFIG_NAME,
     FINAL,
@@ -79,6 +80,43 @@ def write_selection(run: Path, sample_ids: np.ndarray) -> Path:
     with atomic_path(path) as tmp:
         write_parquet_sealed(frame, tmp)  # checksummed: a damaged file is an error when read
     return path
+
+
+#: What a run directory may hold before its config.json exists (an earlier attempt that
+#: stopped early), besides TensorBoard's ``events.out.tfevents.*``: anything else makes
+#: :func:`check_new_run_dir` refuse the folder. ("budget.json" is :data:`BUDGET_NAME`.)
+RUN_FILE_NAMES = frozenset(
+    {CONFIG_NAME, METRICS_NAME, CHECKPOINT_DIR, SELECTION_NAME, "budget.json"}
+)
+_TENSORBOARD_PREFIX = "events.out.tfevents."
+
+
+def check_new_run_dir(out: Path) -> None:
+    """Refuse to start a run in a non-empty folder that is not a gneva run (the user's files).
+
+    Raises:
+        ConfigError: ``out`` is a file, or a folder with entries other than run files
+            (:data:`RUN_FILE_NAMES`, temporary files of an interrupted write).
+    """
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ConfigError(f"{out}: --out is a file, not a run directory")
+    foreign = sorted(
+        p.name
+        for p in out.iterdir()
+        if p.name not in RUN_FILE_NAMES
+        and not p.name.startswith(_TENSORBOARD_PREFIX)
+        and not is_tmp_path(p)
+    )
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (
+            f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
+        )
+        raise ConfigError(
+            f"{out}: not empty and not a gneva run (it holds {shown}); train into a new or "
+            "empty folder (--out)"
+        )
 
 
 def read_selection(run: Path) -> set[str] | None:
@@ -286,8 +324,12 @@ def train(
     from gneva_data.dataset import GnevaDataset
 
     mc = model_config or GnevaConfig()
-    if resume and (Path(out) / CONFIG_NAME).is_file():
+    # a run to continue; resume=True on a folder without one starts (and is checked) afresh
+    resuming = resume and (Path(out) / CONFIG_NAME).is_file()
+    if resuming:
         mc = GnevaConfig.from_dict(read_run_config(Path(out))["model"])
+    else:
+        check_new_run_dir(Path(out))
     data_kwargs: dict[str, Any] = {
         "history_steps": mc.history_steps,
         "max_polyline_points": mc.max_polyline_points,
@@ -296,7 +338,7 @@ def train(
     with_future = dataset.index.filter(pl.col("future_steps") > 0)
     if with_future.height:
         data_t = int(with_future["future_steps"].min())  # type: ignore[arg-type]
-        if not resume and data_t != mc.future_steps:
+        if not resuming and data_t != mc.future_steps:
             # T comes from the data (INTERACTION / Argoverse 1: 30, Argoverse 2: 60)
             mc = dataclasses.replace(mc, future_steps=data_t)
             model_config = mc
@@ -304,7 +346,7 @@ def train(
             data_kwargs["future_steps"] = mc.future_steps  # one T per batch: cut the longer
             dataset = GnevaDataset(cache, split=split, **data_kwargs)
     eval_rows = {name: int((dataset.index["split"] == name).sum()) for name in EVAL_SPLIT_VALUES}
-    if any(eval_rows.values()) and not allow_eval_rows and not resume:
+    if any(eval_rows.values()) and not allow_eval_rows and not resuming:
         found = ", ".join(f"{n} {name} rows" for name, n in eval_rows.items() if n)
         raise ConfigError(
             f"training split {split!r} of {cache} contains evaluation samples ({found}); "
@@ -487,10 +529,18 @@ def _fit(
         data_info = stored.get("data", data_info)
     elif config_file.is_file():
         raise ConfigError(f"{out}: run directory already exists (use --resume or a new --out)")
+    else:
+        check_new_run_dir(out)
     if info.enabled:  # every rank has looked at the run dir before rank 0 writes into it
         dist.barrier()
     model_config.validate()
     tc = train_config.validate()
+    if tc.trains_nothing and not resuming:
+        raise ConfigError(
+            "train config: nothing to train (epochs=0 and trajectory_epochs=0, no "
+            "spatial_steps / trajectory_steps / max_minutes): set epochs, trajectory_epochs, "
+            "the steps or max_minutes"
+        )
     device = resolve_device(tc.device, info)
     if len(dataset) == 0:
         raise ConfigError(f"training split {data_info.get('split')!r} has no samples")

@@ -322,6 +322,18 @@ def _min_fde(prediction: Any, batch: BatchLike) -> float:
     return float(np.min(np.linalg.norm(traj[:, last] - gt, axis=-1)))
 
 
+def _cut_predictions(
+    predictor: Callable[[BatchLike], Any], future_steps: int
+) -> Callable[[BatchLike], Any]:
+    """``predictor`` whose trajectories are cut to the first ``future_steps`` steps."""
+
+    def run(batch: BatchLike) -> Any:
+        out = predictor(batch)
+        return dataclasses.replace(out, trajectories=out.trajectories[:, :, :future_steps])
+
+    return run
+
+
 def render_sample(
     model: torch.nn.Module | None,
     dataset: Any,
@@ -335,6 +347,7 @@ def render_sample(
     radius_m: float = DEFAULT_NMS_RADIUS_M,
     iou_threshold: float = DEFAULT_NMS_IOU,
     dpi: int = 130,
+    future_steps: int | None = None,
 ) -> Path:
     """Render one sample (and optionally the map-radius sensitivity panel) to a PNG.
 
@@ -351,6 +364,8 @@ def render_sample(
         radius_m: NMS circle radius of the goal sampling, metres.
         iou_threshold: NMS IoU threshold of the goal sampling.
         dpi: Figure resolution.
+        future_steps: Draw the first N predicted steps (a model of T = 30 on a dataset cut
+            to fewer steps); None: the model's T must be the samples'.
 
     Returns:
         The file written (:func:`png_path` of ``out_png``).
@@ -366,6 +381,8 @@ def render_sample(
 
         model.eval()
         predictor = gneva_predictor(model, k=k, radius_m=radius_m, iou_threshold=iou_threshold)
+    if future_steps is not None:
+        predictor = _cut_predictions(predictor, future_steps)
     if collate_fn is None:
         from gneva_model.evaluate import default_collate
 
