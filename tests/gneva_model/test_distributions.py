@@ -384,3 +384,74 @@ def test_mixture_samples_follow_the_density() -> None:
     mass = float(mix.log_prob(grid).exp().sum() * step * step)
     se = (mass * (1 - mass) / n) ** 0.5
     assert abs(share - mass) < 4 * se + 2e-3, (share, mass)
+
+
+def near_prior_pair(case: int) -> tuple[NW, NW]:
+    """(q, p0): a posterior a small step from its prior (KL of a few tenths of a nat)."""
+    p0 = random_nw(50 + case, nu_range=(3.0, 12.0))
+    rng = np.random.default_rng(60 + case)
+    scale = torch.tensor(rng.uniform(0.85, 1.15, size=2), dtype=F64)
+    q = NW(
+        eta=p0.eta + torch.tensor(rng.normal(size=2) * 0.2, dtype=F64),
+        beta=p0.beta * float(rng.uniform(0.7, 1.4)),
+        V_tril=p0.V_tril * scale[:, None],
+        nu=p0.nu + float(rng.choice([-1.0, 1.0]) * rng.uniform(0.8, 2.0)),
+    )
+    return q, p0
+
+
+NEAR_PRIOR = [pytest.param(c, id=f"near_prior{c}") for c in range(4)]
+N_NEAR = 40_000
+
+
+def log_nw_closed_form(p: NW, mu: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
+    """ln N(μ | η, (βΛ)⁻¹) + ln W(Λ | V, ν) from the textbook densities (D = 2), batched.
+
+    ln W = ((ν − 3)/2) ln|Λ| − ½ tr(V⁻¹Λ) − ν ln 2 − (ν/2) ln|V| − ln Γ₂(ν/2); checked
+    against :func:`log_nw` (torch.distributions, much slower on many samples).
+    """
+    v = p.V_tril @ p.V_tril.T
+    logdet_lam = torch.logdet(lam)
+    d = (mu - p.eta).unsqueeze(-1)
+    quad = (d.transpose(-1, -2) @ lam @ d)[..., 0, 0]
+    ln_n = 0.5 * (2 * torch.log(p.beta) + logdet_lam) - math.log(2 * math.pi) - 0.5 * p.beta * quad
+    trace = torch.linalg.solve(v, lam).diagonal(dim1=-2, dim2=-1).sum(-1)
+    ln_w = (
+        0.5 * (p.nu - 3) * logdet_lam
+        - 0.5 * trace
+        - p.nu * math.log(2.0)
+        - 0.5 * p.nu * torch.logdet(v)
+        - torch.mvlgamma(0.5 * p.nu, p=2)
+    )
+    return ln_n + ln_w
+
+
+def test_closed_form_nw_density_matches_torch_distributions() -> None:
+    q, _ = near_prior_pair(0)
+    mu, lam = sample_nw(q, 64, 7)
+    assert torch.allclose(log_nw_closed_form(q, mu, lam), log_nw(q, mu, lam), atol=1e-9)
+
+
+@pytest.mark.parametrize("case", NEAR_PRIOR)
+def test_kl_normal_wishart_near_the_prior_matches_monte_carlo(case: int) -> None:
+    """Small KL values, where the ν terms (ln Γ₂, ψ₂) are a large part of the total.
+
+    Deterministic seeds; the tolerance is 4 Monte-Carlo standard errors, and the test checks
+    that it can see the ψ₂ term: ψ₂(ν/2) − ψ₁(ν/2) = ψ(ν/2 − ½) shifts the KL by
+    ½ (ν − ν0) ψ(ν/2 − ½), which must be far outside that tolerance.
+    """
+    q, p0 = near_prior_pair(case)
+    mu, lam = sample_nw(q, N_NEAR, 400 + case)
+    mc = log_nw_closed_form(q, mu, lam) - log_nw_closed_form(p0, mu, lam)
+    analytic = float(
+        dist.kl_normal_wishart(
+            q.eta[None, None], q.beta[None, None], q.V_tril[None, None], q.nu[None, None],
+            p0.eta, p0.beta, p0.V_tril, p0.nu,
+        )[0, 0]
+    )  # fmt: skip
+    mean = float(mc.mean())
+    se = float(mc.std()) / math.sqrt(mc.numel())
+    assert 0.0 < analytic < 3.0, analytic  # near the prior
+    assert abs(mean - analytic) < 4 * se, f"MC {mean:.5f} ± {se:.5f} vs analytic {analytic:.5f}"
+    psi_term = 0.5 * float(q.nu - p0.nu) * float(torch.digamma(0.5 * q.nu - 0.5))
+    assert abs(psi_term) > 10 * se, (psi_term, se)  # the test can tell ψ₂ from ψ₁

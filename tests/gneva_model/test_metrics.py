@@ -234,3 +234,87 @@ def test_protocol_and_cli_column_sets_come_from_the_one_table(k: int) -> None:
     assert metric_names(6, PROTOCOL_SET) == TABLE_METRICS
     with pytest.raises(ValueError, match="unknown metric set"):
         metric_names(k, "paper")
+
+
+# ------------------------------------------------------ thresholds from the last valid step
+def changing_case(
+    offset_xy: tuple[float, float],
+    yaw: tuple[float, float, float],
+    speed: tuple[float, float, float],
+    valid: tuple[bool, bool, bool] = (True, True, True),
+) -> float:
+    """One mode = gt + ``offset_xy`` at every step; the gt's yaw and speed change per step."""
+    gt = np.zeros((1, 3, 2))
+    gt[0, :, 0] = [1.0, 2.0, 3.0]
+    pred = gt[:, None] + np.asarray(offset_xy)
+    heading = np.asarray([yaw])
+    vel = np.stack([np.asarray(speed) * np.cos(yaw), np.asarray(speed) * np.sin(yaw)], -1)[None]
+    return float(M.miss_rate_interaction(pred, gt, heading, vel, np.asarray([valid]))[0])
+
+
+@pytest.mark.parametrize(
+    ("offset", "yaw", "speed", "valid", "miss"),
+    [
+        # the gt turns from +x to +y: at the last step a y offset is longitudinal (thr 2 at
+        # 20 m/s: 1.5 hits); read at step 0 it would be lateral (1.5 > 1: a miss)
+        pytest.param((0.0, 1.5), (0.0, 0.8, math.pi / 2), (20.0,) * 3, (True,) * 3, 0.0,
+                     id="turn_y_offset_longitudinal_at_T"),
+        # ... and an x offset lateral at the last step (a miss), longitudinal at step 0 (a hit)
+        pytest.param((1.5, 0.0), (0.0, 0.8, math.pi / 2), (20.0,) * 3, (True,) * 3, 1.0,
+                     id="turn_x_offset_lateral_at_T"),
+        # slowing down from 20 m/s (thr 2) to 0.5 m/s (thr 1): a 1.5 m longitudinal error
+        # misses at the last step, would hit at step 0
+        pytest.param((1.5, 0.0), (0.0,) * 3, (20.0, 8.0, 0.5), (True,) * 3, 1.0,
+                     id="slowing_down_thr_from_T"),
+        # speeding up from 0.5 to 20 m/s: the same error hits at the last step
+        pytest.param((1.5, 0.0), (0.0,) * 3, (0.5, 8.0, 20.0), (True,) * 3, 0.0,
+                     id="speeding_up_thr_from_T"),
+        # the last VALID step (index 1) decides, not step 0 and not the invalid step 2
+        pytest.param((1.5, 0.0), (0.0, 0.0, 0.0), (0.5, 20.0, 0.5), (True, True, False), 0.0,
+                     id="thr_from_last_valid_step"),
+        pytest.param((0.0, 1.5), (0.0, math.pi / 2, 0.0), (20.0,) * 3, (True, True, False),
+                     0.0, id="yaw_from_last_valid_step"),
+    ],
+)  # fmt: skip
+def test_miss_rate_interaction_thresholds_come_from_the_last_valid_step(
+    offset: tuple[float, float],
+    yaw: tuple[float, float, float],
+    speed: tuple[float, float, float],
+    valid: tuple[bool, bool, bool],
+    miss: float,
+) -> None:
+    assert changing_case(offset, yaw, speed, valid) == miss
+
+
+# ------------------------------------------------------------------ non-finite predictions
+@pytest.mark.parametrize(
+    "bad", [float("nan"), float("inf"), -float("inf")], ids=["nan", "inf", "-inf"]
+)
+def test_a_non_finite_mode_never_hits_and_is_never_the_best(bad: float) -> None:
+    gt = np.array([[[1.0, 0.0], [2.0, 0.0]]])
+    heading, vel = np.zeros((1, 2)), np.zeros((1, 2, 2))
+    far = gt[0] + [0.0, 3.0]  # a miss on every metric (3 m lateral)
+    one_bad = np.stack([far, np.full_like(far, bad)])[None]  # (1, 2, 2, 2)
+    assert M.miss_rate_interaction(one_bad, gt, heading, vel)[0] == 1.0
+    assert M.miss_rate_argoverse(one_bad, gt)[0] == 1.0
+    assert M.min_fde(one_bad, gt)[0] == pytest.approx(3.0)  # the finite mode's error
+    assert M.min_ade(one_bad, gt)[0] == pytest.approx(3.0)
+    assert M.argoverse_min_ade(one_bad, gt)[0] == pytest.approx(3.0)
+    # the best mode is the finite one; like an invalid mode the non-finite one's confidence
+    # is dropped before the renormalisation: p = 1 → 3 + 0²
+    assert M.brier_min_fde(one_bad, np.array([[0.5, 0.5]]), gt)[0] == pytest.approx(3.0)
+    # every mode non-finite: a miss with infinite errors (the worst case), never NaN / a hit
+    all_bad = np.full((1, 2, 2, 2), bad)
+    res = M.compute_metrics(
+        all_bad,
+        np.array([[0.5, 0.5]]),
+        fake_batch(gt, np.ones((1, 2), bool), np.array([True])),
+        k=2,
+    )
+    assert res["MR2_interaction"][0] == 1.0 and res["MR2_argoverse"][0] == 1.0
+    for name in ("minADE2", "minFDE2", "ADE_of_minFDE2", "brier-minFDE2"):
+        assert res[name][0] == np.inf, name
+    assert M.nonfinite_samples(all_bad).tolist() == [True]
+    assert M.nonfinite_samples(one_bad).tolist() == [True]
+    assert M.nonfinite_samples(one_bad, mode_valid=np.array([[True, False]])).tolist() == [False]
+    assert M.nonfinite_samples(gt[:, None], conf=np.array([[bad]])).tolist() == [True]

@@ -459,3 +459,107 @@ def test_train_takes_future_steps_from_the_data_and_validates_on_another_split(
     assert len(epochs) == 2 and all(np.isfinite(x["val_loss"]) for x in epochs)
     model, _ = load_run(run)
     assert model.trajectory(torch.zeros(1, TINY.hidden_size), torch.zeros(1, 2, 2)).shape[2] == 60
+
+
+# ------------------------------------------------------------------ weight decay, by name
+_ENCODER_DECAY = {
+    "agent_encoder.layers.0.net.0.weight",
+    "agent_encoder.layers.0.net.3.weight",
+    "map_encoder.layers.0.net.0.weight",
+    "map_encoder.layers.0.net.3.weight",
+    "context_attention.layers.0.attn.in_proj_weight",
+    "context_attention.layers.0.attn.out_proj.weight",
+    "interaction_attention.layers.0.attn.in_proj_weight",
+    "interaction_attention.layers.0.attn.out_proj.weight",
+    "trajectory_net.mlp.net.0.weight",
+    "trajectory_net.mlp.net.3.weight",
+}
+#: The decayed parameters of a 1-layer model, written out by hand (docs/design.md
+#: "Training": the weights of linear maps, never embeddings, norms, biases or the prior).
+EXPECTED_DECAY = {
+    "gneva": _ENCODER_DECAY
+    | {f"{h}_head.net.{i}.weight" for h in ("eta", "beta", "V", "nu", "z") for i in (0, 3)},
+    "regression": _ENCODER_DECAY
+    | {f"{h}_head.net.{i}.weight" for h in ("goal", "confidence") for i in (0, 3)},
+}
+#: Some of what must not be decayed (every other parameter is checked by the count).
+EXPECTED_KEPT = {
+    "agent_type_embedding.weight",
+    "map_type_embedding.weight",
+    "context_role.weight",
+    "interaction_role.weight",
+    "agent_encoder.layers.0.net.0.bias",
+    "agent_encoder.layers.0.net.1.weight",  # LayerNorm
+    "context_attention.layers.0.attn.in_proj_bias",
+    "context_attention.layers.0.norm.weight",
+    "trajectory_net.mlp.net.3.bias",
+}
+
+
+@pytest.mark.parametrize("head", ["gneva", "regression"])
+def test_weight_decay_groups_by_name(head: str) -> None:
+    from gneva_model.model import build_model
+    from gneva_model.train import decay_param_groups
+
+    cfg = GnevaConfig(hidden_size=4, num_heads=2, subgraph_layers=1, context_layers=1, head=head)
+    model = build_model(cfg)
+    params = list(model.parameters())
+    decay, no_decay = decay_param_groups(model, params, 1e-3)
+    names = {id(p): n for n, p in model.named_parameters()}
+    decayed = {names[id(p)] for p in decay["params"]}
+    kept = {names[id(p)] for p in no_decay["params"]}
+    assert decayed == EXPECTED_DECAY[head]
+    assert EXPECTED_KEPT <= kept and not decayed & kept
+    assert len(decayed) + len(kept) == len(params) == len(names)
+    if head == "gneva":
+        prior = {"prior.eta0_param", "prior.log_beta0", "prior.V0_diag_raw", "prior.V0_off"}
+        assert prior | {"prior.nu0_raw", "prior.pi_logits"} <= kept
+
+
+# ------------------------------------------------------------------ the deadline stops a run
+class FakeClock:
+    """``time.monotonic`` / ``time.perf_counter`` that advance only when a batch is made.
+
+    Every collate costs ``0.1`` s at first; from the 21st on each costs 0.3 s more than the one
+    before (the machine gets slower): the step-time estimates of the plan and its re-fits are
+    always too low, so only the deadline keeps the run inside its budget.
+    """
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self.calls = 0
+        self.last_cost = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def collate(self, items: list[Sample]) -> object:
+        self.calls += 1
+        self.last_cost = 0.1 + 0.3 * max(0, self.calls - 20)
+        self.now += self.last_cost
+        return collate(items)
+
+
+def test_the_deadline_stops_a_budget_run_that_gets_slower(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import time
+
+    clock = FakeClock()
+    monkeypatch.setattr(time, "monotonic", clock)
+    monkeypatch.setattr(time, "perf_counter", clock)
+    tc = _tc(max_minutes=1.0, epochs=1000, trajectory_epochs=1000)
+    run = fit(
+        _samples(24),
+        tmp_path / "run",
+        collate_fn=clock.collate,
+        model_config=TINY,
+        train_config=tc,
+        progress=False,
+    )  # type: ignore[arg-type]
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert lines[-1]["event"] == "finished"
+    assert {x["stage"] for x in lines if x["event"] == "deadline"} == {"spatial", "trajectory"}
+    # the run ends within one (slow) step of its 60 s; without the deadline the re-fits
+    # (every 25 steps, from too-low step times) let it run on for minutes
+    assert lines[-1]["time_s"] <= 60.0 + 2 * clock.last_cost, (lines[-1], clock.last_cost)
