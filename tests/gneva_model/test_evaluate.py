@@ -265,3 +265,80 @@ def test_cross_scenario_matrix_rows_and_columns(tmp_path: Path) -> None:
     lines = md.splitlines()
     assert "roundabout" in lines[0] and "merging" in lines[0]
     assert lines[2].startswith("| A |") and lines[3].startswith("| B |")
+
+
+# ------------------------------------------------------------------ non-finite predictions
+def far_with_one_nan(batch: dict[str, Any]) -> FakeOutput:
+    """Every mode 5 m off (a miss on every metric); sample 0's modes are all NaN."""
+    gt = batch["target_future_xy"]
+    traj = gt[:, None].repeat(1, 6, 1, 1) + torch.tensor([0.0, 5.0])
+    traj[0] = float("nan")
+    b = gt.shape[0]
+    return FakeOutput(traj, torch.full((b, 6), 1.0 / 6), torch.zeros(b))
+
+
+def test_a_nan_prediction_is_refused_or_scored_as_a_miss() -> None:
+    """The issue-18 case: 4 samples, every one a miss, one prediction NaN."""
+    data = make_dataset(31, 4)
+    with pytest.raises(GnevaError, match=r"non-finite .*gneva: 1 of 4 .*--allow-nonfinite"):
+        evaluate_fake(data, predictor=far_with_one_nan, batch_size=4)
+    res = evaluate_fake(data, predictor=far_with_one_nan, batch_size=4, allow_nonfinite=True)
+    row = res.models[GNEVA]["all"]
+    assert row["count"] == 4 and res.num_nonfinite[GNEVA] == 1
+    assert row["MR6_interaction"] == 1.0 and row["MR6_argoverse"] == 1.0
+    # the NaN sample is in every mean as the worst case, not dropped by a nan-mean
+    for name in ("minADE6", "minFDE6", "ADE_of_minFDE6", "brier-minFDE6"):
+        assert row[name] == math.inf and res.per_sample[GNEVA][name].shape == (4,), name
+    assert np.isfinite(res.per_sample[GNEVA]["minFDE6"][1:]).all()
+    js = res.to_json()
+    assert js["num_nonfinite"] == {GNEVA: 1, CV: 0, CV_K: 0}
+    assert any("1 of the 4 scored samples have non-finite" in w for w in js["warnings"])
+    assert "| inf |" in res.to_markdown().replace(" inf |", " inf |")
+
+
+# ------------------------------------------------------------------ future steps
+def test_future_steps_cut_longer_samples_and_refuse_a_mismatch() -> None:
+    data = make_dataset(32, 3)  # T = 30
+    short = offset_predictor((1.0, 0.0))
+
+    def twenty(batch: dict[str, Any]) -> FakeOutput:
+        out = short(batch)
+        return FakeOutput(out.trajectories[:, :, :20], out.goal_confidence, out.goal_nll)
+
+    with pytest.raises(GnevaError, match=r"T = 20 .*T = 30.*--future-steps 20"):
+        evaluate_fake(data, predictor=twenty, baselines={})
+    res = evaluate_fake(data, predictor=twenty, future_steps=20)
+    assert res.models[GNEVA]["all"]["minFDE6"] == pytest.approx(1.0)
+    # the baselines follow the cut: the CV is exact on straight targets whatever T
+    straight = evaluate_fake(make_dataset(33, 3, straight=True), future_steps=10)
+    assert straight.models[CV]["all"]["minFDE6"] == pytest.approx(0.0, abs=1e-4)
+    with pytest.raises(GnevaError, match="fewer than future_steps"):
+        evaluate_fake(data, future_steps=40)
+
+
+# ------------------------------------------------------------------ NMS settings reach predict
+def test_evaluate_passes_the_nms_settings_to_the_model() -> None:
+    """A real (untrained) GNeVA: evaluate's numbers are those of predict() with the same NMS
+    radius / IoU, and the settings change them."""
+    from gneva_model.config import GnevaConfig
+    from gneva_model.metrics import compute_metrics
+    from gneva_model.model import GNeVA
+    from gneva_model.predict import predict
+
+    torch.manual_seed(0)
+    model = GNeVA(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T))
+    data = make_dataset(34, 4)
+    batch = stack_collate(data)
+    results = {}
+    for radius, iou in ((0.2, 0.0), (8.0, 0.0), (8.0, 0.6)):
+        res = evaluate(
+            model, data, collate_fn=stack_collate, batch_size=4, progress=False,
+            radius_m=radius, iou_threshold=iou, baselines={},
+        )  # fmt: skip
+        pred = predict(model, batch, radius_m=radius, iou_threshold=iou)
+        direct = compute_metrics(pred.trajectories, pred.goal_confidence, batch,
+                                 mode_valid=pred.goal_valid)  # fmt: skip
+        np.testing.assert_allclose(res.per_sample[GNEVA]["minFDE6"], direct["minFDE6"], rtol=1e-6)
+        results[(radius, iou)] = res.per_sample[GNEVA]["minFDE6"]
+    assert not np.allclose(results[(0.2, 0.0)], results[(8.0, 0.0)])
+    assert not np.allclose(results[(8.0, 0.0)], results[(8.0, 0.6)])

@@ -563,3 +563,41 @@ def test_the_deadline_stops_a_budget_run_that_gets_slower(
     # the run ends within one (slow) step of its 60 s; without the deadline the re-fits
     # (every 25 steps, from too-low step times) let it run on for minutes
     assert lines[-1]["time_s"] <= 60.0 + 2 * clock.last_cost, (lines[-1], clock.last_cost)
+
+
+# ------------------------------------------------------------------ library refusals
+def test_library_refusals_without_a_run_to_resume(tmp_path: Path) -> None:
+    rng = np.random.default_rng(5)
+    samples = [
+        random_sample(rng, num_polylines=2, sample_id=f"interaction/{split}/DR_Test/{i}/1")
+        for i, split in enumerate(["train"] * 4 + ["val"] * 2)
+    ]
+    for s in samples:
+        s.split = s.sample_id.split("/")[1]
+    cache = write_cache(tmp_path / "cache", samples)
+    kw = {
+        "model_config": TINY,
+        "train_config": _tc(epochs=1, trajectory_epochs=1),
+        "progress": False,
+    }
+    # resume=True on a folder without a run is a fresh start: the eval-row refusal holds
+    with pytest.raises(ConfigError, match="--allow-eval-rows"):
+        train(cache, tmp_path / "fresh", split="val", resume=True, **kw)  # type: ignore[arg-type]
+    assert not (tmp_path / "fresh").exists()
+    # a folder of the user's own files is not a run directory
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    for resume in (False, True):
+        with pytest.raises(ConfigError, match=r"not a gneva run \(it holds notes.txt\)"):
+            train(cache, mine, split="train", resume=resume, **kw)  # type: ignore[arg-type]
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+    # nothing to train: refused, not a silent empty run
+    nothing = {**kw, "train_config": _tc(epochs=0, trajectory_epochs=0)}
+    with pytest.raises(ConfigError, match="nothing to train"):
+        train(cache, tmp_path / "none", split="train", **nothing)  # type: ignore[arg-type]
+    assert not (tmp_path / "none" / "config.json").exists()
+    # ... but stage 2 alone trains
+    stage2 = {**kw, "train_config": _tc(epochs=0, trajectory_epochs=1)}
+    run = train(cache, tmp_path / "s2", split="train", **stage2)  # type: ignore[arg-type]
+    assert checkpoint_path(run, FINAL).is_file()
