@@ -52,8 +52,13 @@ def tiny_run(out: Path, *, future_steps: int = 30, nan: bool = False) -> Path:
     return out
 
 
+def _cache(tmp: Path) -> Path:
+    """The good INTERACTION cache of ``tmp`` (prepared once)."""
+    return tmp / "cache" if (tmp / "cache" / "index.parquet").is_file() else _good_cache(tmp)
+
+
 def _eval(tmp: Path, run: Path, *extra: object) -> tuple[object, ...]:
-    return ("eval", "--run", run, "--cache", _good_cache(tmp), "--split", "val",
+    return ("eval", "--run", run, "--cache", _cache(tmp), "--split", "val",
             "--no-progress", *extra)  # fmt: skip
 
 
