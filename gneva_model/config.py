@@ -266,6 +266,17 @@ class TrainConfig(_ConfigSection):
         """Trajectory-network epochs (``trajectory_epochs`` or ``epochs``)."""
         return self.epochs if self.trajectory_epochs is None else self.trajectory_epochs
 
+    @property
+    def trains_nothing(self) -> bool:
+        """Whether neither stage has a step to take (0 epochs each, no steps, no budget)."""
+        if self.max_minutes is not None:
+            return False
+        spatial = self.spatial_steps if self.spatial_steps is not None else self.epochs
+        trajectory = (
+            self.trajectory_steps if self.trajectory_steps is not None else self.stage2_epochs
+        )
+        return spatial == 0 and trajectory == 0
+
     def validate(self) -> Self:
         """Raise :class:`ConfigError` if a value is not usable."""
         if self.epochs < 0 or self.stage2_epochs < 0:
@@ -344,6 +355,10 @@ class EvalOptions:
             ``matrix_splits``).
         matrix_splits: Cross-scenario matrix columns, name → split.
         metric: The matrix cell metric (a name of :data:`gneva_model.metrics.METRIC_NAMES`).
+        future_steps: Score the first N future steps (None: the run's T when the samples are
+            longer, e.g. a T = 30 run on Argoverse 2's T = 60 samples).
+        allow_nonfinite: Score NaN / inf predictions as misses (counted in the output)
+            instead of failing.
     """
 
     cache: Path
@@ -366,6 +381,8 @@ class EvalOptions:
     runs: Mapping[str, Path] | None = None
     matrix_splits: Mapping[str, str] | None = None
     metric: str = MATRIX_METRIC
+    future_steps: int | None = None
+    allow_nonfinite: bool = False
 
     @property
     def sampling(self) -> GoalSampling:
