@@ -393,9 +393,28 @@ def predictive_params(
     return eta, scale_tril, dof
 
 
-def posterior_predictive(out: SpatialParams) -> StudentTMixture:
-    """The posterior predictive mixture, weighted by the z-proxy p̃(z | x, s) = softmax(z_logits)."""
+def posterior_predictive(
+    out: SpatialParams, *, scale_temperature: float = 1.0, dof_override: float | None = None
+) -> StudentTMixture:
+    """The posterior predictive mixture, weighted by the z-proxy p̃(z | x, s) = softmax(z_logits).
+
+    Args:
+        out: The model's spatial output.
+        scale_temperature: Post-hoc calibration τ > 0 (docs/design.md "Density calibration"):
+            every component's Cholesky scale factor is multiplied by τ (Σ_c × τ², lengths × τ,
+            areas × τ²). τ = 1 is the paper's predictive.
+        dof_override: Post-hoc calibration: every component's Student-t dof is replaced by this
+            value (> 0); None keeps the paper's ν_c + 1 − D.
+    """
     loc, scale_tril, dof = predictive_params(out.eta, out.beta, out.V_tril, out.nu)
+    if scale_temperature != 1.0:
+        if not scale_temperature > 0:
+            raise ValueError(f"scale_temperature must be > 0, found {scale_temperature}")
+        scale_tril = scale_tril * scale_temperature
+    if dof_override is not None:
+        if not dof_override > 0:
+            raise ValueError(f"dof_override must be > 0, found {dof_override}")
+        dof = torch.full_like(dof, float(dof_override))
     return StudentTMixture(
         log_weights=torch.log_softmax(out.z_logits, dim=-1),
         loc=loc,

@@ -26,6 +26,13 @@ from gneva_data.batch import BatchLike, batch_to
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
 from gneva_model.config import GROUP_BY
+from gneva_model.density_metrics import (
+    DEFAULT_DENSITY_DRAWS,
+    density_per_sample,
+    group_statistic,
+    road_regions,
+    wants_density,
+)
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES, metric_names
 from gneva_model.sampling import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
 
@@ -107,8 +114,14 @@ def gneva_predictor(
     k: int = 6,
     radius_m: float = DEFAULT_NMS_RADIUS_M,
     iou_threshold: float = 0.0,
+    density_temperature: float = 1.0,
+    density_dof: float | None = None,
 ) -> Predictor:
-    """Predictor that runs :func:`gneva_model.predict.predict` on the model's device."""
+    """Predictor that runs :func:`gneva_model.predict.predict` on the model's device.
+
+    ``density_temperature`` / ``density_dof``: the post-hoc density calibration (τ = 1, None:
+    the paper's posterior predictive; docs/design.md "Density calibration").
+    """
     from gneva_model.predict import predict
 
     device = next(model.parameters()).device
@@ -120,6 +133,8 @@ def gneva_predictor(
             k=k,
             radius_m=radius_m,
             iou_threshold=iou_threshold,
+            density_temperature=density_temperature,
+            density_dof=density_dof,
         )
 
     return run
@@ -298,6 +313,9 @@ def evaluate(
     batches: Iterable[BatchLike] | None = None,
     name: str | None = None,
     trained_ids: set[str] | None = None,
+    density_temperature: float = 1.0,
+    density_dof: float | None = None,
+    density_draws: int = DEFAULT_DENSITY_DRAWS,
 ) -> EvalResult:
     """Evaluate GNeVA (if given) and the constant-velocity baselines.
 
@@ -320,6 +338,10 @@ def evaluate(
         name: Table name of the model (default: ``gneva`` / ``regression`` from its head).
         trained_ids: Sample ids the model was trained on (``gneva_model.train.read_selection``):
             the result counts the scored samples among them (``num_seen_in_training``).
+        density_temperature: Post-hoc density calibration τ of the model (1: the paper's).
+        density_dof: Post-hoc dof override of the model's density (None: the paper's).
+        density_draws: Monte-Carlo draws per sample of the density columns
+            (:mod:`gneva_model.density_metrics`).
 
     Returns:
         The aggregated :class:`EvalResult`.
@@ -335,7 +357,12 @@ def evaluate(
     elif model_or_none is not None:
         model_or_none.eval()
         models[name or model_name(model_or_none)] = gneva_predictor(
-            model_or_none, k=k, radius_m=radius_m, iou_threshold=iou_threshold
+            model_or_none,
+            k=k,
+            radius_m=radius_m,
+            iou_threshold=iou_threshold,
+            density_temperature=density_temperature,
+            density_dof=density_dof,
         )
     models.update(baseline_predictors(k) if baselines is None else dict(baselines))
 
@@ -356,11 +383,15 @@ def evaluate(
     ids: list[str] = []
     skipped = 0
     total = math.ceil(num_samples / batch_size)
-    for batch in tqdm(loader, total=total, disable=not progress, desc="eval", unit="batch"):
+    with_density = wants_density(names)
+    for bi, batch in enumerate(
+        tqdm(loader, total=total, disable=not progress, desc="eval", unit="batch")
+    ):
         has_future = _np(batch["has_future"]).astype(bool)
         skipped += int((~has_future).sum())
         if not has_future.any():
             continue
+        roads = road_regions(batch) if with_density else None
         keys.extend(k_ for k_, h in zip(_group_keys(batch, by), has_future) if h)
         ids.extend(s for s, h in zip(batch["sample_id"], has_future) if h)
         for name, pred_fn in models.items():
@@ -379,6 +410,10 @@ def evaluate(
             )
             if nll is None:
                 per.pop("goalNLL", None)
+            if roads is not None:
+                per.update(
+                    density_per_sample(out, batch, roads, k=k, num_draws=density_draws, seed=2 * bi)
+                )
             for metric, arr in per.items():
                 if metric in names:
                     values[name].setdefault(metric, []).append(
@@ -432,7 +467,10 @@ def aggregate(
         row: dict[str, float] = {}
         for name in names:
             arr = per_sample.get(name)
-            if arr is None or not np.isfinite(arr[mask]).any():
+            stat = group_statistic(name, per_sample, mask)  # calErr, area80_med
+            if stat is not None:
+                row[name] = stat
+            elif arr is None or not np.isfinite(arr[mask]).any():
                 row[name] = float("nan")
             else:
                 row[name] = float(np.nanmean(arr[mask]))

@@ -26,14 +26,25 @@ HEADLINE_METRIC = "minFDE{k}"
 METRIC_TEMPLATES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("minADE{k}", ("interaction", "all", "protocol")),
     ("ADE_of_minFDE{k}", ("argoverse", "all")),
-    (HEADLINE_METRIC, ("interaction", "argoverse", "all", "protocol")),
+    (HEADLINE_METRIC, ("interaction", "argoverse", "density", "all", "protocol")),
     ("MR{k}_argoverse", ("argoverse", "all", "protocol")),
     ("MR{k}_interaction", ("interaction", "all", "protocol")),
     ("brier-minFDE{k}", ("interaction", "argoverse", "all", "protocol")),
-    ("goalNLL", ("interaction", "argoverse", "all")),
+    ("goalNLL", ("interaction", "argoverse", "all", "density")),
+    # the density columns (gneva_model/density_metrics.py; docs/design.md "Density metrics")
+    ("cov50", ("density", "all", "protocol")),
+    ("cov80", ("density", "all", "protocol")),
+    ("cov95", ("density", "all", "protocol")),
+    ("calErr", ("density", "all", "protocol")),
+    ("gtLevel", ("density", "all")),
+    ("area80_med", ("density", "all", "protocol")),
+    ("area80_mean", ("density", "all", "protocol")),
+    ("roadMass", ("density", "all", "protocol")),
+    ("roadGoals{k}", ("density", "all", "protocol")),
+    ("roadGT", ("density", "all", "protocol")),
 )
 #: Names of the column sets offered by ``gneva eval --metrics``.
-METRIC_SET_NAMES = ("interaction", "argoverse", "all")
+METRIC_SET_NAMES = ("interaction", "argoverse", "density", "all")
 #: The column set of the ``gneva protocol`` result tables (not a ``--metrics`` choice).
 PROTOCOL_SET = "protocol"
 
@@ -220,7 +231,8 @@ def compute_metrics(
         "ADE_of_minFDE{k}": argoverse_min_ade(pred_xy, gt, valid, mode_valid),
         "goalNLL": np.full(b, np.nan) if goal_nll is None else _np(goal_nll).reshape(b),
     }
-    out = {t.format(k=k): values[t] for t, _ in METRIC_TEMPLATES}
+    # the density columns come from gneva_model.density_metrics (NaN here)
+    out = {t.format(k=k): values.get(t, np.full(b, np.nan)) for t, _ in METRIC_TEMPLATES}
     return out
 
 

@@ -144,12 +144,17 @@ def predict(
     k: int = 6,
     radius_m: float = DEFAULT_NMS_RADIUS_M,
     iou_threshold: float = DEFAULT_NMS_IOU,
+    density_temperature: float = 1.0,
+    density_dof: float | None = None,
     **candidate_kwargs: Any,
 ) -> Prediction:
     """Run the model in eval mode without gradients and pick K goals by NMS.
 
     ``candidate_kwargs`` go to :func:`gneva_model.sampling.candidate_goals`. The model's
-    train/eval mode is restored afterwards.
+    train/eval mode is restored afterwards. ``density_temperature`` (τ) and ``density_dof``
+    are the post-hoc calibration of the posterior predictive
+    (:func:`gneva_model.distributions.posterior_predictive`; τ = 1, None: the paper's): they
+    change the density that NMS samples goals from, goalNLL and the density metrics.
     """
     was_training = model.training
     model.train(False)
@@ -157,7 +162,9 @@ def predict(
         out = model(batch)
         if hasattr(out, "logits"):  # the point-estimate comparator: its K goals as they are
             return _predict_regression(model, out, k)
-        mixture = posterior_predictive(out)
+        mixture = posterior_predictive(
+            out, scale_temperature=density_temperature, dof_override=density_dof
+        )
         goals, conf, valid = select_goals(
             mixture, k=k, radius_m=radius_m, iou_threshold=iou_threshold, **candidate_kwargs
         )

@@ -1,0 +1,478 @@
+"""Interpretable-density metrics: calibration, sharpness and map adherence (docs/design.md).
+
+Definitions (docs/design.md "Density metrics"); p is a goal density (the posterior predictive
+:class:`~gneva_model.distributions.StudentTMixture`), everything in the target frame, metres:
+
+- **HDR** (highest-density region) at level α: R_α = {x : p(x) ≥ t_α}, with t_α chosen so that
+  P_p(R_α) = α. Monte Carlo: draw N points X_i ~ p, t_α = the (1 − α) quantile of ln p(X_i).
+- **Coverage** at level α: 1{g_gt ∈ R_α} per sample (the mean over samples is the coverage);
+  calibrated ⇔ coverage = α. **calErr** = mean over the levels of |coverage_α − α| (a group
+  statistic, computed from the group's coverages, not a per-sample mean).
+- **gtLevel**: the smallest α whose region holds g_gt, = P_p(p(X) ≥ p(g_gt)) (Monte Carlo: the
+  fraction of draws at least as dense as the truth); uniform on [0, 1] for a calibrated density,
+  so its mean is 0.5 and coverage_α = P(gtLevel ≤ α) (the reliability diagram).
+- **HDR area** |R_α| (m²) by importance sampling with the density itself as proposal:
+  |R_α| = E_p[1{p(X) ≥ t_α} / p(X)], from a second, independent set of N draws.
+- **Road mass**: P_p(road) = E_p[1{X on the road}] from that second set; **roadGoalsK**: the
+  fraction of a model's valid K goals on the road; **roadGT**: 1{g_gt on the road}.
+
+The road (:func:`road_regions`) is rebuilt from the batch's map polylines: the lane polygons
+where the map has them (a lane centreline followed by its left and right borders, all with
+``is_lane`` = 1: Lanelet2 lanelets and AV2 lane segments; the polygon between the borders, as
+the map readers build it), a centreline with ``is_lane`` but no borders (Argoverse 1) buffered
+by half the Argoverse lane width (its own lane polygon), and any other lane centreline buffered
+by :data:`CENTERLINE_ROAD_DISTANCE_M`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any, NamedTuple
+
+import numpy as np
+import shapely
+import torch
+from torch import Tensor
+
+from gneva_data.batch import BatchLike
+from gneva_data.maps.argoverse_xml import DEFAULT_LANE_WIDTH_M
+from gneva_data.maps.lanelet2 import between, ring_polygon
+from gneva_data.types import MAP_ATTR_NAMES, MapElementType
+from gneva_model.distributions import StudentTMixture
+
+#: HDR levels α of the coverage columns.
+HDR_LEVELS: tuple[float, ...] = (0.5, 0.8, 0.95)
+#: Level of the sharpness (area) columns.
+AREA_LEVEL = 0.8
+#: Road test for a lane centreline without polygon geometry: within this distance (m).
+CENTERLINE_ROAD_DISTANCE_M = 2.0
+#: Half-width (m) of a lane given only by its centreline (Argoverse 1's lane polygon).
+CENTERLINE_LANE_HALF_WIDTH_M = DEFAULT_LANE_WIDTH_M / 2.0
+#: Monte-Carlo draws per sample (each of the two sets) of :func:`density_per_sample`.
+DEFAULT_DENSITY_DRAWS = 2000
+
+_IS_LANE = MAP_ATTR_NAMES.index("is_lane")
+_CENTERLINE_CODES = frozenset(
+    t.code
+    for t in (
+        MapElementType.LANE_CENTERLINE,
+        MapElementType.BIKE_LANE_CENTERLINE,
+        MapElementType.BUS_LANE_CENTERLINE,
+    )
+)
+
+
+def coverage_name(level: float) -> str:
+    """Column name of the coverage at ``level`` (0.8 → ``cov80``)."""
+    return f"cov{round(100 * level)}"
+
+
+#: Per-sample density columns (the ``density`` column set of METRIC_TEMPLATES).
+COVERAGE_NAMES = tuple(coverage_name(a) for a in HDR_LEVELS)
+CAL_ERR = "calErr"
+GT_LEVEL = "gtLevel"
+AREA_MEDIAN = "area80_med"
+AREA_MEAN = "area80_mean"
+ROAD_MASS = "roadMass"
+ROAD_GOALS = "roadGoals{k}"
+ROAD_GT = "roadGT"
+
+
+class RoadKind(str, Enum):
+    """Where a sample's road region comes from."""
+
+    LANE_POLYGONS = "lane_polygons"
+    CENTERLINE_BUFFER = "centerline_buffer"
+    NONE = "none"
+
+
+@dataclass
+class RoadRegion:
+    """The drivable road of one sample's map crop (target frame).
+
+    Attributes:
+        geoms: (G,) shapely polygons whose union is the road.
+        kind: LANE_POLYGONS when any lane polygon was found, CENTERLINE_BUFFER when only
+            buffered centrelines, NONE when the crop has no lane (the road tests give NaN).
+    """
+
+    geoms: np.ndarray
+    kind: RoadKind
+
+    def __post_init__(self) -> None:
+        self._tree = shapely.STRtree(self.geoms) if len(self.geoms) else None
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) float64: 1.0 where the points (N, 2) lie on the road, 0.0 off it; NaN: no road."""
+        pts = np.asarray(xy, np.float64).reshape(-1, 2)
+        if self._tree is None:
+            return np.full(pts.shape[0], np.nan)
+        out = np.zeros(pts.shape[0], np.float64)
+        finite = np.isfinite(pts).all(1)
+        hit = self._tree.query(shapely.points(pts[finite]), predicate="intersects")[0]
+        out[np.flatnonzero(finite)[np.unique(hit)]] = 1.0
+        out[~finite] = np.nan
+        return out
+
+
+def _sample_polylines(
+    points: np.ndarray, point_valid: np.ndarray, types: np.ndarray, attrs: np.ndarray, mask: Any
+) -> list[tuple[np.ndarray, int, bool]]:
+    """Undo collate's cut: join consecutive pieces of one polyline → [(xy, type code, is_lane)].
+
+    A piece continues the previous one when that one is full (all L points valid), has the
+    same type and attributes, and ends at this piece's first point (collate's pieces share
+    their end points).
+    """
+    out: list[tuple[np.ndarray, int, bool]] = []
+    prev_attrs: np.ndarray | None = None
+    prev_full = False
+    for j in np.flatnonzero(mask):
+        pts = points[j][point_valid[j]].astype(np.float64)
+        if len(pts) == 0:
+            prev_full = False
+            continue
+        t = int(types[j])
+        joins = (
+            prev_full
+            and out
+            and out[-1][1] == t
+            and prev_attrs is not None
+            and np.array_equal(prev_attrs, attrs[j])
+            and np.array_equal(out[-1][0][-1], pts[0])
+        )
+        if joins:
+            out[-1] = (np.concatenate([out[-1][0], pts[1:]]), t, out[-1][2])
+        else:
+            out.append((pts, t, bool(attrs[j, _IS_LANE] > 0.5)))
+        prev_attrs = attrs[j]
+        prev_full = bool(point_valid[j].all())
+    return out
+
+
+def road_region(polylines: Sequence[tuple[np.ndarray, int, bool]]) -> RoadRegion:
+    """The road of one sample from its polylines [(xy (n, 2), type code, is_lane)] (module doc)."""
+    geoms: list[Any] = []
+    polygons = 0
+    i, n = 0, len(polylines)
+    while i < n:
+        xy, t, lane = polylines[i]
+        if t in _CENTERLINE_CODES:
+            borders = polylines[i + 1 : i + 3]
+            if (
+                lane
+                and len(borders) == 2
+                and all(b[2] and b[1] not in _CENTERLINE_CODES for b in borders)
+            ):
+                poly = ring_polygon(between(borders[0][0], borders[1][0]))
+                if poly is not None:
+                    geoms.append(poly)
+                    polygons += 1
+                i += 3
+                continue
+            if len(xy) >= 2:
+                width = CENTERLINE_LANE_HALF_WIDTH_M if lane else CENTERLINE_ROAD_DISTANCE_M
+                geoms.append(shapely.buffer(shapely.LineString(xy), width))
+        i += 1
+    kind = (
+        RoadKind.LANE_POLYGONS
+        if polygons
+        else (RoadKind.CENTERLINE_BUFFER if geoms else RoadKind.NONE)
+    )
+    arr = np.empty(len(geoms), dtype=object)
+    for g_i, g in enumerate(geoms):
+        arr[g_i] = g
+    return RoadRegion(arr, kind)
+
+
+def road_regions(batch: BatchLike) -> list[RoadRegion]:
+    """The road region of every sample of a batch (from ``map_*``, target frame)."""
+    pts = _np(batch["map_points"])
+    valid = _np(batch["map_point_valid"]).astype(bool)
+    types = _np(batch["map_type"])
+    attrs = _np(batch["map_attrs"])
+    mask = _np(batch["map_mask"]).astype(bool)
+    return [
+        road_region(_sample_polylines(pts[b], valid[b], types[b], attrs[b], mask[b]))
+        for b in range(pts.shape[0])
+    ]
+
+
+def _np(x: Any) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+# --------------------------------------------------------------------------- Monte Carlo
+def draw(mixture: StudentTMixture, num: int, seed: int) -> Tensor:
+    """(B, num, 2) draws from the mixture with a private seeded RNG (the global one is kept)."""
+    dev = mixture.loc.device
+    devices = [dev] if dev.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices):
+        torch.manual_seed(seed)
+        return mixture.sample(num)
+
+
+def hdr_log_thresholds(log_p_draws: Tensor, levels: Sequence[float] = HDR_LEVELS) -> Tensor:
+    """(B, L) ln t_α: the (1 − α) quantile of the draws' log densities ``log_p_draws`` (B, N)."""
+    q = torch.tensor([1.0 - a for a in levels], dtype=log_p_draws.dtype, device=log_p_draws.device)
+    return torch.quantile(log_p_draws, q, dim=1).transpose(0, 1)
+
+
+def hdr_area(log_p_draws: Tensor, log_thresholds: Tensor) -> Tensor:
+    """(B, L) HDR areas (m²): mean over draws X ~ p of 1{ln p(X) ≥ ln t} / p(X).
+
+    Args:
+        log_p_draws: (B, N) ln p of draws from p itself (independent of the thresholds' draws).
+        log_thresholds: (B, L) ln t_α.
+    """
+    lp = log_p_draws.to(torch.float64).unsqueeze(-1)  # (B, N, 1)
+    inside = lp >= log_thresholds.to(torch.float64).unsqueeze(1)
+    return torch.where(inside, torch.exp(-lp), torch.zeros_like(lp)).mean(1)
+
+
+@dataclass
+class DensityStats:
+    """Per-sample density statistics of one batch (torch, on the mixture's device).
+
+    Attributes:
+        covered: (B, L) bool, the truth inside R_α for each level of ``levels``.
+        gt_level: (B,) fraction of draws at least as dense as the truth.
+        area: (B, L) HDR areas |R_α| (m²).
+        draws: (B, N, 2) the second (area / road) draw set.
+        levels: The levels α.
+    """
+
+    covered: Tensor
+    gt_level: Tensor
+    area: Tensor
+    draws: Tensor
+    levels: tuple[float, ...]
+
+
+def density_stats(
+    mixture: StudentTMixture,
+    goal_xy: Tensor,
+    *,
+    levels: Sequence[float] = HDR_LEVELS,
+    num_draws: int = DEFAULT_DENSITY_DRAWS,
+    seed: int = 0,
+) -> DensityStats:
+    """Coverage, truth level and HDR areas of a batch of densities (vectorised over B).
+
+    Args:
+        mixture: The densities (B components sets), target frame.
+        goal_xy: (B, 2) ground-truth goals, target frame.
+        levels: HDR levels α.
+        num_draws: N, Monte-Carlo draws per sample in each of the two sets.
+        seed: Seed of the draws (set 1: ``seed``, set 2: ``seed + 1``).
+    """
+    x1 = draw(mixture, num_draws, seed)
+    lp1 = mixture.log_prob(x1)
+    thr = hdr_log_thresholds(lp1, levels)
+    lp_gt = mixture.log_prob(goal_xy.to(mixture.loc.dtype).unsqueeze(1))  # (B, 1)
+    covered = lp_gt >= thr
+    gt_level = (lp1 >= lp_gt).to(torch.float64).mean(1)
+    x2 = draw(mixture, num_draws, seed + 1)
+    area = hdr_area(mixture.log_prob(x2), thr)
+    return DensityStats(covered, gt_level, area, x2, tuple(levels))
+
+
+def _goal_points(out: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(B, K, 2) goals of a model output (``goals``, else the trajectories' last step), (B, K) valid."""
+    goals = getattr(out, "goals", None)
+    if goals is None:
+        goals = _np(out.trajectories)[:, :, -1]
+    g = _np(goals).astype(np.float64)
+    valid = getattr(out, "goal_valid", None)
+    v = np.ones(g.shape[:2], bool) if valid is None else _np(valid).astype(bool)
+    return g, v
+
+
+def density_per_sample(
+    out: Any,
+    batch: BatchLike,
+    roads: Sequence[RoadRegion],
+    *,
+    k: int = 6,
+    num_draws: int = DEFAULT_DENSITY_DRAWS,
+    seed: int = 0,
+) -> dict[str, np.ndarray]:
+    """Per-sample density columns of one model output: ``{name: (B,) float64}`` (NaN: undefined).
+
+    The density columns (coverages, gtLevel, area80_mean, roadMass) need ``out.mixture``
+    (GNeVA's :class:`~gneva_model.predict.Prediction`); roadGoalsK and roadGT exist for every
+    model. The group statistics calErr and area80_med are filled by :func:`group_statistic`.
+    """
+    from gneva_model.predict import last_valid_future
+
+    goal, _, has = last_valid_future(batch)
+    has_np = _np(has).astype(bool)
+    b = len(roads)
+    nan = np.full(b, np.nan)
+    gt_road = np.array([r.contains(g[None])[0] for r, g in zip(roads, _np(goal))])
+    goals, gvalid = _goal_points(out)
+    road_goals = np.full(b, np.nan)
+    for i, r in enumerate(roads):
+        if gvalid[i].any():
+            road_goals[i] = float(np.mean(r.contains(goals[i][gvalid[i]])))
+    res: dict[str, np.ndarray] = {
+        ROAD_GT: np.where(has_np, gt_road, np.nan),
+        ROAD_GOALS.format(k=k): road_goals,
+    }
+    mixture = getattr(out, "mixture", None)
+    if mixture is None:
+        res.update({n: nan.copy() for n in (*COVERAGE_NAMES, GT_LEVEL, AREA_MEAN, ROAD_MASS)})
+        return res
+    stats = density_stats(mixture, goal.to(mixture.loc.device), num_draws=num_draws, seed=seed)
+    covered = _np(stats.covered).astype(np.float64)
+    for j, name in enumerate(COVERAGE_NAMES):
+        res[name] = np.where(has_np, covered[:, j], np.nan)
+    res[GT_LEVEL] = np.where(has_np, _np(stats.gt_level), np.nan)
+    res[AREA_MEAN] = _np(stats.area[:, HDR_LEVELS.index(AREA_LEVEL)]).astype(np.float64)
+    draws = _np(stats.draws).astype(np.float64)
+    res[ROAD_MASS] = np.array([np.mean(r.contains(d)) for r, d in zip(roads, draws)])
+    return res
+
+
+def calibration_error(coverages: Sequence[float], levels: Sequence[float] = HDR_LEVELS) -> float:
+    """Mean absolute calibration error: mean over the levels of |coverage_α − α|."""
+    return float(np.mean([abs(c - a) for c, a in zip(coverages, levels)]))
+
+
+def group_statistic(
+    name: str, per_sample: Mapping[str, np.ndarray], mask: np.ndarray
+) -> float | None:
+    """Value of a group-level column (calErr, area80_med) over ``mask``; None for other names."""
+    if name == CAL_ERR:
+        covs = []
+        for c in COVERAGE_NAMES:
+            arr = per_sample.get(c)
+            if arr is None or not np.isfinite(arr[mask]).any():
+                return float("nan")
+            covs.append(float(np.nanmean(arr[mask])))
+        return calibration_error(covs)
+    if name == AREA_MEDIAN:
+        arr = per_sample.get(AREA_MEAN)
+        if arr is None or not np.isfinite(arr[mask]).any():
+            return float("nan")
+        return float(np.nanmedian(arr[mask]))
+    return None
+
+
+def wants_density(names: Sequence[str]) -> bool:
+    """Whether any density column (incl. the road tests) is among the metric ``names``."""
+    dens = {*COVERAGE_NAMES, CAL_ERR, GT_LEVEL, AREA_MEDIAN, AREA_MEAN, ROAD_MASS, ROAD_GT}
+    return any(n in dens or n.startswith("roadGoals") for n in names)
+
+
+# --------------------------------------------------------------------------- post-hoc calibration
+#: Default grid of scale temperatures τ tried by :func:`fit_density_temperature`.
+DEFAULT_TEMPERATURE_GRID: tuple[float, ...] = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
+
+
+class TemperatureTry(NamedTuple):
+    """One τ of :func:`fit_density_temperature` (on the tuning split)."""
+
+    temperature: float
+    calibration_error: float
+    coverage50: float
+    coverage80: float
+    coverage95: float
+    area80_median_m2: float
+
+
+@torch.no_grad()
+def fit_density_temperature(
+    model: Any,
+    dataset: Any,
+    grid: Sequence[float] = DEFAULT_TEMPERATURE_GRID,
+    batch_size: int = 64,
+    max_samples: int | None = 1000,
+    *,
+    dof_override: float | None = None,
+    num_draws: int = DEFAULT_DENSITY_DRAWS,
+    seed: int = 0,
+) -> tuple[float, list[TemperatureTry]]:
+    """Choose the scale temperature τ of the posterior predictive on a tuning split.
+
+    For every τ of ``grid`` the coverages of the 50 / 80 / 95 % HDRs of the tempered density
+    (:func:`gneva_model.distributions.posterior_predictive`) are measured on the first
+    ``max_samples`` samples with a future; the τ with the least mean absolute calibration error
+    wins (ties: the one closest to 1). Use a split carved from *training* recordings, never the
+    scored rows. The model runs once per batch; the τ's reuse its output.
+
+    Args:
+        model: A GNeVA model (a head with a density).
+        dataset: The tuning dataset (``GnevaDataset`` or a list of samples with ``collate_fn``).
+        grid: Temperatures τ > 0 to try.
+        batch_size: Samples per batch.
+        max_samples: At most this many samples (None: all).
+        dof_override: Also replace the dof (as ``gneva eval --density-dof``).
+        num_draws: Monte-Carlo draws per sample.
+        seed: Seed of the draws.
+
+    Returns:
+        (best τ, one :class:`TemperatureTry` per τ in grid order).
+
+    Raises:
+        GnevaError: No sample with a future, an empty grid, or a model without a density.
+    """
+    from gneva_data.batch import batch_to
+    from gneva_data.errors import GnevaError
+    from gneva_model.distributions import posterior_predictive
+    from gneva_model.evaluate import default_collate
+    from gneva_model.predict import last_valid_future
+
+    if not grid or any(not t > 0 for t in grid):
+        raise GnevaError(f"fit_density_temperature: the grid must hold τ > 0, found {list(grid)}")
+    device = next(model.parameters()).device
+    n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
+    loader = torch.utils.data.DataLoader(
+        torch.utils.data.Subset(dataset, range(n)),
+        batch_size=batch_size,
+        shuffle=False,
+        collate_fn=default_collate(dataset),
+    )
+    covered: dict[float, list[np.ndarray]] = {t: [] for t in grid}
+    areas: dict[float, list[np.ndarray]] = {t: [] for t in grid}
+    was_training = model.training
+    model.train(False)
+    try:
+        for bi, batch in enumerate(loader):
+            batch = batch_to(batch, device)
+            goal, _, has = last_valid_future(batch)
+            if not bool(has.any()):
+                continue
+            out = model(batch)
+            if hasattr(out, "logits"):
+                raise GnevaError("fit_density_temperature: the model has no goal density")
+            keep = _np(has).astype(bool)
+            for t in grid:
+                mix = posterior_predictive(out, scale_temperature=t, dof_override=dof_override)
+                st = density_stats(mix, goal, num_draws=num_draws, seed=seed + 2 * bi)
+                covered[t].append(_np(st.covered)[keep])
+                areas[t].append(_np(st.area[:, HDR_LEVELS.index(AREA_LEVEL)])[keep])
+    finally:
+        model.train(was_training)
+    if not covered[grid[0]]:
+        raise GnevaError(f"fit_density_temperature: none of the {n} samples has a future")
+    tries = []
+    for t in grid:
+        cov = np.concatenate(covered[t]).astype(np.float64).mean(0)
+        tries.append(
+            TemperatureTry(
+                temperature=float(t),
+                calibration_error=calibration_error(cov.tolist()),
+                coverage50=float(cov[0]),
+                coverage80=float(cov[1]),
+                coverage95=float(cov[2]),
+                area80_median_m2=float(np.median(np.concatenate(areas[t]))),
+            )
+        )
+    best = min(tries, key=lambda r: (r.calibration_error, abs(math.log(r.temperature))))
+    return best.temperature, tries
