@@ -116,6 +116,23 @@ def _write_text(path: Path, text: str) -> None:
         type=click.FloatRange(0.0, 1.0, max_open=True),
     ),
     shown("--device", default="cpu", help="torch device of the model."),
+    click.option(
+        "--density-temperature",
+        type=click.FloatRange(min=0.0, min_open=True),
+        default=1.0,
+        show_default=True,
+        help="Post-hoc density calibration: Student-t scale × τ (1 = the paper's predictive).",
+    ),
+    click.option(
+        "--density-dof",
+        type=click.FloatRange(min=0.0, min_open=True),
+        help="Post-hoc density calibration: replace every Student-t dof [default: the paper's].",
+    ),
+    click.option(
+        "--plots",
+        type=click.Path(path_type=Path),
+        help="Write the reliability diagram and the sharpness histogram (PNGs) here.",
+    ),
     click.option("--baselines-only", is_flag=True, help="Only the constant-velocity baselines."),
     NO_PROGRESS,
     click.option(
@@ -213,7 +230,14 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
         progress=opts.progress,
         split=opts.split_label,
         trained_ids=trained_ids,
+        density_temperature=opts.density_temperature,
+        density_dof=opts.density_dof,
     )
+    if opts.plots is not None:
+        from gneva_model.density_plots import write_density_plots
+
+        for path in write_density_plots(result, opts.plots):
+            click.echo(f"wrote {path}", err=True)
     for warning in result.warnings:
         click.echo(f"warning: {opts.run}: {warning}", err=True)
 
@@ -241,7 +265,12 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
 
     if model is not None:
         predictor = ev.gneva_predictor(
-            model, k=opts.k, radius_m=opts.nms_radius_m, iou_threshold=opts.nms_iou
+            model,
+            k=opts.k,
+            radius_m=opts.nms_radius_m,
+            iou_threshold=opts.nms_iou,
+            density_temperature=opts.density_temperature,
+            density_dof=opts.density_dof,
         )
     else:
         predictor = ev.baseline_predictors(opts.k, SUBMISSION_FUTURE_STEPS)[ev.cv_k_name(opts.k)]
@@ -264,6 +293,13 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
 )
 @click.option("--history-steps", type=click.IntRange(min=1), help="Cut histories to N steps.")
 @K
+@click.option(
+    "--density-temperature",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Post-hoc density calibration: Student-t scale × τ (1 = the paper's predictive).",
+)
 @reports_errors
 def viz(
     run: Path,
@@ -273,6 +309,7 @@ def viz(
     radius_panel: str | None,
     history_steps: int | None,
     k: int,
+    density_temperature: float,
 ) -> None:
     """Draw one sample: map, agents, ground truth, goal density, goals and trajectories."""
     from gneva_data.dataset import GnevaDataset
@@ -282,7 +319,15 @@ def viz(
     model, config = load_run(run)
     dataset = GnevaDataset(cache, history_steps=_history_steps(history_steps, config))
     radii = None if radius_panel is None else _floats(radius_panel, "--radius-panel")
-    path = render_sample(model, dataset, sample_id, out, radius_panel=radii, k=k)
+    path = render_sample(
+        model,
+        dataset,
+        sample_id,
+        out,
+        radius_panel=radii,
+        k=k,
+        density_temperature=density_temperature,
+    )
     click.echo(f"wrote {path}")
 
 

@@ -316,6 +316,9 @@ class EvalOptions:
         nms_radius_m: NMS goal sampling circle radius r, metres.
         nms_iou: NMS goal sampling IoU threshold γ in [0, 1).
         device: torch device of the model.
+        density_temperature: Post-hoc density calibration τ (Student-t scale × τ; 1: the paper's).
+        density_dof: Post-hoc Student-t dof override (None: the paper's ν + 1 − D).
+        plots: Folder of the reliability diagram and sharpness histogram; None: not drawn.
         baselines_only: Only the constant-velocity baselines (no run).
         progress: Show progress bars.
         runs: Cross-scenario matrix rows, name → run dir (None: no matrix; goes with
@@ -339,6 +342,9 @@ class EvalOptions:
     nms_radius_m: float = DEFAULT_NMS_RADIUS_M
     nms_iou: float = DEFAULT_NMS_IOU
     device: str = "cpu"
+    density_temperature: float = 1.0
+    density_dof: float | None = None
+    plots: Path | None = None
     baselines_only: bool = False
     progress: bool = True
     runs: Mapping[str, Path] | None = None

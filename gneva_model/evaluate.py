@@ -176,6 +176,8 @@ class EvalResult:
         metric_names: Metric columns in table order.
         per_sample: model name → metric name → (N_eval,) values (in dataset order).
         sample_ids: (N_eval,) ids of the evaluated samples.
+        num_seen_in_training: Scored samples that are in the run's training selection.
+        group_keys: (N_eval,) the group (``by``) of each evaluated sample.
     """
 
     models: dict[str, dict[str, dict[str, float]]]
@@ -187,6 +189,7 @@ class EvalResult:
     per_sample: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     sample_ids: list[str] = field(default_factory=list, repr=False)
     num_seen_in_training: int | None = None
+    group_keys: list[str] = field(default_factory=list, repr=False)
 
     @property
     def k(self) -> int:
@@ -433,6 +436,7 @@ def evaluate(
         metric_names=names,
         per_sample=per_sample,
         sample_ids=ids,
+        group_keys=keys,
         num_seen_in_training=None
         if trained_ids is None
         else sum(1 for i in ids if i in trained_ids),

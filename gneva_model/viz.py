@@ -298,6 +298,7 @@ def render_sample(
     radius_m: float = DEFAULT_NMS_RADIUS_M,
     iou_threshold: float = DEFAULT_NMS_IOU,
     dpi: int = 130,
+    density_temperature: float = 1.0,
 ) -> Path:
     """Render one sample (and optionally the map-radius sensitivity panel) to a PNG.
 
@@ -314,6 +315,7 @@ def render_sample(
         radius_m: NMS circle radius of the goal sampling, metres.
         iou_threshold: NMS IoU threshold of the goal sampling.
         dpi: Figure resolution.
+        density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
 
     Returns:
         ``out_png``.
@@ -327,7 +329,13 @@ def render_sample(
         from gneva_model.evaluate import gneva_predictor
 
         model.eval()
-        predictor = gneva_predictor(model, k=k, radius_m=radius_m, iou_threshold=iou_threshold)
+        predictor = gneva_predictor(
+            model,
+            k=k,
+            radius_m=radius_m,
+            iou_threshold=iou_threshold,
+            density_temperature=density_temperature,
+        )
     if collate_fn is None:
         from gneva_model.evaluate import default_collate
 

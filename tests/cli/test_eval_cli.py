@@ -240,3 +240,31 @@ def test_eval_a_trained_run(val_cache: Path, tmp_path: Path) -> None:
     )
     assert res.exit_code == 0, res.output
     assert json.loads(out.read_text())["models"]["gneva"]["all"]["count"] > 0
+
+
+def test_eval_density_columns_and_plots(val_cache: Path, tiny_run: Path, tmp_path: Path) -> None:
+    """--metrics density with --plots: the PNGs are written; density columns only for gneva."""
+    out, plots = tmp_path / "m.json", tmp_path / "plots"
+    args = [
+        "eval", "--run", str(tiny_run), "--cache", str(val_cache), "--split", "small_val",
+        "--metrics", "density", "--by", "location", "--out", str(out), "--plots", str(plots),
+        "--no-progress", "--density-temperature", "0.5",
+    ]  # fmt: skip
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    for name in ("reliability.png", "sharpness.png"):
+        png = plots / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+    js = json.loads(out.read_text())
+    g, cv = js["models"]["gneva"]["all"], js["models"]["constant_velocity_k6"]["all"]
+    assert all(g[c] is not None for c in ("cov50", "cov80", "cov95", "calErr", "area80_med"))
+    assert 0.0 <= g["roadMass"] <= 1.0 and g["area80_med"] > 0
+    assert cv["cov80"] is None and cv["roadGoals6"] is not None
+    # the INTERACTION ground-truth goals lie on the lanelets far more often than not
+    assert g["roadGT"] == cv["roadGT"] and g["roadGT"] > 0.7
+    # τ = 0.5 shrinks every component by 2 (its area by 4; the union's a little less)
+    res1 = CliRunner().invoke(cli, [*args[:-2], "--density-temperature", "1.0", "--out", str(out)])
+    assert res1.exit_code == 0, res1.output
+    g1 = json.loads(out.read_text())["models"]["gneva"]["all"]
+    assert g1["area80_med"] > 2.5 * g["area80_med"]
+    assert g1["cov80"] >= g["cov80"]
