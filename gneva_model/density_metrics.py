@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -81,7 +81,7 @@ ROAD_GOALS = "roadGoals{k}"
 ROAD_GT = "roadGT"
 
 
-class RoadKind(str, Enum):
+class RoadKind(StrEnum):
     """Where a sample's road region comes from."""
 
     LANE_POLYGONS = "lane_polygons"

@@ -20,7 +20,9 @@ from gneva_model.distributions import StudentTMixture, posterior_predictive
 IS_LANE = MAP_ATTR_NAMES.index("is_lane")
 
 
-def random_mixture(gen: torch.Generator, b: int, c: int = 3, dof: float | None = None) -> StudentTMixture:
+def random_mixture(
+    gen: torch.Generator, b: int, c: int = 3, dof: float | None = None
+) -> StudentTMixture:
     """B random C-component Student-t mixtures (dof None: random in [2, 10]), float64."""
     loc = torch.randn(b, c, 2, generator=gen, dtype=torch.float64) * 5
     diag = torch.rand(b, c, 2, generator=gen, dtype=torch.float64) * 2 + 0.3
@@ -128,8 +130,8 @@ def lane_sample(*, with_borders: bool = True, is_lane: bool = True) -> Any:
     lines = [(center, MapElementType.LANE_CENTERLINE)]
     if with_borders:
         lines += [
-            (center + [0.0, 1.75], MapElementType.LANE_BOUNDARY_SOLID),
-            (center - [0.0, 1.75], MapElementType.LANE_BOUNDARY_DASHED),
+            (center + np.array([0.0, 1.75]), MapElementType.LANE_BOUNDARY_SOLID),
+            (center - np.array([0.0, 1.75]), MapElementType.LANE_BOUNDARY_DASHED),
         ]
     lines.append((np.array([[-5.0, 30.0], [5.0, 30.0]]), MapElementType.CROSSWALK))
     s = random_sample(np.random.default_rng(0), num_polylines=0)
@@ -176,7 +178,7 @@ def test_road_region_from_collated_pieces(
         ]
     )
     inside = road.contains(pts)
-    expect = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0] if with_borders else [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    expect = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
     if not with_borders:  # a buffered line also reaches a little beyond its ends
         pts_end = road.contains(np.array([[40.0 + half_width - 0.1, 0.0]]))
         assert pts_end[0] == 1.0
@@ -200,7 +202,9 @@ class _Out:
 def _point_mixture(center: tuple[float, float], scale: float) -> StudentTMixture:
     loc = torch.tensor([[center]], dtype=torch.float64)
     tril = torch.eye(2, dtype=torch.float64)[None, None] * scale
-    return StudentTMixture(torch.zeros(1, 1, dtype=torch.float64), loc, tril, torch.full((1, 1), 50.0))
+    return StudentTMixture(
+        torch.zeros(1, 1, dtype=torch.float64), loc, tril, torch.full((1, 1), 50.0)
+    )
 
 
 @pytest.mark.parametrize(
@@ -219,10 +223,18 @@ def test_adherence_on_and_off_the_road(
     sample = lane_sample()
     fut = sample.target_future_xy.copy()
     fut[:] = [30.0, 0.5]  # the truth is on the lane
-    batch = collate([dataclasses.replace(sample, target_future_valid=np.ones(len(fut), bool), target_future_xy=fut)])
+    batch = collate(
+        [
+            dataclasses.replace(
+                sample, target_future_valid=np.ones(len(fut), bool), target_future_xy=fut
+            )
+        ]
+    )
     roads = dm.road_regions(batch)
     g = torch.tensor([goals], dtype=torch.float64)
-    out = _Out(_point_mixture(center, 0.3), g, torch.ones(1, 2, dtype=torch.bool), torch.zeros(1, 2, 3, 2))
+    out = _Out(
+        _point_mixture(center, 0.3), g, torch.ones(1, 2, dtype=torch.bool), torch.zeros(1, 2, 3, 2)
+    )
     res = dm.density_per_sample(out, batch, roads, k=6, num_draws=2000)
     assert res[dm.ROAD_MASS][0] == pytest.approx(expect_mass, abs=0.01)
     assert res["roadGoals6"][0] == pytest.approx(expect_goals)
@@ -268,7 +280,9 @@ class _WideModel(torch.nn.Module):
     def forward(self, batch: Any) -> _Spatial:
         b = batch["target_future_xy"].shape[0]
         nu = torch.full((b, 1), 1e6 + 1.0, dtype=torch.float64)
-        v_tril = torch.eye(2, dtype=torch.float64).expand(b, 1, 2, 2) / (math.sqrt(1e6) * 2 * self.s)
+        v_tril = torch.eye(2, dtype=torch.float64).expand(b, 1, 2, 2) / (
+            math.sqrt(1e6) * 2 * self.s
+        )
         return _Spatial(
             eta=torch.zeros(b, 1, 2, dtype=torch.float64),
             beta=torch.full((b, 1), 1e9, dtype=torch.float64),
