@@ -114,6 +114,23 @@ def _write_text(path: Path, text: str) -> None:
         type=click.FloatRange(0.0, 1.0, max_open=True),
     ),
     shown("--device", default="cpu", help="torch device of the model."),
+    click.option(
+        "--density-temperature",
+        type=click.FloatRange(min=0.0, min_open=True),
+        default=1.0,
+        show_default=True,
+        help="Post-hoc density calibration: Student-t scale × τ (1 = the paper's predictive).",
+    ),
+    click.option(
+        "--density-dof",
+        type=click.FloatRange(min=0.0, min_open=True),
+        help="Post-hoc density calibration: replace every Student-t dof [default: the paper's].",
+    ),
+    click.option(
+        "--plots",
+        type=click.Path(path_type=Path),
+        help="Write the reliability diagram and the sharpness histogram (PNGs) here.",
+    ),
     click.option("--baselines-only", is_flag=True, help="Only the constant-velocity baselines."),
     NO_PROGRESS,
     click.option(
@@ -233,7 +250,14 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
         trained_ids=trained_ids,
         allow_nonfinite=opts.allow_nonfinite,
         future_steps=opts.future_steps,
+        density_temperature=opts.density_temperature,
+        density_dof=opts.density_dof,
     )
+    if opts.plots is not None:
+        from gneva_model.density_plots import write_density_plots
+
+        for path in write_density_plots(result, opts.plots):
+            click.echo(f"wrote {path}", err=True)
     for warning in result.warnings:
         click.echo(f"warning: {opts.run}: {warning}", err=True)
 
@@ -260,7 +284,14 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     from gneva_model.submission import iter_predictions, write_submission
 
     if model is not None:
-        predictor = ev.sampling_predictor(model, opts.sampling)
+        predictor = ev.gneva_predictor(
+            model,
+            k=opts.k,
+            radius_m=opts.nms_radius_m,
+            iou_threshold=opts.nms_iou,
+            density_temperature=opts.density_temperature,
+            density_dof=opts.density_dof,
+        )
     else:
         predictor = ev.baseline_predictors(opts.k, SUBMISSION_FUTURE_STEPS)[ev.cv_k_name(opts.k)]
     paths = write_submission(
@@ -293,6 +324,13 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
 )
 @click.option("--future-steps", type=click.IntRange(min=1), help=FUTURE_STEPS_HELP)
 @K
+@click.option(
+    "--density-temperature",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Post-hoc density calibration: Student-t scale × τ (1 = the paper's predictive).",
+)
 @reports_errors
 def viz(
     run: Path,
@@ -303,6 +341,7 @@ def viz(
     history_steps: int | None,
     future_steps: int | None,
     k: int,
+    density_temperature: float,
 ) -> None:
     """Draw one sample: map, agents, ground truth, goal density, goals and trajectories."""
     import polars as pl
@@ -326,7 +365,14 @@ def viz(
     dataset = GnevaDataset(cache, history_steps=h.history_steps, future_steps=h.future_steps)
     radii = None if radius_panel is None else _floats(radius_panel, "--radius-panel")
     path = render_sample(
-        model, dataset, sample_id, out, radius_panel=radii, k=k, future_steps=h.future_steps
+        model,
+        dataset,
+        sample_id,
+        out,
+        radius_panel=radii,
+        k=k,
+        future_steps=h.future_steps,
+        density_temperature=density_temperature,
     )
     click.echo(f"wrote {path}")
 

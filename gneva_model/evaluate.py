@@ -28,6 +28,13 @@ from gneva_data.errors import GnevaError
 from gneva_data.progress import Reporter, as_reporter
 from gneva_data.types import ScenarioLabel
 from gneva_model.config import GROUP_BY, GoalSampling
+from gneva_model.density_metrics import (
+    DEFAULT_DENSITY_DRAWS,
+    density_per_sample,
+    group_statistic,
+    road_regions,
+    wants_density,
+)
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES, metric_names
 
 #: The goal sampling of every scoring path unless told otherwise (gneva's inference defaults).
@@ -111,11 +118,15 @@ def gneva_predictor(
     k: int = DEFAULT_SAMPLING.k,
     radius_m: float = DEFAULT_SAMPLING.radius_m,
     iou_threshold: float = DEFAULT_SAMPLING.iou,
+    density_temperature: float = 1.0,
+    density_dof: float | None = None,
 ) -> Predictor:
     """Predictor that runs :func:`gneva_model.predict.predict` on the model's device.
 
     The defaults are :data:`DEFAULT_SAMPLING` (:class:`gneva_model.config.GoalSampling`);
-    :func:`sampling_predictor` takes one ``GoalSampling``.
+    :func:`sampling_predictor` takes one ``GoalSampling``. ``density_temperature`` /
+    ``density_dof``: the post-hoc density calibration (τ = 1, None: the paper's posterior
+    predictive; docs/design.md "Density calibration").
     """
     from gneva_model.predict import predict
 
@@ -128,6 +139,8 @@ def gneva_predictor(
             k=k,
             radius_m=radius_m,
             iou_threshold=iou_threshold,
+            density_temperature=density_temperature,
+            density_dof=density_dof,
         )
 
     return run
@@ -184,6 +197,7 @@ class EvalResult:
         num_nonfinite: model name → scored samples whose prediction held a NaN / inf value
             (non-zero only with ``allow_nonfinite``: they are scored as misses with infinite
             errors, the worst case, never as hits).
+        group_keys: (N_eval,) the group (``by``) of each evaluated sample.
     """
 
     models: dict[str, dict[str, dict[str, float]]]
@@ -197,6 +211,7 @@ class EvalResult:
     num_seen_in_training: int | None = None
     num_units_in_training: int | None = None
     num_nonfinite: dict[str, int] = field(default_factory=dict)
+    group_keys: list[str] = field(default_factory=list, repr=False)
 
     @property
     def k(self) -> int:
@@ -394,6 +409,9 @@ def evaluate(
     trained_ids: set[str] | None = None,
     allow_nonfinite: bool = False,
     future_steps: int | None = None,
+    density_temperature: float = 1.0,
+    density_dof: float | None = None,
+    density_draws: int = DEFAULT_DENSITY_DRAWS,
 ) -> EvalResult:
     """Evaluate GNeVA (if given) and the constant-velocity baselines.
 
@@ -426,6 +444,10 @@ def evaluate(
         future_steps: Score the first N future steps: longer ground truth and predictions
             are cut to N (e.g. a T = 30 run on Argoverse 2's T = 60 samples); None: every
             model must predict the samples' T.
+        density_temperature: Post-hoc density calibration τ of the model (1: the paper's).
+        density_dof: Post-hoc dof override of the model's density (None: the paper's).
+        density_draws: Monte-Carlo draws per sample of the density columns
+            (:mod:`gneva_model.density_metrics`).
 
     Returns:
         The aggregated :class:`EvalResult`.
@@ -445,7 +467,12 @@ def evaluate(
     elif model_or_none is not None:
         model_or_none.eval()
         models[name or model_name(model_or_none)] = gneva_predictor(
-            model_or_none, k=k, radius_m=radius_m, iou_threshold=iou_threshold
+            model_or_none,
+            k=k,
+            radius_m=radius_m,
+            iou_threshold=iou_threshold,
+            density_temperature=density_temperature,
+            density_dof=density_dof,
         )
     models.update(baseline_predictors(k) if baselines is None else dict(baselines))
 
@@ -469,13 +496,15 @@ def evaluate(
     total = math.ceil(num_samples / batch_size)
     if future_steps is not None and future_steps < 1:
         raise GnevaError(f"evaluate: future_steps must be >= 1, found {future_steps}")
-    for batch in as_reporter(progress).iterate(loader, total, "eval", "batch"):
+    with_density = wants_density(names)
+    for bi, batch in enumerate(as_reporter(progress).iterate(loader, total, "eval", "batch")):
         if future_steps is not None:
             batch = cut_future_batch(batch, future_steps)
         has_future = _np(batch["has_future"]).astype(bool)
         skipped += int((~has_future).sum())
         if not has_future.any():
             continue
+        roads = road_regions(batch) if with_density else None
         keys.extend(k_ for k_, h in zip(_group_keys(batch, by), has_future) if h)
         ids.extend(s for s, h in zip(batch["sample_id"], has_future) if h)
         for name, pred_fn in models.items():
@@ -499,6 +528,10 @@ def evaluate(
             elif bad.any():  # the worst case, never dropped from the mean by nanmean
                 per["goalNLL"] = np.where(
                     np.isfinite(per["goalNLL"]) | ~has_future, per["goalNLL"], np.inf
+                )
+            if roads is not None:
+                per.update(
+                    density_per_sample(out, batch, roads, k=k, num_draws=density_draws, seed=2 * bi)
                 )
             for metric, arr in per.items():
                 if metric in names:
@@ -529,6 +562,7 @@ def evaluate(
         metric_names=names,
         per_sample=per_sample,
         sample_ids=ids,
+        group_keys=keys,
         num_seen_in_training=None
         if trained_ids is None
         else sum(1 for i in ids if i in trained_ids),
@@ -589,7 +623,10 @@ def aggregate(
         row: dict[str, float] = {}
         for name in names:
             arr = per_sample.get(name)
-            if arr is None or not np.isfinite(arr[mask]).any():
+            stat = group_statistic(name, per_sample, mask)  # calErr, area80_med
+            if stat is not None:
+                row[name] = stat
+            elif arr is None or not np.isfinite(arr[mask]).any():
                 row[name] = float("nan")
             else:
                 row[name] = float(np.nanmean(arr[mask]))

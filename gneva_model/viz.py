@@ -347,6 +347,7 @@ def render_sample(
     iou_threshold: float = DEFAULT_NMS_IOU,
     dpi: int = 130,
     future_steps: int | None = None,
+    density_temperature: float = 1.0,
 ) -> Path:
     """Render one sample (and optionally the map-radius sensitivity panel) to a PNG.
 
@@ -365,6 +366,7 @@ def render_sample(
         dpi: Figure resolution.
         future_steps: Draw the first N predicted steps (a model of T = 30 on a dataset cut
             to fewer steps); None: the model's T must be the samples'.
+        density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
 
     Returns:
         The file written (:func:`png_path` of ``out_png``).
@@ -379,7 +381,13 @@ def render_sample(
         from gneva_model.evaluate import gneva_predictor
 
         model.eval()
-        predictor = gneva_predictor(model, k=k, radius_m=radius_m, iou_threshold=iou_threshold)
+        predictor = gneva_predictor(
+            model,
+            k=k,
+            radius_m=radius_m,
+            iou_threshold=iou_threshold,
+            density_temperature=density_temperature,
+        )
     if future_steps is not None:
         predictor = _cut_predictions(predictor, future_steps)
     if collate_fn is None:
