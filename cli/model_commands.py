@@ -323,6 +323,12 @@ def train_cmd(
     ),
     click.option("--train-only", is_flag=True, help="Train (or reuse) the runs, do not evaluate."),
     click.option(
+        "--density/--no-density",
+        default=True,
+        show_default=True,
+        help="Score the density columns too (about twice the evaluation time).",
+    ),
+    click.option(
         "--rescore",
         is_flag=True,
         help="Recompute the cached per-scene scores in OUT/evals (e.g. after new metrics).",
@@ -352,6 +358,7 @@ def protocol_cmd(
     tuning_fraction: float,
     train_only: bool,
     rescore: bool,
+    density: bool,
     parallel: int,
     nms_radius_m: float | None,
     nms_iou: float | None,
@@ -401,6 +408,7 @@ def protocol_cmd(
         tuning_fraction=tuning_fraction,
         train_only=train_only,
         rescore=rescore,
+        density=density,
         log=progress.line,
         status_interval_s=max(progress.interval_s, 1.0) * 6,
     )

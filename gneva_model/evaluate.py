@@ -35,7 +35,7 @@ from gneva_model.density_metrics import (
     road_regions,
     wants_density,
 )
-from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES, metric_names
+from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, METRIC_SET_NAMES, metric_names
 
 #: The goal sampling of every scoring path unless told otherwise (gneva's inference defaults).
 DEFAULT_SAMPLING = GoalSampling()
@@ -43,7 +43,9 @@ DEFAULT_SAMPLING = GoalSampling()
 #: Table names of the metrics (K = 6) in the order of the table columns.
 ALL_METRICS: tuple[str, ...] = metric_names(6)
 #: Named column sets (K = 6); :func:`gneva_model.metrics.metric_names` gives them for any K.
-METRIC_SETS: dict[str, tuple[str, ...]] = {n: metric_names(6, n) for n in METRIC_SET_NAMES}
+METRIC_SETS: dict[str, tuple[str, ...]] = {
+    n: metric_names(6, n) for n in (*METRIC_SET_NAMES, ACCURACY_SET)
+}
 GNEVA = "gneva"
 #: Table name of a model with the regression (point-estimate) head.
 REGRESSION = "regression"

@@ -29,12 +29,12 @@ HEADLINE_METRIC = "minFDE{k}"
 #: The metrics table: name templates ("{k}" = the number of modes K), in column order, and
 #: the named column sets each belongs to. Every metric name in gneva comes from here.
 METRIC_TEMPLATES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("minADE{k}", ("interaction", "all", "protocol")),
+    ("minADE{k}", ("interaction", "all", "protocol", "accuracy")),
     ("ADE_of_minFDE{k}", ("argoverse", "all")),
-    (HEADLINE_METRIC, ("interaction", "argoverse", "density", "all", "protocol")),
-    ("MR{k}_argoverse", ("argoverse", "all", "protocol")),
-    ("MR{k}_interaction", ("interaction", "all", "protocol")),
-    ("brier-minFDE{k}", ("interaction", "argoverse", "all", "protocol")),
+    (HEADLINE_METRIC, ("interaction", "argoverse", "density", "all", "protocol", "accuracy")),
+    ("MR{k}_argoverse", ("argoverse", "all", "protocol", "accuracy")),
+    ("MR{k}_interaction", ("interaction", "all", "protocol", "accuracy")),
+    ("brier-minFDE{k}", ("interaction", "argoverse", "all", "protocol", "accuracy")),
     ("goalNLL", ("interaction", "argoverse", "all", "density")),
     # the density columns (gneva_model/density_metrics.py; docs/design.md "Density metrics")
     ("cov50", ("density", "all", "protocol")),
@@ -52,11 +52,14 @@ METRIC_TEMPLATES: tuple[tuple[str, tuple[str, ...]], ...] = (
 METRIC_SET_NAMES = ("interaction", "argoverse", "density", "all")
 #: The column set of the ``gneva protocol`` result tables (not a ``--metrics`` choice).
 PROTOCOL_SET = "protocol"
+#: The protocol's columns without the density ones (cheaper: no Monte-Carlo draws, no road
+#: test); used for tuning and by ``gneva protocol --no-density`` (not a ``--metrics`` choice).
+ACCURACY_SET = "accuracy"
 
 
 def metric_names(k: int = 6, column_set: str = "all") -> tuple[str, ...]:
     """Metric names for K modes in table order, e.g. ``minADE3`` for ``k = 3``."""
-    known = (*METRIC_SET_NAMES, PROTOCOL_SET)
+    known = (*METRIC_SET_NAMES, PROTOCOL_SET, ACCURACY_SET)
     if column_set not in known:
         raise ValueError(f"unknown metric set {column_set!r} (expected one of {known})")
     return tuple(t.format(k=k) for t, sets in METRIC_TEMPLATES if column_set in sets)

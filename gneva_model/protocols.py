@@ -38,7 +38,7 @@ import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
-from gneva_model.metrics import MATRIX_METRIC, PROTOCOL_SET, metric_names
+from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
 from gneva_model.tuning import InferenceSettings
 
 PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
@@ -423,6 +423,7 @@ def run_protocol(
     tuning_fraction: float = TUNING_FRACTION,
     train_only: bool = False,
     rescore: bool = False,
+    density: bool = True,
     log: Callable[[str], None] = print,
     status_interval_s: float = 60.0,
 ) -> dict[str, Any]:
@@ -446,6 +447,8 @@ def run_protocol(
         train_only: Train (or reuse) the runs and stop before evaluating.
         rescore: Recompute the cached per-scene scores in ``OUT/evals`` (tuning choices are
             kept).
+        density: Also score the density columns (docs/design.md "Density metrics"; about
+            twice the evaluation time); False: the accuracy columns only.
         log: Receives one progress line per training / evaluation step, and the status
             lines of the running trainings.
         status_interval_s: Seconds between two status lines of the running trainings.
@@ -529,7 +532,15 @@ def run_protocol(
             DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
         )
     evaluation = _evaluate_protocol(
-        plan, cache, out, records, fixed=fixed, batch_size=eval_batch_size, log=log, rescore=rescore
+        plan,
+        cache,
+        out,
+        records,
+        fixed=fixed,
+        batch_size=eval_batch_size,
+        log=log,
+        rescore=rescore,
+        density=density,
     )
     total_s = time.monotonic() - t_start
     payload = {
@@ -679,6 +690,7 @@ def _evaluate_protocol(
     batch_size: int,
     log: Callable[[str], None],
     rescore: bool = False,
+    density: bool = True,
 ) -> ProtocolEvaluation:
     """Tune, score every run on its eval sets, aggregate seeds, compute the intervals."""
     import torch
@@ -706,7 +718,13 @@ def _evaluate_protocol(
 
         def base(name: str = name) -> tuple[list[str], dict[str, np.ndarray]]:
             log(f"eval baselines on {name} (n = {counts[name]})")
-            res = evaluate(None, datasets[name], batch_size=batch_size, progress=False)
+            res = evaluate(
+                None,
+                datasets[name],
+                batch_size=batch_size,
+                progress=False,
+                metrics="all" if density else ACCURACY_SET,
+            )
             return res.sample_ids, {
                 f"{m}|{k}": v for m in (CV, cv_k_name(6)) for k, v in res.per_sample[m].items()
             }
@@ -730,7 +748,16 @@ def _evaluate_protocol(
         for name in ts.eval_sets:
             check_no_overlap(trained, datasets[name], what=f"{rec.name} on {name}")
             compute = functools.partial(
-                _score_run, rec, model, settings, trained, datasets[name], name, batch_size, log
+                _score_run,
+                rec,
+                model,
+                settings,
+                trained,
+                datasets[name],
+                name,
+                batch_size,
+                log,
+                density,
             )
             seed_scores.setdefault(name, {})[rec.name] = _scores(
                 out, f"{rec.name}__{name}", settings.to_json(), compute, rescore
@@ -747,6 +774,7 @@ def _score_run(
     name: str,
     batch_size: int,
     log: Callable[[str], None],
+    density: bool = True,
 ) -> tuple[list[str], dict[str, np.ndarray]]:
     """Per-scene scores of one run on one eval set with its inference settings."""
     from gneva_model.evaluate import evaluate, gneva_predictor
@@ -762,6 +790,7 @@ def _score_run(
         None,
         dataset,
         batch_size=batch_size,
+        metrics="all" if density else ACCURACY_SET,
         predictor=tempered(pred, settings.confidence_temperature),
         progress=False,
         baselines={},

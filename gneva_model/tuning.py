@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gneva_model.metrics import MATRIX_METRIC
+from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC
 
 #: GNeVA's NMS settings tried on the tuning split: (radius m, IoU γ).
 NMS_GRID: tuple[tuple[float, float], ...] = tuple(
@@ -217,6 +217,7 @@ def tune(
             None,
             sized,
             batch_size=batch_size,
+            metrics=ACCURACY_SET,
             k=k,
             predictor=pred,
             baselines={},
