@@ -88,7 +88,7 @@ def write_selection(run: Path, sample_ids: np.ndarray) -> Path:
 #: stopped early), besides TensorBoard's ``events.out.tfevents.*``: anything else makes
 #: :func:`check_new_run_dir` refuse the folder. ("budget.json" is :data:`BUDGET_NAME`.)
 RUN_FILE_NAMES = frozenset(
-    {CONFIG_NAME, METRICS_NAME, CHECKPOINT_DIR, SELECTION_NAME, "budget.json"}
+    {CONFIG_NAME, METRICS_NAME, CHECKPOINT_DIR, SELECTION_NAME, "budget.json", "schedule.json"}
 )
 _TENSORBOARD_PREFIX = "events.out.tfevents."
 
