@@ -146,6 +146,7 @@ def predict(
     iou_threshold: float = DEFAULT_NMS_IOU,
     density_temperature: float = 1.0,
     density_dof: float | None = None,
+    calibrated_goals: bool = False,
     **candidate_kwargs: Any,
 ) -> Prediction:
     """Run the model in eval mode without gradients and pick K goals by NMS.
@@ -154,7 +155,10 @@ def predict(
     train/eval mode is restored afterwards. ``density_temperature`` (τ) and ``density_dof``
     are the post-hoc calibration of the posterior predictive
     (:func:`gneva_model.distributions.posterior_predictive`; τ = 1, None: the paper's): they
-    change the density that NMS samples goals from, goalNLL and the density metrics.
+    change the reported density (``mixture``, goalNLL, the density metrics). NMS samples the
+    K goals from the paper's density unless ``calibrated_goals`` (the goal-sampling settings
+    are tuned for it; docs/design.md "Density calibration"), so a calibration leaves the goals,
+    trajectories and the goal-level metrics unchanged.
     """
     was_training = model.training
     model.train(False)
@@ -165,8 +169,10 @@ def predict(
         mixture = posterior_predictive(
             out, scale_temperature=density_temperature, dof_override=density_dof
         )
+        paper = density_temperature == 1.0 and density_dof is None
+        goal_density = mixture if calibrated_goals or paper else posterior_predictive(out)
         goals, conf, valid = select_goals(
-            mixture, k=k, radius_m=radius_m, iou_threshold=iou_threshold, **candidate_kwargs
+            goal_density, k=k, radius_m=radius_m, iou_threshold=iou_threshold, **candidate_kwargs
         )
         traj = model.trajectory(out.context, goals.to(out.context.dtype))
         nll: Tensor | None = None

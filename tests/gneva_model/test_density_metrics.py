@@ -322,3 +322,22 @@ def test_fit_density_temperature_finds_the_over_dispersion() -> None:
     assert row[0.5].calibration_error < 0.05
     # the areas scale with τ²
     assert row[1.0].area80_median_m2 / row[0.5].area80_median_m2 == pytest.approx(4.0, rel=0.05)
+
+
+def test_calibration_changes_the_reported_density_not_the_goals() -> None:
+    """τ tightens the reported density; the K goals stay the paper's unless asked otherwise."""
+    from gneva_model.config import GnevaConfig
+    from gneva_model.model import build_model
+    from gneva_model.predict import predict
+    from tests.gneva_model.test_evaluate import H, T, make_dataset, stack_collate
+
+    torch.manual_seed(0)
+    model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T))
+    batch = stack_collate(make_dataset(4, 6))
+    paper = predict(model, batch)
+    tight = predict(model, batch, density_temperature=0.5)
+    moved = predict(model, batch, density_temperature=0.5, calibrated_goals=True)
+    torch.testing.assert_close(tight.goals, paper.goals)
+    torch.testing.assert_close(tight.trajectories, paper.trajectories)
+    assert not torch.allclose(tight.goal_nll, paper.goal_nll)  # the reported density changed
+    assert not torch.allclose(moved.goals, paper.goals)
