@@ -66,8 +66,9 @@ MUTATIONS: tuple[Mutation, ...] = (
     Mutation(
         "evaluate_ignores_nms_radius_and_iou",
         "gneva_model/evaluate.py",
-        "model_or_none, k=k, radius_m=radius_m, iou_threshold=iou_threshold",
-        "model_or_none, k=k",
+        "            model_or_none,\n            k=k,\n            radius_m=radius_m,\n"
+        "            iou_threshold=iou_threshold,\n",
+        "            model_or_none,\n            k=k,\n",
         (
             "tests/gneva_model/test_evaluate.py",
             "tests/gneva_model/test_predict.py",
