@@ -339,8 +339,16 @@ def train_cmd(
         help="Training runs at once (one CPU thread each).",
         type=click.IntRange(min=1),
     ),
-    unset("--nms-radius-m", float, "GNeVA NMS radius (m) [tuned default]."),
-    unset("--nms-iou", float, "GNeVA NMS IoU threshold γ [tuned default]."),
+    unset(
+        "--nms-radius-m",
+        float,
+        "Fix GNeVA's NMS radius (m) for every run [default: chosen per run on its tuning split].",
+    ),
+    unset(
+        "--nms-iou",
+        float,
+        "Fix GNeVA's NMS IoU threshold γ [default: chosen per run on its tuning split].",
+    ),
     click.option("--only", default=None, help="Comma-separated training-set names to run."),
     NO_PROGRESS_BARS,
 )
