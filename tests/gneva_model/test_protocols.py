@@ -153,7 +153,10 @@ def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None
     again = run_protocol(
         "cross-scenario", cache, out, seeds=(0, 1), training=training, log=lambda _: None
     )
-    assert again["results"] == payload["results"]
+    # (NaN-aware: the baselines' density columns are NaN)
+    assert json.dumps(again["results"], sort_keys=True) == json.dumps(
+        payload["results"], sort_keys=True
+    )
     other = TrainingSettings(hidden_size=16, max_minutes=None, spatial_steps=7, trajectory_steps=3)
     with pytest.raises(GnevaError, match="other settings"):
         run_protocol("cross-scenario", cache, out, seeds=(0,), training=other, log=lambda _: None)
