@@ -879,6 +879,26 @@ def refit_trajectory_steps(
 
 #: The run file that records what each stage ran (JSON): steps, warm-up, epochs, wall times.
 SCHEDULE_NAME = "schedule.json"
+#: Keys of each stage's entry copied into config.json's ``effective_schedule`` section.
+EFFECTIVE_KEYS = ("mode", "planned_steps", "steps", "warmup_steps", "epochs", "epochs_started")
+
+
+def _record_effective_schedule(out: Path, schedule: dict[str, dict[str, Any]]) -> None:
+    """Write what each stage really ran into ``RUN/config.json`` (``effective_schedule``).
+
+    The ``train`` section keeps the configured values (e.g. ``epochs: 36`` and
+    ``warmup_steps: 1000`` also when ``max_minutes`` or equal steps replaced them); this
+    section says what was trained: steps per stage, the warm-up actually used, epochs run.
+    """
+    path = out / CONFIG_NAME
+    if not path.is_file():
+        return
+    config = json.loads(path.read_text())
+    config["effective_schedule"] = {
+        stage: {k: entry[k] for k in EFFECTIVE_KEYS if k in entry}
+        for stage, entry in schedule.items()
+    }
+    write_json_atomic(config, path)
 
 
 def _read_schedule(out: Path) -> dict[str, dict[str, Any]]:
@@ -1071,6 +1091,7 @@ class _StageRun:
         ctx.schedule = {**ctx.schedule, self.stage: entry}
         if ctx.info.is_main:
             write_json_atomic({"stages": ctx.schedule}, ctx.out / SCHEDULE_NAME)
+            _record_effective_schedule(ctx.out, ctx.schedule)
 
     def _stopped(self) -> bool:
         """Save and log a ``max_steps`` stop; returns False (the stage did not finish)."""

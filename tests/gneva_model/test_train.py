@@ -537,6 +537,12 @@ def test_schedule_records_steps_and_wall_time_per_stage(
         logged = [x for x in lines if x["event"] == "step" and x["stage"] == stage]
         assert logged[-1]["stage_step"] == n
         assert 0 < entry["train_s"] <= entry["wall_s"]
+    # config.json keeps the configured schedule and records the one that ran
+    config = json.loads((run / "config.json").read_text())
+    assert config["train"]["warmup_steps"] == 2
+    for stage, n in steps.items():
+        eff = config["effective_schedule"][stage]
+        assert eff["steps"] == n and eff["warmup_steps"] == 1 and eff["mode"] == mode
 
 
 def test_schedule_of_a_budget_run(tmp_path: Path) -> None:
