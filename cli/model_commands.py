@@ -134,6 +134,28 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
     ConfigOverride(
         "--hidden-size", "model", "hidden_size", click.IntRange(min=2), "Model width F [128]."
     ),
+    ConfigOverride(
+        "--num-components",
+        "model",
+        "num_components",
+        click.IntRange(min=1),
+        "Mixture components C (GNeVA) / goals K regressed (comparator) [6].",
+    ),
+    ConfigOverride(
+        "--kl-weight",
+        "model",
+        "kl_weight",
+        click.FloatRange(min=0),
+        "GNeVA density option: weight λ of the Normal-Wishart KL in the ELBO [1 = the paper].",
+    ),
+    ConfigOverride(
+        "--assignment",
+        "model",
+        "assignment",
+        click.Choice(["elbo", "nearest"]),
+        "GNeVA density option: q(z) in training, elbo (the paper) or nearest (one-hot on the "
+        "closest component mean) [elbo].",
+    ),
 )
 _OVERRIDES = {o.param: o for o in CONFIG_OVERRIDES}
 
@@ -214,7 +236,16 @@ def _print_config(ctx: click.Context, _param: click.Parameter, value: bool) -> N
     unset(
         "--max-steps", click.IntRange(min=0), "Stop after N optimiser steps in total (resumable)."
     ),
-    *_override_options("max_minutes", "spatial_steps", "trajectory_steps", "head", "hidden_size"),
+    *_override_options(
+        "max_minutes",
+        "spatial_steps",
+        "trajectory_steps",
+        "head",
+        "hidden_size",
+        "num_components",
+        "kl_weight",
+        "assignment",
+    ),
     click.option(
         "--allow-eval-rows",
         is_flag=True,

@@ -108,6 +108,8 @@ class GoalSampling:
 
 #: The goal heads a model config can name (``GnevaConfig.head``).
 HEADS = ("gneva", "regression")
+#: How q(z) is chosen in GNeVA's training (:func:`gneva_model.distributions.assignment_log_q`).
+ASSIGNMENTS = ("elbo", "nearest")
 
 
 @dataclass
@@ -137,6 +139,11 @@ class GnevaConfig(_ConfigSection):
         head: The goal head: ``gneva`` (the variational Normal-Wishart mixture) or
             ``regression`` (the point-estimate comparator: ``num_components`` regressed goals
             with confidences, winner-takes-all; :class:`gneva_model.model.GoalRegressor`).
+        kl_weight: λ, weight of the Normal-Wishart KL in the stage-1 objective (GNeVA head only;
+            1 = the paper's ELBO; docs/design.md "Goal heads", "Density options").
+        assignment: q(z) in training: ``elbo`` (the paper's optimal responsibilities) or
+            ``nearest`` (one-hot on the component mean closest to the goal; see
+            :func:`gneva_model.distributions.assignment_log_q`).
     """
 
     num_components: int = 6
@@ -156,6 +163,8 @@ class GnevaConfig(_ConfigSection):
     eps: float = 1e-4
     prior_beta0_init: float = 1e-3
     head: str = "gneva"
+    kl_weight: float = 1.0
+    assignment: str = "elbo"
 
     SECTION: ClassVar[str] = "model"
 
@@ -196,6 +205,12 @@ class GnevaConfig(_ConfigSection):
             raise ConfigError(f"model config: eps must be > 0, found {self.eps}")
         if self.head not in HEADS:
             raise ConfigError(f"model config: head must be one of {HEADS}, found {self.head!r}")
+        if not self.kl_weight >= 0:
+            raise ConfigError(f"model config: kl_weight must be >= 0, found {self.kl_weight}")
+        if self.assignment not in ASSIGNMENTS:
+            raise ConfigError(
+                f"model config: assignment must be one of {ASSIGNMENTS}, found {self.assignment!r}"
+            )
         return self
 
 

@@ -21,6 +21,8 @@ from typing import Protocol
 import torch
 from torch import Tensor
 
+from gneva_model.config import ASSIGNMENTS
+
 #: Dimension of the goal space (x, y).
 D = 2
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -239,11 +241,37 @@ class ElboTerms:
     kl_z: Tensor
 
 
-def elbo_terms(goal: Tensor, out: SpatialParams, prior: PriorParams) -> ElboTerms:
-    """ELBO of goal (B, 2) (target frame, metres) under the posterior ``out`` and the prior."""
+def assignment_log_q(
+    goal: Tensor, out: SpatialParams, log_pi: Tensor, e_log_n: Tensor, assignment: str
+) -> Tensor:
+    """Log q(z) (B, C) for one of :data:`ASSIGNMENTS`.
+
+    ``elbo`` (the paper): the optimal q(z) ∝ π_c exp(E[ln N_c]). ``nearest``: q(z) is one-hot on
+    the component whose posterior mean η_c is closest to the goal (winner-takes-all, as the
+    regression comparator assigns its goals). Any q(z) gives a valid lower bound on ln p(g); the
+    ``nearest`` one is looser but gives every component the goals nearest to it, so components
+    cannot be left at the prior by a component that happens to be broader.
+    """
+    if assignment == "elbo":
+        return torch.log_softmax(log_pi + e_log_n, dim=-1)
+    if assignment == "nearest":
+        dist = (out.eta - goal.unsqueeze(-2)).pow(2).sum(-1)  # (B, C)
+        hard = torch.nn.functional.one_hot(dist.argmin(-1), dist.shape[-1]).to(goal.dtype)
+        # log of a one-hot: 0 on the winner, a large negative (not −inf: 0·(−inf) is NaN) elsewhere
+        return torch.log(hard.clamp_min(torch.finfo(goal.dtype).tiny))
+    raise ValueError(f"unknown assignment {assignment!r}; expected one of {ASSIGNMENTS}")
+
+
+def elbo_terms(
+    goal: Tensor, out: SpatialParams, prior: PriorParams, assignment: str = "elbo"
+) -> ElboTerms:
+    """ELBO of goal (B, 2) (target frame, metres) under the posterior ``out`` and the prior.
+
+    ``assignment`` picks q(z) (:func:`assignment_log_q`); the default is the paper's.
+    """
     e_log_n = expected_log_gaussian(goal, out.eta, out.beta, out.V_tril, out.nu)
     log_pi = prior.log_pi
-    log_q = torch.log_softmax(log_pi + e_log_n, dim=-1)
+    log_q = assignment_log_q(goal, out, log_pi, e_log_n, assignment)
     resp = log_q.exp()
     expected_ll = (resp * e_log_n).sum(-1)
     kl_nw = kl_normal_wishart(
@@ -260,9 +288,15 @@ def elbo_terms(goal: Tensor, out: SpatialParams, prior: PriorParams) -> ElboTerm
 
 
 def spatial_loss(
-    goal: Tensor, out: SpatialParams, prior: PriorParams, valid: Tensor | None = None
+    goal: Tensor,
+    out: SpatialParams,
+    prior: PriorParams,
+    valid: Tensor | None = None,
+    *,
+    kl_weight: float = 1.0,
+    assignment: str = "elbo",
 ) -> tuple[Tensor, dict[str, float]]:
-    """Loss = −ELBO + CE(q(z) detached, z-proxy p̃(z | x, s)), averaged over valid samples.
+    """Loss = −(E[ln p] − λ KL_NW − KL_z) + CE(q(z) detached, z-proxy p̃(z | x, s)), averaged over valid samples.
 
     Args:
         goal: (B, 2) ground-truth goal, target frame, metres.
@@ -270,16 +304,21 @@ def spatial_loss(
         prior: The Normal-Wishart prior.
         valid: (B,) bool, samples that have a goal (None: all). With no valid sample the loss is
             a zero that still depends on the parameters (so ``backward`` works).
+        kl_weight: λ, weight of the Normal-Wishart KL (1: the paper's ELBO; < 1 lets a scene
+            move several components away from the shared prior; docs/design.md "Goal heads").
+        assignment: How q(z) is chosen (:func:`assignment_log_q`; ``elbo``: the paper's).
 
     Returns:
-        (scalar loss, floats for logging: loss, elbo, expected_ll, kl_nw, kl_z, ce_z).
+        (scalar loss, floats for logging: loss, elbo, expected_ll, kl_nw, kl_z, ce_z). ``elbo``
+        is the unweighted ELBO whatever ``kl_weight`` is.
     """
     if valid is not None:
         # zero the goals of invalid samples first: NaN padding would poison the gradients
         goal = torch.where(valid.unsqueeze(-1), goal, torch.zeros_like(goal))
-    terms = elbo_terms(goal, out, prior)
+    terms = elbo_terms(goal, out, prior, assignment)
     ce = -(terms.resp.detach() * torch.log_softmax(out.z_logits, dim=-1)).sum(-1)
-    per_sample = -terms.elbo + ce
+    objective = terms.expected_ll - kl_weight * terms.kl_nw - terms.kl_z
+    per_sample = -objective + ce
     if valid is None:
         valid = torch.ones_like(per_sample, dtype=torch.bool)
     w = valid.to(per_sample.dtype)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -270,7 +271,12 @@ def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
         return regression_loss  # type: ignore[return-value]
     from gneva_model.distributions import spatial_loss
 
-    return spatial_loss  # type: ignore[return-value]
+    cfg = getattr(model, "config", None)
+    if cfg is None or (cfg.kl_weight == 1.0 and cfg.assignment == "elbo"):
+        return spatial_loss  # type: ignore[return-value]
+    return functools.partial(  # type: ignore[return-value]
+        spatial_loss, kl_weight=cfg.kl_weight, assignment=cfg.assignment
+    )
 
 
 def spatial_objective(
