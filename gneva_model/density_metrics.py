@@ -15,6 +15,15 @@ Definitions (docs/design.md "Density metrics"); p is a goal density (the posteri
   |R_α| = E_p[1{p(X) ≥ t_α} / p(X)], from a second, independent set of N draws.
 - **Road mass**: P_p(road) = E_p[1{X on the road}] from that second set; **roadGoalsK**: the
   fraction of a model's valid K goals on the road; **roadGT**: 1{g_gt on the road}.
+- **modes2**: 1 if the mixture has at least two *separated modes* of at least
+  :data:`MODE_MIN_MASS` each: components are grouped greedily by weight (a component joins the
+  heaviest group whose first mean is within :data:`MODE_SEPARATION_M`, else starts a group) and a
+  group's mass is its components' summed weight. **options2** (the reference, every model): 1 if
+  the scene's lanes offer at least two separated places at the truth's distance d = ‖g_gt‖: the
+  lane-centreline points (resampled every :data:`OPTION_STEP_M`) with | ‖p‖ − d | ≤
+  max(:data:`OPTION_RING_MIN_M`, :data:`OPTION_RING_SHARE` · d), ahead of the car (x > 0) and on a
+  lane that runs away from it (tangent · p > 0), linked into groups by
+  :data:`MODE_SEPARATION_M`; only scenes with d ≥ :data:`OPTION_MIN_DISTANCE_M` can offer two.
 
 The road (:func:`road_regions`) is rebuilt from the batch's map polylines: the lane polygons
 where the map has them (a lane centreline followed by its left and right borders, all with
@@ -26,6 +35,7 @@ by :data:`CENTERLINE_ROAD_DISTANCE_M`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -53,6 +63,17 @@ CENTERLINE_ROAD_DISTANCE_M = 2.0
 CENTERLINE_LANE_HALF_WIDTH_M = DEFAULT_LANE_WIDTH_M / 2.0
 #: Monte-Carlo draws per sample (each of the two sets) of :func:`density_per_sample`.
 DEFAULT_DENSITY_DRAWS = 2000
+#: modes2 / options2: two places are separate modes / options when at least this far apart (m).
+MODE_SEPARATION_M = 4.0
+#: modes2: a mode counts when its mixture weight is at least this.
+MODE_MIN_MASS = 0.1
+#: options2: resampling step of the lane centrelines (m).
+OPTION_STEP_M = 1.0
+#: options2: half-width of the ring at the truth's distance: max(min, share · d) (m).
+OPTION_RING_MIN_M = 2.0
+OPTION_RING_SHARE = 0.15
+#: options2: a truth closer than this (m; a car that barely moves) offers one option.
+OPTION_MIN_DISTANCE_M = 5.0
 
 _IS_LANE = MAP_ATTR_NAMES.index("is_lane")
 _CENTERLINE_CODES = frozenset(
@@ -79,6 +100,8 @@ AREA_MEAN = "area80_mean"
 ROAD_MASS = "roadMass"
 ROAD_GOALS = "roadGoals{k}"
 ROAD_GT = "roadGT"
+MODES2 = "modes2"
+OPTIONS2 = "options2"
 
 
 class RoadKind(StrEnum):
@@ -97,10 +120,12 @@ class RoadRegion:
         geoms: (G,) shapely polygons whose union is the road.
         kind: LANE_POLYGONS when any lane polygon was found, CENTERLINE_BUFFER when only
             buffered centrelines, NONE when the crop has no lane (the road tests give NaN).
+        centerlines: The lane centrelines [(n, 2) in driving order] (for ``options2``).
     """
 
     geoms: np.ndarray
     kind: RoadKind
+    centerlines: list[np.ndarray] = dataclasses.field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._tree = shapely.STRtree(self.geoms) if len(self.geoms) else None
@@ -158,6 +183,7 @@ def road_region(polylines: Sequence[tuple[np.ndarray, int, bool]]) -> RoadRegion
     geoms: list[Any] = []
     polygons = 0
     i, n = 0, len(polylines)
+    centerlines = [xy for xy, t, _ in polylines if t in _CENTERLINE_CODES and len(xy) >= 2]
     while i < n:
         xy, t, lane = polylines[i]
         if t in _CENTERLINE_CODES:
@@ -185,7 +211,86 @@ def road_region(polylines: Sequence[tuple[np.ndarray, int, bool]]) -> RoadRegion
     arr = np.empty(len(geoms), dtype=object)
     for g_i, g in enumerate(geoms):
         arr[g_i] = g
-    return RoadRegion(arr, kind)
+    return RoadRegion(arr, kind, centerlines)
+
+
+# --------------------------------------------------------------------------- modes and options
+def _link_groups(xy: np.ndarray, distance_m: float) -> int:
+    """Number of single-linkage groups of the points (N, 2) at ``distance_m``."""
+    n = len(xy)
+    if n == 0:
+        return 0
+    near = np.linalg.norm(xy[:, None] - xy[None], axis=-1) <= distance_m
+    label = np.arange(n)
+    while True:  # propagate the smallest label through the links until nothing changes
+        new = np.where(near, label[None], n).min(1)
+        if np.array_equal(new, label):
+            return len(np.unique(label))
+        label = new
+
+
+def _resample(xy: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``step_m`` along a polyline (n, 2) and the unit tangent at each."""
+    seg = np.diff(xy, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    keep = length > 1e-9
+    if not keep.any():
+        return np.empty((0, 2)), np.empty((0, 2))
+    seg, length, start = seg[keep], length[keep], xy[:-1][keep]
+    cum = np.concatenate([[0.0], np.cumsum(length)])
+    s = np.arange(0.0, cum[-1], step_m)
+    j = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    frac = (s - cum[j]) / length[j]
+    tangent = seg[j] / length[j, None]
+    return start[j] + frac[:, None] * seg[j], tangent
+
+
+def lane_options(centerlines: Sequence[np.ndarray], goal_xy: np.ndarray) -> int:
+    """Separated lane places at the truth's distance (module doc, ``options2``); target frame."""
+    d = float(np.linalg.norm(goal_xy))
+    if not np.isfinite(d) or d < OPTION_MIN_DISTANCE_M:
+        return 1
+    ring = max(OPTION_RING_MIN_M, OPTION_RING_SHARE * d)
+    kept = []
+    for line in centerlines:
+        pts, tangent = _resample(np.asarray(line, np.float64), OPTION_STEP_M)
+        r = np.linalg.norm(pts, axis=1)
+        ok = (np.abs(r - d) <= ring) & (pts[:, 0] > 0) & ((tangent * pts).sum(1) > 0)
+        kept.append(pts[ok])
+    pts = np.concatenate(kept) if kept else np.empty((0, 2))
+    return _link_groups(pts, MODE_SEPARATION_M)
+
+
+def mixture_modes(
+    weights: np.ndarray,
+    means: np.ndarray,
+    separation_m: float = MODE_SEPARATION_M,
+    min_mass: float = MODE_MIN_MASS,
+) -> np.ndarray:
+    """(B,) number of separated modes of mass ≥ ``min_mass`` (module doc, ``modes2``).
+
+    Args:
+        weights: (B, C) mixture weights.
+        means: (B, C, 2) component means (target frame, m).
+        separation_m: Components closer than this to a group's first mean join that group.
+        min_mass: A group counts when its summed weight is at least this.
+    """
+    w = np.asarray(weights, np.float64)
+    mu = np.asarray(means, np.float64)
+    out = np.zeros(w.shape[0], np.int64)
+    for b in range(w.shape[0]):
+        heads: list[np.ndarray] = []
+        mass: list[float] = []
+        for c in np.argsort(-w[b], kind="stable"):
+            for g, h in enumerate(heads):
+                if np.linalg.norm(mu[b, c] - h) < separation_m:
+                    mass[g] += w[b, c]
+                    break
+            else:
+                heads.append(mu[b, c])
+                mass.append(w[b, c])
+        out[b] = int(np.sum(np.asarray(mass) >= min_mass))
+    return out
 
 
 def road_regions(batch: BatchLike) -> list[RoadRegion]:
@@ -320,14 +425,24 @@ def density_per_sample(
     for i, r in enumerate(roads):
         if gvalid[i].any():
             road_goals[i] = float(np.mean(r.contains(goals[i][gvalid[i]])))
+    goal_np = _np(goal).astype(np.float64)
+    options = np.array(
+        [lane_options(r.centerlines, g) >= 2 for r, g in zip(roads, goal_np)], np.float64
+    )
     res: dict[str, np.ndarray] = {
         ROAD_GT: np.where(has_np, gt_road, np.nan),
         ROAD_GOALS.format(k=k): road_goals,
+        OPTIONS2: np.where(has_np, options, np.nan),
     }
     mixture = getattr(out, "mixture", None)
     if mixture is None:
-        res.update({n: nan.copy() for n in (*COVERAGE_NAMES, GT_LEVEL, AREA_MEAN, ROAD_MASS)})
+        res.update(
+            {n: nan.copy() for n in (*COVERAGE_NAMES, GT_LEVEL, AREA_MEAN, ROAD_MASS, MODES2)}
+        )
         return res
+    res[MODES2] = (mixture_modes(_np(mixture.log_weights.exp()), _np(mixture.loc)) >= 2).astype(
+        np.float64
+    )
     stats = density_stats(mixture, goal.to(mixture.loc.device), num_draws=num_draws, seed=seed)
     covered = _np(stats.covered).astype(np.float64)
     for j, name in enumerate(COVERAGE_NAMES):
@@ -366,7 +481,17 @@ def group_statistic(
 
 def wants_density(names: Sequence[str]) -> bool:
     """Whether any density column (incl. the road tests) is among the metric ``names``."""
-    dens = {*COVERAGE_NAMES, CAL_ERR, GT_LEVEL, AREA_MEDIAN, AREA_MEAN, ROAD_MASS, ROAD_GT}
+    dens = {
+        *COVERAGE_NAMES,
+        CAL_ERR,
+        GT_LEVEL,
+        AREA_MEDIAN,
+        AREA_MEAN,
+        ROAD_MASS,
+        ROAD_GT,
+        MODES2,
+        OPTIONS2,
+    }
     return any(n in dens or n.startswith("roadGoals") for n in names)
 
 

@@ -47,6 +47,8 @@ METRIC_TEMPLATES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("roadMass", ("density", "all", "protocol")),
     ("roadGoals{k}", ("density", "all", "protocol")),
     ("roadGT", ("density", "all", "protocol")),
+    ("modes2", ("density", "all", "protocol")),
+    ("options2", ("density", "all", "protocol")),
 )
 #: Names of the column sets offered by ``gneva eval --metrics``.
 METRIC_SET_NAMES = ("interaction", "argoverse", "density", "all")
