@@ -341,3 +341,41 @@ def test_calibration_changes_the_reported_density_not_the_goals() -> None:
     torch.testing.assert_close(tight.trajectories, paper.trajectories)
     assert not torch.allclose(tight.goal_nll, paper.goal_nll)  # the reported density changed
     assert not torch.allclose(moved.goals, paper.goals)
+
+
+# --------------------------------------------------------------------------- modes and options
+@pytest.mark.parametrize(
+    ("weights", "means", "expected"),
+    [
+        ([0.5, 0.5], [(20.0, 5.0), (20.0, -5.0)], 2),  # two exits 10 m apart
+        ([0.95, 0.05], [(20.0, 5.0), (20.0, -5.0)], 1),  # the second carries < 10 %
+        ([0.5, 0.5], [(20.0, 1.0), (20.0, -1.0)], 1),  # 2 m apart: one mode
+        ([0.06, 0.06, 0.88], [(0.0, 8.0), (0.0, 8.5), (20.0, 0.0)], 2),  # 6 % + 6 % = one mode
+        ([0.3, 0.3, 0.4], [(10.0, 0.0), (0.0, 10.0), (-10.0, 0.0)], 3),
+    ],
+    ids=["two-exits", "light-second", "too-close", "merged-light", "three"],
+)
+def test_mixture_modes(
+    weights: list[float], means: list[tuple[float, float]], expected: int
+) -> None:
+    got = dm.mixture_modes(np.array([weights]), np.array([means]))
+    assert got.tolist() == [expected]
+
+
+def _line(a: tuple[float, float], b: tuple[float, float], n: int = 30) -> np.ndarray:
+    return np.linspace(a, b, n)
+
+
+@pytest.mark.parametrize(
+    ("lines", "goal", "expected"),
+    [
+        ([_line((0, 0), (40, 0))], (20.0, 0.0), 1),  # a straight road
+        ([_line((0, 0), (40, 0)), _line((0, 0), (0, 40))], (20.0, 0.0), 1),  # side road: x = 0
+        ([_line((0, 0), (30, 15)), _line((0, 0), (30, -15))], (20.0, 10.0), 2),  # a fork
+        ([_line((40, 6), (0, 6)), _line((0, 0), (40, 0))], (20.0, 0.0), 1),  # oncoming lane
+        ([_line((0, 0), (30, 15)), _line((0, 0), (30, -15))], (2.0, 0.0), 1),  # barely moves
+    ],
+    ids=["straight", "side-road-behind-the-line", "fork", "oncoming", "slow"],
+)
+def test_lane_options(lines: list[np.ndarray], goal: tuple[float, float], expected: int) -> None:
+    assert dm.lane_options(lines, np.array(goal)) == expected

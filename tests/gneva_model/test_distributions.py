@@ -455,3 +455,47 @@ def test_kl_normal_wishart_near_the_prior_matches_monte_carlo(case: int) -> None
     assert abs(mean - analytic) < 4 * se, f"MC {mean:.5f} ± {se:.5f} vs analytic {analytic:.5f}"
     psi_term = 0.5 * float(q.nu - p0.nu) * float(torch.digamma(0.5 * q.nu - 0.5))
     assert abs(psi_term) > 10 * se, (psi_term, se)  # the test can tell ψ₂ from ψ₁
+
+
+# --------------------------------------------------------------------------- density options
+def test_nearest_assignment_is_one_hot_on_the_closest_mean() -> None:
+    params = random_batch(7, b=6, c=4)
+    out = FakeOut(**params)
+    goal = torch.randn(6, 2, dtype=F64) * 4
+    t = dist.elbo_terms(goal, out, fake_prior(4), assignment="nearest")
+    closest = (params["eta"] - goal[:, None]).norm(dim=-1).argmin(-1)
+    assert torch.equal(t.resp.argmax(-1), closest)
+    assert torch.allclose(t.resp.sum(-1), torch.ones(6, dtype=F64))
+    assert float(t.resp.max(-1).values.min()) == pytest.approx(1.0)
+    # the expected log-likelihood is the closest component's alone
+    e = dist.expected_log_gaussian(goal, out.eta, out.beta, out.V_tril, out.nu)
+    assert torch.allclose(t.expected_ll, e.gather(1, closest[:, None])[:, 0])
+    assert torch.isfinite(t.kl_z).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nearest_assignment_is_a_looser_lower_bound(seed: int) -> None:
+    out = FakeOut(**random_batch(seed, b=8, c=5))
+    goal = torch.randn(8, 2, dtype=F64) * 3
+    prior = fake_prior(5)
+    best = dist.elbo_terms(goal, out, prior, assignment="elbo").elbo
+    near = dist.elbo_terms(goal, out, prior, assignment="nearest").elbo
+    assert bool((near <= best + 1e-9).all())
+
+
+def test_kl_weight_scales_only_the_normal_wishart_term() -> None:
+    out = FakeOut(**random_batch(3))
+    goal = torch.randn(4, 2, dtype=F64)
+    prior = fake_prior()
+    full, logs_full = dist.spatial_loss(goal, out, prior)
+    weighted, logs_w = dist.spatial_loss(goal, out, prior, kl_weight=0.25)
+    # loss = −E[ln p] + λ KL_NW + KL_z + CE: λ from 1 to ¼ removes ¾ of the mean KL_NW
+    assert float(full - weighted) == pytest.approx(0.75 * logs_full["kl_nw"], rel=1e-9)
+    assert logs_w["elbo"] == pytest.approx(logs_full["elbo"])  # the logged ELBO is unweighted
+
+
+def test_unknown_assignment_is_refused() -> None:
+    with pytest.raises(ValueError, match="unknown assignment 'closest'"):
+        dist.elbo_terms(
+            torch.zeros(4, 2, dtype=F64), FakeOut(**random_batch(0)), fake_prior(), "closest"
+        )

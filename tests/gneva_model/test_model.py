@@ -288,3 +288,36 @@ def test_regression_loss_reaches_zero_at_the_truth() -> None:
     logits[0, 2] = logits[1, 5] = 30.0
     loss, logs = regression_loss(goal, RegressionOutput(goals, logits, torch.zeros(2, 4)))
     assert loss.item() == pytest.approx(0.0, abs=1e-6) and logs["min_fde_m"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("kl_weight", -0.1, "kl_weight must be >= 0"),
+        ("assignment", "closest", "assignment must be one of"),
+    ],
+    ids=["negative-kl-weight", "unknown-assignment"],
+)
+def test_density_options_are_validated(field: str, value: object, message: str) -> None:
+    from gneva_model.config import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        GnevaConfig(**{field: value}).validate()
+
+
+def test_training_uses_the_configured_density_options() -> None:
+    from gneva_model.model import build_model
+    from gneva_model.train import spatial_objective
+
+    cfg = GnevaConfig.from_dict({**SMALL.to_dict(), "kl_weight": 0.3, "assignment": "nearest"})
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    batch = _batch(1, 8)
+    goal, has = goal_from_future(batch)
+    loss, _ = spatial_objective(model, batch, goal, has)
+    expected, _ = spatial_loss(
+        goal, model(batch), model.prior, has, kl_weight=0.3, assignment="nearest"
+    )
+    paper, _ = spatial_loss(goal, model(batch), model.prior, has)
+    assert torch.isclose(loss, expected)
+    assert not torch.isclose(loss, paper)
