@@ -101,7 +101,10 @@ def _print_errors(report: Any, strict: bool) -> None:
     help="Raw dataset format.",
 )
 @click.option(
-    "--raw", "raw", type=click.Path(path_type=Path), help="Raw root folder (see datasets.md)."
+    "--raw",
+    "raw",
+    type=click.Path(path_type=Path),
+    help="Raw root folder (see docs/datasets/README.md).",
 )
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True, help="Cache folder.")
 @shown("--splits", default="train,val,test", help="Splits to read.")

@@ -1,7 +1,7 @@
 """Categories used across gneva, as str enums with stable integer codes.
 
 Arrays (Sample fields, cache payloads, batches) store the integer ``code`` of a
-member; the mapping is fixed here and documented in datasets.md. Never rely on
+member; the mapping is fixed here and documented in docs/datasets/README.md. Never rely on
 list positions of ``list(Enum)``: use :meth:`CodedEnum.code` / :meth:`from_code`.
 """
 

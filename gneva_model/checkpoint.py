@@ -1,6 +1,6 @@
 """Run directories and checkpoints.
 
-Layout (``MODEL_API.md``)::
+Layout (docs/design.md "Architecture and data flow")::
 
     RUN/config.json                 {"model": GnevaConfig dict, "train": TrainConfig dict,
                                      "data": {"cache", "split", "val_split", "history_steps"}}

@@ -29,7 +29,7 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 
 class SpatialParams(Protocol):
-    """Anything with the attributes of ``gneva_model.model.SpatialOutput`` (see MODEL_API.md)."""
+    """Anything with the attributes of ``gneva_model.model.SpatialOutput`` (docs/design.md "Goal heads")."""
 
     @property
     def eta(self) -> Tensor:

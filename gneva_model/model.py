@@ -28,9 +28,6 @@ AGENT_VECTOR_DIM = 10
 MAP_VECTOR_DIM = 4
 #: Scale of the step-index feature: step offset from the last history step / 10.
 STEP_SCALE = 10.0
-#: Initial β0 = softplus(raw) ≈ 0.1: a weak prior on the component means, so the posterior
-#: means start close to the data (β0 is learned; the ELBO shrinks η_c towards η0 by
-#: β0 / (β0 + 1) for a single observed goal).
 
 
 def cholesky_2x2(diag_raw: Tensor, off: Tensor, eps: float) -> Tensor:

@@ -679,7 +679,7 @@ def prep(
 
     Args:
         dataset: ``interaction``, ``argoverse`` or ``argoverse1``.
-        raw: Raw root folder, laid out as the adapter expects (see datasets.md).
+        raw: Raw root folder, laid out as the adapter expects (see docs/datasets/README.md).
         out: Cache folder (created if needed).
         options: How to prepare (default :class:`PrepOptions`).
         **overrides: :class:`PrepOptions` fields that replace those of ``options``
