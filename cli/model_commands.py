@@ -14,6 +14,7 @@ from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, options, shown, unse
 
 from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
+from gneva_model.heads import DEFAULT_HEAD, HEAD_NAMES, heads_help
 
 CONFIG_SECTIONS = ("model", "train")
 #: A config file section that is read and ignored: the meanings ``--print-config`` writes.
@@ -127,9 +128,8 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         "--head",
         "model",
         "head",
-        click.Choice(["gneva", "regression"]),
-        "Goal head: gneva (variational mixture) or regression (the point-estimate "
-        "comparator) [gneva].",
+        click.Choice(list(HEAD_NAMES)),
+        f"Goal head: {heads_help()} [{DEFAULT_HEAD}].",
     ),
     ConfigOverride(
         "--hidden-size", "model", "hidden_size", click.IntRange(min=2), "Model width F [128]."
@@ -327,7 +327,7 @@ def train_cmd(
     ),
     shown(
         "--heads",
-        default="gneva,regression",
+        default=",".join(HEAD_NAMES),
         help="Comma-separated goal heads to train per training set.",
     ),
     shown(
@@ -412,7 +412,7 @@ def protocol_cmd(
     from gneva_model.protocols import TrainingSettings, run_protocol
 
     head_list = [h.strip() for h in heads.split(",") if h.strip()]
-    bad = sorted(set(head_list) - {"gneva", "regression"})
+    bad = sorted(set(head_list) - set(HEAD_NAMES))
     if bad or not head_list:
         raise click.BadParameter(f"unknown head(s) {bad or heads!r}", param_hint="--heads")
     try:

@@ -15,6 +15,7 @@ from typing import Any, ClassVar, Self
 from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
 from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType
+from gneva_model.heads import HEAD_NAMES
 from gneva_model.metrics import MATRIX_METRIC
 
 
@@ -106,8 +107,8 @@ class GoalSampling:
     iou: float = DEFAULT_NMS_IOU
 
 
-#: The goal heads a model config can name (``GnevaConfig.head``).
-HEADS = ("gneva", "regression")
+#: The goal heads a model config can name (``GnevaConfig.head``; the registry in heads.py).
+HEADS = HEAD_NAMES
 #: How q(z) is chosen in GNeVA's training (:func:`gneva_model.distributions.assignment_log_q`).
 ASSIGNMENTS = ("elbo", "nearest")
 

@@ -52,6 +52,7 @@ from gneva_data.maps.argoverse_xml import DEFAULT_LANE_WIDTH_M
 from gneva_data.maps.lanelet2 import between, ring_polygon
 from gneva_data.types import MAP_ATTR_NAMES, MapElementType
 from gneva_model.distributions import StudentTMixture
+from gneva_model.heads import head_of
 
 #: HDR levels α of the coverage columns.
 HDR_LEVELS: tuple[float, ...] = (0.5, 0.8, 0.95)
@@ -574,7 +575,7 @@ def fit_density_temperature(
             if not bool(has.any()):
                 continue
             out = model(batch)
-            if hasattr(out, "logits"):
+            if not head_of(model).has_density:
                 raise GnevaError("fit_density_temperature: the model has no goal density")
             keep = _np(has).astype(bool)
             for t in grid:

@@ -35,6 +35,7 @@ from gneva_model.density_metrics import (
     road_regions,
     wants_density,
 )
+from gneva_model.heads import head_of
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, METRIC_SET_NAMES, metric_names
 
 #: The goal sampling of every scoring path unless told otherwise (gneva's inference defaults).
@@ -59,8 +60,8 @@ def cv_k_name(k: int) -> str:
 
 
 def model_name(model: Any) -> str:
-    """Table name of a trained model: ``gneva`` or ``regression`` (from its head)."""
-    return str(getattr(model, "head_name", "") or GNEVA)
+    """Table name of a trained model: its head's name (``gneva`` or ``regression``)."""
+    return head_of(model).name
 
 
 def caption(k: int = 6) -> str:

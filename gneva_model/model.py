@@ -8,6 +8,7 @@ Inputs follow the batch layout of :mod:`gneva_data.batch` (target frame, metres)
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gneva_model.config import GnevaConfig
+from gneva_model.heads import SpatialLossFn, get_head
 from gneva_model.layers import MLP, AttentionStack, PolylineSubgraph
 
 D = 2
@@ -457,13 +459,14 @@ class GoalRegressor(GoalEncoder):
 
 
 def regression_loss(
-    goal: Tensor, out: RegressionOutput, prior: object = None, valid: Tensor | None = None
+    goal: Tensor, out: RegressionOutput, valid: Tensor | None = None
 ) -> tuple[Tensor, dict[str, float]]:
     """Winner-takes-all goal regression + confidence cross-entropy, mean over valid samples.
 
     For each sample the goal closest to the ground truth (k*) is regressed with a smooth-L1
     (Huber, δ = 1 m) loss summed over x, y, and the confidences are trained towards k* by
-    cross-entropy. ``prior`` is ignored (the signature matches ``spatial_loss``).
+    cross-entropy. :func:`regression_objective` adapts it to the training loop's loss
+    signature.
 
     Returns:
         (scalar loss, floats for logging: loss, reg, ce, min_fde_m).
@@ -489,13 +492,33 @@ def regression_loss(
     return loss, logs
 
 
-#: ``GnevaConfig.head`` → model class.
-HEADS: dict[str, type[GoalEncoder]] = {"gneva": GNeVA, "regression": GoalRegressor}
+def gneva_objective(config: GnevaConfig) -> SpatialLossFn:
+    """GNeVA's stage-1 loss (``HeadSpec.loss``): −ELBO + CE with the config's density options.
+
+    :func:`gneva_model.distributions.spatial_loss` itself for the paper's options
+    (``kl_weight = 1``, ``assignment = "elbo"``), else bound to ``config``'s.
+    """
+    from gneva_model.distributions import spatial_loss
+
+    if config.kl_weight == 1.0 and config.assignment == "elbo":
+        return spatial_loss
+    return functools.partial(spatial_loss, kl_weight=config.kl_weight, assignment=config.assignment)
+
+
+def regression_objective(config: GnevaConfig) -> SpatialLossFn:
+    """The comparator's stage-1 loss (``HeadSpec.loss``): :func:`regression_loss` (no prior)."""
+
+    def loss(
+        goal: Tensor, out: RegressionOutput, prior: object, valid: Tensor
+    ) -> tuple[Tensor, dict[str, float]]:
+        return regression_loss(goal, out, valid)
+
+    return loss
 
 
 def build_model(config: GnevaConfig | None = None) -> GNeVA | GoalRegressor:
-    """The model that ``config.head`` names (``gneva`` or ``regression``)."""
+    """The model that ``config.head`` names (its class from the head registry)."""
     cfg = (config or GnevaConfig()).validate()
-    model = HEADS[cfg.head](cfg)
+    model = get_head(cfg.head).model_class()(cfg)
     assert isinstance(model, GNeVA | GoalRegressor)
     return model

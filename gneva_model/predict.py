@@ -8,13 +8,14 @@ Frames: everything the model sees and returns is in the target frame (metres);
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import torch
 from torch import Tensor
 
 from gneva_model.distributions import SpatialParams, StudentTMixture, posterior_predictive
+from gneva_model.heads import head_of
 from gneva_model.sampling import (
     DEFAULT_NMS_IOU,
     DEFAULT_NMS_RADIUS_M,
@@ -70,10 +71,39 @@ class Prediction:
     mixture: StudentTMixture | None
 
 
-def _predict_regression(model: GoalModel, out: Any, k: int) -> Prediction:
-    """The K most confident regressed goals (softmax confidences renormalised over them)."""
+@dataclass(frozen=True)
+class PredictSettings:
+    """What a head's inference needs besides the model output (:func:`predict`'s arguments).
+
+    Attributes:
+        k: Goals K.
+        radius_m: NMS circle radius r, metres.
+        iou_threshold: NMS IoU threshold γ.
+        density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
+        density_dof: Replace every Student-t dof (None: the paper's).
+        calibrated_goals: NMS samples the goals from the calibrated density.
+        candidate_kwargs: Keyword arguments of :func:`gneva_model.sampling.candidate_goals`.
+    """
+
+    k: int = 6
+    radius_m: float = DEFAULT_NMS_RADIUS_M
+    iou_threshold: float = DEFAULT_NMS_IOU
+    density_temperature: float = 1.0
+    density_dof: float | None = None
+    calibrated_goals: bool = False
+    candidate_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+
+def predict_regression(
+    model: GoalModel, out: Any, batch: Mapping[str, Any], settings: PredictSettings
+) -> Prediction:
+    """The comparator's inference (``HeadSpec.predict``): its K most confident regressed goals.
+
+    The softmax confidences are renormalised over the K; no density (``goal_nll``, ``mixture``
+    None).
+    """
     conf = torch.softmax(out.logits, dim=-1)
-    k = min(k, conf.shape[-1])
+    k = min(settings.k, conf.shape[-1])
     top, order = conf.topk(k, dim=-1)
     goals = torch.gather(out.goals, 1, order.unsqueeze(-1).expand(-1, -1, 2))
     traj = model.trajectory(out.context, goals)
@@ -160,27 +190,49 @@ def predict(
     are tuned for it; docs/design.md "Density calibration"), so a calibration leaves the goals,
     trajectories and the goal-level metrics unchanged.
     """
+    settings = PredictSettings(
+        k=k,
+        radius_m=radius_m,
+        iou_threshold=iou_threshold,
+        density_temperature=density_temperature,
+        density_dof=density_dof,
+        calibrated_goals=calibrated_goals,
+        candidate_kwargs=candidate_kwargs,
+    )
     was_training = model.training
     model.train(False)
     try:
         out = model(batch)
-        if hasattr(out, "logits"):  # the point-estimate comparator: its K goals as they are
-            return _predict_regression(model, out, k)
-        mixture = posterior_predictive(
-            out, scale_temperature=density_temperature, dof_override=density_dof
-        )
-        paper = density_temperature == 1.0 and density_dof is None
-        goal_density = mixture if calibrated_goals or paper else posterior_predictive(out)
-        goals, conf, valid = select_goals(
-            goal_density, k=k, radius_m=radius_m, iou_threshold=iou_threshold, **candidate_kwargs
-        )
-        traj = model.trajectory(out.context, goals.to(out.context.dtype))
-        nll: Tensor | None = None
-        if "target_future_xy" in batch and bool(batch.get("has_future", torch.ones(1)).any()):
-            goal_xy, _, has = last_valid_future(batch)
-            nll = goal_nll(mixture, goal_xy, has)
+        return head_of(model).predictor()(model, out, batch, settings)
     finally:
         model.train(was_training)
+
+
+def predict_mixture(
+    model: GoalModel, out: SpatialWithContext, batch: Mapping[str, Any], settings: PredictSettings
+) -> Prediction:
+    """GNeVA's inference (``HeadSpec.predict``): posterior predictive → NMS → trajectories.
+
+    See :func:`predict` for the calibration settings; goalNLL where the batch has futures.
+    """
+    s = settings
+    mixture = posterior_predictive(
+        out, scale_temperature=s.density_temperature, dof_override=s.density_dof
+    )
+    paper = s.density_temperature == 1.0 and s.density_dof is None
+    goal_density = mixture if s.calibrated_goals or paper else posterior_predictive(out)
+    goals, conf, valid = select_goals(
+        goal_density,
+        k=s.k,
+        radius_m=s.radius_m,
+        iou_threshold=s.iou_threshold,
+        **s.candidate_kwargs,
+    )
+    traj = model.trajectory(out.context, goals.to(out.context.dtype))
+    nll: Tensor | None = None
+    if "target_future_xy" in batch and bool(batch.get("has_future", torch.ones(1)).any()):
+        goal_xy, _, has = last_valid_future(batch)
+        nll = goal_nll(mixture, goal_xy, has)
     return Prediction(
         goals=goals,
         goal_confidence=conf,

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from gneva_data.errors import ConfigError
+from gneva_model.heads import HEAD_NAMES
 from gneva_model.metrics import MATRIX_METRIC
 
 #: Colours of the two heads (GNeVA, comparator) and the K-variant baseline.
@@ -31,7 +32,7 @@ def read_results(out: Path) -> dict[str, Any]:
 
 
 def _row_head(row: str) -> str | None:
-    for head in ("gneva", "regression"):
+    for head in HEAD_NAMES:
         if row.endswith(f"__{head}"):
             return head
     return None
@@ -65,7 +66,7 @@ def plot_matrix(payload: dict[str, Any], path: Path, metric: str = MATRIX_METRIC
         x = 0.0
         ticks, labels = [], []
         for ts in train_sets:
-            for i, head in enumerate(("gneva", "regression")):
+            for i, head in enumerate(HEAD_NAMES):
                 row = f"{ts}__{head}"
                 if row not in rows:
                     continue

@@ -38,6 +38,7 @@ import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
+from gneva_model.heads import HEAD_NAMES, get_head
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
 from gneva_model.tuning import InferenceSettings
 
@@ -412,7 +413,7 @@ def run_protocol(
     cache: Path,
     out: Path,
     *,
-    heads: Sequence[str] = ("gneva", "regression"),
+    heads: Sequence[str] = HEAD_NAMES,
     seeds: Sequence[int] = (0,),
     training: TrainingSettings | None = None,
     parallel: int = 2,
@@ -624,7 +625,7 @@ def _run_settings(
     from gneva_model.evaluate import open_dataset
     from gneva_model.tuning import TuningResult, tune
 
-    has_density = rec.head == "gneva"
+    has_density = get_head(rec.head).has_density
     if fixed is not None:
         return (fixed if has_density else InferenceSettings(None, None)), None
     if ts.tune_split is None:
@@ -872,9 +873,7 @@ def _aggregate(
             for other in plan.train_sets:
                 if own is None or other is own:
                     continue
-                keys = [
-                    f"{t}__{h}" for t in (other.name, own.name) for h in ("gneva", "regression")
-                ]
+                keys = [f"{t}__{h}" for t in (other.name, own.name) for h in HEAD_NAMES]
                 if not all(k in rows for k in keys):
                     continue
                 frames = [rows[k].select("sample_id", MATRIX_METRIC) for k in keys]

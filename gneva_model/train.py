@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import hashlib
 import json
 import math
@@ -65,7 +64,8 @@ from gneva_model.checkpoint import (
     write_json_atomic,
 )
 from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.model import GNeVA, GoalRegressor, SpatialOutput, build_model, regression_loss
+from gneva_model.heads import SpatialLossFn, head_of
+from gneva_model.model import GNeVA, GoalRegressor, build_model
 from gneva_model.schedule import Horizon, build_scheduler, effective_warmup_steps
 from gneva_model.tensorboard import TensorBoardScalars  # no-op without the extra
 from gneva_model.train_log import TrainLog
@@ -128,9 +128,6 @@ def read_selection(run: Path) -> set[str] | None:
     if not path.is_file():
         return None
     return set(read_parquet_safely(path, columns=["sample_id"])["sample_id"].to_list())
-
-
-SpatialLossFn = Callable[[Tensor, SpatialOutput, Any, Tensor], tuple[Tensor, dict[str, float]]]
 
 
 class MapDataset(Protocol):
@@ -262,21 +259,13 @@ def trajectory_loss(
 
 
 def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
-    """The stage-1 loss of ``model``'s head.
+    """The stage-1 loss of ``model``'s head (``HeadSpec.loss`` of the head registry).
 
-    :func:`gneva_model.model.regression_loss` (the point-estimate comparator) for a
-    :class:`GoalRegressor`, else ``spatial_loss`` (GNeVA's −ELBO + CE).
+    GNeVA: ``spatial_loss`` (−ELBO + CE) with the model config's density options; the
+    point-estimate comparator: :func:`gneva_model.model.regression_loss`.
     """
-    if isinstance(model, GoalRegressor):
-        return regression_loss  # type: ignore[return-value]
-    from gneva_model.distributions import spatial_loss
-
     cfg = getattr(model, "config", None)
-    if cfg is None or (cfg.kl_weight == 1.0 and cfg.assignment == "elbo"):
-        return spatial_loss  # type: ignore[return-value]
-    return functools.partial(  # type: ignore[return-value]
-        spatial_loss, kl_weight=cfg.kl_weight, assignment=cfg.assignment
-    )
+    return head_of(model).loss_for(cfg if isinstance(cfg, GnevaConfig) else GnevaConfig())
 
 
 def spatial_objective(

@@ -266,14 +266,14 @@ def test_regression_head_shapes_and_wta_loss() -> None:
     out = model(batch)
     assert out.goals.shape == (5, 6, 2) and out.logits.shape == (5, 6)
     goal, has = goal_from_future(batch)
-    loss, logs = regression_loss(goal, out, None, has)
+    loss, logs = regression_loss(goal, out, has)
     # winner-takes-all: only the closest goal of each sample gets a regression gradient
     loss.backward()
     assert torch.isfinite(loss) and logs["min_fde_m"] >= 0
     best = (out.goals - goal[:, None]).norm(dim=-1).argmin(-1)
     goals = out.goals.detach().requires_grad_(True)
     out2 = type(out)(goals=goals, logits=out.logits.detach(), context=out.context.detach())
-    (grad,) = torch.autograd.grad(regression_loss(goal, out2, None, has)[0], goals)
+    (grad,) = torch.autograd.grad(regression_loss(goal, out2, has)[0], goals)
     nonzero = grad.abs().sum(-1) > 0  # (B, K)
     assert torch.equal(nonzero.float().argmax(-1), best) and (nonzero.sum(-1) <= 1).all()
 

@@ -1,0 +1,126 @@
+"""The goal-head registry: one :class:`HeadSpec` per ``GnevaConfig.head``.
+
+Everything that tells the heads apart reads this table: the config's validation
+(``config.HEADS``), :func:`gneva_model.model.build_model`, the stage-1 loss of training,
+inference (:func:`gneva_model.predict.predict`), the table names of ``gneva eval``, which
+columns a protocol scores and the CLI's ``--head`` / ``--heads`` choices. Adding a head is a
+new entry here plus the code it names (docs/extending.md "A new goal head").
+
+The module imports nothing of gneva_model at import time (``config.py`` imports it): the model
+class, loss builder and predict function are ``module:attribute`` targets, imported on first
+use, as the adapter registry ``gneva_data.sources.ADAPTERS`` does.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from gneva_data.errors import ConfigError
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+    from gneva_model.config import GnevaConfig
+    from gneva_model.model import GoalEncoder
+    from gneva_model.predict import Prediction, PredictSettings
+
+#: A stage-1 loss: (goal (B, 2), model output, prior or None, valid (B,)) → (loss, logs).
+SpatialLossFn = Callable[["Tensor", Any, Any, "Tensor"], "tuple[Tensor, dict[str, float]]"]
+#: A head's inference: (model, its output, batch, settings) → K goals and trajectories.
+PredictFn = Callable[[Any, Any, Any, "PredictSettings"], "Prediction"]
+
+
+def _load(target: str) -> Any:
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+@dataclass(frozen=True)
+class HeadSpec:
+    """One goal head in the registry.
+
+    Attributes:
+        name: ``GnevaConfig.head`` value, ``head_name`` of the model class and the model's
+            table name in ``gneva eval`` / protocol results.
+        summary: Few words for the CLI's ``--head`` help, e.g. ``variational mixture``.
+        model: ``module:Class`` of the model (a ``GoalEncoder`` taking a ``GnevaConfig``).
+        loss: ``module:function`` mapping a ``GnevaConfig`` to the stage-1 loss
+            (:data:`SpatialLossFn`); the builder reads the config's loss options.
+        predict: ``module:function`` of the head's inference (:data:`PredictFn`).
+        has_density: The head reports a goal density (``Prediction.mixture``, goalNLL, the
+            density metrics, density calibration and tuning); without one only goals,
+            confidences and trajectories are reported.
+    """
+
+    name: str
+    summary: str
+    model: str
+    loss: str
+    predict: str
+    has_density: bool
+
+    def model_class(self) -> type[GoalEncoder]:
+        """The model class."""
+        cls: type[GoalEncoder] = _load(self.model)
+        return cls
+
+    def loss_for(self, config: GnevaConfig) -> SpatialLossFn:
+        """The stage-1 loss of a model built from ``config``."""
+        build: Callable[[GnevaConfig], SpatialLossFn] = _load(self.loss)
+        return build(config)
+
+    def predictor(self) -> PredictFn:
+        """The head's inference function."""
+        fn: PredictFn = _load(self.predict)
+        return fn
+
+
+#: The head registry, the default first (docs/extending.md "A new goal head").
+HEAD_SPECS: tuple[HeadSpec, ...] = (
+    HeadSpec(
+        name="gneva",
+        summary="variational mixture",
+        model="gneva_model.model:GNeVA",
+        loss="gneva_model.model:gneva_objective",
+        predict="gneva_model.predict:predict_mixture",
+        has_density=True,
+    ),
+    HeadSpec(
+        name="regression",
+        summary="the point-estimate comparator",
+        model="gneva_model.model:GoalRegressor",
+        loss="gneva_model.model:regression_objective",
+        predict="gneva_model.predict:predict_regression",
+        has_density=False,
+    ),
+)
+#: The names a model config can give as ``head``, the default first.
+HEAD_NAMES: tuple[str, ...] = tuple(spec.name for spec in HEAD_SPECS)
+DEFAULT_HEAD = HEAD_NAMES[0]
+_BY_NAME = {spec.name: spec for spec in HEAD_SPECS}
+
+
+def get_head(name: str) -> HeadSpec:
+    """The spec of head ``name``.
+
+    Raises:
+        ConfigError: No such head.
+    """
+    try:
+        return _BY_NAME[name]
+    except KeyError:
+        raise ConfigError(f"unknown goal head {name!r}: one of {HEAD_NAMES}") from None
+
+
+def head_of(model: object) -> HeadSpec:
+    """The spec of a model's head (its ``head_name``; the default head for a model without one)."""
+    return get_head(str(getattr(model, "head_name", "") or DEFAULT_HEAD))
+
+
+def heads_help() -> str:
+    """``gneva (variational mixture) or regression (the point-estimate comparator)``."""
+    parts = [f"{s.name} ({s.summary})" for s in HEAD_SPECS]
+    return ", ".join(parts[:-1]) + " or " + parts[-1] if len(parts) > 1 else parts[0]
