@@ -48,7 +48,7 @@ def main() -> None:
     from gneva_model.viz import _density_grid, plot_sample, render_sample
 
     model, config = load_run(a.run)
-    ds = GnevaDataset(a.cache, a.split, history_steps=config["data"]["history_steps"])
+    ds = GnevaDataset(a.cache, a.split, history_steps=config.history_steps)
     sample = ds[a.index]
     by_time: dict[int, dict] = {}
     for _n, topic, t, msg in decode_foxglove_mcap(a.mcap):

@@ -43,7 +43,7 @@ def main() -> None:
     model, config = load_run(args.run)
     full = GnevaDataset(args.cache, split=args.split)
     ids = full.index["sample_id"].to_list()[:: args.every]
-    ds = GnevaDataset(args.cache, sample_ids=ids, history_steps=config["data"]["history_steps"])
+    ds = GnevaDataset(args.cache, sample_ids=ids, history_steps=config.history_steps)
     settings = list(
         itertools.product(
             (float(r) for r in args.radii.split(",")), (float(g) for g in args.ious.split(","))

@@ -6,7 +6,7 @@ import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 from gneva_cli.errors import reports_errors
@@ -24,6 +24,9 @@ from gneva_model.config import (
     EvalOptions,
 )
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES
+
+if TYPE_CHECKING:
+    from gneva_model.run_config import RunConfig
 
 SUBMISSION_FUTURE_STEPS = 30  # INTERACTION / Argoverse 1: 3 s at 10 Hz
 
@@ -218,7 +221,7 @@ def _eval_matrix(opts: EvalOptions) -> None:
     _emit(opts, md, to_json)
 
 
-def _load_model(opts: EvalOptions) -> tuple[Any, dict[str, Any] | None, set[str] | None]:
+def _load_model(opts: EvalOptions) -> tuple[Any, RunConfig | None, set[str] | None]:
     """(model, its run config, the sample ids it was trained on); all None with --baselines-only."""
     if opts.baselines_only:
         return None, None, None

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import click
 import polars as pl
 
 from gneva_data.errors import ConfigError
+
+if TYPE_CHECKING:
+    from gneva_model.run_config import RunConfig
 
 FUTURE_STEPS_HELP = (
     "Score (draw) the first N future steps [default: the run's T where the samples are "
@@ -38,14 +41,6 @@ class Horizons:
     notices: tuple[str, ...]
 
 
-def _run_value(config: dict[str, Any] | None, key: str, sections: tuple[str, ...]) -> int | None:
-    for section in sections:
-        value = ((config or {}).get(section) or {}).get(key)
-        if value is not None:
-            return int(value)
-    return None
-
-
 def _steps_range(index: pl.DataFrame, column: str, futures_only: bool) -> tuple[int, int] | None:
     """(shortest, longest) of an index column (over samples with a future when asked)."""
     if futures_only:
@@ -57,7 +52,7 @@ def _steps_range(index: pl.DataFrame, column: str, futures_only: bool) -> tuple[
 
 def horizons(
     index: pl.DataFrame,
-    config: dict[str, Any] | None,
+    config: RunConfig | None,
     *,
     history_option: int | None,
     future_option: int | None,
@@ -76,7 +71,7 @@ def horizons(
     notices: list[str] = []
     history = history_option
     h_range = _steps_range(index, "history_steps", futures_only=False)
-    run_h = _run_value(config, "history_steps", ("data", "model"))
+    run_h = None if config is None else config.history_steps
     if history is None and run_h is not None:
         history = run_h
         if h_range is not None and h_range[1] > run_h:
@@ -90,7 +85,7 @@ def horizons(
             f"samples ({h_range[0]} steps); --history-steps N with N <= {h_range[0]}"
         )
     t_range = _steps_range(index, "future_steps", futures_only=True)
-    run_t = _run_value(config, "future_steps", ("model",))
+    run_t = None if config is None else config.future_steps
     future = future_option
     if future is not None:
         if t_range is not None and future > t_range[0]:

@@ -3,7 +3,8 @@
 Layout (docs/design.md "Architecture and data flow")::
 
     RUN/config.json                 {"model": GnevaConfig dict, "train": TrainConfig dict,
-                                     "data": {"cache", "split", "val_split", "history_steps"}}
+                                     "data": {"cache", "split", "val_split", "history_steps"},
+                                     "effective_schedule"} (read as a RunConfig: run_config.py)
     RUN/checkpoints/spatial_last.pt  latest stage-1 state (resumable)
     RUN/checkpoints/trajectory_last.pt latest stage-2 state (resumable)
     RUN/checkpoints/final.pt         weights after both stages
@@ -17,7 +18,6 @@ place (:mod:`gneva_data._io`), so a crash never leaves a half-written checkpoint
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -25,10 +25,11 @@ import torch
 
 from gneva_data import _io
 from gneva_data.errors import ConfigError
-from gneva_model.config import GnevaConfig
 from gneva_model.model import GNeVA, GoalRegressor, build_model
+from gneva_model.run_config import CONFIG_NAME as CONFIG_NAME  # re-exported
+from gneva_model.run_config import RunConfig, read_run
+from gneva_model.run_config import read_run_config as read_run_config  # re-exported
 
-CONFIG_NAME = "config.json"
 METRICS_NAME = "metrics.jsonl"
 CHECKPOINT_DIR = "checkpoints"
 SPATIAL_LAST = "spatial_last.pt"
@@ -77,20 +78,6 @@ def write_json_atomic(obj: Any, path: Path) -> None:
     _io.write_json_atomic(obj, path, indent=2)
 
 
-def read_run_config(run_dir: Path) -> dict[str, Any]:
-    """``RUN/config.json`` as a dict (raises :class:`ConfigError` if missing / malformed)."""
-    path = Path(run_dir) / CONFIG_NAME
-    if not path.is_file():
-        raise ConfigError(f"{run_dir}: not a gneva run directory ({CONFIG_NAME} not found)")
-    try:
-        config = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{path}: invalid JSON at line {exc.lineno}: {exc.msg}") from exc
-    if not isinstance(config, dict) or "model" not in config:
-        raise ConfigError(f"{path}: expected a JSON object with a 'model' section")
-    return config
-
-
 def latest_checkpoint(run_dir: Path) -> Path | None:
     """The most advanced checkpoint of a run: final, else trajectory_last, else spatial_last."""
     for name in (FINAL, TRAJECTORY_LAST, SPATIAL_LAST):
@@ -127,8 +114,8 @@ def check_device(device: str | torch.device) -> torch.device:
 
 def load_run(
     run_dir: str | Path, map_location: str | torch.device = "cpu"
-) -> tuple[GNeVA | GoalRegressor, dict[str, Any]]:
-    """The trained model of a run directory (eval mode) and its ``config.json`` dict.
+) -> tuple[GNeVA | GoalRegressor, RunConfig]:
+    """The trained model of a run directory (eval mode) and its config (:class:`RunConfig`).
 
     Uses ``final.pt`` when present, else the latest stage checkpoint.
 
@@ -138,11 +125,11 @@ def load_run(
     """
     check_device(map_location)
     run = Path(run_dir)
-    config = read_run_config(run)
+    config = read_run(run)
     path = latest_checkpoint(run)
     if path is None:
         raise ConfigError(f"{run}: no checkpoint in {run / CHECKPOINT_DIR}")
-    model = build_model(GnevaConfig.from_dict(config["model"]))
+    model = build_model(config.model)
     state = load_checkpoint(path, map_location=map_location)
     try:
         model.load_state_dict(state["model"])

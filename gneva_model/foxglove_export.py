@@ -524,7 +524,6 @@ def export_foxglove(
     if period_s <= 0 or grid_size < 2 or batch_size < 1:
         raise ConfigError("period_s must be > 0, grid_size >= 2, batch_size >= 1")
     predictor = None
-    config: dict[str, Any] | None = None
     if run is not None:
         from gneva_model.checkpoint import load_run
         from gneva_model.evaluate import gneva_predictor
@@ -537,11 +536,7 @@ def export_foxglove(
             iou_threshold=DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
         )
         if history_steps is None:
-            for section in ("data", "model"):
-                h = (config.get(section) or {}).get("history_steps")
-                if h is not None:
-                    history_steps = int(h)
-                    break
+            history_steps = config.history_steps
     dataset = GnevaDataset(cache, split, sample_ids=sample_ids, history_steps=history_steps)
     n = len(dataset) if limit is None else min(limit, len(dataset))
     if n == 0:

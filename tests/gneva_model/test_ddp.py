@@ -60,7 +60,7 @@ def test_torchrun_two_cpu_processes(tmp_path: Path) -> None:
     # each step logged once (rank 0 only), each process saw its half of the samples
     assert steps == list(range(1, 3 * steps_per_epoch + 1))
     model, config = load_run(run)
-    assert config["train"]["batch_size"] == BATCH
+    assert config.train is not None and config.train.batch_size == BATCH
     assert all(torch.isfinite(p).all() for p in model.parameters())
 
 

@@ -74,7 +74,9 @@ def test_run_dir_layout_and_load_run(tmp_path: Path) -> None:
     assert all(np.isfinite(x["loss"]) for x in steps)
     assert lines[-1]["event"] == "finished"
     model, cfg = load_run(run)
-    assert cfg == config
+    assert cfg.raw == config and cfg.model == GnevaConfig.from_dict(config["model"])
+    assert cfg.train == _tc() and cfg.history_steps == samples[0].history_steps
+    assert cfg.future_steps == TINY.future_steps and cfg.data == config["data"]
     final = _state(checkpoint_path(run, FINAL))
     for k, v in model.state_dict().items():
         assert torch.equal(v, final[k]), k
@@ -381,7 +383,7 @@ def test_regression_run_trains_loads_and_is_named_in_eval(tmp_path: Path) -> Non
         progress=False,
     )  # type: ignore[arg-type]
     model, config = load_run(run)
-    assert isinstance(model, GoalRegressor) and config["model"]["head"] == "regression"
+    assert isinstance(model, GoalRegressor) and config.model.head == "regression"
     res = evaluate(model, samples, batch_size=8, progress=False, k=3)
     assert "regression" in res.models and "constant_velocity_k3" in res.models
     assert "minFDE3" in res.models["regression"]["all"]
