@@ -37,6 +37,7 @@ def main() -> None:
     from gneva_data.dataset import GnevaDataset
     from gneva_data.sample import FrameTransform
     from gneva_model.checkpoint import load_run
+    from gneva_model.config import GoalSampling
     from gneva_model.evaluate import gneva_predictor
     from gneva_model.foxglove_export import (
         TOPIC_DENSITY,
@@ -66,7 +67,7 @@ def main() -> None:
     ents = {e.id: e for e in msgs[TOPIC_SCENE].entities}
     assert ents["map"].metadata[0].value == sample.sample_id
     batch = ds.collate_fn([sample])
-    pred = gneva_predictor(model, k=6, radius_m=a.nms_radius_m, iou_threshold=a.nms_iou)(batch)
+    pred = gneva_predictor(model, GoalSampling(6, a.nms_radius_m, a.nms_iou))(batch)
 
     def max_nn(p: np.ndarray, r: np.ndarray) -> float:
         d = np.linalg.norm(p[:, None] - r[None], axis=-1)
@@ -124,8 +125,7 @@ def main() -> None:
         ds,
         sample.sample_id,
         a.out / "viz.png",
-        radius_m=a.nms_radius_m,
-        iou_threshold=a.nms_iou,
+        sampling=GoalSampling(6, a.nms_radius_m, a.nms_iou),
     )
     fg_png = render_export_sample(a.mcap, a.index, a.out / "foxglove_decoded.png")
     import matplotlib.image as mpimg

@@ -22,6 +22,7 @@ from gneva_model.config import (
     PAPER_NMS_IOU,
     PAPER_NMS_RADIUS_M,
     EvalOptions,
+    GoalSampling,
 )
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES
 
@@ -289,9 +290,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     if model is not None:
         predictor = ev.gneva_predictor(
             model,
-            k=opts.k,
-            radius_m=opts.nms_radius_m,
-            iou_threshold=opts.nms_iou,
+            opts.sampling,
             density_temperature=opts.density_temperature,
             density_dof=opts.density_dof,
         )
@@ -373,7 +372,7 @@ def viz(
         sample_id,
         out,
         radius_panel=radii,
-        k=k,
+        sampling=GoalSampling(k=k),
         future_steps=h.future_steps,
         density_temperature=density_temperature,
     )

@@ -49,6 +49,7 @@ def foxglove(
     Open OUT in Foxglove (Open local file), add a 3D panel (display frame: world or target)
     and scrub the timeline: one sample per PERIOD_S seconds.
     """
+    from gneva_model.config import GoalSampling, fixed_sampling
     from gneva_model.foxglove_export import export_foxglove, validate_foxglove_mcap
 
     report = export_foxglove(
@@ -59,9 +60,7 @@ def foxglove(
         history_steps=history_steps,
         limit=limit,
         sample_ids=list(sample_ids) or None,
-        k=k,
-        nms_radius_m=nms_radius_m,
-        nms_iou=nms_iou,
+        sampling=fixed_sampling(nms_radius_m, nms_iou, k) or GoalSampling(k=k),
         period_s=period_s,
     )
     what = "with predictions" if report.with_predictions else "scenes only"

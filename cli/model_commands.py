@@ -409,6 +409,7 @@ def protocol_cmd(
     NAME: in-distribution (train rows → val rows), cross-scenario (paper Table 3: each label's
     train rows → every label's val rows) or lolo (leave one location out).
     """
+    from gneva_model.config import fixed_sampling
     from gneva_model.protocols import TrainingSettings, run_protocol
 
     head_list = [h.strip() for h in heads.split(",") if h.strip()]
@@ -441,8 +442,7 @@ def protocol_cmd(
         seeds=seed_list,
         training=training,
         parallel=parallel,
-        nms_radius_m=nms_radius_m,
-        nms_iou=nms_iou,
+        sampling=fixed_sampling(nms_radius_m, nms_iou),
         only=None if only is None else [o.strip() for o in only.split(",")],
         tuning_fraction=tuning_fraction,
         train_only=train_only,

@@ -107,6 +107,23 @@ class GoalSampling:
     iou: float = DEFAULT_NMS_IOU
 
 
+def fixed_sampling(
+    radius_m: float | None, iou: float | None, k: int = GoalSampling.k
+) -> GoalSampling | None:
+    """The goal sampling of ``--nms-radius-m`` / ``--nms-iou``, or None when neither is given.
+
+    The one not given takes its default; None leaves the choice to the caller (e.g. tuned per
+    run by a protocol).
+    """
+    if radius_m is None and iou is None:
+        return None
+    return GoalSampling(
+        k=k,
+        radius_m=DEFAULT_NMS_RADIUS_M if radius_m is None else radius_m,
+        iou=DEFAULT_NMS_IOU if iou is None else iou,
+    )
+
+
 #: The goal heads a model config can name (``GnevaConfig.head``; the registry in heads.py).
 HEADS = HEAD_NAMES
 #: How q(z) is chosen in GNeVA's training (:func:`gneva_model.distributions.assignment_log_q`).

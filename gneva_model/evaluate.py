@@ -117,19 +117,17 @@ def _np(x: Any) -> np.ndarray:
 
 def gneva_predictor(
     model: torch.nn.Module,
+    sampling: GoalSampling = DEFAULT_SAMPLING,
     *,
-    k: int = DEFAULT_SAMPLING.k,
-    radius_m: float = DEFAULT_SAMPLING.radius_m,
-    iou_threshold: float = DEFAULT_SAMPLING.iou,
     density_temperature: float = 1.0,
     density_dof: float | None = None,
 ) -> Predictor:
     """Predictor that runs :func:`gneva_model.predict.predict` on the model's device.
 
-    The defaults are :data:`DEFAULT_SAMPLING` (:class:`gneva_model.config.GoalSampling`);
-    :func:`sampling_predictor` takes one ``GoalSampling``. ``density_temperature`` /
-    ``density_dof``: the post-hoc density calibration (τ = 1, None: the paper's posterior
-    predictive; docs/design.md "Density calibration").
+    ``sampling``: K, r and γ of the goal sampling (:class:`gneva_model.config.GoalSampling`;
+    one default, :data:`DEFAULT_SAMPLING`). ``density_temperature`` / ``density_dof``: the
+    post-hoc density calibration (τ = 1, None: the paper's posterior predictive;
+    docs/design.md "Density calibration").
     """
     from gneva_model.predict import predict
 
@@ -139,21 +137,14 @@ def gneva_predictor(
         return predict(
             model,  # type: ignore[arg-type]
             batch_to(batch, device),
-            k=k,
-            radius_m=radius_m,
-            iou_threshold=iou_threshold,
+            k=sampling.k,
+            radius_m=sampling.radius_m,
+            iou_threshold=sampling.iou,
             density_temperature=density_temperature,
             density_dof=density_dof,
         )
 
     return run
-
-
-def sampling_predictor(model: torch.nn.Module, sampling: GoalSampling) -> Predictor:
-    """:func:`gneva_predictor` with the K, r and γ of ``sampling``."""
-    return gneva_predictor(
-        model, k=sampling.k, radius_m=sampling.radius_m, iou_threshold=sampling.iou
-    )
 
 
 def baseline_predictors(k: int = 6, future_steps: int | None = None) -> dict[str, Predictor]:
@@ -471,9 +462,7 @@ def evaluate(
         model_or_none.eval()
         models[name or model_name(model_or_none)] = gneva_predictor(
             model_or_none,
-            k=k,
-            radius_m=radius_m,
-            iou_threshold=iou_threshold,
+            GoalSampling(k=k, radius_m=radius_m, iou=iou_threshold),
             density_temperature=density_temperature,
             density_dof=density_dof,
         )
@@ -703,7 +692,7 @@ def cross_scenario_matrix(
         model = load(Path(run_dir))
         if make_predictor is None:
             model.eval()
-            pred_fn = sampling_predictor(model, sampling)
+            pred_fn = gneva_predictor(model, sampling)
         else:
             pred_fn = make_predictor(model)
         names[run_name] = model_name(model)

@@ -38,6 +38,7 @@ from gneva_data._io import commit_tmp, tmp_path_for
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.sample import FrameTransform, Sample
 from gneva_data.types import AgentType, MapElementType
+from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
 
 WORLD_FRAME = "world"
 TARGET_FRAME = "target"
@@ -486,9 +487,7 @@ def export_foxglove(
     history_steps: int | None = None,
     limit: int | None = None,
     sample_ids: Sequence[str] | None = None,
-    k: int = 6,
-    nms_radius_m: float | None = None,
-    nms_iou: float | None = None,
+    sampling: GoalSampling = DEFAULT_SAMPLING,
     batch_size: int = 1,
     grid_size: int = DEFAULT_GRID_SIZE,
     period_s: float = DEFAULT_PERIOD_S,
@@ -503,9 +502,8 @@ def export_foxglove(
         history_steps: Cut histories (default: the run's training history length).
         limit: Export at most this many samples.
         sample_ids: Explicit sample ids to export (their order).
-        k: Goals (modes) per sample.
-        nms_radius_m: NMS circle radius, metres (default: the model's inference default).
-        nms_iou: NMS IoU threshold (default: the model's inference default).
+        sampling: K, NMS radius and IoU threshold of the predictions (default: the model's
+            inference defaults).
         batch_size: Samples per model call. 1 (default) makes exactly the predictions
             ``gneva viz`` makes; larger batches are faster, but batched float rounding can
             reorder near-tied NMS candidates.
@@ -516,7 +514,6 @@ def export_foxglove(
         GnevaError: foxglove-sdk missing, bad option, empty selection.
     """
     from gneva_data.dataset import GnevaDataset
-    from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
 
     fg = _foxglove()
     if limit is not None and limit < 1:
@@ -529,12 +526,7 @@ def export_foxglove(
         from gneva_model.evaluate import gneva_predictor
 
         model, config = load_run(run)
-        predictor = gneva_predictor(
-            model,
-            k=k,
-            radius_m=DEFAULT_NMS_RADIUS_M if nms_radius_m is None else nms_radius_m,
-            iou_threshold=DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
-        )
+        predictor = gneva_predictor(model, sampling)
         if history_steps is None:
             history_steps = config.history_steps
     dataset = GnevaDataset(cache, split, sample_ids=sample_ids, history_steps=history_steps)

@@ -37,7 +37,7 @@ import numpy as np
 import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
-from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
+from gneva_model.config import GoalSampling
 from gneva_model.heads import HEAD_NAMES, get_head
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
 from gneva_model.tuning import InferenceSettings
@@ -417,8 +417,7 @@ def run_protocol(
     seeds: Sequence[int] = (0,),
     training: TrainingSettings | None = None,
     parallel: int = 2,
-    nms_radius_m: float | None = None,
-    nms_iou: float | None = None,
+    sampling: GoalSampling | None = None,
     eval_batch_size: int = 64,
     only: Sequence[str] | None = None,
     tuning_fraction: float = TUNING_FRACTION,
@@ -439,9 +438,9 @@ def run_protocol(
         seeds: Training seeds; every (training set, head) is trained once per seed.
         training: What every run shares (:class:`TrainingSettings`).
         parallel: Trainings at once (one CPU thread each).
-        nms_radius_m: Fix GNeVA's NMS radius (m); ``None`` (default): chosen per run on its
-            training set's tuning split.
-        nms_iou: Fix GNeVA's NMS IoU threshold γ; ``None``: chosen on the tuning split.
+        sampling: Fix GNeVA's NMS radius and IoU threshold γ (its ``radius_m``, ``iou``) for
+            every run; ``None`` (default): both chosen per run on its training set's tuning
+            split.
         eval_batch_size: Batch size of the evaluations.
         only: Restrict to these training-set names.
         tuning_fraction: Share of each training set's recordings carved out for tuning.
@@ -526,12 +525,7 @@ def run_protocol(
     if train_only:
         log(f"trained {len(records)} runs ({(time.monotonic() - t_start) / 60:.1f} min)")
         return {}
-    fixed = None
-    if nms_radius_m is not None or nms_iou is not None:
-        fixed = InferenceSettings(
-            DEFAULT_NMS_RADIUS_M if nms_radius_m is None else nms_radius_m,
-            DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
-        )
+    fixed = None if sampling is None else InferenceSettings(sampling.radius_m, sampling.iou)
     evaluation = _evaluate_protocol(
         plan,
         cache,
@@ -782,11 +776,7 @@ def _score_run(
     from gneva_model.tuning import tempered
 
     log(f"eval {rec.name} on {name} ({settings.to_json()})")
-    pred = gneva_predictor(
-        model,
-        radius_m=DEFAULT_NMS_RADIUS_M if settings.nms_radius_m is None else settings.nms_radius_m,
-        iou_threshold=settings.nms_iou or 0.0,
-    )
+    pred = gneva_predictor(model, settings.sampling())
     res = evaluate(
         None,
         dataset,

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC
 
 #: GNeVA's NMS settings tried on the tuning split: (radius m, IoU γ).
@@ -57,6 +58,14 @@ class InferenceSettings:
     nms_radius_m: float | None
     nms_iou: float | None
     confidence_temperature: float = 1.0
+
+    def sampling(self, k: int = DEFAULT_SAMPLING.k) -> GoalSampling:
+        """The goal sampling of these settings (the defaults where a head has no density)."""
+        return GoalSampling(
+            k=k,
+            radius_m=DEFAULT_SAMPLING.radius_m if self.nms_radius_m is None else self.nms_radius_m,
+            iou=DEFAULT_SAMPLING.iou if self.nms_iou is None else self.nms_iou,
+        )
 
     def to_json(self) -> dict[str, Any]:
         """Plain dict."""
@@ -233,13 +242,11 @@ def tune(
     if has_density:
         best = math.inf
         for r, g in nms_grid:
-            v = score(gneva_predictor(model, k=k, radius_m=r, iou_threshold=g), GOAL_CRITERION)
+            v = score(gneva_predictor(model, GoalSampling(k, r, g)), GOAL_CRITERION)
             tries.append({"nms_radius_m": r, "nms_iou": g, GOAL_CRITERION: v})
             if v < best:
                 best, radius, iou = v, r, g
-    base = gneva_predictor(
-        model, k=k, radius_m=1.0 if radius is None else radius, iou_threshold=iou or 0.0
-    )
+    base = gneva_predictor(model, InferenceSettings(radius, iou).sampling(k))
     with torch.no_grad():
         outputs = [base(b) for b in batches]
     grid = temperature_grid or (TEMPERATURE_GRID if has_density else COMPARATOR_TEMPERATURE_GRID)

@@ -19,7 +19,7 @@ from gneva_data.batch import BatchLike
 from gneva_data.errors import GnevaError
 from gneva_data.sample import Sample
 from gneva_data.types import MapElementType
-from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
+from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
 
 #: MapElementType → (colour, linestyle, linewidth, zorder).
 MAP_STYLE: dict[MapElementType, tuple[str, Any, float, int]] = {
@@ -342,9 +342,7 @@ def render_sample(
     radius_panel: Sequence[float] | None = None,
     predictor: Callable[[BatchLike], Any] | None = None,
     collate_fn: Callable[[list[Any]], BatchLike] | None = None,
-    k: int = 6,
-    radius_m: float = DEFAULT_NMS_RADIUS_M,
-    iou_threshold: float = DEFAULT_NMS_IOU,
+    sampling: GoalSampling = DEFAULT_SAMPLING,
     dpi: int = 130,
     future_steps: int | None = None,
     density_temperature: float = 1.0,
@@ -360,9 +358,7 @@ def render_sample(
             map re-cropped with :func:`crop_sample_map` and the model re-run.
         predictor: ``batch -> prediction`` (default: :func:`gneva_model.predict.predict`).
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
-        k: Goals (modes) drawn per sample.
-        radius_m: NMS circle radius of the goal sampling, metres.
-        iou_threshold: NMS IoU threshold of the goal sampling.
+        sampling: K goals (modes) drawn per sample, NMS radius and IoU threshold.
         dpi: Figure resolution.
         future_steps: Draw the first N predicted steps (a model of T = 30 on a dataset cut
             to fewer steps); None: the model's T must be the samples'.
@@ -381,13 +377,7 @@ def render_sample(
         from gneva_model.evaluate import gneva_predictor
 
         model.eval()
-        predictor = gneva_predictor(
-            model,
-            k=k,
-            radius_m=radius_m,
-            iou_threshold=iou_threshold,
-            density_temperature=density_temperature,
-        )
+        predictor = gneva_predictor(model, sampling, density_temperature=density_temperature)
     if future_steps is not None:
         predictor = _cut_predictions(predictor, future_steps)
     if collate_fn is None:
@@ -414,7 +404,9 @@ def render_sample(
         pred = predictor(batch)
         fde = _min_fde(pred, batch)
         fde_txt = "n/a" if not np.isfinite(fde) else f"{fde:.2f} m"
-        plot_sample(ax, batch, pred, 0, title=f"{label}, minFDE{k} {fde_txt}", legend=ax is axes[0])
+        plot_sample(
+            ax, batch, pred, 0, title=f"{label}, minFDE{sampling.k} {fde_txt}", legend=ax is axes[0]
+        )
     fig.suptitle(sample_id, fontsize=9)
     fig.tight_layout()
     target.parent.mkdir(parents=True, exist_ok=True)

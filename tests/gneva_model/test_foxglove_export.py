@@ -17,7 +17,13 @@ from gneva_data.errors import ConfigError
 from gneva_data.sample import FrameTransform
 from gneva_data.types import MapElementType
 from gneva_model.checkpoint import load_run
-from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M, GnevaConfig, TrainConfig
+from gneva_model.config import (
+    DEFAULT_NMS_IOU,
+    DEFAULT_NMS_RADIUS_M,
+    GnevaConfig,
+    GoalSampling,
+    TrainConfig,
+)
 from gneva_model.evaluate import gneva_predictor
 from gneva_model.foxglove_export import (
     TOPIC_DENSITY,
@@ -119,8 +125,7 @@ def test_export_with_run_matches_viz_geometry(
     model, _ = load_run(tiny_run)
     batch = collate([sample])
     # the export's default NMS is the model's inference default (gneva eval's)
-    nms = {"radius_m": DEFAULT_NMS_RADIUS_M, "iou_threshold": DEFAULT_NMS_IOU}
-    pred = gneva_predictor(model, k=6, **nms)(batch)
+    pred = gneva_predictor(model, GoalSampling(6, DEFAULT_NMS_RADIUS_M, DEFAULT_NMS_IOU))(batch)
     msgs = _by_time(report.path)[1_000_000_000 * (i + 1)]
     tf, scene, grid = msgs[TOPIC_TF], msgs[TOPIC_SCENE], msgs[TOPIC_DENSITY]
     entities = {e.id: e for e in scene.entities}  # type: ignore[attr-defined]
