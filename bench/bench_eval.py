@@ -1,4 +1,4 @@
-"""Benchmark ``gneva eval`` throughput: samples/s of :func:`gneva_model.evaluate.evaluate`
+"""Benchmark ``gneva eval`` throughput: samples/s of :func:`gneva_model.evaluation.evaluate.evaluate`
 (data loading, collate, the model's forward, candidate scoring + NMS goal sampling, the
 trajectory network, the metrics and both constant-velocity baselines), batches of 64, one CPU
 thread, on a real cache, for a seeded untrained GNeVA at hidden 64 and 128.
@@ -21,8 +21,8 @@ from _common import cache_parser, code_checkout, int_list, timed_runs
 
 from gneva_data.dataset import GnevaDataset
 from gneva_model.config import GnevaConfig
-from gneva_model.evaluate import evaluate
-from gneva_model.model import GNeVA
+from gneva_model.evaluation.evaluate import evaluate
+from gneva_model.nn.model import GNeVA
 
 
 def main() -> None:

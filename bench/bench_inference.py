@@ -1,6 +1,6 @@
 """Benchmark of the inference glue: posterior predictive + candidate scoring + NMS.
 
-Times :func:`gneva_model.predict.select_goals` (candidates, mixture log density, NMS to K = 6,
+Times :func:`gneva_model.evaluation.predict.select_goals` (candidates, mixture log density, NMS to K = 6,
 confidences) for one scene at a time on one CPU thread — the part of ``predict`` after the
 model forward (which ``bench/bench_model.py`` measures). Target: ≤ 10 ms per scene.
 
@@ -15,10 +15,10 @@ import time
 
 import torch
 
-from gneva_model.distributions import posterior_predictive
-from gneva_model.model import SpatialOutput
-from gneva_model.predict import select_goals
-from gneva_model.sampling import candidate_goals, nms_select
+from gneva_model.evaluation.predict import select_goals
+from gneva_model.evaluation.sampling import candidate_goals, nms_select
+from gneva_model.nn.distributions import posterior_predictive
+from gneva_model.nn.model import SpatialOutput
 
 
 def random_output(b: int, c: int, seed: int = 0) -> SpatialOutput:
@@ -94,8 +94,8 @@ def main() -> None:
         from gneva_data.dataset import collate
         from gneva_data.testing import random_sample
         from gneva_model.config import GnevaConfig
-        from gneva_model.model import GNeVA
-        from gneva_model.predict import predict
+        from gneva_model.evaluation.predict import predict
+        from gneva_model.nn.model import GNeVA
 
         rng = np.random.default_rng(0)
         batch = collate([random_sample(rng, history_steps=10) for _ in range(args.batch)])

@@ -20,10 +20,10 @@ from _common import cache_parser, timed_runs
 from gneva_data.dataset import GnevaDataset, collate
 from gneva_data.testing import random_sample
 from gneva_model.config import GnevaConfig
-from gneva_model.distributions import spatial_loss
-from gneva_model.model import GNeVA
-from gneva_model.predict import predict
-from gneva_model.train import goal_from_future
+from gneva_model.evaluation.predict import predict
+from gneva_model.nn.distributions import spatial_loss
+from gneva_model.nn.model import GNeVA
+from gneva_model.training.train import goal_from_future
 
 
 def _samples(cache: Path | None, split: str, n: int, seed: int) -> list:

@@ -27,14 +27,14 @@ from _common import cache_parser, code_checkout, int_list, print_rows, write_jso
 
 from gneva_data.dataset import GnevaDataset
 from gneva_model.config import GnevaConfig
-from gneva_model.train import goal_from_future
+from gneva_model.training.train import goal_from_future
 
 try:  # this version
-    from gneva_model.model import build_model
-    from gneva_model.train import spatial_objective
+    from gneva_model.nn.model import build_model
+    from gneva_model.training.train import spatial_objective
 except ImportError:  # an older checkout (PYTHONPATH=...): the same step with its own API
-    from gneva_model.distributions import spatial_loss
-    from gneva_model.model import GNeVA
+    from gneva_model.nn.distributions import spatial_loss
+    from gneva_model.nn.model import GNeVA
 
     def build_model(config: GnevaConfig) -> Any:  # type: ignore[misc]
         return GNeVA(config)

@@ -36,17 +36,17 @@ def main() -> None:
 
     from gneva_data.dataset import GnevaDataset
     from gneva_data.sample import FrameTransform
-    from gneva_model.checkpoint import load_run
     from gneva_model.config import GoalSampling
-    from gneva_model.evaluate import gneva_predictor
-    from gneva_model.foxglove_export import (
+    from gneva_model.evaluation.evaluate import gneva_predictor
+    from gneva_model.export.foxglove_export import (
         TOPIC_DENSITY,
         TOPIC_SCENE,
         TOPIC_TF,
         decode_foxglove_mcap,
         render_export_sample,
     )
-    from gneva_model.viz import _density_grid, plot_sample, render_sample
+    from gneva_model.export.viz import _density_grid, plot_sample, render_sample
+    from gneva_model.training.checkpoint import load_run
 
     model, config = load_run(a.run)
     ds = GnevaDataset(a.cache, a.split, history_steps=config.history_steps)

@@ -65,7 +65,7 @@ MUTATIONS: tuple[Mutation, ...] = (
     ),
     Mutation(
         "evaluate_ignores_nms_radius_and_iou",
-        "gneva_model/evaluate.py",
+        "gneva_model/evaluation/evaluate.py",
         "            model_or_none,\n            k=k,\n            radius_m=radius_m,\n"
         "            iou_threshold=iou_threshold,\n",
         "            model_or_none,\n            k=k,\n",
@@ -76,14 +76,14 @@ MUTATIONS: tuple[Mutation, ...] = (
     ),
     Mutation(
         "nw_kl_psi2_replaced_by_psi1",
-        "gneva_model/distributions.py",
+        "gneva_model/nn/distributions.py",
         "+ 0.5 * (nu - nu0) * multivariate_digamma(0.5 * nu, D)",
         "+ 0.5 * (nu - nu0) * multivariate_digamma(0.5 * nu, 1)",
         ("tests/gneva_model/test_distributions.py", "-k", "kl"),
     ),
     Mutation(
         "past_deadline_always_false",
-        "gneva_model/train.py",
+        "gneva_model/training/train.py",
         "return self.deadline is not None and time.monotonic() >= self.deadline",
         "return False",
         ("tests/gneva_model/test_train.py", "-k", "budget or deadline or max_minutes"),
@@ -93,7 +93,7 @@ MUTATIONS: tuple[Mutation, ...] = (
         # embedding built as an nn.Linear (decayed by that rule, against docs/design.md)
         # passed it; the by-name sets do not
         "embedding_built_as_linear_is_decayed",
-        "gneva_model/model.py",
+        "gneva_model/nn/model.py",
         "self.agent_type_embedding = nn.Embedding(cfg.num_agent_types, e)",
         "self.agent_type_embedding = nn.Linear(e, cfg.num_agent_types, bias=False)",
         ("tests/gneva_model/test_train.py", "-k", "weight_decay"),
@@ -107,7 +107,7 @@ MUTATIONS: tuple[Mutation, ...] = (
     ),
     Mutation(
         "evaluate_does_not_refuse_nonfinite",
-        "gneva_model/evaluate.py",
+        "gneva_model/evaluation/evaluate.py",
         "if not allow_nonfinite and any(nonfinite.values()):",
         "if False:",
         ("tests/gneva_model/test_evaluate.py",),

@@ -20,10 +20,10 @@ import numpy as np
 import torch
 
 from gneva_data.dataset import GnevaDataset
-from gneva_model.checkpoint import load_run
-from gneva_model.distributions import posterior_predictive
+from gneva_model.evaluation.predict import select_goals
 from gneva_model.metrics import compute_metrics
-from gneva_model.predict import select_goals
+from gneva_model.nn.distributions import posterior_predictive
+from gneva_model.training.checkpoint import load_run
 
 SHOWN = ("minADE6", "minFDE6", "MR6_argoverse", "MR6_interaction", "brier-minFDE6")
 

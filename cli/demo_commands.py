@@ -35,7 +35,7 @@ def demo(
     out: Path, minutes: float, seed: int, vehicles: int, hidden_size: int, progress: Reporter
 ) -> None:
     """Generate a synthetic INTERACTION-format dataset, then prep → split → train → eval → viz."""
-    from gneva_model.demo import run_demo
+    from gneva_model.experiments.demo import run_demo
 
     report = run_demo(
         out,

@@ -27,7 +27,7 @@ from gneva_model.config import (
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES
 
 if TYPE_CHECKING:
-    from gneva_model.run_config import RunConfig
+    from gneva_model.training.run_config import RunConfig
 
 SUBMISSION_FUTURE_STEPS = 30  # INTERACTION / Argoverse 1: 3 s at 10 Hz
 
@@ -153,7 +153,7 @@ def eval_cmd(**params: Any) -> None:
     if opts.is_matrix:
         _eval_matrix(opts)
         return
-    from gneva_model import evaluate as ev
+    from gneva_model.evaluation import evaluate as ev
 
     model, config, trained_ids = _load_model(opts)
     whole = ev.open_dataset(opts.cache, opts.split, scenario=opts.scenario)
@@ -198,7 +198,7 @@ def _eval_options(params: dict[str, Any]) -> EvalOptions:
 
 def _eval_matrix(opts: EvalOptions) -> None:
     """``gneva eval --runs ... --matrix-splits ...``: print (and write) the matrix."""
-    from gneva_model import evaluate as ev
+    from gneva_model.evaluation import evaluate as ev
 
     assert opts.runs is not None and opts.matrix_splits is not None
     md, table, warnings = ev.cross_scenario_matrix(
@@ -228,8 +228,8 @@ def _load_model(opts: EvalOptions) -> tuple[Any, RunConfig | None, set[str] | No
         return None, None, None
     if opts.run is None:
         raise click.UsageError("--run is required unless --baselines-only is given")
-    from gneva_model.checkpoint import load_run
-    from gneva_model.train import read_selection
+    from gneva_model.training.checkpoint import load_run
+    from gneva_model.training.train import read_selection
 
     model, config = load_run(opts.run, map_location=opts.device)
     return model, config, read_selection(opts.run)
@@ -237,7 +237,7 @@ def _load_model(opts: EvalOptions) -> tuple[Any, RunConfig | None, set[str] | No
 
 def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[str] | None) -> None:
     """Evaluate the model and the baselines; print the tables, write --out / --markdown."""
-    from gneva_model import evaluate as ev
+    from gneva_model.evaluation import evaluate as ev
 
     sampling = opts.sampling
     result = ev.evaluate(
@@ -258,7 +258,7 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
         density_dof=opts.density_dof,
     )
     if opts.plots is not None:
-        from gneva_model.density_plots import write_density_plots
+        from gneva_model.export.density_plots import write_density_plots
 
         for path in write_density_plots(result, opts.plots):
             click.echo(f"wrote {path}", err=True)
@@ -284,8 +284,8 @@ def _emit(opts: EvalOptions, md: str, to_json: Callable[[], str]) -> None:
 
 def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) -> None:
     """Write the INTERACTION submission CSVs of the model (else CV-K) into ``folder``."""
-    from gneva_model import evaluate as ev
-    from gneva_model.submission import iter_predictions, write_submission
+    from gneva_model.evaluation import evaluate as ev
+    from gneva_model.export.submission import iter_predictions, write_submission
 
     if model is not None:
         predictor = ev.gneva_predictor(
@@ -349,8 +349,8 @@ def viz(
     import polars as pl
 
     from gneva_data.dataset import GnevaDataset
-    from gneva_model.checkpoint import load_run
-    from gneva_model.viz import png_path, render_sample
+    from gneva_model.export.viz import png_path, render_sample
+    from gneva_model.training.checkpoint import load_run
 
     png_path(out, sample_id)  # a bad extension fails before the model is loaded
     model, config = load_run(run)

@@ -50,7 +50,7 @@ def foxglove(
     and scrub the timeline: one sample per PERIOD_S seconds.
     """
     from gneva_model.config import GoalSampling, fixed_sampling
-    from gneva_model.foxglove_export import export_foxglove, validate_foxglove_mcap
+    from gneva_model.export.foxglove_export import export_foxglove, validate_foxglove_mcap
 
     report = export_foxglove(
         cache,

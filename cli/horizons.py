@@ -18,7 +18,7 @@ import polars as pl
 from gneva_data.errors import ConfigError
 
 if TYPE_CHECKING:
-    from gneva_model.run_config import RunConfig
+    from gneva_model.training.run_config import RunConfig
 
 FUTURE_STEPS_HELP = (
     "Score (draw) the first N future steps [default: the run's T where the samples are "

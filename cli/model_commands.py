@@ -1,4 +1,4 @@
-"""Model commands: ``gneva train`` (a thin shell over :func:`gneva_model.train.train`)."""
+"""Model commands: ``gneva train`` (a thin shell over :func:`gneva_model.training.train.train`)."""
 
 from __future__ import annotations
 
@@ -272,7 +272,7 @@ def train_cmd(
     ...``) the processes train together with DistributedDataParallel; rank 0 writes the run.
     """
     from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.train import dist_from_env, train
+    from gneva_model.training.train import dist_from_env, train
 
     sections = apply_overrides(
         read_config_file(config_file) if config_file else {"model": {}, "train": {}}, overrides
@@ -410,7 +410,7 @@ def protocol_cmd(
     train rows → every label's val rows) or lolo (leave one location out).
     """
     from gneva_model.config import fixed_sampling
-    from gneva_model.protocols import TrainingSettings, run_protocol
+    from gneva_model.experiments.protocols import TrainingSettings, run_protocol
 
     head_list = [h.strip() for h in heads.split(",") if h.strip()]
     bad = sorted(set(head_list) - set(HEAD_NAMES))
@@ -468,7 +468,7 @@ def protocol_curves_cmd(results: tuple[Path, ...], out: Path) -> None:
     RESULTS: output folders (or results.json files) of the same protocol run with different
     ``--steps`` budgets.
     """
-    from gneva_model.protocol_plots import plot_learning_curves, read_results
+    from gneva_model.experiments.protocol_plots import plot_learning_curves, read_results
 
     path = plot_learning_curves([read_results(r) for r in results], out)
     click.echo(f"wrote {path}")

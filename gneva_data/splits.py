@@ -206,7 +206,7 @@ def unit_key(group_id: str) -> str:
     (``interaction/LOC/train:5``). (A case file carries no recording id: a recording behind cases
     of both files cannot be detected from ids.)
 
-    Leak checks (:func:`shared_units`, ``gneva_model.protocols.check_no_overlap``, the
+    Leak checks (:func:`shared_units`, ``gneva_model.experiments.protocols.check_no_overlap``, the
     training-row warning of ``gneva eval``) compare these keys.
 
     Raises:

@@ -126,7 +126,7 @@ def fixed_sampling(
 
 #: The goal heads a model config can name (``GnevaConfig.head``; the registry in heads.py).
 HEADS = HEAD_NAMES
-#: How q(z) is chosen in GNeVA's training (:func:`gneva_model.distributions.assignment_log_q`).
+#: How q(z) is chosen in GNeVA's training (:func:`gneva_model.nn.distributions.assignment_log_q`).
 ASSIGNMENTS = ("elbo", "nearest")
 
 
@@ -156,12 +156,12 @@ class GnevaConfig(_ConfigSection):
         eps: Added after softplus to keep β, ν − (D − 1) and Cholesky diagonals positive.
         head: The goal head: ``gneva`` (the variational Normal-Wishart mixture) or
             ``regression`` (the point-estimate comparator: ``num_components`` regressed goals
-            with confidences, winner-takes-all; :class:`gneva_model.model.GoalRegressor`).
+            with confidences, winner-takes-all; :class:`gneva_model.nn.model.GoalRegressor`).
         kl_weight: λ, weight of the Normal-Wishart KL in the stage-1 objective (GNeVA head only;
             1 = the paper's ELBO; docs/design.md "Goal heads", "Density options").
         assignment: q(z) in training: ``elbo`` (the paper's optimal responsibilities) or
             ``nearest`` (one-hot on the component mean closest to the goal; see
-            :func:`gneva_model.distributions.assignment_log_q`).
+            :func:`gneva_model.nn.distributions.assignment_log_q`).
     """
 
     num_components: int = 6
@@ -250,7 +250,7 @@ class TrainConfig(_ConfigSection):
         lr: Peak learning rate after warm-up.
         min_lr: Final learning rate of the cosine decay.
         warmup_steps: Linear warm-up steps; capped at 10 % of a stage's steps (see
-            :func:`gneva_model.schedule.effective_warmup_steps`).
+            :func:`gneva_model.training.schedule.effective_warmup_steps`).
         weight_decay: AdamW weight decay.
         huber_delta_m: Huber transition of the stage-2 trajectory loss, metres.
         grad_clip_norm: Clip the global gradient norm to this value (``None``: no clipping).
@@ -262,7 +262,7 @@ class TrainConfig(_ConfigSection):
             epoch ends, at the end of a stage and when stopped by ``max_steps``).
         max_minutes: Wall-clock budget of the whole training (both stages) in minutes; the
             step counts (and so the schedules) are fitted to it and ``epochs`` /
-            ``trajectory_epochs`` are ignored (:class:`gneva_model.train.BudgetPlan`).
+            ``trajectory_epochs`` are ignored (:class:`gneva_model.training.train.BudgetPlan`).
             ``None``: epoch-based training.
         trajectory_share: Share of a ``max_minutes`` budget given to stage 2 (the trajectory
             network); stage 1 gets the rest.

@@ -1,8 +1,8 @@
 """The goal-head registry: one :class:`HeadSpec` per ``GnevaConfig.head``.
 
 Everything that tells the heads apart reads this table: the config's validation
-(``config.HEADS``), :func:`gneva_model.model.build_model`, the stage-1 loss of training,
-inference (:func:`gneva_model.predict.predict`), the table names of ``gneva eval``, which
+(``config.HEADS``), :func:`gneva_model.nn.model.build_model`, the stage-1 loss of training,
+inference (:func:`gneva_model.evaluation.predict.predict`), the table names of ``gneva eval``, which
 columns a protocol scores and the CLI's ``--head`` / ``--heads`` choices. Adding a head is a
 new entry here plus the code it names (docs/extending.md "A new goal head").
 
@@ -24,8 +24,8 @@ if TYPE_CHECKING:
     from torch import Tensor
 
     from gneva_model.config import GnevaConfig
-    from gneva_model.model import GoalEncoder
-    from gneva_model.predict import Prediction, PredictSettings
+    from gneva_model.evaluation.predict import Prediction, PredictSettings
+    from gneva_model.nn.model import GoalEncoder
 
 #: A stage-1 loss: (goal (B, 2), model output, prior or None, valid (B,)) → (loss, logs).
 SpatialLossFn = Callable[["Tensor", Any, Any, "Tensor"], "tuple[Tensor, dict[str, float]]"]
@@ -83,17 +83,17 @@ HEAD_SPECS: tuple[HeadSpec, ...] = (
     HeadSpec(
         name="gneva",
         summary="variational mixture",
-        model="gneva_model.model:GNeVA",
-        loss="gneva_model.model:gneva_objective",
-        predict="gneva_model.predict:predict_mixture",
+        model="gneva_model.nn.model:GNeVA",
+        loss="gneva_model.nn.model:gneva_objective",
+        predict="gneva_model.evaluation.predict:predict_mixture",
         has_density=True,
     ),
     HeadSpec(
         name="regression",
         summary="the point-estimate comparator",
-        model="gneva_model.model:GoalRegressor",
-        loss="gneva_model.model:regression_objective",
-        predict="gneva_model.predict:predict_regression",
+        model="gneva_model.nn.model:GoalRegressor",
+        loss="gneva_model.nn.model:regression_objective",
+        predict="gneva_model.evaluation.predict:predict_regression",
         has_density=False,
     ),
 )

@@ -13,7 +13,7 @@ modes can never be the best mode.
 Non-finite predictions: a mode with a NaN or infinite point is treated like an invalid mode (it
 never hits and is never the best mode), so a sample whose every mode is non-finite is a miss with
 infinite minADE / minFDE (the worst case), never a hit and never dropped from a mean.
-:func:`nonfinite_samples` finds such samples (``gneva_model.evaluate`` counts and refuses them).
+:func:`nonfinite_samples` finds such samples (``gneva_model.evaluation.evaluate`` counts and refuses them).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ METRIC_TEMPLATES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("MR{k}_interaction", ("interaction", "all", "protocol", "accuracy")),
     ("brier-minFDE{k}", ("interaction", "argoverse", "all", "protocol", "accuracy")),
     ("goalNLL", ("interaction", "argoverse", "all", "density")),
-    # the density columns (gneva_model/density_metrics.py; docs/design.md "Density metrics")
+    # the density columns (gneva_model/evaluation/density_metrics.py; docs/design.md "Density metrics")
     ("cov50", ("density", "all", "protocol")),
     ("cov80", ("density", "all", "protocol")),
     ("cov95", ("density", "all", "protocol")),
@@ -272,7 +272,7 @@ def compute_metrics(
         "ADE_of_minFDE{k}": argoverse_min_ade(pred_xy, gt, valid, mode_valid),
         "goalNLL": np.full(b, np.nan) if goal_nll is None else _np(goal_nll).reshape(b),
     }
-    # the density columns come from gneva_model.density_metrics (NaN here)
+    # the density columns come from gneva_model.evaluation.density_metrics (NaN here)
     out = {t.format(k=k): values.get(t, np.full(b, np.nan)) for t, _ in METRIC_TEMPLATES}
     return out
 

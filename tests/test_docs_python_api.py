@@ -33,7 +33,7 @@ def test_blocks_compile(path: Path) -> None:
 def cache_and_run(tmp_path_factory: pytest.TempPathFactory, interaction_root: Path) -> tuple:
     from gneva_data.cache.prep import prep
     from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.train import train
+    from gneva_model.training.train import train
 
     root = tmp_path_factory.mktemp("api")
     cache, run = root / "cache", root / "run"

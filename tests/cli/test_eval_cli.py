@@ -31,15 +31,15 @@ def val_cache(interaction_root: Path, tmp_path_factory: pytest.TempPathFactory) 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained run directory in the checkpoint layout (config.json + checkpoints/final.pt)."""
-    from gneva_model.checkpoint import (
+    from gneva_model.config import GnevaConfig, TrainConfig
+    from gneva_model.nn.model import GNeVA
+    from gneva_model.training.checkpoint import (
         CHECKPOINT_FORMAT,
         FINAL,
         checkpoint_path,
         save_checkpoint,
         write_json_atomic,
     )
-    from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.model import GNeVA
 
     run = tmp_path_factory.mktemp("run")
     torch.manual_seed(0)
@@ -145,7 +145,7 @@ def test_eval_warns_about_samples_the_run_was_trained_on(
 ) -> None:
     import shutil
 
-    from gneva_model.train import write_selection
+    from gneva_model.training.train import write_selection
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
@@ -270,7 +270,7 @@ def test_matrix_warns_about_samples_the_run_was_trained_on(
 ) -> None:
     import shutil
 
-    from gneva_model.train import write_selection
+    from gneva_model.training.train import write_selection
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
@@ -286,7 +286,7 @@ def test_eval_warns_about_a_recording_the_run_was_trained_on(
     """Trained on a recording's ``train`` half, scored on its ``val`` half: no id is shared."""
     import shutil
 
-    from gneva_model.train import write_selection
+    from gneva_model.training.train import write_selection
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
@@ -308,9 +308,9 @@ def test_eval_warns_about_a_recording_the_run_was_trained_on(
 
 @pytest.mark.slow
 def test_eval_a_trained_run(val_cache: Path, tmp_path: Path) -> None:
-    """End to end with gneva_model.train (one short epoch) and load_run."""
+    """End to end with gneva_model.training.train (one short epoch) and load_run."""
     from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.train import train
+    from gneva_model.training.train import train
 
     run = train(
         val_cache,

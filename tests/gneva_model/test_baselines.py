@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from gneva_model import baselines
+from gneva_model.evaluation import baselines
 from gneva_model.metrics import min_ade, min_fde
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from gneva_model.checkpoint import load_run
+from gneva_model.training.checkpoint import load_run
 from tests.helpers import random_samples, write_cache
 
 N_SAMPLES, BATCH, WORLD = 10, 2, 2

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from gneva_model.demo import _route_points, classify_manoeuvre, run_demo
+from gneva_model.experiments.demo import _route_points, classify_manoeuvre, run_demo
 
 
 @pytest.fixture(scope="module")

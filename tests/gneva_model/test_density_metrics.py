@@ -1,4 +1,4 @@
-"""Tests of gneva_model.density_metrics: HDR coverage, areas, road adherence, τ fitting."""
+"""Tests of gneva_model.evaluation.density_metrics: HDR coverage, areas, road adherence, τ fitting."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import torch
 from gneva_data.dataset import collate
 from gneva_data.testing import random_sample
 from gneva_data.types import MAP_ATTR_NAMES, MapElementType
-from gneva_model import density_metrics as dm
-from gneva_model.distributions import StudentTMixture, posterior_predictive
+from gneva_model.evaluation import density_metrics as dm
+from gneva_model.nn.distributions import StudentTMixture, posterior_predictive
 
 IS_LANE = MAP_ATTR_NAMES.index("is_lane")
 
@@ -327,8 +327,8 @@ def test_fit_density_temperature_finds_the_over_dispersion() -> None:
 def test_calibration_changes_the_reported_density_not_the_goals() -> None:
     """τ tightens the reported density; the K goals stay the paper's unless asked otherwise."""
     from gneva_model.config import GnevaConfig
-    from gneva_model.model import build_model
-    from gneva_model.predict import predict
+    from gneva_model.evaluation.predict import predict
+    from gneva_model.nn.model import build_model
     from tests.gneva_model.test_evaluate import H, T, make_dataset, stack_collate
 
     torch.manual_seed(0)

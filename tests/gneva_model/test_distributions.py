@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from torch.distributions import Categorical, Chi2, MultivariateNormal, Wishart, kl_divergence
 
-from gneva_model import distributions as dist
+from gneva_model.nn import distributions as dist
 
 N_MC = 200_000
 F64 = torch.float64
@@ -360,7 +360,7 @@ def test_float32_agrees_with_float64() -> None:
 
 def test_mixture_samples_follow_the_density() -> None:
     """The share of draws in a box equals the density integrated over that box (grid sum)."""
-    from gneva_model.distributions import StudentTMixture
+    from gneva_model.nn.distributions import StudentTMixture
 
     torch.manual_seed(3)
     g = torch.Generator().manual_seed(4)

@@ -1,4 +1,4 @@
-"""Tests of gneva_model.evaluate on small synthetic batches with fake predictors."""
+"""Tests of gneva_model.evaluation.evaluate on small synthetic batches with fake predictors."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import torch
 
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
-from gneva_model.evaluate import (
+from gneva_model.evaluation.evaluate import (
     CV,
     CV_K,
     GNEVA,
@@ -232,7 +232,7 @@ def test_bad_options_and_empty_inputs_raise_gneva_errors() -> None:
 
 def test_real_untrained_gneva_runs_through_evaluate() -> None:
     from gneva_model.config import GnevaConfig
-    from gneva_model.model import GNeVA
+    from gneva_model.nn.model import GNeVA
 
     torch.manual_seed(0)
     cfg = GnevaConfig(hidden_size=32, history_steps=H, future_steps=T)
@@ -322,9 +322,9 @@ def test_evaluate_passes_the_nms_settings_to_the_model() -> None:
     """A real (untrained) GNeVA: evaluate's numbers are those of predict() with the same NMS
     radius / IoU, and the settings change them."""
     from gneva_model.config import GnevaConfig
+    from gneva_model.evaluation.predict import predict
     from gneva_model.metrics import compute_metrics
-    from gneva_model.model import GNeVA
-    from gneva_model.predict import predict
+    from gneva_model.nn.model import GNeVA
 
     torch.manual_seed(0)
     model = GNeVA(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T))

@@ -16,7 +16,6 @@ from gneva_data.dataset import GnevaDataset
 from gneva_data.errors import ConfigError
 from gneva_data.sample import FrameTransform
 from gneva_data.types import MapElementType
-from gneva_model.checkpoint import load_run
 from gneva_model.config import (
     DEFAULT_NMS_IOU,
     DEFAULT_NMS_RADIUS_M,
@@ -24,8 +23,8 @@ from gneva_model.config import (
     GoalSampling,
     TrainConfig,
 )
-from gneva_model.evaluate import gneva_predictor
-from gneva_model.foxglove_export import (
+from gneva_model.evaluation.evaluate import gneva_predictor
+from gneva_model.export.foxglove_export import (
     TOPIC_DENSITY,
     TOPIC_SCENE,
     TOPIC_TF,
@@ -33,7 +32,8 @@ from gneva_model.foxglove_export import (
     export_foxglove,
     validate_foxglove_mcap,
 )
-from gneva_model.train import train
+from gneva_model.training.checkpoint import load_run
+from gneva_model.training.train import train
 from tests.helpers import prep_real
 
 pytest.importorskip("foxglove", reason="the optional foxglove-sdk package (gneva[foxglove])")
@@ -106,7 +106,7 @@ def test_export_with_run_matches_viz_geometry(
     from matplotlib.figure import Figure
 
     from gneva_data.dataset import collate
-    from gneva_model.viz import _density_grid, plot_sample
+    from gneva_model.export.viz import _density_grid, plot_sample
 
     report = export_foxglove(av2_cache, tmp_path / "p.mcap", run=tiny_run, grid_size=40)
     assert report.with_predictions
@@ -231,7 +231,7 @@ def test_cli_export_prints_counts_and_validation(tmp_path: Path, av2_cache: Path
 def test_render_export_sample_draws_the_decoded_scene(
     tmp_path: Path, av2_cache: Path, tiny_run: Path
 ) -> None:
-    from gneva_model.foxglove_export import render_export_sample
+    from gneva_model.export.foxglove_export import render_export_sample
 
     mcap = export_foxglove(av2_cache, tmp_path / "r.mcap", run=tiny_run, grid_size=16).path
     png = render_export_sample(mcap, 1, tmp_path / "r.png")

@@ -12,12 +12,12 @@ from gneva_data.dataset import collate
 from gneva_data.errors import ConfigError
 from gneva_data.testing import random_sample
 from gneva_model.config import HEADS, GnevaConfig
-from gneva_model.distributions import spatial_loss
-from gneva_model.evaluate import model_name
+from gneva_model.evaluation.evaluate import model_name
+from gneva_model.evaluation.predict import predict
 from gneva_model.heads import DEFAULT_HEAD, HEAD_NAMES, HEAD_SPECS, get_head, head_of, heads_help
-from gneva_model.model import build_model
-from gneva_model.predict import predict
-from gneva_model.train import _default_spatial_loss, goal_from_future
+from gneva_model.nn.distributions import spatial_loss
+from gneva_model.nn.model import build_model
+from gneva_model.training.train import _default_spatial_loss, goal_from_future
 
 SPECS = {spec.name: spec for spec in HEAD_SPECS}
 

@@ -1,11 +1,11 @@
-"""Seed aggregation and paired grouped bootstrap intervals (``gneva_model.intervals``)."""
+"""Seed aggregation and paired grouped bootstrap intervals (``gneva_model.evaluation.intervals``)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gneva_model.intervals import (
+from gneva_model.evaluation.intervals import (
     group_sums,
     grouped_bootstrap,
     mean_std,

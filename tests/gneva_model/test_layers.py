@@ -1,4 +1,4 @@
-"""Tests of gneva_model.layers: MLP shape, masked max-pool, polyline subgraph, attention."""
+"""Tests of gneva_model.nn.layers: MLP shape, masked max-pool, polyline subgraph, attention."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch import nn
 
-from gneva_model.layers import (
+from gneva_model.nn.layers import (
     MLP,
     AttentionStack,
     PolylineSubgraph,

@@ -223,8 +223,8 @@ def test_metrics_match_brute_force_and_are_rigid_invariant(seed: int, angle: flo
 
 @pytest.mark.parametrize("k", [1, 3, 6])
 def test_protocol_and_cli_column_sets_come_from_the_one_table(k: int) -> None:
+    from gneva_model.experiments.protocols import TABLE_METRICS
     from gneva_model.metrics import METRIC_SET_NAMES, PROTOCOL_SET, metric_names
-    from gneva_model.protocols import TABLE_METRICS
 
     everything = metric_names(k, "all")
     for column_set in (*METRIC_SET_NAMES, PROTOCOL_SET):

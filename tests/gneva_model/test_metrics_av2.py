@@ -11,7 +11,7 @@ import pytest
 
 from gneva_data.cache.prep import prep
 from gneva_data.dataset import GnevaDataset, collate
-from gneva_model.baselines import constant_velocity_k
+from gneva_model.evaluation.baselines import constant_velocity_k
 from gneva_model.metrics import compute_metrics
 
 av2_metrics = pytest.importorskip(

@@ -11,9 +11,9 @@ from gneva_data.batch import AGENT_KEYS, MAP_KEYS
 from gneva_data.dataset import collate
 from gneva_data.testing import random_sample
 from gneva_model.config import GnevaConfig
-from gneva_model.distributions import spatial_loss
-from gneva_model.model import GNeVA, SpatialOutput, cholesky_2x2
-from gneva_model.train import goal_from_future, trajectory_loss
+from gneva_model.nn.distributions import spatial_loss
+from gneva_model.nn.model import GNeVA, SpatialOutput, cholesky_2x2
+from gneva_model.training.train import goal_from_future, trajectory_loss
 
 SMALL = GnevaConfig(hidden_size=32, num_heads=4, future_steps=30)
 
@@ -238,7 +238,7 @@ def test_V_and_nu_do_not_depend_on_the_map_eta_does() -> None:
 def test_no_output_sees_the_future(head: str) -> None:
     """Every output (η, β, V, ν, the z-proxy logits, the context; the regression goals) is
     unchanged when only the batch's future fields change."""
-    from gneva_model.model import build_model
+    from gneva_model.nn.model import build_model
 
     batch = _batch(8, 4, num_agents=4, num_polylines=5)
     future = dict(batch)
@@ -257,7 +257,7 @@ def test_no_output_sees_the_future(head: str) -> None:
 
 # ------------------------------------------------------------------ regression comparator
 def test_regression_head_shapes_and_wta_loss() -> None:
-    from gneva_model.model import GoalRegressor, build_model, regression_loss
+    from gneva_model.nn.model import GoalRegressor, build_model, regression_loss
 
     torch.manual_seed(0)
     model = build_model(GnevaConfig(hidden_size=32, num_heads=4, head="regression"))
@@ -279,7 +279,7 @@ def test_regression_head_shapes_and_wta_loss() -> None:
 
 
 def test_regression_loss_reaches_zero_at_the_truth() -> None:
-    from gneva_model.model import RegressionOutput, regression_loss
+    from gneva_model.nn.model import RegressionOutput, regression_loss
 
     goal = torch.tensor([[3.0, -1.0], [10.0, 2.0]])
     goals = torch.zeros(2, 6, 2)
@@ -306,8 +306,8 @@ def test_density_options_are_validated(field: str, value: object, message: str) 
 
 
 def test_training_uses_the_configured_density_options() -> None:
-    from gneva_model.model import build_model
-    from gneva_model.train import spatial_objective
+    from gneva_model.nn.model import build_model
+    from gneva_model.training.train import spatial_objective
 
     cfg = GnevaConfig.from_dict({**SMALL.to_dict(), "kl_weight": 0.3, "assignment": "nearest"})
     torch.manual_seed(0)

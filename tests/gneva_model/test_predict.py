@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gneva_data.sample import FrameTransform
-from gneva_model.distributions import posterior_predictive, predictive_params
-from gneva_model.model import SpatialOutput
-from gneva_model.predict import last_valid_future, predict, to_world
+from gneva_model.evaluation.predict import last_valid_future, predict, to_world
+from gneva_model.nn.distributions import posterior_predictive, predictive_params
+from gneva_model.nn.model import SpatialOutput
 
 F64 = torch.float64
 
@@ -160,7 +160,7 @@ def test_predict_with_real_gneva_model() -> None:
     from gneva_data.dataset import collate
     from gneva_data.testing import random_sample
     from gneva_model.config import GnevaConfig
-    from gneva_model.model import GNeVA
+    from gneva_model.nn.model import GNeVA
 
     rng = np.random.default_rng(0)
     batch = collate([random_sample(rng, history_steps=10, future_steps=30) for _ in range(3)])

@@ -1,4 +1,4 @@
-"""Protocol figures (``gneva_model.protocol_plots``) from hand-made results payloads."""
+"""Protocol figures (``gneva_model.experiments.protocol_plots``) from hand-made results payloads."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from gneva_data.errors import ConfigError
-from gneva_model.protocol_plots import plot_learning_curves, plot_matrix, read_results
+from gneva_model.experiments.protocol_plots import plot_learning_curves, plot_matrix, read_results
 
 
 def _payload(steps: tuple[int, int] | None, fde: float) -> dict:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from gneva_model.protocols import RunRecord, _last_line, _run_trainings
+from gneva_model.experiments.protocols import RunRecord, _last_line, _run_trainings
 
 
 @pytest.mark.parametrize(

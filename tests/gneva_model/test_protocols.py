@@ -1,4 +1,4 @@
-"""The paper's protocols (``gneva_model.protocols``) on a cache of the real INTERACTION case
+"""The paper's protocols (``gneva_model.experiments.protocols``) on a cache of the real INTERACTION case
 files (EP0 intersection + OF roundabout, train and val)."""
 
 from __future__ import annotations
@@ -11,7 +11,12 @@ import pytest
 
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.splits import select_samples, shared_units
-from gneva_model.protocols import PROTOCOLS, check_no_overlap, plan_protocol, run_protocol
+from gneva_model.experiments.protocols import (
+    PROTOCOLS,
+    check_no_overlap,
+    plan_protocol,
+    run_protocol,
+)
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +110,7 @@ def test_bad_tuning_fraction(cache: Path) -> None:
 
 @pytest.mark.slow
 def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None:
-    from gneva_model.protocols import TrainingSettings
+    from gneva_model.experiments.protocols import TrainingSettings
 
     out = tmp_path / "proto"
     training = TrainingSettings(
@@ -164,7 +169,7 @@ def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None
 
 def test_check_no_overlap_refuses_a_recording_in_both_sides(leaked_cache: Path) -> None:
     """One recording, its first half ``train`` and second half ``val`` (ids all differ)."""
-    from gneva_model.evaluate import open_dataset
+    from gneva_model.evaluation.evaluate import open_dataset
     from tests.conftest import LEAKED_RECORDING
 
     index = pl.read_parquet(leaked_cache / "index.parquet")
@@ -178,7 +183,7 @@ def test_check_no_overlap_refuses_a_recording_in_both_sides(leaked_cache: Path) 
 
 
 def test_check_no_overlap_passes_held_out_recordings(cache: Path) -> None:
-    from gneva_model.evaluate import open_dataset
+    from gneva_model.evaluation.evaluate import open_dataset
 
     index = pl.read_parquet(cache / "index.parquet")
     train_ids = set(index.filter(pl.col("split") == "train")["sample_id"])
@@ -187,7 +192,7 @@ def test_check_no_overlap_passes_held_out_recordings(cache: Path) -> None:
 
 def test_config_mismatches_names_every_difference(tmp_path: Path) -> None:
     """A reused run must have been trained the way the protocol says (else it is refused)."""
-    from gneva_model.protocols import TrainingSettings, config_mismatches
+    from gneva_model.experiments.protocols import TrainingSettings, config_mismatches
 
     ts = TrainingSettings(hidden_size=64, max_minutes=None, spatial_steps=560, trajectory_steps=160)
     run = tmp_path / "run"

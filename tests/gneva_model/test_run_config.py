@@ -1,4 +1,4 @@
-"""A run's config.json read once as a RunConfig (gneva_model/run_config.py); old files load."""
+"""A run's config.json read once as a RunConfig (gneva_model/training/run_config.py); old files load."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from gneva_data.errors import ConfigError
 from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.run_config import RunConfig, read_run
+from gneva_model.training.run_config import RunConfig, read_run
 
 
 def _write(run: Path, obj: object) -> Path:

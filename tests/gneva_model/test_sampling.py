@@ -10,8 +10,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gneva_model.distributions import StudentTMixture
-from gneva_model.sampling import candidate_goals, circle_iou, nms_select
+from gneva_model.evaluation.sampling import candidate_goals, circle_iou, nms_select
+from gneva_model.nn.distributions import StudentTMixture
 
 F64 = torch.float64
 

@@ -10,7 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gneva_model.schedule import build_scheduler, effective_warmup_steps, lr_at
+from gneva_model.training.schedule import build_scheduler, effective_warmup_steps, lr_at
 
 LR, MIN_LR = 1e-3, 3e-7
 

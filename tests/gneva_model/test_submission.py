@@ -13,7 +13,7 @@ import torch
 from gneva_data.errors import GnevaError
 from gneva_data.sample import FrameTransform
 from gneva_data.types import AgentType
-from gneva_model.submission import SampleKey, submission_header, write_submission
+from gneva_model.export.submission import SampleKey, submission_header, write_submission
 
 T = 30
 
@@ -134,7 +134,7 @@ def test_ground_truth_submission_reproduces_the_raw_val_rows(
 ) -> None:
     """Predicting the ground truth must give back the raw CSV x/y of frames 11..40 (world)."""
     from gneva_data.dataset import GnevaDataset
-    from gneva_model.submission import iter_predictions
+    from gneva_model.export.submission import iter_predictions
 
     def truth(batch: dict) -> FakePrediction:
         gt = batch["target_future_xy"]
@@ -164,7 +164,7 @@ def test_test_split_samples_without_future_get_30_frames(tmp_path: Path) -> None
     """Test-split samples (no future in the batch) with the CV-K baseline fixed to T = 30."""
     from gneva_data.dataset import collate
     from gneva_data.testing import random_sample
-    from gneva_model.evaluate import CV_K, baseline_predictors
+    from gneva_model.evaluation.evaluate import CV_K, baseline_predictors
 
     rng = np.random.default_rng(5)
     samples = [

@@ -10,13 +10,13 @@ from pathlib import Path
 import pytest
 
 from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.tensorboard import (
+from gneva_model.training.tensorboard import (
     COUNTER_FIELDS,
     TensorBoardScalars,
     scalars_of,
     tensorboard_available,
 )
-from gneva_model.train import train
+from gneva_model.training.train import train
 from tests.helpers import random_samples, write_cache
 
 TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)

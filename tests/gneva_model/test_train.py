@@ -15,7 +15,8 @@ from gneva_data.dataset import collate
 from gneva_data.errors import ConfigError
 from gneva_data.sample import Sample
 from gneva_data.testing import random_sample
-from gneva_model.checkpoint import (
+from gneva_model.config import GnevaConfig, TrainConfig
+from gneva_model.training.checkpoint import (
     FINAL,
     SPATIAL_LAST,
     TRAJECTORY_LAST,
@@ -23,8 +24,7 @@ from gneva_model.checkpoint import (
     load_checkpoint,
     load_run,
 )
-from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.train import fit, train
+from gneva_model.training.train import fit, train
 from tests.helpers import random_samples, write_cache
 
 TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)
@@ -109,7 +109,7 @@ def test_stages_train_disjoint_parameters(tmp_path: Path) -> None:
     samples = _samples(8, seed=2)
     torch.manual_seed(0)
     run = _fit(samples, tmp_path / "run", _tc(seed=0))
-    from gneva_model.model import GNeVA
+    from gneva_model.nn.model import GNeVA
 
     torch.manual_seed(0)
     init = GNeVA(GnevaConfig.from_dict({**TINY.to_dict(), "history_steps": 10})).state_dict()
@@ -223,8 +223,8 @@ def _interaction_samples(root: Path, n: int, radius_m: float) -> list[Sample]:
 
 
 def _min_fde6(model: torch.nn.Module, batch: dict) -> float:
-    from gneva_model.predict import predict
-    from gneva_model.train import goal_from_future
+    from gneva_model.evaluation.predict import predict
+    from gneva_model.training.train import goal_from_future
 
     pred = predict(model, batch)  # type: ignore[arg-type]
     goal, _ = goal_from_future(batch)
@@ -251,7 +251,7 @@ def test_overfit_32_interaction_samples(tmp_path: Path, interaction_root: Path) 
         log_every=10,
     )
     torch.manual_seed(tc.seed)
-    from gneva_model.model import GNeVA
+    from gneva_model.nn.model import GNeVA
 
     untrained_fde = _min_fde6(GNeVA(config), batch)
     run = fit(
@@ -267,7 +267,7 @@ def test_overfit_32_interaction_samples(tmp_path: Path, interaction_root: Path) 
     traj = [x for x in lines if x["event"] == "step" and x["stage"] == "trajectory"]
     assert spatial[-1] < spatial[0] - 2.0
     model, _ = load_run(run)
-    from gneva_model.train import goal_from_future
+    from gneva_model.training.train import goal_from_future
 
     goal, _ = goal_from_future(batch)
     with torch.no_grad():
@@ -286,7 +286,7 @@ def test_overfit_32_interaction_samples(tmp_path: Path, interaction_root: Path) 
 
 
 def test_logged_learning_rates_follow_the_schedule(tmp_path: Path) -> None:
-    from gneva_model.schedule import effective_warmup_steps, lr_at
+    from gneva_model.training.schedule import effective_warmup_steps, lr_at
 
     tc = _tc(epochs=3, trajectory_epochs=0, warmup_steps=1000, lr=2e-3, min_lr=1e-5)
     run = _fit(_samples(10, seed=5), tmp_path / "run", tc)
@@ -304,8 +304,8 @@ def test_logged_learning_rates_follow_the_schedule(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ weight decay
 def test_weight_decay_only_on_linear_weights() -> None:
-    from gneva_model.model import build_model
-    from gneva_model.train import decay_param_groups
+    from gneva_model.nn.model import build_model
+    from gneva_model.training.train import decay_param_groups
 
     for head in ("gneva", "regression"):
         model = build_model(GnevaConfig(hidden_size=16, num_heads=2, head=head))
@@ -369,8 +369,8 @@ def test_max_minutes_is_validated() -> None:
 
 # ------------------------------------------------------------------ regression comparator
 def test_regression_run_trains_loads_and_is_named_in_eval(tmp_path: Path) -> None:
-    from gneva_model.evaluate import evaluate
-    from gneva_model.model import GoalRegressor
+    from gneva_model.evaluation.evaluate import evaluate
+    from gneva_model.nn.model import GoalRegressor
 
     samples = _samples(16)
     cfg = GnevaConfig(**{**TINY.to_dict(), "head": "regression"})
@@ -394,8 +394,8 @@ def test_regression_run_trains_loads_and_is_named_in_eval(tmp_path: Path) -> Non
 
 # ------------------------------------------------------------------ eval rows, selection
 def test_train_refuses_eval_rows_and_records_the_selection(tmp_path: Path) -> None:
-    from gneva_model.evaluate import evaluate
-    from gneva_model.train import read_selection
+    from gneva_model.evaluation.evaluate import evaluate
+    from gneva_model.training.train import read_selection
 
     rng = np.random.default_rng(3)
     samples = [
@@ -492,7 +492,7 @@ def test_budget_validation_is_cut_at_the_deadline(tmp_path: Path) -> None:
 
 
 def test_refit_trajectory_steps_uses_stage_1_speed() -> None:
-    from gneva_model.train import BudgetPlan, refit_trajectory_steps
+    from gneva_model.training.train import BudgetPlan, refit_trajectory_steps
 
     plan = BudgetPlan(
         minutes=1.0, spatial_step_s=0.01, trajectory_step_s=0.02, eval_batch_s=0.0, probe_s=1.0,
@@ -596,8 +596,8 @@ EXPECTED_KEPT = {
 
 @pytest.mark.parametrize("head", ["gneva", "regression"])
 def test_weight_decay_groups_by_name(head: str) -> None:
-    from gneva_model.model import build_model
-    from gneva_model.train import decay_param_groups
+    from gneva_model.nn.model import build_model
+    from gneva_model.training.train import decay_param_groups
 
     cfg = GnevaConfig(hidden_size=4, num_heads=2, subgraph_layers=1, context_layers=1, head=head)
     model = build_model(cfg)

@@ -1,4 +1,4 @@
-"""Inference settings chosen on tuning rows (``gneva_model.tuning``)."""
+"""Inference settings chosen on tuning rows (``gneva_model.evaluation.tuning``)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gneva_model.tuning import (
+from gneva_model.evaluation.tuning import (
     COMPARATOR_TEMPERATURE_GRID,
     CONFIDENCE_CRITERION,
     GOAL_CRITERION,
@@ -72,7 +72,7 @@ def test_tuning_subset_is_even_and_bounded() -> None:
 @pytest.mark.parametrize("head", ["gneva", "regression"])
 def test_tune_picks_the_best_try_of_each_knob(head: str) -> None:
     from gneva_model.config import GnevaConfig
-    from gneva_model.model import build_model
+    from gneva_model.nn.model import build_model
 
     torch.manual_seed(0)
     model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T, head=head))

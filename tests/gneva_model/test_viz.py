@@ -1,4 +1,4 @@
-"""Tests of gneva_model.viz: map re-crop and rendered PNGs (fake mixture and untrained model)."""
+"""Tests of gneva_model.export.viz: map re-crop and rendered PNGs (fake mixture and untrained model)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from gneva_data.errors import GnevaError
 from gneva_data.sample import Sample
 from gneva_data.testing import random_sample
 from gneva_data.types import MAP_ATTR_NAMES, MapElementType
-from gneva_model.viz import crop_sample_map, find_sample_index, render_sample
+from gneva_model.export.viz import crop_sample_map, find_sample_index, render_sample
 
 K = 6
 
@@ -139,7 +139,7 @@ def test_radius_panel_has_one_subplot_per_radius(tmp_path: Path) -> None:
 
 def test_render_real_untrained_model(tmp_path: Path) -> None:
     from gneva_model.config import GnevaConfig
-    from gneva_model.model import GNeVA
+    from gneva_model.nn.model import GNeVA
 
     torch.manual_seed(0)
     model = GNeVA(GnevaConfig(hidden_size=32, history_steps=10))

@@ -23,15 +23,15 @@ pytestmark = pytest.mark.realdata
 
 def tiny_run(out: Path, *, future_steps: int = 30, nan: bool = False) -> Path:
     """An untrained run (config.json + checkpoints/final.pt); ``nan``: NaN trajectories."""
-    from gneva_model.checkpoint import (
+    from gneva_model.config import GnevaConfig, TrainConfig
+    from gneva_model.nn.model import GNeVA
+    from gneva_model.training.checkpoint import (
         CHECKPOINT_FORMAT,
         FINAL,
         checkpoint_path,
         save_checkpoint,
         write_json_atomic,
     )
-    from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.model import GNeVA
 
     torch.manual_seed(0)
     cfg = GnevaConfig(

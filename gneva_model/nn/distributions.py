@@ -29,7 +29,7 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 
 class SpatialParams(Protocol):
-    """Anything with the attributes of ``gneva_model.model.SpatialOutput`` (docs/design.md "Goal heads")."""
+    """Anything with the attributes of ``gneva_model.nn.model.SpatialOutput`` (docs/design.md "Goal heads")."""
 
     @property
     def eta(self) -> Tensor:
@@ -53,7 +53,7 @@ class SpatialParams(Protocol):
 
 
 class PriorParams(Protocol):
-    """Anything with the attributes of ``gneva_model.model.NormalWishartPrior``."""
+    """Anything with the attributes of ``gneva_model.nn.model.NormalWishartPrior``."""
 
     @property
     def eta0(self) -> Tensor:

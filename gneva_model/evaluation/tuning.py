@@ -143,7 +143,7 @@ def _numpy(x: Any) -> np.ndarray:
 
 def tempered(predictor: Callable[[Any], Any], temperature: float) -> Callable[[Any], Any]:
     """A predictor whose confidences are :func:`temper_confidence` of ``predictor``'s."""
-    from gneva_model.evaluate import SimpleOutput
+    from gneva_model.evaluation.evaluate import SimpleOutput
 
     if temperature == 1.0:
         return predictor
@@ -205,7 +205,7 @@ def tune(
     Returns:
         The chosen settings and every try.
     """
-    from gneva_model.evaluate import default_collate, evaluate, gneva_predictor
+    from gneva_model.evaluation.evaluate import default_collate, evaluate, gneva_predictor
 
     model.eval()
     positions = tuning_subset(dataset, max_samples)

@@ -104,7 +104,7 @@ def prediction_frame(
     Returns:
         DataFrame with ``location`` then the :func:`submission_header` columns, B × T rows.
     """
-    from gneva_model.predict import to_world
+    from gneva_model.evaluation.predict import to_world
 
     traj = prediction.trajectories
     traj_t = traj if isinstance(traj, torch.Tensor) else torch.as_tensor(np.asarray(traj))
@@ -178,7 +178,7 @@ def iter_predictions(
     progress: bool | Reporter = False,
 ) -> Iterable[tuple[dict[str, Any], Any]]:
     """(batch, predictor(batch)) over a dataset in order, for :func:`write_submission`."""
-    from gneva_model.evaluate import default_collate
+    from gneva_model.evaluation.evaluate import default_collate
 
     loader = torch.utils.data.DataLoader(
         dataset,

@@ -1,10 +1,10 @@
 """Two-stage GNeVA training (paper schedule), checkpoints, resume and DDP.
 
 Stage 1 trains the spatial model (encoders, attention, Normal-Wishart heads, z-proxy, prior)
-with :func:`gneva_model.distributions.spatial_loss`; stage 2 freezes it and trains only the
+with :func:`gneva_model.nn.distributions.spatial_loss`; stage 2 freezes it and trains only the
 trajectory network with a Huber loss against the ground-truth future, given the ground-truth
 goal (the last valid future point). Each stage has its own AdamW optimiser and warm-up + cosine
-schedule (:mod:`gneva_model.schedule`).
+schedule (:mod:`gneva_model.training.schedule`).
 
 Determinism: with a fixed seed, ``num_workers=0`` and the CPU, a run is bit-for-bit
 reproducible, and a run stopped by ``max_steps`` and resumed ends with the same weights as an
@@ -47,7 +47,10 @@ from gneva_data.batch import BatchLike, batch_to
 from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.progress import ProgressMode, Reporter, as_reporter
-from gneva_model.checkpoint import (
+from gneva_model.config import GnevaConfig, TrainConfig
+from gneva_model.heads import SpatialLossFn, head_of
+from gneva_model.nn.model import GNeVA, GoalRegressor, build_model
+from gneva_model.training.checkpoint import (
     CHECKPOINT_DIR,
     CHECKPOINT_FORMAT,
     CONFIG_NAME,
@@ -63,12 +66,9 @@ from gneva_model.checkpoint import (
     set_rng_state,
     write_json_atomic,
 )
-from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.heads import SpatialLossFn, head_of
-from gneva_model.model import GNeVA, GoalRegressor, build_model
-from gneva_model.schedule import Horizon, build_scheduler, effective_warmup_steps
-from gneva_model.tensorboard import TensorBoardScalars  # no-op without the extra
-from gneva_model.train_log import TrainLog
+from gneva_model.training.schedule import Horizon, build_scheduler, effective_warmup_steps
+from gneva_model.training.tensorboard import TensorBoardScalars  # no-op without the extra
+from gneva_model.training.train_log import TrainLog
 
 #: Index ``split`` values that are evaluation data (refused in a training selection by default).
 EVAL_SPLIT_VALUES = ("val", "test")
@@ -262,7 +262,7 @@ def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
     """The stage-1 loss of ``model``'s head (``HeadSpec.loss`` of the head registry).
 
     GNeVA: ``spatial_loss`` (−ELBO + CE) with the model config's density options; the
-    point-estimate comparator: :func:`gneva_model.model.regression_loss`.
+    point-estimate comparator: :func:`gneva_model.nn.model.regression_loss`.
     """
     cfg = getattr(model, "config", None)
     return head_of(model).loss_for(cfg if isinstance(cfg, GnevaConfig) else GnevaConfig())
@@ -334,7 +334,7 @@ def train(
         progress: How progress is shown (rank 0 only): a
             :class:`~gneva_data.progress.Reporter` (bars, plain lines: the plan, a line per
             interval, each epoch, a summary; or quiet), True (bars on a terminal, lines
-            otherwise) or False (quiet); :mod:`gneva_model.train_log`.
+            otherwise) or False (quiet); :mod:`gneva_model.training.train_log`.
         max_steps: Stop after this many optimiser steps in total (both stages), writing a
             resumable checkpoint; the schedule still spans the configured epochs.
         allow_eval_rows: Train even if the selection holds ``val`` / ``test`` rows (refused
@@ -436,9 +436,9 @@ def fit(
         progress: How progress is shown (rank 0 only): a
             :class:`~gneva_data.progress.Reporter` (bars, plain lines: the plan, a line per
             interval, each epoch, a summary; or quiet), True (bars on a terminal, lines
-            otherwise) or False (quiet); :mod:`gneva_model.train_log`.
+            otherwise) or False (quiet); :mod:`gneva_model.training.train_log`.
         max_steps: Stop after this many optimiser steps in total, as in :func:`train`.
-        spatial_loss_fn: Stage-1 loss (default :func:`gneva_model.distributions.spatial_loss`).
+        spatial_loss_fn: Stage-1 loss (default :func:`gneva_model.nn.distributions.spatial_loss`).
     """
     out = Path(out)
     info = dist_from_env()

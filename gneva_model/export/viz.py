@@ -310,7 +310,7 @@ def _min_fde(prediction: Any, batch: BatchLike) -> float:
     traj = _np(prediction.trajectories)[0]  # (K, T, 2)
     t_gt = int(batch["target_future_xy"].shape[1])
     if traj.shape[1] != t_gt:
-        from gneva_model.evaluate import FutureStepsMismatchError
+        from gneva_model.evaluation.evaluate import FutureStepsMismatchError
 
         raise FutureStepsMismatchError(
             f"render_sample: the model predicts T = {traj.shape[1]} future steps, the sample "
@@ -356,7 +356,7 @@ def render_sample(
         out_png: Output file, or a folder (see :func:`png_path`).
         radius_panel: Map radii in metres (e.g. ``[0, 5, 10, 20]``): one subplot per radius,
             map re-cropped with :func:`crop_sample_map` and the model re-run.
-        predictor: ``batch -> prediction`` (default: :func:`gneva_model.predict.predict`).
+        predictor: ``batch -> prediction`` (default: :func:`gneva_model.evaluation.predict.predict`).
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
         sampling: K goals (modes) drawn per sample, NMS radius and IoU threshold.
         dpi: Figure resolution.
@@ -374,14 +374,14 @@ def render_sample(
     if predictor is None:
         if model is None:
             raise GnevaError("render_sample: need a model or a predictor")
-        from gneva_model.evaluate import gneva_predictor
+        from gneva_model.evaluation.evaluate import gneva_predictor
 
         model.eval()
         predictor = gneva_predictor(model, sampling, density_temperature=density_temperature)
     if future_steps is not None:
         predictor = _cut_predictions(predictor, future_steps)
     if collate_fn is None:
-        from gneva_model.evaluate import default_collate
+        from gneva_model.evaluation.evaluate import default_collate
 
         collate_fn = default_collate(dataset)
     sample = dataset[find_sample_index(dataset, sample_id)]

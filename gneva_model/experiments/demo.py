@@ -155,8 +155,8 @@ def exit_mass_report(
     """
     from gneva_data.dataset import GnevaDataset
     from gneva_data.synth import SynthManifest
-    from gneva_model.distributions import posterior_predictive
-    from gneva_model.predict import to_world
+    from gneva_model.evaluation.predict import to_world
+    from gneva_model.nn.distributions import posterior_predictive
 
     truth = SynthManifest.read(truth_path).locations[INTERSECTION]
     routes = _route_points()
@@ -265,7 +265,7 @@ def run_demo(
     """
     from gneva_data.dataset import GnevaDataset
     from gneva_data.synth import write_interaction
-    from gneva_model.checkpoint import load_run
+    from gneva_model.training.checkpoint import load_run
 
     if minutes <= 0:
         raise ConfigError(f"--minutes must be > 0, found {minutes}")
@@ -365,7 +365,7 @@ def _train_run(
     """
     from gneva_data.dataset import GnevaDataset
     from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.train import train
+    from gneva_model.training.train import train
 
     train_ds = GnevaDataset(cache, "train")
     model_config = GnevaConfig(hidden_size=hidden_size)
@@ -409,7 +409,7 @@ def _evaluate_run(
 
     The markdown also goes to out/eval.md.
     """
-    from gneva_model.evaluate import evaluate
+    from gneva_model.evaluation.evaluate import evaluate
 
     result = evaluate(
         model, val_ds, by="label", metrics="interaction", progress=progress, split="val"
@@ -453,7 +453,7 @@ def _render_figure(
     the first val sample.
     """
     from gneva_data.dataset import GnevaDataset
-    from gneva_model.viz import render_sample
+    from gneva_model.export.viz import render_sample
 
     if exit_mass.sample_ids:
         sample_id = exit_mass.sample_ids[len(exit_mass.sample_ids) // 2]

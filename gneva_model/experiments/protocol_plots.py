@@ -1,6 +1,6 @@
 """Figures of protocol results: the cross-scenario matrix with its intervals, learning curves.
 
-Both read the ``results.json`` that :func:`gneva_model.protocols.run_protocol` writes.
+Both read the ``results.json`` that :func:`gneva_model.experiments.protocols.run_protocol` writes.
 """
 
 from __future__ import annotations

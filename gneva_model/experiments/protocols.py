@@ -38,9 +38,9 @@ import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_model.config import GoalSampling
+from gneva_model.evaluation.tuning import InferenceSettings
 from gneva_model.heads import HEAD_NAMES, get_head
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
-from gneva_model.tuning import InferenceSettings
 
 PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
 #: Metrics shown in the protocol tables (K = 6; the ``protocol`` set of METRIC_TEMPLATES).
@@ -309,7 +309,7 @@ def check_no_overlap(train_ids: set[str] | None, eval_dataset: Any, *, what: str
     ``eval_dataset``'s cache (ids of another cache share no unit with it).
 
     Args:
-        train_ids: The run's training selection (``gneva_model.train.read_selection``); None
+        train_ids: The run's training selection (``gneva_model.training.train.read_selection``); None
             (a run without the file) is refused too: its training data is unknown.
         eval_dataset: A cached ``GnevaDataset`` (``index`` with ``group_id``, ``layout``).
         what: Names the run and the evaluation set in the error.
@@ -457,7 +457,7 @@ def run_protocol(
         The results dict written to ``results.json`` (``{}`` with ``train_only``).
     """
     from gneva_data.splits import write_split
-    from gneva_model.checkpoint import FINAL, checkpoint_path
+    from gneva_model.training.checkpoint import FINAL, checkpoint_path
 
     ts_settings = training or TrainingSettings()
     cache, out = Path(cache), Path(out)
@@ -568,7 +568,7 @@ def run_protocol(
     (out / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=True) + "\n")
     (out / "results.md").write_text(results_markdown(payload))
     if protocol == "cross-scenario":
-        from gneva_model.protocol_plots import plot_matrix
+        from gneva_model.experiments.protocol_plots import plot_matrix
 
         plot_matrix(payload, out / "matrix.png")
     log(f"wrote {out / 'results.md'} ({total_s / 60:.1f} min)")
@@ -593,7 +593,7 @@ class ProtocolEvaluation:
         seed_rows: Eval set → run name → metric → value.
         comparisons: GNeVA − comparator intervals: one dict per (train set, eval set, metric).
         drop_intervals: Relative OOD drop intervals per eval set (cross-scenario).
-        tuning: Run name → :class:`gneva_model.tuning.TuningResult` JSON.
+        tuning: Run name → :class:`gneva_model.evaluation.tuning.TuningResult` JSON.
     """
 
     counts: dict[str, int]
@@ -616,8 +616,8 @@ def _run_settings(
     log: Callable[[str], None],
 ) -> tuple[InferenceSettings, dict[str, Any] | None]:
     """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached)."""
-    from gneva_model.evaluate import open_dataset
-    from gneva_model.tuning import TuningResult, tune
+    from gneva_model.evaluation.evaluate import open_dataset
+    from gneva_model.evaluation.tuning import TuningResult, tune
 
     has_density = get_head(rec.head).has_density
     if fixed is not None:
@@ -691,9 +691,9 @@ def _evaluate_protocol(
     import torch
 
     from gneva_data.splits import unit_key
-    from gneva_model.checkpoint import load_run
-    from gneva_model.evaluate import CV, cv_k_name, evaluate, open_dataset
-    from gneva_model.train import read_selection
+    from gneva_model.evaluation.evaluate import CV, cv_k_name, evaluate, open_dataset
+    from gneva_model.training.checkpoint import load_run
+    from gneva_model.training.train import read_selection
 
     torch.set_num_threads(1)
     datasets = {es.name: open_dataset(cache, es.split) for es in plan.eval_sets}
@@ -772,8 +772,8 @@ def _score_run(
     density: bool = True,
 ) -> tuple[list[str], dict[str, np.ndarray]]:
     """Per-scene scores of one run on one eval set with its inference settings."""
-    from gneva_model.evaluate import evaluate, gneva_predictor
-    from gneva_model.tuning import tempered
+    from gneva_model.evaluation.evaluate import evaluate, gneva_predictor
+    from gneva_model.evaluation.tuning import tempered
 
     log(f"eval {rec.name} on {name} ({settings.to_json()})")
     pred = gneva_predictor(model, settings.sampling())
@@ -812,7 +812,11 @@ def _aggregate(
     counts: dict[str, int],
     tuning: dict[str, Any],
 ) -> ProtocolEvaluation:
-    from gneva_model.intervals import mean_std, paired_difference, relative_drop_difference
+    from gneva_model.evaluation.intervals import (
+        mean_std,
+        paired_difference,
+        relative_drop_difference,
+    )
 
     mean_rows: dict[str, dict[str, dict[str, Any]]] = {}
     std_rows: dict[str, dict[str, dict[str, Any]]] = {}

@@ -1,7 +1,7 @@
 """Interpretable-density metrics: calibration, sharpness and map adherence (docs/design.md).
 
 Definitions (docs/design.md "Density metrics"); p is a goal density (the posterior predictive
-:class:`~gneva_model.distributions.StudentTMixture`), everything in the target frame, metres:
+:class:`~gneva_model.nn.distributions.StudentTMixture`), everything in the target frame, metres:
 
 - **HDR** (highest-density region) at level α: R_α = {x : p(x) ≥ t_α}, with t_α chosen so that
   P_p(R_α) = α. Monte Carlo: draw N points X_i ~ p, t_α = the (1 − α) quantile of ln p(X_i).
@@ -51,8 +51,8 @@ from gneva_data.batch import BatchLike
 from gneva_data.maps.argoverse_xml import DEFAULT_LANE_WIDTH_M
 from gneva_data.maps.lanelet2 import between, ring_polygon
 from gneva_data.types import MAP_ATTR_NAMES, MapElementType
-from gneva_model.distributions import StudentTMixture
 from gneva_model.heads import head_of
+from gneva_model.nn.distributions import StudentTMixture
 
 #: HDR levels α of the coverage columns.
 HDR_LEVELS: tuple[float, ...] = (0.5, 0.8, 0.95)
@@ -411,10 +411,10 @@ def density_per_sample(
     """Per-sample density columns of one model output: ``{name: (B,) float64}`` (NaN: undefined).
 
     The density columns (coverages, gtLevel, area80_mean, roadMass) need ``out.mixture``
-    (GNeVA's :class:`~gneva_model.predict.Prediction`); roadGoalsK and roadGT exist for every
+    (GNeVA's :class:`~gneva_model.evaluation.predict.Prediction`); roadGoalsK and roadGT exist for every
     model. The group statistics calErr and area80_med are filled by :func:`group_statistic`.
     """
-    from gneva_model.predict import last_valid_future
+    from gneva_model.evaluation.predict import last_valid_future
 
     goal, _, has = last_valid_future(batch)
     has_np = _np(has).astype(bool)
@@ -527,7 +527,7 @@ def fit_density_temperature(
     """Choose the scale temperature τ of the posterior predictive on a tuning split.
 
     For every τ of ``grid`` the coverages of the 50 / 80 / 95 % HDRs of the tempered density
-    (:func:`gneva_model.distributions.posterior_predictive`) are measured on the first
+    (:func:`gneva_model.nn.distributions.posterior_predictive`) are measured on the first
     ``max_samples`` samples with a future; the τ with the least mean absolute calibration error
     wins (ties: the one closest to 1). Use a split carved from *training* recordings, never the
     scored rows. The model runs once per batch; the τ's reuse its output.
@@ -550,9 +550,9 @@ def fit_density_temperature(
     """
     from gneva_data.batch import batch_to
     from gneva_data.errors import GnevaError
-    from gneva_model.distributions import posterior_predictive
-    from gneva_model.evaluate import default_collate
-    from gneva_model.predict import last_valid_future
+    from gneva_model.evaluation.evaluate import default_collate
+    from gneva_model.evaluation.predict import last_valid_future
+    from gneva_model.nn.distributions import posterior_predictive
 
     if not grid or any(not t > 0 for t in grid):
         raise GnevaError(f"fit_density_temperature: the grid must hold τ > 0, found {list(grid)}")

@@ -522,8 +522,8 @@ def export_foxglove(
         raise ConfigError("period_s must be > 0, grid_size >= 2, batch_size >= 1")
     predictor = None
     if run is not None:
-        from gneva_model.checkpoint import load_run
-        from gneva_model.evaluate import gneva_predictor
+        from gneva_model.evaluation.evaluate import gneva_predictor
+        from gneva_model.training.checkpoint import load_run
 
         model, config = load_run(run)
         predictor = gneva_predictor(model, sampling)
@@ -533,7 +533,7 @@ def export_foxglove(
     n = len(dataset) if limit is None else min(limit, len(dataset))
     if n == 0:
         raise ConfigError(f"no samples to export in {cache} (split {split!r})")
-    from gneva_model.evaluate import default_collate
+    from gneva_model.evaluation.evaluate import default_collate
 
     collate_fn = default_collate(dataset)
     out = Path(out)
@@ -690,7 +690,7 @@ def render_export_sample(
     from matplotlib.figure import Figure
     from matplotlib.patches import Polygon
 
-    from gneva_model.viz import draw_density
+    from gneva_model.export.viz import draw_density
 
     by_time: dict[int, dict[str, Any]] = {}
     for _name, topic, t, msg in decode_foxglove_mcap(path):

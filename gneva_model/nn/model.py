@@ -19,7 +19,7 @@ from torch import Tensor, nn
 
 from gneva_model.config import GnevaConfig
 from gneva_model.heads import SpatialLossFn, get_head
-from gneva_model.layers import MLP, AttentionStack, PolylineSubgraph
+from gneva_model.nn.layers import MLP, AttentionStack, PolylineSubgraph
 
 D = 2
 
@@ -495,10 +495,10 @@ def regression_loss(
 def gneva_objective(config: GnevaConfig) -> SpatialLossFn:
     """GNeVA's stage-1 loss (``HeadSpec.loss``): −ELBO + CE with the config's density options.
 
-    :func:`gneva_model.distributions.spatial_loss` itself for the paper's options
+    :func:`gneva_model.nn.distributions.spatial_loss` itself for the paper's options
     (``kl_weight = 1``, ``assignment = "elbo"``), else bound to ``config``'s.
     """
-    from gneva_model.distributions import spatial_loss
+    from gneva_model.nn.distributions import spatial_loss
 
     if config.kl_weight == 1.0 and config.assignment == "elbo":
         return spatial_loss

@@ -8,7 +8,7 @@ validation scenario labels).
 
 Model outputs are read duck-typed from a *predictor*: a callable ``batch -> output`` where the
 output has ``trajectories`` (B, K, T, 2) target frame, ``goal_confidence`` (B, K) and optionally
-``goal_nll`` (B,) (``None`` when not available) — :class:`gneva_model.predict.Prediction` fits.
+``goal_nll`` (B,) (``None`` when not available) — :class:`gneva_model.evaluation.predict.Prediction` fits.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from gneva_data.errors import GnevaError
 from gneva_data.progress import Reporter, as_reporter
 from gneva_data.types import ScenarioLabel
 from gneva_model.config import GROUP_BY, GoalSampling
-from gneva_model.density_metrics import (
+from gneva_model.evaluation.density_metrics import (
     DEFAULT_DENSITY_DRAWS,
     density_per_sample,
     group_statistic,
@@ -80,7 +80,7 @@ CAPTION = caption(6)
 
 
 class ModelOutput(Protocol):
-    """What a predictor returns (``gneva_model.predict.Prediction`` satisfies it)."""
+    """What a predictor returns (``gneva_model.evaluation.predict.Prediction`` satisfies it)."""
 
     @property
     def trajectories(self) -> Any:
@@ -122,14 +122,14 @@ def gneva_predictor(
     density_temperature: float = 1.0,
     density_dof: float | None = None,
 ) -> Predictor:
-    """Predictor that runs :func:`gneva_model.predict.predict` on the model's device.
+    """Predictor that runs :func:`gneva_model.evaluation.predict.predict` on the model's device.
 
     ``sampling``: K, r and γ of the goal sampling (:class:`gneva_model.config.GoalSampling`;
     one default, :data:`DEFAULT_SAMPLING`). ``density_temperature`` / ``density_dof``: the
     post-hoc density calibration (τ = 1, None: the paper's posterior predictive;
     docs/design.md "Density calibration").
     """
-    from gneva_model.predict import predict
+    from gneva_model.evaluation.predict import predict
 
     device = next(model.parameters()).device
 
@@ -154,7 +154,7 @@ def baseline_predictors(k: int = 6, future_steps: int | None = None) -> dict[str
         k: Modes of the K-variant baseline.
         future_steps: T; None takes the batch's ``target_future_xy`` length.
     """
-    from gneva_model import baselines
+    from gneva_model.evaluation import baselines
 
     def steps(batch: BatchLike) -> int:
         return int(batch["target_future_xy"].shape[1]) if future_steps is None else future_steps
@@ -427,7 +427,7 @@ def evaluate(
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
         batches: Pre-made batches (then ``dataset`` is only used for its length).
         name: Table name of the model (default: ``gneva`` / ``regression`` from its head).
-        trained_ids: Sample ids the model was trained on (``gneva_model.train.read_selection``):
+        trained_ids: Sample ids the model was trained on (``gneva_model.training.train.read_selection``):
             the result counts the scored samples among them (``num_seen_in_training``) and,
             for a cached dataset, the scored samples whose unit (recording / case / sequence,
             :func:`gneva_data.splits.unit_key`) a trained sample of the same cache shares
@@ -441,7 +441,7 @@ def evaluate(
         density_temperature: Post-hoc density calibration τ of the model (1: the paper's).
         density_dof: Post-hoc dof override of the model's density (None: the paper's).
         density_draws: Monte-Carlo draws per sample of the density columns
-            (:mod:`gneva_model.density_metrics`).
+            (:mod:`gneva_model.evaluation.density_metrics`).
 
     Returns:
         The aggregated :class:`EvalResult`.
@@ -658,7 +658,7 @@ def cross_scenario_matrix(
         batch_size: Samples per batch.
         history_steps: Cut histories (cross-dataset).
         progress: Progress bars.
-        load: run dir → model; default :func:`gneva_model.checkpoint.load_run`.
+        load: run dir → model; default :func:`gneva_model.training.checkpoint.load_run`.
         open_split: (cache, split) → dataset; default :func:`open_dataset`.
         make_predictor: model → predictor; default :func:`sampling_predictor` with ``sampling``.
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
@@ -666,7 +666,7 @@ def cross_scenario_matrix(
     Returns:
         (markdown table, {run name: {column: value}}, warnings as ``run, column: text``).
     """
-    from gneva_model.train import read_selection
+    from gneva_model.training.train import read_selection
 
     allowed = metric_names(sampling.k)
     if metric not in allowed:
@@ -675,7 +675,7 @@ def cross_scenario_matrix(
         )
     names: dict[str, str] = {}
     if load is None:
-        from gneva_model.checkpoint import load_run
+        from gneva_model.training.checkpoint import load_run
 
         def load(p: Path) -> Any:
             return load_run(p)[0]

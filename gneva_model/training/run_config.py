@@ -1,6 +1,6 @@
 """A run's ``config.json`` as one typed record, read once (:func:`read_run`).
 
-The file's format is unchanged (``gneva_model.train`` writes it; docs/design.md "Training"):
+The file's format is unchanged (``gneva_model.training.train`` writes it; docs/design.md "Training"):
 ``{"model": GnevaConfig dict, "train": TrainConfig dict, "data": {"cache", "split",
 "val_split", "history_steps", "selection"}, "effective_schedule": {stage: {...}}}``.
 :class:`RunConfig` gives its parts as the config classes and the data facts the commands need

@@ -17,7 +17,7 @@ from gneva_model.config import (
     PAPER_NMS_IOU,
     PAPER_NMS_RADIUS_M,
 )
-from gneva_model.distributions import StudentTMixture
+from gneva_model.nn.distributions import StudentTMixture
 
 __all__ = [
     "DEFAULT_NMS_IOU",

@@ -1,6 +1,6 @@
 """The plain-text log of a training run: the plan, one line per interval, each epoch, a summary.
 
-:class:`TrainLog` turns the records :mod:`gneva_model.train` writes to ``metrics.jsonl`` (and
+:class:`TrainLog` turns the records :mod:`gneva_model.training.train` writes to ``metrics.jsonl`` (and
 its ``stage_start`` records, which are shown only) into lines for a
 :class:`gneva_data.progress.Reporter`:
 

@@ -14,18 +14,18 @@ from typing import Any, Protocol
 import torch
 from torch import Tensor
 
-from gneva_model.distributions import SpatialParams, StudentTMixture, posterior_predictive
-from gneva_model.heads import head_of
-from gneva_model.sampling import (
+from gneva_model.evaluation.sampling import (
     DEFAULT_NMS_IOU,
     DEFAULT_NMS_RADIUS_M,
     candidate_goals,
     nms_select,
 )
+from gneva_model.heads import head_of
+from gneva_model.nn.distributions import SpatialParams, StudentTMixture, posterior_predictive
 
 
 class SpatialWithContext(SpatialParams, Protocol):
-    """Posterior parameters plus the context feature (``gneva_model.model.SpatialOutput``)."""
+    """Posterior parameters plus the context feature (``gneva_model.nn.model.SpatialOutput``)."""
 
     @property
     def context(self) -> Tensor:
@@ -33,7 +33,7 @@ class SpatialWithContext(SpatialParams, Protocol):
 
 
 class GoalModel(Protocol):
-    """What :func:`predict` needs of ``gneva_model.model.GNeVA``."""
+    """What :func:`predict` needs of ``gneva_model.nn.model.GNeVA``."""
 
     training: bool
 
@@ -82,7 +82,7 @@ class PredictSettings:
         density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
         density_dof: Replace every Student-t dof (None: the paper's).
         calibrated_goals: NMS samples the goals from the calibrated density.
-        candidate_kwargs: Keyword arguments of :func:`gneva_model.sampling.candidate_goals`.
+        candidate_kwargs: Keyword arguments of :func:`gneva_model.evaluation.sampling.candidate_goals`.
     """
 
     k: int = 6
@@ -181,10 +181,10 @@ def predict(
 ) -> Prediction:
     """Run the model in eval mode without gradients and pick K goals by NMS.
 
-    ``candidate_kwargs`` go to :func:`gneva_model.sampling.candidate_goals`. The model's
+    ``candidate_kwargs`` go to :func:`gneva_model.evaluation.sampling.candidate_goals`. The model's
     train/eval mode is restored afterwards. ``density_temperature`` (τ) and ``density_dof``
     are the post-hoc calibration of the posterior predictive
-    (:func:`gneva_model.distributions.posterior_predictive`; τ = 1, None: the paper's): they
+    (:func:`gneva_model.nn.distributions.posterior_predictive`; τ = 1, None: the paper's): they
     change the reported density (``mixture``, goalNLL, the density metrics). NMS samples the
     K goals from the paper's density unless ``calibrated_goals`` (the goal-sampling settings
     are tuned for it; docs/design.md "Density calibration"), so a calibration leaves the goals,

@@ -1,6 +1,6 @@
 """Calibration figures of ``gneva eval --plots DIR``: reliability diagram and sharpness histogram.
 
-Both read the per-sample density columns of an :class:`~gneva_model.evaluate.EvalResult`
+Both read the per-sample density columns of an :class:`~gneva_model.evaluation.evaluate.EvalResult`
 (docs/design.md "Density metrics"): ``gtLevel`` (the HDR level of the truth; coverage at level α
 = the fraction of samples with gtLevel ≤ α) and ``area80_mean`` (the 80 % HDR area per sample).
 Only models with a density (finite gtLevel) are drawn; one panel per model, one line per group
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from gneva_model.density_metrics import AREA_MEAN, GT_LEVEL, HDR_LEVELS
+from gneva_model.evaluation.density_metrics import AREA_MEAN, GT_LEVEL, HDR_LEVELS
 
 RELIABILITY_PNG = "reliability.png"
 SHARPNESS_PNG = "sharpness.png"

@@ -25,10 +25,10 @@ import torch
 
 from gneva_data import _io
 from gneva_data.errors import ConfigError
-from gneva_model.model import GNeVA, GoalRegressor, build_model
-from gneva_model.run_config import CONFIG_NAME as CONFIG_NAME  # re-exported
-from gneva_model.run_config import RunConfig, read_run
-from gneva_model.run_config import read_run_config as read_run_config  # re-exported
+from gneva_model.nn.model import GNeVA, GoalRegressor, build_model
+from gneva_model.training.run_config import CONFIG_NAME as CONFIG_NAME  # re-exported
+from gneva_model.training.run_config import RunConfig, read_run
+from gneva_model.training.run_config import read_run_config as read_run_config  # re-exported
 
 METRICS_NAME = "metrics.jsonl"
 CHECKPOINT_DIR = "checkpoints"

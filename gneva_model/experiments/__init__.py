@@ -1,0 +1,1 @@
+"""End-to-end runs: the paper's protocols (and their plots) and the synthetic demo."""

@@ -1,0 +1,1 @@
+"""Outputs for people and other tools: viz, Foxglove, INTERACTION submissions, density plots."""
