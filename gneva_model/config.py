@@ -107,6 +107,10 @@ class GoalSampling:
     iou: float = DEFAULT_NMS_IOU
 
 
+#: The goal sampling of every scoring path unless told otherwise (gneva's inference defaults).
+DEFAULT_SAMPLING = GoalSampling()
+
+
 def fixed_sampling(
     radius_m: float | None, iou: float | None, k: int = GoalSampling.k
 ) -> GoalSampling | None:

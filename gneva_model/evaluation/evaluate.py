@@ -27,7 +27,7 @@ from gneva_data.batch import Batch, BatchLike, batch_to
 from gneva_data.errors import GnevaError
 from gneva_data.progress import Reporter, as_reporter
 from gneva_data.types import ScenarioLabel
-from gneva_model.config import GROUP_BY, GoalSampling
+from gneva_model.config import DEFAULT_SAMPLING, GROUP_BY, GoalSampling
 from gneva_model.evaluation.density_metrics import (
     DEFAULT_DENSITY_DRAWS,
     density_per_sample,
@@ -37,9 +37,6 @@ from gneva_model.evaluation.density_metrics import (
 )
 from gneva_model.heads import head_of
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, METRIC_SET_NAMES, metric_names
-
-#: The goal sampling of every scoring path unless told otherwise (gneva's inference defaults).
-DEFAULT_SAMPLING = GoalSampling()
 
 #: Table names of the metrics (K = 6) in the order of the table columns.
 ALL_METRICS: tuple[str, ...] = metric_names(6)
