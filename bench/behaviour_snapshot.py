@@ -31,6 +31,8 @@ RUNS: dict[str, list[str]] = {
 }
 TRAIN = ["--spatial-steps", "20", "--trajectory-steps", "10", "--hidden-size", "16"]
 TRAIN += ["--seed", "0", "--batch-size", "16", "-q"]
+#: The evaluated split: a fifth of the val rows (``gneva split --hash-range 0:0.2``).
+EVAL_SPLIT = "val20"
 #: Keys whose values are timestamps, paths or durations (differ between two identical runs).
 VOLATILE = ("time", "date", "path", "seconds", "_s", "run", "cache", "created", "version")
 
@@ -116,6 +118,18 @@ def snapshot(work: Path) -> dict[str, Any]:
             "1",
             "-q",
         )
+    if not (cache / "splits" / f"{EVAL_SPLIT}.parquet").exists():
+        _gneva(
+            "split",
+            "--cache",
+            str(cache),
+            "--from-split",
+            "val",
+            "--hash-range",
+            "0:0.2",
+            "--name",
+            EVAL_SPLIT,
+        )
     snap: dict[str, Any] = {"help": _helps(), "eval": {}, "tensors": {}, "files": {}}
     for name, extra in RUNS.items():
         run = work / "runs" / name
@@ -129,7 +143,7 @@ def snapshot(work: Path) -> dict[str, Any]:
             "--cache",
             str(cache),
             "--split",
-            "val",
+            EVAL_SPLIT,
             "-q",
             "--out",
             str(out),
@@ -142,7 +156,7 @@ def snapshot(work: Path) -> dict[str, Any]:
             snap["files"][f"sub_{name}/{sub.name}"] = hashlib.sha256(sub.read_bytes()).hexdigest()
         cfg = json.loads((run / "config.json").read_text())
         snap["files"][f"{name}/config.json"] = _scrub(cfg)
-    ids = _gneva("ls", str(cache), "--split", "val").split()
+    ids = _gneva("ls", str(cache), "--split", EVAL_SPLIT).split()
     run = work / "runs" / "gneva"
     mcap = work / "export.mcap"
     _gneva(
@@ -151,7 +165,7 @@ def snapshot(work: Path) -> dict[str, Any]:
         "--cache",
         str(cache),
         "--split",
-        "val",
+        EVAL_SPLIT,
         "--run",
         str(run),
         "--out",
