@@ -657,7 +657,7 @@ def cross_scenario_matrix(
         progress: Progress bars.
         load: run dir → model; default :func:`gneva_model.training.checkpoint.load_run`.
         open_split: (cache, split) → dataset; default :func:`open_dataset`.
-        make_predictor: model → predictor; default :func:`sampling_predictor` with ``sampling``.
+        make_predictor: model → predictor; default :func:`gneva_predictor` with ``sampling``.
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
 
     Returns:

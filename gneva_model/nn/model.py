@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gneva_data.batch import BatchLike
 from gneva_model.config import GnevaConfig
 from gneva_model.heads import SpatialLossFn, get_head
 from gneva_model.nn.layers import MLP, AttentionStack, PolylineSubgraph
@@ -231,7 +232,7 @@ class GoalEncoder(nn.Module):
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
 
     # ------------------------------------------------------------------ encoders
-    def encode_agents(self, batch: dict) -> tuple[Tensor, Tensor]:
+    def encode_agents(self, batch: BatchLike) -> tuple[Tensor, Tensor]:
         """Agent histories → (B, A, F) features and (B, A) bool "has an observed step".
 
         Only the observed steps are encoded (packed, :meth:`PolylineSubgraph.forward_packed`);
@@ -272,14 +273,14 @@ class GoalEncoder(nn.Module):
         enc[seen] = self.agent_encoder.forward_packed(feats, lengths)
         return enc, seen
 
-    def _agent_features(self, batch: dict) -> Tensor:
+    def _agent_features(self, batch: BatchLike) -> Tensor:
         """(B, A, H, in) padded agent vector features (used only for a batch without agents)."""
         xy: Tensor = batch["agent_xy"]
         b, a, h, _ = xy.shape
         e = self.config.type_embedding_dim
         return xy.new_zeros(b, a, h, AGENT_VECTOR_DIM + e)
 
-    def encode_map(self, batch: dict) -> tuple[Tensor, Tensor]:
+    def encode_map(self, batch: BatchLike) -> tuple[Tensor, Tensor]:
         """Map polyline pieces → (B, P, F) features and (B, P) bool "has a valid segment".
 
         Only the valid segments are encoded (packed); padded points and pieces cost nothing.
@@ -318,7 +319,7 @@ class GoalEncoder(nn.Module):
         return enc, has_segment
 
     # ------------------------------------------------------------------ encoding
-    def encode(self, batch: dict) -> tuple[Tensor, Tensor]:
+    def encode(self, batch: BatchLike) -> tuple[Tensor, Tensor]:
         """The two branch features of the target token.
 
         Args:
@@ -382,7 +383,7 @@ class GNeVA(GoalEncoder):
         self.prior = NormalWishartPrior(c, cfg.eps, cfg.prior_beta0_init)
         self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
 
-    def forward(self, batch: dict) -> SpatialOutput:
+    def forward(self, batch: BatchLike) -> SpatialOutput:
         """Posterior goal-distribution parameters and context feature for a batch.
 
         Args:
@@ -449,7 +450,7 @@ class GoalRegressor(GoalEncoder):
         self.confidence_head = MLP(f, k, f)
         self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
 
-    def forward(self, batch: dict) -> RegressionOutput:
+    def forward(self, batch: BatchLike) -> RegressionOutput:
         """K goals, their confidence logits and the context feature for a batch."""
         ctx, inter = self.encode(batch)
         context = ctx + inter
