@@ -619,8 +619,12 @@ def _run_settings(
     fixed: InferenceSettings | None,
     batch_size: int,
     log: Callable[[str], None],
+    density: bool = True,
 ) -> tuple[InferenceSettings, dict[str, Any] | None]:
-    """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached)."""
+    """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached).
+
+    With ``density`` GNeVA's density temperature τ is fitted there too (else τ = 1).
+    """
     from gneva_model.evaluate import open_dataset
     from gneva_model.tuning import TuningResult, tune
 
@@ -632,8 +636,13 @@ def _run_settings(
             f"{ts.name}: no tuning split (tuning fraction 0): pass fixed NMS settings"
         )
     path = out / EVAL_DIR / f"{rec.name}__tuning.json"
-    if path.is_file():
-        result = TuningResult.from_json(json.loads(path.read_text()))
+    cached = TuningResult.from_json(json.loads(path.read_text())) if path.is_file() else None
+    if cached is not None and density and has_density:
+        # tuned without the density (--no-density): tune again, with τ
+        if not any("density_temperature" in t for t in cached.tries):
+            cached = None
+    if cached is not None:
+        result = cached
     else:
         log(f"tune {rec.name} on {ts.tune_split}")
         result = tune(
@@ -642,6 +651,7 @@ def _run_settings(
             has_density=has_density,
             batch_size=batch_size,
             split=ts.tune_split,
+            fit_density=density,
         )
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(result.to_json(), indent=1) + "\n")
@@ -740,7 +750,7 @@ def _evaluate_protocol(
     for rec in records:
         ts = next(t for t in plan.train_sets if t.name == rec.train_set)
         model, _ = load_run(rec.run_dir)
-        settings, tried = _run_settings(rec, ts, cache, out, model, fixed, batch_size, log)
+        settings, tried = _run_settings(rec, ts, cache, out, model, fixed, batch_size, log, density)
         if tried is not None:
             tuning[rec.name] = tried
         rec.inference = settings.to_json()
@@ -785,6 +795,7 @@ def _score_run(
         model,
         radius_m=DEFAULT_NMS_RADIUS_M if settings.nms_radius_m is None else settings.nms_radius_m,
         iou_threshold=settings.nms_iou or 0.0,
+        density_temperature=settings.density_temperature,
     )
     res = evaluate(
         None,

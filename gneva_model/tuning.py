@@ -8,6 +8,10 @@ out of the training recordings: never trained on, never scored):
   :data:`TEMPERATURE_GRID`, chosen by brier-minFDE6 (the knob only re-weights the K goals).
 * The point-estimate comparator has no goal-sampling knob; it gets the confidence temperature
   with as many tries as GNeVA gets in total (:data:`COMPARATOR_TEMPERATURE_GRID`).
+* GNeVA's density (``fit_density=True``): the scale temperature τ of the posterior predictive,
+  chosen by the calibration error (:func:`gneva_model.density_metrics.fit_density_temperature`
+  on at most :data:`DENSITY_TUNING_SAMPLES` of the tuning rows). It changes the reported density
+  (the density columns), never the goals: NMS samples from the model's own density.
 
 The temperature ``t`` re-weights the K confidences ``c_k`` as ``c_k^{1/t} / Σ_j c_j^{1/t}``
 (``softmax(log c / t)``: the same as dividing the logits by ``t``); slots with confidence 0 stay 0.
@@ -42,6 +46,8 @@ GOAL_CRITERION = MATRIX_METRIC
 CONFIDENCE_CRITERION = "brier-minFDE6"
 #: Tuning rows evaluated per try at most (an evenly spaced subset of the sorted sample ids).
 DEFAULT_MAX_TUNING_SAMPLES = 1000
+#: Tuning rows used to fit the density temperature τ (Monte Carlo: the costliest try).
+DENSITY_TUNING_SAMPLES = 500
 
 
 @dataclass(frozen=True)
@@ -52,11 +58,14 @@ class InferenceSettings:
         nms_radius_m: GNeVA's NMS circle radius (m); None for a model without a density.
         nms_iou: GNeVA's NMS IoU threshold γ; None for a model without a density.
         confidence_temperature: Temperature of the K confidences (1: as the model gives them).
+        density_temperature: Scale temperature τ of the reported density (1: the model's own;
+            docs/design.md "Density calibration").
     """
 
     nms_radius_m: float | None
     nms_iou: float | None
     confidence_temperature: float = 1.0
+    density_temperature: float = 1.0
 
     def to_json(self) -> dict[str, Any]:
         """Plain dict."""
@@ -157,6 +166,12 @@ def _replay(outputs: list[Any]) -> Callable[[Any], Any]:
     return lambda _batch: next(it)
 
 
+class _Rows(list[Any]):
+    """Samples with the collate function of the dataset they came from."""
+
+    collate_fn: Callable[[list[Any]], Any]
+
+
 def tuning_subset(dataset: Any, max_samples: int) -> list[int]:
     """Evenly spaced positions of at most ``max_samples`` rows of ``dataset``."""
     n = len(dataset)
@@ -177,6 +192,7 @@ def tune(
     nms_grid: Sequence[tuple[float, float]] = NMS_GRID,
     temperature_grid: Sequence[float] | None = None,
     collate_fn: Callable[[list[Any]], Any] | None = None,
+    fit_density: bool = False,
 ) -> TuningResult:
     """Choose a run's inference settings on tuning rows (see the module docstring).
 
@@ -192,6 +208,7 @@ def tune(
         temperature_grid: Temperatures tried; default :data:`TEMPERATURE_GRID` for GNeVA,
             :data:`COMPARATOR_TEMPERATURE_GRID` for the comparator.
         collate_fn: Batches the rows (default: the dataset's own).
+        fit_density: Also fit GNeVA's density temperature τ (needs ``has_density``).
 
     Returns:
         The chosen settings and every try.
@@ -249,8 +266,19 @@ def tune(
         tries.append({"confidence_temperature": t, CONFIDENCE_CRITERION: v})
         if v < best_v:
             best_t, best_v = t, v
+    tau = 1.0
+    if fit_density and has_density:
+        from gneva_model.density_metrics import fit_density_temperature
+
+        step = max(1, math.ceil(len(positions) / DENSITY_TUNING_SAMPLES))
+        rows = _Rows(dataset[i] for i in positions[::step])
+        rows.collate_fn = collate
+        tau, tau_tries = fit_density_temperature(
+            model, rows, batch_size=batch_size, max_samples=None
+        )
+        tries.extend({"density_temperature": t.temperature, **t._asdict()} for t in tau_tries)
     return TuningResult(
-        settings=InferenceSettings(radius, iou, best_t),
+        settings=InferenceSettings(radius, iou, best_t, tau),
         tries=tries,
         num_samples=len(positions),
         split=split,

@@ -102,3 +102,40 @@ def test_tune_picks_the_best_try_of_each_knob(head: str) -> None:
 def test_settings_round_trip() -> None:
     s = InferenceSettings(1.5, 0.25, 0.7)
     assert InferenceSettings.from_json(s.to_json()) == s
+
+
+def test_tune_fits_the_density_temperature_on_the_tuning_rows() -> None:
+    from gneva_model.config import GnevaConfig
+    from gneva_model.density_metrics import DEFAULT_TEMPERATURE_GRID, fit_density_temperature
+    from gneva_model.model import build_model
+
+    torch.manual_seed(0)
+    model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T))
+    data = make_dataset(3, 12)
+    res = tune(
+        model, data, has_density=True, batch_size=6, collate_fn=stack_collate, fit_density=True
+    )
+    tau_tries = [t for t in res.tries if "density_temperature" in t]
+    assert [t["density_temperature"] for t in tau_tries] == list(DEFAULT_TEMPERATURE_GRID)
+    best = min(tau_tries, key=lambda t: (t["calibration_error"], abs(t["density_temperature"] - 1)))
+    assert res.settings.density_temperature == best["density_temperature"]
+
+    class Rows(list):  # type: ignore[type-arg]
+        collate_fn = staticmethod(stack_collate)
+
+    want, _ = fit_density_temperature(model, Rows(data[i] for i in range(12)), batch_size=6)
+    assert res.settings.density_temperature == want
+    # without fit_density (and for the comparator) τ stays the model's own
+    assert (
+        tune(
+            model, data, has_density=True, batch_size=6, collate_fn=stack_collate
+        ).settings.density_temperature
+        == 1.0
+    )
+
+
+def test_settings_without_a_density_temperature_load_as_the_models_own() -> None:
+    s = InferenceSettings.from_json(
+        {"nms_radius_m": 1.5, "nms_iou": 0.25, "confidence_temperature": 0.7}
+    )
+    assert s.density_temperature == 1.0
