@@ -127,6 +127,14 @@ def _write_text(path: Path, text: str) -> None:
         help="Post-hoc density calibration: replace every Student-t dof [default: the paper's].",
     ),
     click.option(
+        "--road-weight",
+        type=click.FloatRange(min=0.0, max=1.0, min_open=True),
+        default=1.0,
+        show_default=True,
+        help="Road prior: weight ε of the density off the scene's lanes (goals and density; "
+        "1 = off, the model's own density).",
+    ),
+    click.option(
         "--plots",
         type=click.Path(path_type=Path),
         help="Write the reliability diagram and the sharpness histogram (PNGs) here.",
@@ -252,6 +260,7 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
         future_steps=opts.future_steps,
         density_temperature=opts.density_temperature,
         density_dof=opts.density_dof,
+        road_weight=opts.road_weight,
     )
     if opts.plots is not None:
         from gneva_model.density_plots import write_density_plots
@@ -291,6 +300,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
             iou_threshold=opts.nms_iou,
             density_temperature=opts.density_temperature,
             density_dof=opts.density_dof,
+            road_weight=opts.road_weight,
         )
     else:
         predictor = ev.baseline_predictors(opts.k, SUBMISSION_FUTURE_STEPS)[ev.cv_k_name(opts.k)]
@@ -331,6 +341,27 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     show_default=True,
     help="Post-hoc density calibration: Student-t scale × τ (1 = the paper's predictive).",
 )
+@click.option(
+    "--road-weight",
+    type=click.FloatRange(min=0.0, max=1.0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Road prior: weight ε of the density off the scene's lanes (1 = off).",
+)
+@click.option(
+    "--nms-radius-m",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=DEFAULT_NMS_RADIUS_M,
+    show_default=True,
+    help="NMS goal sampling: circle radius r (m).",
+)
+@click.option(
+    "--nms-iou",
+    type=click.FloatRange(0.0, 1.0, max_open=True),
+    default=DEFAULT_NMS_IOU,
+    show_default=True,
+    help="NMS goal sampling: IoU threshold γ.",
+)
 @reports_errors
 def viz(
     run: Path,
@@ -342,6 +373,9 @@ def viz(
     future_steps: int | None,
     k: int,
     density_temperature: float,
+    road_weight: float,
+    nms_radius_m: float,
+    nms_iou: float,
 ) -> None:
     """Draw one sample: map, agents, ground truth, goal density, goals and trajectories."""
     import polars as pl
@@ -373,6 +407,9 @@ def viz(
         k=k,
         future_steps=h.future_steps,
         density_temperature=density_temperature,
+        road_weight=road_weight,
+        radius_m=nms_radius_m,
+        iou_threshold=nms_iou,
     )
     click.echo(f"wrote {path}")
 

@@ -366,6 +366,8 @@ class EvalOptions:
         device: torch device of the model.
         density_temperature: Post-hoc density calibration τ (Student-t scale × τ; 1: the paper's).
         density_dof: Post-hoc Student-t dof override (None: the paper's ν + 1 − D).
+        road_weight: The road prior's off-road weight ε in (0, 1] (1: off;
+            :mod:`gneva_model.road_prior`).
         plots: Folder of the reliability diagram and sharpness histogram; None: not drawn.
         baselines_only: Only the constant-velocity baselines (no run).
         progress: Progress (a :class:`gneva_data.progress.Reporter`, or True / False).
@@ -396,6 +398,7 @@ class EvalOptions:
     device: str = "cpu"
     density_temperature: float = 1.0
     density_dof: float | None = None
+    road_weight: float = 1.0
     plots: Path | None = None
     baselines_only: bool = False
     progress: bool | Reporter = True

@@ -122,13 +122,15 @@ def gneva_predictor(
     iou_threshold: float = DEFAULT_SAMPLING.iou,
     density_temperature: float = 1.0,
     density_dof: float | None = None,
+    road_weight: float = 1.0,
 ) -> Predictor:
     """Predictor that runs :func:`gneva_model.predict.predict` on the model's device.
 
     The defaults are :data:`DEFAULT_SAMPLING` (:class:`gneva_model.config.GoalSampling`);
     :func:`sampling_predictor` takes one ``GoalSampling``. ``density_temperature`` /
     ``density_dof``: the post-hoc density calibration (τ = 1, None: the paper's posterior
-    predictive; docs/design.md "Density calibration").
+    predictive; docs/design.md "Density calibration"). ``road_weight``: the road prior's
+    off-road weight ε (1: off; :mod:`gneva_model.road_prior`).
     """
     from gneva_model.predict import predict
 
@@ -143,6 +145,7 @@ def gneva_predictor(
             iou_threshold=iou_threshold,
             density_temperature=density_temperature,
             density_dof=density_dof,
+            road_weight=road_weight,
         )
 
     return run
@@ -414,6 +417,7 @@ def evaluate(
     density_temperature: float = 1.0,
     density_dof: float | None = None,
     density_draws: int = DEFAULT_DENSITY_DRAWS,
+    road_weight: float = 1.0,
 ) -> EvalResult:
     """Evaluate GNeVA (if given) and the constant-velocity baselines.
 
@@ -450,6 +454,7 @@ def evaluate(
         density_dof: Post-hoc dof override of the model's density (None: the paper's).
         density_draws: Monte-Carlo draws per sample of the density columns
             (:mod:`gneva_model.density_metrics`).
+        road_weight: The road prior's off-road weight ε of the model (1: off).
 
     Returns:
         The aggregated :class:`EvalResult`.
@@ -475,6 +480,7 @@ def evaluate(
             iou_threshold=iou_threshold,
             density_temperature=density_temperature,
             density_dof=density_dof,
+            road_weight=road_weight,
         )
     models.update(baseline_predictors(k) if baselines is None else dict(baselines))
 

@@ -147,6 +147,7 @@ def predict(
     density_temperature: float = 1.0,
     density_dof: float | None = None,
     calibrated_goals: bool = False,
+    road_weight: float = 1.0,
     **candidate_kwargs: Any,
 ) -> Prediction:
     """Run the model in eval mode without gradients and pick K goals by NMS.
@@ -158,7 +159,9 @@ def predict(
     change the reported density (``mixture``, goalNLL, the density metrics). NMS samples the
     K goals from the paper's density unless ``calibrated_goals`` (the goal-sampling settings
     are tuned for it; docs/design.md "Density calibration"), so a calibration leaves the goals,
-    trajectories and the goal-level metrics unchanged.
+    trajectories and the goal-level metrics unchanged. ``road_weight`` (ε < 1) applies the
+    road prior of :mod:`gneva_model.road_prior` to both the goal density and the reported one
+    (the goals move onto the road; 1: off).
     """
     was_training = model.training
     model.train(False)
@@ -171,6 +174,17 @@ def predict(
         )
         paper = density_temperature == 1.0 and density_dof is None
         goal_density = mixture if calibrated_goals or paper else posterior_predictive(out)
+        if road_weight != 1.0:
+            from gneva_model.density_metrics import road_regions
+            from gneva_model.road_prior import road_weighted
+
+            roads = road_regions(batch)
+            mixture = road_weighted(mixture, roads, road_weight)
+            goal_density = (
+                mixture
+                if calibrated_goals or paper
+                else road_weighted(goal_density, roads, road_weight)
+            )
         goals, conf, valid = select_goals(
             goal_density, k=k, radius_m=radius_m, iou_threshold=iou_threshold, **candidate_kwargs
         )

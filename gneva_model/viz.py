@@ -348,6 +348,7 @@ def render_sample(
     dpi: int = 130,
     future_steps: int | None = None,
     density_temperature: float = 1.0,
+    road_weight: float = 1.0,
 ) -> Path:
     """Render one sample (and optionally the map-radius sensitivity panel) to a PNG.
 
@@ -367,6 +368,7 @@ def render_sample(
         future_steps: Draw the first N predicted steps (a model of T = 30 on a dataset cut
             to fewer steps); None: the model's T must be the samples'.
         density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
+        road_weight: The road prior's off-road weight ε (1: off; :mod:`gneva_model.road_prior`).
 
     Returns:
         The file written (:func:`png_path` of ``out_png``).
@@ -387,6 +389,7 @@ def render_sample(
             radius_m=radius_m,
             iou_threshold=iou_threshold,
             density_temperature=density_temperature,
+            road_weight=road_weight,
         )
     if future_steps is not None:
         predictor = _cut_predictions(predictor, future_steps)

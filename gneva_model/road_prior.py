@@ -1,0 +1,146 @@
+"""A post-hoc road prior on the goal density (docs/design.md "Density calibration").
+
+The posterior predictive p(g) of GNeVA is a Student-t mixture that does not know where the road
+is: its tails spill over kerbs and buildings. The road prior re-weights it by the scene's own map,
+
+    p_road(g) = p(g) · w(g) / Z,   w(g) = 1 on the road, ε off it,   Z = E_p[w(X)] = m + ε (1 − m),
+
+with m = P_p(road) (the road mass, Monte Carlo) and the road of
+:func:`gneva_model.density_metrics.road_regions`. ε = 1 is the model's own density; ε → 0 puts
+every bit of mass on the lanes. ε is an inference setting like the NMS radius: it is chosen on a
+tuning split of *training* recordings by goalNLL (a proper scoring rule, so it cannot buy road
+mass by giving up the truths that lie off the road), never on scored rows.
+
+:class:`RoadWeightedMixture` has the interface of
+:class:`gneva_model.distributions.StudentTMixture` that prediction and the metrics use
+(``log_prob``, ``sample`` and the component parameters for the NMS candidate set), so NMS, goalNLL,
+the density metrics and the figures all see the re-weighted density.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from gneva_model.distributions import StudentTMixture
+
+if TYPE_CHECKING:
+    from gneva_model.density_metrics import RoadRegion
+
+#: Draws per sample that estimate the road mass m (and so Z).
+ROAD_PRIOR_DRAWS = 1000
+#: Off-road weights ε tried on the tuning split (1 = the model's own density).
+ROAD_WEIGHT_GRID: tuple[float, ...] = (1.0, 0.3, 0.1, 0.03, 0.01)
+
+
+def _on_road(roads: Sequence[RoadRegion], x: Tensor) -> Tensor:
+    """(B, N) 1.0 where the points x (B, N, 2) lie on their sample's road; NaN road → 1 (no map)."""
+    pts = x.detach().cpu().numpy().astype(np.float64)
+    out = np.ones(pts.shape[:2], np.float64)
+    for b, road in enumerate(roads):
+        hit = road.contains(pts[b])
+        out[b] = np.where(np.isnan(hit), 1.0, hit)
+    return torch.from_numpy(out).to(x.device)
+
+
+@dataclass
+class RoadWeightedMixture(StudentTMixture):
+    """p(g) · w(g) / Z for a batch (module doc); target frame, metres.
+
+    The inherited fields are the model's mixture p (so the NMS candidates are built around its
+    components); ``log_prob`` and ``sample`` are those of the re-weighted density.
+
+    Attributes:
+        roads: The road of every sample (a crop without lanes gets w = 1 everywhere).
+        off_road_weight: ε in (0, 1].
+        log_z: (B,) ln Z, Z = m + ε (1 − m) from :data:`ROAD_PRIOR_DRAWS` draws of p.
+    """
+
+    roads: Sequence[RoadRegion] = ()
+    off_road_weight: float = 1.0
+    log_z: Tensor | None = None
+
+    @classmethod
+    def build(
+        cls,
+        base: StudentTMixture,
+        roads: Sequence[RoadRegion],
+        off_road_weight: float,
+        *,
+        num_draws: int = ROAD_PRIOR_DRAWS,
+        seed: int = 0,
+    ) -> RoadWeightedMixture:
+        """Estimate Z by Monte Carlo (private seeded RNG) and wrap ``base``.
+
+        Raises:
+            ValueError: ε outside (0, 1] or a road list of another length than the batch.
+        """
+        if not 0.0 < off_road_weight <= 1.0:
+            raise ValueError(
+                f"road prior: off_road_weight must be in (0, 1], found {off_road_weight}"
+            )
+        if len(roads) != base.loc.shape[0]:
+            raise ValueError(f"road prior: {len(roads)} roads for a batch of {base.loc.shape[0]}")
+        with torch.random.fork_rng(devices=[base.loc.device] if base.loc.is_cuda else []):
+            torch.manual_seed(seed)
+            x = base.sample(num_draws)
+        m = _on_road(roads, x).mean(1).to(base.loc.dtype)
+        z = m + off_road_weight * (1.0 - m)
+        return cls(
+            base.log_weights, base.loc, base.scale_tril, base.dof, roads, off_road_weight, z.log()
+        )
+
+    def _log_w(self, x: Tensor) -> Tensor:
+        on = _on_road(self.roads, x).to(x.dtype)
+        return torch.log(on + self.off_road_weight * (1.0 - on))
+
+    def log_prob(self, x: Tensor) -> Tensor:
+        """Log density of points x (B, N, 2) → (B, N): ln p(x) + ln w(x) − ln Z."""
+        if self.log_z is None:
+            raise ValueError("road prior: build RoadWeightedMixture with .build (no ln Z)")
+        return super().log_prob(x) + self._log_w(x) - self.log_z.to(x.dtype).unsqueeze(-1)
+
+    def sample(self, num_samples: int) -> Tensor:
+        """(B, num_samples, 2) exact draws by rejection.
+
+        A draw of p is kept with probability w(x) (torch's global RNG; rounds of 2 N proposals
+        until every sample has N).
+        """
+        b = self.loc.shape[0]
+        kept: list[list[Tensor]] = [[] for _ in range(b)]
+        have = np.zeros(b, np.int64)
+        for _ in range(64):
+            if (have >= num_samples).all():
+                break
+            x = super().sample(2 * num_samples)
+            w = self._log_w(x).exp()
+            accept = torch.rand(w.shape, dtype=w.dtype, device=w.device) < w
+            for i in np.flatnonzero(have < num_samples):
+                got = x[i][accept[i]]
+                kept[i].append(got)
+                have[i] += int(got.shape[0])
+        if (have < num_samples).any():
+            raise RuntimeError(
+                f"road prior: rejection sampling kept only {int(have.min())} of {num_samples} "
+                f"draws in 64 rounds (ε = {self.off_road_weight})"
+            )
+        return torch.stack([torch.cat(k)[:num_samples] for k in kept])
+
+
+def road_weighted(
+    mixture: StudentTMixture,
+    roads: Sequence[RoadRegion],
+    off_road_weight: float,
+    *,
+    seed: int = 0,
+) -> StudentTMixture | RoadWeightedMixture:
+    """``mixture`` itself for ε = 1, else its :class:`RoadWeightedMixture`."""
+    if math.isclose(off_road_weight, 1.0):
+        return mixture
+    return RoadWeightedMixture.build(mixture, roads, off_road_weight, seed=seed)
