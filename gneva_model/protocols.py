@@ -638,8 +638,8 @@ def _run_settings(
     path = out / EVAL_DIR / f"{rec.name}__tuning.json"
     cached = TuningResult.from_json(json.loads(path.read_text())) if path.is_file() else None
     if cached is not None and density and has_density:
-        # tuned without the density (--no-density): tune again, with τ
-        if not any("density_temperature" in t for t in cached.tries):
+        # tuned without the density (--no-density) or before ε existed: again, with τ and ε
+        if not any("road_weight" in t for t in cached.tries):
             cached = None
     if cached is not None:
         result = cached
@@ -796,6 +796,7 @@ def _score_run(
         radius_m=DEFAULT_NMS_RADIUS_M if settings.nms_radius_m is None else settings.nms_radius_m,
         iou_threshold=settings.nms_iou or 0.0,
         density_temperature=settings.density_temperature,
+        road_weight=settings.road_weight,
     )
     res = evaluate(
         None,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import torch
@@ -144,3 +144,101 @@ def road_weighted(
     if math.isclose(off_road_weight, 1.0):
         return mixture
     return RoadWeightedMixture.build(mixture, roads, off_road_weight, seed=seed)
+
+
+def road_nll(
+    log_p_gt: np.ndarray, on_road_gt: np.ndarray, road_mass: np.ndarray, off_road_weight: float
+) -> np.ndarray:
+    """−ln p_road(g) per sample from ln p(g), 1{g on the road} and the road mass m of p.
+
+    −ln p_road(g) = −ln p(g) − ln w(g) + ln(m + ε (1 − m)) (module doc).
+    """
+    e = off_road_weight
+    w = on_road_gt + e * (1.0 - on_road_gt)
+    return -(log_p_gt + np.log(w) - np.log(road_mass + e * (1.0 - road_mass)))
+
+
+class RoadWeightTry(NamedTuple):
+    """One ε of :func:`fit_road_weight` (on the tuning split)."""
+
+    road_weight: float
+    goal_nll: float
+    road_mass: float
+
+
+@torch.no_grad()
+def fit_road_weight(
+    model: torch.nn.Module,
+    dataset: Any,
+    grid: Sequence[float] = ROAD_WEIGHT_GRID,
+    *,
+    batch_size: int = 64,
+    density_temperature: float = 1.0,
+    num_draws: int = ROAD_PRIOR_DRAWS,
+    seed: int = 0,
+) -> tuple[float, list[RoadWeightTry]]:
+    """Choose the off-road weight ε on a tuning split by the mean goalNLL (least wins).
+
+    For every sample the road mass m of the (τ-tempered) density and whether the truth is on
+    the road are measured once; then for every ε, −ln p_road(g) = −ln p(g) − ln w_ε(g) +
+    ln(m + ε (1 − m)) in closed form. Use a split carved from *training* recordings, never
+    scored rows.
+
+    Args:
+        model: A GNeVA model.
+        dataset: Tuning rows (anything with ``__len__`` / ``__getitem__`` and ideally a
+            ``collate_fn``).
+        grid: ε values in (0, 1] (ties: the one closest to 1).
+        batch_size: Samples per batch.
+        density_temperature: τ of the density the prior re-weights.
+        num_draws: Draws per sample that estimate m.
+        seed: Seed of the draws.
+
+    Returns:
+        (best ε, one :class:`RoadWeightTry` per ε in grid order).
+    """
+    from gneva_data.batch import batch_to
+    from gneva_data.errors import GnevaError
+    from gneva_model.density_metrics import road_regions
+    from gneva_model.distributions import posterior_predictive
+    from gneva_model.evaluate import default_collate
+    from gneva_model.predict import last_valid_future
+
+    if not grid or any(not 0.0 < e <= 1.0 for e in grid):
+        raise GnevaError(f"fit_road_weight: the grid must hold ε in (0, 1], found {list(grid)}")
+    device = next(model.parameters()).device
+    collate = default_collate(dataset)
+    lp_gt, on_gt, mass = [], [], []
+    was_training = model.training
+    model.train(False)
+    try:
+        for bi, start in enumerate(range(0, len(dataset), batch_size)):
+            batch = collate(
+                [dataset[i] for i in range(start, min(len(dataset), start + batch_size))]
+            )
+            batch = batch_to(batch, device)
+            goal, _, has = last_valid_future(batch)
+            if not bool(has.any()):
+                continue
+            mix = posterior_predictive(model(batch), scale_temperature=density_temperature)
+            roads = road_regions(batch)
+            with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+                torch.manual_seed(seed + bi)
+                x = mix.sample(num_draws)
+            keep = has.cpu().numpy().astype(bool)
+            g = goal.to(mix.loc.dtype).unsqueeze(1)
+            lp_gt.append(mix.log_prob(g)[:, 0].cpu().numpy()[keep])
+            on_gt.append(_on_road(roads, g)[:, 0].cpu().numpy()[keep])
+            mass.append(_on_road(roads, x).mean(1).cpu().numpy()[keep])
+    finally:
+        model.train(was_training)
+    if not lp_gt:
+        raise GnevaError(f"fit_road_weight: none of the {len(dataset)} samples has a future")
+    lp, on, m = (np.concatenate(a).astype(np.float64) for a in (lp_gt, on_gt, mass))
+    tries = []
+    for e in grid:
+        nll = road_nll(lp, on, m, e)
+        on_mass = m / (m + e * (1 - m))
+        tries.append(RoadWeightTry(float(e), float(np.mean(nll)), float(np.mean(on_mass))))
+    best = min(tries, key=lambda t: (t.goal_nll, abs(t.road_weight - 1.0)))
+    return best.road_weight, tries

@@ -11,7 +11,9 @@ out of the training recordings: never trained on, never scored):
 * GNeVA's density (``fit_density=True``): the scale temperature τ of the posterior predictive,
   chosen by the calibration error (:func:`gneva_model.density_metrics.fit_density_temperature`
   on at most :data:`DENSITY_TUNING_SAMPLES` of the tuning rows). It changes the reported density
-  (the density columns), never the goals: NMS samples from the model's own density.
+  (the density columns), never the goals: NMS samples from the model's own density. Then the
+  road prior's off-road weight ε (:func:`gneva_model.road_prior.fit_road_weight`, by goalNLL
+  of the τ-tempered density, on the same rows); ε re-weights both the goals and the density.
 
 The temperature ``t`` re-weights the K confidences ``c_k`` as ``c_k^{1/t} / Σ_j c_j^{1/t}``
 (``softmax(log c / t)``: the same as dividing the logits by ``t``); slots with confidence 0 stay 0.
@@ -60,12 +62,14 @@ class InferenceSettings:
         confidence_temperature: Temperature of the K confidences (1: as the model gives them).
         density_temperature: Scale temperature τ of the reported density (1: the model's own;
             docs/design.md "Density calibration").
+        road_weight: The road prior's off-road weight ε (1: off; :mod:`gneva_model.road_prior`).
     """
 
     nms_radius_m: float | None
     nms_iou: float | None
     confidence_temperature: float = 1.0
     density_temperature: float = 1.0
+    road_weight: float = 1.0
 
     def to_json(self) -> dict[str, Any]:
         """Plain dict."""
@@ -208,7 +212,8 @@ def tune(
         temperature_grid: Temperatures tried; default :data:`TEMPERATURE_GRID` for GNeVA,
             :data:`COMPARATOR_TEMPERATURE_GRID` for the comparator.
         collate_fn: Batches the rows (default: the dataset's own).
-        fit_density: Also fit GNeVA's density temperature τ (needs ``has_density``).
+        fit_density: Also fit GNeVA's density temperature τ and road weight ε (needs
+            ``has_density``).
 
     Returns:
         The chosen settings and every try.
@@ -277,8 +282,16 @@ def tune(
             model, rows, batch_size=batch_size, max_samples=None
         )
         tries.extend({"density_temperature": t.temperature, **t._asdict()} for t in tau_tries)
+        from gneva_model.road_prior import fit_road_weight
+
+        eps, eps_tries = fit_road_weight(
+            model, rows, batch_size=batch_size, density_temperature=tau
+        )
+        tries.extend(t._asdict() for t in eps_tries)
+    else:
+        eps = 1.0
     return TuningResult(
-        settings=InferenceSettings(radius, iou, best_t, tau),
+        settings=InferenceSettings(radius, iou, best_t, tau, eps),
         tries=tries,
         num_samples=len(positions),
         split=split,

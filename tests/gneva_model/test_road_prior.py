@@ -74,3 +74,17 @@ def test_off_road_points_lose_exactly_log_eps_against_on_road_points() -> None:
     pts = torch.tensor([[[0.0, 0.0], [0.0, 5.0]]], dtype=F64)  # on, off the road
     diff = mix.log_prob(pts) - base.log_prob(pts)
     assert float(diff[0, 0] - diff[0, 1]) == pytest.approx(-np.log(0.2))
+
+
+@pytest.mark.parametrize("eps", [0.3, 0.05])
+def test_closed_form_nll_is_the_weighted_densitys(eps: float) -> None:
+    from gneva_model.road_prior import road_nll
+
+    base = _mixture()
+    mix = RoadWeightedMixture.build(base, ROADS, eps, seed=4)
+    goals = torch.tensor([[[3.0, 0.5]], [[4.0, 6.0]]], dtype=F64)  # on road 0, off road 1
+    on = np.array([ROADS[0].contains(goals[0].numpy())[0], ROADS[1].contains(goals[1].numpy())[0]])
+    assert on.tolist() == [1.0, 0.0]
+    m = ((mix.log_z.exp() - eps) / (1 - eps)).numpy()
+    got = road_nll(base.log_prob(goals)[:, 0].numpy(), on, m, eps)
+    np.testing.assert_allclose(got, -mix.log_prob(goals)[:, 0].numpy(), rtol=1e-12)

@@ -108,6 +108,7 @@ def test_tune_fits_the_density_temperature_on_the_tuning_rows() -> None:
     from gneva_model.config import GnevaConfig
     from gneva_model.density_metrics import DEFAULT_TEMPERATURE_GRID, fit_density_temperature
     from gneva_model.model import build_model
+    from gneva_model.road_prior import ROAD_WEIGHT_GRID
 
     torch.manual_seed(0)
     model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T))
@@ -125,6 +126,11 @@ def test_tune_fits_the_density_temperature_on_the_tuning_rows() -> None:
 
     want, _ = fit_density_temperature(model, Rows(data[i] for i in range(12)), batch_size=6)
     assert res.settings.density_temperature == want
+    # then the road weight ε, by goalNLL of the τ-tempered density
+    eps_tries = [t for t in res.tries if "road_weight" in t]
+    assert [t["road_weight"] for t in eps_tries] == list(ROAD_WEIGHT_GRID)
+    best_eps = min(eps_tries, key=lambda t: (t["goal_nll"], abs(t["road_weight"] - 1)))
+    assert res.settings.road_weight == best_eps["road_weight"]
     # without fit_density (and for the comparator) τ stays the model's own
     assert (
         tune(
