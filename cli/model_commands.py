@@ -343,6 +343,19 @@ def train_cmd(
         "(machine load then changes wall time, not the result).",
     ),
     shown("--hidden-size", default=64, type=click.IntRange(min=2)),
+    click.option(
+        "--kl-weight",
+        type=click.FloatRange(min=0),
+        default=None,
+        help="GNeVA runs: weight λ of the Normal-Wishart KL (gneva train --kl-weight) "
+        "[default: the model's default].",
+    ),
+    click.option(
+        "--assignment",
+        type=click.Choice(["elbo", "nearest"]),
+        default=None,
+        help="GNeVA runs: q(z) in training (gneva train --assignment) [default: the model's].",
+    ),
     BATCH_SIZE,
     shown("--seeds", default="0", help="Comma-separated training seeds (one run per seed)."),
     shown(
@@ -358,6 +371,13 @@ def train_cmd(
         default=True,
         show_default=True,
         help="Score the density columns too (about twice the evaluation time).",
+    ),
+    click.option(
+        "--road-prior/--no-road-prior",
+        default=True,
+        show_default=True,
+        help="Tune GNeVA's road prior ε per run on its tuning split (off: ε = 1, the model's "
+        "own density).",
     ),
     click.option(
         "--rescore",
@@ -392,6 +412,9 @@ def protocol_cmd(
     max_minutes: float,
     steps: str | None,
     hidden_size: int,
+    kl_weight: float | None,
+    assignment: str | None,
+    road_prior: bool,
     batch_size: int,
     seeds: str,
     tuning_fraction: float,
@@ -409,6 +432,7 @@ def protocol_cmd(
     NAME: in-distribution (train rows → val rows), cross-scenario (paper Table 3: each label's
     train rows → every label's val rows) or lolo (leave one location out).
     """
+    from gneva_model.config import GnevaConfig
     from gneva_model.protocols import TrainingSettings, run_protocol
 
     head_list = [h.strip() for h in heads.split(",") if h.strip()]
@@ -432,6 +456,8 @@ def protocol_cmd(
         max_minutes=max_minutes if step_pair is None else None,
         spatial_steps=None if step_pair is None else step_pair[0],
         trajectory_steps=None if step_pair is None else step_pair[1],
+        kl_weight=GnevaConfig.kl_weight if kl_weight is None else kl_weight,
+        assignment=GnevaConfig.assignment if assignment is None else assignment,
     )
     run_protocol(
         name,
@@ -448,6 +474,7 @@ def protocol_cmd(
         train_only=train_only,
         rescore=rescore,
         density=density,
+        road_prior=road_prior,
         log=progress.line,
         status_interval_s=max(progress.interval_s, 1.0) * 6,
     )

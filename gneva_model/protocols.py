@@ -37,7 +37,7 @@ import numpy as np
 import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
-from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
+from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M, GnevaConfig
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
 from gneva_model.tuning import InferenceSettings
 
@@ -227,6 +227,7 @@ class TrainingSettings:
         spatial_steps, trajectory_steps: Equal-steps mode: optimiser steps of each stage
             (``None``: the wall-clock budget decides). Comparisons use steps: machine load then
             changes wall time, not the result.
+        kl_weight, assignment: GNeVA's density options (``GnevaConfig``; GNeVA runs only).
     """
 
     hidden_size: int = 64
@@ -234,10 +235,12 @@ class TrainingSettings:
     max_minutes: float | None = 12.0
     spatial_steps: int | None = None
     trajectory_steps: int | None = None
+    kl_weight: float = GnevaConfig.kl_weight
+    assignment: str = GnevaConfig.assignment
 
     def expected(self, head: str, seed: int, split: str) -> dict[str, Any]:
         """``section.key → value`` that a run's config.json must hold."""
-        return {
+        want: dict[str, Any] = {
             "model.head": head,
             "model.hidden_size": self.hidden_size,
             "train.batch_size": self.batch_size,
@@ -247,6 +250,13 @@ class TrainingSettings:
             "train.trajectory_steps": self.trajectory_steps,
             "data.split": split,
         }
+        if head == "gneva":
+            want.update({"model.kl_weight": self.kl_weight, "model.assignment": self.assignment})
+        return want
+
+
+#: Values of config keys that runs written before the key existed were trained with.
+_LEGACY_CONFIG: dict[str, Any] = {"model.kl_weight": 1.0, "model.assignment": "elbo"}
 
 
 def _train_command(
@@ -282,6 +292,11 @@ def _train_command(
         str(seed),
         "--batch-size",
         str(ts.batch_size),
+        *(
+            ["--kl-weight", repr(ts.kl_weight), "--assignment", ts.assignment]
+            if head == "gneva"
+            else []
+        ),
         "--no-progress",
     ]
 
@@ -292,7 +307,7 @@ def config_mismatches(run_dir: Path, expected: dict[str, Any]) -> list[str]:
     out = []
     for key, want in expected.items():
         section, name = key.split(".", 1)
-        have = cfg.get(section, {}).get(name)
+        have = cfg.get(section, {}).get(name, _LEGACY_CONFIG.get(key))
         if have != want:
             out.append(f"{key}: run has {have!r}, protocol wants {want!r}")
     return out
@@ -424,6 +439,7 @@ def run_protocol(
     train_only: bool = False,
     rescore: bool = False,
     density: bool = True,
+    road_prior: bool = True,
     log: Callable[[str], None] = print,
     status_interval_s: float = 60.0,
 ) -> dict[str, Any]:
@@ -449,6 +465,8 @@ def run_protocol(
             kept).
         density: Also score the density columns (docs/design.md "Density metrics"; about
             twice the evaluation time); False: the accuracy columns only.
+        road_prior: Tune GNeVA's road prior ε per run (:mod:`gneva_model.road_prior`);
+            False: ε = 1.
         log: Receives one progress line per training / evaluation step, and the status
             lines of the running trainings.
         status_interval_s: Seconds between two status lines of the running trainings.
@@ -541,6 +559,7 @@ def run_protocol(
         log=log,
         rescore=rescore,
         density=density,
+        road_prior=road_prior,
     )
     total_s = time.monotonic() - t_start
     payload = {
@@ -620,10 +639,12 @@ def _run_settings(
     batch_size: int,
     log: Callable[[str], None],
     density: bool = True,
+    road_prior: bool = True,
 ) -> tuple[InferenceSettings, dict[str, Any] | None]:
     """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached).
 
-    With ``density`` GNeVA's density temperature τ is fitted there too (else τ = 1).
+    With ``density`` GNeVA's density temperature τ is fitted there too (else τ = 1); with
+    ``road_prior`` its road prior ε (else ε = 1).
     """
     from gneva_model.evaluate import open_dataset
     from gneva_model.tuning import TuningResult, tune
@@ -637,9 +658,11 @@ def _run_settings(
         )
     path = out / EVAL_DIR / f"{rec.name}__tuning.json"
     cached = TuningResult.from_json(json.loads(path.read_text())) if path.is_file() else None
-    if cached is not None and density and has_density:
-        # tuned without the density (--no-density) or before ε existed: again, with τ and ε
-        if not any("road_weight" in t for t in cached.tries):
+    if cached is not None and has_density:
+        # tuned without τ (--no-density) or with another road-prior choice: tune again
+        has_tau = any("density_temperature" in t for t in cached.tries)
+        has_eps = any("road_weight" in t for t in cached.tries)
+        if (density and not has_tau) or has_eps != road_prior:
             cached = None
     if cached is not None:
         result = cached
@@ -652,6 +675,7 @@ def _run_settings(
             batch_size=batch_size,
             split=ts.tune_split,
             fit_density=density,
+            fit_road=road_prior,
         )
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(result.to_json(), indent=1) + "\n")
@@ -701,6 +725,7 @@ def _evaluate_protocol(
     log: Callable[[str], None],
     rescore: bool = False,
     density: bool = True,
+    road_prior: bool = True,
 ) -> ProtocolEvaluation:
     """Tune, score every run on its eval sets, aggregate seeds, compute the intervals."""
     import torch

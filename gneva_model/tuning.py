@@ -3,17 +3,20 @@
 Every model gets its knobs tried on the tuning rows of its own training set (recordings carved
 out of the training recordings: never trained on, never scored):
 
-* GNeVA: the NMS goal sampling (radius r, IoU threshold γ) over :data:`NMS_GRID`, chosen by
-  minFDE6 (the knob moves the goals), then a confidence temperature over
-  :data:`TEMPERATURE_GRID`, chosen by brier-minFDE6 (the knob only re-weights the K goals).
+* GNeVA: first the road prior's off-road weight ε over
+  :data:`gneva_model.road_prior.ROAD_WEIGHT_GRID` (``fit_road``; by goalNLL, closed form,
+  :func:`gneva_model.road_prior.fit_road_weight` on at most :data:`DENSITY_TUNING_SAMPLES` rows;
+  ε re-weights the goal density and so moves the goals), then the NMS goal sampling (radius r,
+  IoU threshold γ) over :data:`NMS_GRID` with that ε, chosen by minFDE6, then a confidence
+  temperature over :data:`TEMPERATURE_GRID`, chosen by brier-minFDE6 (the knob only re-weights
+  the K goals).
 * The point-estimate comparator has no goal-sampling knob; it gets the confidence temperature
-  with as many tries as GNeVA gets in total (:data:`COMPARATOR_TEMPERATURE_GRID`).
+  with as many tries as GNeVA gets in total (:data:`COMPARATOR_TEMPERATURE_GRID`: the NMS, ε and
+  temperature grids together).
 * GNeVA's density (``fit_density=True``): the scale temperature τ of the posterior predictive,
   chosen by the calibration error (:func:`gneva_model.density_metrics.fit_density_temperature`
-  on at most :data:`DENSITY_TUNING_SAMPLES` of the tuning rows). It changes the reported density
-  (the density columns), never the goals: NMS samples from the model's own density. Then the
-  road prior's off-road weight ε (:func:`gneva_model.road_prior.fit_road_weight`, by goalNLL
-  of the τ-tempered density, on the same rows); ε re-weights both the goals and the density.
+  on at most :data:`DENSITY_TUNING_SAMPLES` of the tuning rows, without the road prior). It
+  changes the reported density (the density columns), never the goals.
 
 The temperature ``t`` re-weights the K confidences ``c_k`` as ``c_k^{1/t} / Σ_j c_j^{1/t}``
 (``softmax(log c / t)``: the same as dividing the logits by ``t``); slots with confidence 0 stay 0.
@@ -31,6 +34,7 @@ import numpy as np
 import torch
 
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC
+from gneva_model.road_prior import ROAD_WEIGHT_GRID, fit_road_weight
 
 #: GNeVA's NMS settings tried on the tuning split: (radius m, IoU γ).
 NMS_GRID: tuple[tuple[float, float], ...] = tuple(
@@ -40,7 +44,8 @@ NMS_GRID: tuple[tuple[float, float], ...] = tuple(
 TEMPERATURE_GRID: tuple[float, ...] = (0.1, 0.15, 0.25, 0.35, 0.5, 0.7, 1.0, 1.5, 2.0)
 #: Confidence temperatures tried for the comparator: as many tries as GNeVA's two grids.
 COMPARATOR_TEMPERATURE_GRID: tuple[float, ...] = tuple(
-    float(np.round(v, 3)) for v in np.geomspace(0.05, 5.0, len(NMS_GRID) + len(TEMPERATURE_GRID))
+    float(np.round(v, 3))
+    for v in np.geomspace(0.05, 5.0, len(NMS_GRID) + len(TEMPERATURE_GRID) + len(ROAD_WEIGHT_GRID))
 )
 #: Metric that chooses the goal-sampling knob (lower is better).
 GOAL_CRITERION = MATRIX_METRIC
@@ -197,6 +202,7 @@ def tune(
     temperature_grid: Sequence[float] | None = None,
     collate_fn: Callable[[list[Any]], Any] | None = None,
     fit_density: bool = False,
+    fit_road: bool = True,
 ) -> TuningResult:
     """Choose a run's inference settings on tuning rows (see the module docstring).
 
@@ -212,8 +218,8 @@ def tune(
         temperature_grid: Temperatures tried; default :data:`TEMPERATURE_GRID` for GNeVA,
             :data:`COMPARATOR_TEMPERATURE_GRID` for the comparator.
         collate_fn: Batches the rows (default: the dataset's own).
-        fit_density: Also fit GNeVA's density temperature τ and road weight ε (needs
-            ``has_density``).
+        fit_density: Also fit GNeVA's density temperature τ (needs ``has_density``).
+        fit_road: Fit GNeVA's road prior ε first (else ε = 1, the model's own density).
 
     Returns:
         The chosen settings and every try.
@@ -252,15 +258,27 @@ def tune(
     tries: list[dict[str, Any]] = []
     radius: float | None = None
     iou: float | None = None
+    eps = 1.0
+    step = max(1, math.ceil(len(positions) / DENSITY_TUNING_SAMPLES))
+    rows = _Rows(dataset[i] for i in positions[::step])
+    rows.collate_fn = collate
     if has_density:
+        if fit_road:
+            eps, eps_tries = fit_road_weight(model, rows, batch_size=batch_size)
+            tries.extend(t._asdict() for t in eps_tries)
         best = math.inf
         for r, g in nms_grid:
-            v = score(gneva_predictor(model, k=k, radius_m=r, iou_threshold=g), GOAL_CRITERION)
+            pred = gneva_predictor(model, k=k, radius_m=r, iou_threshold=g, road_weight=eps)
+            v = score(pred, GOAL_CRITERION)
             tries.append({"nms_radius_m": r, "nms_iou": g, GOAL_CRITERION: v})
             if v < best:
                 best, radius, iou = v, r, g
     base = gneva_predictor(
-        model, k=k, radius_m=1.0 if radius is None else radius, iou_threshold=iou or 0.0
+        model,
+        k=k,
+        radius_m=1.0 if radius is None else radius,
+        iou_threshold=iou or 0.0,
+        road_weight=eps,
     )
     with torch.no_grad():
         outputs = [base(b) for b in batches]
@@ -275,21 +293,10 @@ def tune(
     if fit_density and has_density:
         from gneva_model.density_metrics import fit_density_temperature
 
-        step = max(1, math.ceil(len(positions) / DENSITY_TUNING_SAMPLES))
-        rows = _Rows(dataset[i] for i in positions[::step])
-        rows.collate_fn = collate
         tau, tau_tries = fit_density_temperature(
             model, rows, batch_size=batch_size, max_samples=None
         )
         tries.extend({"density_temperature": t.temperature, **t._asdict()} for t in tau_tries)
-        from gneva_model.road_prior import fit_road_weight
-
-        eps, eps_tries = fit_road_weight(
-            model, rows, batch_size=batch_size, density_temperature=tau
-        )
-        tries.extend(t._asdict() for t in eps_tries)
-    else:
-        eps = 1.0
     return TuningResult(
         settings=InferenceSettings(radius, iou, best_t, tau, eps),
         tries=tries,

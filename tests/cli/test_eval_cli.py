@@ -130,7 +130,7 @@ def test_eval_metric_names_come_from_k(
     expected = [f"minADE{k}", f"ADE_of_minFDE{k}", f"minFDE{k}", f"MR{k}_argoverse"]
     expected += [f"MR{k}_interaction", f"brier-minFDE{k}", "goalNLL"]
     expected += ["cov50", "cov80", "cov95", "calErr", "gtLevel", "area80_med", "area80_mean"]
-    expected += ["roadMass", f"roadGoals{k}", "roadGT"]
+    expected += ["roadMass", f"roadGoals{k}", "roadGT", "modes2", "options2"]
     assert js["metrics"] == expected
     assert set(js["models"]) == {"gneva", "constant_velocity", f"constant_velocity_k{k}"}
     assert set(js["models"]["gneva"]["all"]) == {*expected, "count"}

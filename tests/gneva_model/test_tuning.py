@@ -59,7 +59,11 @@ def test_temperature_one_is_identity_and_extremes() -> None:
 
 
 def test_comparator_gets_as_many_tries_as_gneva() -> None:
-    assert len(COMPARATOR_TEMPERATURE_GRID) == len(NMS_GRID) + len(TEMPERATURE_GRID)
+    from gneva_model.road_prior import ROAD_WEIGHT_GRID
+
+    assert len(COMPARATOR_TEMPERATURE_GRID) == (
+        len(NMS_GRID) + len(TEMPERATURE_GRID) + len(ROAD_WEIGHT_GRID)
+    )
     assert 1.0 in TEMPERATURE_GRID  # the model's own confidences are one of the tries
 
 
@@ -126,7 +130,7 @@ def test_tune_fits_the_density_temperature_on_the_tuning_rows() -> None:
 
     want, _ = fit_density_temperature(model, Rows(data[i] for i in range(12)), batch_size=6)
     assert res.settings.density_temperature == want
-    # then the road weight ε, by goalNLL of the τ-tempered density
+    # the road weight ε (before NMS), by goalNLL of the model's own density
     eps_tries = [t for t in res.tries if "road_weight" in t]
     assert [t["road_weight"] for t in eps_tries] == list(ROAD_WEIGHT_GRID)
     best_eps = min(eps_tries, key=lambda t: (t["goal_nll"], abs(t["road_weight"] - 1)))
