@@ -7,7 +7,7 @@ Frames: everything the model sees and returns is in the target frame (metres);
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -163,12 +163,43 @@ def predict(
     road prior of :mod:`gneva_model.road_prior` to both the goal density and the reported one
     (the goals move onto the road; 1: off).
     """
+    return predict_nms_grid(
+        model,
+        batch,
+        [(radius_m, iou_threshold)],
+        k=k,
+        density_temperature=density_temperature,
+        density_dof=density_dof,
+        calibrated_goals=calibrated_goals,
+        road_weight=road_weight,
+        **candidate_kwargs,
+    )[0]
+
+
+@torch.no_grad()
+def predict_nms_grid(
+    model: GoalModel,
+    batch: Mapping[str, Any],
+    nms_grid: Sequence[tuple[float, float]],
+    *,
+    k: int = 6,
+    density_temperature: float = 1.0,
+    density_dof: float | None = None,
+    calibrated_goals: bool = False,
+    road_weight: float = 1.0,
+    **candidate_kwargs: Any,
+) -> list[Prediction]:
+    """:func:`predict` for every (radius m, IoU γ) of ``nms_grid``, one per entry.
+
+    The forward pass, the densities and the scored candidates are shared by the entries: only
+    NMS and the trajectory network run per entry (what tuning the NMS needs).
+    """
     was_training = model.training
     model.train(False)
     try:
         out = model(batch)
         if hasattr(out, "logits"):  # the point-estimate comparator: its K goals as they are
-            return _predict_regression(model, out, k)
+            return [_predict_regression(model, out, k) for _ in nms_grid]
         mixture = posterior_predictive(
             out, scale_temperature=density_temperature, dof_override=density_dof
         )
@@ -185,24 +216,32 @@ def predict(
                 if calibrated_goals or paper
                 else road_weighted(goal_density, roads, road_weight)
             )
-        goals, conf, valid = select_goals(
-            goal_density, k=k, radius_m=radius_m, iou_threshold=iou_threshold, **candidate_kwargs
-        )
-        traj = model.trajectory(out.context, goals.to(out.context.dtype))
+        cands = candidate_goals(goal_density, **candidate_kwargs)
+        lp = goal_density.log_prob(cands)
         nll: Tensor | None = None
         if "target_future_xy" in batch and bool(batch.get("has_future", torch.ones(1)).any()):
             goal_xy, _, has = last_valid_future(batch)
             nll = goal_nll(mixture, goal_xy, has)
+        preds = []
+        for radius_m, iou_threshold in nms_grid:
+            goals, glp, valid = nms_select(
+                cands, lp, k=k, radius_m=radius_m, iou_threshold=iou_threshold
+            )
+            conf = torch.softmax(glp, dim=-1)  # invalid slots have −inf → weight 0
+            traj = model.trajectory(out.context, goals.to(out.context.dtype))
+            preds.append(
+                Prediction(
+                    goals=goals,
+                    goal_confidence=conf,
+                    goal_valid=valid,
+                    trajectories=traj,
+                    goal_nll=nll,
+                    mixture=mixture,
+                )
+            )
     finally:
         model.train(was_training)
-    return Prediction(
-        goals=goals,
-        goal_confidence=conf,
-        goal_valid=valid,
-        trajectories=traj,
-        goal_nll=nll,
-        mixture=mixture,
-    )
+    return preds
 
 
 def to_world(xy_target: Tensor, batch: Mapping[str, Any]) -> Tensor:

@@ -224,7 +224,9 @@ def tune(
     Returns:
         The chosen settings and every try.
     """
+    from gneva_data.batch import batch_to
     from gneva_model.evaluate import default_collate, evaluate, gneva_predictor
+    from gneva_model.predict import predict_nms_grid
 
     model.eval()
     positions = tuning_subset(dataset, max_samples)
@@ -259,29 +261,39 @@ def tune(
     radius: float | None = None
     iou: float | None = None
     eps = 1.0
-    step = max(1, math.ceil(len(positions) / DENSITY_TUNING_SAMPLES))
-    rows = _Rows(dataset[i] for i in positions[::step])
-    rows.collate_fn = collate
+    rows = _Rows()
     if has_density:
+        step = max(1, math.ceil(len(positions) / DENSITY_TUNING_SAMPLES))
+        rows.extend(dataset[i] for i in positions[::step])
+        rows.collate_fn = collate
         if fit_road:
             eps, eps_tries = fit_road_weight(model, rows, batch_size=batch_size)
             tries.extend(t._asdict() for t in eps_tries)
+        # one forward pass and one candidate scoring per batch for the whole grid
+        per_try: list[list[Any]] = [[] for _ in nms_grid]
+        device = next(model.parameters()).device
+        with torch.no_grad():
+            for b in batches:
+                preds = predict_nms_grid(
+                    model,  # type: ignore[arg-type]
+                    batch_to(b, device),
+                    list(nms_grid),
+                    k=k,
+                    road_weight=eps,
+                )
+                for i, p in enumerate(preds):
+                    per_try[i].append(p)
         best = math.inf
-        for r, g in nms_grid:
-            pred = gneva_predictor(model, k=k, radius_m=r, iou_threshold=g, road_weight=eps)
-            v = score(pred, GOAL_CRITERION)
+        outputs: list[Any] = []
+        for (r, g), outs in zip(nms_grid, per_try):
+            v = score(_replay(outs), GOAL_CRITERION)
             tries.append({"nms_radius_m": r, "nms_iou": g, GOAL_CRITERION: v})
             if v < best:
-                best, radius, iou = v, r, g
-    base = gneva_predictor(
-        model,
-        k=k,
-        radius_m=1.0 if radius is None else radius,
-        iou_threshold=iou or 0.0,
-        road_weight=eps,
-    )
-    with torch.no_grad():
-        outputs = [base(b) for b in batches]
+                best, radius, iou, outputs = v, r, g, outs
+    else:
+        base = gneva_predictor(model, k=k)
+        with torch.no_grad():
+            outputs = [base(b) for b in batches]
     grid = temperature_grid or (TEMPERATURE_GRID if has_density else COMPARATOR_TEMPERATURE_GRID)
     best_t, best_v = 1.0, math.inf
     for t in grid:

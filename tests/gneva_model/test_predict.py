@@ -170,3 +170,26 @@ def test_predict_with_real_gneva_model() -> None:
     assert pred.trajectories.shape == (3, 6, 30, 2)
     assert torch.isfinite(pred.goal_confidence).all() and pred.goal_nll is not None
     assert torch.allclose(pred.goal_confidence.sum(-1), torch.ones(3))
+
+
+def test_the_nms_grid_gives_what_predict_gives_per_setting() -> None:
+    from gneva_data.dataset import collate
+    from gneva_data.testing import random_sample
+    from gneva_model.config import GnevaConfig
+    from gneva_model.model import GNeVA
+    from gneva_model.predict import predict_nms_grid
+
+    rng = np.random.default_rng(1)
+    batch = collate([random_sample(rng, history_steps=10, future_steps=30) for _ in range(4)])
+    torch.manual_seed(0)
+    model = GNeVA(GnevaConfig(hidden_size=32, history_steps=10, future_steps=30))
+    grid = [(1.0, 0.0), (2.0, 0.25), (0.5, 0.5)]
+    for eps in (1.0, 0.1):
+        preds = predict_nms_grid(model, batch, grid, road_weight=eps)
+        assert len(preds) == len(grid)
+        for (r, g), p in zip(grid, preds):
+            want = predict(model, batch, radius_m=r, iou_threshold=g, road_weight=eps)
+            for name in ("goals", "goal_confidence", "goal_valid", "trajectories", "goal_nll"):
+                assert torch.equal(getattr(p, name), getattr(want, name)), (eps, r, g, name)
+        # the settings differ in their goals (else the grid would test nothing)
+        assert not torch.equal(preds[0].goals, preds[1].goals)
