@@ -647,7 +647,7 @@ def _run_settings(
     ``road_prior`` its road prior ε (else ε = 1).
     """
     from gneva_model.evaluate import open_dataset
-    from gneva_model.tuning import TuningResult, tune
+    from gneva_model.tuning import TuningResult, comparator_temperature_grid, tune
 
     has_density = rec.head == "gneva"
     if fixed is not None:
@@ -663,6 +663,10 @@ def _run_settings(
         has_tau = any("density_temperature" in t for t in cached.tries)
         has_eps = any("road_weight" in t for t in cached.tries)
         if (density and not has_tau) or has_eps != road_prior:
+            cached = None
+    elif cached is not None:  # the comparator: as many tries as GNeVA gets with this choice
+        temps = [t["confidence_temperature"] for t in cached.tries]
+        if tuple(temps) != comparator_temperature_grid(road_prior):
             cached = None
     if cached is not None:
         result = cached

@@ -42,11 +42,16 @@ NMS_GRID: tuple[tuple[float, float], ...] = tuple(
 )
 #: Confidence temperatures tried for GNeVA (after the NMS choice).
 TEMPERATURE_GRID: tuple[float, ...] = (0.1, 0.15, 0.25, 0.35, 0.5, 0.7, 1.0, 1.5, 2.0)
-#: Confidence temperatures tried for the comparator: as many tries as GNeVA's two grids.
-COMPARATOR_TEMPERATURE_GRID: tuple[float, ...] = tuple(
-    float(np.round(v, 3))
-    for v in np.geomspace(0.05, 5.0, len(NMS_GRID) + len(TEMPERATURE_GRID) + len(ROAD_WEIGHT_GRID))
-)
+
+
+def comparator_temperature_grid(road_prior: bool = True) -> tuple[float, ...]:
+    """The comparator's confidence temperatures: as many as GNeVA's tries with / without ε."""
+    n = len(NMS_GRID) + len(TEMPERATURE_GRID) + (len(ROAD_WEIGHT_GRID) if road_prior else 0)
+    return tuple(float(np.round(v, 3)) for v in np.geomspace(0.05, 5.0, n))
+
+
+#: The comparator's grid with the road prior (GNeVA's NMS, temperature and ε grids together).
+COMPARATOR_TEMPERATURE_GRID: tuple[float, ...] = comparator_temperature_grid(True)
 #: Metric that chooses the goal-sampling knob (lower is better).
 GOAL_CRITERION = MATRIX_METRIC
 #: Metric that chooses the confidence temperature (lower is better).
@@ -294,7 +299,9 @@ def tune(
         base = gneva_predictor(model, k=k)
         with torch.no_grad():
             outputs = [base(b) for b in batches]
-    grid = temperature_grid or (TEMPERATURE_GRID if has_density else COMPARATOR_TEMPERATURE_GRID)
+    grid = temperature_grid or (
+        TEMPERATURE_GRID if has_density else comparator_temperature_grid(fit_road)
+    )
     best_t, best_v = 1.0, math.inf
     for t in grid:
         v = score(tempered(_replay(outputs), t), CONFIDENCE_CRITERION)

@@ -61,9 +61,13 @@ def test_temperature_one_is_identity_and_extremes() -> None:
 def test_comparator_gets_as_many_tries_as_gneva() -> None:
     from gneva_model.road_prior import ROAD_WEIGHT_GRID
 
+    from gneva_model.tuning import comparator_temperature_grid
+
     assert len(COMPARATOR_TEMPERATURE_GRID) == (
         len(NMS_GRID) + len(TEMPERATURE_GRID) + len(ROAD_WEIGHT_GRID)
     )
+    # without the road prior GNeVA tries NMS and temperatures only, and so does the comparator
+    assert len(comparator_temperature_grid(False)) == len(NMS_GRID) + len(TEMPERATURE_GRID)
     assert 1.0 in TEMPERATURE_GRID  # the model's own confidences are one of the tries
 
 
