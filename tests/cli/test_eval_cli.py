@@ -356,3 +356,24 @@ def test_eval_density_columns_and_plots(val_cache: Path, tiny_run: Path, tmp_pat
     g1 = json.loads(out.read_text())["models"]["gneva"]["all"]
     assert g1["area80_med"] > 2.5 * g["area80_med"]
     assert g1["cov80"] >= g["cov80"]
+
+
+def test_eval_road_weight_moves_density_and_goals_onto_the_road(
+    val_cache: Path, tiny_run: Path, tmp_path: Path
+) -> None:
+    """--road-weight ε < 1: the density's road mass and the goals' road share go up."""
+    out = tmp_path / "m.json"
+    base = [
+        "eval", "--run", str(tiny_run), "--cache", str(val_cache), "--split", "small_val",
+        "--metrics", "density", "--out", str(out), "--no-progress",
+    ]  # fmt: skip
+    got = {}
+    for eps in ("1.0", "0.05"):
+        res = CliRunner().invoke(cli, [*base, "--road-weight", eps])
+        assert res.exit_code == 0, res.output
+        got[eps] = json.loads(out.read_text())["models"]["gneva"]["all"]
+    assert got["0.05"]["roadMass"] > got["1.0"]["roadMass"] + 0.05
+    assert got["0.05"]["roadGoals6"] >= got["1.0"]["roadGoals6"]
+    assert got["0.05"]["roadGT"] == got["1.0"]["roadGT"]  # the reference does not move
+    bad = CliRunner().invoke(cli, [*base, "--road-weight", "0"])
+    assert bad.exit_code != 0 and "--road-weight" in bad.output

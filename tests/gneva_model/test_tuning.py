@@ -60,7 +60,6 @@ def test_temperature_one_is_identity_and_extremes() -> None:
 
 def test_comparator_gets_as_many_tries_as_gneva() -> None:
     from gneva_model.road_prior import ROAD_WEIGHT_GRID
-
     from gneva_model.tuning import comparator_temperature_grid
 
     assert len(COMPARATOR_TEMPERATURE_GRID) == (
