@@ -29,8 +29,9 @@ if TYPE_CHECKING:
 
 #: A stage-1 loss: (goal (B, 2), model output, prior or None, valid (B,)) → (loss, logs).
 SpatialLossFn = Callable[["Tensor", Any, Any, "Tensor"], "tuple[Tensor, dict[str, float]]"]
-#: A head's inference: (model, its output, batch, settings) → K goals and trajectories.
-PredictFn = Callable[[Any, Any, Any, "PredictSettings"], "Prediction"]
+#: A head's inference: (model, its output, batch, settings) → K goals and trajectories, one
+#: :class:`~gneva_model.evaluation.predict.Prediction` per entry of ``settings.nms_grid``.
+PredictFn = Callable[[Any, Any, Any, "PredictSettings"], "list[Prediction]"]
 
 
 def _load(target: str) -> Any:

@@ -1,1 +1,1 @@
-"""Inference and scoring: goal sampling (NMS), predict, baselines, metrics on densities, evaluate, tuning."""
+"""Inference and scoring: NMS, predict, baselines, density metrics, road prior, evaluate, tuning."""

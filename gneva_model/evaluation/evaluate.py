@@ -118,13 +118,15 @@ def gneva_predictor(
     *,
     density_temperature: float = 1.0,
     density_dof: float | None = None,
+    road_weight: float = 1.0,
 ) -> Predictor:
     """Predictor that runs :func:`gneva_model.evaluation.predict.predict` on the model's device.
 
     ``sampling``: K, r and γ of the goal sampling (:class:`gneva_model.config.GoalSampling`;
     one default, :data:`DEFAULT_SAMPLING`). ``density_temperature`` / ``density_dof``: the
     post-hoc density calibration (τ = 1, None: the paper's posterior predictive;
-    docs/design.md "Density calibration").
+    docs/design.md "Density calibration"). ``road_weight``: the road prior's off-road weight ε
+    (1: off; :mod:`gneva_model.evaluation.road_prior`).
     """
     from gneva_model.evaluation.predict import predict
 
@@ -139,6 +141,7 @@ def gneva_predictor(
             iou_threshold=sampling.iou,
             density_temperature=density_temperature,
             density_dof=density_dof,
+            road_weight=road_weight,
         )
 
     return run
@@ -403,6 +406,7 @@ def evaluate(
     density_temperature: float = 1.0,
     density_dof: float | None = None,
     density_draws: int = DEFAULT_DENSITY_DRAWS,
+    road_weight: float = 1.0,
 ) -> EvalResult:
     """Evaluate GNeVA (if given) and the constant-velocity baselines.
 
@@ -439,6 +443,7 @@ def evaluate(
         density_dof: Post-hoc dof override of the model's density (None: the paper's).
         density_draws: Monte-Carlo draws per sample of the density columns
             (:mod:`gneva_model.evaluation.density_metrics`).
+        road_weight: The road prior's off-road weight ε of the model (1: off).
 
     Returns:
         The aggregated :class:`EvalResult`.
@@ -462,6 +467,7 @@ def evaluate(
             GoalSampling(k=k, radius_m=radius_m, iou=iou_threshold),
             density_temperature=density_temperature,
             density_dof=density_dof,
+            road_weight=road_weight,
         )
     models.update(baseline_predictors(k) if baselines is None else dict(baselines))
 

@@ -7,7 +7,7 @@ Frames: everything the model sees and returns is in the target frame (metres);
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -73,37 +73,43 @@ class Prediction:
 
 @dataclass(frozen=True)
 class PredictSettings:
-    """What a head's inference needs besides the model output (:func:`predict`'s arguments).
+    """What a head's inference needs besides the model output (:func:`predict_nms_grid`'s args).
 
     Attributes:
         k: Goals K.
-        radius_m: NMS circle radius r, metres.
-        iou_threshold: NMS IoU threshold γ.
+        nms_grid: The (NMS circle radius r m, IoU threshold γ) settings, one
+            :class:`Prediction` per entry (:func:`predict`: one entry).
         density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
         density_dof: Replace every Student-t dof (None: the paper's).
         calibrated_goals: NMS samples the goals from the calibrated density.
+        road_weight: The road prior's off-road weight ε (1: off;
+            :mod:`gneva_model.evaluation.road_prior`).
         candidate_kwargs: Keyword arguments of :func:`gneva_model.evaluation.sampling.candidate_goals`.
     """
 
     k: int = 6
-    radius_m: float = DEFAULT_NMS_RADIUS_M
-    iou_threshold: float = DEFAULT_NMS_IOU
+    nms_grid: tuple[tuple[float, float], ...] = ((DEFAULT_NMS_RADIUS_M, DEFAULT_NMS_IOU),)
     density_temperature: float = 1.0
     density_dof: float | None = None
     calibrated_goals: bool = False
+    road_weight: float = 1.0
     candidate_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
 
 def predict_regression(
     model: GoalModel, out: Any, batch: Mapping[str, Any], settings: PredictSettings
-) -> Prediction:
+) -> list[Prediction]:
     """The comparator's inference (``HeadSpec.predict``): its K most confident regressed goals.
 
     The softmax confidences are renormalised over the K; no density (``goal_nll``, ``mixture``
-    None).
+    None). No NMS: every entry of ``settings.nms_grid`` gets the same K goals.
     """
+    return [_regression_goals(model, out, settings.k) for _ in settings.nms_grid]
+
+
+def _regression_goals(model: GoalModel, out: Any, k: int) -> Prediction:
     conf = torch.softmax(out.logits, dim=-1)
-    k = min(settings.k, conf.shape[-1])
+    k = min(k, conf.shape[-1])
     top, order = conf.topk(k, dim=-1)
     goals = torch.gather(out.goals, 1, order.unsqueeze(-1).expand(-1, -1, 2))
     traj = model.trajectory(out.context, goals)
@@ -177,6 +183,7 @@ def predict(
     density_temperature: float = 1.0,
     density_dof: float | None = None,
     calibrated_goals: bool = False,
+    road_weight: float = 1.0,
     **candidate_kwargs: Any,
 ) -> Prediction:
     """Run the model in eval mode without gradients and pick K goals by NMS.
@@ -188,15 +195,48 @@ def predict(
     change the reported density (``mixture``, goalNLL, the density metrics). NMS samples the
     K goals from the paper's density unless ``calibrated_goals`` (the goal-sampling settings
     are tuned for it; docs/design.md "Density calibration"), so a calibration leaves the goals,
-    trajectories and the goal-level metrics unchanged.
+    trajectories and the goal-level metrics unchanged. ``road_weight`` (ε < 1) applies the
+    road prior of :mod:`gneva_model.evaluation.road_prior` to both the goal density and the
+    reported one (the goals move onto the road; 1: off).
     """
-    settings = PredictSettings(
+    return predict_nms_grid(
+        model,
+        batch,
+        [(radius_m, iou_threshold)],
         k=k,
-        radius_m=radius_m,
-        iou_threshold=iou_threshold,
         density_temperature=density_temperature,
         density_dof=density_dof,
         calibrated_goals=calibrated_goals,
+        road_weight=road_weight,
+        **candidate_kwargs,
+    )[0]
+
+
+@torch.no_grad()
+def predict_nms_grid(
+    model: GoalModel,
+    batch: Mapping[str, Any],
+    nms_grid: Sequence[tuple[float, float]],
+    *,
+    k: int = 6,
+    density_temperature: float = 1.0,
+    density_dof: float | None = None,
+    calibrated_goals: bool = False,
+    road_weight: float = 1.0,
+    **candidate_kwargs: Any,
+) -> list[Prediction]:
+    """:func:`predict` for every (radius m, IoU γ) of ``nms_grid``, one per entry.
+
+    The forward pass, the densities and the scored candidates are shared by the entries: only
+    NMS and the trajectory network run per entry (what tuning the NMS needs).
+    """
+    settings = PredictSettings(
+        k=k,
+        nms_grid=tuple((float(r), float(g)) for r, g in nms_grid),
+        density_temperature=density_temperature,
+        density_dof=density_dof,
+        calibrated_goals=calibrated_goals,
+        road_weight=road_weight,
         candidate_kwargs=candidate_kwargs,
     )
     was_training = model.training
@@ -210,10 +250,12 @@ def predict(
 
 def predict_mixture(
     model: GoalModel, out: SpatialWithContext, batch: Mapping[str, Any], settings: PredictSettings
-) -> Prediction:
+) -> list[Prediction]:
     """GNeVA's inference (``HeadSpec.predict``): posterior predictive → NMS → trajectories.
 
-    See :func:`predict` for the calibration settings; goalNLL where the batch has futures.
+    One :class:`Prediction` per entry of ``settings.nms_grid``; the densities and the scored
+    candidates are shared by the entries. See :func:`predict` for the calibration settings and
+    the road prior; goalNLL where the batch has futures.
     """
     s = settings
     mixture = posterior_predictive(
@@ -221,26 +263,41 @@ def predict_mixture(
     )
     paper = s.density_temperature == 1.0 and s.density_dof is None
     goal_density = mixture if s.calibrated_goals or paper else posterior_predictive(out)
-    goals, conf, valid = select_goals(
-        goal_density,
-        k=s.k,
-        radius_m=s.radius_m,
-        iou_threshold=s.iou_threshold,
-        **s.candidate_kwargs,
-    )
-    traj = model.trajectory(out.context, goals.to(out.context.dtype))
+    if s.road_weight != 1.0:
+        from gneva_model.evaluation.density_metrics import road_regions
+        from gneva_model.evaluation.road_prior import road_weighted
+
+        roads = road_regions(batch)
+        mixture = road_weighted(mixture, roads, s.road_weight)
+        goal_density = (
+            mixture
+            if s.calibrated_goals or paper
+            else road_weighted(goal_density, roads, s.road_weight)
+        )
+    cands = candidate_goals(goal_density, **s.candidate_kwargs)
+    lp = goal_density.log_prob(cands)
     nll: Tensor | None = None
     if "target_future_xy" in batch and bool(batch.get("has_future", torch.ones(1)).any()):
         goal_xy, _, has = last_valid_future(batch)
         nll = goal_nll(mixture, goal_xy, has)
-    return Prediction(
-        goals=goals,
-        goal_confidence=conf,
-        goal_valid=valid,
-        trajectories=traj,
-        goal_nll=nll,
-        mixture=mixture,
-    )
+    preds = []
+    for radius_m, iou_threshold in s.nms_grid:
+        goals, glp, valid = nms_select(
+            cands, lp, k=s.k, radius_m=radius_m, iou_threshold=iou_threshold
+        )
+        conf = torch.softmax(glp, dim=-1)  # invalid slots have −inf → weight 0
+        traj = model.trajectory(out.context, goals.to(out.context.dtype))
+        preds.append(
+            Prediction(
+                goals=goals,
+                goal_confidence=conf,
+                goal_valid=valid,
+                trajectories=traj,
+                goal_nll=nll,
+                mixture=mixture,
+            )
+        )
+    return preds
 
 
 def to_world(xy_target: Tensor, batch: Mapping[str, Any]) -> Tensor:

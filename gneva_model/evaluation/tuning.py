@@ -3,11 +3,21 @@
 Every model gets its knobs tried on the tuning rows of its own training set (recordings carved
 out of the training recordings: never trained on, never scored):
 
-* GNeVA: the NMS goal sampling (radius r, IoU threshold γ) over :data:`NMS_GRID`, chosen by
-  minFDE6 (the knob moves the goals), then a confidence temperature over
-  :data:`TEMPERATURE_GRID`, chosen by brier-minFDE6 (the knob only re-weights the K goals).
+* GNeVA: first the road prior's off-road weight ε over
+  :data:`gneva_model.evaluation.road_prior.ROAD_WEIGHT_GRID` (``fit_road``; by goalNLL, closed
+  form, :func:`gneva_model.evaluation.road_prior.fit_road_weight` on at most
+  :data:`DENSITY_TUNING_SAMPLES` rows; ε re-weights the goal density and so moves the goals),
+  then the NMS goal sampling (radius r, IoU threshold γ) over :data:`NMS_GRID` with that ε,
+  chosen by minFDE6, then a confidence temperature over :data:`TEMPERATURE_GRID`, chosen by
+  brier-minFDE6 (the knob only re-weights the K goals).
 * The point-estimate comparator has no goal-sampling knob; it gets the confidence temperature
-  with as many tries as GNeVA gets in total (:data:`COMPARATOR_TEMPERATURE_GRID`).
+  with as many tries as GNeVA gets in total (:data:`COMPARATOR_TEMPERATURE_GRID`: the NMS, ε and
+  temperature grids together).
+* GNeVA's density (``fit_density=True``): the scale temperature τ of the posterior predictive,
+  chosen by the calibration error
+  (:func:`gneva_model.evaluation.density_metrics.fit_density_temperature` on at most
+  :data:`DENSITY_TUNING_SAMPLES` of the tuning rows, without the road prior). It changes the
+  reported density (the density columns), never the goals.
 
 The temperature ``t`` re-weights the K confidences ``c_k`` as ``c_k^{1/t} / Σ_j c_j^{1/t}``
 (``softmax(log c / t)``: the same as dividing the logits by ``t``); slots with confidence 0 stay 0.
@@ -25,6 +35,7 @@ import numpy as np
 import torch
 
 from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
+from gneva_model.evaluation.road_prior import ROAD_WEIGHT_GRID, fit_road_weight
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC
 
 #: GNeVA's NMS settings tried on the tuning split: (radius m, IoU γ).
@@ -33,16 +44,24 @@ NMS_GRID: tuple[tuple[float, float], ...] = tuple(
 )
 #: Confidence temperatures tried for GNeVA (after the NMS choice).
 TEMPERATURE_GRID: tuple[float, ...] = (0.1, 0.15, 0.25, 0.35, 0.5, 0.7, 1.0, 1.5, 2.0)
-#: Confidence temperatures tried for the comparator: as many tries as GNeVA's two grids.
-COMPARATOR_TEMPERATURE_GRID: tuple[float, ...] = tuple(
-    float(np.round(v, 3)) for v in np.geomspace(0.05, 5.0, len(NMS_GRID) + len(TEMPERATURE_GRID))
-)
+
+
+def comparator_temperature_grid(road_prior: bool = True) -> tuple[float, ...]:
+    """The comparator's confidence temperatures: as many as GNeVA's tries with / without ε."""
+    n = len(NMS_GRID) + len(TEMPERATURE_GRID) + (len(ROAD_WEIGHT_GRID) if road_prior else 0)
+    return tuple(float(np.round(v, 3)) for v in np.geomspace(0.05, 5.0, n))
+
+
+#: The comparator's grid with the road prior (GNeVA's NMS, temperature and ε grids together).
+COMPARATOR_TEMPERATURE_GRID: tuple[float, ...] = comparator_temperature_grid(True)
 #: Metric that chooses the goal-sampling knob (lower is better).
 GOAL_CRITERION = MATRIX_METRIC
 #: Metric that chooses the confidence temperature (lower is better).
 CONFIDENCE_CRITERION = "brier-minFDE6"
 #: Tuning rows evaluated per try at most (an evenly spaced subset of the sorted sample ids).
 DEFAULT_MAX_TUNING_SAMPLES = 1000
+#: Tuning rows used to fit the density temperature τ (Monte Carlo: the costliest try).
+DENSITY_TUNING_SAMPLES = 500
 
 
 @dataclass(frozen=True)
@@ -53,11 +72,17 @@ class InferenceSettings:
         nms_radius_m: GNeVA's NMS circle radius (m); None for a model without a density.
         nms_iou: GNeVA's NMS IoU threshold γ; None for a model without a density.
         confidence_temperature: Temperature of the K confidences (1: as the model gives them).
+        density_temperature: Scale temperature τ of the reported density (1: the model's own;
+            docs/design.md "Density calibration").
+        road_weight: The road prior's off-road weight ε (1: off;
+            :mod:`gneva_model.evaluation.road_prior`).
     """
 
     nms_radius_m: float | None
     nms_iou: float | None
     confidence_temperature: float = 1.0
+    density_temperature: float = 1.0
+    road_weight: float = 1.0
 
     def sampling(self, k: int = DEFAULT_SAMPLING.k) -> GoalSampling:
         """The goal sampling of these settings (the defaults where a head has no density)."""
@@ -166,6 +191,12 @@ def _replay(outputs: list[Any]) -> Callable[[Any], Any]:
     return lambda _batch: next(it)
 
 
+class _Rows(list[Any]):
+    """Samples with the collate function of the dataset they came from."""
+
+    collate_fn: Callable[[list[Any]], Any]
+
+
 def tuning_subset(dataset: Any, max_samples: int) -> list[int]:
     """Evenly spaced positions of at most ``max_samples`` rows of ``dataset``."""
     n = len(dataset)
@@ -186,6 +217,8 @@ def tune(
     nms_grid: Sequence[tuple[float, float]] = NMS_GRID,
     temperature_grid: Sequence[float] | None = None,
     collate_fn: Callable[[list[Any]], Any] | None = None,
+    fit_density: bool = False,
+    fit_road: bool = True,
 ) -> TuningResult:
     """Choose a run's inference settings on tuning rows (see the module docstring).
 
@@ -201,11 +234,15 @@ def tune(
         temperature_grid: Temperatures tried; default :data:`TEMPERATURE_GRID` for GNeVA,
             :data:`COMPARATOR_TEMPERATURE_GRID` for the comparator.
         collate_fn: Batches the rows (default: the dataset's own).
+        fit_density: Also fit GNeVA's density temperature τ (needs ``has_density``).
+        fit_road: Fit GNeVA's road prior ε first (else ε = 1, the model's own density).
 
     Returns:
         The chosen settings and every try.
     """
+    from gneva_data.batch import batch_to
     from gneva_model.evaluation.evaluate import default_collate, evaluate, gneva_predictor
+    from gneva_model.evaluation.predict import predict_nms_grid
 
     model.eval()
     positions = tuning_subset(dataset, max_samples)
@@ -239,25 +276,59 @@ def tune(
     tries: list[dict[str, Any]] = []
     radius: float | None = None
     iou: float | None = None
+    eps = 1.0
+    rows = _Rows()
     if has_density:
+        step = max(1, math.ceil(len(positions) / DENSITY_TUNING_SAMPLES))
+        rows.extend(dataset[i] for i in positions[::step])
+        rows.collate_fn = collate
+        if fit_road:
+            eps, eps_tries = fit_road_weight(model, rows, batch_size=batch_size)
+            tries.extend(t._asdict() for t in eps_tries)
+        # one forward pass and one candidate scoring per batch for the whole grid
+        per_try: list[list[Any]] = [[] for _ in nms_grid]
+        device = next(model.parameters()).device
+        with torch.no_grad():
+            for b in batches:
+                preds = predict_nms_grid(
+                    model,  # type: ignore[arg-type]
+                    batch_to(b, device),
+                    list(nms_grid),
+                    k=k,
+                    road_weight=eps,
+                )
+                for i, p in enumerate(preds):
+                    per_try[i].append(p)
         best = math.inf
-        for r, g in nms_grid:
-            v = score(gneva_predictor(model, GoalSampling(k, r, g)), GOAL_CRITERION)
+        outputs: list[Any] = []
+        for (r, g), outs in zip(nms_grid, per_try):
+            v = score(_replay(outs), GOAL_CRITERION)
             tries.append({"nms_radius_m": r, "nms_iou": g, GOAL_CRITERION: v})
             if v < best:
-                best, radius, iou = v, r, g
-    base = gneva_predictor(model, InferenceSettings(radius, iou).sampling(k))
-    with torch.no_grad():
-        outputs = [base(b) for b in batches]
-    grid = temperature_grid or (TEMPERATURE_GRID if has_density else COMPARATOR_TEMPERATURE_GRID)
+                best, radius, iou, outputs = v, r, g, outs
+    else:
+        base = gneva_predictor(model, InferenceSettings(radius, iou).sampling(k))
+        with torch.no_grad():
+            outputs = [base(b) for b in batches]
+    grid = temperature_grid or (
+        TEMPERATURE_GRID if has_density else comparator_temperature_grid(fit_road)
+    )
     best_t, best_v = 1.0, math.inf
     for t in grid:
         v = score(tempered(_replay(outputs), t), CONFIDENCE_CRITERION)
         tries.append({"confidence_temperature": t, CONFIDENCE_CRITERION: v})
         if v < best_v:
             best_t, best_v = t, v
+    tau = 1.0
+    if fit_density and has_density:
+        from gneva_model.evaluation.density_metrics import fit_density_temperature
+
+        tau, tau_tries = fit_density_temperature(
+            model, rows, batch_size=batch_size, max_samples=None
+        )
+        tries.extend({"density_temperature": t.temperature, **t._asdict()} for t in tau_tries)
     return TuningResult(
-        settings=InferenceSettings(radius, iou, best_t),
+        settings=InferenceSettings(radius, iou, best_t, tau, eps),
         tries=tries,
         num_samples=len(positions),
         split=split,

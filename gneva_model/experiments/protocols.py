@@ -37,7 +37,7 @@ import numpy as np
 import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
-from gneva_model.config import GoalSampling
+from gneva_model.config import GnevaConfig, GoalSampling
 from gneva_model.evaluation.tuning import InferenceSettings
 from gneva_model.heads import HEAD_NAMES, get_head
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
@@ -228,6 +228,7 @@ class TrainingSettings:
         spatial_steps, trajectory_steps: Equal-steps mode: optimiser steps of each stage
             (``None``: the wall-clock budget decides). Comparisons use steps: machine load then
             changes wall time, not the result.
+        kl_weight, assignment: GNeVA's density options (``GnevaConfig``; GNeVA runs only).
     """
 
     hidden_size: int = 64
@@ -235,10 +236,12 @@ class TrainingSettings:
     max_minutes: float | None = 12.0
     spatial_steps: int | None = None
     trajectory_steps: int | None = None
+    kl_weight: float = GnevaConfig.kl_weight
+    assignment: str = GnevaConfig.assignment
 
     def expected(self, head: str, seed: int, split: str) -> dict[str, Any]:
         """``section.key → value`` that a run's config.json must hold."""
-        return {
+        want: dict[str, Any] = {
             "model.head": head,
             "model.hidden_size": self.hidden_size,
             "train.batch_size": self.batch_size,
@@ -248,6 +251,13 @@ class TrainingSettings:
             "train.trajectory_steps": self.trajectory_steps,
             "data.split": split,
         }
+        if head == "gneva":
+            want.update({"model.kl_weight": self.kl_weight, "model.assignment": self.assignment})
+        return want
+
+
+#: Values of config keys that runs written before the key existed were trained with.
+_LEGACY_CONFIG: dict[str, Any] = {"model.kl_weight": 1.0, "model.assignment": "elbo"}
 
 
 def _train_command(
@@ -283,6 +293,11 @@ def _train_command(
         str(seed),
         "--batch-size",
         str(ts.batch_size),
+        *(
+            ["--kl-weight", repr(ts.kl_weight), "--assignment", ts.assignment]
+            if head == "gneva"
+            else []
+        ),
         "--no-progress",
     ]
 
@@ -293,7 +308,7 @@ def config_mismatches(run_dir: Path, expected: dict[str, Any]) -> list[str]:
     out = []
     for key, want in expected.items():
         section, name = key.split(".", 1)
-        have = cfg.get(section, {}).get(name)
+        have = cfg.get(section, {}).get(name, _LEGACY_CONFIG.get(key))
         if have != want:
             out.append(f"{key}: run has {have!r}, protocol wants {want!r}")
     return out
@@ -424,6 +439,7 @@ def run_protocol(
     train_only: bool = False,
     rescore: bool = False,
     density: bool = True,
+    road_prior: bool = True,
     log: Callable[[str], None] = print,
     status_interval_s: float = 60.0,
 ) -> dict[str, Any]:
@@ -449,6 +465,8 @@ def run_protocol(
             kept).
         density: Also score the density columns (docs/design.md "Density metrics"; about
             twice the evaluation time); False: the accuracy columns only.
+        road_prior: Tune GNeVA's road prior ε per run (:mod:`gneva_model.evaluation.road_prior`);
+            False: ε = 1.
         log: Receives one progress line per training / evaluation step, and the status
             lines of the running trainings.
         status_interval_s: Seconds between two status lines of the running trainings.
@@ -536,6 +554,7 @@ def run_protocol(
         log=log,
         rescore=rescore,
         density=density,
+        road_prior=road_prior,
     )
     total_s = time.monotonic() - t_start
     payload = {
@@ -614,10 +633,16 @@ def _run_settings(
     fixed: InferenceSettings | None,
     batch_size: int,
     log: Callable[[str], None],
+    density: bool = True,
+    road_prior: bool = True,
 ) -> tuple[InferenceSettings, dict[str, Any] | None]:
-    """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached)."""
+    """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached).
+
+    With ``density`` GNeVA's density temperature τ is fitted there too (else τ = 1); with
+    ``road_prior`` its road prior ε (else ε = 1).
+    """
     from gneva_model.evaluation.evaluate import open_dataset
-    from gneva_model.evaluation.tuning import TuningResult, tune
+    from gneva_model.evaluation.tuning import TuningResult, comparator_temperature_grid, tune
 
     has_density = get_head(rec.head).has_density
     if fixed is not None:
@@ -627,8 +652,19 @@ def _run_settings(
             f"{ts.name}: no tuning split (tuning fraction 0): pass fixed NMS settings"
         )
     path = out / EVAL_DIR / f"{rec.name}__tuning.json"
-    if path.is_file():
-        result = TuningResult.from_json(json.loads(path.read_text()))
+    cached = TuningResult.from_json(json.loads(path.read_text())) if path.is_file() else None
+    if cached is not None and has_density:
+        # tuned without τ (--no-density) or with another road-prior choice: tune again
+        has_tau = any("density_temperature" in t for t in cached.tries)
+        has_eps = any("road_weight" in t for t in cached.tries)
+        if (density and not has_tau) or has_eps != road_prior:
+            cached = None
+    elif cached is not None:  # the comparator: as many tries as GNeVA gets with this choice
+        temps = [t["confidence_temperature"] for t in cached.tries]
+        if tuple(temps) != comparator_temperature_grid(road_prior):
+            cached = None
+    if cached is not None:
+        result = cached
     else:
         log(f"tune {rec.name} on {ts.tune_split}")
         result = tune(
@@ -637,6 +673,8 @@ def _run_settings(
             has_density=has_density,
             batch_size=batch_size,
             split=ts.tune_split,
+            fit_density=density,
+            fit_road=road_prior,
         )
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(result.to_json(), indent=1) + "\n")
@@ -686,6 +724,7 @@ def _evaluate_protocol(
     log: Callable[[str], None],
     rescore: bool = False,
     density: bool = True,
+    road_prior: bool = True,
 ) -> ProtocolEvaluation:
     """Tune, score every run on its eval sets, aggregate seeds, compute the intervals."""
     import torch
@@ -735,7 +774,9 @@ def _evaluate_protocol(
     for rec in records:
         ts = next(t for t in plan.train_sets if t.name == rec.train_set)
         model, _ = load_run(rec.run_dir)
-        settings, tried = _run_settings(rec, ts, cache, out, model, fixed, batch_size, log)
+        settings, tried = _run_settings(
+            rec, ts, cache, out, model, fixed, batch_size, log, density, road_prior
+        )
         if tried is not None:
             tuning[rec.name] = tried
         rec.inference = settings.to_json()
@@ -776,7 +817,12 @@ def _score_run(
     from gneva_model.evaluation.tuning import tempered
 
     log(f"eval {rec.name} on {name} ({settings.to_json()})")
-    pred = gneva_predictor(model, settings.sampling())
+    pred = gneva_predictor(
+        model,
+        settings.sampling(),
+        density_temperature=settings.density_temperature,
+        road_weight=settings.road_weight,
+    )
     res = evaluate(
         None,
         dataset,
