@@ -779,7 +779,9 @@ def _evaluate_protocol(
     for rec in records:
         ts = next(t for t in plan.train_sets if t.name == rec.train_set)
         model, _ = load_run(rec.run_dir)
-        settings, tried = _run_settings(rec, ts, cache, out, model, fixed, batch_size, log, density)
+        settings, tried = _run_settings(
+            rec, ts, cache, out, model, fixed, batch_size, log, density, road_prior
+        )
         if tried is not None:
             tuning[rec.name] = tried
         rec.inference = settings.to_json()
