@@ -436,6 +436,7 @@ class GnevaDataset(Dataset[Sample]):
         self._shard_names: np.ndarray = shard_names
         self._shard_code = codes.astype(np.int32)
         self._position = index["position"].to_numpy().astype(np.int64)
+        self._n = int(self._position.shape[0])
         self._sample_ids = index["sample_id"].to_numpy().astype(str)
         self._id_order = np.argsort(self._sample_ids, kind="stable")
         self._sorted_ids = self._sample_ids[self._id_order]
@@ -445,31 +446,37 @@ class GnevaDataset(Dataset[Sample]):
 
     # ------------------------------------------------------------------ access
     def __len__(self) -> int:
-        return int(self._position.shape[0])
+        return self._n
 
     def __getitem__(self, i: int) -> Sample:
-        n = len(self)
+        n = self._n
         i = int(i)
         if not -n <= i < n:
             raise IndexError(f"dataset index {i} out of range for {n} samples")
-        i %= n
-        sid = str(self._sample_ids[i])
+        if i < 0:
+            i += n
+        sid = self._sample_ids[i]  # np.str_ (a str); str() where it is stored or shown
+        code = int(self._shard_code[i])
         try:
-            reader = self._reader(int(self._shard_code[i]))
+            if self._pid != os.getpid():
+                self._forked()
+            reader = self._readers.get(code)
+            if reader is None:
+                reader = self._reader(code)
             pos = int(self._position[i])
             if not 0 <= pos < len(reader):  # an index that does not match its shard
                 raise CorruptShardError(
                     reader.path,
                     f"index position {pos} is outside the shard (length {len(reader)}); the "
                     "index does not match the shard (run gneva check, re-run gneva prep)",
-                    sid,
+                    str(sid),
                 )
             sample = reader.read(pos, sid)
         except CorruptShardError as e:
             if e.sample_id is not None:
                 raise
             problem = str(e).split(": ", 1)[-1]  # a shard that fails to open: name the sample
-            raise CorruptShardError(e.shard, problem, sid) from e
+            raise CorruptShardError(e.shard, problem, str(sid)) from e
         if self.history_steps is not None:
             sample = cut_history(sample, self.history_steps)
         if self.future_steps is not None:
@@ -533,11 +540,15 @@ class GnevaDataset(Dataset[Sample]):
         self._readers = {}
 
     # ---------------------------------------------------------------- internals
+    def _forked(self) -> None:
+        """In a forked child: drop the parent's readers (never share its file handles)."""
+        self._readers = {}
+        self._chunk_cache = ChunkCache(self._chunk_cache.max_chunks)
+        self._pid = os.getpid()
+
     def _reader(self, code: int) -> ShardReader:
-        if self._pid != os.getpid():  # forked: never share the parent's file handles
-            self._readers = {}
-            self._chunk_cache = ChunkCache(self._chunk_cache.max_chunks)
-            self._pid = os.getpid()
+        if self._pid != os.getpid():
+            self._forked()
         reader = self._readers.get(code)
         if reader is None:
             path = self.layout.shard_path(str(self._shard_names[code]))

@@ -46,6 +46,7 @@ OP_STATISTICS = 0x0B
 OP_METADATA_INDEX = 0x0D
 _FOOTER = struct.Struct("<BQQQI")  # opcode, record length, summary_start, summary_offset, crc
 _U64 = struct.Struct("<Q")
+_U32 = struct.Struct("<I")
 _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, length, start, end, uncompressed size, crc
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish
 #: Bytes of a record's opcode + length, and of a message record's fixed fields after them.
@@ -356,6 +357,11 @@ def read_chunk_record(f: io.BufferedIOBase | int, table: ChunkTable, k: int) -> 
     return os.pread(fd, length, offset)
 
 
+def _where(table: ChunkTable, k: int) -> str:
+    """Chunk ``k`` of ``table`` in error messages."""
+    return f"chunk {k} at byte {int(table.offset[k])}"
+
+
 def chunk_messages(
     raw: bytes, table: ChunkTable, k: int, dctx: zstandard.ZstdDecompressor, name: str
 ) -> dict[int, memoryview]:
@@ -369,29 +375,32 @@ def chunk_messages(
         CorruptShardError: A truncated chunk, another record type, an unsupported
             compression, or data that does not decompress / match its size and CRC.
     """
-    where = f"chunk {k} at byte {int(table.offset[k])}"
     if len(raw) != table.length[k] or len(raw) < _CHUNK_HEAD.size + 4:
-        raise CorruptShardError(name, f"truncated {where}")
+        raise CorruptShardError(name, f"truncated {_where(table, k)}")
     op, _, _, _, usize, crc = _CHUNK_HEAD.unpack_from(raw, 0)
     if op != OP_CHUNK:
-        raise CorruptShardError(name, f"{where}: not a chunk record (opcode {op})")
+        raise CorruptShardError(name, f"{_where(table, k)}: not a chunk record (opcode {op})")
     p = _CHUNK_HEAD.size
-    (clen,) = struct.unpack_from("<I", raw, p)
-    compression = raw[p + 4 : p + 4 + clen].decode("utf-8", "replace")
+    (clen,) = _U32.unpack_from(raw, p)
+    compression = raw[p + 4 : p + 4 + clen]
     p += 4 + clen
     (dlen,) = _U64.unpack_from(raw, p)
     data = memoryview(raw)[p + 8 : p + 8 + dlen]
     try:
-        if compression == "zstd":
+        if compression == b"zstd":
             out = dctx.decompress(data, max_output_size=usize)
-        elif compression == "":
+        elif compression == b"":
             out = bytes(data)
         else:
-            raise CorruptShardError(name, f"{where}: unsupported compression {compression}")
+            raise CorruptShardError(
+                name,
+                f"{_where(table, k)}: unsupported compression "
+                f"{compression.decode('utf-8', 'replace')}",
+            )
     except zstandard.ZstdError as e:
-        raise CorruptShardError(name, f"{where}: zstd decompression failed: {e}") from e
+        raise CorruptShardError(name, f"{_where(table, k)}: zstd decompression failed: {e}") from e
     if len(out) != usize or (crc and zlib.crc32(out) != crc):
-        raise CorruptShardError(name, f"{where}: CRC / size mismatch (corrupt data)")
+        raise CorruptShardError(name, f"{_where(table, k)}: CRC / size mismatch (corrupt data)")
     messages: dict[int, memoryview] = {}
     view = memoryview(out)
     i, n = 0, len(out)
@@ -404,7 +413,7 @@ def chunk_messages(
             messages[log_time] = view[body + _MSG_FIXED_BYTES : body + length]
         i += _RECORD_HEAD_BYTES + length
     if i != n:
-        raise CorruptShardError(name, f"{where}: records overrun the chunk")
+        raise CorruptShardError(name, f"{_where(table, k)}: records overrun the chunk")
     return messages
 
 

@@ -41,10 +41,13 @@ from gneva_data.errors import CacheError
 #: Cache format written (the manifest's ``format_version``). 2: the index has ``group_id``
 #: (the independent unit of a sample: a raw recording, a case, a sequence; hash-based held-out
 #: divisions group by it) and every manifest input has its ``split_policy``.
-CACHE_FORMAT_VERSION = 2
+#: 3: sample payloads are ``gneva-ndarray-v2`` (binary header, ``gneva_data.cache.codec``), so
+#: a gneva that reads only 1 / 2 refuses the cache at its manifest.
+CACHE_FORMAT_VERSION = 3
 #: Cache formats read. A version 1 index (no ``group_id``) gets it derived on reading
-#: (``gneva_data.cache.layout.derive_group_ids``); version 1 inputs have no ``split_policy``.
-READABLE_FORMAT_VERSIONS = (1, 2)
+#: (``gneva_data.cache.layout.derive_group_ids``); version 1 inputs have no ``split_policy``;
+#: version 1 / 2 shards hold ``gneva-ndarray-v1`` payloads (still decoded).
+READABLE_FORMAT_VERSIONS = (1, 2, 3)
 #: Version of the unit sidecar layout (part of the options, hence of the fingerprint).
 SIDECAR_VERSION = 2
 #: Key of the manifest's checksum of its own content.

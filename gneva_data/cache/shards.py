@@ -1,7 +1,8 @@
 """Shard files: many encoded samples in one MCAP or Parquet file, with random access.
 
 MCAP shards (the default): schema ``gneva.Sample`` (data = :func:`codec.schema_json`), one
-channel ``/gneva/sample`` with message encoding ``gneva-ndarray-v1``, one message per sample
+channel ``/gneva/sample`` with message encoding ``gneva-ndarray-v2`` (``gneva-ndarray-v1`` in
+caches of format version 1 / 2: both are read), one message per sample
 with ``log_time = publish_time = sequence = position`` (0, 1, 2, ...), zstd-compressed chunks
 of about :data:`MCAP_CHUNK_BYTES` uncompressed bytes, and a summary with chunk + message
 indexes. The reader finds the chunk covering ``log_time = position`` from the summary's chunk
@@ -37,6 +38,7 @@ import zstandard
 from gneva_data._io import atomic_path
 from gneva_data.cache.codec import (
     MESSAGE_ENCODING,
+    READABLE_MESSAGE_ENCODINGS,
     SCHEMA_ENCODING,
     SCHEMA_NAME,
     SCHEMA_VERSION,
@@ -50,7 +52,6 @@ from gneva_data.cache.mcap_records import (
     ChunkTable,
     McapFileWriter,
     chunk_messages,
-    read_chunk_record,
     read_summary,
 )
 from gneva_data.errors import CacheError, CorruptShardError
@@ -339,10 +340,14 @@ def _mcap_chunk_table(f: io.BufferedReader, name: str) -> ChunkTable:
     summary, summary_start = read_summary(f, name)
     schemas = [s for s in summary.schemas.values() if s.name == SCHEMA_NAME]
     channels = [c for c in summary.channels.values() if c.topic == TOPIC]
-    if not schemas or not channels or channels[0].message_encoding != MESSAGE_ENCODING:
+    if (
+        not schemas
+        or not channels
+        or channels[0].message_encoding not in READABLE_MESSAGE_ENCODINGS
+    ):
         raise CacheError(
             f"shard {name}: not a gneva shard (expected schema {SCHEMA_NAME}, topic {TOPIC}, "
-            f"encoding {MESSAGE_ENCODING})"
+            f"encoding one of {', '.join(READABLE_MESSAGE_ENCODINGS)})"
         )
     return ChunkTable.from_summary(summary, summary_start, name)
 
@@ -381,11 +386,13 @@ class ShardReader:
                 st = os.fstat(self._fd)
                 self._dev, self._ino = st.st_dev, st.st_ino
                 self._chunk_cache = ChunkCache() if chunk_cache is None else chunk_cache
-                # chunk of every position (ChunkTable.chunk_of, at once) and chunk offsets
+                # chunk of every position (ChunkTable.chunk_of, at once), chunk offsets and
+                # lengths
                 self._chunk_at: np.ndarray = (
                     np.searchsorted(self._mcap.start, np.arange(self._len), side="right") - 1
                 ).astype(np.int32)
                 self._chunk_offset: list[int] = self._mcap.offset.tolist()
+                self._chunk_length: list[int] = self._mcap.length.tolist()
             else:
                 self._open_parquet()
         except BaseException:
@@ -424,7 +431,15 @@ class ShardReader:
                 f"shard {self.path}: position {position} out of range [0, {self._len})"
             )
         payload = self._payload(position, sample_id)
-        return self._decode(payload, position, sample_id)
+        try:
+            s = decode_sample(payload)
+        except SampleDecodeError as e:
+            raise self._decode_error(e, payload, position, sample_id) from e
+        if sample_id is not None and s.sample_id != sample_id:
+            raise CorruptShardError(
+                self._name, f"position {position} holds sample {s.sample_id!r}", str(sample_id)
+            )
+        return s
 
     def read_payload(self, position: int) -> bytes:
         """The encoded bytes of the sample at ``position``."""
@@ -457,18 +472,23 @@ class ShardReader:
         try:
             s = decode_sample(payload)
         except SampleDecodeError as e:
-            sid = sample_id
-            if sid is None:
-                try:
-                    sid = peek_sample_id(payload)
-                except SampleDecodeError:
-                    sid = f"<position {position}>"
-            raise CorruptShardError(self._name, f"position {position}: {e}", sid) from e
+            raise self._decode_error(e, payload, position, sample_id) from e
         if sample_id is not None and s.sample_id != sample_id:
             raise CorruptShardError(
-                self._name, f"position {position} holds sample {s.sample_id!r}", sample_id
+                self._name, f"position {position} holds sample {s.sample_id!r}", str(sample_id)
             )
         return s
+
+    def _decode_error(
+        self, e: SampleDecodeError, payload: Any, position: int, sample_id: str | None
+    ) -> CorruptShardError:
+        sid = None if sample_id is None else str(sample_id)
+        if sid is None:
+            try:
+                sid = peek_sample_id(payload)
+            except SampleDecodeError:
+                sid = f"<position {position}>"
+        return CorruptShardError(self._name, f"position {position}: {e}", sid)
 
     def _cached(self, key: int, load: Any) -> Any:
         hit = self._lru.get(key)
@@ -482,6 +502,7 @@ class ShardReader:
         return value
 
     def _payload(self, position: int, sample_id: str | None) -> Any:
+        """The payload at ``position`` (a view of verified bytes; MCAP chunk or row group)."""
         try:
             if self.format is ShardFormat.MCAP:
                 return self._mcap_messages(int(self._chunk_at[position]))[position]
@@ -491,10 +512,13 @@ class ShardReader:
         except CorruptShardError as e:
             if sample_id is None:
                 raise
-            raise CorruptShardError(self._name, str(e).split(": ", 1)[-1], sample_id) from e
+            problem = str(e).split(": ", 1)[-1]
+            raise CorruptShardError(self._name, problem, str(sample_id)) from e
         except (KeyError, IndexError) as e:
             raise CorruptShardError(
-                self._name, f"position {position} not found in its chunk / row group", sample_id
+                self._name,
+                f"position {position} not found in its chunk / row group",
+                None if sample_id is None else str(sample_id),
             ) from e
 
     def _mcap_messages(self, k: int) -> dict[int, memoryview]:
@@ -507,7 +531,7 @@ class ShardReader:
         stamp = file_stamp(self._fd)
         messages = self._chunk_cache.get(key, stamp)
         if messages is None:
-            raw = read_chunk_record(self._fd, self._mcap, k)
+            raw = os.pread(self._fd, self._chunk_length[k], self._chunk_offset[k])
             messages = chunk_messages(raw, self._mcap, k, self._dctx, self._name)
             self._chunk_cache.put(key, stamp, messages, sum(len(m) for m in messages.values()))
         return messages  # type: ignore[no-any-return]
@@ -523,7 +547,8 @@ class ShardReader:
             ) from e
         if (
             kv.get(b"gneva.schema_name") != SCHEMA_NAME.encode()
-            or kv.get(b"gneva.message_encoding") != MESSAGE_ENCODING.encode()
+            or kv.get(b"gneva.message_encoding", b"").decode("utf-8", "replace")
+            not in READABLE_MESSAGE_ENCODINGS
         ):
             raise CacheError(
                 f"shard {self.path}: not a gneva Parquet shard (schema metadata missing)"

@@ -88,7 +88,7 @@ def test_mcap_has_several_chunks_and_is_self_describing(
     (schema,) = summary.schemas.values()
     assert schema.name == "gneva.Sample" and b"agent_xy" in schema.data
     (channel,) = summary.channels.values()
-    assert channel.topic == "/gneva/sample" and channel.message_encoding == "gneva-ndarray-v1"
+    assert channel.topic == "/gneva/sample" and channel.message_encoding == "gneva-ndarray-v2"
     # the standard mcap reader sees one message per sample, log_time = position
     with open(path, "rb") as f:
         msgs = list(make_reader(f).iter_messages())

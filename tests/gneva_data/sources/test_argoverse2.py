@@ -365,12 +365,19 @@ def test_cross_dataset_protocol_with_argoverse1(
 
 
 def test_current_schema_version_and_version_1_payloads_decode(expected: dict) -> None:
-    from gneva_data.cache.codec import SCHEMA_VERSION, decode_sample, encode_sample
+    from gneva_data.cache.codec import (
+        SCHEMA_VERSION,
+        decode_sample,
+        encode_sample,
+        encode_sample_v1,
+    )
 
-    assert SCHEMA_VERSION == 3  # 2: AV2 added AgentType / MapElementType codes; 3: no extras
+    # 2: AV2 added AgentType / MapElementType codes; 3: no extras; 4: binary header (v2)
+    assert SCHEMA_VERSION == 4
     s = next(iter(expected.values()))
     assert int(s.map_type.max()) >= MapElementType.DRIVABLE_AREA_BOUNDARY.code  # a new code
-    blob = bytes(encode_sample(s))
+    assert decode_sample(encode_sample(s)).equals(s)
+    blob = bytes(encode_sample_v1(s))
     for old, new in ((b'"v": 3', b'"v": 1'), (b'"v":3', b'"v":1')):
         if old in blob:
             v1 = blob.replace(old, new, 1)
