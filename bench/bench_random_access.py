@@ -259,7 +259,11 @@ def main() -> None:
     parser.add_argument("--chunk-sweep", default="", help="MCAP chunk bytes, e.g. 0,16384")
     parser.add_argument("--prep", action="store_true", help="also time gneva prep (CLI)")
     parser.add_argument("--no-cold", action="store_true")
-    parser.add_argument("--peers-python", default=None, help="a Python with trajdata")
+    parser.add_argument(
+        "--peers-python",
+        default="/tmp/peers/bin/python",
+        help="a Python with trajdata (default /tmp/peers/bin/python; skipped when absent)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
@@ -354,7 +358,16 @@ def main() -> None:
         print_table(sweep, ["chunk_bytes", "shard_bytes_per_sample", "random_per_s",
                             "random_cpu_per_s", "sequential_per_s", "sequential_cpu_per_s"])  # fmt: skip
 
-    if args.peers_python:
+    has_trajdata = bool(args.peers_python) and Path(args.peers_python).exists()
+    if has_trajdata:
+        probe = subprocess.run(
+            [args.peers_python, "-c", "import trajdata"], capture_output=True, check=False
+        )
+        has_trajdata = probe.returncode == 0
+    if not has_trajdata:
+        print("\ntrajdata not installed: ratios skipped")
+        results["trajdata"] = "not installed"
+    if has_trajdata:
         tcache = work / "trajdata_cache"
         shutil.rmtree(tcache, ignore_errors=True)
         argv = [args.peers_python, "-c", _TRAJDATA_CHILD, str(raw), str(tcache)]
