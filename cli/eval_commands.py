@@ -6,7 +6,7 @@ import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 from gneva_cli.errors import reports_errors
@@ -22,8 +22,12 @@ from gneva_model.config import (
     PAPER_NMS_IOU,
     PAPER_NMS_RADIUS_M,
     EvalOptions,
+    GoalSampling,
 )
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES
+
+if TYPE_CHECKING:
+    from gneva_model.training.run_config import RunConfig
 
 SUBMISSION_FUTURE_STEPS = 30  # INTERACTION / Argoverse 1: 3 s at 10 Hz
 
@@ -157,7 +161,7 @@ def eval_cmd(**params: Any) -> None:
     if opts.is_matrix:
         _eval_matrix(opts)
         return
-    from gneva_model import evaluate as ev
+    from gneva_model.evaluation import evaluate as ev
 
     model, config, trained_ids = _load_model(opts)
     whole = ev.open_dataset(opts.cache, opts.split, scenario=opts.scenario)
@@ -202,7 +206,7 @@ def _eval_options(params: dict[str, Any]) -> EvalOptions:
 
 def _eval_matrix(opts: EvalOptions) -> None:
     """``gneva eval --runs ... --matrix-splits ...``: print (and write) the matrix."""
-    from gneva_model import evaluate as ev
+    from gneva_model.evaluation import evaluate as ev
 
     assert opts.runs is not None and opts.matrix_splits is not None
     md, table, warnings = ev.cross_scenario_matrix(
@@ -226,14 +230,14 @@ def _eval_matrix(opts: EvalOptions) -> None:
     _emit(opts, md, to_json)
 
 
-def _load_model(opts: EvalOptions) -> tuple[Any, dict[str, Any] | None, set[str] | None]:
+def _load_model(opts: EvalOptions) -> tuple[Any, RunConfig | None, set[str] | None]:
     """(model, its run config, the sample ids it was trained on); all None with --baselines-only."""
     if opts.baselines_only:
         return None, None, None
     if opts.run is None:
         raise click.UsageError("--run is required unless --baselines-only is given")
-    from gneva_model.checkpoint import load_run
-    from gneva_model.train import read_selection
+    from gneva_model.training.checkpoint import load_run
+    from gneva_model.training.train import read_selection
 
     model, config = load_run(opts.run, map_location=opts.device)
     return model, config, read_selection(opts.run)
@@ -241,7 +245,7 @@ def _load_model(opts: EvalOptions) -> tuple[Any, dict[str, Any] | None, set[str]
 
 def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[str] | None) -> None:
     """Evaluate the model and the baselines; print the tables, write --out / --markdown."""
-    from gneva_model import evaluate as ev
+    from gneva_model.evaluation import evaluate as ev
 
     sampling = opts.sampling
     result = ev.evaluate(
@@ -263,7 +267,7 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
         road_weight=opts.road_weight,
     )
     if opts.plots is not None:
-        from gneva_model.density_plots import write_density_plots
+        from gneva_model.export.density_plots import write_density_plots
 
         for path in write_density_plots(result, opts.plots):
             click.echo(f"wrote {path}", err=True)
@@ -289,15 +293,13 @@ def _emit(opts: EvalOptions, md: str, to_json: Callable[[], str]) -> None:
 
 def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) -> None:
     """Write the INTERACTION submission CSVs of the model (else CV-K) into ``folder``."""
-    from gneva_model import evaluate as ev
-    from gneva_model.submission import iter_predictions, write_submission
+    from gneva_model.evaluation import evaluate as ev
+    from gneva_model.export.submission import iter_predictions, write_submission
 
     if model is not None:
         predictor = ev.gneva_predictor(
             model,
-            k=opts.k,
-            radius_m=opts.nms_radius_m,
-            iou_threshold=opts.nms_iou,
+            opts.sampling,
             density_temperature=opts.density_temperature,
             density_dof=opts.density_dof,
             road_weight=opts.road_weight,
@@ -381,8 +383,8 @@ def viz(
     import polars as pl
 
     from gneva_data.dataset import GnevaDataset
-    from gneva_model.checkpoint import load_run
-    from gneva_model.viz import png_path, render_sample
+    from gneva_model.export.viz import png_path, render_sample
+    from gneva_model.training.checkpoint import load_run
 
     png_path(out, sample_id)  # a bad extension fails before the model is loaded
     model, config = load_run(run)
@@ -404,12 +406,10 @@ def viz(
         sample_id,
         out,
         radius_panel=radii,
-        k=k,
+        sampling=GoalSampling(k=k, radius_m=nms_radius_m, iou=nms_iou),
         future_steps=h.future_steps,
         density_temperature=density_temperature,
         road_weight=road_weight,
-        radius_m=nms_radius_m,
-        iou_threshold=nms_iou,
     )
     click.echo(f"wrote {path}")
 

@@ -1,4 +1,4 @@
-"""Model commands: ``gneva train`` (a thin shell over :func:`gneva_model.train.train`)."""
+"""Model commands: ``gneva train`` (a thin shell over :func:`gneva_model.training.train.train`)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, options, shown, unse
 
 from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
+from gneva_model.heads import DEFAULT_HEAD, HEAD_NAMES, heads_help
 
 CONFIG_SECTIONS = ("model", "train")
 #: A config file section that is read and ignored: the meanings ``--print-config`` writes.
@@ -127,9 +128,8 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         "--head",
         "model",
         "head",
-        click.Choice(["gneva", "regression"]),
-        "Goal head: gneva (variational mixture) or regression (the point-estimate "
-        "comparator) [gneva].",
+        click.Choice(list(HEAD_NAMES)),
+        f"Goal head: {heads_help()} [{DEFAULT_HEAD}].",
     ),
     ConfigOverride(
         "--hidden-size", "model", "hidden_size", click.IntRange(min=2), "Model width F [128]."
@@ -272,7 +272,7 @@ def train_cmd(
     ...``) the processes train together with DistributedDataParallel; rank 0 writes the run.
     """
     from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.train import dist_from_env, train
+    from gneva_model.training.train import dist_from_env, train
 
     sections = apply_overrides(
         read_config_file(config_file) if config_file else {"model": {}, "train": {}}, overrides
@@ -327,7 +327,7 @@ def train_cmd(
     ),
     shown(
         "--heads",
-        default="gneva,regression",
+        default=",".join(HEAD_NAMES),
         help="Comma-separated goal heads to train per training set.",
     ),
     shown(
@@ -432,11 +432,11 @@ def protocol_cmd(
     NAME: in-distribution (train rows → val rows), cross-scenario (paper Table 3: each label's
     train rows → every label's val rows) or lolo (leave one location out).
     """
-    from gneva_model.config import GnevaConfig
-    from gneva_model.protocols import TrainingSettings, run_protocol
+    from gneva_model.config import GnevaConfig, fixed_sampling
+    from gneva_model.experiments.protocols import TrainingSettings, run_protocol
 
     head_list = [h.strip() for h in heads.split(",") if h.strip()]
-    bad = sorted(set(head_list) - {"gneva", "regression"})
+    bad = sorted(set(head_list) - set(HEAD_NAMES))
     if bad or not head_list:
         raise click.BadParameter(f"unknown head(s) {bad or heads!r}", param_hint="--heads")
     try:
@@ -467,8 +467,7 @@ def protocol_cmd(
         seeds=seed_list,
         training=training,
         parallel=parallel,
-        nms_radius_m=nms_radius_m,
-        nms_iou=nms_iou,
+        sampling=fixed_sampling(nms_radius_m, nms_iou),
         only=None if only is None else [o.strip() for o in only.split(",")],
         tuning_fraction=tuning_fraction,
         train_only=train_only,
@@ -495,7 +494,7 @@ def protocol_curves_cmd(results: tuple[Path, ...], out: Path) -> None:
     RESULTS: output folders (or results.json files) of the same protocol run with different
     ``--steps`` budgets.
     """
-    from gneva_model.protocol_plots import plot_learning_curves, read_results
+    from gneva_model.experiments.protocol_plots import plot_learning_curves, read_results
 
     path = plot_learning_curves([read_results(r) for r in results], out)
     click.echo(f"wrote {path}")

@@ -15,6 +15,7 @@ from typing import Any, ClassVar, Self
 from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
 from gneva_data.types import MAP_ATTR_NAMES, AgentType, MapElementType
+from gneva_model.heads import HEAD_NAMES
 from gneva_model.metrics import MATRIX_METRIC
 
 
@@ -106,9 +107,30 @@ class GoalSampling:
     iou: float = DEFAULT_NMS_IOU
 
 
-#: The goal heads a model config can name (``GnevaConfig.head``).
-HEADS = ("gneva", "regression")
-#: How q(z) is chosen in GNeVA's training (:func:`gneva_model.distributions.assignment_log_q`).
+#: The goal sampling of every scoring path unless told otherwise (gneva's inference defaults).
+DEFAULT_SAMPLING = GoalSampling()
+
+
+def fixed_sampling(
+    radius_m: float | None, iou: float | None, k: int = GoalSampling.k
+) -> GoalSampling | None:
+    """The goal sampling of ``--nms-radius-m`` / ``--nms-iou``, or None when neither is given.
+
+    The one not given takes its default; None leaves the choice to the caller (e.g. tuned per
+    run by a protocol).
+    """
+    if radius_m is None and iou is None:
+        return None
+    return GoalSampling(
+        k=k,
+        radius_m=DEFAULT_NMS_RADIUS_M if radius_m is None else radius_m,
+        iou=DEFAULT_NMS_IOU if iou is None else iou,
+    )
+
+
+#: The goal heads a model config can name (``GnevaConfig.head``; the registry in heads.py).
+HEADS = HEAD_NAMES
+#: How q(z) is chosen in GNeVA's training (:func:`gneva_model.nn.distributions.assignment_log_q`).
 ASSIGNMENTS = ("elbo", "nearest")
 
 
@@ -138,12 +160,12 @@ class GnevaConfig(_ConfigSection):
         eps: Added after softplus to keep β, ν − (D − 1) and Cholesky diagonals positive.
         head: The goal head: ``gneva`` (the variational Normal-Wishart mixture) or
             ``regression`` (the point-estimate comparator: ``num_components`` regressed goals
-            with confidences, winner-takes-all; :class:`gneva_model.model.GoalRegressor`).
+            with confidences, winner-takes-all; :class:`gneva_model.nn.model.GoalRegressor`).
         kl_weight: λ, weight of the Normal-Wishart KL in the stage-1 objective (GNeVA head only;
             1 = the paper's ELBO; docs/design.md "Goal heads", "Density options").
         assignment: q(z) in training: ``elbo`` (the paper's optimal responsibilities) or
             ``nearest`` (one-hot on the component mean closest to the goal; see
-            :func:`gneva_model.distributions.assignment_log_q`).
+            :func:`gneva_model.nn.distributions.assignment_log_q`).
     """
 
     num_components: int = 6
@@ -232,7 +254,7 @@ class TrainConfig(_ConfigSection):
         lr: Peak learning rate after warm-up.
         min_lr: Final learning rate of the cosine decay.
         warmup_steps: Linear warm-up steps; capped at 10 % of a stage's steps (see
-            :func:`gneva_model.schedule.effective_warmup_steps`).
+            :func:`gneva_model.training.schedule.effective_warmup_steps`).
         weight_decay: AdamW weight decay.
         huber_delta_m: Huber transition of the stage-2 trajectory loss, metres.
         grad_clip_norm: Clip the global gradient norm to this value (``None``: no clipping).
@@ -244,7 +266,7 @@ class TrainConfig(_ConfigSection):
             epoch ends, at the end of a stage and when stopped by ``max_steps``).
         max_minutes: Wall-clock budget of the whole training (both stages) in minutes; the
             step counts (and so the schedules) are fitted to it and ``epochs`` /
-            ``trajectory_epochs`` are ignored (:class:`gneva_model.train.BudgetPlan`).
+            ``trajectory_epochs`` are ignored (:class:`gneva_model.training.train.BudgetPlan`).
             ``None``: epoch-based training.
         trajectory_share: Share of a ``max_minutes`` budget given to stage 2 (the trajectory
             network); stage 1 gets the rest.
@@ -367,7 +389,7 @@ class EvalOptions:
         density_temperature: Post-hoc density calibration τ (Student-t scale × τ; 1: the paper's).
         density_dof: Post-hoc Student-t dof override (None: the paper's ν + 1 − D).
         road_weight: The road prior's off-road weight ε in (0, 1] (1: off;
-            :mod:`gneva_model.road_prior`).
+            :mod:`gneva_model.evaluation.road_prior`).
         plots: Folder of the reliability diagram and sharpness histogram; None: not drawn.
         baselines_only: Only the constant-velocity baselines (no run).
         progress: Progress (a :class:`gneva_data.progress.Reporter`, or True / False).

@@ -1,4 +1,4 @@
-"""The post-hoc road prior (``gneva_model.road_prior``): a normalised density, exact draws."""
+"""The post-hoc road prior (``gneva_model.evaluation.road_prior``): normalised, exact draws."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 import shapely
 import torch
 
-from gneva_model.density_metrics import RoadKind, RoadRegion
-from gneva_model.distributions import StudentTMixture
-from gneva_model.road_prior import RoadWeightedMixture, road_weighted
+from gneva_model.evaluation.density_metrics import RoadKind, RoadRegion
+from gneva_model.evaluation.road_prior import RoadWeightedMixture, road_weighted
+from gneva_model.nn.distributions import StudentTMixture
 
 F64 = torch.float64
 
@@ -78,7 +78,7 @@ def test_off_road_points_lose_exactly_log_eps_against_on_road_points() -> None:
 
 @pytest.mark.parametrize("eps", [0.3, 0.05])
 def test_closed_form_nll_is_the_weighted_densitys(eps: float) -> None:
-    from gneva_model.road_prior import road_nll
+    from gneva_model.evaluation.road_prior import road_nll
 
     base = _mixture()
     mix = RoadWeightedMixture.build(base, ROADS, eps, seed=4)

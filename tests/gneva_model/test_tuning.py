@@ -1,4 +1,4 @@
-"""Inference settings chosen on tuning rows (``gneva_model.tuning``)."""
+"""Inference settings chosen on tuning rows (``gneva_model.evaluation.tuning``)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gneva_model.tuning import (
+from gneva_model.evaluation.tuning import (
     COMPARATOR_TEMPERATURE_GRID,
     CONFIDENCE_CRITERION,
     GOAL_CRITERION,
@@ -59,8 +59,8 @@ def test_temperature_one_is_identity_and_extremes() -> None:
 
 
 def test_comparator_gets_as_many_tries_as_gneva() -> None:
-    from gneva_model.road_prior import ROAD_WEIGHT_GRID
-    from gneva_model.tuning import comparator_temperature_grid
+    from gneva_model.evaluation.road_prior import ROAD_WEIGHT_GRID
+    from gneva_model.evaluation.tuning import comparator_temperature_grid
 
     assert len(COMPARATOR_TEMPERATURE_GRID) == (
         len(NMS_GRID) + len(TEMPERATURE_GRID) + len(ROAD_WEIGHT_GRID)
@@ -79,7 +79,7 @@ def test_tuning_subset_is_even_and_bounded() -> None:
 @pytest.mark.parametrize("head", ["gneva", "regression"])
 def test_tune_picks_the_best_try_of_each_knob(head: str) -> None:
     from gneva_model.config import GnevaConfig
-    from gneva_model.model import build_model
+    from gneva_model.nn.model import build_model
 
     torch.manual_seed(0)
     model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T, head=head))
@@ -113,9 +113,12 @@ def test_settings_round_trip() -> None:
 
 def test_tune_fits_the_density_temperature_on_the_tuning_rows() -> None:
     from gneva_model.config import GnevaConfig
-    from gneva_model.density_metrics import DEFAULT_TEMPERATURE_GRID, fit_density_temperature
-    from gneva_model.model import build_model
-    from gneva_model.road_prior import ROAD_WEIGHT_GRID
+    from gneva_model.evaluation.density_metrics import (
+        DEFAULT_TEMPERATURE_GRID,
+        fit_density_temperature,
+    )
+    from gneva_model.evaluation.road_prior import ROAD_WEIGHT_GRID
+    from gneva_model.nn.model import build_model
 
     torch.manual_seed(0)
     model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T))

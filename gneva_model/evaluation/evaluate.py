@@ -8,7 +8,7 @@ validation scenario labels).
 
 Model outputs are read duck-typed from a *predictor*: a callable ``batch -> output`` where the
 output has ``trajectories`` (B, K, T, 2) target frame, ``goal_confidence`` (B, K) and optionally
-``goal_nll`` (B,) (``None`` when not available) — :class:`gneva_model.predict.Prediction` fits.
+``goal_nll`` (B,) (``None`` when not available) — :class:`gneva_model.evaluation.predict.Prediction` fits.
 """
 
 from __future__ import annotations
@@ -27,18 +27,16 @@ from gneva_data.batch import Batch, BatchLike, batch_to
 from gneva_data.errors import GnevaError
 from gneva_data.progress import Reporter, as_reporter
 from gneva_data.types import ScenarioLabel
-from gneva_model.config import GROUP_BY, GoalSampling
-from gneva_model.density_metrics import (
+from gneva_model.config import DEFAULT_SAMPLING, GROUP_BY, GoalSampling
+from gneva_model.evaluation.density_metrics import (
     DEFAULT_DENSITY_DRAWS,
     density_per_sample,
     group_statistic,
     road_regions,
     wants_density,
 )
+from gneva_model.heads import head_of
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, METRIC_SET_NAMES, metric_names
-
-#: The goal sampling of every scoring path unless told otherwise (gneva's inference defaults).
-DEFAULT_SAMPLING = GoalSampling()
 
 #: Table names of the metrics (K = 6) in the order of the table columns.
 ALL_METRICS: tuple[str, ...] = metric_names(6)
@@ -59,8 +57,8 @@ def cv_k_name(k: int) -> str:
 
 
 def model_name(model: Any) -> str:
-    """Table name of a trained model: ``gneva`` or ``regression`` (from its head)."""
-    return str(getattr(model, "head_name", "") or GNEVA)
+    """Table name of a trained model: its head's name (``gneva`` or ``regression``)."""
+    return head_of(model).name
 
 
 def caption(k: int = 6) -> str:
@@ -79,7 +77,7 @@ CAPTION = caption(6)
 
 
 class ModelOutput(Protocol):
-    """What a predictor returns (``gneva_model.predict.Prediction`` satisfies it)."""
+    """What a predictor returns (``gneva_model.evaluation.predict.Prediction`` satisfies it)."""
 
     @property
     def trajectories(self) -> Any:
@@ -116,23 +114,21 @@ def _np(x: Any) -> np.ndarray:
 
 def gneva_predictor(
     model: torch.nn.Module,
+    sampling: GoalSampling = DEFAULT_SAMPLING,
     *,
-    k: int = DEFAULT_SAMPLING.k,
-    radius_m: float = DEFAULT_SAMPLING.radius_m,
-    iou_threshold: float = DEFAULT_SAMPLING.iou,
     density_temperature: float = 1.0,
     density_dof: float | None = None,
     road_weight: float = 1.0,
 ) -> Predictor:
-    """Predictor that runs :func:`gneva_model.predict.predict` on the model's device.
+    """Predictor that runs :func:`gneva_model.evaluation.predict.predict` on the model's device.
 
-    The defaults are :data:`DEFAULT_SAMPLING` (:class:`gneva_model.config.GoalSampling`);
-    :func:`sampling_predictor` takes one ``GoalSampling``. ``density_temperature`` /
-    ``density_dof``: the post-hoc density calibration (τ = 1, None: the paper's posterior
-    predictive; docs/design.md "Density calibration"). ``road_weight``: the road prior's
-    off-road weight ε (1: off; :mod:`gneva_model.road_prior`).
+    ``sampling``: K, r and γ of the goal sampling (:class:`gneva_model.config.GoalSampling`;
+    one default, :data:`DEFAULT_SAMPLING`). ``density_temperature`` / ``density_dof``: the
+    post-hoc density calibration (τ = 1, None: the paper's posterior predictive;
+    docs/design.md "Density calibration"). ``road_weight``: the road prior's off-road weight ε
+    (1: off; :mod:`gneva_model.evaluation.road_prior`).
     """
-    from gneva_model.predict import predict
+    from gneva_model.evaluation.predict import predict
 
     device = next(model.parameters()).device
 
@@ -140,22 +136,15 @@ def gneva_predictor(
         return predict(
             model,  # type: ignore[arg-type]
             batch_to(batch, device),
-            k=k,
-            radius_m=radius_m,
-            iou_threshold=iou_threshold,
+            k=sampling.k,
+            radius_m=sampling.radius_m,
+            iou_threshold=sampling.iou,
             density_temperature=density_temperature,
             density_dof=density_dof,
             road_weight=road_weight,
         )
 
     return run
-
-
-def sampling_predictor(model: torch.nn.Module, sampling: GoalSampling) -> Predictor:
-    """:func:`gneva_predictor` with the K, r and γ of ``sampling``."""
-    return gneva_predictor(
-        model, k=sampling.k, radius_m=sampling.radius_m, iou_threshold=sampling.iou
-    )
 
 
 def baseline_predictors(k: int = 6, future_steps: int | None = None) -> dict[str, Predictor]:
@@ -165,7 +154,7 @@ def baseline_predictors(k: int = 6, future_steps: int | None = None) -> dict[str
         k: Modes of the K-variant baseline.
         future_steps: T; None takes the batch's ``target_future_xy`` length.
     """
-    from gneva_model import baselines
+    from gneva_model.evaluation import baselines
 
     def steps(batch: BatchLike) -> int:
         return int(batch["target_future_xy"].shape[1]) if future_steps is None else future_steps
@@ -439,7 +428,7 @@ def evaluate(
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
         batches: Pre-made batches (then ``dataset`` is only used for its length).
         name: Table name of the model (default: ``gneva`` / ``regression`` from its head).
-        trained_ids: Sample ids the model was trained on (``gneva_model.train.read_selection``):
+        trained_ids: Sample ids the model was trained on (``gneva_model.training.train.read_selection``):
             the result counts the scored samples among them (``num_seen_in_training``) and,
             for a cached dataset, the scored samples whose unit (recording / case / sequence,
             :func:`gneva_data.splits.unit_key`) a trained sample of the same cache shares
@@ -453,7 +442,7 @@ def evaluate(
         density_temperature: Post-hoc density calibration τ of the model (1: the paper's).
         density_dof: Post-hoc dof override of the model's density (None: the paper's).
         density_draws: Monte-Carlo draws per sample of the density columns
-            (:mod:`gneva_model.density_metrics`).
+            (:mod:`gneva_model.evaluation.density_metrics`).
         road_weight: The road prior's off-road weight ε of the model (1: off).
 
     Returns:
@@ -475,9 +464,7 @@ def evaluate(
         model_or_none.eval()
         models[name or model_name(model_or_none)] = gneva_predictor(
             model_or_none,
-            k=k,
-            radius_m=radius_m,
-            iou_threshold=iou_threshold,
+            GoalSampling(k=k, radius_m=radius_m, iou=iou_threshold),
             density_temperature=density_temperature,
             density_dof=density_dof,
             road_weight=road_weight,
@@ -674,15 +661,15 @@ def cross_scenario_matrix(
         batch_size: Samples per batch.
         history_steps: Cut histories (cross-dataset).
         progress: Progress bars.
-        load: run dir → model; default :func:`gneva_model.checkpoint.load_run`.
+        load: run dir → model; default :func:`gneva_model.training.checkpoint.load_run`.
         open_split: (cache, split) → dataset; default :func:`open_dataset`.
-        make_predictor: model → predictor; default :func:`sampling_predictor` with ``sampling``.
+        make_predictor: model → predictor; default :func:`gneva_predictor` with ``sampling``.
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
 
     Returns:
         (markdown table, {run name: {column: value}}, warnings as ``run, column: text``).
     """
-    from gneva_model.train import read_selection
+    from gneva_model.training.train import read_selection
 
     allowed = metric_names(sampling.k)
     if metric not in allowed:
@@ -691,7 +678,7 @@ def cross_scenario_matrix(
         )
     names: dict[str, str] = {}
     if load is None:
-        from gneva_model.checkpoint import load_run
+        from gneva_model.training.checkpoint import load_run
 
         def load(p: Path) -> Any:
             return load_run(p)[0]
@@ -708,7 +695,7 @@ def cross_scenario_matrix(
         model = load(Path(run_dir))
         if make_predictor is None:
             model.eval()
-            pred_fn = sampling_predictor(model, sampling)
+            pred_fn = gneva_predictor(model, sampling)
         else:
             pred_fn = make_predictor(model)
         names[run_name] = model_name(model)

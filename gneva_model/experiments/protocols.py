@@ -37,9 +37,10 @@ import numpy as np
 import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
-from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M, GnevaConfig
+from gneva_model.config import GnevaConfig, GoalSampling
+from gneva_model.evaluation.tuning import InferenceSettings
+from gneva_model.heads import HEAD_NAMES, get_head
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
-from gneva_model.tuning import InferenceSettings
 
 PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
 #: Metrics shown in the protocol tables (K = 6; the ``protocol`` set of METRIC_TEMPLATES).
@@ -323,7 +324,7 @@ def check_no_overlap(train_ids: set[str] | None, eval_dataset: Any, *, what: str
     ``eval_dataset``'s cache (ids of another cache share no unit with it).
 
     Args:
-        train_ids: The run's training selection (``gneva_model.train.read_selection``); None
+        train_ids: The run's training selection (``gneva_model.training.train.read_selection``); None
             (a run without the file) is refused too: its training data is unknown.
         eval_dataset: A cached ``GnevaDataset`` (``index`` with ``group_id``, ``layout``).
         what: Names the run and the evaluation set in the error.
@@ -427,12 +428,11 @@ def run_protocol(
     cache: Path,
     out: Path,
     *,
-    heads: Sequence[str] = ("gneva", "regression"),
+    heads: Sequence[str] = HEAD_NAMES,
     seeds: Sequence[int] = (0,),
     training: TrainingSettings | None = None,
     parallel: int = 2,
-    nms_radius_m: float | None = None,
-    nms_iou: float | None = None,
+    sampling: GoalSampling | None = None,
     eval_batch_size: int = 64,
     only: Sequence[str] | None = None,
     tuning_fraction: float = TUNING_FRACTION,
@@ -454,9 +454,9 @@ def run_protocol(
         seeds: Training seeds; every (training set, head) is trained once per seed.
         training: What every run shares (:class:`TrainingSettings`).
         parallel: Trainings at once (one CPU thread each).
-        nms_radius_m: Fix GNeVA's NMS radius (m); ``None`` (default): chosen per run on its
-            training set's tuning split.
-        nms_iou: Fix GNeVA's NMS IoU threshold γ; ``None``: chosen on the tuning split.
+        sampling: Fix GNeVA's NMS radius and IoU threshold γ (its ``radius_m``, ``iou``) for
+            every run; ``None`` (default): both chosen per run on its training set's tuning
+            split.
         eval_batch_size: Batch size of the evaluations.
         only: Restrict to these training-set names.
         tuning_fraction: Share of each training set's recordings carved out for tuning.
@@ -465,7 +465,7 @@ def run_protocol(
             kept).
         density: Also score the density columns (docs/design.md "Density metrics"; about
             twice the evaluation time); False: the accuracy columns only.
-        road_prior: Tune GNeVA's road prior ε per run (:mod:`gneva_model.road_prior`);
+        road_prior: Tune GNeVA's road prior ε per run (:mod:`gneva_model.evaluation.road_prior`);
             False: ε = 1.
         log: Receives one progress line per training / evaluation step, and the status
             lines of the running trainings.
@@ -475,7 +475,7 @@ def run_protocol(
         The results dict written to ``results.json`` (``{}`` with ``train_only``).
     """
     from gneva_data.splits import write_split
-    from gneva_model.checkpoint import FINAL, checkpoint_path
+    from gneva_model.training.checkpoint import FINAL, checkpoint_path
 
     ts_settings = training or TrainingSettings()
     cache, out = Path(cache), Path(out)
@@ -543,12 +543,7 @@ def run_protocol(
     if train_only:
         log(f"trained {len(records)} runs ({(time.monotonic() - t_start) / 60:.1f} min)")
         return {}
-    fixed = None
-    if nms_radius_m is not None or nms_iou is not None:
-        fixed = InferenceSettings(
-            DEFAULT_NMS_RADIUS_M if nms_radius_m is None else nms_radius_m,
-            DEFAULT_NMS_IOU if nms_iou is None else nms_iou,
-        )
+    fixed = None if sampling is None else InferenceSettings(sampling.radius_m, sampling.iou)
     evaluation = _evaluate_protocol(
         plan,
         cache,
@@ -592,7 +587,7 @@ def run_protocol(
     (out / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=True) + "\n")
     (out / "results.md").write_text(results_markdown(payload))
     if protocol == "cross-scenario":
-        from gneva_model.protocol_plots import plot_matrix
+        from gneva_model.experiments.protocol_plots import plot_matrix
 
         plot_matrix(payload, out / "matrix.png")
     log(f"wrote {out / 'results.md'} ({total_s / 60:.1f} min)")
@@ -617,7 +612,7 @@ class ProtocolEvaluation:
         seed_rows: Eval set → run name → metric → value.
         comparisons: GNeVA − comparator intervals: one dict per (train set, eval set, metric).
         drop_intervals: Relative OOD drop intervals per eval set (cross-scenario).
-        tuning: Run name → :class:`gneva_model.tuning.TuningResult` JSON.
+        tuning: Run name → :class:`gneva_model.evaluation.tuning.TuningResult` JSON.
     """
 
     counts: dict[str, int]
@@ -646,10 +641,10 @@ def _run_settings(
     With ``density`` GNeVA's density temperature τ is fitted there too (else τ = 1); with
     ``road_prior`` its road prior ε (else ε = 1).
     """
-    from gneva_model.evaluate import open_dataset
-    from gneva_model.tuning import TuningResult, comparator_temperature_grid, tune
+    from gneva_model.evaluation.evaluate import open_dataset
+    from gneva_model.evaluation.tuning import TuningResult, comparator_temperature_grid, tune
 
-    has_density = rec.head == "gneva"
+    has_density = get_head(rec.head).has_density
     if fixed is not None:
         return (fixed if has_density else InferenceSettings(None, None)), None
     if ts.tune_split is None:
@@ -735,9 +730,9 @@ def _evaluate_protocol(
     import torch
 
     from gneva_data.splits import unit_key
-    from gneva_model.checkpoint import load_run
-    from gneva_model.evaluate import CV, cv_k_name, evaluate, open_dataset
-    from gneva_model.train import read_selection
+    from gneva_model.evaluation.evaluate import CV, cv_k_name, evaluate, open_dataset
+    from gneva_model.training.checkpoint import load_run
+    from gneva_model.training.train import read_selection
 
     torch.set_num_threads(1)
     datasets = {es.name: open_dataset(cache, es.split) for es in plan.eval_sets}
@@ -818,14 +813,13 @@ def _score_run(
     density: bool = True,
 ) -> tuple[list[str], dict[str, np.ndarray]]:
     """Per-scene scores of one run on one eval set with its inference settings."""
-    from gneva_model.evaluate import evaluate, gneva_predictor
-    from gneva_model.tuning import tempered
+    from gneva_model.evaluation.evaluate import evaluate, gneva_predictor
+    from gneva_model.evaluation.tuning import tempered
 
     log(f"eval {rec.name} on {name} ({settings.to_json()})")
     pred = gneva_predictor(
         model,
-        radius_m=DEFAULT_NMS_RADIUS_M if settings.nms_radius_m is None else settings.nms_radius_m,
-        iou_threshold=settings.nms_iou or 0.0,
+        settings.sampling(),
         density_temperature=settings.density_temperature,
         road_weight=settings.road_weight,
     )
@@ -864,7 +858,11 @@ def _aggregate(
     counts: dict[str, int],
     tuning: dict[str, Any],
 ) -> ProtocolEvaluation:
-    from gneva_model.intervals import mean_std, paired_difference, relative_drop_difference
+    from gneva_model.evaluation.intervals import (
+        mean_std,
+        paired_difference,
+        relative_drop_difference,
+    )
 
     mean_rows: dict[str, dict[str, dict[str, Any]]] = {}
     std_rows: dict[str, dict[str, dict[str, Any]]] = {}
@@ -915,9 +913,7 @@ def _aggregate(
             for other in plan.train_sets:
                 if own is None or other is own:
                     continue
-                keys = [
-                    f"{t}__{h}" for t in (other.name, own.name) for h in ("gneva", "regression")
-                ]
+                keys = [f"{t}__{h}" for t in (other.name, own.name) for h in HEAD_NAMES]
                 if not all(k in rows for k in keys):
                     continue
                 frames = [rows[k].select("sample_id", MATRIX_METRIC) for k in keys]

@@ -4,19 +4,20 @@ Every model gets its knobs tried on the tuning rows of its own training set (rec
 out of the training recordings: never trained on, never scored):
 
 * GNeVA: first the road prior's off-road weight ε over
-  :data:`gneva_model.road_prior.ROAD_WEIGHT_GRID` (``fit_road``; by goalNLL, closed form,
-  :func:`gneva_model.road_prior.fit_road_weight` on at most :data:`DENSITY_TUNING_SAMPLES` rows;
-  ε re-weights the goal density and so moves the goals), then the NMS goal sampling (radius r,
-  IoU threshold γ) over :data:`NMS_GRID` with that ε, chosen by minFDE6, then a confidence
-  temperature over :data:`TEMPERATURE_GRID`, chosen by brier-minFDE6 (the knob only re-weights
-  the K goals).
+  :data:`gneva_model.evaluation.road_prior.ROAD_WEIGHT_GRID` (``fit_road``; by goalNLL, closed
+  form, :func:`gneva_model.evaluation.road_prior.fit_road_weight` on at most
+  :data:`DENSITY_TUNING_SAMPLES` rows; ε re-weights the goal density and so moves the goals),
+  then the NMS goal sampling (radius r, IoU threshold γ) over :data:`NMS_GRID` with that ε,
+  chosen by minFDE6, then a confidence temperature over :data:`TEMPERATURE_GRID`, chosen by
+  brier-minFDE6 (the knob only re-weights the K goals).
 * The point-estimate comparator has no goal-sampling knob; it gets the confidence temperature
   with as many tries as GNeVA gets in total (:data:`COMPARATOR_TEMPERATURE_GRID`: the NMS, ε and
   temperature grids together).
 * GNeVA's density (``fit_density=True``): the scale temperature τ of the posterior predictive,
-  chosen by the calibration error (:func:`gneva_model.density_metrics.fit_density_temperature`
-  on at most :data:`DENSITY_TUNING_SAMPLES` of the tuning rows, without the road prior). It
-  changes the reported density (the density columns), never the goals.
+  chosen by the calibration error
+  (:func:`gneva_model.evaluation.density_metrics.fit_density_temperature` on at most
+  :data:`DENSITY_TUNING_SAMPLES` of the tuning rows, without the road prior). It changes the
+  reported density (the density columns), never the goals.
 
 The temperature ``t`` re-weights the K confidences ``c_k`` as ``c_k^{1/t} / Σ_j c_j^{1/t}``
 (``softmax(log c / t)``: the same as dividing the logits by ``t``); slots with confidence 0 stay 0.
@@ -33,8 +34,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
+from gneva_model.evaluation.road_prior import ROAD_WEIGHT_GRID, fit_road_weight
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC
-from gneva_model.road_prior import ROAD_WEIGHT_GRID, fit_road_weight
 
 #: GNeVA's NMS settings tried on the tuning split: (radius m, IoU γ).
 NMS_GRID: tuple[tuple[float, float], ...] = tuple(
@@ -72,7 +74,8 @@ class InferenceSettings:
         confidence_temperature: Temperature of the K confidences (1: as the model gives them).
         density_temperature: Scale temperature τ of the reported density (1: the model's own;
             docs/design.md "Density calibration").
-        road_weight: The road prior's off-road weight ε (1: off; :mod:`gneva_model.road_prior`).
+        road_weight: The road prior's off-road weight ε (1: off;
+            :mod:`gneva_model.evaluation.road_prior`).
     """
 
     nms_radius_m: float | None
@@ -80,6 +83,14 @@ class InferenceSettings:
     confidence_temperature: float = 1.0
     density_temperature: float = 1.0
     road_weight: float = 1.0
+
+    def sampling(self, k: int = DEFAULT_SAMPLING.k) -> GoalSampling:
+        """The goal sampling of these settings (the defaults where a head has no density)."""
+        return GoalSampling(
+            k=k,
+            radius_m=DEFAULT_SAMPLING.radius_m if self.nms_radius_m is None else self.nms_radius_m,
+            iou=DEFAULT_SAMPLING.iou if self.nms_iou is None else self.nms_iou,
+        )
 
     def to_json(self) -> dict[str, Any]:
         """Plain dict."""
@@ -157,7 +168,7 @@ def _numpy(x: Any) -> np.ndarray:
 
 def tempered(predictor: Callable[[Any], Any], temperature: float) -> Callable[[Any], Any]:
     """A predictor whose confidences are :func:`temper_confidence` of ``predictor``'s."""
-    from gneva_model.evaluate import SimpleOutput
+    from gneva_model.evaluation.evaluate import SimpleOutput
 
     if temperature == 1.0:
         return predictor
@@ -230,8 +241,8 @@ def tune(
         The chosen settings and every try.
     """
     from gneva_data.batch import batch_to
-    from gneva_model.evaluate import default_collate, evaluate, gneva_predictor
-    from gneva_model.predict import predict_nms_grid
+    from gneva_model.evaluation.evaluate import default_collate, evaluate, gneva_predictor
+    from gneva_model.evaluation.predict import predict_nms_grid
 
     model.eval()
     positions = tuning_subset(dataset, max_samples)
@@ -296,7 +307,7 @@ def tune(
             if v < best:
                 best, radius, iou, outputs = v, r, g, outs
     else:
-        base = gneva_predictor(model, k=k)
+        base = gneva_predictor(model, InferenceSettings(radius, iou).sampling(k))
         with torch.no_grad():
             outputs = [base(b) for b in batches]
     grid = temperature_grid or (
@@ -310,7 +321,7 @@ def tune(
             best_t, best_v = t, v
     tau = 1.0
     if fit_density and has_density:
-        from gneva_model.density_metrics import fit_density_temperature
+        from gneva_model.evaluation.density_metrics import fit_density_temperature
 
         tau, tau_tries = fit_density_temperature(
             model, rows, batch_size=batch_size, max_samples=None

@@ -8,6 +8,7 @@ Inputs follow the batch layout of :mod:`gneva_data.batch` (target frame, metres)
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -16,8 +17,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gneva_data.batch import BatchLike
 from gneva_model.config import GnevaConfig
-from gneva_model.layers import MLP, AttentionStack, PolylineSubgraph
+from gneva_model.heads import SpatialLossFn, get_head
+from gneva_model.nn.layers import MLP, AttentionStack, PolylineSubgraph
 
 D = 2
 
@@ -28,9 +31,6 @@ AGENT_VECTOR_DIM = 10
 MAP_VECTOR_DIM = 4
 #: Scale of the step-index feature: step offset from the last history step / 10.
 STEP_SCALE = 10.0
-#: Initial β0 = softplus(raw) ≈ 0.1: a weak prior on the component means, so the posterior
-#: means start close to the data (β0 is learned; the ELBO shrinks η_c towards η0 by
-#: β0 / (β0 + 1) for a single observed goal).
 
 
 def cholesky_2x2(diag_raw: Tensor, off: Tensor, eps: float) -> Tensor:
@@ -232,7 +232,7 @@ class GoalEncoder(nn.Module):
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
 
     # ------------------------------------------------------------------ encoders
-    def encode_agents(self, batch: dict) -> tuple[Tensor, Tensor]:
+    def encode_agents(self, batch: BatchLike) -> tuple[Tensor, Tensor]:
         """Agent histories → (B, A, F) features and (B, A) bool "has an observed step".
 
         Only the observed steps are encoded (packed, :meth:`PolylineSubgraph.forward_packed`);
@@ -273,14 +273,14 @@ class GoalEncoder(nn.Module):
         enc[seen] = self.agent_encoder.forward_packed(feats, lengths)
         return enc, seen
 
-    def _agent_features(self, batch: dict) -> Tensor:
+    def _agent_features(self, batch: BatchLike) -> Tensor:
         """(B, A, H, in) padded agent vector features (used only for a batch without agents)."""
         xy: Tensor = batch["agent_xy"]
         b, a, h, _ = xy.shape
         e = self.config.type_embedding_dim
         return xy.new_zeros(b, a, h, AGENT_VECTOR_DIM + e)
 
-    def encode_map(self, batch: dict) -> tuple[Tensor, Tensor]:
+    def encode_map(self, batch: BatchLike) -> tuple[Tensor, Tensor]:
         """Map polyline pieces → (B, P, F) features and (B, P) bool "has a valid segment".
 
         Only the valid segments are encoded (packed); padded points and pieces cost nothing.
@@ -319,7 +319,7 @@ class GoalEncoder(nn.Module):
         return enc, has_segment
 
     # ------------------------------------------------------------------ encoding
-    def encode(self, batch: dict) -> tuple[Tensor, Tensor]:
+    def encode(self, batch: BatchLike) -> tuple[Tensor, Tensor]:
         """The two branch features of the target token.
 
         Args:
@@ -383,7 +383,7 @@ class GNeVA(GoalEncoder):
         self.prior = NormalWishartPrior(c, cfg.eps, cfg.prior_beta0_init)
         self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
 
-    def forward(self, batch: dict) -> SpatialOutput:
+    def forward(self, batch: BatchLike) -> SpatialOutput:
         """Posterior goal-distribution parameters and context feature for a batch.
 
         Args:
@@ -450,7 +450,7 @@ class GoalRegressor(GoalEncoder):
         self.confidence_head = MLP(f, k, f)
         self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
 
-    def forward(self, batch: dict) -> RegressionOutput:
+    def forward(self, batch: BatchLike) -> RegressionOutput:
         """K goals, their confidence logits and the context feature for a batch."""
         ctx, inter = self.encode(batch)
         context = ctx + inter
@@ -460,13 +460,14 @@ class GoalRegressor(GoalEncoder):
 
 
 def regression_loss(
-    goal: Tensor, out: RegressionOutput, prior: object = None, valid: Tensor | None = None
+    goal: Tensor, out: RegressionOutput, valid: Tensor | None = None
 ) -> tuple[Tensor, dict[str, float]]:
     """Winner-takes-all goal regression + confidence cross-entropy, mean over valid samples.
 
     For each sample the goal closest to the ground truth (k*) is regressed with a smooth-L1
     (Huber, δ = 1 m) loss summed over x, y, and the confidences are trained towards k* by
-    cross-entropy. ``prior`` is ignored (the signature matches ``spatial_loss``).
+    cross-entropy. :func:`regression_objective` adapts it to the training loop's loss
+    signature.
 
     Returns:
         (scalar loss, floats for logging: loss, reg, ce, min_fde_m).
@@ -492,13 +493,33 @@ def regression_loss(
     return loss, logs
 
 
-#: ``GnevaConfig.head`` → model class.
-HEADS: dict[str, type[GoalEncoder]] = {"gneva": GNeVA, "regression": GoalRegressor}
+def gneva_objective(config: GnevaConfig) -> SpatialLossFn:
+    """GNeVA's stage-1 loss (``HeadSpec.loss``): −ELBO + CE with the config's density options.
+
+    :func:`gneva_model.nn.distributions.spatial_loss` itself for the paper's options
+    (``kl_weight = 1``, ``assignment = "elbo"``), else bound to ``config``'s.
+    """
+    from gneva_model.nn.distributions import spatial_loss
+
+    if config.kl_weight == 1.0 and config.assignment == "elbo":
+        return spatial_loss
+    return functools.partial(spatial_loss, kl_weight=config.kl_weight, assignment=config.assignment)
+
+
+def regression_objective(config: GnevaConfig) -> SpatialLossFn:
+    """The comparator's stage-1 loss (``HeadSpec.loss``): :func:`regression_loss` (no prior)."""
+
+    def loss(
+        goal: Tensor, out: RegressionOutput, prior: object, valid: Tensor
+    ) -> tuple[Tensor, dict[str, float]]:
+        return regression_loss(goal, out, valid)
+
+    return loss
 
 
 def build_model(config: GnevaConfig | None = None) -> GNeVA | GoalRegressor:
-    """The model that ``config.head`` names (``gneva`` or ``regression``)."""
+    """The model that ``config.head`` names (its class from the head registry)."""
     cfg = (config or GnevaConfig()).validate()
-    model = HEADS[cfg.head](cfg)
+    model = get_head(cfg.head).model_class()(cfg)
     assert isinstance(model, GNeVA | GoalRegressor)
     return model

@@ -8,23 +8,24 @@ Frames: everything the model sees and returns is in the target frame (metres);
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import torch
 from torch import Tensor
 
-from gneva_model.distributions import SpatialParams, StudentTMixture, posterior_predictive
-from gneva_model.sampling import (
+from gneva_model.evaluation.sampling import (
     DEFAULT_NMS_IOU,
     DEFAULT_NMS_RADIUS_M,
     candidate_goals,
     nms_select,
 )
+from gneva_model.heads import head_of
+from gneva_model.nn.distributions import SpatialParams, StudentTMixture, posterior_predictive
 
 
 class SpatialWithContext(SpatialParams, Protocol):
-    """Posterior parameters plus the context feature (``gneva_model.model.SpatialOutput``)."""
+    """Posterior parameters plus the context feature (``gneva_model.nn.model.SpatialOutput``)."""
 
     @property
     def context(self) -> Tensor:
@@ -32,7 +33,7 @@ class SpatialWithContext(SpatialParams, Protocol):
 
 
 class GoalModel(Protocol):
-    """What :func:`predict` needs of ``gneva_model.model.GNeVA``."""
+    """What :func:`predict` needs of ``gneva_model.nn.model.GNeVA``."""
 
     training: bool
 
@@ -70,8 +71,43 @@ class Prediction:
     mixture: StudentTMixture | None
 
 
-def _predict_regression(model: GoalModel, out: Any, k: int) -> Prediction:
-    """The K most confident regressed goals (softmax confidences renormalised over them)."""
+@dataclass(frozen=True)
+class PredictSettings:
+    """What a head's inference needs besides the model output (:func:`predict_nms_grid`'s args).
+
+    Attributes:
+        k: Goals K.
+        nms_grid: The (NMS circle radius r m, IoU threshold γ) settings, one
+            :class:`Prediction` per entry (:func:`predict`: one entry).
+        density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
+        density_dof: Replace every Student-t dof (None: the paper's).
+        calibrated_goals: NMS samples the goals from the calibrated density.
+        road_weight: The road prior's off-road weight ε (1: off;
+            :mod:`gneva_model.evaluation.road_prior`).
+        candidate_kwargs: Keyword arguments of :func:`gneva_model.evaluation.sampling.candidate_goals`.
+    """
+
+    k: int = 6
+    nms_grid: tuple[tuple[float, float], ...] = ((DEFAULT_NMS_RADIUS_M, DEFAULT_NMS_IOU),)
+    density_temperature: float = 1.0
+    density_dof: float | None = None
+    calibrated_goals: bool = False
+    road_weight: float = 1.0
+    candidate_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+
+def predict_regression(
+    model: GoalModel, out: Any, batch: Mapping[str, Any], settings: PredictSettings
+) -> list[Prediction]:
+    """The comparator's inference (``HeadSpec.predict``): its K most confident regressed goals.
+
+    The softmax confidences are renormalised over the K; no density (``goal_nll``, ``mixture``
+    None). No NMS: every entry of ``settings.nms_grid`` gets the same K goals.
+    """
+    return [_regression_goals(model, out, settings.k) for _ in settings.nms_grid]
+
+
+def _regression_goals(model: GoalModel, out: Any, k: int) -> Prediction:
     conf = torch.softmax(out.logits, dim=-1)
     k = min(k, conf.shape[-1])
     top, order = conf.topk(k, dim=-1)
@@ -152,16 +188,16 @@ def predict(
 ) -> Prediction:
     """Run the model in eval mode without gradients and pick K goals by NMS.
 
-    ``candidate_kwargs`` go to :func:`gneva_model.sampling.candidate_goals`. The model's
+    ``candidate_kwargs`` go to :func:`gneva_model.evaluation.sampling.candidate_goals`. The model's
     train/eval mode is restored afterwards. ``density_temperature`` (τ) and ``density_dof``
     are the post-hoc calibration of the posterior predictive
-    (:func:`gneva_model.distributions.posterior_predictive`; τ = 1, None: the paper's): they
+    (:func:`gneva_model.nn.distributions.posterior_predictive`; τ = 1, None: the paper's): they
     change the reported density (``mixture``, goalNLL, the density metrics). NMS samples the
     K goals from the paper's density unless ``calibrated_goals`` (the goal-sampling settings
     are tuned for it; docs/design.md "Density calibration"), so a calibration leaves the goals,
     trajectories and the goal-level metrics unchanged. ``road_weight`` (ε < 1) applies the
-    road prior of :mod:`gneva_model.road_prior` to both the goal density and the reported one
-    (the goals move onto the road; 1: off).
+    road prior of :mod:`gneva_model.evaluation.road_prior` to both the goal density and the
+    reported one (the goals move onto the road; 1: off).
     """
     return predict_nms_grid(
         model,
@@ -194,53 +230,73 @@ def predict_nms_grid(
     The forward pass, the densities and the scored candidates are shared by the entries: only
     NMS and the trajectory network run per entry (what tuning the NMS needs).
     """
+    settings = PredictSettings(
+        k=k,
+        nms_grid=tuple((float(r), float(g)) for r, g in nms_grid),
+        density_temperature=density_temperature,
+        density_dof=density_dof,
+        calibrated_goals=calibrated_goals,
+        road_weight=road_weight,
+        candidate_kwargs=candidate_kwargs,
+    )
     was_training = model.training
     model.train(False)
     try:
         out = model(batch)
-        if hasattr(out, "logits"):  # the point-estimate comparator: its K goals as they are
-            return [_predict_regression(model, out, k) for _ in nms_grid]
-        mixture = posterior_predictive(
-            out, scale_temperature=density_temperature, dof_override=density_dof
-        )
-        paper = density_temperature == 1.0 and density_dof is None
-        goal_density = mixture if calibrated_goals or paper else posterior_predictive(out)
-        if road_weight != 1.0:
-            from gneva_model.density_metrics import road_regions
-            from gneva_model.road_prior import road_weighted
-
-            roads = road_regions(batch)
-            mixture = road_weighted(mixture, roads, road_weight)
-            goal_density = (
-                mixture
-                if calibrated_goals or paper
-                else road_weighted(goal_density, roads, road_weight)
-            )
-        cands = candidate_goals(goal_density, **candidate_kwargs)
-        lp = goal_density.log_prob(cands)
-        nll: Tensor | None = None
-        if "target_future_xy" in batch and bool(batch.get("has_future", torch.ones(1)).any()):
-            goal_xy, _, has = last_valid_future(batch)
-            nll = goal_nll(mixture, goal_xy, has)
-        preds = []
-        for radius_m, iou_threshold in nms_grid:
-            goals, glp, valid = nms_select(
-                cands, lp, k=k, radius_m=radius_m, iou_threshold=iou_threshold
-            )
-            conf = torch.softmax(glp, dim=-1)  # invalid slots have −inf → weight 0
-            traj = model.trajectory(out.context, goals.to(out.context.dtype))
-            preds.append(
-                Prediction(
-                    goals=goals,
-                    goal_confidence=conf,
-                    goal_valid=valid,
-                    trajectories=traj,
-                    goal_nll=nll,
-                    mixture=mixture,
-                )
-            )
+        return head_of(model).predictor()(model, out, batch, settings)
     finally:
         model.train(was_training)
+
+
+def predict_mixture(
+    model: GoalModel, out: SpatialWithContext, batch: Mapping[str, Any], settings: PredictSettings
+) -> list[Prediction]:
+    """GNeVA's inference (``HeadSpec.predict``): posterior predictive → NMS → trajectories.
+
+    One :class:`Prediction` per entry of ``settings.nms_grid``; the densities and the scored
+    candidates are shared by the entries. See :func:`predict` for the calibration settings and
+    the road prior; goalNLL where the batch has futures.
+    """
+    s = settings
+    mixture = posterior_predictive(
+        out, scale_temperature=s.density_temperature, dof_override=s.density_dof
+    )
+    paper = s.density_temperature == 1.0 and s.density_dof is None
+    goal_density = mixture if s.calibrated_goals or paper else posterior_predictive(out)
+    if s.road_weight != 1.0:
+        from gneva_model.evaluation.density_metrics import road_regions
+        from gneva_model.evaluation.road_prior import road_weighted
+
+        roads = road_regions(batch)
+        mixture = road_weighted(mixture, roads, s.road_weight)
+        goal_density = (
+            mixture
+            if s.calibrated_goals or paper
+            else road_weighted(goal_density, roads, s.road_weight)
+        )
+    cands = candidate_goals(goal_density, **s.candidate_kwargs)
+    lp = goal_density.log_prob(cands)
+    nll: Tensor | None = None
+    if "target_future_xy" in batch and bool(batch.get("has_future", torch.ones(1)).any()):
+        goal_xy, _, has = last_valid_future(batch)
+        nll = goal_nll(mixture, goal_xy, has)
+    preds = []
+    for radius_m, iou_threshold in s.nms_grid:
+        goals, glp, valid = nms_select(
+            cands, lp, k=s.k, radius_m=radius_m, iou_threshold=iou_threshold
+        )
+        conf = torch.softmax(glp, dim=-1)  # invalid slots have −inf → weight 0
+        traj = model.trajectory(out.context, goals.to(out.context.dtype))
+        preds.append(
+            Prediction(
+                goals=goals,
+                goal_confidence=conf,
+                goal_valid=valid,
+                trajectories=traj,
+                goal_nll=nll,
+                mixture=mixture,
+            )
+        )
     return preds
 
 

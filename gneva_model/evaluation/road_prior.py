@@ -6,13 +6,13 @@ is: its tails spill over kerbs and buildings. The road prior re-weights it by th
     p_road(g) = p(g) · w(g) / Z,   w(g) = 1 on the road, ε off it,   Z = E_p[w(X)] = m + ε (1 − m),
 
 with m = P_p(road) (the road mass, Monte Carlo) and the road of
-:func:`gneva_model.density_metrics.road_regions`. ε = 1 is the model's own density; ε → 0 puts
-every bit of mass on the lanes. ε is an inference setting like the NMS radius: it is chosen on a
+:func:`gneva_model.evaluation.density_metrics.road_regions`. ε = 1 is the model's own density;
+ε → 0 puts every bit of mass on the lanes. ε is an inference setting like the NMS radius: it is chosen on a
 tuning split of *training* recordings by goalNLL (a proper scoring rule, so it cannot buy road
 mass by giving up the truths that lie off the road), never on scored rows.
 
 :class:`RoadWeightedMixture` has the interface of
-:class:`gneva_model.distributions.StudentTMixture` that prediction and the metrics use
+:class:`gneva_model.nn.distributions.StudentTMixture` that prediction and the metrics use
 (``log_prob``, ``sample`` and the component parameters for the NMS candidate set), so NMS, goalNLL,
 the density metrics and the figures all see the re-weighted density.
 """
@@ -28,10 +28,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gneva_model.distributions import StudentTMixture
+from gneva_model.nn.distributions import StudentTMixture
 
 if TYPE_CHECKING:
-    from gneva_model.density_metrics import RoadRegion
+    from gneva_model.evaluation.density_metrics import RoadRegion
 
 #: Draws per sample that estimate the road mass m (and so Z).
 ROAD_PRIOR_DRAWS = 1000
@@ -199,10 +199,10 @@ def fit_road_weight(
     """
     from gneva_data.batch import batch_to
     from gneva_data.errors import GnevaError
-    from gneva_model.density_metrics import road_regions
-    from gneva_model.distributions import posterior_predictive
-    from gneva_model.evaluate import default_collate
-    from gneva_model.predict import last_valid_future
+    from gneva_model.evaluation.density_metrics import road_regions
+    from gneva_model.evaluation.evaluate import default_collate
+    from gneva_model.evaluation.predict import last_valid_future
+    from gneva_model.nn.distributions import posterior_predictive
 
     if not grid or any(not 0.0 < e <= 1.0 for e in grid):
         raise GnevaError(f"fit_road_weight: the grid must hold ε in (0, 1], found {list(grid)}")

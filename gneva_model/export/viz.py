@@ -19,7 +19,7 @@ from gneva_data.batch import BatchLike
 from gneva_data.errors import GnevaError
 from gneva_data.sample import Sample
 from gneva_data.types import MapElementType
-from gneva_model.config import DEFAULT_NMS_IOU, DEFAULT_NMS_RADIUS_M
+from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
 
 #: MapElementType → (colour, linestyle, linewidth, zorder).
 MAP_STYLE: dict[MapElementType, tuple[str, Any, float, int]] = {
@@ -310,7 +310,7 @@ def _min_fde(prediction: Any, batch: BatchLike) -> float:
     traj = _np(prediction.trajectories)[0]  # (K, T, 2)
     t_gt = int(batch["target_future_xy"].shape[1])
     if traj.shape[1] != t_gt:
-        from gneva_model.evaluate import FutureStepsMismatchError
+        from gneva_model.evaluation.evaluate import FutureStepsMismatchError
 
         raise FutureStepsMismatchError(
             f"render_sample: the model predicts T = {traj.shape[1]} future steps, the sample "
@@ -342,9 +342,7 @@ def render_sample(
     radius_panel: Sequence[float] | None = None,
     predictor: Callable[[BatchLike], Any] | None = None,
     collate_fn: Callable[[list[Any]], BatchLike] | None = None,
-    k: int = 6,
-    radius_m: float = DEFAULT_NMS_RADIUS_M,
-    iou_threshold: float = DEFAULT_NMS_IOU,
+    sampling: GoalSampling = DEFAULT_SAMPLING,
     dpi: int = 130,
     future_steps: int | None = None,
     density_temperature: float = 1.0,
@@ -359,16 +357,15 @@ def render_sample(
         out_png: Output file, or a folder (see :func:`png_path`).
         radius_panel: Map radii in metres (e.g. ``[0, 5, 10, 20]``): one subplot per radius,
             map re-cropped with :func:`crop_sample_map` and the model re-run.
-        predictor: ``batch -> prediction`` (default: :func:`gneva_model.predict.predict`).
+        predictor: ``batch -> prediction`` (default: :func:`gneva_model.evaluation.predict.predict`).
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
-        k: Goals (modes) drawn per sample.
-        radius_m: NMS circle radius of the goal sampling, metres.
-        iou_threshold: NMS IoU threshold of the goal sampling.
+        sampling: K goals (modes) drawn per sample, NMS radius and IoU threshold.
         dpi: Figure resolution.
         future_steps: Draw the first N predicted steps (a model of T = 30 on a dataset cut
             to fewer steps); None: the model's T must be the samples'.
         density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
-        road_weight: The road prior's off-road weight ε (1: off; :mod:`gneva_model.road_prior`).
+        road_weight: The road prior's off-road weight ε (1: off;
+            :mod:`gneva_model.evaluation.road_prior`).
 
     Returns:
         The file written (:func:`png_path` of ``out_png``).
@@ -380,21 +377,16 @@ def render_sample(
     if predictor is None:
         if model is None:
             raise GnevaError("render_sample: need a model or a predictor")
-        from gneva_model.evaluate import gneva_predictor
+        from gneva_model.evaluation.evaluate import gneva_predictor
 
         model.eval()
         predictor = gneva_predictor(
-            model,
-            k=k,
-            radius_m=radius_m,
-            iou_threshold=iou_threshold,
-            density_temperature=density_temperature,
-            road_weight=road_weight,
+            model, sampling, density_temperature=density_temperature, road_weight=road_weight
         )
     if future_steps is not None:
         predictor = _cut_predictions(predictor, future_steps)
     if collate_fn is None:
-        from gneva_model.evaluate import default_collate
+        from gneva_model.evaluation.evaluate import default_collate
 
         collate_fn = default_collate(dataset)
     sample = dataset[find_sample_index(dataset, sample_id)]
@@ -417,7 +409,9 @@ def render_sample(
         pred = predictor(batch)
         fde = _min_fde(pred, batch)
         fde_txt = "n/a" if not np.isfinite(fde) else f"{fde:.2f} m"
-        plot_sample(ax, batch, pred, 0, title=f"{label}, minFDE{k} {fde_txt}", legend=ax is axes[0])
+        plot_sample(
+            ax, batch, pred, 0, title=f"{label}, minFDE{sampling.k} {fde_txt}", legend=ax is axes[0]
+        )
     fig.suptitle(sample_id, fontsize=9)
     fig.tight_layout()
     target.parent.mkdir(parents=True, exist_ok=True)

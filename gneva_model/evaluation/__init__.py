@@ -1,0 +1,1 @@
+"""Inference and scoring: NMS, predict, baselines, density metrics, road prior, evaluate, tuning."""
