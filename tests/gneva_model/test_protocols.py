@@ -217,3 +217,46 @@ def test_config_mismatches_names_every_difference(tmp_path: Path) -> None:
     assert config_mismatches(run, ts.expected("gneva", 1, "proto_train_fit")) == [
         "train.spatial_steps: run has 500, protocol wants 560"
     ]
+
+
+@pytest.mark.parametrize(("density", "road_prior"), [(True, True), (False, False)])
+def test_evaluation_passes_the_density_and_road_prior_choices_to_the_tuning(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, density: bool, road_prior: bool
+) -> None:
+    """--no-density / --no-road-prior must reach every run's tuning (a reformat once lost one)."""
+    import polars as pl
+
+    from gneva_model.evaluation import evaluate as ev_mod
+    from gneva_model.experiments import protocols as proto
+    from gneva_model.training import checkpoint as ckpt
+
+    class Stop(Exception):
+        pass
+
+    seen: dict[str, bool] = {}
+
+    def fake_run_settings(*args: object, **kwargs: object) -> None:
+        seen["density"], seen["road_prior"] = args[8], args[9]  # type: ignore[assignment]
+        raise Stop
+
+    class FakeSet:
+        index = pl.DataFrame(
+            {"sample_id": [], "group_id": []}, schema={"sample_id": pl.Utf8, "group_id": pl.Utf8}
+        )
+
+        def __len__(self) -> int:
+            return 0
+
+    monkeypatch.setattr(ev_mod, "open_dataset", lambda cache, split: FakeSet())
+    monkeypatch.setattr(ckpt, "load_run", lambda run_dir: (None, None))
+    monkeypatch.setattr(proto, "_scores", lambda *a, **k: pl.DataFrame({"sample_id": []}))
+    monkeypatch.setattr(proto, "_run_settings", fake_run_settings)
+    ts = proto.TrainSet("a", "proto_a_fit", {}, ("b_val",), tune_split="proto_a_tune")
+    plan = proto.ProtocolPlan("lolo", [ts], [proto.EvalSet("b_val", "proto_b_val", {})])
+    rec = proto.RunRecord("a__gneva__s0", "a", "gneva", str(tmp_path / "run"), "cmd")
+    with pytest.raises(Stop):
+        proto._evaluate_protocol(
+            plan, tmp_path, tmp_path, [rec], fixed=None, batch_size=4, log=lambda _: None,
+            density=density, road_prior=road_prior,
+        )  # fmt: skip
+    assert seen == {"density": density, "road_prior": road_prior}
