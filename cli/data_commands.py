@@ -7,18 +7,23 @@ Thin shells over :mod:`gneva_data.cache.prep`, :mod:`gneva_data.splits`,
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 from gneva_cli.errors import reports_errors
-from gneva_cli.options import CACHE, NO_PROGRESS, shown
+from gneva_cli.options import CACHE, NO_PROGRESS, Decorator, F, options, shown
 
-from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
-from gneva_data.sources import dataset_choices
+from gneva_data.sources import adapter_options, dataset_choices
+from gneva_data.sources.options import AdapterOption, OptionKind
+
+if TYPE_CHECKING:
+    from gneva_data.cache.prep import PrepOptions, PrepReport
 
 #: Rejections printed in the prep summary (the rest are counted; all are in manifest.json).
 MAX_REJECTIONS_SHOWN = 20
@@ -94,161 +99,181 @@ def _print_errors(report: Any, strict: bool) -> None:
         click.echo("error: inputs were rejected and --strict is set", err=True)
 
 
-@click.command("prep")
-@click.option(
-    "--dataset",
-    type=click.Choice(dataset_choices(), case_sensitive=False),
-    help="Raw dataset format.",
+#: The ``gneva prep`` options that make its :class:`~gneva_data.cache.prep.PrepOptions`.
+_PREP_OPTION_NAMES = (
+    "splits",
+    "map_radius_m",
+    "fmt",
+    "workers",
+    "shard",
+    "limit",
+    "items_per_unit",
 )
-@click.option(
-    "--raw", "raw", type=click.Path(path_type=Path), help="Raw root folder (see datasets.md)."
-)
-@click.option("--out", "out", type=click.Path(path_type=Path), required=True, help="Cache folder.")
-@shown("--splits", default="train,val,test", help="Splits to read.")
-@shown("--map-radius-m", default=50.0, help="Map crop r.", type=float)
-@shown(
-    "--format", "fmt", default="mcap", help="Shard format.", type=click.Choice(["mcap", "parquet"])
-)
-@click.option("--workers", type=int, default=None, help="Worker processes [default: all CPUs].")
-@click.option("--shard", "shard", default=None, help="Process only units I mod N (I/N, 0-based).")
-@click.option("--limit", type=int, default=None, help="Use only the first N input files.")
-@click.option("--items-per-unit", type=int, default=None, help="Input files per work unit.")
-@shown(
-    "--recordings",
-    default="auto",
-    help="INTERACTION raw recordings: auto = only for locations without case files.",
-    type=click.Choice(["auto", "include", "exclude"]),
-)
-@click.option(
-    "--val-list",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=None,
-    help="INTERACTION: official list of validation recordings "
-    "[default: recorded_trackfiles/validation-set-list*.txt if present].",
-)
-@click.option(
-    "--no-val-list",
-    is_flag=True,
-    help="INTERACTION: ignore any validation list (every recording goes to train).",
-)
-@click.option("--strict", is_flag=True, help="Exit 1 if anything was rejected.")
-@click.option("--merge", "merge_only", is_flag=True, help="Only merge finished shard jobs.")
-@click.option(
-    "--ray",
-    "ray_tasks",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Run the work as N Ray tasks (shard I/N each; --workers per task, default 1) on the "
-    "Ray cluster of RAY_ADDRESS or a local one, then merge (pip install 'gneva[ray]').",
-)
-@NO_PROGRESS
-@reports_errors
-def prep(
-    dataset: str | None,
-    raw: Path | None,
-    out: Path,
-    splits: str,
-    map_radius_m: float,
-    fmt: str,
-    workers: int | None,
-    shard: str | None,
-    limit: int | None,
-    items_per_unit: int | None,
-    recordings: str,
-    val_list: Path | None,
-    no_val_list: bool,
-    strict: bool,
-    merge_only: bool,
-    ray_tasks: int | None,
-    progress: Reporter,
-) -> None:
-    """Turn raw dataset files into a cache (resumable: re-run the same command after a crash)."""
-    from gneva_data.cache import prep as prep_mod
-    from gneva_data.cache.guard import check_out_folder, prep_lock, validate_prep_options
 
-    check_out_folder(out)
-    if merge_only:
-        if not out.is_dir():
-            raise ConfigError(
-                f"--out {out}: no prep state found (folder missing); run gneva prep first"
-            )
-        with prep_lock(out):
-            report = prep_mod.merge(out)
-    else:
-        if dataset is None or raw is None:
-            raise click.UsageError("--dataset and --raw are required (unless --merge)")
-        split_names = tuple(_csv_list(splits) or ())
-        validate_prep_options(
-            splits=split_names,
-            map_radius_m=map_radius_m,
-            items_per_unit=items_per_unit,
-            workers=workers,
-            limit=limit,
+
+class _PrepCommand(click.Command):
+    """``gneva prep``, whose ``--help`` lists the adapters' own options in a section of theirs.
+
+    Those options come from the adapter registry (:func:`gneva_data.sources.adapter_options`).
+    """
+
+    def format_options(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The common options, then the adapters' options."""
+        own = set(adapter_options())
+        sections: dict[bool, list[tuple[str, str]]] = {False: [], True: []}
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx)
+            if record is not None:
+                sections[param.name in own].append(record)
+        for title, is_adapter in (("Options", False), ("Dataset adapter options", True)):
+            if sections[is_adapter]:
+                with formatter.section(title):
+                    formatter.write_dl(sections[is_adapter])
+
+
+def _adapter_flag(option: AdapterOption, datasets: tuple[str, ...]) -> Decorator[Any]:
+    """The click option of an adapter option (its help names the datasets it applies to)."""
+    text = f"--dataset {' / '.join(datasets)}: {option.help}"
+    if option.kind is OptionKind.CHOICE:
+        return shown(
+            option.flag,
+            option.name,
+            default=option.default,
+            help=text,
+            type=click.Choice(list(option.choice_names)),
         )
-        if not raw.exists():
-            raise ConfigError(f"--raw {raw}: folder not found")
-        if not raw.is_dir():
-            raise ConfigError(f"--raw {raw}: is a file, not the raw dataset folder")
-        adapter_options: dict[str, Any] = {}
-        if dataset != "interaction" and (val_list is not None or no_val_list):
-            raise click.UsageError("--val-list / --no-val-list apply to --dataset interaction")
-        if val_list is not None and no_val_list:
-            raise click.UsageError("--val-list and --no-val-list exclude each other")
-        if dataset == "interaction" and recordings != "auto":
-            adapter_options["include_recordings"] = recordings == "include"
-        if val_list is not None:
-            adapter_options["val_list"] = str(val_list.resolve())
-        if no_val_list:
-            adapter_options["use_val_list"] = False
-        shard_spec = _parse_shard(shard)
-        if ray_tasks is not None:
-            if shard_spec is not None:
-                raise click.UsageError("--ray runs every shard itself: drop --shard")
-            from gneva_data.cache.distributed import prep_on_ray
+    if option.kind is OptionKind.FILE:
+        path = click.Path(path_type=Path, dir_okay=False)
+        return click.option(option.flag, option.name, type=path, default=None, help=text)
+    return click.option(option.flag, option.name, is_flag=True, help=text)
 
-            report, jobs = prep_on_ray(
-                dataset,
-                raw,
-                out,
-                shards=ray_tasks,
-                cpus_per_task=float(workers or 1),
-                splits=split_names,
-                map_radius_m=map_radius_m,
-                fmt=fmt,
-                workers=workers or 1,
-                limit=limit,
-                items_per_unit=items_per_unit,
-                adapter_options=adapter_options,
-            )
-            for job in jobs:
-                progress.line(
-                    f"ray task {job.shard[0]}/{job.shard[1]}: {job.units_run} units, "
-                    f"{job.samples_written} samples, {job.seconds:.1f} s"
-                )
-            _print_summary(report, strict, progress)
-            code = report.exit_code(strict)
-            if code:
-                sys.exit(code)
-            return
-        with prep_lock(out, shard_spec):
-            report = prep_mod.prep(
-                dataset,
-                raw,
-                out,
-                splits=split_names,
-                map_radius_m=map_radius_m,
-                fmt=fmt,
-                workers=workers,
-                shard=shard_spec,
-                limit=limit,
-                progress=progress,
-                items_per_unit=items_per_unit,
-                adapter_options=adapter_options,
-            )
-    _print_summary(report, strict, progress)
-    code = report.exit_code(strict)
-    if code:
-        sys.exit(code)
+
+def _prep_options(func: F) -> F:
+    """Hand the command one :class:`PrepOptions` (``options``) instead of its option values.
+
+    The values are parsed (``--splits`` a list, ``--shard`` I/N), not checked: the library
+    checks them (:meth:`PrepOptions.checked`); the adapters' own options travel as
+    ``PrepOptions.adapter_values``.
+    """
+    from gneva_data.cache.prep import PrepOptions
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        values = {name: kwargs.pop(name) for name in _PREP_OPTION_NAMES}
+        adapter_values = {name: kwargs.pop(name) for name in adapter_options()}
+        kwargs["options"] = PrepOptions(
+            splits=tuple(_csv_list(values["splits"]) or ()),
+            map_radius_m=values["map_radius_m"],
+            fmt=values["fmt"],
+            workers=values["workers"],
+            shard=_parse_shard(values["shard"]),
+            limit=values["limit"],
+            progress=kwargs["progress"],
+            items_per_unit=values["items_per_unit"],
+            adapter_values=adapter_values,
+        )
+        return func(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def prep_command() -> click.Command:
+    """The ``gneva prep`` command, its adapter options read from the adapter registry."""
+    adapter_flags = [_adapter_flag(o, owners) for o, owners in adapter_options().values()]
+
+    @click.command("prep", cls=_PrepCommand)
+    @click.option(
+        "--dataset",
+        type=click.Choice(dataset_choices(), case_sensitive=False),
+        help="Raw dataset format.",
+    )
+    @click.option(
+        "--raw", "raw", type=click.Path(path_type=Path), help="Raw root folder (see datasets.md)."
+    )
+    @click.option(
+        "--out", "out", type=click.Path(path_type=Path), required=True, help="Cache folder."
+    )
+    @shown("--splits", default="train,val,test", help="Splits to read.")
+    @shown("--map-radius-m", default=50.0, help="Map crop r.", type=float)
+    @shown(
+        "--format",
+        "fmt",
+        default="mcap",
+        help="Shard format.",
+        type=click.Choice(["mcap", "parquet"]),
+    )
+    @click.option("--workers", type=int, default=None, help="Worker processes [default: all CPUs].")
+    @click.option(
+        "--shard", "shard", default=None, help="Process only units I mod N (I/N, 0-based)."
+    )
+    @click.option("--limit", type=int, default=None, help="Use only the first N input files.")
+    @click.option("--items-per-unit", type=int, default=None, help="Input files per work unit.")
+    @options(*adapter_flags)
+    @click.option("--strict", is_flag=True, help="Exit 1 if anything was rejected.")
+    @click.option("--merge", "merge_only", is_flag=True, help="Only merge finished shard jobs.")
+    @click.option(
+        "--ray",
+        "ray_tasks",
+        type=click.IntRange(min=1),
+        default=None,
+        help="Run the work as N Ray tasks (shard I/N each; --workers per task, default 1) on the "
+        "Ray cluster of RAY_ADDRESS or a local one, then merge (pip install 'gneva[ray]').",
+    )
+    @NO_PROGRESS
+    @reports_errors
+    @_prep_options
+    def prep(
+        dataset: str | None,
+        raw: Path | None,
+        out: Path,
+        options: PrepOptions,
+        strict: bool,
+        merge_only: bool,
+        ray_tasks: int | None,
+        progress: Reporter,
+    ) -> None:
+        """Turn raw dataset files into a cache (resumable: re-run the same command after a crash)."""
+        from gneva_data.cache import prep as prep_mod
+
+        if merge_only:
+            report = prep_mod.merge(out)
+        elif dataset is None or raw is None:
+            raise click.UsageError("--dataset and --raw are required (unless --merge)")
+        elif ray_tasks is not None:
+            report = _prep_on_ray(dataset, raw, out, options, ray_tasks, progress)
+        else:
+            report = prep_mod.prep(dataset, raw, out, options)
+        _print_summary(report, strict, progress)
+        code = report.exit_code(strict)
+        if code:
+            sys.exit(code)
+
+    return prep
+
+
+def _prep_on_ray(
+    dataset: str, raw: Path, out: Path, options: PrepOptions, tasks: int, progress: Reporter
+) -> PrepReport:
+    """``gneva prep --ray N``: the library's :func:`prep_on_ray`, a line per task."""
+    from gneva_data.cache.distributed import prep_on_ray
+
+    report, jobs = prep_on_ray(
+        dataset,
+        raw,
+        out,
+        shards=tasks,
+        options=replace(options, workers=options.workers or 1),
+        cpus_per_task=float(options.workers or 1),
+    )
+    for job in jobs:
+        progress.line(
+            f"ray task {job.shard[0]}/{job.shard[1]}: {job.units_run} units, "
+            f"{job.samples_written} samples, {job.seconds:.1f} s"
+        )
+    return report
+
+
+prep = prep_command()
 
 
 @click.command("split")

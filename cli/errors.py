@@ -8,7 +8,8 @@ Exit statuses of every ``gneva`` command (documented in README.md "Exit statuses
       (:class:`~gneva_data.errors.GnevaError`, one line ``Error: <file or option>: <what>``),
       ``gneva check`` found problems, ``gneva prep`` wrote no sample or ``--strict`` saw a
       rejection
-2     usage error (unknown option, missing argument, a value click refuses)
+2     usage error (unknown option, missing argument, a value click refuses, options that do
+      not go together: :class:`~gneva_data.errors.OptionUsageError`)
 3     the operating system refused: no space left, permission denied, a read-only or
       missing folder, a name too long (``Error: <file>: <reason>``)
 70    internal error, a bug in gneva: the traceback is printed with a request to report it
@@ -27,7 +28,7 @@ from typing import Any, TypeVar
 
 import click
 
-from gneva_data.errors import GnevaError
+from gneva_data.errors import GnevaError, OptionUsageError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -83,6 +84,8 @@ def reports_errors(func: F) -> F:
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)
             sys.exit(EXIT_INTERRUPTED)
+        except OptionUsageError as exc:  # options that do not go together: a usage error
+            raise click.UsageError(one_line(str(exc))) from exc
         except GnevaError as exc:
             raise click.ClickException(one_line(str(exc))) from exc
         except OSError as exc:

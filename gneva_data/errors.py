@@ -90,6 +90,14 @@ class ConfigError(GnevaError):
     """An option or configuration value is invalid."""
 
 
+class OptionUsageError(ConfigError):
+    """Options that do not go together, or a value its syntax rules out.
+
+    E.g. an option of another dataset's adapter, two options that exclude each other,
+    ``--shard I/N`` with ``I >= N``. The CLI reports it as a usage error (exit status 2).
+    """
+
+
 def os_error_naming(exc: BaseException, path: str | Path) -> BaseException:
     """``exc`` as an :class:`OSError` that names ``path`` (for the CLI's one-line message).
 

@@ -16,8 +16,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from gneva_data.cache.guard import check_out_folder
 from gneva_data.cache.prep import PrepOptions, PrepReport, merge, prep
-from gneva_data.errors import ConfigError
+from gneva_data.errors import ConfigError, OptionUsageError
 
 
 @dataclass(frozen=True)
@@ -90,13 +91,20 @@ def prep_on_ray(
         The merge's report (counts of the whole cache) and every task's :class:`ShardResult`.
 
     Raises:
-        ConfigError: Ray is not installed, or ``shards < 1``.
+        ConfigError: Ray is not installed, ``shards < 1``, or a bad option (checked here, before
+            any task starts, as :func:`~gneva_data.cache.prep.prep` checks them).
+        OptionUsageError: ``options.shard`` is set (every task gets its own), or options that
+            do not go together.
         CacheError: The merge found a unit missing (a task failed: re-run, it resumes).
     """
     if shards < 1:
         raise ConfigError(f"shards must be >= 1, found {shards}")
-    ray = _ray()
+    check_out_folder(Path(out))
     opts = replace(options or PrepOptions(workers=1), **overrides)
+    if opts.shard is not None:
+        raise OptionUsageError("--ray runs every shard itself: drop --shard")
+    opts = opts.checked(dataset, Path(raw))
+    ray = _ray()
     if opts.workers is None:
         opts = replace(opts, workers=1)
     if not ray.is_initialized():

@@ -1,7 +1,8 @@
 """Guards of ``gneva prep``: its options, its output folder, and one writer at a time.
 
 * :func:`validate_prep_options`: option values every dataset shares (map radius finite and
-  >= 0, known split names, ``items_per_unit`` >= 1, ``workers`` >= 1, ``limit`` >= 1).
+  >= 0, known split names, ``items_per_unit`` >= 1, ``workers`` >= 1, ``limit`` >= 1,
+  ``shard`` ``(I, N)`` with ``0 <= I < N``); :func:`check_raw_folder`: ``--raw`` is a folder.
 * :func:`check_out_folder`: ``--out`` must be a folder (or not exist yet); a non-empty folder
   that is not a gneva cache is refused, so prep never mixes its files with the user's.
 * :func:`prep_lock`: an advisory lock (``fcntl.flock``) in ``CACHE/prep_units/``, so two
@@ -24,7 +25,7 @@ import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from gneva_data.errors import ConfigError
+from gneva_data.errors import ConfigError, OptionUsageError
 
 #: Split names every adapter knows.
 SPLIT_NAMES = ("train", "val", "test")
@@ -44,11 +45,13 @@ def validate_prep_options(
     items_per_unit: int | None = None,
     workers: int | None = None,
     limit: int | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> None:
     """Refuse option values that no dataset accepts (one message naming the option).
 
     Raises:
         ConfigError: the first bad value.
+        OptionUsageError: ``shard`` ``(I, N)`` without ``0 <= I < N``.
     """
     try:
         radius = float(map_radius_m)
@@ -72,6 +75,21 @@ def validate_prep_options(
             raise ConfigError(f"{option}: must be >= 1, found {value}")
     if limit is not None and int(limit) < 1:
         raise ConfigError(f"--limit: must be >= 1, found {limit}")
+    if shard is not None and (shard[1] < 1 or not 0 <= shard[0] < shard[1]):
+        raise OptionUsageError(f"--shard: expected 0 <= I < N, found {shard[0]}/{shard[1]}")
+
+
+def check_raw_folder(raw: Path) -> None:
+    """``raw`` must be an existing folder (the raw dataset root).
+
+    Raises:
+        ConfigError: naming ``--raw`` and what is wrong.
+    """
+    raw = Path(raw)
+    if not raw.exists():
+        raise ConfigError(f"--raw {raw}: folder not found")
+    if not raw.is_dir():
+        raise ConfigError(f"--raw {raw}: is a file, not the raw dataset folder")
 
 
 #: Keys every gneva manifest has (another tool's ``manifest.json`` is not a cache's).

@@ -47,7 +47,12 @@ import numpy as np
 
 from gneva_data._io import commit_tmp, file_digest, write_json_atomic, write_text_atomic
 from gneva_data.cache.coverage import Coverage, merge_coverage, uncovered_reason
-from gneva_data.cache.guard import check_out_folder, prep_lock, validate_prep_options
+from gneva_data.cache.guard import (
+    check_out_folder,
+    check_raw_folder,
+    prep_lock,
+    validate_prep_options,
+)
 from gneva_data.cache.inputs_scan import SKIPPED_FILE, duplicate_inputs, skipped_entries
 from gneva_data.cache.layout import CacheLayout, index_row, is_tmp_path, write_index
 from gneva_data.cache.manifest import build_manifest, write_manifest
@@ -76,9 +81,10 @@ from gneva_data.cache.shards import ShardFormat, open_shard_writer
 from gneva_data.errors import CacheError, ConfigError, InputError, SampleError, os_error_naming
 from gneva_data.progress import Counter, Reporter, as_reporter
 from gneva_data.scenario import build_samples
-from gneva_data.sources import canonical_dataset, get_adapter
+from gneva_data.sources import adapter_keywords, canonical_dataset, get_adapter
 from gneva_data.sources import items_per_unit as default_items_per_unit
 from gneva_data.sources.base import InputItem, Rejected, SourceAdapter
+from gneva_data.sources.options import OptionValue
 
 #: Folder (inside the cache) holding one sidecar JSON per completed unit.
 UNITS_DIRNAME = "prep_units"
@@ -186,6 +192,9 @@ class PrepOptions:
         merge_after: Merge sidecars into index + manifest when done (only when not sharded,
             or ``N == 1``).
         items_per_unit: Override the number of input items per work unit.
+        adapter_values: Adapter-specific option values by option name (the registry's
+            :class:`~gneva_data.sources.options.AdapterOption`, e.g. ``{"val_list": path}``),
+            as the CLI gives them; :meth:`checked` turns them into ``adapter_options``.
     """
 
     splits: Sequence[str] = ("train", "val", "test")
@@ -198,6 +207,34 @@ class PrepOptions:
     adapter_options: Mapping[str, Any] | None = None
     merge_after: bool = True
     items_per_unit: int | None = None
+    adapter_values: Mapping[str, OptionValue] | None = None
+
+    def checked(self, dataset: str, raw: Path) -> PrepOptions:
+        """These options validated for ``dataset`` over the raw root ``raw`` (the one check).
+
+        Returns:
+            The options with ``adapter_values`` turned into ``adapter_options`` (added to
+            those given) and ``adapter_values`` cleared.
+
+        Raises:
+            ConfigError: a bad value (naming the option), ``raw`` not a folder.
+            OptionUsageError: options that do not go together (an option of another dataset,
+                two that exclude each other) or ``shard`` out of range.
+        """
+        validate_prep_options(
+            splits=self.splits,
+            map_radius_m=self.map_radius_m,
+            items_per_unit=self.items_per_unit,
+            workers=self.workers,
+            limit=self.limit,
+            shard=self.shard,
+        )
+        check_raw_folder(Path(raw))
+        if self.adapter_values is None:
+            return self
+        keywords = adapter_keywords(dataset, self.adapter_values)
+        merged = {**(self.adapter_options or {}), **keywords}
+        return replace(self, adapter_options=merged, adapter_values=None)
 
     def recorded(
         self, dataset: str, raw: Path, recording_splits: dict[str, Any] | None = None
@@ -689,18 +726,13 @@ def prep(
         The :class:`PrepReport`; counts cover the whole cache when merged, else this run.
 
     Raises:
-        ConfigError: bad option, or ``out`` holds a cache made with other options.
+        ConfigError: bad option (:meth:`PrepOptions.checked`), ``out`` not a folder for a
+            cache, or ``out`` holds a cache made with other options.
+        OptionUsageError: options that do not go together.
         InputError: the raw root does not have the layout the adapter expects.
     """
-    opts = replace(options or PrepOptions(), **overrides)
-    validate_prep_options(
-        splits=opts.splits,
-        map_radius_m=opts.map_radius_m,
-        items_per_unit=opts.items_per_unit,
-        workers=opts.workers,
-        limit=opts.limit,
-    )
     check_out_folder(Path(out))
+    opts = replace(options or PrepOptions(), **overrides).checked(dataset, Path(raw))
     with prep_lock(Path(out), opts.shard):
         return _prep_locked(dataset, Path(raw), Path(out), opts)
 
@@ -709,18 +741,8 @@ def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepR
     """:func:`prep` under the cache folder's lock."""
     t0 = time.perf_counter()
     fmt = ShardFormat(opts.fmt)
-    splits, limit, shard = opts.splits, opts.limit, opts.shard
-    if opts.map_radius_m < 0:
-        raise ConfigError(f"map radius must be >= 0 m, found {opts.map_radius_m}")
-    if limit is not None and limit < 1:
-        raise ConfigError(f"limit must be >= 1, found {limit}")
-    if shard is not None:
-        i, n = shard
-        if n < 1 or not 0 <= i < n:
-            raise ConfigError(f"--shard I/N needs 0 <= I < N, found {i}/{n}")
+    splits, limit, shard = opts.splits, opts.limit, opts.shard  # checked by prep()
     n_workers = opts.workers if opts.workers is not None else (os.cpu_count() or 1)
-    if n_workers < 1:
-        raise ConfigError(f"workers must be >= 1, found {n_workers}")
     canonical = canonical_dataset(dataset)
     adapter_options = dict(opts.adapter_options or {})
     adapter = get_adapter(canonical, raw, **adapter_options)
@@ -859,7 +881,9 @@ def merge(out: Path) -> PrepReport:
     out = Path(out)
     check_out_folder(out)
     if not out.is_dir():
-        raise CacheError(f"{out}: no prep state found (folder missing); run `gneva prep` first")
+        raise CacheError(
+            f"--out {out}: no prep state found (folder missing); run `gneva prep` first"
+        )
     with prep_lock(out):
         return _merge_locked(out, t0)
 
