@@ -11,7 +11,7 @@ import polars as pl
 from gneva_data.cache.coverage import format_coverage
 from gneva_data.cache.layout import CacheLayout, read_index, read_manifest
 from gneva_data.cache.manifest import manifest_content_sha256
-from gneva_data.cache.records import InputStatus
+from gneva_data.cache.records import InputStatus, ManifestRecord
 from gneva_data.errors import CacheError
 
 #: Index columns that ``cache_info`` counts samples by.
@@ -40,57 +40,14 @@ def cache_info(root: str | Path) -> dict[str, Any]:
     """
     layout = CacheLayout(Path(root))
     manifest = read_manifest(layout.root)
-    recorded = manifest.manifest_sha256
-    sealed = recorded is not None or manifest.files is not None  # gneva writes both or neither
-    if sealed and recorded != manifest_content_sha256(manifest):
-        raise CacheError(
-            f"{layout.manifest_path}: content does not match its manifest_sha256 (modified or "
-            "damaged); run `gneva check`, re-run the same `gneva prep` command to rebuild it"
-        )
+    _check_sealed(layout, manifest)
     index = read_index(layout.root)
     n = index.height
-
-    counts_by = {
-        col: [
-            {"value": v, "samples": c}
-            for v, c in index.group_by(col)
-            .len()
-            .sort(["len", col], descending=[True, False])
-            .rows()
-        ]
-        for col in GROUP_COLUMNS
-    }
-
-    by_split_location = [
-        {"split": sp, "location": loc, "samples": c, "groups": g}
-        for sp, loc, c, g in index.group_by("split", "location")
-        .agg(pl.len(), pl.col("group_id").n_unique())
-        .sort("split", "location")
-        .rows()
-    ]
+    by_format = _shards_by_format(manifest)
+    shard_bytes = sum(f["bytes"] for f in by_format.values())
 
     def steps(col: str) -> dict[str, int]:
         return {str(k): int(v) for k, v in index.group_by(col).len().sort(col).rows()}
-
-    by_format: dict[str, dict[str, Any]] = {}
-    for s in manifest.shards:
-        f = by_format.setdefault(s.format, {"count": 0, "samples": 0, "bytes": 0})
-        f["count"] += 1
-        f["samples"] += s.samples
-        f["bytes"] += s.bytes
-    for f in by_format.values():
-        f["bytes_per_sample"] = f["bytes"] / f["samples"] if f["samples"] else None
-    shard_bytes = sum(f["bytes"] for f in by_format.values())
-
-    reasons: Counter[str] = Counter()
-    rejected_scenarios = 0
-    for item in manifest.inputs:
-        if item.status == InputStatus.REJECTED:
-            reasons[str(item.reason)] += 1
-        for r in item.rejected_scenarios:
-            reasons[r.reason] += 1
-            rejected_scenarios += 1
-    counts = manifest.counts
 
     def mean(col: str) -> float | None:
         return float(index[col].mean()) if n else None  # type: ignore[arg-type]
@@ -102,8 +59,8 @@ def cache_info(root: str | Path) -> dict[str, Any]:
         "created_utc": manifest.created_utc,
         "dataset": manifest.dataset,
         "samples": n,
-        "counts_by": counts_by,
-        "counts_by_split_location": by_split_location,
+        "counts_by": _counts_by(index),
+        "counts_by_split_location": _counts_by_split_location(index),
         "groups": int(index["group_id"].n_unique()),
         "recording_splits": manifest.options.get("recording_splits"),
         "history_steps": steps("history_steps"),
@@ -115,17 +72,84 @@ def cache_info(root: str | Path) -> dict[str, Any]:
         "mean_agents": mean("num_agents"),
         "mean_polylines": mean("num_polylines"),
         "options": manifest.options,
-        "rejected": {
-            "inputs": counts.inputs_rejected,
-            "scenarios": rejected_scenarios
-            if counts.scenarios_rejected is None
-            else counts.scenarios_rejected,
-            "reasons": dict(reasons.most_common()),
-        },
-        "counts": counts.to_json(),
+        "rejected": _rejected(manifest),
+        "counts": manifest.counts.to_json(),
         "map_coverage": manifest.map_coverage,
         "skipped": [s.to_json() for s in manifest.skipped or ()],
         "warnings": list(manifest.warnings or ()),
+    }
+
+
+def _check_sealed(layout: CacheLayout, manifest: ManifestRecord) -> None:
+    """A sealed manifest (gneva writes ``manifest_sha256`` and ``files``) matches its hash.
+
+    Raises:
+        CacheError: the content does not match its ``manifest_sha256``.
+    """
+    recorded = manifest.manifest_sha256
+    sealed = recorded is not None or manifest.files is not None  # gneva writes both or neither
+    if sealed and recorded != manifest_content_sha256(manifest):
+        raise CacheError(
+            f"{layout.manifest_path}: content does not match its manifest_sha256 (modified or "
+            "damaged); run `gneva check`, re-run the same `gneva prep` command to rebuild it"
+        )
+
+
+def _counts_by(index: pl.DataFrame) -> dict[str, list[dict[str, Any]]]:
+    """``{column: [{value, samples}]}`` for :data:`GROUP_COLUMNS`, most samples first."""
+    return {
+        col: [
+            {"value": v, "samples": c}
+            for v, c in index.group_by(col)
+            .len()
+            .sort(["len", col], descending=[True, False])
+            .rows()
+        ]
+        for col in GROUP_COLUMNS
+    }
+
+
+def _counts_by_split_location(index: pl.DataFrame) -> list[dict[str, Any]]:
+    """``[{split, location, samples, groups}]`` sorted by split and location."""
+    return [
+        {"split": sp, "location": loc, "samples": c, "groups": g}
+        for sp, loc, c, g in index.group_by("split", "location")
+        .agg(pl.len(), pl.col("group_id").n_unique())
+        .sort("split", "location")
+        .rows()
+    ]
+
+
+def _shards_by_format(manifest: ManifestRecord) -> dict[str, dict[str, Any]]:
+    """``{format: {count, samples, bytes, bytes_per_sample}}`` of the manifest's shards."""
+    by_format: dict[str, dict[str, Any]] = {}
+    for s in manifest.shards:
+        f = by_format.setdefault(s.format, {"count": 0, "samples": 0, "bytes": 0})
+        f["count"] += 1
+        f["samples"] += s.samples
+        f["bytes"] += s.bytes
+    for f in by_format.values():
+        f["bytes_per_sample"] = f["bytes"] / f["samples"] if f["samples"] else None
+    return by_format
+
+
+def _rejected(manifest: ManifestRecord) -> dict[str, Any]:
+    """``{inputs, scenarios, reasons: {reason: count}}`` of what prep rejected."""
+    reasons: Counter[str] = Counter()
+    rejected_scenarios = 0
+    for item in manifest.inputs:
+        if item.status == InputStatus.REJECTED:
+            reasons[str(item.reason)] += 1
+        for r in item.rejected_scenarios:
+            reasons[r.reason] += 1
+            rejected_scenarios += 1
+    counts = manifest.counts
+    return {
+        "inputs": counts.inputs_rejected,
+        "scenarios": rejected_scenarios
+        if counts.scenarios_rejected is None
+        else counts.scenarios_rejected,
+        "reasons": dict(reasons.most_common()),
     }
 
 

@@ -897,66 +897,8 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
             f"{out}: no prep state found ({opts_path} missing); run `gneva prep` first"
         )
     options = RecordedOptions.from_json(data, source=opts_path)
-    fp = options_fingerprint(options)
-    sidecars: dict[int, UnitSidecar] = {}
-    total: int | None = None
-    plan = read_plan(out)
-    paths = sorted(units_dir(out).glob("u*.json"))
-    if plan is not None:  # only the current plan's units (stale ones are never merged)
-        wanted = set(plan)
-        paths = [p for p in paths if p.stem in wanted]
-    required = seals_required(out)
-    for path in paths:
-        sc = _read_sidecar(path)
-        problem = sidecar_seal_problem(sc.to_json(), required=required)
-        if problem is not None:  # an edited sidecar never becomes index rows
-            raise CacheError(
-                f"{path}: unit sidecar {problem}; re-run the same `gneva prep` command "
-                "(it redoes that unit), then merge"
-            )
-        if sc.fingerprint != fp:
-            raise CacheError(
-                f"{path}: unit was prepared with other options than {opts_path}; "
-                "prepare into a fresh folder"
-            )
-        sidecars[sc.unit_index] = sc
-        total = sc.units_total
-    if total is None:
-        raise CacheError(f"{out}: no completed prep units to merge (no input was found?)")
-    missing = sorted(set(range(total)) - set(sidecars))
-    if missing:
-        shown = ", ".join(str(m) for m in missing[:20])
-        raise CacheError(
-            f"{out}: {len(missing)} of {total} prep units are not complete (units {shown}"
-            f"{' …' if len(missing) > 20 else ''}); run the missing `gneva prep --shard` jobs "
-            "(they resume) before merging"
-        )
-    rows: list[dict[str, Any]] = []
-    inputs: list[InputEntry] = []
-    sources: list[SourceEntry] = []
-    shards: list[ShardEntry] = []
-    for idx in sorted(sidecars):
-        sc = sidecars[idx]
-        rows.extend(sc.index_rows)
-        inputs.extend(sc.inputs)
-        sources.extend(sc.sources)
-        if sc.shard is not None:
-            shard = sc.shard
-            path = layout.shard_path(shard.name)
-            if not path.is_file() or path.stat().st_size != shard.bytes:
-                found = path.stat().st_size if path.is_file() else "missing"
-                raise CacheError(
-                    f"shard {shard.name}: expected {shard.bytes} bytes, found {found}; "
-                    "re-run `gneva prep` (it redoes that unit)"
-                )
-            shards.append(shard)
-    rows.sort(key=lambda r: r["sample_id"])
-    for a, b in itertools.pairwise(rows):
-        if a["sample_id"] == b["sample_id"]:
-            raise CacheError(
-                f"sample id {a['sample_id']} appears twice (shards {a.get('shard')} and "
-                f"{b.get('shard')}); two inputs describe the same scenario"
-            )
+    sidecars, total = _merge_sidecars(out, opts_path, options_fingerprint(options))
+    rows, inputs, sources, shards = _merged_parts(layout, sidecars)
     skipped_path = units_dir(out) / SKIPPED_FILE
     skipped = _read_json(skipped_path)
     manifest = replace(
@@ -992,3 +934,84 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
     report.rejections = rejections(manifest.inputs)
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _merge_sidecars(
+    out: Path, opts_path: Path, fingerprint: str
+) -> tuple[dict[int, UnitSidecar], int]:
+    """The sidecars of the current plan by unit index, and the number of units planned.
+
+    Raises:
+        CacheError: a sidecar edited or of other options, none at all, or units missing.
+    """
+    sidecars: dict[int, UnitSidecar] = {}
+    total: int | None = None
+    plan = read_plan(out)
+    paths = sorted(units_dir(out).glob("u*.json"))
+    if plan is not None:  # only the current plan's units (stale ones are never merged)
+        wanted = set(plan)
+        paths = [p for p in paths if p.stem in wanted]
+    required = seals_required(out)
+    for path in paths:
+        sc = _read_sidecar(path)
+        problem = sidecar_seal_problem(sc.to_json(), required=required)
+        if problem is not None:  # an edited sidecar never becomes index rows
+            raise CacheError(
+                f"{path}: unit sidecar {problem}; re-run the same `gneva prep` command "
+                "(it redoes that unit), then merge"
+            )
+        if sc.fingerprint != fingerprint:
+            raise CacheError(
+                f"{path}: unit was prepared with other options than {opts_path}; "
+                "prepare into a fresh folder"
+            )
+        sidecars[sc.unit_index] = sc
+        total = sc.units_total
+    if total is None:
+        raise CacheError(f"{out}: no completed prep units to merge (no input was found?)")
+    missing = sorted(set(range(total)) - set(sidecars))
+    if missing:
+        shown = ", ".join(str(m) for m in missing[:20])
+        raise CacheError(
+            f"{out}: {len(missing)} of {total} prep units are not complete (units {shown}"
+            f"{' …' if len(missing) > 20 else ''}); run the missing `gneva prep --shard` jobs "
+            "(they resume) before merging"
+        )
+    return sidecars, total
+
+
+def _merged_parts(
+    layout: CacheLayout, sidecars: dict[int, UnitSidecar]
+) -> tuple[list[dict[str, Any]], list[InputEntry], list[SourceEntry], list[ShardEntry]]:
+    """Index rows (sorted by sample id), inputs, sources and shards of all units, in unit order.
+
+    Raises:
+        CacheError: a shard missing or of the wrong size, a sample id present twice.
+    """
+    rows: list[dict[str, Any]] = []
+    inputs: list[InputEntry] = []
+    sources: list[SourceEntry] = []
+    shards: list[ShardEntry] = []
+    for idx in sorted(sidecars):
+        sc = sidecars[idx]
+        rows.extend(sc.index_rows)
+        inputs.extend(sc.inputs)
+        sources.extend(sc.sources)
+        if sc.shard is not None:
+            shard = sc.shard
+            path = layout.shard_path(shard.name)
+            if not path.is_file() or path.stat().st_size != shard.bytes:
+                found = path.stat().st_size if path.is_file() else "missing"
+                raise CacheError(
+                    f"shard {shard.name}: expected {shard.bytes} bytes, found {found}; "
+                    "re-run `gneva prep` (it redoes that unit)"
+                )
+            shards.append(shard)
+    rows.sort(key=lambda r: r["sample_id"])
+    for a, b in itertools.pairwise(rows):
+        if a["sample_id"] == b["sample_id"]:
+            raise CacheError(
+                f"sample id {a['sample_id']} appears twice (shards {a.get('shard')} and "
+                f"{b.get('shard')}); two inputs describe the same scenario"
+            )
+    return rows, inputs, sources, shards

@@ -81,6 +81,165 @@ def _points(value: Any, *, path: Path, what: str) -> np.ndarray:
     return xy
 
 
+def _load_archive(path: Path) -> dict[str, Any]:
+    """The archive's JSON object (it has a ``lane_segments`` object).
+
+    Raises:
+        MapError: unreadable file, malformed JSON, no ``lane_segments`` object.
+    """
+    try:
+        data = json.loads(path.read_bytes())
+    except OSError as exc:
+        raise MapError(path, f"cannot read map file: {exc.strerror or exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapError(path, f"malformed JSON: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("lane_segments"), dict):
+        raise MapError(path, "no 'lane_segments' object", expected="AV2 log map archive JSON")
+    return data
+
+
+def _sorted_by_id(objects: dict[str, Any]) -> list[Any]:
+    """The values of an archive's element dict, sorted by their ``id`` (0 when absent)."""
+    return sorted(objects.values(), key=lambda obj: int(obj.get("id", 0)))
+
+
+#: One polyline before the arrays are built: (xy (n, 2), type, raw id, element index,
+#: is_lane, is_intersection).
+_Polyline = tuple[np.ndarray, MapElementType, int, int, bool, bool]
+
+
+class _MapBuilder:
+    """Collects the polylines, elements and lane topology of one archive, in reading order."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.polylines: list[_Polyline] = []
+        self.elements: list[tuple[int, bool, shapely.Geometry]] = []  # (id, is_lane, geometry)
+        self.skipped: list[str] = []
+        self.successors: dict[int, list[int]] = {}
+        self.predecessors: dict[int, list[int]] = {}
+        self.neighbors: dict[int, tuple[int | None, int | None]] = {}
+        self._seen: set[int] = set()
+
+    def element_id(self, obj: dict[str, Any], what: str) -> int:
+        """The integer ``id`` of an element (unique across the archive)."""
+        try:
+            i = int(obj["id"])
+        except (KeyError, TypeError, ValueError):
+            raise MapError(
+                self.path, f"{what} without an integer id", found=obj.get("id")
+            ) from None
+        if i in self._seen:
+            raise MapError(self.path, f"duplicate map element id {i}", column="id", found=i)
+        self._seen.add(i)
+        return i
+
+    def _points(self, value: Any, what: str) -> np.ndarray:
+        return _points(value, path=self.path, what=what)
+
+    def _element(self, raw_id: int, is_lane: bool, geom: shapely.Geometry) -> int:
+        self.elements.append((raw_id, is_lane, geom))
+        return len(self.elements) - 1
+
+    def add_lane(self, ls: dict[str, Any]) -> None:
+        """A lane segment: its centreline and two boundaries, its polygon, its topology."""
+        lid = self.element_id(ls, "lane segment")
+        what = f"lane segment {lid}"
+        left = self._points(ls.get("left_lane_boundary"), f"{what} left boundary")
+        right = self._points(ls.get("right_lane_boundary"), f"{what} right boundary")
+        if len(left) < 2 or len(right) < 2:
+            raise MapError(self.path, f"{what}: a boundary has fewer than 2 points")
+        lane_type = str(ls.get("lane_type", "")).upper()
+        if lane_type not in LANE_TYPE_CENTERLINE:
+            raise MapError(
+                self.path,
+                f"{what}: bad lane_type",
+                column="lane_type",
+                expected=sorted(LANE_TYPE_CENTERLINE),
+                found=ls.get("lane_type"),
+            )
+        if ls.get("centerline"):
+            center = self._points(ls["centerline"], f"{what} centerline")
+        else:
+            center = midline(left, right)
+        geom = ring_polygon(between(left, right))
+        if geom is None:
+            self.skipped.append(
+                f"{self.path}: {what}: the polygon between its boundaries has no area"
+            )
+            return
+        inter = bool(ls.get("is_intersection", False))
+        e = self._element(lid, True, geom)
+        self.polylines.append((center, LANE_TYPE_CENTERLINE[lane_type], lid, e, True, inter))
+        for side, xy in (("left", left), ("right", right)):
+            kind = boundary_type(str(ls.get(f"{side}_lane_mark_type", "NONE")))
+            self.polylines.append((xy, kind, lid, e, True, inter))
+        self.successors[lid] = [int(v) for v in ls.get("successors") or []]
+        self.predecessors[lid] = [int(v) for v in ls.get("predecessors") or []]
+        ln, rn = ls.get("left_neighbor_id"), ls.get("right_neighbor_id")
+        self.neighbors[lid] = (None if ln is None else int(ln), None if rn is None else int(rn))
+
+    def add_crossing(self, pc: dict[str, Any]) -> None:
+        """A pedestrian crossing: its two edges and the polygon between them."""
+        cid = self.element_id(pc, "pedestrian crossing")
+        what = f"pedestrian crossing {cid}"
+        e1 = self._points(pc.get("edge1"), f"{what} edge1")
+        e2 = self._points(pc.get("edge2"), f"{what} edge2")
+        if len(e1) < 2 or len(e2) < 2:
+            self.skipped.append(f"{self.path}: {what}: an edge has fewer than 2 points")
+            return
+        same = np.hypot(*(e1[0] - e2[0])) + np.hypot(*(e1[-1] - e2[-1]))
+        flipped = np.hypot(*(e1[0] - e2[-1])) + np.hypot(*(e1[-1] - e2[0]))
+        e2o = e2[::-1] if flipped < same else e2
+        geom = ring_polygon(between(e1, e2o))
+        if geom is None:
+            geom = shapely.LineString(e1)
+        e = self._element(cid, False, geom)
+        self.polylines.append((e1, MapElementType.CROSSWALK, cid, e, False, False))
+        self.polylines.append((e2, MapElementType.CROSSWALK, cid, e, False, False))
+
+    def add_area(self, da: dict[str, Any]) -> None:
+        """A drivable area: its boundary ring (closed) and the area polygon."""
+        did = self.element_id(da, "drivable area")
+        ring = self._points(da.get("area_boundary"), f"drivable area {did} boundary")
+        geom = ring_polygon(ring)
+        if geom is None:
+            self.skipped.append(f"{self.path}: drivable area {did}: its boundary has no area")
+            return
+        closed = ring if np.array_equal(ring[0], ring[-1]) else np.concatenate([ring, ring[:1]])
+        e = self._element(did, False, geom)
+        self.polylines.append((closed, MapElementType.DRIVABLE_AREA_BOUNDARY, did, e, False, False))
+
+    def build(self, name: str) -> VectorMap:
+        """The :class:`VectorMap` of what was added (at least one element)."""
+        polylines, elements = self.polylines, self.elements
+        if not elements:
+            raise MapError(self.path, "no usable lane segment in the map", expected=">= 1", found=0)
+        lengths = np.array([len(p[0]) for p in polylines], dtype=np.int64)
+        offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        attrs = np.zeros((len(polylines), len(MAP_ATTR_NAMES)), dtype=np.float32)
+        attrs[:, _A["is_lane"]] = [p[4] for p in polylines]
+        attrs[:, _A["is_intersection"]] = [p[5] for p in polylines]
+        geoms = np.empty(len(elements), dtype=object)
+        geoms[:] = [g for _, _, g in elements]
+        return VectorMap(
+            name=name,
+            points_xy=np.concatenate([p[0] for p in polylines]).astype(np.float64),
+            offsets=offsets,
+            types=np.array([p[1].code for p in polylines], dtype=np.uint8),
+            attrs=attrs,
+            element_of_polyline=np.array([p[3] for p in polylines], dtype=np.int64),
+            polyline_ids=np.array([p[2] for p in polylines], dtype=np.int64),
+            element_ids=np.array([e[0] for e in elements], dtype=np.int64),
+            element_is_lane=np.array([e[1] for e in elements], dtype=bool),
+            element_geoms=geoms,
+            skipped=self.skipped,
+            lane_successors=self.successors,
+            lane_predecessors=self.predecessors,
+            lane_neighbors=self.neighbors,
+        )
+
+
 def read_av2_map_json(path: str | Path, *, name: str | None = None) -> VectorMap:
     """Read one AV2 ``log_map_archive_<id>.json`` into a :class:`VectorMap` (city frame, metres).
 
@@ -93,128 +252,14 @@ def read_av2_map_json(path: str | Path, *, name: str | None = None) -> VectorMap
             boundaries of >= 2 points, a bad lane type, duplicate ids.
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_bytes())
-    except OSError as exc:
-        raise MapError(path, f"cannot read map file: {exc.strerror or exc}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MapError(path, f"malformed JSON: {exc}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("lane_segments"), dict):
-        raise MapError(path, "no 'lane_segments' object", expected="AV2 log map archive JSON")
+    data = _load_archive(path)
     if name is None:
         name = path.stem.removeprefix("log_map_archive_")
-
-    polylines: list[tuple[np.ndarray, MapElementType, int, int, bool, bool]] = []
-    # (xy, type, raw id, element index, is_lane, is_intersection)
-    elements: list[tuple[int, bool, shapely.Geometry]] = []
-    skipped: list[str] = []
-    successors: dict[int, list[int]] = {}
-    predecessors: dict[int, list[int]] = {}
-    neighbors: dict[int, tuple[int | None, int | None]] = {}
-    seen: set[int] = set()
-
-    def _id(obj: dict[str, Any], what: str) -> int:
-        try:
-            i = int(obj["id"])
-        except (KeyError, TypeError, ValueError):
-            raise MapError(path, f"{what} without an integer id", found=obj.get("id")) from None
-        if i in seen:
-            raise MapError(path, f"duplicate map element id {i}", column="id", found=i)
-        seen.add(i)
-        return i
-
-    lanes = sorted(data["lane_segments"].values(), key=lambda ls: int(ls.get("id", 0)))
-    for ls in lanes:
-        lid = _id(ls, "lane segment")
-        what = f"lane segment {lid}"
-        left = _points(ls.get("left_lane_boundary"), path=path, what=f"{what} left boundary")
-        right = _points(ls.get("right_lane_boundary"), path=path, what=f"{what} right boundary")
-        if len(left) < 2 or len(right) < 2:
-            raise MapError(path, f"{what}: a boundary has fewer than 2 points")
-        lane_type = str(ls.get("lane_type", "")).upper()
-        if lane_type not in LANE_TYPE_CENTERLINE:
-            raise MapError(
-                path,
-                f"{what}: bad lane_type",
-                column="lane_type",
-                expected=sorted(LANE_TYPE_CENTERLINE),
-                found=ls.get("lane_type"),
-            )
-        if ls.get("centerline"):
-            center = _points(ls["centerline"], path=path, what=f"{what} centerline")
-        else:
-            center = midline(left, right)
-        geom = ring_polygon(between(left, right))
-        if geom is None:
-            skipped.append(f"{path}: {what}: the polygon between its boundaries has no area")
-            continue
-        inter = bool(ls.get("is_intersection", False))
-        e = len(elements)
-        elements.append((lid, True, geom))
-        polylines.append((center, LANE_TYPE_CENTERLINE[lane_type], lid, e, True, inter))
-        for side, xy in (("left", left), ("right", right)):
-            kind = boundary_type(str(ls.get(f"{side}_lane_mark_type", "NONE")))
-            polylines.append((xy, kind, lid, e, True, inter))
-        successors[lid] = [int(v) for v in ls.get("successors") or []]
-        predecessors[lid] = [int(v) for v in ls.get("predecessors") or []]
-        ln, rn = ls.get("left_neighbor_id"), ls.get("right_neighbor_id")
-        neighbors[lid] = (None if ln is None else int(ln), None if rn is None else int(rn))
-
-    crossings = data.get("pedestrian_crossings") or {}
-    for pc in sorted(crossings.values(), key=lambda c: int(c.get("id", 0))):
-        cid = _id(pc, "pedestrian crossing")
-        what = f"pedestrian crossing {cid}"
-        e1 = _points(pc.get("edge1"), path=path, what=f"{what} edge1")
-        e2 = _points(pc.get("edge2"), path=path, what=f"{what} edge2")
-        if len(e1) < 2 or len(e2) < 2:
-            skipped.append(f"{path}: {what}: an edge has fewer than 2 points")
-            continue
-        same = np.hypot(*(e1[0] - e2[0])) + np.hypot(*(e1[-1] - e2[-1]))
-        flipped = np.hypot(*(e1[0] - e2[-1])) + np.hypot(*(e1[-1] - e2[0]))
-        e2o = e2[::-1] if flipped < same else e2
-        geom = ring_polygon(between(e1, e2o))
-        if geom is None:
-            geom = shapely.LineString(e1)
-        e = len(elements)
-        elements.append((cid, False, geom))
-        polylines.append((e1, MapElementType.CROSSWALK, cid, e, False, False))
-        polylines.append((e2, MapElementType.CROSSWALK, cid, e, False, False))
-
-    areas = data.get("drivable_areas") or {}
-    for da in sorted(areas.values(), key=lambda a: int(a.get("id", 0))):
-        did = _id(da, "drivable area")
-        ring = _points(da.get("area_boundary"), path=path, what=f"drivable area {did} boundary")
-        geom = ring_polygon(ring)
-        if geom is None:
-            skipped.append(f"{path}: drivable area {did}: its boundary has no area")
-            continue
-        closed = ring if np.array_equal(ring[0], ring[-1]) else np.concatenate([ring, ring[:1]])
-        e = len(elements)
-        elements.append((did, False, geom))
-        polylines.append((closed, MapElementType.DRIVABLE_AREA_BOUNDARY, did, e, False, False))
-
-    if not elements:
-        raise MapError(path, "no usable lane segment in the map", expected=">= 1", found=0)
-    lengths = np.array([len(p[0]) for p in polylines], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-    attrs = np.zeros((len(polylines), len(MAP_ATTR_NAMES)), dtype=np.float32)
-    attrs[:, _A["is_lane"]] = [p[4] for p in polylines]
-    attrs[:, _A["is_intersection"]] = [p[5] for p in polylines]
-    geoms = np.empty(len(elements), dtype=object)
-    geoms[:] = [g for _, _, g in elements]
-    return VectorMap(
-        name=name,
-        points_xy=np.concatenate([p[0] for p in polylines]).astype(np.float64),
-        offsets=offsets,
-        types=np.array([p[1].code for p in polylines], dtype=np.uint8),
-        attrs=attrs,
-        element_of_polyline=np.array([p[3] for p in polylines], dtype=np.int64),
-        polyline_ids=np.array([p[2] for p in polylines], dtype=np.int64),
-        element_ids=np.array([e[0] for e in elements], dtype=np.int64),
-        element_is_lane=np.array([e[1] for e in elements], dtype=bool),
-        element_geoms=geoms,
-        skipped=skipped,
-        lane_successors=successors,
-        lane_predecessors=predecessors,
-        lane_neighbors=neighbors,
-    )
+    builder = _MapBuilder(path)
+    for ls in _sorted_by_id(data["lane_segments"]):
+        builder.add_lane(ls)
+    for pc in _sorted_by_id(data.get("pedestrian_crossings") or {}):
+        builder.add_crossing(pc)
+    for da in _sorted_by_id(data.get("drivable_areas") or {}):
+        builder.add_area(da)
+    return builder.build(name)

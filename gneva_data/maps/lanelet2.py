@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -270,10 +270,30 @@ def read_lanelet2_map(
     root = _parse(path)
     fmt = _detect_format(path, root, map_format)
     nodes = _nodes(path, root, fmt, origin_latlon, utm_zone)
-    node_index = {int(i): k for k, i in enumerate(nodes.ids.tolist())}
     skipped: list[str] = []
+    ways = _ways(root, nodes, skipped)
+    out = _Collected()
+    for rel in root.iter("relation"):
+        _add_relation(rel, ways, out, skipped, orient_borders)
+    if not out.used_ways:  # only stand-alone ways: no lane would be a lane, the map is not usable
+        raise _no_lanelet_error(path, root, len(ways), skipped)
+    _add_stand_alone_ways(ways, out, skipped)
+    return _assemble(name or path.stem, out.elements, out.polylines, out.poly_elem, skipped)
 
-    ways: dict[int, tuple[np.ndarray, dict[str, str]]] = {}
+
+#: A way of the map: its points (n, 2) in metres and its tags.
+_Way = tuple[np.ndarray, dict[str, str]]
+
+
+def _tags(element: ET.Element) -> dict[str, str]:
+    """The ``<tag k= v=>`` children of a way or relation."""
+    return {t.get("k", ""): t.get("v", "") for t in element.iter("tag")}
+
+
+def _ways(root: ET.Element, nodes: OsmNodes, skipped: list[str]) -> dict[int, _Way]:
+    """Every way whose nodes all exist, by id (the others are listed in ``skipped``)."""
+    node_index = {int(i): k for k, i in enumerate(nodes.ids.tolist())}
+    ways: dict[int, _Way] = {}
     for way in root.iter("way"):
         wid = int(way.get("id", "0"))
         refs = [int(nd.get("ref", "0")) for nd in way.iter("nd")]
@@ -281,84 +301,126 @@ def read_lanelet2_map(
         if missing:
             skipped.append(f"way {wid}: references missing nodes {missing[:5]}")
             continue
-        tags = {t.get("k", ""): t.get("v", "") for t in way.iter("tag")}
-        ways[wid] = (nodes.xy[[node_index[r] for r in refs]], tags)
+        ways[wid] = (nodes.xy[[node_index[r] for r in refs]], _tags(way))
+    return ways
 
-    elements: list[tuple[int, bool, shapely.Geometry]] = []
-    polylines: list[tuple[np.ndarray, MapElementType, int, bool]] = []  # xy, type, id, is_lane
-    poly_elem: list[int] = []
-    used_ways: set[int] = set()
 
-    def add_polyline(xy: np.ndarray, kind: MapElementType, pid: int, is_lane: bool) -> None:
-        polylines.append((xy, kind, pid, is_lane))
-        poly_elem.append(len(elements) - 1)
+@dataclass
+class _Collected:
+    """The elements and polylines read so far, in map order.
 
-    for rel in root.iter("relation"):
-        rid = int(rel.get("id", "0"))
-        tags = {t.get("k", ""): t.get("v", "") for t in rel.iter("tag")}
-        members = rel.findall("member")
-        if tags.get("type") == "multipolygon":
-            bad = [
-                m.get("ref")
-                for m in members
-                if m.get("type") != "way"
-                or m.get("role") not in ("outer", "inner")
-                or int(m.get("ref", "0")) not in ways
-            ]
-            if bad:
-                skipped.append(
-                    f"multipolygon {rid}: broken members {bad[:5]} (missing way or role)"
-                )
-            continue
-        if tags.get("type") != "lanelet":
-            continue
-        lefts = [int(m.get("ref", "0")) for m in members if m.get("role") == "left"]
-        rights = [int(m.get("ref", "0")) for m in members if m.get("role") == "right"]
-        if len(lefts) != 1 or len(rights) != 1:
-            skipped.append(
-                f"lanelet {rid}: expected exactly one left and one right way, "
-                f"found {len(lefts)} left, {len(rights)} right"
-            )
-            continue
-        lw, rw = lefts[0], rights[0]
-        absent = [w for w in (lw, rw) if w not in ways]
-        if absent:
-            skipped.append(f"lanelet {rid}: border ways {absent} missing or unusable")
-            continue
-        left, right = ways[lw][0], ways[rw][0]
-        if len(left) < 2 or len(right) < 2:
-            skipped.append(f"lanelet {rid}: a border way has fewer than 2 nodes")
-            continue
-        if orient_borders:
-            right = _orient(left, right)
-        geom = ring_polygon(between(left, right))
-        if geom is None:
-            skipped.append(f"lanelet {rid}: the polygon between its borders has no area")
-            continue
-        elements.append((rid, True, geom))
-        add_polyline(midline(left, right), MapElementType.LANE_CENTERLINE, rid, True)
-        add_polyline(left, way_type(ways[lw][1]), lw, True)
-        add_polyline(right, way_type(ways[rw][1]), rw, True)
-        used_ways.update((lw, rw))
+    Attributes:
+        elements: ``(id, is_lane, geometry)`` of every element.
+        polylines: ``(xy, type, id, is_lane)`` of every polyline.
+        poly_elem: The element index of every polyline.
+        used_ways: Ways that are the border of a lanelet.
+    """
 
-    if not used_ways:  # only stand-alone ways: no lane would be a lane, the map is not usable
-        n_lanelets = sum(
-            1
-            for rel in root.iter("relation")
-            for t in rel.iter("tag")
-            if t.get("k") == "type" and t.get("v") == "lanelet"
+    elements: list[tuple[int, bool, shapely.Geometry]] = field(default_factory=list)
+    polylines: list[tuple[np.ndarray, MapElementType, int, bool]] = field(default_factory=list)
+    poly_elem: list[int] = field(default_factory=list)
+    used_ways: set[int] = field(default_factory=set)
+
+    def add_polyline(self, xy: np.ndarray, kind: MapElementType, pid: int, is_lane: bool) -> None:
+        """A polyline of the element added last."""
+        self.polylines.append((xy, kind, pid, is_lane))
+        self.poly_elem.append(len(self.elements) - 1)
+
+
+def _broken_multipolygon(rid: int, members: list[ET.Element], ways: dict[int, _Way]) -> str | None:
+    """Why a multipolygon relation is broken (a member not an outer / inner way), or None."""
+    bad = [
+        m.get("ref")
+        for m in members
+        if m.get("type") != "way"
+        or m.get("role") not in ("outer", "inner")
+        or int(m.get("ref", "0")) not in ways
+    ]
+    if bad:
+        return f"multipolygon {rid}: broken members {bad[:5]} (missing way or role)"
+    return None
+
+
+def _lanelet_borders(
+    rid: int, members: list[ET.Element], ways: dict[int, _Way]
+) -> tuple[int, int] | str:
+    """The (left, right) border way ids of a lanelet relation, or why it is not usable."""
+    lefts = [int(m.get("ref", "0")) for m in members if m.get("role") == "left"]
+    rights = [int(m.get("ref", "0")) for m in members if m.get("role") == "right"]
+    if len(lefts) != 1 or len(rights) != 1:
+        return (
+            f"lanelet {rid}: expected exactly one left and one right way, "
+            f"found {len(lefts)} left, {len(rights)} right"
         )
-        why = next((r for r in skipped if r.startswith("lanelet ")), None)
-        raise MapError(
-            path,
-            "no usable lanelet: a Lanelet2 map needs relations type=lanelet with a left and a "
-            f"right way ({len(ways)} ways, {n_lanelets} lanelet relation(s)"
-            + (f", e.g. {why}" if why else "")
-            + ")",
-        )
+    lw, rw = lefts[0], rights[0]
+    absent = [w for w in (lw, rw) if w not in ways]
+    if absent:
+        return f"lanelet {rid}: border ways {absent} missing or unusable"
+    if len(ways[lw][0]) < 2 or len(ways[rw][0]) < 2:
+        return f"lanelet {rid}: a border way has fewer than 2 nodes"
+    return lw, rw
+
+
+def _add_relation(
+    rel: ET.Element,
+    ways: dict[int, _Way],
+    out: _Collected,
+    skipped: list[str],
+    orient_borders: bool,
+) -> None:
+    """A lanelet relation as a lane (centreline and two borders); others are checked only."""
+    rid = int(rel.get("id", "0"))
+    tags = _tags(rel)
+    members = rel.findall("member")
+    if tags.get("type") == "multipolygon":
+        problem = _broken_multipolygon(rid, members, ways)
+        if problem is not None:
+            skipped.append(problem)
+        return
+    if tags.get("type") != "lanelet":
+        return
+    borders = _lanelet_borders(rid, members, ways)
+    if isinstance(borders, str):
+        skipped.append(borders)
+        return
+    lw, rw = borders
+    left, right = ways[lw][0], ways[rw][0]
+    if orient_borders:
+        right = _orient(left, right)
+    geom = ring_polygon(between(left, right))
+    if geom is None:
+        skipped.append(f"lanelet {rid}: the polygon between its borders has no area")
+        return
+    out.elements.append((rid, True, geom))
+    out.add_polyline(midline(left, right), MapElementType.LANE_CENTERLINE, rid, True)
+    out.add_polyline(left, way_type(ways[lw][1]), lw, True)
+    out.add_polyline(right, way_type(ways[rw][1]), rw, True)
+    out.used_ways.update((lw, rw))
+
+
+def _no_lanelet_error(path: Path, root: ET.Element, n_ways: int, skipped: list[str]) -> MapError:
+    """The error of a map without a usable lanelet (how many ways and lanelets it has, why)."""
+    n_lanelets = sum(
+        1
+        for rel in root.iter("relation")
+        for t in rel.iter("tag")
+        if t.get("k") == "type" and t.get("v") == "lanelet"
+    )
+    why = next((r for r in skipped if r.startswith("lanelet ")), None)
+    return MapError(
+        path,
+        "no usable lanelet: a Lanelet2 map needs relations type=lanelet with a left and a "
+        f"right way ({n_ways} ways, {n_lanelets} lanelet relation(s)"
+        + (f", e.g. {why}" if why else "")
+        + ")",
+    )
+
+
+def _add_stand_alone_ways(ways: dict[int, _Way], out: _Collected, skipped: list[str]) -> None:
+    """The ways that border no lanelet, as elements of their own (signs and lights left out)."""
     n_signs = 0
     for wid, (xy, wtags) in ways.items():
-        if wid in used_ways:
+        if wid in out.used_ways:
             continue
         if wtags.get("type") in _NOT_POLYLINE_TYPES:
             n_signs += 1
@@ -366,12 +428,10 @@ def read_lanelet2_map(
         if len(xy) < 2:
             skipped.append(f"way {wid}: fewer than 2 nodes")
             continue
-        elements.append((wid, False, shapely.LineString(xy)))
-        add_polyline(xy, way_type(wtags), wid, False)
+        out.elements.append((wid, False, shapely.LineString(xy)))
+        out.add_polyline(xy, way_type(wtags), wid, False)
     if n_signs:
         skipped.append(f"{n_signs} traffic_sign/traffic_light ways: not road geometry, not used")
-
-    return _assemble(name or path.stem, elements, polylines, poly_elem, skipped)
 
 
 def _assemble(

@@ -88,7 +88,7 @@ class Argoverse1Adapter:
         # prefetch_inputs: paths still to parse (in order) and parsed frames by path
         self._pending: dict[Path, int] = {}
         self._pending_order: list[Path] = []
-        self._frames: dict[Path, _FastColumns] = {}
+        self._frames: dict[Path, _Columns] = {}
 
     # pickling (prep sends one adapter to each worker): never ship built map indexes
     def __getstate__(self) -> dict[str, Any]:
@@ -111,7 +111,7 @@ class Argoverse1Adapter:
         self._pending = {p: i for i, p in enumerate(self._pending_order)}
         self._frames = {}
 
-    def _prefetched(self, path: Path) -> _FastColumns | None:
+    def _prefetched(self, path: Path) -> _Columns | None:
         cols = self._frames.pop(path, None)
         if cols is not None or path not in self._pending:
             return cols
@@ -372,37 +372,37 @@ def _read_csv_joined(paths: list[Path]) -> tuple[pl.DataFrame, list[tuple[Path, 
 
 
 @dataclass(frozen=True)
-class _FastColumns:
-    """What :func:`_read_fast` hands :func:`_pivot` for one well-formed file."""
+class _Columns:
+    """The parsed rows of one CSV that :func:`_pivot` turns into a scenario (N rows, A tracks).
+
+    Attributes:
+        numeric: ``TIMESTAMP``, ``X``, ``Y`` → (N,) float64 (finite).
+        otype_code: (N,) index into :data:`OBJECT_TYPES`.
+        agent_of_row: (N,) dense track index of each row (any order of the distinct tracks).
+        track_names: (N,) track id of each row.
+        city: The file's ``CITY_NAME`` (the scenario's location).
+        first_row: (A,) first row of each track (computed when None).
+        names_of_track: (A,) str id of each track (taken from ``track_names`` when None).
+    """
 
     numeric: dict[str, np.ndarray]
     otype_code: np.ndarray
     agent_of_row: np.ndarray
     track_names: pl.Series
     city: str
-    first_row: np.ndarray
-    names_of_track: np.ndarray
+    first_row: np.ndarray | None = None
+    names_of_track: np.ndarray | None = None
 
 
-def _pivot_fast(path: Path, split: str, c: _FastColumns) -> Scenario | None:
+def _pivot_fast(path: Path, split: str, c: _Columns) -> Scenario | None:
     """:func:`_pivot` of prepared columns; None where the careful reader must decide."""
     try:
-        return _pivot(
-            path,
-            split,
-            c.numeric,
-            c.otype_code,
-            c.agent_of_row,
-            c.track_names,
-            c.city,
-            c.first_row,
-            c.names_of_track,
-        )
+        return _pivot(path, split, c)
     except (InputError, SchemaError):
         return None
 
 
-def fast_columns_batch(paths: list[Path]) -> dict[Path, _FastColumns]:
+def fast_columns_batch(paths: list[Path]) -> dict[Path, _Columns]:
     """:func:`_read_csv_joined`, then the fast reader's column checks once for the whole batch.
 
     Per file the same checks as :func:`_read_fast` (no empty cell, finite numbers, one city
@@ -437,7 +437,7 @@ def fast_columns_batch(paths: list[Path]) -> dict[Path, _FastColumns]:
     track_names = track_enc.dictionary.to_pylist()
     track_stripped = np.array([t == t.strip() for t in track_names], dtype=bool)
     otype_code = df["OBJECT_TYPE"].to_physical().fill_null(0).to_numpy().astype(np.int64)
-    out: dict[Path, _FastColumns] = {}
+    out: dict[Path, _Columns] = {}
     start = 0
     for path, n in kept:
         end = start + n
@@ -458,7 +458,7 @@ def fast_columns_batch(paths: list[Path]) -> dict[Path, _FastColumns]:
         order = np.argsort(first_idx, kind="stable")  # tracks by first appearance
         rank = np.empty_like(order)
         rank[order] = np.arange(order.size)
-        out[path] = _FastColumns(
+        out[path] = _Columns(
             numeric={c: a[sl] for c, a in numeric.items()},
             otype_code=otype_code[sl],
             agent_of_row=rank[inverse].astype(np.int64),
@@ -521,13 +521,15 @@ def _read_fast(path: Path, split: str, frame: pl.DataFrame | None = None) -> Sce
         sc = _pivot(
             path,
             split,
-            numeric,
-            otype_code,
-            agent_of_row.astype(np.int64),
-            track_col,
-            city,
-            first_row.astype(np.int64),
-            names_of_track,
+            _Columns(
+                numeric,
+                otype_code,
+                agent_of_row.astype(np.int64),
+                track_col,
+                city,
+                first_row.astype(np.int64),
+                names_of_track,
+            ),
         )
     except (InputError, SchemaError):
         return None
@@ -539,8 +541,18 @@ def _as_array(values: Any) -> Any:
     return values.combine_chunks() if hasattr(values, "combine_chunks") else values
 
 
-def _read_careful(path: Path, split: str) -> Scenario:
-    """Reads everything as strings and checks every cell; raises the precise error."""
+def _line_of(row: int) -> int:
+    """The 1-based file line of data row ``row`` (0-based, after the header line)."""
+    return int(row) + 2
+
+
+def _read_text_table(path: Path) -> pl.DataFrame:
+    """The CSV as strings, its header stripped and complete, at least one data row.
+
+    Raises:
+        InputError: the file cannot be read.
+        SchemaError: empty file, not a readable CSV, wrong header, missing columns, no rows.
+    """
     try:
         size = path.stat().st_size
     except OSError as e:
@@ -576,21 +588,14 @@ def _read_careful(path: Path, split: str) -> Scenario:
         )
     if df.height == 0:
         raise SchemaError(path, "header only, no data rows", line=2, expected=">= 1 row", found=0)
+    return df
 
-    def line_of(row: int) -> int:
-        return int(row) + 2  # 1-based, after the header line
 
-    def bad_cell(
-        kind: type[InputError], problem: str, expected: str, row: int, column: str
-    ) -> InputError:
-        """``kind`` naming a cell (line, column) and its stripped text as found."""
-        found = repr(df[column][row].strip())
-        return kind(path, problem, line=line_of(row), column=column, expected=expected, found=found)
-
-    # one polars pass (one collect): stripped strings, numbers, object-type codes, track ranks
+def _parsed_cells(df: pl.DataFrame) -> pl.DataFrame:
+    """One polars pass (one collect): numbers, object-type codes, track ranks, city, nulls."""
     stripped = {c: pl.col(c).str.strip_chars() for c in REQUIRED_COLUMNS}
     otype_codes = {t: i for i, t in enumerate(OBJECT_TYPES)}
-    cols = df.select(
+    return df.select(
         *(stripped[c].cast(pl.Float64, strict=False).alias(c) for c in ("TIMESTAMP", "X", "Y")),
         stripped["OBJECT_TYPE"]
         .replace_strict(otype_codes, default=-1, return_dtype=pl.Int8)
@@ -599,12 +604,31 @@ def _read_careful(path: Path, split: str) -> Scenario:
         stripped["CITY_NAME"].alias("city"),
         pl.any_horizontal(*(pl.col(c).is_null() for c in REQUIRED_COLUMNS)).alias("any_null"),
     )
+
+
+def _bad_cell(
+    path: Path, df: pl.DataFrame, kind: type[InputError], problem: str, where: tuple[int, str]
+) -> InputError:
+    """``kind`` naming a cell ``(row, column)`` (line, column) and its stripped text as found."""
+    row, column = where
+    expected = "a number" if kind is SchemaError else "a finite number"
+    found = repr(df[column][row].strip())
+    return kind(path, problem, line=_line_of(row), column=column, expected=expected, found=found)
+
+
+def _numeric_columns(path: Path, df: pl.DataFrame, cols: pl.DataFrame) -> dict[str, np.ndarray]:
+    """``TIMESTAMP``, ``X``, ``Y`` as (N,) float64, every cell a finite number.
+
+    Raises:
+        SchemaError: an empty cell (any column) or a non-numeric one.
+        InputError: a non-finite number.
+    """
     any_null = cols["any_null"].to_numpy()
     if any_null.any():
         r = int(np.flatnonzero(any_null)[0])
         c = next(c for c in REQUIRED_COLUMNS if df[c][r] is None)
         raise SchemaError(
-            path, "missing value", line=line_of(r), column=c, expected="a value", found="empty"
+            path, "missing value", line=_line_of(r), column=c, expected="a value", found="empty"
         )
     numeric: dict[str, np.ndarray] = {}
     for c in ("TIMESTAMP", "X", "Y"):
@@ -612,13 +636,25 @@ def _read_careful(path: Path, split: str) -> Scenario:
         bad_mask = cols[c].is_null().to_numpy() if cols[c].null_count() else None
         if bad_mask is not None:
             r = int(np.flatnonzero(bad_mask)[0])
-            raise bad_cell(SchemaError, "non-numeric value", "a number", r, c)
+            raise _bad_cell(path, df, SchemaError, "non-numeric value", (r, c))
         arr = arr.astype(np.float64, copy=False)
         nonfinite = np.flatnonzero(~np.isfinite(arr))
         if nonfinite.size:
             problem = "non-finite value (NaN coordinate or timestamp)"
-            raise bad_cell(InputError, problem, "a finite number", int(nonfinite[0]), c)
+            raise _bad_cell(path, df, InputError, problem, (int(nonfinite[0]), c))
         numeric[c] = arr
+    return numeric
+
+
+def _object_types_and_city(
+    path: Path, df: pl.DataFrame, cols: pl.DataFrame
+) -> tuple[np.ndarray, str]:
+    """(N,) object-type codes (all known) and the file's one city.
+
+    Raises:
+        SchemaError: an unknown ``OBJECT_TYPE``.
+        InputError: more than one city.
+    """
     otype_code = cols["otype"].to_numpy()
     bad_type = np.flatnonzero(otype_code < 0)
     if bad_type.size:
@@ -626,7 +662,7 @@ def _read_careful(path: Path, split: str) -> Scenario:
         raise SchemaError(
             path,
             "unknown OBJECT_TYPE",
-            line=line_of(r),
+            line=_line_of(r),
             column="OBJECT_TYPE",
             expected="/".join(OBJECT_TYPES),
             found=df["OBJECT_TYPE"][r].strip(),
@@ -637,46 +673,117 @@ def _read_careful(path: Path, split: str) -> Scenario:
         raise InputError(
             path,
             "more than one city in one scenario",
-            line=line_of(first_other),
+            line=_line_of(first_other),
             column="CITY_NAME",
             expected="one city",
             found=sorted(city_col.unique().to_list()),
         )
-    city = str(city_col[0])
+    return otype_code, str(city_col[0])
+
+
+def _read_careful(path: Path, split: str) -> Scenario:
+    """Reads everything as strings and checks every cell; raises the precise error."""
+    df = _read_text_table(path)
+    cols = _parsed_cells(df)
+    numeric = _numeric_columns(path, df, cols)
+    otype_code, city = _object_types_and_city(path, df, cols)
     agent_of_row = cols["track"].to_numpy()  # (N,) dense rank of the track id (sorted ids)
     track_names = df["TRACK_ID"].str.strip_chars()
-    return _pivot(path, split, numeric, otype_code, agent_of_row, track_names, city)
+    return _pivot(path, split, _Columns(numeric, otype_code, agent_of_row, track_names, city))
 
 
-def _pivot(
-    path: Path,
-    split: str,
-    numeric: dict[str, np.ndarray],
-    otype_code: np.ndarray,
-    agent_of_row: np.ndarray,
-    track_names: pl.Series,
-    city: str,
-    first_row: np.ndarray | None = None,
-    names_of_track: np.ndarray | None = None,
-) -> Scenario:
+def _track_types(path: Path, c: _Columns, first_row: np.ndarray) -> np.ndarray:
+    """(A,) object-type code of each track: one per track, exactly one AGENT track.
+
+    Raises:
+        SchemaError: a track that changes ``OBJECT_TYPE`` (naming its first such line).
+        InputError: not exactly one AGENT track.
+    """
+    otype_code, agent_of_row = c.otype_code, c.agent_of_row
+    types_of_track = otype_code[first_row]
+    inconsistent = np.flatnonzero(otype_code != types_of_track[agent_of_row])
+    if inconsistent.size:
+        r = int(inconsistent[0])
+        raise SchemaError(
+            path,
+            f"track {c.track_names[r]} changes OBJECT_TYPE",
+            line=_line_of(r),
+            column="OBJECT_TYPE",
+            expected=OBJECT_TYPES[types_of_track[agent_of_row[r]]],
+            found=OBJECT_TYPES[otype_code[r]],
+        )
+    agents = np.flatnonzero(types_of_track == OBJECT_TYPES.index("AGENT"))
+    if agents.size != 1:
+        names = c.track_names.gather(first_row[agents]).to_list()
+        raise InputError(
+            path,
+            "expected exactly one AGENT track",
+            column="OBJECT_TYPE",
+            expected=1,
+            found=f"{agents.size} ({names})",
+        )
+    return types_of_track
+
+
+def _agent_order(types_of_track: np.ndarray, first_row: np.ndarray) -> np.ndarray:
+    """(A,) old track index in scenario row order: AGENT, AV, others by first appearance."""
+    agent_code, av_code = OBJECT_TYPES.index("AGENT"), OBJECT_TYPES.index("AV")
+    rank_key = np.where(types_of_track == agent_code, 0, np.where(types_of_track == av_code, 1, 2))
+    return np.lexsort((first_row, rank_key))
+
+
+def _check_one_row_per_cell(path: Path, c: _Columns, flat: np.ndarray, n_cells: int) -> None:
+    """At most one row per (track, timestamp) cell (``flat``: (N,) cell of each row).
+
+    Raises:
+        SchemaError: naming the second row of the first duplicated cell.
+    """
+    counts = np.bincount(flat, minlength=n_cells)
+    if counts.max() > 1:
+        dup_cell = int(np.argmax(counts > 1))
+        r = int(np.flatnonzero(flat == dup_cell)[1])
+        raise SchemaError(
+            path,
+            f"duplicate row for track {c.track_names[r]} at one timestamp",
+            line=_line_of(r),
+            column="TIMESTAMP",
+            expected="one row per track and timestamp",
+            found=f"{int(counts[dup_cell])} rows",
+        )
+
+
+def _check_time_order(path: Path, ts: np.ndarray) -> None:
+    """Timestamps are >= 0 and never decrease from one row to the next.
+
+    Raises:
+        InputError: naming the first negative or decreasing row.
+    """
+    if ts.min() < 0:
+        r = int(np.argmax(ts < 0))
+        raise InputError(
+            path, "negative timestamp", line=_line_of(r), column="TIMESTAMP",
+            expected="a time >= 0 s", found=repr(float(ts[r])),
+        )  # fmt: skip
+    back = np.flatnonzero(np.diff(ts) < 0)
+    if back.size:
+        r = int(back[0]) + 1
+        raise InputError(
+            path, "time runs backwards (rows must be in time order)", line=_line_of(r),
+            column="TIMESTAMP", expected=f">= {float(ts[r - 1])!r} (the row before)",
+            found=repr(float(ts[r])),
+        )  # fmt: skip
+
+
+def _pivot(path: Path, split: str, c: _Columns) -> Scenario:
     """Rows → (A, S) arrays.
 
     Args:
         path: The CSV file (named in errors).
         split: Split name; sets the expected number of timestamps (test: history only).
-        numeric: ``TIMESTAMP``, ``X``, ``Y`` → (N,) float64 (finite).
-        otype_code: (N,) index into :data:`OBJECT_TYPES`.
-        agent_of_row: (N,) dense track index of each row (any order of the distinct tracks).
-        track_names: (N,) track id of each row.
-        first_row: (A,) first row of each track (computed when None).
-        names_of_track: (A,) str id of each track (taken from ``track_names`` when None).
-        city: The file's ``CITY_NAME`` (the scenario's location).
+        c: The parsed rows.
     """
-
-    def line_of(row: int) -> int:
-        return int(row) + 2  # 1-based, after the header line
-
-    uniq_ts, step = _ranks(numeric["TIMESTAMP"])
+    agent_of_row = c.agent_of_row
+    uniq_ts, step = _ranks(c.numeric["TIMESTAMP"])
     want = _expected_steps(split)
     if uniq_ts.size != want:
         raise InputError(
@@ -686,86 +793,34 @@ def _pivot(
             expected=want,
             found=int(uniq_ts.size),
         )
+    first_row = c.first_row
     if first_row is None:
         n_tracks = int(agent_of_row.max()) + 1
         first_row = np.full(n_tracks, agent_of_row.size, dtype=np.int64)
         np.minimum.at(first_row, agent_of_row, np.arange(agent_of_row.size))
-    track = track_names  # for messages only
-
-    # each track has one OBJECT_TYPE (integer codes: index into OBJECT_TYPES)
-    types_of_track = otype_code[first_row]
-    inconsistent = np.flatnonzero(otype_code != types_of_track[agent_of_row])
-    if inconsistent.size:
-        r = int(inconsistent[0])
-        raise SchemaError(
-            path,
-            f"track {track[r]} changes OBJECT_TYPE",
-            line=line_of(r),
-            column="OBJECT_TYPE",
-            expected=OBJECT_TYPES[types_of_track[agent_of_row[r]]],
-            found=OBJECT_TYPES[otype_code[r]],
-        )
-    agent_code, av_code = OBJECT_TYPES.index("AGENT"), OBJECT_TYPES.index("AV")
-    agents = np.flatnonzero(types_of_track == agent_code)
-    if agents.size != 1:
-        names = track_names.gather(first_row[agents]).to_list()
-        raise InputError(
-            path,
-            "expected exactly one AGENT track",
-            column="OBJECT_TYPE",
-            expected=1,
-            found=f"{agents.size} ({names})",
-        )
-
-    # row order: AGENT, AV, others by first appearance
-    rank_key = np.where(types_of_track == agent_code, 0, np.where(types_of_track == av_code, 1, 2))
-    order = np.lexsort((first_row, rank_key))  # (A,) old track index in new order
+    order = _agent_order(_track_types(path, c, first_row), first_row)
     new_of_old = np.empty_like(order)
     new_of_old[order] = np.arange(order.size)
     a_row = new_of_old[agent_of_row]
     n_agents, n_steps = order.size, uniq_ts.size
+    names_of_track = c.names_of_track
     if names_of_track is None:
-        names_of_track = track_names.gather(first_row).to_numpy().astype(str)
+        names_of_track = c.track_names.gather(first_row).to_numpy().astype(str)
     track_ids = names_of_track[order].astype(str)
 
     flat = a_row * n_steps + step
-    counts = np.bincount(flat, minlength=n_agents * n_steps)
-    if counts.max() > 1:
-        dup_cell = int(np.argmax(counts > 1))
-        r = int(np.flatnonzero(flat == dup_cell)[1])
-        raise SchemaError(
-            path,
-            f"duplicate row for track {track[r]} at one timestamp",
-            line=line_of(r),
-            column="TIMESTAMP",
-            expected="one row per track and timestamp",
-            found=f"{int(counts[dup_cell])} rows",
-        )
-    ts = numeric["TIMESTAMP"]  # time never runs backwards
-    if ts.min() < 0:
-        r = int(np.argmax(ts < 0))
-        raise InputError(
-            path, "negative timestamp", line=line_of(r), column="TIMESTAMP",
-            expected="a time >= 0 s", found=repr(float(ts[r])),
-        )  # fmt: skip
-    back = np.flatnonzero(np.diff(ts) < 0)
-    if back.size:
-        r = int(back[0]) + 1
-        raise InputError(
-            path, "time runs backwards (rows must be in time order)", line=line_of(r),
-            column="TIMESTAMP", expected=f">= {float(ts[r - 1])!r} (the row before)",
-            found=repr(float(ts[r])),
-        )  # fmt: skip
+    _check_one_row_per_cell(path, c, flat, n_agents * n_steps)
+    _check_time_order(path, c.numeric["TIMESTAMP"])
     xy = np.zeros((n_agents, n_steps, 2), dtype=np.float64)
-    xy[a_row, step, 0] = numeric["X"]
-    xy[a_row, step, 1] = numeric["Y"]
+    xy[a_row, step, 0] = c.numeric["X"]
+    xy[a_row, step, 1] = c.numeric["Y"]
     valid = np.zeros((n_agents, n_steps), dtype=bool)
     valid[a_row, step] = True
 
     return Scenario(
         dataset=Argoverse1Adapter.name,
         split=split,
-        location=city,
+        location=c.city,
         scenario_id=path.stem,
         scenario_label=ScenarioLabel.URBAN,
         track_ids=track_ids,

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -344,16 +345,13 @@ def _check_finite(path: Path, df: pl.DataFrame) -> None:
             )
 
 
-def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> Scenario:
-    """One AV2 scenario Parquet → :class:`Scenario` (city frame; heading / velocity given).
-
-    Agent order: the focal track, then the other tracks in order of first appearance.
-    Steps: ``num_timestamps`` (110) for train / val, the history (50) for test.
+def _read_table(path: Path) -> pl.DataFrame:
+    """The scenario Parquet's rows, every required column present, non-null and cast.
 
     Raises:
-        SchemaError / InputError: see :meth:`Argoverse2Adapter.read`.
+        InputError: not a readable Parquet file.
+        SchemaError: missing columns, no rows, null values, a column of the wrong type.
     """
-    path = Path(path)
     try:
         df = pl.read_parquet(path)
     except (OSError, pl.exceptions.PolarsError) as e:
@@ -369,7 +367,7 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
     if nulls:
         raise SchemaError(path, "null values", column=nulls[0], found=df[nulls[0]].null_count())
     try:
-        df = df.with_columns(
+        return df.with_columns(
             pl.col("track_id").cast(pl.String),
             pl.col("focal_track_id").cast(pl.String),
             pl.col("object_type").cast(pl.String),
@@ -389,19 +387,59 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
         )
     except pl.exceptions.PolarsError as e:
         raise SchemaError(path, f"column of the wrong type: {e}") from None
-    scenario_id = str(_one_value(df, "scenario_id", path))
-    focal = str(_one_value(df, "focal_track_id", path))
-    city = str(_one_value(df, "city", path))
-    n_ts = int(_one_value(df, "num_timestamps", path))
-    t0 = float(_one_value(df, "start_timestamp", path))
-    t1 = float(_one_value(df, "end_timestamp", path))
-    _check_time(path, t0, t1)
-    if n_ts <= HISTORY_STEPS:
-        raise InputError(
-            path, "too few time steps", column="num_timestamps", expected="> 50", found=n_ts
-        )
-    steps = HISTORY_STEPS if split == "test" else n_ts
-    ts = df["timestep"].to_numpy()
+
+
+@dataclass(frozen=True)
+class _Header:
+    """The per-scenario values of a scenario Parquet (one value in every row).
+
+    Attributes:
+        scenario_id, focal, city: Scenario id, focal track id, city name.
+        n_ts: ``num_timestamps`` of the scenario (110).
+        t0_ns, t1_ns: Start and end timestamps (ns).
+        steps: Steps read: ``n_ts`` for train / val, the history (50) for test.
+    """
+
+    scenario_id: str
+    focal: str
+    city: str
+    n_ts: int
+    t0_ns: float
+    t1_ns: float
+    steps: int
+
+    @classmethod
+    def of(cls, df: pl.DataFrame, path: Path, split: str) -> _Header:
+        """The header of a table from :func:`_read_table`.
+
+        Raises:
+            SchemaError / InputError: a value that differs between rows, bad timestamps, too
+                few time steps.
+        """
+        scenario_id = str(_one_value(df, "scenario_id", path))
+        focal = str(_one_value(df, "focal_track_id", path))
+        city = str(_one_value(df, "city", path))
+        n_ts = int(_one_value(df, "num_timestamps", path))
+        t0 = float(_one_value(df, "start_timestamp", path))
+        t1 = float(_one_value(df, "end_timestamp", path))
+        _check_time(path, t0, t1)
+        if n_ts <= HISTORY_STEPS:
+            raise InputError(
+                path, "too few time steps", column="num_timestamps", expected="> 50", found=n_ts
+            )
+        steps = HISTORY_STEPS if split == "test" else n_ts
+        return cls(scenario_id, focal, city, n_ts, t0, t1, steps)
+
+
+def _check_steps_and_types(
+    path: Path, ts: np.ndarray, types: np.ndarray, steps: int, split: str
+) -> None:
+    """Timesteps within ``0..steps - 1`` and known object types.
+
+    Raises:
+        InputError: a timestep out of range.
+        SchemaError: an unknown ``object_type``.
+    """
     if ts.min() < 0 or ts.max() >= steps:
         raise InputError(
             path,
@@ -410,7 +448,6 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
             expected=f"0..{steps - 1} ({split})",
             found=[int(ts.min()), int(ts.max())],
         )
-    types = df["object_type"].to_numpy().astype(str)
     bad = sorted(set(np.unique(types).tolist()) - set(OBJECT_TYPES))
     if bad:
         raise SchemaError(
@@ -420,20 +457,32 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
             expected=sorted(OBJECT_TYPES),
             found=bad,
         )
-    # tracks in order of first appearance, the focal track first
+
+
+def _agent_rows(path: Path, df: pl.DataFrame, focal: str) -> tuple[np.ndarray, np.ndarray]:
+    """The tracks (focal first, then in order of first appearance) and each row's agent row.
+
+    Returns:
+        ``tracks`` (A,) track ids and ``agent`` (N,) int64 agent row of every file row.
+
+    Raises:
+        InputError: no row of the focal track.
+    """
     tracks = df["track_id"].unique(maintain_order=True).to_numpy().astype(str)
     if focal not in set(tracks.tolist()):
         raise InputError(path, f"no rows of the focal track {focal}", column="focal_track_id")
     tracks = np.concatenate([[focal], tracks[tracks != focal]])
     row_of = {t: i for i, t in enumerate(tracks.tolist())}
-    a = len(tracks)
     agent = np.array([row_of[t] for t in df["track_id"].to_list()], dtype=np.int64)
-    flat = agent * steps + ts
-    if np.unique(flat).size != flat.size:
-        raise SchemaError(path, "duplicate (track_id, timestep) rows", column="timestep")
-    _check_tracks(path, df, agent, ts, tracks)
-    valid = np.zeros(a * steps, dtype=bool)
-    valid[flat] = True
+    return tracks, agent
+
+
+def _check_observed(path: Path, df: pl.DataFrame, ts: np.ndarray) -> None:
+    """``observed`` is True exactly at the history's timesteps (< 50).
+
+    Raises:
+        SchemaError: naming how many rows differ.
+    """
     observed = df["observed"].to_numpy()
     if (observed != (ts < HISTORY_STEPS)).any():
         raise SchemaError(
@@ -442,6 +491,42 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
             column="observed",
             found=int((observed != (ts < HISTORY_STEPS)).sum()),
         )
+
+
+def _target_rows(category: np.ndarray, targets: str) -> np.ndarray:
+    """Agent rows to predict: the focal track (row 0), with ``scored`` also the scored ones."""
+    target_rows = [0]
+    if targets == "scored":
+        scored = np.flatnonzero(category == CATEGORY_SCORED)
+        target_rows += [int(r) for r in scored if r != 0]
+    return np.array(target_rows, dtype=np.int64)
+
+
+def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> Scenario:
+    """One AV2 scenario Parquet → :class:`Scenario` (city frame; heading / velocity given).
+
+    Agent order: the focal track, then the other tracks in order of first appearance.
+    Steps: ``num_timestamps`` (110) for train / val, the history (50) for test.
+
+    Raises:
+        SchemaError / InputError: see :meth:`Argoverse2Adapter.read`.
+    """
+    path = Path(path)
+    df = _read_table(path)
+    head = _Header.of(df, path, split)
+    steps = head.steps
+    ts = df["timestep"].to_numpy()
+    types = df["object_type"].to_numpy().astype(str)
+    _check_steps_and_types(path, ts, types, steps, split)
+    tracks, agent = _agent_rows(path, df, head.focal)
+    a = len(tracks)
+    flat = agent * steps + ts
+    if np.unique(flat).size != flat.size:
+        raise SchemaError(path, "duplicate (track_id, timestep) rows", column="timestep")
+    _check_tracks(path, df, agent, ts, tracks)
+    valid = np.zeros(a * steps, dtype=bool)
+    valid[flat] = True
+    _check_observed(path, df, ts)
 
     def grid(cols: tuple[str, ...]) -> np.ndarray:
         out = np.zeros((a * steps, len(cols)), dtype=np.float64)
@@ -457,16 +542,12 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
     agent_type[agent] = [type_codes[t] for t in types.tolist()]
     category = np.zeros(a, dtype=np.int64)
     category[agent] = df["object_category"].to_numpy()
-    target_rows = [0]
-    if targets == "scored":
-        scored = np.flatnonzero(category == CATEGORY_SCORED)
-        target_rows += [int(r) for r in scored if r != 0]
-    timestamps = np.linspace(t0, t1, num=n_ts)[:steps] / 1e9
+    timestamps = np.linspace(head.t0_ns, head.t1_ns, num=head.n_ts)[:steps] / 1e9
     return Scenario(
         dataset="argoverse2",
         split=split,
-        location=city,
-        scenario_id=scenario_id,
+        location=head.city,
+        scenario_id=head.scenario_id,
         scenario_label=ScenarioLabel.URBAN,
         track_ids=tracks,
         agent_type=agent_type,
@@ -477,6 +558,6 @@ def read_scenario_parquet(path: Path, *, split: str, targets: str = "focal") -> 
         size=np.full((a, 2), np.nan, dtype=np.float32),
         timestamps_s=timestamps,
         history_steps=HISTORY_STEPS,
-        target_rows=np.array(target_rows, dtype=np.int64),
+        target_rows=_target_rows(category, targets),
         source=str(path),
     )

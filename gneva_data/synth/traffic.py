@@ -136,31 +136,15 @@ def _perceived_cap(
     return out
 
 
-def _simulate(
-    packed: _PackedRoutes,
-    route: np.ndarray,
-    v0: np.ndarray,
-    s0: np.ndarray,
-    n_steps: int,
-    cfg: SynthConfig,
-    rng: np.random.Generator,
-    *,
-    spawn_step: np.ndarray | None = None,
-    leader: np.ndarray | None = None,
-    follow_until_s: np.ndarray | None = None,
-    group: np.ndarray | None = None,
-) -> _Tracks:
-    """Integrate arc length at 10 Hz for N vehicles (vectorised over vehicles).
+@dataclass(frozen=True)
+class _Fleet:
+    """The N vehicles :func:`_simulate` integrates (vectorised over vehicles).
 
-    Args:
-        packed: The scene's routes on one flat arc-length grid.
+    Attributes:
         route: (N,) route index of each vehicle.
         v0: (N,) desired speed of each vehicle, m/s (also its start speed, capped by the
             route's curvature speed limit).
         s0: (N,) arc length along the route at step 0, metres (off the road while negative).
-        n_steps: Number of 10 Hz steps to integrate.
-        cfg: Acceleration / deceleration limits and the lateral noise.
-        rng: Source of the AR(1) lateral offsets.
         spawn_step: (N,) first step a vehicle moves and is on the road (default 0).
         leader: (N,) index of the vehicle ahead on the same approach lane, -1 for none. While
             the follower's arc length is below ``follow_until_s`` (the end of the shared
@@ -174,28 +158,94 @@ def _simulate(
             least 1 m/s while the gap is > 3 m (so a queue on the ring cannot lock up), e.g. on
             the ring or after a merge. Crossing traffic is not considered (no yielding).
     """
+
+    route: np.ndarray
+    v0: np.ndarray
+    s0: np.ndarray
+    spawn_step: np.ndarray | None = None
+    leader: np.ndarray | None = None
+    follow_until_s: np.ndarray | None = None
+    group: np.ndarray | None = None
+
+
+class _RouteGrid:
+    """Arc length → index into the packed route grid, per vehicle (clamped to its route)."""
+
+    def __init__(self, packed: _PackedRoutes, route: np.ndarray) -> None:
+        self.packed = packed
+        self.off = packed.offsets[route]
+        self.last = packed.offsets[route + 1] - 1
+
+    def __call__(self, si: np.ndarray) -> np.ndarray:
+        """Grid index of arc lengths ``si`` (N, ...) in metres."""
+        o = self.off.reshape(-1, *([1] * (si.ndim - 1)))
+        e = self.last.reshape(o.shape)
+        return np.clip(o + np.floor(np.maximum(si, 0.0) / ROUTE_STEP_M).astype(np.int64), o, e)
+
+    def pose(self, si: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Grid position (N, ..., 2) and heading (N, ...) at arc lengths ``si``."""
+        gi = self(si)
+        return self.packed.xy[gi], self.packed.heading[gi]
+
+
+def _simulate(
+    packed: _PackedRoutes,
+    fleet: _Fleet,
+    n_steps: int,
+    cfg: SynthConfig,
+    rng: np.random.Generator,
+) -> _Tracks:
+    """Integrate arc length at 10 Hz for N vehicles (vectorised over vehicles).
+
+    Args:
+        packed: The scene's routes on one flat arc-length grid.
+        fleet: The vehicles, their routes, speeds, start positions and leaders.
+        n_steps: Number of 10 Hz steps to integrate.
+        cfg: Acceleration / deceleration limits and the lateral noise.
+        rng: Source of the AR(1) lateral offsets.
+    """
+    grid = _RouteGrid(packed, fleet.route)
+    s, v = _integrate(packed, fleet, grid, n_steps, cfg)
+    n, route = len(fleet.route), fleet.route
+    length = packed.length_m[route]
+    spawn = (
+        np.zeros(n, np.int64)
+        if fleet.spawn_step is None
+        else np.asarray(fleet.spawn_step, np.int64)
+    )
+    # positions: linear interpolation on the route grid, plus AR(1) lateral offset
+    i0 = grid(s)
+    i1 = np.minimum(i0 + 1, grid.last[:, None])
+    frac = np.clip(
+        (np.maximum(s, 0.0) - (i0 - grid.off[:, None]) * ROUTE_STEP_M) / ROUTE_STEP_M, 0, 1
+    )
+    xy = packed.xy[i0] * (1 - frac)[..., None] + packed.xy[i1] * frac[..., None]
+    xy = xy + _lateral_offsets(n, n_steps, cfg, rng)[..., None] * packed.normal[i0]
+    heading = packed.heading[i0]
+    vel = v[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    on_route = (s >= 0.0) & (s <= length[:, None])
+    on_route &= np.arange(n_steps)[None, :] >= spawn[:, None]
+    return _Tracks(xy=xy, vel=vel, heading=heading, on_route=on_route)
+
+
+def _integrate(
+    packed: _PackedRoutes, fleet: _Fleet, grid: _RouteGrid, n_steps: int, cfg: SynthConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length s (N, n_steps), metres, and speed v (N, n_steps), m/s, of every vehicle."""
+    route, v0, spawn_step = fleet.route, fleet.v0, fleet.spawn_step
     n = len(route)
-    off, length = packed.offsets[route], packed.length_m[route]
+    length = packed.length_m[route]
     spawn = np.zeros(n, np.int64) if spawn_step is None else np.asarray(spawn_step, np.int64)
-    lead = np.full(n, -1, np.int64) if leader is None else np.asarray(leader, np.int64)
-    until = np.full(n, -np.inf) if follow_until_s is None else np.asarray(follow_until_s)
+    lead = np.full(n, -1, np.int64) if fleet.leader is None else np.asarray(fleet.leader, np.int64)
+    until = (
+        np.full(n, -np.inf) if fleet.follow_until_s is None else np.asarray(fleet.follow_until_s)
+    )
     has_lead = lead >= 0
     lead_c = np.where(has_lead, lead, 0)
     s = np.empty((n, n_steps))
     v = np.empty((n, n_steps))
-    cur_s, cur_v = s0.astype(np.float64).copy(), v0.astype(np.float64).copy()
-    last = packed.offsets[route + 1] - 1
-
-    def grid(si: np.ndarray) -> np.ndarray:
-        o = off.reshape(-1, *([1] * (si.ndim - 1)))
-        e = last.reshape(o.shape)
-        return np.clip(o + np.floor(np.maximum(si, 0.0) / ROUTE_STEP_M).astype(np.int64), o, e)
-
-    members = None if group is None else _group_members(np.asarray(group))
-
-    def pose(si: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        gi = grid(si)
-        return packed.xy[gi], packed.heading[gi]
+    cur_s, cur_v = fleet.s0.astype(np.float64).copy(), v0.astype(np.float64).copy()
+    members = None if fleet.group is None else _group_members(np.asarray(fleet.group))
 
     cur_v = np.minimum(cur_v, packed.vlim[grid(cur_s)])
     start_follow = has_lead & (cur_s < until) & (spawn[lead_c] <= 0)
@@ -212,7 +262,7 @@ def _simulate(
             on = active & (cur_s >= 0.0) & (cur_s <= length)
             mem = members if spawn_step is None else np.flatnonzero(on)[None, :]
             if mem.size:
-                cap = np.minimum(cap, _perceived_cap(mem, on, *pose(cur_s)))
+                cap = np.minimum(cap, _perceived_cap(mem, on, *grid.pose(cur_s)))
         bound = cap < target
         target = np.where(bound, cap, target)
         decel = np.where(bound, max(cfg.decel_mps2, 6.0), cfg.decel_mps2)
@@ -220,11 +270,13 @@ def _simulate(
         new_v = np.maximum(cur_v + acc * DT_S, 0.0)
         cur_v = np.where(active, new_v, cur_v)
         cur_s = np.where(active, cur_s + cur_v * DT_S, cur_s)
-    # positions: linear interpolation on the route grid, plus AR(1) lateral offset
-    i0 = grid(s)
-    i1 = np.minimum(i0 + 1, last[:, None])
-    frac = np.clip((np.maximum(s, 0.0) - (i0 - off[:, None]) * ROUTE_STEP_M) / ROUTE_STEP_M, 0, 1)
-    xy = packed.xy[i0] * (1 - frac)[..., None] + packed.xy[i1] * frac[..., None]
+    return s, v
+
+
+def _lateral_offsets(
+    n: int, n_steps: int, cfg: SynthConfig, rng: np.random.Generator
+) -> np.ndarray:
+    """(n, n_steps) AR(1) lateral offsets, metres (stationary std ``cfg.lateral_noise_m``)."""
     phi = _LATERAL_AR1_PHI
     sig = cfg.lateral_noise_m * math.sqrt(1 - _LATERAL_AR1_PHI**2)
     eps = rng.normal(0.0, sig, (n, n_steps))
@@ -232,12 +284,7 @@ def _simulate(
     lat[:, 0] = rng.normal(0.0, cfg.lateral_noise_m, n)
     for k in range(1, n_steps):
         lat[:, k] = phi * lat[:, k - 1] + eps[:, k]
-    xy = xy + lat[..., None] * packed.normal[i0]
-    heading = packed.heading[i0]
-    vel = v[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-    on_route = (s >= 0.0) & (s <= length[:, None])
-    on_route &= np.arange(n_steps)[None, :] >= spawn[:, None]
-    return _Tracks(xy=xy, vel=vel, heading=heading, on_route=on_route)
+    return lat
 
 
 def _choose_routes(
@@ -287,11 +334,11 @@ def _interaction_tracks(
         sel = np.flatnonzero(approach == a)
         leader[sel[1:]] = sel[:-1]
     decision = np.array([r.decision_s_m for r in geom.routes])[route]
-    tr = _simulate(
-        packed, route, v0, np.zeros(num_vehicles), n_steps, cfg, rng,
-        spawn_step=spawn_step, leader=leader, follow_until_s=decision,
-        group=np.zeros(num_vehicles, np.int64),
+    fleet = _Fleet(
+        route, v0, np.zeros(num_vehicles), spawn_step=spawn_step, leader=leader,
+        follow_until_s=decision, group=np.zeros(num_vehicles, np.int64),
     )  # fmt: skip
+    tr = _simulate(packed, fleet, n_steps, cfg, rng)
     length = np.round(rng.uniform(*_VEHICLE_LENGTH_M, num_vehicles), 2)
     width = np.round(rng.uniform(*_VEHICLE_WIDTH_M, num_vehicles), 2)
     veh, step = np.nonzero(tr.on_route)
@@ -364,12 +411,27 @@ def _pedestrians(
     )
 
 
+@dataclass(frozen=True)
+class _BatchVehicles:
+    """The N vehicles of a batch of Argoverse scenarios on one scene.
+
+    Attributes:
+        owner: (N,) batch-local scenario of each vehicle.
+        role: (N,) 0 AGENT, 1 AV, 2 OTHERS.
+        j: (N,) position of the vehicle in its scenario (0 the AGENT, 1 the AV).
+        approach: (N,) approach index of each vehicle.
+        route: (N,) route index of each vehicle.
+    """
+
+    owner: np.ndarray
+    role: np.ndarray
+    j: np.ndarray
+    approach: np.ndarray
+    route: np.ndarray
+
+
 def _argoverse_positions(
-    owner: np.ndarray,
-    role: np.ndarray,
-    j: np.ndarray,
-    approach: np.ndarray,
-    route: np.ndarray,
+    vehicles: _BatchVehicles,
     n_app: int,
     pk: _PackedRoutes,
     geom: SceneGeometry,
@@ -383,6 +445,9 @@ def _argoverse_positions(
     sit ahead of (p = 0.4) or behind the anchor with gaps of 15 m + Exp(15 m); behind means
     they may enter during the scenario, ahead that they may leave. Leader = next in the queue.
     """
+    owner, role, j, approach, route = (
+        vehicles.owner, vehicles.role, vehicles.j, vehicles.approach, vehicles.route
+    )  # fmt: skip
     n = len(owner)
     length = pk.length_m[route]
     decision = np.array([r.decision_s_m for r in geom.routes])[route]

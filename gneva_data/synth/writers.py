@@ -22,8 +22,10 @@ from gneva_data.synth.geometry import SceneGeometry, lane_borders, resample
 from gneva_data.synth.scenes import build_scene
 from gneva_data.synth.traffic import (
     _argoverse_positions,
+    _BatchVehicles,
     _choose_routes,
     _desired_speeds,
+    _Fleet,
     _interaction_tracks,
     _pack,
     _PackedRoutes,
@@ -392,12 +394,11 @@ def _argoverse_batch(
         approach = np.where(role == 1, av_app, approach)  # the AV uses another approach
         route = _choose_routes(geom, approach, rng)
         v0 = _desired_speeds(len(owner), cfg, rng)
-        s0, leader = _argoverse_positions(owner, role, j, approach, route, n_app, pk, geom, rng)
+        vehicles = _BatchVehicles(owner, role, j, approach, route)
+        s0, leader = _argoverse_positions(vehicles, n_app, pk, geom, rng)
         decision = np.array([r.decision_s_m for r in geom.routes])[route]
-        tr = _simulate(
-            pk, route, v0, s0, C.ARGOVERSE_STEPS, cfg, rng,
-            leader=leader, follow_until_s=decision, group=owner,
-        )  # fmt: skip
+        fleet = _Fleet(route, v0, s0, leader=leader, follow_until_s=decision, group=owner)
+        tr = _simulate(pk, fleet, C.ARGOVERSE_STEPS, cfg, rng)
         valid = tr.on_route | (role < 2)[:, None]
         test = split_of[first + owner] == 2
         valid[test, C.ARGOVERSE_OBS_STEPS :] = False
