@@ -98,6 +98,12 @@ class OptionUsageError(ConfigError):
     """
 
 
+def some_of(names: list[str], most: int = 5) -> str:
+    """The first ``most`` of ``names`` for a message: ``"a, b, c, d, e and 3 more"``."""
+    more = f" and {len(names) - most} more" if len(names) > most else ""
+    return ", ".join(names[:most]) + more
+
+
 def os_error_naming(exc: BaseException, path: str | Path) -> BaseException:
     """``exc`` as an :class:`OSError` that names ``path`` (for the CLI's one-line message).
 

@@ -24,8 +24,9 @@ import socket
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Protocol
 
-from gneva_data.errors import ConfigError, OptionUsageError
+from gneva_data.errors import ConfigError, OptionUsageError, some_of
 
 #: Split names every adapter knows.
 SPLIT_NAMES = ("train", "val", "test")
@@ -38,21 +39,32 @@ class LockedError(ConfigError):
     """Another gneva prep holds the cache folder's lock."""
 
 
-def validate_prep_options(
-    *,
-    splits: Sequence[str],
-    map_radius_m: float,
-    items_per_unit: int | None = None,
-    workers: int | None = None,
-    limit: int | None = None,
-    shard: tuple[int, int] | None = None,
-) -> None:
+class PrepValues(Protocol):
+    """The option values :func:`validate_prep_options` checks (a ``PrepOptions`` has them)."""
+
+    @property
+    def splits(self) -> Sequence[str]: ...  # noqa: D102
+    @property
+    def map_radius_m(self) -> float: ...  # noqa: D102
+    @property
+    def items_per_unit(self) -> int | None: ...  # noqa: D102
+    @property
+    def workers(self) -> int | None: ...  # noqa: D102
+    @property
+    def limit(self) -> int | None: ...  # noqa: D102
+    @property
+    def shard(self) -> tuple[int, int] | None: ...  # noqa: D102
+
+
+def validate_prep_options(options: PrepValues) -> None:
     """Refuse option values that no dataset accepts (one message naming the option).
 
     Raises:
         ConfigError: the first bad value.
         OptionUsageError: ``shard`` ``(I, N)`` without ``0 <= I < N``.
     """
+    map_radius_m, splits, shard = options.map_radius_m, options.splits, options.shard
+    items_per_unit, workers, limit = options.items_per_unit, options.workers, options.limit
     try:
         radius = float(map_radius_m)
     except (TypeError, ValueError):
@@ -169,12 +181,9 @@ def check_out_folder(out: Path) -> None:
         return
     foreign = _foreign_entries(out)
     if foreign:
-        shown = ", ".join(foreign[:5]) + (
-            f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
-        )
         raise ConfigError(
-            f"--out {out}: folder is not empty and is not a gneva cache ({shown}); prep would "
-            "mix its files with yours: give an empty or new folder"
+            f"--out {out}: folder is not empty and is not a gneva cache ({some_of(foreign)}); "
+            "prep would mix its files with yours: give an empty or new folder"
         )
 
 

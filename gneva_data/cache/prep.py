@@ -221,14 +221,7 @@ class PrepOptions:
             OptionUsageError: options that do not go together (an option of another dataset,
                 two that exclude each other) or ``shard`` out of range.
         """
-        validate_prep_options(
-            splits=self.splits,
-            map_radius_m=self.map_radius_m,
-            items_per_unit=self.items_per_unit,
-            workers=self.workers,
-            limit=self.limit,
-            shard=self.shard,
-        )
+        validate_prep_options(self)
         check_raw_folder(Path(raw))
         if self.adapter_values is None:
             return self

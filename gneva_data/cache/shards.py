@@ -430,16 +430,7 @@ class ShardReader:
             raise IndexError(
                 f"shard {self.path}: position {position} out of range [0, {self._len})"
             )
-        payload = self._payload(position, sample_id)
-        try:
-            s = decode_sample(payload)
-        except SampleDecodeError as e:
-            raise self._decode_error(e, payload, position, sample_id) from e
-        if sample_id is not None and s.sample_id != sample_id:
-            raise CorruptShardError(
-                self._name, f"position {position} holds sample {s.sample_id!r}", str(sample_id)
-            )
-        return s
+        return self._decode(self._payload(position, sample_id), position, sample_id)
 
     def read_payload(self, position: int) -> bytes:
         """The encoded bytes of the sample at ``position``."""

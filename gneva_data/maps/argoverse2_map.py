@@ -137,16 +137,28 @@ class _MapBuilder:
     def _points(self, value: Any, what: str) -> np.ndarray:
         return _points(value, path=self.path, what=what)
 
+    def _two_lines(
+        self, obj: dict[str, Any], kind: str, keys: dict[str, str]
+    ) -> tuple[int, str, tuple[np.ndarray, np.ndarray]]:
+        """The id, the name (``"{kind} {id}"``) and the two point lists ``keys`` of an element.
+
+        ``keys`` maps the two JSON keys to how errors name them (``"left boundary"``).
+        """
+        i = self.element_id(obj, kind)
+        what = f"{kind} {i}"
+        a, b = (self._points(obj.get(key), f"{what} {name}") for key, name in keys.items())
+        return i, what, (a, b)
+
     def _element(self, raw_id: int, is_lane: bool, geom: shapely.Geometry) -> int:
         self.elements.append((raw_id, is_lane, geom))
         return len(self.elements) - 1
 
     def add_lane(self, ls: dict[str, Any]) -> None:
         """A lane segment: its centreline and two boundaries, its polygon, its topology."""
-        lid = self.element_id(ls, "lane segment")
-        what = f"lane segment {lid}"
-        left = self._points(ls.get("left_lane_boundary"), f"{what} left boundary")
-        right = self._points(ls.get("right_lane_boundary"), f"{what} right boundary")
+        lid, what, (left, right) = self._two_lines(
+            ls, "lane segment", {"left_lane_boundary": "left boundary",
+                                 "right_lane_boundary": "right boundary"},
+        )  # fmt: skip
         if len(left) < 2 or len(right) < 2:
             raise MapError(self.path, f"{what}: a boundary has fewer than 2 points")
         lane_type = str(ls.get("lane_type", "")).upper()
@@ -181,10 +193,9 @@ class _MapBuilder:
 
     def add_crossing(self, pc: dict[str, Any]) -> None:
         """A pedestrian crossing: its two edges and the polygon between them."""
-        cid = self.element_id(pc, "pedestrian crossing")
-        what = f"pedestrian crossing {cid}"
-        e1 = self._points(pc.get("edge1"), f"{what} edge1")
-        e2 = self._points(pc.get("edge2"), f"{what} edge2")
+        cid, what, (e1, e2) = self._two_lines(
+            pc, "pedestrian crossing", {"edge1": "edge1", "edge2": "edge2"}
+        )
         if len(e1) < 2 or len(e2) < 2:
             self.skipped.append(f"{self.path}: {what}: an edge has fewer than 2 points")
             return
