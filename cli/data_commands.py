@@ -30,18 +30,16 @@ MAX_REJECTIONS_SHOWN = 20
 
 
 def _parse_shard(value: str | None) -> tuple[int, int] | None:
+    """``--shard I/N`` as ``(I, N)`` (the library checks ``0 <= I < N``)."""
     if value is None:
         return None
     try:
         i_s, n_s = value.split("/")
-        i, n = int(i_s), int(n_s)
+        return int(i_s), int(n_s)
     except ValueError:
         raise click.BadParameter(
             f"expected I/N (e.g. 0/4), found {value!r}", param_hint="--shard"
         ) from None
-    if n < 1 or not 0 <= i < n:
-        raise click.BadParameter(f"expected 0 <= I < N, found {value!r}", param_hint="--shard")
-    return i, n
 
 
 def _csv_list(value: str | None) -> list[str] | None:
