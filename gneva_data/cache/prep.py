@@ -802,7 +802,7 @@ def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepR
 
     do_merge = opts.merge_after and (shard is None or shard[1] == 1)
     if do_merge:
-        merged = merge(out)
+        merged = _merge_locked(out, time.perf_counter())  # prep() holds the lock already
         report.samples_written = merged.samples_written
         report.inputs_written = merged.inputs_written
         report.inputs_rejected = merged.inputs_rejected
@@ -882,6 +882,7 @@ def merge(out: Path) -> PrepReport:
 
 
 def _merge_locked(out: Path, t0: float) -> PrepReport:
+    """:func:`merge` under the cache folder's lock, which the caller holds (``t0``: its start)."""
     layout = CacheLayout(out)
     opts_path = units_dir(out) / "options.json"
     data = _read_json(opts_path)

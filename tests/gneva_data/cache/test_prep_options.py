@@ -14,6 +14,7 @@ from gneva_cli.main import cli
 from gneva_data.cache import guard
 from gneva_data.cache.prep import PrepOptions
 from gneva_data.errors import ConfigError, OptionUsageError
+from tests.helpers import link_argoverse
 
 
 @pytest.mark.parametrize(
@@ -78,7 +79,11 @@ def test_adapter_values_become_adapter_options(tmp_path: Path) -> None:
     assert checked.checked("interaction", tmp_path) == checked  # checking twice changes nothing
 
 
-def test_cli_prep_takes_the_lock_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.realdata
+def test_cli_prep_takes_the_lock_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, argoverse1_root: Path
+) -> None:
+    """One lock for the whole ``gneva prep`` (options checked, units run, merged)."""
     taken: list[Any] = []
     real = guard._lock_file
 
@@ -89,10 +94,9 @@ def test_cli_prep_takes_the_lock_once(tmp_path: Path, monkeypatch: pytest.Monkey
             yield
 
     monkeypatch.setattr(guard, "_lock_file", counting)
-    raw = tmp_path / "raw"
-    raw.mkdir()  # no INTERACTION folders: the adapter refuses it under the lock
-    result = CliRunner().invoke(
-        cli, ["prep", "--dataset", "interaction", "--raw", str(raw), "--out", str(tmp_path / "c")]
-    )
-    assert result.exit_code == 1, result.output
+    raw = link_argoverse(tmp_path / "raw", argoverse1_root)
+    args = ["prep", "--dataset", "argoverse", "--raw", raw, "--out", tmp_path / "c", "--limit",
+            "2", "--map-radius-m", "0", "--workers", "1", "--no-progress"]  # fmt: skip
+    result = CliRunner().invoke(cli, [str(a) for a in args])
+    assert result.exit_code == 0 and "samples: 2 (merged)" in result.output, result.output
     assert taken == [(".lock-all", True)]
