@@ -47,7 +47,12 @@ import numpy as np
 
 from gneva_data._io import commit_tmp, file_digest, write_json_atomic, write_text_atomic
 from gneva_data.cache.coverage import Coverage, merge_coverage, uncovered_reason
-from gneva_data.cache.guard import check_out_folder, prep_lock, validate_prep_options
+from gneva_data.cache.guard import (
+    check_out_folder,
+    check_raw_folder,
+    prep_lock,
+    validate_prep_options,
+)
 from gneva_data.cache.inputs_scan import SKIPPED_FILE, duplicate_inputs, skipped_entries
 from gneva_data.cache.layout import CacheLayout, index_row, is_tmp_path, write_index
 from gneva_data.cache.manifest import build_manifest, write_manifest
@@ -76,9 +81,10 @@ from gneva_data.cache.shards import ShardFormat, open_shard_writer
 from gneva_data.errors import CacheError, ConfigError, InputError, SampleError, os_error_naming
 from gneva_data.progress import Counter, Reporter, as_reporter
 from gneva_data.scenario import build_samples
-from gneva_data.sources import canonical_dataset, get_adapter
+from gneva_data.sources import adapter_keywords, canonical_dataset, get_adapter
 from gneva_data.sources import items_per_unit as default_items_per_unit
 from gneva_data.sources.base import InputItem, Rejected, SourceAdapter
+from gneva_data.sources.options import OptionValue
 
 #: Folder (inside the cache) holding one sidecar JSON per completed unit.
 UNITS_DIRNAME = "prep_units"
@@ -186,6 +192,9 @@ class PrepOptions:
         merge_after: Merge sidecars into index + manifest when done (only when not sharded,
             or ``N == 1``).
         items_per_unit: Override the number of input items per work unit.
+        adapter_values: Adapter-specific option values by option name (the registry's
+            :class:`~gneva_data.sources.options.AdapterOption`, e.g. ``{"val_list": path}``),
+            as the CLI gives them; :meth:`checked` turns them into ``adapter_options``.
     """
 
     splits: Sequence[str] = ("train", "val", "test")
@@ -198,6 +207,27 @@ class PrepOptions:
     adapter_options: Mapping[str, Any] | None = None
     merge_after: bool = True
     items_per_unit: int | None = None
+    adapter_values: Mapping[str, OptionValue] | None = None
+
+    def checked(self, dataset: str, raw: Path) -> PrepOptions:
+        """These options validated for ``dataset`` over the raw root ``raw`` (the one check).
+
+        Returns:
+            The options with ``adapter_values`` turned into ``adapter_options`` (added to
+            those given) and ``adapter_values`` cleared.
+
+        Raises:
+            ConfigError: a bad value (naming the option), ``raw`` not a folder.
+            OptionUsageError: options that do not go together (an option of another dataset,
+                two that exclude each other) or ``shard`` out of range.
+        """
+        validate_prep_options(self)
+        check_raw_folder(Path(raw))
+        if self.adapter_values is None:
+            return self
+        keywords = adapter_keywords(dataset, self.adapter_values)
+        merged = {**(self.adapter_options or {}), **keywords}
+        return replace(self, adapter_options=merged, adapter_values=None)
 
     def recorded(
         self, dataset: str, raw: Path, recording_splits: dict[str, Any] | None = None
@@ -689,18 +719,13 @@ def prep(
         The :class:`PrepReport`; counts cover the whole cache when merged, else this run.
 
     Raises:
-        ConfigError: bad option, or ``out`` holds a cache made with other options.
+        ConfigError: bad option (:meth:`PrepOptions.checked`), ``out`` not a folder for a
+            cache, or ``out`` holds a cache made with other options.
+        OptionUsageError: options that do not go together.
         InputError: the raw root does not have the layout the adapter expects.
     """
-    opts = replace(options or PrepOptions(), **overrides)
-    validate_prep_options(
-        splits=opts.splits,
-        map_radius_m=opts.map_radius_m,
-        items_per_unit=opts.items_per_unit,
-        workers=opts.workers,
-        limit=opts.limit,
-    )
     check_out_folder(Path(out))
+    opts = replace(options or PrepOptions(), **overrides).checked(dataset, Path(raw))
     with prep_lock(Path(out), opts.shard):
         return _prep_locked(dataset, Path(raw), Path(out), opts)
 
@@ -709,18 +734,8 @@ def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepR
     """:func:`prep` under the cache folder's lock."""
     t0 = time.perf_counter()
     fmt = ShardFormat(opts.fmt)
-    splits, limit, shard = opts.splits, opts.limit, opts.shard
-    if opts.map_radius_m < 0:
-        raise ConfigError(f"map radius must be >= 0 m, found {opts.map_radius_m}")
-    if limit is not None and limit < 1:
-        raise ConfigError(f"limit must be >= 1, found {limit}")
-    if shard is not None:
-        i, n = shard
-        if n < 1 or not 0 <= i < n:
-            raise ConfigError(f"--shard I/N needs 0 <= I < N, found {i}/{n}")
+    splits, limit, shard = opts.splits, opts.limit, opts.shard  # checked by prep()
     n_workers = opts.workers if opts.workers is not None else (os.cpu_count() or 1)
-    if n_workers < 1:
-        raise ConfigError(f"workers must be >= 1, found {n_workers}")
     canonical = canonical_dataset(dataset)
     adapter_options = dict(opts.adapter_options or {})
     adapter = get_adapter(canonical, raw, **adapter_options)
@@ -787,7 +802,7 @@ def _prep_locked(dataset: str, raw: Path, out: Path, opts: PrepOptions) -> PrepR
 
     do_merge = opts.merge_after and (shard is None or shard[1] == 1)
     if do_merge:
-        merged = merge(out)
+        merged = _merge_locked(out, time.perf_counter())  # prep() holds the lock already
         report.samples_written = merged.samples_written
         report.inputs_written = merged.inputs_written
         report.inputs_rejected = merged.inputs_rejected
@@ -859,12 +874,15 @@ def merge(out: Path) -> PrepReport:
     out = Path(out)
     check_out_folder(out)
     if not out.is_dir():
-        raise CacheError(f"{out}: no prep state found (folder missing); run `gneva prep` first")
+        raise CacheError(
+            f"--out {out}: no prep state found (folder missing); run `gneva prep` first"
+        )
     with prep_lock(out):
         return _merge_locked(out, t0)
 
 
 def _merge_locked(out: Path, t0: float) -> PrepReport:
+    """:func:`merge` under the cache folder's lock, which the caller holds (``t0``: its start)."""
     layout = CacheLayout(out)
     opts_path = units_dir(out) / "options.json"
     data = _read_json(opts_path)
@@ -873,66 +891,8 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
             f"{out}: no prep state found ({opts_path} missing); run `gneva prep` first"
         )
     options = RecordedOptions.from_json(data, source=opts_path)
-    fp = options_fingerprint(options)
-    sidecars: dict[int, UnitSidecar] = {}
-    total: int | None = None
-    plan = read_plan(out)
-    paths = sorted(units_dir(out).glob("u*.json"))
-    if plan is not None:  # only the current plan's units (stale ones are never merged)
-        wanted = set(plan)
-        paths = [p for p in paths if p.stem in wanted]
-    required = seals_required(out)
-    for path in paths:
-        sc = _read_sidecar(path)
-        problem = sidecar_seal_problem(sc.to_json(), required=required)
-        if problem is not None:  # an edited sidecar never becomes index rows
-            raise CacheError(
-                f"{path}: unit sidecar {problem}; re-run the same `gneva prep` command "
-                "(it redoes that unit), then merge"
-            )
-        if sc.fingerprint != fp:
-            raise CacheError(
-                f"{path}: unit was prepared with other options than {opts_path}; "
-                "prepare into a fresh folder"
-            )
-        sidecars[sc.unit_index] = sc
-        total = sc.units_total
-    if total is None:
-        raise CacheError(f"{out}: no completed prep units to merge (no input was found?)")
-    missing = sorted(set(range(total)) - set(sidecars))
-    if missing:
-        shown = ", ".join(str(m) for m in missing[:20])
-        raise CacheError(
-            f"{out}: {len(missing)} of {total} prep units are not complete (units {shown}"
-            f"{' …' if len(missing) > 20 else ''}); run the missing `gneva prep --shard` jobs "
-            "(they resume) before merging"
-        )
-    rows: list[dict[str, Any]] = []
-    inputs: list[InputEntry] = []
-    sources: list[SourceEntry] = []
-    shards: list[ShardEntry] = []
-    for idx in sorted(sidecars):
-        sc = sidecars[idx]
-        rows.extend(sc.index_rows)
-        inputs.extend(sc.inputs)
-        sources.extend(sc.sources)
-        if sc.shard is not None:
-            shard = sc.shard
-            path = layout.shard_path(shard.name)
-            if not path.is_file() or path.stat().st_size != shard.bytes:
-                found = path.stat().st_size if path.is_file() else "missing"
-                raise CacheError(
-                    f"shard {shard.name}: expected {shard.bytes} bytes, found {found}; "
-                    "re-run `gneva prep` (it redoes that unit)"
-                )
-            shards.append(shard)
-    rows.sort(key=lambda r: r["sample_id"])
-    for a, b in itertools.pairwise(rows):
-        if a["sample_id"] == b["sample_id"]:
-            raise CacheError(
-                f"sample id {a['sample_id']} appears twice (shards {a.get('shard')} and "
-                f"{b.get('shard')}); two inputs describe the same scenario"
-            )
+    sidecars, total = _merge_sidecars(out, opts_path, options_fingerprint(options))
+    rows, inputs, sources, shards = _merged_parts(layout, sidecars)
     skipped_path = units_dir(out) / SKIPPED_FILE
     skipped = _read_json(skipped_path)
     manifest = replace(
@@ -968,3 +928,84 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
     report.rejections = rejections(manifest.inputs)
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _merge_sidecars(
+    out: Path, opts_path: Path, fingerprint: str
+) -> tuple[dict[int, UnitSidecar], int]:
+    """The sidecars of the current plan by unit index, and the number of units planned.
+
+    Raises:
+        CacheError: a sidecar edited or of other options, none at all, or units missing.
+    """
+    sidecars: dict[int, UnitSidecar] = {}
+    total: int | None = None
+    plan = read_plan(out)
+    paths = sorted(units_dir(out).glob("u*.json"))
+    if plan is not None:  # only the current plan's units (stale ones are never merged)
+        wanted = set(plan)
+        paths = [p for p in paths if p.stem in wanted]
+    required = seals_required(out)
+    for path in paths:
+        sc = _read_sidecar(path)
+        problem = sidecar_seal_problem(sc.to_json(), required=required)
+        if problem is not None:  # an edited sidecar never becomes index rows
+            raise CacheError(
+                f"{path}: unit sidecar {problem}; re-run the same `gneva prep` command "
+                "(it redoes that unit), then merge"
+            )
+        if sc.fingerprint != fingerprint:
+            raise CacheError(
+                f"{path}: unit was prepared with other options than {opts_path}; "
+                "prepare into a fresh folder"
+            )
+        sidecars[sc.unit_index] = sc
+        total = sc.units_total
+    if total is None:
+        raise CacheError(f"{out}: no completed prep units to merge (no input was found?)")
+    missing = sorted(set(range(total)) - set(sidecars))
+    if missing:
+        shown = ", ".join(str(m) for m in missing[:20])
+        raise CacheError(
+            f"{out}: {len(missing)} of {total} prep units are not complete (units {shown}"
+            f"{' …' if len(missing) > 20 else ''}); run the missing `gneva prep --shard` jobs "
+            "(they resume) before merging"
+        )
+    return sidecars, total
+
+
+def _merged_parts(
+    layout: CacheLayout, sidecars: dict[int, UnitSidecar]
+) -> tuple[list[dict[str, Any]], list[InputEntry], list[SourceEntry], list[ShardEntry]]:
+    """Index rows (sorted by sample id), inputs, sources and shards of all units, in unit order.
+
+    Raises:
+        CacheError: a shard missing or of the wrong size, a sample id present twice.
+    """
+    rows: list[dict[str, Any]] = []
+    inputs: list[InputEntry] = []
+    sources: list[SourceEntry] = []
+    shards: list[ShardEntry] = []
+    for idx in sorted(sidecars):
+        sc = sidecars[idx]
+        rows.extend(sc.index_rows)
+        inputs.extend(sc.inputs)
+        sources.extend(sc.sources)
+        if sc.shard is not None:
+            shard = sc.shard
+            path = layout.shard_path(shard.name)
+            if not path.is_file() or path.stat().st_size != shard.bytes:
+                found = path.stat().st_size if path.is_file() else "missing"
+                raise CacheError(
+                    f"shard {shard.name}: expected {shard.bytes} bytes, found {found}; "
+                    "re-run `gneva prep` (it redoes that unit)"
+                )
+            shards.append(shard)
+    rows.sort(key=lambda r: r["sample_id"])
+    for a, b in itertools.pairwise(rows):
+        if a["sample_id"] == b["sample_id"]:
+            raise CacheError(
+                f"sample id {a['sample_id']} appears twice (shards {a.get('shard')} and "
+                f"{b.get('shard')}); two inputs describe the same scenario"
+            )
+    return rows, inputs, sources, shards
