@@ -6,9 +6,11 @@ inference (:func:`gneva_model.evaluation.predict.predict`), the table names of `
 columns a protocol scores and the CLI's ``--head`` / ``--heads`` choices. Adding a head is a
 new entry here plus the code it names (docs/extending.md "A new goal head").
 
-The module imports nothing of gneva_model at import time (``config.py`` imports it): the model
-class, loss builder and predict function are ``module:attribute`` targets, imported on first
-use, as the adapter registry ``gneva_data.sources.ADAPTERS`` does.
+The module imports nothing of gneva_model, not even for annotations: it is the lowest layer
+(``config.py`` imports it) and the model class, loss builder and predict function are
+``module:attribute`` targets, imported on first use, as the adapter registry
+``gneva_data.sources.ADAPTERS`` does. The layers that use them give them their types:
+:data:`gneva_model.nn.model.SpatialLossFn` and :data:`gneva_model.evaluation.predict.PredictFn`.
 """
 
 from __future__ import annotations
@@ -16,27 +18,14 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 from gneva_data.errors import ConfigError
 
-if TYPE_CHECKING:
-    from torch import Tensor
 
-    from gneva_model.config import GnevaConfig
-    from gneva_model.evaluation.predict import Prediction, PredictSettings
-    from gneva_model.nn.model import GoalEncoder
-
-#: A stage-1 loss: (goal (B, 2), model output, prior or None, valid (B,)) → (loss, logs).
-SpatialLossFn = Callable[["Tensor", Any, Any, "Tensor"], "tuple[Tensor, dict[str, float]]"]
-#: A head's inference: (model, its output, batch, settings) → K goals and trajectories, one
-#: :class:`~gneva_model.evaluation.predict.Prediction` per entry of ``settings.nms_grid``.
-PredictFn = Callable[[Any, Any, Any, "PredictSettings"], "list[Prediction]"]
-
-
-def _load(target: str) -> Any:
+def _load(target: str) -> object:
     module, _, attr = target.partition(":")
-    return getattr(importlib.import_module(module), attr)
+    loaded: object = getattr(importlib.import_module(module), attr)
+    return loaded
 
 
 @dataclass(frozen=True)
@@ -49,8 +38,10 @@ class HeadSpec:
         summary: Few words for the CLI's ``--head`` help, e.g. ``variational mixture``.
         model: ``module:Class`` of the model (a ``GoalEncoder`` taking a ``GnevaConfig``).
         loss: ``module:function`` mapping a ``GnevaConfig`` to the stage-1 loss
-            (:data:`SpatialLossFn`); the builder reads the config's loss options.
-        predict: ``module:function`` of the head's inference (:data:`PredictFn`).
+            (:data:`gneva_model.nn.model.SpatialLossFn`); the builder reads the config's loss
+            options.
+        predict: ``module:function`` of the head's inference
+            (:data:`gneva_model.evaluation.predict.PredictFn`).
         has_density: The head reports a goal density (``Prediction.mixture``, goalNLL, the
             density metrics, density calibration and tuning); without one only goals,
             confidences and trajectories are reported.
@@ -63,19 +54,31 @@ class HeadSpec:
     predict: str
     has_density: bool
 
-    def model_class(self) -> type[GoalEncoder]:
-        """The model class."""
-        cls: type[GoalEncoder] = _load(self.model)
+    def model_class(self) -> type:
+        """The model class (``gneva_model.nn.model.build_model`` checks what it builds)."""
+        cls = _load(self.model)
+        if not isinstance(cls, type):
+            raise ConfigError(f"head {self.name!r}: model {self.model!r} is not a class")
         return cls
 
-    def loss_for(self, config: GnevaConfig) -> SpatialLossFn:
-        """The stage-1 loss of a model built from ``config``."""
-        build: Callable[[GnevaConfig], SpatialLossFn] = _load(self.loss)
-        return build(config)
+    def loss_for(self, config: object) -> Callable[..., object]:
+        """The stage-1 loss of a model built from ``config`` (a ``GnevaConfig``).
 
-    def predictor(self) -> PredictFn:
-        """The head's inference function."""
-        fn: PredictFn = _load(self.predict)
+        Typed by its user: ``gneva_model.nn.model.head_loss``.
+        """
+        build = _load(self.loss)
+        if not callable(build):
+            raise ConfigError(f"head {self.name!r}: loss {self.loss!r} is not callable")
+        loss = build(config)
+        if not callable(loss):
+            raise ConfigError(f"head {self.name!r}: loss {self.loss!r} built no function")
+        return loss
+
+    def predictor(self) -> Callable[..., object]:
+        """The head's inference function (typed by its user, ``evaluation.predict.predict``)."""
+        fn = _load(self.predict)
+        if not callable(fn):
+            raise ConfigError(f"head {self.name!r}: predict {self.predict!r} is not callable")
         return fn
 
 

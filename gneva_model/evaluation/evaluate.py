@@ -28,13 +28,15 @@ from gneva_data.errors import GnevaError
 from gneva_data.progress import Reporter, as_reporter
 from gneva_data.types import ScenarioLabel
 from gneva_model.config import DEFAULT_SAMPLING, GROUP_BY, GoalSampling
+from gneva_model.evaluation.batches import as_numpy as _np
+from gneva_model.evaluation.batches import default_collate as default_collate  # re-exported
 from gneva_model.evaluation.density_metrics import (
     DEFAULT_DENSITY_DRAWS,
     density_per_sample,
     group_statistic,
-    road_regions,
     wants_density,
 )
+from gneva_model.evaluation.roads import road_regions
 from gneva_model.heads import head_of
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, METRIC_SET_NAMES, metric_names
 
@@ -104,12 +106,6 @@ class SimpleOutput:
     trajectories: np.ndarray
     goal_confidence: np.ndarray
     goal_nll: np.ndarray | None = None
-
-
-def _np(x: Any) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        return x.detach().cpu().numpy()
-    return np.asarray(x)
 
 
 def gneva_predictor(
@@ -298,16 +294,6 @@ def _fmt(v: float) -> str:
     if v is not None and math.isinf(v):
         return "inf"  # a non-finite prediction scored as the worst case (allow_nonfinite)
     return "—" if v is None or not math.isfinite(v) else f"{v:.3f}"
-
-
-def default_collate(dataset: Any) -> Callable[[list[Any]], BatchLike]:
-    """The dataset's own ``collate_fn`` if it has one, else :func:`gneva_data.dataset.collate`."""
-    fn = getattr(dataset, "collate_fn", None)
-    if callable(fn):
-        return fn  # type: ignore[no-any-return]
-    from gneva_data.dataset import collate
-
-    return collate
 
 
 def _group_keys(batch: BatchLike, by: str | None) -> list[str]:

@@ -7,13 +7,16 @@ Frames: everything the model sees and returns is in the target frame (metres);
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import torch
 from torch import Tensor
 
+from gneva_model.evaluation.batches import last_valid_future as last_valid_future  # re-exported
+from gneva_model.evaluation.road_prior import road_weighted
+from gneva_model.evaluation.roads import road_regions
 from gneva_model.evaluation.sampling import (
     DEFAULT_NMS_IOU,
     DEFAULT_NMS_RADIUS_M,
@@ -96,6 +99,11 @@ class PredictSettings:
     candidate_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
 
+#: A head's inference (``HeadSpec.predict``): (model, its output, batch, settings) → K goals and
+#: trajectories, one :class:`Prediction` per entry of ``settings.nms_grid``.
+PredictFn = Callable[[Any, Any, Any, PredictSettings], list[Prediction]]
+
+
 def predict_regression(
     model: GoalModel, out: Any, batch: Mapping[str, Any], settings: PredictSettings
 ) -> list[Prediction]:
@@ -121,27 +129,6 @@ def _regression_goals(model: GoalModel, out: Any, k: int) -> Prediction:
         goal_nll=None,
         mixture=None,
     )
-
-
-def last_valid_future(batch: Mapping[str, Any]) -> tuple[Tensor, Tensor, Tensor]:
-    """Ground-truth goal = the last valid future step.
-
-    Returns:
-        goal_xy (B, 2) target frame (0 where none), step index (B,) int64 (0 where none),
-        has_goal (B,) bool (has_future and at least one valid future step).
-    """
-    valid = batch["target_future_valid"].bool()  # (B, T)
-    xy = batch["target_future_xy"]
-    t = valid.shape[1]
-    steps = torch.arange(t, device=valid.device).expand_as(valid)
-    idx = torch.where(valid, steps, torch.full_like(steps, -1)).amax(1)
-    has = idx >= 0
-    if "has_future" in batch:
-        has = has & batch["has_future"].bool()
-    idx = idx.clamp_min(0)
-    goal = xy[torch.arange(xy.shape[0], device=xy.device), idx]
-    goal = torch.where(has.unsqueeze(-1), goal, torch.zeros_like(goal))
-    return goal, idx, has
 
 
 def goal_nll(mixture: StudentTMixture, goal_xy: Tensor, has_goal: Tensor) -> Tensor:
@@ -243,7 +230,8 @@ def predict_nms_grid(
     model.train(False)
     try:
         out = model(batch)
-        return head_of(model).predictor()(model, out, batch, settings)
+        predict_fn = cast(PredictFn, head_of(model).predictor())
+        return predict_fn(model, out, batch, settings)
     finally:
         model.train(was_training)
 
@@ -264,9 +252,6 @@ def predict_mixture(
     paper = s.density_temperature == 1.0 and s.density_dof is None
     goal_density = mixture if s.calibrated_goals or paper else posterior_predictive(out)
     if s.road_weight != 1.0:
-        from gneva_model.evaluation.density_metrics import road_regions
-        from gneva_model.evaluation.road_prior import road_weighted
-
         roads = road_regions(batch)
         mixture = road_weighted(mixture, roads, s.road_weight)
         goal_density = (

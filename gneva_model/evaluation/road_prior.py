@@ -6,7 +6,7 @@ is: its tails spill over kerbs and buildings. The road prior re-weights it by th
     p_road(g) = p(g) · w(g) / Z,   w(g) = 1 on the road, ε off it,   Z = E_p[w(X)] = m + ε (1 − m),
 
 with m = P_p(road) (the road mass, Monte Carlo) and the road of
-:func:`gneva_model.evaluation.density_metrics.road_regions`. ε = 1 is the model's own density;
+:func:`gneva_model.evaluation.roads.road_regions`. ε = 1 is the model's own density;
 ε → 0 puts every bit of mass on the lanes. ε is an inference setting like the NMS radius: it is chosen on a
 tuning split of *training* recordings by goalNLL (a proper scoring rule, so it cannot buy road
 mass by giving up the truths that lie off the road), never on scored rows.
@@ -22,16 +22,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from gneva_model.nn.distributions import StudentTMixture
-
-if TYPE_CHECKING:
-    from gneva_model.evaluation.density_metrics import RoadRegion
+from gneva_model.evaluation.batches import default_collate, last_valid_future
+from gneva_model.evaluation.roads import RoadRegion, road_regions
+from gneva_model.nn.distributions import StudentTMixture, posterior_predictive
 
 #: Draws per sample that estimate the road mass m (and so Z).
 ROAD_PRIOR_DRAWS = 1000
@@ -199,10 +198,6 @@ def fit_road_weight(
     """
     from gneva_data.batch import batch_to
     from gneva_data.errors import GnevaError
-    from gneva_model.evaluation.density_metrics import road_regions
-    from gneva_model.evaluation.evaluate import default_collate
-    from gneva_model.evaluation.predict import last_valid_future
-    from gneva_model.nn.distributions import posterior_predictive
 
     if not grid or any(not 0.0 < e <= 1.0 for e in grid):
         raise GnevaError(f"fit_road_weight: the grid must hold ε in (0, 1], found {list(grid)}")

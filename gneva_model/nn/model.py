@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Any, cast
 
 import torch
 import torch.nn.functional as F
@@ -19,10 +20,13 @@ from torch import Tensor, nn
 
 from gneva_data.batch import BatchLike
 from gneva_model.config import GnevaConfig
-from gneva_model.heads import SpatialLossFn, get_head
+from gneva_model.heads import HeadSpec, get_head
 from gneva_model.nn.layers import MLP, AttentionStack, PolylineSubgraph
 
 D = 2
+#: A stage-1 loss: (goal (B, 2), model output, prior or None, valid (B,)) → (loss, logs); the
+#: output and prior are the head's own (``HeadSpec.loss`` in gneva_model/heads.py).
+SpatialLossFn = Callable[[Tensor, Any, Any, Tensor], tuple[Tensor, dict[str, float]]]
 
 #: Per-step agent vector features besides the type embedding: start xy (2), end xy (2),
 #: velocity (2), sin / cos heading (2), "previous step observed" flag (1), step time (1).
@@ -515,6 +519,11 @@ def regression_objective(config: GnevaConfig) -> SpatialLossFn:
         return regression_loss(goal, out, valid)
 
     return loss
+
+
+def head_loss(spec: HeadSpec, config: GnevaConfig) -> SpatialLossFn:
+    """The stage-1 loss of head ``spec`` for a model built from ``config`` (``HeadSpec.loss``)."""
+    return cast(SpatialLossFn, spec.loss_for(config))
 
 
 def build_model(config: GnevaConfig | None = None) -> GNeVA | GoalRegressor:

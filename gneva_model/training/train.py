@@ -48,8 +48,8 @@ from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.progress import ProgressMode, Reporter, as_reporter
 from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.heads import SpatialLossFn, head_of
-from gneva_model.nn.model import GNeVA, GoalRegressor, build_model
+from gneva_model.heads import head_of
+from gneva_model.nn.model import GNeVA, GoalRegressor, SpatialLossFn, build_model, head_loss
 from gneva_model.training.checkpoint import (
     CHECKPOINT_DIR,
     CHECKPOINT_FORMAT,
@@ -265,7 +265,7 @@ def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
     point-estimate comparator: :func:`gneva_model.nn.model.regression_loss`.
     """
     cfg = getattr(model, "config", None)
-    return head_of(model).loss_for(cfg if isinstance(cfg, GnevaConfig) else GnevaConfig())
+    return head_loss(head_of(model), cfg if isinstance(cfg, GnevaConfig) else GnevaConfig())
 
 
 def spatial_objective(
