@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 import click
 from gneva_cli.errors import reports_errors
 from gneva_cli.horizons import FUTURE_STEPS_HELP, echo_notices, horizons
-from gneva_cli.options import BATCH_SIZE, CACHE, NO_PROGRESS, K, options, shown
+from gneva_cli.options import BATCH_SIZE, CACHE, NO_PROGRESS, K, as_value, options, shown
 
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
@@ -27,6 +27,7 @@ from gneva_model.config import (
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES
 
 if TYPE_CHECKING:
+    from gneva_data.dataset import GnevaDataset
     from gneva_model.training.run_config import RunConfig
 
 SUBMISSION_FUTURE_STEPS = 30  # INTERACTION / Argoverse 1: 3 s at 10 Hz
@@ -61,8 +62,8 @@ def _write_text(path: Path, text: str) -> None:
     path.write_text(text)
 
 
-@click.command("eval")
-@options(
+#: The options of ``gneva eval``, in ``--help`` order (parsed by :func:`_eval_options`).
+_EVAL_OPTIONS = options(
     click.option(
         "--run", "run", type=click.Path(path_type=Path), help="Run directory (gneva train)."
     ),
@@ -154,43 +155,6 @@ def _write_text(path: Path, text: str) -> None:
     ),
     shown("--metric", default=MATRIX_METRIC, help="Matrix cell metric."),
 )
-@reports_errors
-def eval_cmd(**params: Any) -> None:
-    """Evaluate a run (and the CV baselines) on a cache split; print markdown tables."""
-    opts = _eval_options(params)
-    if opts.is_matrix:
-        _eval_matrix(opts)
-        return
-    from gneva_model.evaluation import evaluate as ev
-
-    model, config, trained_ids = _load_model(opts)
-    whole = ev.open_dataset(opts.cache, opts.split, scenario=opts.scenario)
-    h = horizons(
-        whole.index,
-        config,
-        history_option=opts.history_steps,
-        future_option=opts.future_steps,
-        cache=opts.cache,
-    )
-    echo_notices(h)
-    dataset = ev.open_dataset(
-        opts.cache,
-        opts.split,
-        scenario=opts.scenario,
-        history_steps=h.history_steps,
-        future_steps=h.future_steps,
-    )
-    opts = dataclasses.replace(opts, future_steps=h.future_steps)
-    with_future = int(dataset.index["has_future"].sum())
-    if with_future == 0 and opts.submission is None:
-        raise GnevaError(
-            f"split {opts.split!r} of {opts.cache} has no ground-truth futures (a test split?): "
-            "nothing to evaluate; use --submission DIR to write predictions"
-        )
-    if with_future > 0:
-        _eval_tables(opts, model, dataset, trained_ids)
-    if opts.submission is not None:
-        _eval_submission(opts, model, dataset, opts.submission)
 
 
 def _eval_options(params: dict[str, Any]) -> EvalOptions:
@@ -204,6 +168,66 @@ def _eval_options(params: dict[str, Any]) -> EvalOptions:
     return EvalOptions(**params, runs=runs, matrix_splits=matrix_splits)
 
 
+@click.command("eval")
+@_EVAL_OPTIONS
+@reports_errors
+@as_value(_eval_options)
+def eval_cmd(opts: EvalOptions) -> None:
+    """Evaluate a run (and the CV baselines) on a cache split; print markdown tables."""
+    if opts.is_matrix:
+        _eval_matrix(opts)
+        return
+    model, config, trained_ids = _load_model(opts)
+    dataset, opts = _eval_dataset(opts, config)
+    with_future = int(dataset.index["has_future"].sum())
+    if with_future == 0 and opts.submission is None:
+        raise GnevaError(
+            f"split {opts.split!r} of {opts.cache} has no ground-truth futures (a test split?): "
+            "nothing to evaluate; use --submission DIR to write predictions"
+        )
+    if with_future > 0:
+        _eval_tables(opts, model, dataset, trained_ids)
+    if opts.submission is not None:
+        _eval_submission(opts, model, dataset, opts.submission)
+
+
+def _eval_dataset(opts: EvalOptions, config: RunConfig | None) -> tuple[GnevaDataset, EvalOptions]:
+    """The split (and scenario) cut to the run's horizons, and ``opts`` with the future cut.
+
+    The split is opened once for its index; a second time only when it must be cut or
+    filtered (``--scenario``, a history or future cut).
+    """
+    import polars as pl
+
+    from gneva_model.evaluation import evaluate as ev
+
+    whole = ev.open_dataset(opts.cache, opts.split)
+    ids = None
+    rows = whole.index
+    if opts.scenario is not None:
+        where = f"split {opts.split!r} of {opts.cache}"
+        ids = ev.scenario_ids(whole.index, opts.scenario, where=where)
+        rows = whole.index.filter(pl.col("sample_id").is_in(ids))
+    h = horizons(
+        rows,
+        config,
+        history_option=opts.history_steps,
+        future_option=opts.future_steps,
+        cache=opts.cache,
+    )
+    echo_notices(h)
+    dataset = whole
+    if ids is not None or h.history_steps is not None or h.future_steps is not None:
+        dataset = ev.open_dataset(
+            opts.cache,
+            opts.split,
+            sample_ids=ids,
+            history_steps=h.history_steps,
+            future_steps=h.future_steps,
+        )
+    return dataset, dataclasses.replace(opts, future_steps=h.future_steps)
+
+
 def _eval_matrix(opts: EvalOptions) -> None:
     """``gneva eval --runs ... --matrix-splits ...``: print (and write) the matrix."""
     from gneva_model.evaluation import evaluate as ev
@@ -214,8 +238,7 @@ def _eval_matrix(opts: EvalOptions) -> None:
         opts.cache,
         opts.matrix_splits,
         metric=opts.metric,
-        sampling=opts.sampling,
-        batch_size=opts.batch_size,
+        settings=ev.EvalSettings(batch_size=opts.batch_size, sampling=opts.sampling),
         history_steps=opts.history_steps,
         progress=opts.progress,
     )
@@ -247,17 +270,11 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
     """Evaluate the model and the baselines; print the tables, write --out / --markdown."""
     from gneva_model.evaluation import evaluate as ev
 
-    sampling = opts.sampling
-    result = ev.evaluate(
-        model,
-        dataset,
+    settings = ev.EvalSettings(
         batch_size=opts.batch_size,
         by=opts.by,
         metrics=opts.metrics,
-        k=sampling.k,
-        radius_m=sampling.radius_m,
-        iou_threshold=sampling.iou,
-        progress=opts.progress,
+        sampling=opts.sampling,
         split=opts.split_label,
         trained_ids=trained_ids,
         allow_nonfinite=opts.allow_nonfinite,
@@ -266,6 +283,7 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
         density_dof=opts.density_dof,
         road_weight=opts.road_weight,
     )
+    result = ev.evaluate(model, dataset, settings, progress=opts.progress)
     if opts.plots is not None:
         from gneva_model.export.density_plots import write_density_plots
 

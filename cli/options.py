@@ -17,6 +17,7 @@ import click
 from gneva_data.progress import DEFAULT_INTERVAL_S, ProgressMode, Reporter, auto_mode
 
 F = TypeVar("F", bound=Callable[..., Any])
+T = TypeVar("T")
 #: A click decorator that adds one option (or several) to a command function.
 Decorator = Callable[[F], F]
 
@@ -34,6 +35,30 @@ def options(*decorators: Callable[[Any], Any]) -> Callable[[F], F]:
         return f
 
     return apply
+
+
+def as_value(
+    build: Callable[[dict[str, Any]], T],
+) -> Callable[[Callable[[T], None]], Callable[..., None]]:
+    """Hand a command its click parameters as one typed value, ``build(parameters)``.
+
+    The command function takes that one value (e.g. a frozen options dataclass); click calls
+    the returned callback with the parsed options by name. The command's docstring stays its
+    ``--help`` text.
+
+    Args:
+        build: click parameters by name → the command's options value (it may raise
+            ``click.UsageError`` / ``click.BadParameter``).
+    """
+
+    def decorate(command: Callable[[T], None]) -> Callable[..., None]:
+        @functools.wraps(command)
+        def callback(**params: object) -> None:
+            command(build(dict(params)))
+
+        return callback
+
+    return decorate
 
 
 def shown(

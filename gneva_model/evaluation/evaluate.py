@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence, Sized
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
+import polars as pl
 import torch
 
 from gneva_data.batch import Batch, BatchLike, batch_to
@@ -39,6 +41,12 @@ from gneva_model.evaluation.density_metrics import (
 from gneva_model.evaluation.roads import road_regions
 from gneva_model.heads import head_of
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, METRIC_SET_NAMES, metric_names
+
+if TYPE_CHECKING:
+    from torch.utils.data import Dataset
+
+    from gneva_data.dataset import GnevaDataset
+    from gneva_data.sample import Sample
 
 #: Table names of the metrics (K = 6) in the order of the table columns.
 ALL_METRICS: tuple[str, ...] = metric_names(6)
@@ -369,50 +377,17 @@ def _check_options(by: str | None, metrics: str, k: int = 6) -> tuple[str, ...]:
     return metric_names(k, metrics)
 
 
-def evaluate(
-    model_or_none: torch.nn.Module | None,
-    dataset: Any,
-    *,
-    batch_size: int = 64,
-    by: str | None = None,
-    metrics: str = "all",
-    k: int = DEFAULT_SAMPLING.k,
-    radius_m: float = DEFAULT_SAMPLING.radius_m,
-    iou_threshold: float = DEFAULT_SAMPLING.iou,
-    progress: bool | Reporter = True,
-    split: str | None = None,
-    predictor: Predictor | None = None,
-    baselines: Mapping[str, Predictor] | None = None,
-    collate_fn: Callable[[list[Any]], BatchLike] | None = None,
-    batches: Iterable[BatchLike] | None = None,
-    name: str | None = None,
-    trained_ids: set[str] | None = None,
-    allow_nonfinite: bool = False,
-    future_steps: int | None = None,
-    density_temperature: float = 1.0,
-    density_dof: float | None = None,
-    density_draws: int = DEFAULT_DENSITY_DRAWS,
-    road_weight: float = 1.0,
-) -> EvalResult:
-    """Evaluate GNeVA (if given) and the constant-velocity baselines.
+@dataclass(frozen=True)
+class EvalSettings:
+    """How :func:`evaluate` scores (what ``gneva eval``'s options set; one value, passed whole).
 
-    Args:
-        model_or_none: A GNeVA model, or None for baselines only.
-        dataset: A ``GnevaDataset`` (``__len__``/``__getitem__``); batched with ``collate_fn``.
+    Attributes:
         batch_size: Samples per batch.
         by: ``"label"`` (scenario label), ``"location"`` or None (only the ``all`` group).
-        metrics: ``"interaction"``, ``"argoverse"`` or ``"all"`` (the column set).
-        k: Number of goals (K) for GNeVA and the K-mode baseline.
-        radius_m: NMS circle radius (m).
-        iou_threshold: NMS IoU threshold γ.
-        progress: Progress over batches (:func:`gneva_data.progress.as_reporter`: a bar on a
-            terminal, a plain line every interval otherwise; False: quiet).
+        metrics: ``"interaction"``, ``"argoverse"``, ``"accuracy"`` or ``"all"`` (the column set).
+        sampling: GNeVA's goal sampling (K, NMS radius r, IoU γ); its K is also the K-mode
+            baseline's and the K of the metric names.
         split: Split name recorded in the result.
-        predictor: Overrides the GNeVA predictor (``batch -> output``), e.g. a fake in tests;
-            used even when ``model_or_none`` is None.
-        baselines: name → predictor; default :func:`baseline_predictors`.
-        collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
-        batches: Pre-made batches (then ``dataset`` is only used for its length).
         name: Table name of the model (default: ``gneva`` / ``regression`` from its head).
         trained_ids: Sample ids the model was trained on (``gneva_model.training.train.read_selection``):
             the result counts the scored samples among them (``num_seen_in_training``) and,
@@ -430,6 +405,187 @@ def evaluate(
         density_draws: Monte-Carlo draws per sample of the density columns
             (:mod:`gneva_model.evaluation.density_metrics`).
         road_weight: The road prior's off-road weight ε of the model (1: off).
+    """
+
+    batch_size: int = 64
+    by: str | None = None
+    metrics: str = "all"
+    sampling: GoalSampling = DEFAULT_SAMPLING
+    split: str | None = None
+    name: str | None = None
+    trained_ids: AbstractSet[str] | None = None
+    allow_nonfinite: bool = False
+    future_steps: int | None = None
+    density_temperature: float = 1.0
+    density_dof: float | None = None
+    density_draws: int = DEFAULT_DENSITY_DRAWS
+    road_weight: float = 1.0
+
+    @property
+    def k(self) -> int:
+        """Goals K (of the sampling, the K-mode baseline and the metric names)."""
+        return self.sampling.k
+
+
+def _predictors(
+    model_or_none: torch.nn.Module | None,
+    settings: EvalSettings,
+    predictor: Predictor | None,
+    baselines: Mapping[str, Predictor] | None,
+) -> dict[str, Predictor]:
+    """Table name → predictor: the model (or ``predictor``) first, then the baselines."""
+    s = settings
+    models: dict[str, Predictor] = {}
+    if predictor is not None:
+        models[s.name or GNEVA] = predictor
+    elif model_or_none is not None:
+        model_or_none.eval()
+        models[s.name or model_name(model_or_none)] = gneva_predictor(
+            model_or_none,
+            s.sampling,
+            density_temperature=s.density_temperature,
+            density_dof=s.density_dof,
+            road_weight=s.road_weight,
+        )
+    models.update(baseline_predictors(s.k) if baselines is None else dict(baselines))
+    return models
+
+
+def _model_metrics(
+    name: str, out: ModelOutput, batch: BatchLike, has_future: np.ndarray, s: EvalSettings
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """(metric → (B,) values, (B,) non-finite flags) of one model's output on one batch."""
+    from gneva_model.metrics import compute_metrics, nonfinite_samples
+
+    traj = _np(out.trajectories).astype(np.float64)
+    if s.future_steps is not None and traj.ndim == 4:
+        traj = traj[:, :, : s.future_steps]
+    conf = _np(out.goal_confidence).astype(np.float64)
+    nll = getattr(out, "goal_nll", None)
+    mode_valid = getattr(out, "goal_valid", None)
+    nll_np = None if nll is None else _np(nll).astype(np.float64)
+    mv_np = None if mode_valid is None else _np(mode_valid).astype(bool)
+    _check_shapes(name, traj, batch)
+    bad = nonfinite_samples(
+        traj, conf, mv_np, None if nll_np is None else np.where(has_future, nll_np, 0.0)
+    )
+    per = compute_metrics(traj, conf, batch, goal_nll=nll_np, mode_valid=mv_np, k=s.k)
+    if nll is None:
+        per.pop("goalNLL", None)
+    elif bad.any():  # the worst case, never dropped from the mean by nanmean
+        per["goalNLL"] = np.where(np.isfinite(per["goalNLL"]) | ~has_future, per["goalNLL"], np.inf)
+    return per, bad
+
+
+@dataclass
+class _Scores:
+    """What :func:`evaluate` collects over the batches (per-sample values, ids, groups)."""
+
+    models: Mapping[str, Predictor]
+    names: tuple[str, ...]
+    values: dict[str, dict[str, list[np.ndarray]]] = field(default_factory=dict)
+    nonfinite: dict[str, list[str]] = field(default_factory=dict)
+    keys: list[str] = field(default_factory=list)
+    ids: list[str] = field(default_factory=list)
+    skipped: int = 0
+
+    def __post_init__(self) -> None:
+        self.values = {m: {} for m in self.models}
+        self.nonfinite = {m: [] for m in self.models}
+
+    def add(self, bi: int, batch: BatchLike, s: EvalSettings) -> None:
+        """Score every model on batch number ``bi`` (samples without a future are skipped)."""
+        if s.future_steps is not None:
+            batch = cut_future_batch(batch, s.future_steps)
+        has_future = _np(batch["has_future"]).astype(bool)
+        self.skipped += int((~has_future).sum())
+        if not has_future.any():
+            return
+        roads = road_regions(batch) if wants_density(self.names) else None
+        self.keys.extend(k_ for k_, h in zip(_group_keys(batch, s.by), has_future) if h)
+        self.ids.extend(i for i, h in zip(batch["sample_id"], has_future) if h)
+        for name, pred_fn in self.models.items():
+            out = pred_fn(batch)
+            per, bad = _model_metrics(name, out, batch, has_future, s)
+            self.nonfinite[name].extend(
+                i for i, b in zip(batch["sample_id"], bad & has_future) if b
+            )
+            if roads is not None:
+                per.update(
+                    density_per_sample(
+                        out, batch, roads, k=s.k, num_draws=s.density_draws, seed=2 * bi
+                    )
+                )
+            for metric, arr in per.items():
+                if metric in self.names:
+                    self.values[name].setdefault(metric, []).append(
+                        np.asarray(arr, np.float64)[has_future]
+                    )
+
+    def check_finite(self) -> None:
+        """Raise :class:`NonFinitePredictionError` when a model predicted NaN / inf."""
+        if not any(self.nonfinite.values()):
+            return
+        raise NonFinitePredictionError(
+            "evaluate: non-finite (NaN / inf) predictions for "
+            + ", ".join(
+                f"{m}: {len(ids_)} of {len(self.ids)} scored samples (first {ids_[0]})"
+                for m, ids_ in self.nonfinite.items()
+                if ids_
+            )
+            + "; pass --allow-nonfinite (allow_nonfinite=True) to score them as misses"
+        )
+
+    def result(self, dataset: Sized, s: EvalSettings) -> EvalResult:
+        """The aggregated :class:`EvalResult`."""
+        per_sample = {
+            m: {metric: np.concatenate(chunks) for metric, chunks in d.items()}
+            for m, d in self.values.items()
+        }
+        ids, trained = self.ids, s.trained_ids
+        return EvalResult(
+            models={m: aggregate(per_sample[m], self.keys, self.names) for m in self.models},
+            by=s.by,
+            split=s.split,
+            num_samples=len(dataset),
+            num_without_future=self.skipped,
+            metric_names=self.names,
+            per_sample=per_sample,
+            sample_ids=ids,
+            group_keys=self.keys,
+            num_seen_in_training=None if trained is None else sum(1 for i in ids if i in trained),
+            num_units_in_training=None
+            if trained is None
+            else count_shared_units(dataset, ids, trained),
+            num_nonfinite={m: len(v) for m, v in self.nonfinite.items()},
+        )
+
+
+def evaluate(
+    model_or_none: torch.nn.Module | None,
+    dataset: Sized,
+    settings: EvalSettings = EvalSettings(),
+    *,
+    predictor: Predictor | None = None,
+    baselines: Mapping[str, Predictor] | None = None,
+    collate_fn: Callable[[list[Sample]], BatchLike] | None = None,
+    batches: Iterable[BatchLike] | None = None,
+    progress: bool | Reporter = True,
+) -> EvalResult:
+    """Evaluate GNeVA (if given) and the constant-velocity baselines.
+
+    Args:
+        model_or_none: A GNeVA model, or None for baselines only.
+        dataset: A ``GnevaDataset`` (``__len__``/``__getitem__``); batched with ``collate_fn``.
+        settings: How to score (batch size, grouping, metric set, goal sampling, density
+            options, future cut, training selection: :class:`EvalSettings`).
+        predictor: Overrides the GNeVA predictor (``batch -> output``), e.g. a fake in tests;
+            used even when ``model_or_none`` is None.
+        baselines: name → predictor; default :func:`baseline_predictors`.
+        collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
+        batches: Pre-made batches (then ``dataset`` is only used for its length).
+        progress: Progress over batches (:func:`gneva_data.progress.as_reporter`: a bar on a
+            terminal, a plain line every interval otherwise; False: quiet).
 
     Returns:
         The aggregated :class:`EvalResult`.
@@ -440,119 +596,30 @@ def evaluate(
         FutureStepsMismatchError: A model's T differs from the samples' T (after the cut to
             ``future_steps``), or the samples are shorter than ``future_steps``.
     """
-    from gneva_model.metrics import compute_metrics, nonfinite_samples
-
-    names = _check_options(by, metrics, k)
-    models: dict[str, Predictor] = {}
-    if predictor is not None:
-        models[name or GNEVA] = predictor
-    elif model_or_none is not None:
-        model_or_none.eval()
-        models[name or model_name(model_or_none)] = gneva_predictor(
-            model_or_none,
-            GoalSampling(k=k, radius_m=radius_m, iou=iou_threshold),
-            density_temperature=density_temperature,
-            density_dof=density_dof,
-            road_weight=road_weight,
-        )
-    models.update(baseline_predictors(k) if baselines is None else dict(baselines))
-
+    s = settings
+    names = _check_options(s.by, s.metrics, s.k)
+    scores = _Scores(_predictors(model_or_none, s, predictor, baselines), names)
     num_samples = len(dataset)
     if num_samples == 0:
         raise GnevaError("evaluate: the dataset is empty (check the split / scenario filter)")
     if batches is None:
-        if collate_fn is None:
-            collate_fn = default_collate(dataset)
         loader: Iterable[BatchLike] = torch.utils.data.DataLoader(
-            dataset, batch_size=batch_size, shuffle=False, collate_fn=collate_fn
+            cast("Dataset[Sample]", dataset),
+            batch_size=s.batch_size,
+            shuffle=False,
+            collate_fn=collate_fn or default_collate(dataset),
         )
     else:
         loader = batches
-
-    values: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in models}
-    nonfinite: dict[str, list[str]] = {m: [] for m in models}
-    keys: list[str] = []
-    ids: list[str] = []
-    skipped = 0
-    total = math.ceil(num_samples / batch_size)
-    if future_steps is not None and future_steps < 1:
-        raise GnevaError(f"evaluate: future_steps must be >= 1, found {future_steps}")
-    with_density = wants_density(names)
+    if s.future_steps is not None and s.future_steps < 1:
+        raise GnevaError(f"evaluate: future_steps must be >= 1, found {s.future_steps}")
+    total = math.ceil(num_samples / s.batch_size)
     for bi, batch in enumerate(as_reporter(progress).iterate(loader, total, "eval", "batch")):
-        if future_steps is not None:
-            batch = cut_future_batch(batch, future_steps)
-        has_future = _np(batch["has_future"]).astype(bool)
-        skipped += int((~has_future).sum())
-        if not has_future.any():
-            continue
-        roads = road_regions(batch) if with_density else None
-        keys.extend(k_ for k_, h in zip(_group_keys(batch, by), has_future) if h)
-        ids.extend(s for s, h in zip(batch["sample_id"], has_future) if h)
-        for name, pred_fn in models.items():
-            out = pred_fn(batch)
-            traj = _np(out.trajectories).astype(np.float64)
-            if future_steps is not None and traj.ndim == 4:
-                traj = traj[:, :, :future_steps]
-            conf = _np(out.goal_confidence).astype(np.float64)
-            nll = getattr(out, "goal_nll", None)
-            mode_valid = getattr(out, "goal_valid", None)
-            nll_np = None if nll is None else _np(nll).astype(np.float64)
-            mv_np = None if mode_valid is None else _np(mode_valid).astype(bool)
-            _check_shapes(name, traj, batch)
-            bad = nonfinite_samples(
-                traj, conf, mv_np, None if nll_np is None else np.where(has_future, nll_np, 0.0)
-            )
-            nonfinite[name].extend(s for s, b in zip(batch["sample_id"], bad & has_future) if b)
-            per = compute_metrics(traj, conf, batch, goal_nll=nll_np, mode_valid=mv_np, k=k)
-            if nll is None:
-                per.pop("goalNLL", None)
-            elif bad.any():  # the worst case, never dropped from the mean by nanmean
-                per["goalNLL"] = np.where(
-                    np.isfinite(per["goalNLL"]) | ~has_future, per["goalNLL"], np.inf
-                )
-            if roads is not None:
-                per.update(
-                    density_per_sample(out, batch, roads, k=k, num_draws=density_draws, seed=2 * bi)
-                )
-            for metric, arr in per.items():
-                if metric in names:
-                    values[name].setdefault(metric, []).append(
-                        np.asarray(arr, np.float64)[has_future]
-                    )
-
-    if not allow_nonfinite and any(nonfinite.values()):
-        raise NonFinitePredictionError(
-            "evaluate: non-finite (NaN / inf) predictions for "
-            + ", ".join(
-                f"{m}: {len(ids_)} of {len(ids)} scored samples (first {ids_[0]})"
-                for m, ids_ in nonfinite.items()
-                if ids_
-            )
-            + "; pass --allow-nonfinite (allow_nonfinite=True) to score them as misses"
-        )
-    per_sample = {
-        m: {metric: np.concatenate(chunks) for metric, chunks in d.items()}
-        for m, d in values.items()
-    }
-    result = EvalResult(
-        models={m: aggregate(per_sample[m], keys, names) for m in models},
-        by=by,
-        split=split,
-        num_samples=num_samples,
-        num_without_future=skipped,
-        metric_names=names,
-        per_sample=per_sample,
-        sample_ids=ids,
-        group_keys=keys,
-        num_seen_in_training=None
-        if trained_ids is None
-        else sum(1 for i in ids if i in trained_ids),
-        num_units_in_training=None
-        if trained_ids is None
-        else count_shared_units(dataset, ids, trained_ids),
-        num_nonfinite={m: len(v) for m, v in nonfinite.items()},
-    )
-    if not keys:
+        scores.add(bi, batch, s)
+    if not s.allow_nonfinite:
+        scores.check_finite()
+    result = scores.result(dataset, s)
+    if not scores.keys:
         raise GnevaError(
             f"evaluate: none of the {num_samples} samples has a ground-truth future "
             "(test split?); use --submission to write predictions instead"
@@ -560,7 +627,9 @@ def evaluate(
     return result
 
 
-def count_shared_units(dataset: Any, ids: Iterable[str], trained_ids: set[str]) -> int | None:
+def count_shared_units(
+    dataset: object, ids: Iterable[str], trained_ids: AbstractSet[str]
+) -> int | None:
     """How many of ``ids`` (samples of ``dataset``) share a unit with a trained sample.
 
     The units (:func:`gneva_data.splits.unit_key`: a recording, case or sequence without its
@@ -616,20 +685,63 @@ def aggregate(
     return out
 
 
+@dataclass(frozen=True)
+class MatrixHooks:
+    """What :func:`cross_scenario_matrix` does by default, replaceable (tests give fakes).
+
+    Attributes:
+        load: run dir → model; default :func:`gneva_model.training.checkpoint.load_run`.
+        open_split: (cache, split) → dataset; default :func:`open_dataset` (histories cut to
+            the matrix's ``history_steps``).
+        make_predictor: model → predictor; default :func:`gneva_predictor` with the
+            settings' goal sampling.
+        collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
+    """
+
+    load: Callable[[Path], object] | None = None
+    open_split: Callable[[Path, str], Sized] | None = None
+    make_predictor: Callable[[object], Predictor] | None = None
+    collate_fn: Callable[[list[Sample]], BatchLike] | None = None
+
+
+def _load_model(run_dir: Path) -> object:
+    from gneva_model.training.checkpoint import load_run
+
+    return load_run(run_dir)[0]
+
+
+def _matrix_predictor(model: object, hooks: MatrixHooks, sampling: GoalSampling) -> Predictor:
+    if hooks.make_predictor is not None:
+        return hooks.make_predictor(model)
+    if not isinstance(model, torch.nn.Module):
+        raise GnevaError(f"cross_scenario_matrix: a run loaded as {type(model).__name__}")
+    model.eval()
+    return gneva_predictor(model, sampling)
+
+
+def _matrix_markdown(
+    metric: str, cols: list[str], table: dict[str, dict[str, float]], warnings: list[str]
+) -> str:
+    lines = [
+        f"| train \\ val ({metric}) | " + " | ".join(cols) + " |",
+        "|---|" + "---:|" * len(cols),
+    ]
+    for run_name, row in table.items():
+        lines.append(f"| {run_name} | " + " | ".join(_fmt(row[c]) for c in cols) + " |")
+    lines.extend(f"\n**Warning:** {w}" for w in warnings)
+    return "\n".join(lines) + "\n"
+
+
 def cross_scenario_matrix(
     runs: Mapping[str, Path],
     cache: Path,
     val_splits: Mapping[str, str],
     metric: str = MATRIX_METRIC,
     *,
-    sampling: GoalSampling = DEFAULT_SAMPLING,
-    batch_size: int = 64,
+    settings: EvalSettings = EvalSettings(),
     history_steps: int | None = None,
     progress: bool | Reporter = False,
-    load: Callable[[Path], Any] | None = None,
-    open_split: Callable[[Path, str], Any] | None = None,
-    make_predictor: Callable[[Any], Predictor] | None = None,
-    collate_fn: Callable[[list[Any]], BatchLike] | None = None,
+    hooks: MatrixHooks = MatrixHooks(),
 ) -> tuple[str, dict[str, dict[str, float]], list[str]]:
     """Paper Table 3: each trained run (rows) evaluated on each validation split (columns).
 
@@ -642,76 +754,65 @@ def cross_scenario_matrix(
         runs: training-set name → run dir.
         cache: Cache dir.
         val_splits: column name (e.g. scenario label) → split name or split file in the cache.
-        metric: Metric shown in the cells (a name of ``metric_names(sampling.k)``).
-        sampling: GNeVA's goal sampling (K, NMS radius and IoU); the K-metric columns use its K.
-        batch_size: Samples per batch.
+        metric: Metric shown in the cells (a name of ``metric_names(settings.sampling.k)``).
+        settings: The batch size and GNeVA's goal sampling (K, NMS radius and IoU; the K-metric
+            columns use its K); the split, name and training selection are each cell's own.
         history_steps: Cut histories (cross-dataset).
         progress: Progress bars.
-        load: run dir → model; default :func:`gneva_model.training.checkpoint.load_run`.
-        open_split: (cache, split) → dataset; default :func:`open_dataset`.
-        make_predictor: model → predictor; default :func:`gneva_predictor` with ``sampling``.
-        collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
+        hooks: Replacements of loading, opening, predicting and collating (:class:`MatrixHooks`).
 
     Returns:
         (markdown table, {run name: {column: value}}, warnings as ``run, column: text``).
     """
     from gneva_model.training.train import read_selection
 
-    allowed = metric_names(sampling.k)
+    allowed = metric_names(settings.k)
     if metric not in allowed:
         raise GnevaError(
-            f"unknown metric {metric!r} for K = {sampling.k} (expected one of {allowed})"
+            f"unknown metric {metric!r} for K = {settings.k} (expected one of {allowed})"
         )
-    names: dict[str, str] = {}
-    if load is None:
-        from gneva_model.training.checkpoint import load_run
+    load = hooks.load or _load_model
 
-        def load(p: Path) -> Any:
-            return load_run(p)[0]
+    def open_default(c: Path, s: str) -> Sized:
+        return open_dataset(c, s, history_steps=history_steps)
 
-    if open_split is None:
-
-        def open_split(c: Path, s: str) -> Any:
-            return open_dataset(c, s, history_steps=history_steps)
-
+    open_split = hooks.open_split or open_default
     datasets = {col: open_split(Path(cache), s) for col, s in val_splits.items()}
     table: dict[str, dict[str, float]] = {}
     warnings: list[str] = []
     for run_name, run_dir in runs.items():
         model = load(Path(run_dir))
-        if make_predictor is None:
-            model.eval()
-            pred_fn = gneva_predictor(model, sampling)
-        else:
-            pred_fn = make_predictor(model)
-        names[run_name] = model_name(model)
-        trained_ids = read_selection(Path(run_dir))
+        pred_fn = _matrix_predictor(model, hooks, settings.sampling)
+        name = model_name(model)
+        cell = dataclasses.replace(
+            settings, by=None, metrics="all", name=name, trained_ids=read_selection(Path(run_dir))
+        )
         table[run_name] = {}
         for col, ds in datasets.items():
             res = evaluate(
                 None,
                 ds,
-                batch_size=batch_size,
-                k=sampling.k,
+                dataclasses.replace(cell, split=col),
                 predictor=pred_fn,
                 baselines={},
+                collate_fn=hooks.collate_fn,
                 progress=progress,
-                split=col,
-                collate_fn=collate_fn,
-                name=names[run_name],
-                trained_ids=trained_ids,
             )
-            table[run_name][col] = res.models[names[run_name]]["all"][metric]
+            table[run_name][col] = res.models[name]["all"][metric]
             warnings.extend(f"{run_name}, {col}: {w}" for w in res.warnings)
-    cols = list(val_splits)
-    lines = [
-        f"| train \\ val ({metric}) | " + " | ".join(cols) + " |",
-        "|---|" + "---:|" * len(cols),
-    ]
-    for run_name, row in table.items():
-        lines.append(f"| {run_name} | " + " | ".join(_fmt(row[c]) for c in cols) + " |")
-    lines.extend(f"\n**Warning:** {w}" for w in warnings)
-    return "\n".join(lines) + "\n", table, warnings
+    return _matrix_markdown(metric, list(val_splits), table, warnings), table, warnings
+
+
+def scenario_ids(index: pl.DataFrame, scenario: str, *, where: str) -> list[str]:
+    """The ids of ``index``'s samples with scenario label ``scenario``, in the index's order.
+
+    The selection (and its errors: an unknown label, none in the split) is
+    :func:`gneva_data.splits.select_samples`'s; ``where`` names the split in them.
+    """
+    from gneva_data.splits import select_samples
+
+    chosen = select_samples(index, scenario=scenario, where=where)["sample_id"].to_list()
+    return index.filter(pl.col("sample_id").is_in(chosen))["sample_id"].to_list()
 
 
 def open_dataset(
@@ -719,35 +820,31 @@ def open_dataset(
     split: str | None = None,
     *,
     scenario: str | None = None,
+    sample_ids: Sequence[str] | None = None,
     history_steps: int | None = None,
     future_steps: int | None = None,
-) -> Any:
+) -> GnevaDataset:
     """Open a ``GnevaDataset`` on a split, optionally keeping one scenario label.
 
     Args:
         cache: Cache folder.
         split: A named split (``CACHE/splits/<split>.parquet``) or train / val / test.
-        scenario: Keep only samples with this :class:`ScenarioLabel` value.
+        scenario: Keep only samples with this :class:`ScenarioLabel` value
+            (:func:`scenario_ids`); the split is then read once more, uncut, for its index.
+        sample_ids: Keep only these samples of the split (in this order), e.g. the
+            :func:`scenario_ids` a caller already took from the split's index.
         history_steps: Cut histories to the last N steps.
         future_steps: Cut ground-truth futures to the first N steps.
 
     Raises:
-        GnevaError: Unknown scenario label, or nothing left after the filter.
+        ConfigError: Unknown scenario label, nothing left after the filter, or cuts the
+            selection cannot take.
     """
     from gneva_data.dataset import GnevaDataset
 
-    ds = GnevaDataset(cache, split, history_steps=history_steps, future_steps=future_steps)
-    if scenario is None:
-        return ds
-    labels = [m.value for m in ScenarioLabel]
-    if scenario not in labels:
-        raise GnevaError(f"unknown scenario label {scenario!r} (expected one of {labels})")
-    ids = ds.index.filter(ds.index["scenario_label"] == scenario)["sample_id"].to_list()
-    if not ids:
-        found = sorted(set(ds.index["scenario_label"].to_list()))
-        raise GnevaError(
-            f"split {split!r} of {cache} has no {scenario!r} samples (labels present: {found})"
-        )
+    if scenario is not None and sample_ids is None:
+        where = f"split {split!r} of {cache}"
+        sample_ids = scenario_ids(GnevaDataset(cache, split).index, scenario, where=where)
     return GnevaDataset(
-        cache, split, sample_ids=ids, history_steps=history_steps, future_steps=future_steps
+        cache, split, sample_ids=sample_ids, history_steps=history_steps, future_steps=future_steps
     )

@@ -241,7 +241,12 @@ def tune(
         The chosen settings and every try.
     """
     from gneva_data.batch import batch_to
-    from gneva_model.evaluation.evaluate import default_collate, evaluate, gneva_predictor
+    from gneva_model.evaluation.evaluate import (
+        EvalSettings,
+        default_collate,
+        evaluate,
+        gneva_predictor,
+    )
     from gneva_model.evaluation.predict import predict_nms_grid
 
     model.eval()
@@ -259,17 +264,11 @@ def tune(
     sized = _Sized()
 
     def score(pred: Callable[[Any], Any], metric: str) -> float:
+        settings = EvalSettings(
+            batch_size=batch_size, metrics=ACCURACY_SET, sampling=GoalSampling(k=k), name="tuned"
+        )
         res = evaluate(
-            None,
-            sized,
-            batch_size=batch_size,
-            metrics=ACCURACY_SET,
-            k=k,
-            predictor=pred,
-            baselines={},
-            batches=batches,
-            progress=False,
-            name="tuned",
+            None, sized, settings, predictor=pred, baselines={}, batches=batches, progress=False
         )
         return float(res.models["tuned"]["all"][metric])
 

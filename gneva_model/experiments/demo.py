@@ -409,11 +409,10 @@ def _evaluate_run(
 
     The markdown also goes to out/eval.md.
     """
-    from gneva_model.evaluation.evaluate import evaluate
+    from gneva_model.evaluation.evaluate import EvalSettings, evaluate
 
-    result = evaluate(
-        model, val_ds, by="label", metrics="interaction", progress=progress, split="val"
-    )
+    settings = EvalSettings(by="label", metrics="interaction", split="val")
+    result = evaluate(model, val_ds, settings, progress=progress)
     metrics_json = out / "eval.json"
     metrics_json.write_text(json.dumps(result.to_json(), indent=2))
     markdown = result.to_markdown()

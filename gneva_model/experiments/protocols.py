@@ -730,7 +730,7 @@ def _evaluate_protocol(
     import torch
 
     from gneva_data.splits import unit_key
-    from gneva_model.evaluation.evaluate import CV, cv_k_name, evaluate, open_dataset
+    from gneva_model.evaluation.evaluate import CV, EvalSettings, cv_k_name, evaluate, open_dataset
     from gneva_model.training.checkpoint import load_run
     from gneva_model.training.train import read_selection
 
@@ -755,9 +755,8 @@ def _evaluate_protocol(
             res = evaluate(
                 None,
                 datasets[name],
-                batch_size=batch_size,
+                EvalSettings(batch_size=batch_size, metrics="all" if density else ACCURACY_SET),
                 progress=False,
-                metrics="all" if density else ACCURACY_SET,
             )
             return res.sample_ids, {
                 f"{m}|{k}": v for m in (CV, cv_k_name(6)) for k, v in res.per_sample[m].items()
@@ -813,7 +812,7 @@ def _score_run(
     density: bool = True,
 ) -> tuple[list[str], dict[str, np.ndarray]]:
     """Per-scene scores of one run on one eval set with its inference settings."""
-    from gneva_model.evaluation.evaluate import evaluate, gneva_predictor
+    from gneva_model.evaluation.evaluate import EvalSettings, evaluate, gneva_predictor
     from gneva_model.evaluation.tuning import tempered
 
     log(f"eval {rec.name} on {name} ({settings.to_json()})")
@@ -826,13 +825,15 @@ def _score_run(
     res = evaluate(
         None,
         dataset,
-        batch_size=batch_size,
-        metrics="all" if density else ACCURACY_SET,
+        EvalSettings(
+            batch_size=batch_size,
+            metrics="all" if density else ACCURACY_SET,
+            name=rec.name,
+            trained_ids=trained,
+        ),
         predictor=tempered(pred, settings.confidence_temperature),
         progress=False,
         baselines={},
-        name=rec.name,
-        trained_ids=trained,
     )
     if res.num_seen_in_training:
         raise GnevaError(f"{rec.name}: {res.warnings[0]} ({name})")

@@ -20,6 +20,8 @@ from gneva_model.evaluation.evaluate import (
     GNEVA,
     METRIC_SETS,
     EvalResult,
+    EvalSettings,
+    MatrixHooks,
     aggregate,
     cross_scenario_matrix,
     evaluate,
@@ -119,9 +121,15 @@ def offset_predictor(offset_xy: tuple[float, float], k: int = 6):
     return run
 
 
+#: The keyword arguments of :func:`evaluate` itself; the others are :class:`EvalSettings` fields.
+_CALL_ARGS = {"predictor", "baselines", "collate_fn", "batches", "progress"}
+
+
 def evaluate_fake(data: Any, **kwargs: Any) -> EvalResult:
     """:func:`evaluate` without a model (the predictor or baselines only) on plain dict samples."""
-    return evaluate(None, data, collate_fn=stack_collate, progress=False, **kwargs)
+    settings = EvalSettings(**{k: v for k, v in kwargs.items() if k not in _CALL_ARGS})
+    call = {k: v for k, v in kwargs.items() if k in _CALL_ARGS}
+    return evaluate(None, data, settings, collate_fn=stack_collate, progress=False, **call)
 
 
 def test_perfect_predictor_has_zero_error_and_baselines_are_reported() -> None:
@@ -238,8 +246,9 @@ def test_real_untrained_gneva_runs_through_evaluate() -> None:
     cfg = GnevaConfig(hidden_size=32, history_steps=H, future_steps=T)
     model = GNeVA(cfg)
     res = evaluate(
-        model, make_dataset(6, 5), collate_fn=stack_collate, batch_size=5, progress=False
-    )
+        model, make_dataset(6, 5), EvalSettings(batch_size=5), collate_fn=stack_collate,
+        progress=False,
+    )  # fmt: skip
     row = res.models[GNEVA]["all"]
     assert row["count"] == 5
     assert all(math.isfinite(row[m]) for m in METRIC_SETS["all"])
@@ -253,10 +262,12 @@ def test_cross_scenario_matrix_rows_and_columns(tmp_path: Path) -> None:
         {"A": tmp_path / "1", "B": tmp_path / "2"},
         tmp_path,
         {"roundabout": "r", "merging": "m"},
-        load=lambda p: float(p.name),
-        open_split=lambda cache, split: splits[split],
-        make_predictor=lambda offset: offset_predictor((offset, 0.0)),
-        collate_fn=stack_collate,
+        hooks=MatrixHooks(
+            load=lambda p: float(p.name),
+            open_split=lambda cache, split: splits[split],
+            make_predictor=lambda offset: offset_predictor((offset, 0.0)),
+            collate_fn=stack_collate,
+        ),
     )
     assert table == {
         "A": {"roundabout": pytest.approx(1.0), "merging": pytest.approx(1.0)},
@@ -321,7 +332,7 @@ def test_future_steps_cut_longer_samples_and_refuse_a_mismatch() -> None:
 def test_evaluate_passes_the_nms_settings_to_the_model() -> None:
     """A real (untrained) GNeVA: evaluate's numbers are those of predict() with the same NMS
     radius / IoU, and the settings change them."""
-    from gneva_model.config import GnevaConfig
+    from gneva_model.config import GnevaConfig, GoalSampling
     from gneva_model.evaluation.predict import predict
     from gneva_model.metrics import compute_metrics
     from gneva_model.nn.model import GNeVA
@@ -332,10 +343,10 @@ def test_evaluate_passes_the_nms_settings_to_the_model() -> None:
     batch = stack_collate(data)
     results = {}
     for radius, iou in ((0.2, 0.0), (8.0, 0.0), (8.0, 0.6)):
+        settings = EvalSettings(batch_size=4, sampling=GoalSampling(radius_m=radius, iou=iou))
         res = evaluate(
-            model, data, collate_fn=stack_collate, batch_size=4, progress=False,
-            radius_m=radius, iou_threshold=iou, baselines={},
-        )  # fmt: skip
+            model, data, settings, collate_fn=stack_collate, progress=False, baselines={}
+        )
         pred = predict(model, batch, radius_m=radius, iou_threshold=iou)
         direct = compute_metrics(pred.trajectories, pred.goal_confidence, batch,
                                  mode_valid=pred.goal_valid)  # fmt: skip

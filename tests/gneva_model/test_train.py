@@ -369,7 +369,8 @@ def test_max_minutes_is_validated() -> None:
 
 # ------------------------------------------------------------------ regression comparator
 def test_regression_run_trains_loads_and_is_named_in_eval(tmp_path: Path) -> None:
-    from gneva_model.evaluation.evaluate import evaluate
+    from gneva_model.config import GoalSampling
+    from gneva_model.evaluation.evaluate import EvalSettings, evaluate
     from gneva_model.nn.model import GoalRegressor
 
     samples = _samples(16)
@@ -384,7 +385,9 @@ def test_regression_run_trains_loads_and_is_named_in_eval(tmp_path: Path) -> Non
     )  # type: ignore[arg-type]
     model, config = load_run(run)
     assert isinstance(model, GoalRegressor) and config.model.head == "regression"
-    res = evaluate(model, samples, batch_size=8, progress=False, k=3)
+    res = evaluate(
+        model, samples, EvalSettings(batch_size=8, sampling=GoalSampling(k=3)), progress=False
+    )
     assert "regression" in res.models and "constant_velocity_k3" in res.models
     assert "minFDE3" in res.models["regression"]["all"]
     assert "goalNLL" not in res.models["regression"]["all"] or not np.isfinite(
@@ -394,7 +397,7 @@ def test_regression_run_trains_loads_and_is_named_in_eval(tmp_path: Path) -> Non
 
 # ------------------------------------------------------------------ eval rows, selection
 def test_train_refuses_eval_rows_and_records_the_selection(tmp_path: Path) -> None:
-    from gneva_model.evaluation.evaluate import evaluate
+    from gneva_model.evaluation.evaluate import EvalSettings, evaluate
     from gneva_model.training.train import read_selection
 
     rng = np.random.default_rng(3)
@@ -419,9 +422,11 @@ def test_train_refuses_eval_rows_and_records_the_selection(tmp_path: Path) -> No
     config = json.loads((run / "config.json").read_text())
     assert config["data"]["selection"]["num_samples"] == 6
     model, _ = load_run(run)
-    res = evaluate(model, samples, batch_size=4, progress=False, trained_ids=ids)
+    res = evaluate(model, samples, EvalSettings(batch_size=4, trained_ids=ids), progress=False)
     assert res.num_seen_in_training == 6 and "training selection" in res.warnings[0]
-    held_out = evaluate(model, samples[6:], batch_size=4, progress=False, trained_ids=ids)
+    held_out = evaluate(
+        model, samples[6:], EvalSettings(batch_size=4, trained_ids=ids), progress=False
+    )
     assert held_out.num_seen_in_training == 0 and not held_out.warnings
     forced = train(cache, tmp_path / "forced", split="val", allow_eval_rows=True, **kw)  # type: ignore[arg-type]
     assert (
