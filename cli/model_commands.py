@@ -6,15 +6,18 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 from gneva_cli.errors import reports_errors
-from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, options, shown, unset
+from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, as_value, options, shown, unset
 
 from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
 from gneva_model.heads import DEFAULT_HEAD, HEAD_NAMES, heads_help
+
+if TYPE_CHECKING:
+    from gneva_model.experiments.protocols import ProtocolOptions
 
 CONFIG_SECTIONS = ("model", "train")
 #: A config file section that is read and ignored: the meanings ``--print-config`` writes.
@@ -310,8 +313,8 @@ def train_cmd(
         click.echo(f"run: {run}")
 
 
-@click.command("protocol")
-@options(
+#: The options of ``gneva protocol``, in ``--help`` order (parsed by :func:`_protocol_options`).
+_PROTOCOL_OPTIONS = options(
     click.argument("name", type=click.Choice(["in-distribution", "cross-scenario", "lolo"])),
     click.option(
         "--cache",
@@ -403,83 +406,87 @@ def train_cmd(
     click.option("--only", default=None, help="Comma-separated training-set names to run."),
     NO_PROGRESS_BARS,
 )
+
+
+def _int_list(value: str) -> list[int]:
+    try:
+        return [int(x) for x in value.split(",") if x.strip()]
+    except ValueError as exc:
+        raise click.BadParameter(f"expected integers: {exc}") from None
+
+
+@dataclass(frozen=True)
+class ProtocolCall:
+    """One ``gneva protocol`` call, parsed: which protocol, on what, how, and its progress."""
+
+    name: str
+    cache: Path
+    out: Path
+    options: ProtocolOptions
+    progress: Reporter
+
+
+def _protocol_options(params: dict[str, Any]) -> ProtocolCall:
+    """The :class:`ProtocolCall` of ``gneva protocol``'s click parameters."""
+    from gneva_model.config import GnevaConfig, fixed_sampling
+    from gneva_model.experiments.protocols import ProtocolOptions, TrainingSettings
+
+    p = params
+    heads = [h.strip() for h in p["heads"].split(",") if h.strip()]
+    bad = sorted(set(heads) - set(HEAD_NAMES))
+    if bad or not heads:
+        raise click.BadParameter(f"unknown head(s) {bad or p['heads']!r}", param_hint="--heads")
+    seeds = _int_list(p["seeds"])
+    steps = None if p["steps"] is None else _int_list(p["steps"])
+    if not seeds:
+        raise click.BadParameter("no seed given", param_hint="--seeds")
+    if steps is not None and (len(steps) != 2 or min(steps) < 1):
+        raise click.BadParameter(
+            f"expected S1,S2 (two positive integers), found {p['steps']!r}", param_hint="--steps"
+        )
+    training = TrainingSettings(
+        hidden_size=p["hidden_size"],
+        batch_size=p["batch_size"],
+        max_minutes=p["max_minutes"] if steps is None else None,
+        spatial_steps=None if steps is None else steps[0],
+        trajectory_steps=None if steps is None else steps[1],
+        kl_weight=GnevaConfig.kl_weight if p["kl_weight"] is None else p["kl_weight"],
+        assignment=GnevaConfig.assignment if p["assignment"] is None else p["assignment"],
+    )
+    progress: Reporter = p["progress"]
+    options = ProtocolOptions(
+        heads=heads,
+        seeds=seeds,
+        training=training,
+        parallel=p["parallel"],
+        sampling=fixed_sampling(p["nms_radius_m"], p["nms_iou"]),
+        only=None if p["only"] is None else [o.strip() for o in p["only"].split(",")],
+        tuning_fraction=p["tuning_fraction"],
+        train_only=p["train_only"],
+        rescore=p["rescore"],
+        density=p["density"],
+        road_prior=p["road_prior"],
+        status_interval_s=max(progress.interval_s, 1.0) * 6,
+    )
+    return ProtocolCall(p["name"], p["cache"], p["out"], options, progress)
+
+
+@click.command("protocol")
+@_PROTOCOL_OPTIONS
 @reports_errors
-def protocol_cmd(
-    name: str,
-    cache: Path,
-    out: Path,
-    heads: str,
-    max_minutes: float,
-    steps: str | None,
-    hidden_size: int,
-    kl_weight: float | None,
-    assignment: str | None,
-    road_prior: bool,
-    batch_size: int,
-    seeds: str,
-    tuning_fraction: float,
-    train_only: bool,
-    rescore: bool,
-    density: bool,
-    parallel: int,
-    nms_radius_m: float | None,
-    nms_iou: float | None,
-    only: str | None,
-    progress: Reporter,
-) -> None:
+@as_value(_protocol_options)
+def protocol_cmd(call: ProtocolCall) -> None:
     """Run one of the paper's protocols (train every run, evaluate, write results.md).
 
     NAME: in-distribution (train rows → val rows), cross-scenario (paper Table 3: each label's
     train rows → every label's val rows) or lolo (leave one location out).
     """
-    from gneva_model.config import GnevaConfig, fixed_sampling
-    from gneva_model.experiments.protocols import TrainingSettings, run_protocol
+    from gneva_model.experiments.protocols import run_protocol
 
-    head_list = [h.strip() for h in heads.split(",") if h.strip()]
-    bad = sorted(set(head_list) - set(HEAD_NAMES))
-    if bad or not head_list:
-        raise click.BadParameter(f"unknown head(s) {bad or heads!r}", param_hint="--heads")
-    try:
-        seed_list = [int(x) for x in seeds.split(",") if x.strip()]
-        step_pair = None if steps is None else [int(x) for x in steps.split(",")]
-    except ValueError as exc:
-        raise click.BadParameter(f"expected integers: {exc}") from None
-    if not seed_list:
-        raise click.BadParameter("no seed given", param_hint="--seeds")
-    if step_pair is not None and (len(step_pair) != 2 or min(step_pair) < 1):
-        raise click.BadParameter(
-            f"expected S1,S2 (two positive integers), found {steps!r}", param_hint="--steps"
-        )
-    training = TrainingSettings(
-        hidden_size=hidden_size,
-        batch_size=batch_size,
-        max_minutes=max_minutes if step_pair is None else None,
-        spatial_steps=None if step_pair is None else step_pair[0],
-        trajectory_steps=None if step_pair is None else step_pair[1],
-        kl_weight=GnevaConfig.kl_weight if kl_weight is None else kl_weight,
-        assignment=GnevaConfig.assignment if assignment is None else assignment,
-    )
-    run_protocol(
-        name,
-        cache,
-        out,
-        heads=head_list,
-        seeds=seed_list,
-        training=training,
-        parallel=parallel,
-        sampling=fixed_sampling(nms_radius_m, nms_iou),
-        only=None if only is None else [o.strip() for o in only.split(",")],
-        tuning_fraction=tuning_fraction,
-        train_only=train_only,
-        rescore=rescore,
-        density=density,
-        road_prior=road_prior,
-        log=progress.line,
-        status_interval_s=max(progress.interval_s, 1.0) * 6,
-    )
-    if train_only or progress.quiet:
+    run_protocol(call.name, call.cache, call.out, call.options, log=call.progress.line)
+    if call.options.train_only or call.progress.quiet:
         return
-    click.echo(f"results: {out / 'results.md'}")
+    click.echo(f"results: {call.out / 'results.md'}")
 
 
 @click.command("protocol-curves")

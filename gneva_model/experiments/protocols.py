@@ -41,6 +41,7 @@ from gneva_model.config import GnevaConfig, GoalSampling
 from gneva_model.evaluation.tuning import InferenceSettings
 from gneva_model.heads import HEAD_NAMES, get_head
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
+from gneva_model.nn.model import GoalEncoder
 
 PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
 #: Metrics shown in the protocol tables (K = 6; the ``protocol`` set of METRIC_TEMPLATES).
@@ -423,33 +424,11 @@ def _read_run_facts(rec: RunRecord) -> None:
         rec.num_train = int(json.loads(cfg.read_text())["data"]["selection"]["num_samples"])
 
 
-def run_protocol(
-    protocol: str,
-    cache: Path,
-    out: Path,
-    *,
-    heads: Sequence[str] = HEAD_NAMES,
-    seeds: Sequence[int] = (0,),
-    training: TrainingSettings | None = None,
-    parallel: int = 2,
-    sampling: GoalSampling | None = None,
-    eval_batch_size: int = 64,
-    only: Sequence[str] | None = None,
-    tuning_fraction: float = TUNING_FRACTION,
-    train_only: bool = False,
-    rescore: bool = False,
-    density: bool = True,
-    road_prior: bool = True,
-    log: Callable[[str], None] = print,
-    status_interval_s: float = 60.0,
-) -> dict[str, Any]:
-    """Run one protocol end to end and write ``OUT/results.{md,json}``.
+@dataclass(frozen=True)
+class ProtocolOptions:
+    """How :func:`run_protocol` trains and scores (``gneva protocol``'s options, one value).
 
-    Args:
-        protocol: One of :data:`PROTOCOLS`.
-        cache: A cache with ``train`` and ``val`` rows.
-        out: Output folder (runs under ``OUT/runs``); finished runs are reused when their
-            config matches ``training`` / head / seed / split, refused otherwise.
+    Attributes:
         heads: Model heads to train per training set.
         seeds: Training seeds; every (training set, head) is trained once per seed.
         training: What every run shares (:class:`TrainingSettings`).
@@ -467,28 +446,47 @@ def run_protocol(
             twice the evaluation time); False: the accuracy columns only.
         road_prior: Tune GNeVA's road prior ε per run (:mod:`gneva_model.evaluation.road_prior`);
             False: ε = 1.
-        log: Receives one progress line per training / evaluation step, and the status
-            lines of the running trainings.
         status_interval_s: Seconds between two status lines of the running trainings.
-
-    Returns:
-        The results dict written to ``results.json`` (``{}`` with ``train_only``).
     """
-    from gneva_data.splits import write_split
-    from gneva_model.training.checkpoint import FINAL, checkpoint_path
 
-    ts_settings = training or TrainingSettings()
-    cache, out = Path(cache), Path(out)
-    plan = plan_protocol(protocol, cache, tuning_fraction)
-    if only:
-        unknown = sorted(set(only) - {t.name for t in plan.train_sets})
-        if unknown:
-            raise ConfigError(
-                f"protocol {protocol}: unknown training set(s) {unknown} "
-                f"(expected some of {[t.name for t in plan.train_sets]})"
-            )
-        plan.train_sets = [t for t in plan.train_sets if t.name in only]
-    t_start = time.monotonic()
+    heads: Sequence[str] = HEAD_NAMES
+    seeds: Sequence[int] = (0,)
+    training: TrainingSettings = field(default_factory=TrainingSettings)
+    parallel: int = 2
+    sampling: GoalSampling | None = None
+    eval_batch_size: int = 64
+    only: Sequence[str] | None = None
+    tuning_fraction: float = TUNING_FRACTION
+    train_only: bool = False
+    rescore: bool = False
+    density: bool = True
+    road_prior: bool = True
+    status_interval_s: float = 60.0
+
+    @property
+    def fixed(self) -> InferenceSettings | None:
+        """The fixed NMS settings of every run (None: tuned per run)."""
+        s = self.sampling
+        return None if s is None else InferenceSettings(s.radius_m, s.iou)
+
+
+def _restrict(plan: ProtocolPlan, only: Sequence[str] | None, protocol: str) -> None:
+    """Keep only the training sets named in ``only`` (all when None or empty)."""
+    if not only:
+        return
+    unknown = sorted(set(only) - {t.name for t in plan.train_sets})
+    if unknown:
+        raise ConfigError(
+            f"protocol {protocol}: unknown training set(s) {unknown} "
+            f"(expected some of {[t.name for t in plan.train_sets]})"
+        )
+    plan.train_sets = [t for t in plan.train_sets if t.name in only]
+
+
+def _write_plan_splits(cache: Path, plan: ProtocolPlan) -> None:
+    """Write the named splits of the plan (training, tuning and eval sets) into the cache."""
+    from gneva_data.splits import write_split
+
     for ts in plan.train_sets:
         if ts.split != "train":
             write_split(cache, ts.split, **ts.select)
@@ -498,41 +496,62 @@ def run_protocol(
         if es.split != "val":
             write_split(cache, es.split, **es.select)
 
+
+def _plan_run(
+    cache: Path, out: Path, ts: TrainSet, head: str, seed: int, options: ProtocolOptions
+) -> tuple[RunRecord, list[str] | None]:
+    """The record of one run and its training command (None: a finished run is reused).
+
+    Raises:
+        GnevaError: The run folder holds a run of other settings, or an unfinished one.
+    """
+    from gneva_model.training.checkpoint import FINAL, checkpoint_path
+
+    name = f"{ts.name}__{head}__s{seed}"
+    run_dir = out / "runs" / name
+    cmd = _train_command(cache, ts.split, run_dir, head, seed, options.training)
+    shown = ["OMP_NUM_THREADS=1", "gneva", *cmd[3:]]
+    rec = RunRecord(
+        name=name,
+        train_set=ts.name,
+        head=head,
+        run_dir=str(run_dir),
+        command=shlex.join(shown),
+        seed=seed,
+    )
+    if (run_dir / "config.json").is_file():
+        bad = config_mismatches(run_dir, options.training.expected(head, seed, ts.split))
+        if bad:
+            raise GnevaError(
+                f"{run_dir}: this run was made with other settings than the "
+                f"protocol's ({'; '.join(bad)}); remove it or use another --out"
+            )
+    if checkpoint_path(run_dir, FINAL).is_file():
+        return rec, None
+    if run_dir.exists():
+        raise GnevaError(
+            f"{run_dir}: an unfinished run is in the way (remove it, or finish it "
+            f"with gneva train --resume --out {run_dir} ...)"
+        )
+    return rec, cmd
+
+
+def _train_runs(
+    plan: ProtocolPlan, cache: Path, out: Path, options: ProtocolOptions, log: Callable[[str], None]
+) -> list[RunRecord]:
+    """Train every (training set, head, seed) run not finished yet; their records."""
     records: list[RunRecord] = []
     jobs: list[tuple[RunRecord, list[str]]] = []
     for ts in plan.train_sets:
-        for head in heads:
-            for seed in seeds:
-                name = f"{ts.name}__{head}__s{seed}"
-                run_dir = out / "runs" / name
-                cmd = _train_command(cache, ts.split, run_dir, head, seed, ts_settings)
-                shown = ["OMP_NUM_THREADS=1", "gneva", *cmd[3:]]
-                rec = RunRecord(
-                    name=name,
-                    train_set=ts.name,
-                    head=head,
-                    run_dir=str(run_dir),
-                    command=shlex.join(shown),
-                    seed=seed,
-                )
+        for head in options.heads:
+            for seed in options.seeds:
+                rec, cmd = _plan_run(cache, out, ts, head, seed, options)
                 records.append(rec)
-                if (run_dir / "config.json").is_file():
-                    bad = config_mismatches(run_dir, ts_settings.expected(head, seed, ts.split))
-                    if bad:
-                        raise GnevaError(
-                            f"{run_dir}: this run was made with other settings than the "
-                            f"protocol's ({'; '.join(bad)}); remove it or use another --out"
-                        )
-                if checkpoint_path(run_dir, FINAL).is_file():
+                if cmd is None:
                     log(f"train {rec.name}: finished run found (config matches), reused")
-                    continue
-                if run_dir.exists():
-                    raise GnevaError(
-                        f"{run_dir}: an unfinished run is in the way (remove it, or finish it "
-                        f"with gneva train --resume --out {run_dir} ...)"
-                    )
-                jobs.append((rec, cmd))
-    _run_trainings(jobs, parallel, log, status_interval_s)
+                else:
+                    jobs.append((rec, cmd))
+    _run_trainings(jobs, options.parallel, log, options.status_interval_s)
     failed = [r for r in records if r.returncode not in (None, 0)]
     if failed:
         raise GnevaError(
@@ -540,33 +559,30 @@ def run_protocol(
         )
     for rec in records:
         _read_run_facts(rec)
-    if train_only:
-        log(f"trained {len(records)} runs ({(time.monotonic() - t_start) / 60:.1f} min)")
-        return {}
-    fixed = None if sampling is None else InferenceSettings(sampling.radius_m, sampling.iou)
-    evaluation = _evaluate_protocol(
-        plan,
-        cache,
-        out,
-        records,
-        fixed=fixed,
-        batch_size=eval_batch_size,
-        log=log,
-        rescore=rescore,
-        density=density,
-        road_prior=road_prior,
-    )
-    total_s = time.monotonic() - t_start
-    payload = {
+    return records
+
+
+def _payload(
+    protocol: str,
+    cache: Path,
+    plan: ProtocolPlan,
+    records: list[RunRecord],
+    evaluation: ProtocolEvaluation,
+    options: ProtocolOptions,
+    total_s: float,
+) -> dict[str, Any]:
+    """The results dict of ``results.json``."""
+    fixed = options.fixed
+    return {
         "protocol": protocol,
         "cache": str(cache),
         "machine": machine_description(),
         "settings": {
-            "heads": list(heads),
-            "seeds": list(seeds),
-            **dataclasses.asdict(ts_settings),
-            "parallel": parallel,
-            "tuning_fraction": tuning_fraction,
+            "heads": list(options.heads),
+            "seeds": list(options.seeds),
+            **dataclasses.asdict(options.training),
+            "parallel": options.parallel,
+            "tuning_fraction": options.tuning_fraction,
             "inference": "fixed" if fixed else "tuned on each training set's tuning split",
             **({"fixed_inference": fixed.to_json()} if fixed else {}),
         },
@@ -579,10 +595,46 @@ def run_protocol(
         "results_std": evaluation.std_rows,
         "results_per_seed": evaluation.seed_rows,
         "comparisons": evaluation.comparisons,
-        "ood_drop": ood_drops(plan, evaluation.mean_rows, heads),
+        "ood_drop": ood_drops(plan, evaluation.mean_rows, options.heads),
         "ood_drop_intervals": evaluation.drop_intervals,
         "total_wall_s": round(total_s, 1),
     }
+
+
+def run_protocol(
+    protocol: str,
+    cache: Path,
+    out: Path,
+    options: ProtocolOptions = ProtocolOptions(),
+    *,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run one protocol end to end and write ``OUT/results.{md,json}``.
+
+    Args:
+        protocol: One of :data:`PROTOCOLS`.
+        cache: A cache with ``train`` and ``val`` rows.
+        out: Output folder (runs under ``OUT/runs``); finished runs are reused when their
+            config matches ``options.training`` / head / seed / split, refused otherwise.
+        options: Heads, seeds, training, tuning and scoring (:class:`ProtocolOptions`).
+        log: Receives one progress line per training / evaluation step, and the status
+            lines of the running trainings.
+
+    Returns:
+        The results dict written to ``results.json`` (``{}`` with ``options.train_only``).
+    """
+    cache, out = Path(cache), Path(out)
+    plan = plan_protocol(protocol, cache, options.tuning_fraction)
+    _restrict(plan, options.only, protocol)
+    t_start = time.monotonic()
+    _write_plan_splits(cache, plan)
+    records = _train_runs(plan, cache, out, options, log)
+    if options.train_only:
+        log(f"trained {len(records)} runs ({(time.monotonic() - t_start) / 60:.1f} min)")
+        return {}
+    evaluation = _evaluate_protocol(plan, cache, out, records, options, log)
+    total_s = time.monotonic() - t_start
+    payload = _payload(protocol, cache, plan, records, evaluation, options, total_s)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=True) + "\n")
     (out / "results.md").write_text(results_markdown(payload))
@@ -629,18 +681,17 @@ def _run_settings(
     ts: TrainSet,
     cache: Path,
     out: Path,
-    model: Any,
-    fixed: InferenceSettings | None,
-    batch_size: int,
+    model: GoalEncoder,
+    options: ProtocolOptions,
     log: Callable[[str], None],
-    density: bool = True,
-    road_prior: bool = True,
 ) -> tuple[InferenceSettings, dict[str, Any] | None]:
     """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached).
 
-    With ``density`` GNeVA's density temperature τ is fitted there too (else τ = 1); with
-    ``road_prior`` its road prior ε (else ε = 1).
+    With ``options.density`` GNeVA's density temperature τ is fitted there too (else τ = 1);
+    with ``options.road_prior`` its road prior ε (else ε = 1).
     """
+    fixed, batch_size = options.fixed, options.eval_batch_size
+    density, road_prior = options.density, options.road_prior
     from gneva_model.evaluation.evaluate import open_dataset
     from gneva_model.evaluation.tuning import TuningResult, comparator_temperature_grid, tune
 
@@ -718,15 +769,11 @@ def _evaluate_protocol(
     cache: Path,
     out: Path,
     records: list[RunRecord],
-    *,
-    fixed: InferenceSettings | None,
-    batch_size: int,
+    options: ProtocolOptions,
     log: Callable[[str], None],
-    rescore: bool = False,
-    density: bool = True,
-    road_prior: bool = True,
 ) -> ProtocolEvaluation:
     """Tune, score every run on its eval sets, aggregate seeds, compute the intervals."""
+    batch_size, density, rescore = options.eval_batch_size, options.density, options.rescore
     import torch
 
     from gneva_data.splits import unit_key
@@ -773,9 +820,7 @@ def _evaluate_protocol(
     for rec in records:
         ts = next(t for t in plan.train_sets if t.name == rec.train_set)
         model, _ = load_run(rec.run_dir)
-        settings, tried = _run_settings(
-            rec, ts, cache, out, model, fixed, batch_size, log, density, road_prior
-        )
+        settings, tried = _run_settings(rec, ts, cache, out, model, options, log)
         if tried is not None:
             tuning[rec.name] = tried
         rec.inference = settings.to_json()
@@ -783,16 +828,7 @@ def _evaluate_protocol(
         for name in ts.eval_sets:
             check_no_overlap(trained, datasets[name], what=f"{rec.name} on {name}")
             compute = functools.partial(
-                _score_run,
-                rec,
-                model,
-                settings,
-                trained,
-                datasets[name],
-                name,
-                batch_size,
-                log,
-                density,
+                _score_run, rec, model, settings, trained, datasets[name], name, options, log
             )
             seed_scores.setdefault(name, {})[rec.name] = _scores(
                 out, f"{rec.name}__{name}", settings.to_json(), compute, rescore
@@ -807,9 +843,8 @@ def _score_run(
     trained: set[str] | None,
     dataset: Any,
     name: str,
-    batch_size: int,
+    options: ProtocolOptions,
     log: Callable[[str], None],
-    density: bool = True,
 ) -> tuple[list[str], dict[str, np.ndarray]]:
     """Per-scene scores of one run on one eval set with its inference settings."""
     from gneva_model.evaluation.evaluate import EvalSettings, evaluate, gneva_predictor
@@ -826,8 +861,8 @@ def _score_run(
         None,
         dataset,
         EvalSettings(
-            batch_size=batch_size,
-            metrics="all" if density else ACCURACY_SET,
+            batch_size=options.eval_batch_size,
+            metrics="all" if options.density else ACCURACY_SET,
             name=rec.name,
             trained_ids=trained,
         ),

@@ -13,6 +13,7 @@ from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.splits import select_samples, shared_units
 from gneva_model.experiments.protocols import (
     PROTOCOLS,
+    ProtocolOptions,
     check_no_overlap,
     plan_protocol,
     run_protocol,
@@ -120,10 +121,7 @@ def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None
         "cross-scenario",
         cache,
         out,
-        heads=("gneva", "regression"),
-        seeds=(0, 1),
-        training=training,
-        parallel=2,
+        ProtocolOptions(heads=("gneva", "regression"), seeds=(0, 1), training=training, parallel=2),
         log=lambda _: None,
     )
     results = json.loads((out / "results.json").read_text())
@@ -156,7 +154,11 @@ def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None
     assert (out / "matrix.png").stat().st_size > 1000
     # a rerun reuses everything; other settings are refused, not silently reused
     again = run_protocol(
-        "cross-scenario", cache, out, seeds=(0, 1), training=training, log=lambda _: None
+        "cross-scenario",
+        cache,
+        out,
+        ProtocolOptions(seeds=(0, 1), training=training),
+        log=lambda _: None,
     )
     # (NaN-aware: the baselines' density columns are NaN)
     assert json.dumps(again["results"], sort_keys=True) == json.dumps(
@@ -164,7 +166,13 @@ def test_cross_scenario_protocol_end_to_end(cache: Path, tmp_path: Path) -> None
     )
     other = TrainingSettings(hidden_size=16, max_minutes=None, spatial_steps=7, trajectory_steps=3)
     with pytest.raises(GnevaError, match="other settings"):
-        run_protocol("cross-scenario", cache, out, seeds=(0,), training=other, log=lambda _: None)
+        run_protocol(
+            "cross-scenario",
+            cache,
+            out,
+            ProtocolOptions(seeds=(0,), training=other),
+            log=lambda _: None,
+        )
 
 
 def test_check_no_overlap_refuses_a_recording_in_both_sides(leaked_cache: Path) -> None:
@@ -236,7 +244,9 @@ def test_evaluation_passes_the_density_and_road_prior_choices_to_the_tuning(
     seen: dict[str, bool] = {}
 
     def fake_run_settings(*args: object, **kwargs: object) -> None:
-        seen["density"], seen["road_prior"] = args[8], args[9]  # type: ignore[assignment]
+        options = args[5]
+        assert isinstance(options, proto.ProtocolOptions)
+        seen["density"], seen["road_prior"] = options.density, options.road_prior
         raise Stop
 
     class FakeSet:
@@ -255,8 +265,6 @@ def test_evaluation_passes_the_density_and_road_prior_choices_to_the_tuning(
     plan = proto.ProtocolPlan("lolo", [ts], [proto.EvalSet("b_val", "proto_b_val", {})])
     rec = proto.RunRecord("a__gneva__s0", "a", "gneva", str(tmp_path / "run"), "cmd")
     with pytest.raises(Stop):
-        proto._evaluate_protocol(
-            plan, tmp_path, tmp_path, [rec], fixed=None, batch_size=4, log=lambda _: None,
-            density=density, road_prior=road_prior,
-        )  # fmt: skip
+        options = proto.ProtocolOptions(eval_batch_size=4, density=density, road_prior=road_prior)
+        proto._evaluate_protocol(plan, tmp_path, tmp_path, [rec], options, lambda _: None)
     assert seen == {"density": density, "road_prior": road_prior}
