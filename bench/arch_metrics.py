@@ -63,9 +63,7 @@ class Metrics:
 
     def long_functions(self) -> list[FunctionFact]:
         """Functions of :data:`LONG_LINES` lines or more, longest first."""
-        return sorted(
-            (f for f in self.functions if f.lines >= LONG_LINES), key=lambda f: -f.lines
-        )
+        return sorted((f for f in self.functions if f.lines >= LONG_LINES), key=lambda f: -f.lines)
 
     def wide_functions(self) -> list[FunctionFact]:
         """Functions with more than :data:`MAX_PARAMS` parameters (or ``**kwargs: Any``)."""
@@ -180,7 +178,9 @@ def markdown(metrics: Metrics, top: int = 10) -> str:
         f"| functions > {MAX_PARAMS} parameters ({len(wide)}) | parameters |",
         "| --- | ---: |",
     ]
-    lines += [f"| {f.name} | {f.params}{' (**kwargs: Any)' if f.kwargs_any else ''} |" for f in wide]
+    lines += [
+        f"| {f.name} | {f.params}{' (**kwargs: Any)' if f.kwargs_any else ''} |" for f in wide
+    ]
     with_any, total = metrics.any_counts()
     share = with_any / total if total else 0.0
     lines += [

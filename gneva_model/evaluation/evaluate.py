@@ -132,21 +132,18 @@ def gneva_predictor(
     docs/design.md "Density calibration"). ``road_weight``: the road prior's off-road weight ε
     (1: off; :mod:`gneva_model.evaluation.road_prior`).
     """
-    from gneva_model.evaluation.predict import predict
+    from gneva_model.evaluation.predict import PredictSettings, predict
 
     device = next(model.parameters()).device
+    settings = PredictSettings.of(
+        sampling,
+        density_temperature=density_temperature,
+        density_dof=density_dof,
+        road_weight=road_weight,
+    )
 
     def run(batch: BatchLike) -> Any:
-        return predict(
-            model,  # type: ignore[arg-type]
-            batch_to(batch, device),
-            k=sampling.k,
-            radius_m=sampling.radius_m,
-            iou_threshold=sampling.iou,
-            density_temperature=density_temperature,
-            density_dof=density_dof,
-            road_weight=road_weight,
-        )
+        return predict(model, batch_to(batch, device), settings)  # type: ignore[arg-type]
 
     return run
 

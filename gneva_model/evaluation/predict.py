@@ -7,20 +7,23 @@ Frames: everything the model sees and returns is in the target frame (metres);
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, cast
 
 import torch
 from torch import Tensor
 
+from gneva_data.batch import BatchLike
+from gneva_data.errors import GnevaError
+from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
 from gneva_model.evaluation.batches import last_valid_future as last_valid_future  # re-exported
 from gneva_model.evaluation.road_prior import road_weighted
 from gneva_model.evaluation.roads import road_regions
 from gneva_model.evaluation.sampling import (
     DEFAULT_NMS_IOU,
     DEFAULT_NMS_RADIUS_M,
-    candidate_goals,
+    CandidateGrid,
     nms_select,
 )
 from gneva_model.heads import head_of
@@ -87,7 +90,8 @@ class PredictSettings:
         calibrated_goals: NMS samples the goals from the calibrated density.
         road_weight: The road prior's off-road weight ε (1: off;
             :mod:`gneva_model.evaluation.road_prior`).
-        candidate_kwargs: Keyword arguments of :func:`gneva_model.evaluation.sampling.candidate_goals`.
+        candidates: The dense candidate set NMS picks from
+            (:class:`gneva_model.evaluation.sampling.CandidateGrid`).
     """
 
     k: int = 6
@@ -96,7 +100,33 @@ class PredictSettings:
     density_dof: float | None = None
     calibrated_goals: bool = False
     road_weight: float = 1.0
-    candidate_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    candidates: CandidateGrid = field(default_factory=CandidateGrid)
+
+    @classmethod
+    def of(
+        cls,
+        sampling: GoalSampling = DEFAULT_SAMPLING,
+        *,
+        density_temperature: float = 1.0,
+        density_dof: float | None = None,
+        calibrated_goals: bool = False,
+        road_weight: float = 1.0,
+    ) -> PredictSettings:
+        """The settings of one goal sampling (K, r, γ): one entry in ``nms_grid``."""
+        return cls(
+            k=sampling.k,
+            nms_grid=((sampling.radius_m, sampling.iou),),
+            density_temperature=density_temperature,
+            density_dof=density_dof,
+            calibrated_goals=calibrated_goals,
+            road_weight=road_weight,
+        )
+
+    @property
+    def sampling(self) -> GoalSampling:
+        """The goal sampling of the first ``nms_grid`` entry (K, r, γ)."""
+        radius_m, iou = self.nms_grid[0]
+        return GoalSampling(k=self.k, radius_m=radius_m, iou=iou)
 
 
 #: A head's inference (``HeadSpec.predict``): (model, its output, batch, settings) → K goals and
@@ -105,7 +135,7 @@ PredictFn = Callable[[Any, Any, Any, PredictSettings], list[Prediction]]
 
 
 def predict_regression(
-    model: GoalModel, out: Any, batch: Mapping[str, Any], settings: PredictSettings
+    model: GoalModel, out: Any, batch: BatchLike, settings: PredictSettings
 ) -> list[Prediction]:
     """The comparator's inference (``HeadSpec.predict``): its K most confident regressed goals.
 
@@ -144,7 +174,7 @@ def select_goals(
     k: int = 6,
     radius_m: float = DEFAULT_NMS_RADIUS_M,
     iou_threshold: float = DEFAULT_NMS_IOU,
-    **candidate_kwargs: Any,
+    candidates: CandidateGrid = CandidateGrid(),  # noqa: B008 (frozen: one shared default)
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Candidates → mixture log density → NMS → confidences.
 
@@ -152,7 +182,7 @@ def select_goals(
         goals (B, K, 2), goal_confidence (B, K) (softmax of the chosen log densities, 0 for
         invalid slots), valid (B, K).
     """
-    cands = candidate_goals(mixture, **candidate_kwargs)
+    cands = candidates.candidates(mixture)
     lp = mixture.log_prob(cands)
     goals, glp, valid = nms_select(cands, lp, k=k, radius_m=radius_m, iou_threshold=iou_threshold)
     conf = torch.softmax(glp, dim=-1)  # invalid slots have −inf → weight 0
@@ -161,21 +191,12 @@ def select_goals(
 
 @torch.no_grad()
 def predict(
-    model: GoalModel,
-    batch: Mapping[str, Any],
-    *,
-    k: int = 6,
-    radius_m: float = DEFAULT_NMS_RADIUS_M,
-    iou_threshold: float = DEFAULT_NMS_IOU,
-    density_temperature: float = 1.0,
-    density_dof: float | None = None,
-    calibrated_goals: bool = False,
-    road_weight: float = 1.0,
-    **candidate_kwargs: Any,
+    model: GoalModel, batch: BatchLike, settings: PredictSettings = PredictSettings()
 ) -> Prediction:
     """Run the model in eval mode without gradients and pick K goals by NMS.
 
-    ``candidate_kwargs`` go to :func:`gneva_model.evaluation.sampling.candidate_goals`. The model's
+    ``settings`` (:class:`PredictSettings`; :meth:`PredictSettings.of` builds it from one
+    :class:`~gneva_model.config.GoalSampling`) holds one (r, γ) entry. The model's
     train/eval mode is restored afterwards. ``density_temperature`` (τ) and ``density_dof``
     are the post-hoc calibration of the posterior predictive
     (:func:`gneva_model.nn.distributions.posterior_predictive`; τ = 1, None: the paper's): they
@@ -185,47 +206,28 @@ def predict(
     trajectories and the goal-level metrics unchanged. ``road_weight`` (ε < 1) applies the
     road prior of :mod:`gneva_model.evaluation.road_prior` to both the goal density and the
     reported one (the goals move onto the road; 1: off).
+
+    Raises:
+        GnevaError: ``settings.nms_grid`` holds more than one entry (use
+            :func:`predict_nms_grid`).
     """
-    return predict_nms_grid(
-        model,
-        batch,
-        [(radius_m, iou_threshold)],
-        k=k,
-        density_temperature=density_temperature,
-        density_dof=density_dof,
-        calibrated_goals=calibrated_goals,
-        road_weight=road_weight,
-        **candidate_kwargs,
-    )[0]
+    if len(settings.nms_grid) != 1:
+        raise GnevaError(
+            f"predict: one (radius, IoU) entry expected, found {len(settings.nms_grid)}: "
+            "use predict_nms_grid"
+        )
+    return predict_nms_grid(model, batch, settings)[0]
 
 
 @torch.no_grad()
 def predict_nms_grid(
-    model: GoalModel,
-    batch: Mapping[str, Any],
-    nms_grid: Sequence[tuple[float, float]],
-    *,
-    k: int = 6,
-    density_temperature: float = 1.0,
-    density_dof: float | None = None,
-    calibrated_goals: bool = False,
-    road_weight: float = 1.0,
-    **candidate_kwargs: Any,
+    model: GoalModel, batch: BatchLike, settings: PredictSettings
 ) -> list[Prediction]:
-    """:func:`predict` for every (radius m, IoU γ) of ``nms_grid``, one per entry.
+    """:func:`predict` for every (radius m, IoU γ) of ``settings.nms_grid``, one per entry.
 
     The forward pass, the densities and the scored candidates are shared by the entries: only
     NMS and the trajectory network run per entry (what tuning the NMS needs).
     """
-    settings = PredictSettings(
-        k=k,
-        nms_grid=tuple((float(r), float(g)) for r, g in nms_grid),
-        density_temperature=density_temperature,
-        density_dof=density_dof,
-        calibrated_goals=calibrated_goals,
-        road_weight=road_weight,
-        candidate_kwargs=candidate_kwargs,
-    )
     was_training = model.training
     model.train(False)
     try:
@@ -237,7 +239,7 @@ def predict_nms_grid(
 
 
 def predict_mixture(
-    model: GoalModel, out: SpatialWithContext, batch: Mapping[str, Any], settings: PredictSettings
+    model: GoalModel, out: SpatialWithContext, batch: BatchLike, settings: PredictSettings
 ) -> list[Prediction]:
     """GNeVA's inference (``HeadSpec.predict``): posterior predictive → NMS → trajectories.
 
@@ -259,7 +261,7 @@ def predict_mixture(
             if s.calibrated_goals or paper
             else road_weighted(goal_density, roads, s.road_weight)
         )
-    cands = candidate_goals(goal_density, **s.candidate_kwargs)
+    cands = s.candidates.candidates(goal_density)
     lp = goal_density.log_prob(cands)
     nll: Tensor | None = None
     if "target_future_xy" in batch and bool(batch.get("has_future", torch.ones(1)).any()):
@@ -285,7 +287,7 @@ def predict_mixture(
     return preds
 
 
-def to_world(xy_target: Tensor, batch: Mapping[str, Any]) -> Tensor:
+def to_world(xy_target: Tensor, batch: BatchLike) -> Tensor:
     """Target-frame points (B, ..., 2) → world/city frame (B, ..., 2) float64.
 
     world = p Rᵀ + origin, R = [[cos h, −sin h], [sin h, cos h]], h = ``heading_rad`` (B,),

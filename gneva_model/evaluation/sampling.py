@@ -7,6 +7,7 @@ Everything is vectorised over the batch and the candidates; only the K selection
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -24,6 +25,7 @@ __all__ = [
     "DEFAULT_NMS_RADIUS_M",
     "PAPER_NMS_IOU",
     "PAPER_NMS_RADIUS_M",
+    "CandidateGrid",
     "candidate_goals",
     "nms_select",
 ]
@@ -46,6 +48,36 @@ def _unit_grid(points: int, half_width: float, like: Tensor) -> Tensor:
     lin = torch.linspace(-half_width, half_width, points, dtype=like.dtype, device=like.device)
     gx, gy = torch.meshgrid(lin, lin, indexing="ij")
     return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
+
+
+@dataclass(frozen=True)
+class CandidateGrid:
+    """The shape of the dense candidate set of :func:`candidate_goals` (its keyword arguments).
+
+    Attributes:
+        grid_points: Points per side of the grid around each component location.
+        grid_sigma: Half-width of that grid in units of the component's scale.
+        global_grid_points: Points per side of the coarse global grid.
+        global_margin_m: Widening of the global grid's box beyond the component grids, metres.
+        min_global_half_extent_m: Least half-width of the global grid, metres.
+    """
+
+    grid_points: int = 7
+    grid_sigma: float = 2.5
+    global_grid_points: int = 16
+    global_margin_m: float = 2.0
+    min_global_half_extent_m: float = 8.0
+
+    def candidates(self, mixture: StudentTMixture) -> Tensor:
+        """:func:`candidate_goals` of ``mixture`` with this grid."""
+        return candidate_goals(
+            mixture,
+            grid_points=self.grid_points,
+            grid_sigma=self.grid_sigma,
+            global_grid_points=self.global_grid_points,
+            global_margin_m=self.global_margin_m,
+            min_global_half_extent_m=self.min_global_half_extent_m,
+        )
 
 
 def candidate_goals(

@@ -247,7 +247,7 @@ def tune(
         evaluate,
         gneva_predictor,
     )
-    from gneva_model.evaluation.predict import predict_nms_grid
+    from gneva_model.evaluation.predict import PredictSettings, predict_nms_grid
 
     model.eval()
     positions = tuning_subset(dataset, max_samples)
@@ -287,15 +287,12 @@ def tune(
         # one forward pass and one candidate scoring per batch for the whole grid
         per_try: list[list[Any]] = [[] for _ in nms_grid]
         device = next(model.parameters()).device
+        each = PredictSettings(
+            k=k, nms_grid=tuple((float(r), float(g)) for r, g in nms_grid), road_weight=eps
+        )
         with torch.no_grad():
             for b in batches:
-                preds = predict_nms_grid(
-                    model,  # type: ignore[arg-type]
-                    batch_to(b, device),
-                    list(nms_grid),
-                    k=k,
-                    road_weight=eps,
-                )
+                preds = predict_nms_grid(model, batch_to(b, device), each)  # type: ignore[arg-type]
                 for i, p in enumerate(preds):
                     per_try[i].append(p)
         best = math.inf

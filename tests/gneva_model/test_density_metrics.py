@@ -327,7 +327,7 @@ def test_fit_density_temperature_finds_the_over_dispersion() -> None:
 def test_calibration_changes_the_reported_density_not_the_goals() -> None:
     """τ tightens the reported density; the K goals stay the paper's unless asked otherwise."""
     from gneva_model.config import GnevaConfig
-    from gneva_model.evaluation.predict import predict
+    from gneva_model.evaluation.predict import PredictSettings, predict
     from gneva_model.nn.model import build_model
     from tests.gneva_model.test_evaluate import H, T, make_dataset, stack_collate
 
@@ -335,8 +335,8 @@ def test_calibration_changes_the_reported_density_not_the_goals() -> None:
     model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T))
     batch = stack_collate(make_dataset(4, 6))
     paper = predict(model, batch)
-    tight = predict(model, batch, density_temperature=0.5)
-    moved = predict(model, batch, density_temperature=0.5, calibrated_goals=True)
+    tight = predict(model, batch, PredictSettings(density_temperature=0.5))
+    moved = predict(model, batch, PredictSettings(density_temperature=0.5, calibrated_goals=True))
     torch.testing.assert_close(tight.goals, paper.goals)
     torch.testing.assert_close(tight.trajectories, paper.trajectories)
     assert not torch.allclose(tight.goal_nll, paper.goal_nll)  # the reported density changed

@@ -333,7 +333,7 @@ def test_evaluate_passes_the_nms_settings_to_the_model() -> None:
     """A real (untrained) GNeVA: evaluate's numbers are those of predict() with the same NMS
     radius / IoU, and the settings change them."""
     from gneva_model.config import GnevaConfig, GoalSampling
-    from gneva_model.evaluation.predict import predict
+    from gneva_model.evaluation.predict import PredictSettings, predict
     from gneva_model.metrics import compute_metrics
     from gneva_model.nn.model import GNeVA
 
@@ -347,7 +347,7 @@ def test_evaluate_passes_the_nms_settings_to_the_model() -> None:
         res = evaluate(
             model, data, settings, collate_fn=stack_collate, progress=False, baselines={}
         )
-        pred = predict(model, batch, radius_m=radius, iou_threshold=iou)
+        pred = predict(model, batch, PredictSettings.of(GoalSampling(radius_m=radius, iou=iou)))
         direct = compute_metrics(pred.trajectories, pred.goal_confidence, batch,
                                  mode_valid=pred.goal_valid)  # fmt: skip
         np.testing.assert_allclose(res.per_sample[GNEVA]["minFDE6"], direct["minFDE6"], rtol=1e-6)

@@ -13,7 +13,7 @@ from gneva_data.errors import ConfigError
 from gneva_data.testing import random_sample
 from gneva_model.config import HEADS, GnevaConfig
 from gneva_model.evaluation.evaluate import model_name
-from gneva_model.evaluation.predict import predict
+from gneva_model.evaluation.predict import PredictSettings, predict
 from gneva_model.heads import DEFAULT_HEAD, HEAD_NAMES, HEAD_SPECS, get_head, head_of, heads_help
 from gneva_model.nn.distributions import spatial_loss
 from gneva_model.nn.model import build_model
@@ -55,7 +55,7 @@ def test_each_head_builds_trains_and_predicts_as_its_spec_says(head: str) -> Non
         goal, model(batch), getattr(model, "prior", None), has
     )
     assert torch.isfinite(loss) and logs["loss"] == pytest.approx(float(loss.detach()))
-    pred = predict(model, batch, k=3)
+    pred = predict(model, batch, PredictSettings(k=3))
     assert pred.goals.shape == (4, 3, 2) and pred.trajectories.shape[:2] == (4, 3)
     assert (pred.mixture is not None) == spec.has_density
     assert (pred.goal_nll is not None) == spec.has_density

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gneva_data.sample import FrameTransform
-from gneva_model.evaluation.predict import last_valid_future, predict, to_world
+from gneva_model.evaluation.predict import PredictSettings, last_valid_future, predict, to_world
 from gneva_model.nn.distributions import posterior_predictive, predictive_params
 from gneva_model.nn.model import SpatialOutput
 
@@ -66,7 +66,7 @@ def fake_batch(b: int = 2, t: int = 5) -> dict:
 def test_predict_with_fake_model() -> None:
     model = FakeModel()
     batch = fake_batch()
-    pred = predict(model, batch, k=6, radius_m=2.0, iou_threshold=0.0)  # the paper's NMS
+    pred = predict(model, batch, PredictSettings(k=6, nms_grid=((2.0, 0.0),)))  # the paper's NMS
     assert model.modes[0] is False and model.training is True  # eval inside, restored after
     assert pred.goals.shape == (2, 6, 2) and pred.trajectories.shape == (2, 6, 5, 2)
     assert pred.goal_valid.all()
@@ -183,12 +183,12 @@ def test_the_nms_grid_gives_what_predict_gives_per_setting() -> None:
     batch = collate([random_sample(rng, history_steps=10, future_steps=30) for _ in range(4)])
     torch.manual_seed(0)
     model = GNeVA(GnevaConfig(hidden_size=32, history_steps=10, future_steps=30))
-    grid = [(1.0, 0.0), (2.0, 0.25), (0.5, 0.5)]
+    grid = ((1.0, 0.0), (2.0, 0.25), (0.5, 0.5))
     for eps in (1.0, 0.1):
-        preds = predict_nms_grid(model, batch, grid, road_weight=eps)
+        preds = predict_nms_grid(model, batch, PredictSettings(nms_grid=grid, road_weight=eps))
         assert len(preds) == len(grid)
         for (r, g), p in zip(grid, preds):
-            want = predict(model, batch, radius_m=r, iou_threshold=g, road_weight=eps)
+            want = predict(model, batch, PredictSettings(nms_grid=((r, g),), road_weight=eps))
             for name in ("goals", "goal_confidence", "goal_valid", "trajectories", "goal_nll"):
                 assert torch.equal(getattr(p, name), getattr(want, name)), (eps, r, g, name)
         # the settings differ in their goals (else the grid would test nothing)
