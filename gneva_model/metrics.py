@@ -19,9 +19,9 @@ infinite minADE / minFDE (the worst case), never a hit and never dropped from a 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 #: The headline metric's name template (in METRIC_TEMPLATES): the cross-scenario matrix's
 #: default cell.
@@ -76,14 +76,14 @@ ARGOVERSE_MISS_THRESHOLD_M = 2.0
 INTERACTION_LATERAL_THRESHOLD_M = 1.0
 
 
-def _np(x: Any, dtype: type = np.float64) -> np.ndarray:
+def _np(x: ArrayLike, dtype: type = np.float64) -> np.ndarray:
     if hasattr(x, "detach"):
         x = x.detach().cpu().numpy()
     return np.asarray(x, dtype=dtype)
 
 
 def _prepare(
-    pred: Any, gt: Any, valid: Any | None, mode_valid: Any | None
+    pred: ArrayLike, gt: ArrayLike, valid: ArrayLike | None, mode_valid: ArrayLike | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Errors (B, K, T), valid (B, T), last valid step (B,), has (B,), mode_valid (B, K)."""
     p, g = _np(pred), _np(gt)
@@ -117,7 +117,10 @@ def _nan_where(x: np.ndarray, has: np.ndarray) -> np.ndarray:
 
 
 def min_ade(
-    pred: Any, gt: Any, valid: Any | None = None, mode_valid: Any | None = None
+    pred: ArrayLike,
+    gt: ArrayLike,
+    valid: ArrayLike | None = None,
+    mode_valid: ArrayLike | None = None,
 ) -> np.ndarray:
     """(B,) min over modes of the time-averaged L2 error (INTERACTION minADE)."""
     err, v, _, has, mv = _prepare(pred, gt, valid, mode_valid)
@@ -125,7 +128,10 @@ def min_ade(
 
 
 def min_fde(
-    pred: Any, gt: Any, valid: Any | None = None, mode_valid: Any | None = None
+    pred: ArrayLike,
+    gt: ArrayLike,
+    valid: ArrayLike | None = None,
+    mode_valid: ArrayLike | None = None,
 ) -> np.ndarray:
     """(B,) min over modes of the L2 error at the last valid step."""
     err, _, last, has, mv = _prepare(pred, gt, valid, mode_valid)
@@ -133,7 +139,10 @@ def min_fde(
 
 
 def argoverse_min_ade(
-    pred: Any, gt: Any, valid: Any | None = None, mode_valid: Any | None = None
+    pred: ArrayLike,
+    gt: ArrayLike,
+    valid: ArrayLike | None = None,
+    mode_valid: ArrayLike | None = None,
 ) -> np.ndarray:
     """(B,) ADE of the min-FDE mode (Argoverse's official minADE; first mode on ties)."""
     err, v, last, has, mv = _prepare(pred, gt, valid, mode_valid)
@@ -143,10 +152,10 @@ def argoverse_min_ade(
 
 
 def miss_rate_argoverse(
-    pred: Any,
-    gt: Any,
-    valid: Any | None = None,
-    mode_valid: Any | None = None,
+    pred: ArrayLike,
+    gt: ArrayLike,
+    valid: ArrayLike | None = None,
+    mode_valid: ArrayLike | None = None,
     threshold_m: float = ARGOVERSE_MISS_THRESHOLD_M,
 ) -> np.ndarray:
     """(B,) 1.0 where minFDE > ``threshold_m`` (2 m), else 0.0 (NaN: no valid future)."""
@@ -161,12 +170,12 @@ def interaction_longitudinal_threshold(speed_mps: np.ndarray) -> np.ndarray:
 
 
 def miss_rate_interaction(
-    pred: Any,
-    gt: Any,
-    gt_heading: Any,
-    gt_vel: Any,
-    valid: Any | None = None,
-    mode_valid: Any | None = None,
+    pred: ArrayLike,
+    gt: ArrayLike,
+    gt_heading: ArrayLike,
+    gt_vel: ArrayLike,
+    valid: ArrayLike | None = None,
+    mode_valid: ArrayLike | None = None,
 ) -> np.ndarray:
     """(B,) INTERACTION ICCV21 miss: 1.0 when every mode misses, else 0.0 (NaN: no valid future).
 
@@ -190,7 +199,11 @@ def miss_rate_interaction(
 
 
 def brier_min_fde(
-    pred: Any, conf: Any, gt: Any, valid: Any | None = None, mode_valid: Any | None = None
+    pred: ArrayLike,
+    conf: ArrayLike,
+    gt: ArrayLike,
+    valid: ArrayLike | None = None,
+    mode_valid: ArrayLike | None = None,
 ) -> np.ndarray:
     """(B,) minFDE + (1 − p)², p = confidence of the min-FDE mode renormalised over the K modes."""
     err, _, last, has, mv = _prepare(pred, gt, valid, mode_valid)
@@ -204,10 +217,10 @@ def brier_min_fde(
 
 
 def nonfinite_samples(
-    pred: Any,
-    conf: Any | None = None,
-    mode_valid: Any | None = None,
-    goal_nll: Any | None = None,
+    pred: ArrayLike,
+    conf: ArrayLike | None = None,
+    mode_valid: ArrayLike | None = None,
+    goal_nll: ArrayLike | None = None,
 ) -> np.ndarray:
     """(B,) bool: samples with a NaN or infinite value in a real mode's prediction.
 
@@ -230,12 +243,12 @@ def nonfinite_samples(
 
 
 def compute_metrics(
-    pred_xy: Any,
-    conf: Any,
-    batch: Mapping[str, Any],
+    pred_xy: ArrayLike,
+    conf: ArrayLike,
+    batch: Mapping[str, ArrayLike],
     *,
-    goal_nll: Any | None = None,
-    mode_valid: Any | None = None,
+    goal_nll: ArrayLike | None = None,
+    mode_valid: ArrayLike | None = None,
     k: int = 6,
 ) -> dict[str, np.ndarray]:
     """All metrics per sample: ``{name: (B,) float64}`` for every name of :func:`metric_names`.

@@ -14,11 +14,11 @@ straight at ×0.8, ×1.2 and ×0.5 — a braking mode), with uniform confidences
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from typing import Any
 
 import torch
 from torch import Tensor
+
+from gneva_data.batch import BatchLike
 
 #: Ordered (heading offset in degrees, speed factor) variants of CV-K; K ≤ len(CV_VARIANTS).
 CV_VARIANTS: tuple[tuple[float, float], ...] = (
@@ -39,7 +39,7 @@ CV_VARIANTS: tuple[tuple[float, float], ...] = (
 DEFAULT_DT_S = 0.1
 
 
-def _start(batch: Mapping[str, Any]) -> tuple[Tensor, Tensor]:
+def _start(batch: BatchLike) -> tuple[Tensor, Tensor]:
     xy = batch["agent_xy"][:, 0, -1].to(torch.float32)  # (B, 2)
     vel = batch["agent_vel"][:, 0, -1].to(torch.float32)  # (B, 2)
     return xy, vel
@@ -51,16 +51,14 @@ def _extrapolate(xy: Tensor, vel: Tensor, future_steps: int, dt_s: float) -> Ten
     return xy[:, None, None, :] + vel[:, :, None, :] * t[None, None, :, None]
 
 
-def constant_velocity(
-    batch: Mapping[str, Any], future_steps: int, *, dt_s: float = DEFAULT_DT_S
-) -> Tensor:
+def constant_velocity(batch: BatchLike, future_steps: int, *, dt_s: float = DEFAULT_DT_S) -> Tensor:
     """(B, 1, T, 2) constant-velocity extrapolation of the target, target frame, float32."""
     xy, vel = _start(batch)
     return _extrapolate(xy, vel.unsqueeze(1), future_steps, dt_s)
 
 
 def constant_velocity_k(
-    batch: Mapping[str, Any], future_steps: int, k: int = 6, *, dt_s: float = DEFAULT_DT_S
+    batch: BatchLike, future_steps: int, k: int = 6, *, dt_s: float = DEFAULT_DT_S
 ) -> tuple[Tensor, Tensor]:
     """K heading/speed variants of CV (see :data:`CV_VARIANTS`).
 

@@ -8,7 +8,7 @@ without importing each other in a circle.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import cast
+from typing import Protocol, cast
 
 import numpy as np
 import torch
@@ -16,6 +16,32 @@ from torch import Tensor
 
 from gneva_data.batch import BatchLike
 from gneva_data.sample import Sample
+
+
+class ModelOutput(Protocol):
+    """What a predictor returns (``gneva_model.evaluation.predict.Prediction`` satisfies it)."""
+
+    @property
+    def trajectories(self) -> Tensor | np.ndarray:
+        """(B, K, T, 2) predicted trajectories, target frame, metres."""
+
+    @property
+    def goal_confidence(self) -> Tensor | np.ndarray:
+        """(B, K) confidence of each mode, rows sum to 1."""
+
+
+class SampleSource(Protocol):
+    """Samples by position (a ``GnevaDataset``, a list of samples): ``len`` and ``[i]``."""
+
+    def __len__(self) -> int:
+        """Number of samples."""
+
+    def __getitem__(self, i: int) -> Sample:
+        """Sample number ``i``."""
+
+
+#: A model (or baseline) as the evaluation sees it: batch → :class:`ModelOutput`.
+Predictor = Callable[[BatchLike], ModelOutput]
 
 
 def as_numpy(x: object) -> np.ndarray:

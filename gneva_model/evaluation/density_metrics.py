@@ -40,8 +40,8 @@ import torch
 from torch import Tensor
 
 from gneva_data.batch import BatchLike
+from gneva_model.evaluation.batches import ModelOutput, default_collate, last_valid_future
 from gneva_model.evaluation.batches import as_numpy as _np
-from gneva_model.evaluation.batches import default_collate, last_valid_future
 from gneva_model.evaluation.roads import (  # re-exported: the road columns' inputs
     CENTERLINE_LANE_HALF_WIDTH_M as CENTERLINE_LANE_HALF_WIDTH_M,
 )
@@ -246,7 +246,7 @@ def density_stats(
     return DensityStats(covered, gt_level, area, x2, tuple(levels))
 
 
-def _goal_points(out: Any) -> tuple[np.ndarray, np.ndarray]:
+def _goal_points(out: ModelOutput) -> tuple[np.ndarray, np.ndarray]:
     """(B, K, 2) goals of a model output (``goals``, else the trajectories' last step), (B, K) valid."""
     goals = getattr(out, "goals", None)
     if goals is None:
@@ -258,7 +258,7 @@ def _goal_points(out: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def density_per_sample(
-    out: Any,
+    out: ModelOutput,
     batch: BatchLike,
     roads: Sequence[RoadRegion],
     *,

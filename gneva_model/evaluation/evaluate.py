@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence, Sized
 from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import polars as pl
@@ -30,6 +30,8 @@ from gneva_data.errors import GnevaError
 from gneva_data.progress import Reporter, as_reporter
 from gneva_data.types import ScenarioLabel
 from gneva_model.config import DEFAULT_SAMPLING, GROUP_BY, GoalSampling
+from gneva_model.evaluation.batches import ModelOutput as ModelOutput  # re-exported
+from gneva_model.evaluation.batches import Predictor as Predictor  # re-exported
 from gneva_model.evaluation.batches import as_numpy as _np
 from gneva_model.evaluation.batches import default_collate as default_collate  # re-exported
 from gneva_model.evaluation.density_metrics import (
@@ -47,6 +49,7 @@ if TYPE_CHECKING:
 
     from gneva_data.dataset import GnevaDataset
     from gneva_data.sample import Sample
+    from gneva_model.evaluation.predict import Prediction
 
 #: Table names of the metrics (K = 6) in the order of the table columns.
 ALL_METRICS: tuple[str, ...] = metric_names(6)
@@ -66,7 +69,7 @@ def cv_k_name(k: int) -> str:
     return f"constant_velocity_k{k}"
 
 
-def model_name(model: Any) -> str:
+def model_name(model: object) -> str:
     """Table name of a trained model: its head's name (``gneva`` or ``regression``)."""
     return head_of(model).name
 
@@ -84,21 +87,6 @@ def caption(k: int = 6) -> str:
 
 #: Caption attached to every markdown table (K = 6).
 CAPTION = caption(6)
-
-
-class ModelOutput(Protocol):
-    """What a predictor returns (``gneva_model.evaluation.predict.Prediction`` satisfies it)."""
-
-    @property
-    def trajectories(self) -> Any:
-        """(B, K, T, 2) predicted trajectories, target frame, metres."""
-
-    @property
-    def goal_confidence(self) -> Any:
-        """(B, K) confidence of each mode, rows sum to 1."""
-
-
-Predictor = Callable[[BatchLike], Any]
 
 
 @dataclass
@@ -142,7 +130,7 @@ def gneva_predictor(
         road_weight=road_weight,
     )
 
-    def run(batch: BatchLike) -> Any:
+    def run(batch: BatchLike) -> Prediction:
         return predict(model, batch_to(batch, device), settings)  # type: ignore[arg-type]
 
     return run

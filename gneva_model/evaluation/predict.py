@@ -28,6 +28,7 @@ from gneva_model.evaluation.sampling import (
 )
 from gneva_model.heads import head_of
 from gneva_model.nn.distributions import SpatialParams, StudentTMixture, posterior_predictive
+from gneva_model.nn.model import RegressionOutput
 
 
 class SpatialWithContext(SpatialParams, Protocol):
@@ -43,13 +44,13 @@ class GoalModel(Protocol):
 
     training: bool
 
-    def __call__(self, batch: Any) -> Any:
-        """The spatial output (a :class:`SpatialWithContext`) of a batch."""
+    def __call__(self, batch: BatchLike) -> object:
+        """The head's output of a batch (GNeVA: a :class:`SpatialWithContext`)."""
 
     def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
         """Trajectories (B, K, T, 2) to goals (B, K, 2) given context (B, F); target frame, m."""
 
-    def train(self, mode: bool = True) -> Any:
+    def train(self, mode: bool = True) -> object:
         """Set training (``mode`` True) or evaluation mode, as ``nn.Module.train``."""
 
 
@@ -135,7 +136,7 @@ PredictFn = Callable[[Any, Any, Any, PredictSettings], list[Prediction]]
 
 
 def predict_regression(
-    model: GoalModel, out: Any, batch: BatchLike, settings: PredictSettings
+    model: GoalModel, out: RegressionOutput, batch: BatchLike, settings: PredictSettings
 ) -> list[Prediction]:
     """The comparator's inference (``HeadSpec.predict``): its K most confident regressed goals.
 
@@ -145,7 +146,7 @@ def predict_regression(
     return [_regression_goals(model, out, settings.k) for _ in settings.nms_grid]
 
 
-def _regression_goals(model: GoalModel, out: Any, k: int) -> Prediction:
+def _regression_goals(model: GoalModel, out: RegressionOutput, k: int) -> Prediction:
     conf = torch.softmax(out.logits, dim=-1)
     k = min(k, conf.shape[-1])
     top, order = conf.topk(k, dim=-1)

@@ -27,14 +27,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Sequence, Sized
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 
+from gneva_data.batch import BatchLike
+from gneva_data.sample import Sample
 from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
+from gneva_model.evaluation.batches import (
+    ModelOutput,
+    Predictor,
+    SampleSource,
+    as_numpy,
+    default_collate,
+)
 from gneva_model.evaluation.road_prior import ROAD_WEIGHT_GRID, fit_road_weight
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC
 
@@ -160,20 +169,17 @@ def temper_confidence(conf: np.ndarray, temperature: float) -> np.ndarray:
     return np.where(s > 0, w / np.where(s > 0, s, 1.0), conf)
 
 
-def _numpy(x: Any) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        return x.detach().cpu().numpy()
-    return np.asarray(x)
+_numpy = as_numpy
 
 
-def tempered(predictor: Callable[[Any], Any], temperature: float) -> Callable[[Any], Any]:
+def tempered(predictor: Predictor, temperature: float) -> Predictor:
     """A predictor whose confidences are :func:`temper_confidence` of ``predictor``'s."""
     from gneva_model.evaluation.evaluate import SimpleOutput
 
     if temperature == 1.0:
         return predictor
 
-    def run(batch: Any) -> Any:
+    def run(batch: BatchLike) -> ModelOutput:
         out = predictor(batch)
         nll = getattr(out, "goal_nll", None)
         return SimpleOutput(
@@ -185,19 +191,19 @@ def tempered(predictor: Callable[[Any], Any], temperature: float) -> Callable[[A
     return run
 
 
-def _replay(outputs: list[Any]) -> Callable[[Any], Any]:
+def _replay(outputs: list[ModelOutput]) -> Predictor:
     """A predictor that returns ``outputs`` in order (the batches are replayed in order)."""
     it = iter(outputs)
     return lambda _batch: next(it)
 
 
-class _Rows(list[Any]):
+class _Rows(list[Sample]):
     """Samples with the collate function of the dataset they came from."""
 
-    collate_fn: Callable[[list[Any]], Any]
+    collate_fn: Callable[[list[Sample]], BatchLike]
 
 
-def tuning_subset(dataset: Any, max_samples: int) -> list[int]:
+def tuning_subset(dataset: Sized, max_samples: int) -> list[int]:
     """Evenly spaced positions of at most ``max_samples`` rows of ``dataset``."""
     n = len(dataset)
     if n <= max_samples:
@@ -205,26 +211,11 @@ def tuning_subset(dataset: Any, max_samples: int) -> list[int]:
     return np.linspace(0, n - 1, max_samples).round().astype(int).tolist()
 
 
-def tune(
-    model: torch.nn.Module,
-    dataset: Any,
-    *,
-    has_density: bool,
-    k: int = 6,
-    batch_size: int = 64,
-    max_samples: int = DEFAULT_MAX_TUNING_SAMPLES,
-    split: str = "",
-    nms_grid: Sequence[tuple[float, float]] = NMS_GRID,
-    temperature_grid: Sequence[float] | None = None,
-    collate_fn: Callable[[list[Any]], Any] | None = None,
-    fit_density: bool = False,
-    fit_road: bool = True,
-) -> TuningResult:
-    """Choose a run's inference settings on tuning rows (see the module docstring).
+@dataclass(frozen=True)
+class TuneOptions:
+    """What :func:`tune` tries (one options value).
 
-    Args:
-        model: The trained model (GNeVA or the comparator).
-        dataset: The tuning rows (a ``GnevaDataset``); never rows that are scored later.
+    Attributes:
         has_density: The model has a goal density (GNeVA): tune its NMS too.
         k: Number of goals.
         batch_size: Samples per batch.
@@ -233,81 +224,86 @@ def tune(
         nms_grid: (radius m, γ) pairs tried for GNeVA.
         temperature_grid: Temperatures tried; default :data:`TEMPERATURE_GRID` for GNeVA,
             :data:`COMPARATOR_TEMPERATURE_GRID` for the comparator.
-        collate_fn: Batches the rows (default: the dataset's own).
         fit_density: Also fit GNeVA's density temperature τ (needs ``has_density``).
         fit_road: Fit GNeVA's road prior ε first (else ε = 1, the model's own density).
-
-    Returns:
-        The chosen settings and every try.
     """
-    from gneva_data.batch import batch_to
-    from gneva_model.evaluation.evaluate import (
-        EvalSettings,
-        default_collate,
-        evaluate,
-        gneva_predictor,
-    )
-    from gneva_model.evaluation.predict import PredictSettings, predict_nms_grid
 
-    model.eval()
-    positions = tuning_subset(dataset, max_samples)
-    collate = collate_fn or default_collate(dataset)
-    batches = [
-        collate([dataset[i] for i in positions[s : s + batch_size]])
-        for s in range(0, len(positions), batch_size)
-    ]
+    has_density: bool
+    k: int = 6
+    batch_size: int = 64
+    max_samples: int = DEFAULT_MAX_TUNING_SAMPLES
+    split: str = ""
+    nms_grid: Sequence[tuple[float, float]] = NMS_GRID
+    temperature_grid: Sequence[float] | None = None
+    fit_density: bool = False
+    fit_road: bool = True
 
-    class _Sized:
-        def __len__(self) -> int:
-            return len(positions)
 
-    sized = _Sized()
+@dataclass
+class _Scorer:
+    """Scores a predictor on the tuning batches (``evaluate`` with the accuracy columns)."""
 
-    def score(pred: Callable[[Any], Any], metric: str) -> float:
+    batches: list[BatchLike]
+    num_samples: int
+    options: TuneOptions
+
+    def __len__(self) -> int:
+        return self.num_samples
+
+    def __call__(self, pred: Predictor, metric: str) -> float:
+        from gneva_model.evaluation.evaluate import EvalSettings, evaluate
+
+        o = self.options
         settings = EvalSettings(
-            batch_size=batch_size, metrics=ACCURACY_SET, sampling=GoalSampling(k=k), name="tuned"
+            batch_size=o.batch_size,
+            metrics=ACCURACY_SET,
+            sampling=GoalSampling(k=o.k),
+            name="tuned",
         )
         res = evaluate(
-            None, sized, settings, predictor=pred, baselines={}, batches=batches, progress=False
+            None, self, settings, predictor=pred, baselines={}, batches=self.batches, progress=False
         )
         return float(res.models["tuned"]["all"][metric])
 
-    tries: list[dict[str, Any]] = []
+
+def _tune_nms(
+    model: torch.nn.Module, score: _Scorer, road_weight: float, tries: list[dict[str, Any]]
+) -> tuple[float | None, float | None, list[ModelOutput]]:
+    """(radius, γ, the best setting's outputs) over the NMS grid; each try appended to ``tries``."""
+    from gneva_data.batch import batch_to
+    from gneva_model.evaluation.predict import PredictSettings, predict_nms_grid
+
+    o = score.options
+    # one forward pass and one candidate scoring per batch for the whole grid
+    per_try: list[list[ModelOutput]] = [[] for _ in o.nms_grid]
+    device = next(model.parameters()).device
+    each = PredictSettings(
+        k=o.k, nms_grid=tuple((float(r), float(g)) for r, g in o.nms_grid), road_weight=road_weight
+    )
+    with torch.no_grad():
+        for b in score.batches:
+            preds = predict_nms_grid(model, batch_to(b, device), each)  # type: ignore[arg-type]
+            for i, p in enumerate(preds):
+                per_try[i].append(p)
+    best = math.inf
     radius: float | None = None
     iou: float | None = None
-    eps = 1.0
-    rows = _Rows()
-    if has_density:
-        step = max(1, math.ceil(len(positions) / DENSITY_TUNING_SAMPLES))
-        rows.extend(dataset[i] for i in positions[::step])
-        rows.collate_fn = collate
-        if fit_road:
-            eps, eps_tries = fit_road_weight(model, rows, batch_size=batch_size)
-            tries.extend(t._asdict() for t in eps_tries)
-        # one forward pass and one candidate scoring per batch for the whole grid
-        per_try: list[list[Any]] = [[] for _ in nms_grid]
-        device = next(model.parameters()).device
-        each = PredictSettings(
-            k=k, nms_grid=tuple((float(r), float(g)) for r, g in nms_grid), road_weight=eps
-        )
-        with torch.no_grad():
-            for b in batches:
-                preds = predict_nms_grid(model, batch_to(b, device), each)  # type: ignore[arg-type]
-                for i, p in enumerate(preds):
-                    per_try[i].append(p)
-        best = math.inf
-        outputs: list[Any] = []
-        for (r, g), outs in zip(nms_grid, per_try):
-            v = score(_replay(outs), GOAL_CRITERION)
-            tries.append({"nms_radius_m": r, "nms_iou": g, GOAL_CRITERION: v})
-            if v < best:
-                best, radius, iou, outputs = v, r, g, outs
-    else:
-        base = gneva_predictor(model, InferenceSettings(radius, iou).sampling(k))
-        with torch.no_grad():
-            outputs = [base(b) for b in batches]
-    grid = temperature_grid or (
-        TEMPERATURE_GRID if has_density else comparator_temperature_grid(fit_road)
+    outputs: list[ModelOutput] = []
+    for (r, g), outs in zip(o.nms_grid, per_try):
+        v = score(_replay(outs), GOAL_CRITERION)
+        tries.append({"nms_radius_m": r, "nms_iou": g, GOAL_CRITERION: v})
+        if v < best:
+            best, radius, iou, outputs = v, r, g, outs
+    return radius, iou, outputs
+
+
+def _tune_confidence(
+    outputs: list[ModelOutput], score: _Scorer, tries: list[dict[str, Any]]
+) -> float:
+    """The confidence temperature of the best brier-minFDE; each try appended to ``tries``."""
+    o = score.options
+    grid = o.temperature_grid or (
+        TEMPERATURE_GRID if o.has_density else comparator_temperature_grid(o.fit_road)
     )
     best_t, best_v = 1.0, math.inf
     for t in grid:
@@ -315,17 +311,67 @@ def tune(
         tries.append({"confidence_temperature": t, CONFIDENCE_CRITERION: v})
         if v < best_v:
             best_t, best_v = t, v
+    return best_t
+
+
+def tune(
+    model: torch.nn.Module,
+    dataset: SampleSource,
+    options: TuneOptions,
+    *,
+    collate_fn: Callable[[list[Sample]], BatchLike] | None = None,
+) -> TuningResult:
+    """Choose a run's inference settings on tuning rows (see the module docstring).
+
+    Args:
+        model: The trained model (GNeVA or the comparator).
+        dataset: The tuning rows (a ``GnevaDataset``); never rows that are scored later.
+        options: What is tried (:class:`TuneOptions`).
+        collate_fn: Batches the rows (default: the dataset's own).
+
+    Returns:
+        The chosen settings and every try.
+    """
+    from gneva_model.evaluation.evaluate import gneva_predictor
+
+    o = options
+    model.eval()
+    positions = tuning_subset(dataset, o.max_samples)
+    collate = collate_fn or default_collate(dataset)
+    batches = [
+        collate([dataset[i] for i in positions[s : s + o.batch_size]])
+        for s in range(0, len(positions), o.batch_size)
+    ]
+    score = _Scorer(batches, len(positions), o)
+    tries: list[dict[str, Any]] = []
+    radius: float | None = None
+    iou: float | None = None
+    eps = 1.0
+    rows = _Rows()
+    if o.has_density:
+        step = max(1, math.ceil(len(positions) / DENSITY_TUNING_SAMPLES))
+        rows.extend(dataset[i] for i in positions[::step])
+        rows.collate_fn = collate
+        if o.fit_road:
+            eps, eps_tries = fit_road_weight(model, rows, batch_size=o.batch_size)
+            tries.extend(t._asdict() for t in eps_tries)
+        radius, iou, outputs = _tune_nms(model, score, eps, tries)
+    else:
+        base = gneva_predictor(model, InferenceSettings(radius, iou).sampling(o.k))
+        with torch.no_grad():
+            outputs = [base(b) for b in batches]
+    best_t = _tune_confidence(outputs, score, tries)
     tau = 1.0
-    if fit_density and has_density:
+    if o.fit_density and o.has_density:
         from gneva_model.evaluation.density_metrics import fit_density_temperature
 
         tau, tau_tries = fit_density_temperature(
-            model, rows, batch_size=batch_size, max_samples=None
+            model, rows, batch_size=o.batch_size, max_samples=None
         )
         tries.extend({"density_temperature": t.temperature, **t._asdict()} for t in tau_tries)
     return TuningResult(
         settings=InferenceSettings(radius, iou, best_t, tau, eps),
         tries=tries,
         num_samples=len(positions),
-        split=split,
+        split=o.split,
     )

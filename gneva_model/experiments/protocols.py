@@ -693,7 +693,12 @@ def _run_settings(
     fixed, batch_size = options.fixed, options.eval_batch_size
     density, road_prior = options.density, options.road_prior
     from gneva_model.evaluation.evaluate import open_dataset
-    from gneva_model.evaluation.tuning import TuningResult, comparator_temperature_grid, tune
+    from gneva_model.evaluation.tuning import (
+        TuneOptions,
+        TuningResult,
+        comparator_temperature_grid,
+        tune,
+    )
 
     has_density = get_head(rec.head).has_density
     if fixed is not None:
@@ -718,15 +723,14 @@ def _run_settings(
         result = cached
     else:
         log(f"tune {rec.name} on {ts.tune_split}")
-        result = tune(
-            model,
-            open_dataset(cache, ts.tune_split),
+        tune_options = TuneOptions(
             has_density=has_density,
             batch_size=batch_size,
             split=ts.tune_split,
             fit_density=density,
             fit_road=road_prior,
         )
+        result = tune(model, open_dataset(cache, ts.tune_split), tune_options)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(result.to_json(), indent=1) + "\n")
     return result.settings, result.to_json()

@@ -15,6 +15,7 @@ from gneva_model.evaluation.tuning import (
     NMS_GRID,
     TEMPERATURE_GRID,
     InferenceSettings,
+    TuneOptions,
     TuningResult,
     temper_confidence,
     tune,
@@ -84,7 +85,12 @@ def test_tune_picks_the_best_try_of_each_knob(head: str) -> None:
     torch.manual_seed(0)
     model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T, head=head))
     data = make_dataset(3, 12)
-    res = tune(model, data, has_density=head == "gneva", batch_size=6, collate_fn=stack_collate)
+    res = tune(
+        model,
+        data,
+        TuneOptions(has_density=head == "gneva", batch_size=6),
+        collate_fn=stack_collate,
+    )
     goal_tries = [t for t in res.tries if GOAL_CRITERION in t]
     temp_tries = [t for t in res.tries if CONFIDENCE_CRITERION in t]
     if head == "gneva":
@@ -124,7 +130,10 @@ def test_tune_fits_the_density_temperature_on_the_tuning_rows() -> None:
     model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T))
     data = make_dataset(3, 12)
     res = tune(
-        model, data, has_density=True, batch_size=6, collate_fn=stack_collate, fit_density=True
+        model,
+        data,
+        TuneOptions(has_density=True, batch_size=6, fit_density=True),
+        collate_fn=stack_collate,
     )
     tau_tries = [t for t in res.tries if "density_temperature" in t]
     assert [t["density_temperature"] for t in tau_tries] == list(DEFAULT_TEMPERATURE_GRID)
@@ -144,7 +153,7 @@ def test_tune_fits_the_density_temperature_on_the_tuning_rows() -> None:
     # without fit_density (and for the comparator) τ stays the model's own
     assert (
         tune(
-            model, data, has_density=True, batch_size=6, collate_fn=stack_collate
+            model, data, TuneOptions(has_density=True, batch_size=6), collate_fn=stack_collate
         ).settings.density_temperature
         == 1.0
     )
