@@ -45,7 +45,13 @@ def main() -> None:
         decode_foxglove_mcap,
         render_export_sample,
     )
-    from gneva_model.export.viz import _density_grid, plot_sample, render_sample
+    from gneva_model.export.viz import (
+        PlotStyle,
+        RenderOptions,
+        _density_grid,
+        plot_sample,
+        render_sample,
+    )
     from gneva_model.training.checkpoint import load_run
 
     model, config = load_run(a.run)
@@ -81,7 +87,7 @@ def main() -> None:
     pe = ents["prediction"]
     fig = Figure()
     ax = fig.subplots()
-    plot_sample(ax, batch, pred, 0, legend=False)
+    plot_sample(ax, batch, pred, 0, PlotStyle(legend=False))
     extent = (*ax.get_xlim(), *ax.get_ylim())
     grid = msgs[TOPIC_DENSITY]
     dens = np.frombuffer(grid.data, "<f4").reshape(-1, grid.column_count)
@@ -125,7 +131,7 @@ def main() -> None:
         ds,
         sample.sample_id,
         a.out / "viz.png",
-        sampling=GoalSampling(6, a.nms_radius_m, a.nms_iou),
+        RenderOptions(sampling=GoalSampling(6, a.nms_radius_m, a.nms_iou)),
     )
     fg_png = render_export_sample(a.mcap, a.index, a.out / "foxglove_decoded.png")
     import matplotlib.image as mpimg

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,6 +29,7 @@ from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES
 
 if TYPE_CHECKING:
     from gneva_data.dataset import GnevaDataset
+    from gneva_model.export.viz import RenderOptions
     from gneva_model.training.run_config import RunConfig
 
 SUBMISSION_FUTURE_STEPS = 30  # INTERACTION / Argoverse 1: 3 s at 10 Hz
@@ -332,6 +334,52 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
         click.echo(f"wrote {p}")
 
 
+@dataclass(frozen=True)
+class VizCall:
+    """One ``gneva viz`` call, parsed (its options; the drawing options as one value).
+
+    Attributes:
+        run: Run directory.
+        cache: Cache folder.
+        sample_id: The sample drawn.
+        out: Output image or folder.
+        history_steps: ``--history-steps`` (None: the run's training history).
+        future_steps: ``--future-steps`` (None: the run's T when the samples are longer).
+        render: The drawing options (panels, goal sampling, density options).
+    """
+
+    run: Path
+    cache: Path
+    sample_id: str
+    out: str
+    history_steps: int | None
+    future_steps: int | None
+    render: RenderOptions
+
+
+def _viz_options(params: dict[str, Any]) -> VizCall:
+    """The :class:`VizCall` of ``gneva viz``'s click parameters."""
+    from gneva_model.export.viz import RenderOptions
+
+    p = params
+    radii = None if p["radius_panel"] is None else _floats(p["radius_panel"], "--radius-panel")
+    render = RenderOptions(
+        radius_panel=radii,
+        sampling=GoalSampling(k=p["k"], radius_m=p["nms_radius_m"], iou=p["nms_iou"]),
+        density_temperature=p["density_temperature"],
+        road_weight=p["road_weight"],
+    )
+    return VizCall(
+        p["run"],
+        p["cache"],
+        p["sample_id"],
+        p["out"],
+        p["history_steps"],
+        p["future_steps"],
+        render,
+    )
+
+
 @click.command("viz")
 @click.option("--run", "run", type=click.Path(path_type=Path), required=True, help="Run dir.")
 @CACHE
@@ -383,20 +431,8 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     help="NMS goal sampling: IoU threshold γ.",
 )
 @reports_errors
-def viz(
-    run: Path,
-    cache: Path,
-    sample_id: str,
-    out: str,
-    radius_panel: str | None,
-    history_steps: int | None,
-    future_steps: int | None,
-    k: int,
-    density_temperature: float,
-    road_weight: float,
-    nms_radius_m: float,
-    nms_iou: float,
-) -> None:
+@as_value(_viz_options)
+def viz(call: VizCall) -> None:
     """Draw one sample: map, agents, ground truth, goal density, goals and trajectories."""
     import polars as pl
 
@@ -404,31 +440,21 @@ def viz(
     from gneva_model.export.viz import png_path, render_sample
     from gneva_model.training.checkpoint import load_run
 
-    png_path(out, sample_id)  # a bad extension fails before the model is loaded
-    model, config = load_run(run)
-    whole = GnevaDataset(cache)
-    rows = whole.index.filter(pl.col("sample_id") == sample_id)
+    png_path(call.out, call.sample_id)  # a bad extension fails before the model is loaded
+    model, config = load_run(call.run)
+    whole = GnevaDataset(call.cache)
+    rows = whole.index.filter(pl.col("sample_id") == call.sample_id)
     h = horizons(
         rows if rows.height else whole.index,
         config,
-        history_option=history_steps,
-        future_option=future_steps,
-        cache=cache,
+        history_option=call.history_steps,
+        future_option=call.future_steps,
+        cache=call.cache,
     )
     echo_notices(h)
-    dataset = GnevaDataset(cache, history_steps=h.history_steps, future_steps=h.future_steps)
-    radii = None if radius_panel is None else _floats(radius_panel, "--radius-panel")
-    path = render_sample(
-        model,
-        dataset,
-        sample_id,
-        out,
-        radius_panel=radii,
-        sampling=GoalSampling(k=k, radius_m=nms_radius_m, iou=nms_iou),
-        future_steps=h.future_steps,
-        density_temperature=density_temperature,
-        road_weight=road_weight,
-    )
+    dataset = GnevaDataset(call.cache, history_steps=h.history_steps, future_steps=h.future_steps)
+    render = dataclasses.replace(call.render, future_steps=h.future_steps)
+    path = render_sample(model, dataset, call.sample_id, call.out, render)
     click.echo(f"wrote {path}")
 
 

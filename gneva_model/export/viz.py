@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -20,6 +21,11 @@ from gneva_data.errors import GnevaError
 from gneva_data.sample import Sample
 from gneva_data.types import MapElementType
 from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
+from gneva_model.evaluation.batches import SampleSource
+from gneva_model.evaluation.predict import Prediction
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 #: MapElementType → (colour, linestyle, linewidth, zorder).
 MAP_STYLE: dict[MapElementType, tuple[str, Any, float, int]] = {
@@ -41,13 +47,13 @@ GT_COLOUR = "#31a354"
 PRED_COLOUR = "#756bb1"
 
 
-def _np(x: Any) -> np.ndarray:
+def _np(x: object) -> np.ndarray:
     if isinstance(x, torch.Tensor):
         return x.detach().cpu().numpy()
     return np.asarray(x)
 
 
-def _draw_map(ax: Any, batch: BatchLike, row: int) -> None:
+def _draw_map(ax: Axes, batch: BatchLike, row: int) -> None:
     from matplotlib.collections import LineCollection
 
     pts = _np(batch["map_points"][row])  # (P, L, 2)
@@ -69,13 +75,15 @@ def _draw_map(ax: Any, batch: BatchLike, row: int) -> None:
 
 
 def _density_grid(
-    prediction: Any, row: int, extent: tuple[float, float, float, float], grid_size: int
+    prediction: Prediction, row: int, extent: tuple[float, float, float, float], grid_size: int
 ) -> np.ndarray:
     """Posterior predictive density on a (grid_size, grid_size) grid (rows = y)."""
     x0, x1, y0, y1 = extent
     gx, gy = np.meshgrid(np.linspace(x0, x1, grid_size), np.linspace(y0, y1, grid_size))
     grid = np.stack([gx.ravel(), gy.ravel()], axis=-1)  # (N, 2)
     mixture = prediction.mixture
+    if mixture is None:
+        raise GnevaError("viz: the prediction has no goal density to draw")
     b = int(_np(prediction.goal_confidence).shape[0])
     loc = getattr(mixture, "loc", None)
     dtype = loc.dtype if isinstance(loc, torch.Tensor) else torch.float32
@@ -87,7 +95,7 @@ def _density_grid(
     return dens.reshape(grid_size, grid_size)
 
 
-def draw_density(ax: Any, density: np.ndarray, extent: tuple[float, float, float, float]) -> None:
+def draw_density(ax: Axes, density: np.ndarray, extent: tuple[float, float, float, float]) -> None:
     """Draw a goal density grid under everything else (values < 1e-2 left transparent).
 
     Args:
@@ -107,28 +115,11 @@ def draw_density(ax: Any, density: np.ndarray, extent: tuple[float, float, float
     )
 
 
-def plot_sample(
-    ax: Any,
-    batch: BatchLike,
-    prediction: Any | None,
-    row: int = 0,
-    *,
-    grid_size: int = 120,
-    margin_m: float = 5.0,
-    title: str | None = None,
-    show_density: bool = True,
-    legend: bool = True,
-    min_view_m: float = 20.0,
-) -> None:
-    """Draw one batch row and its prediction on ``ax`` (target frame, metres).
+@dataclass(frozen=True)
+class PlotStyle:
+    """How :func:`plot_sample` draws a row (one options value).
 
-    Args:
-        ax: A matplotlib Axes.
-        batch: BatchLike (gneva_data/batch.py layout).
-        prediction: Has ``goals`` (B, K, 2), ``goal_confidence`` (B, K), ``trajectories``
-            (B, K, T, 2) and ``mixture`` (``log_prob(x (B, N, 2)) -> (B, N)``); None draws
-            only the scene.
-        row: BatchLike row to draw.
+    Attributes:
         grid_size: Density grid resolution per axis.
         margin_m: Margin around goals / future / history for the view and the density grid.
         title: Axes title.
@@ -136,8 +127,17 @@ def plot_sample(
         legend: Draw a legend.
         min_view_m: Smallest side of the (square) view, metres.
     """
-    _draw_map(ax, batch, row)
 
+    grid_size: int = 120
+    margin_m: float = 5.0
+    title: str | None = None
+    show_density: bool = True
+    legend: bool = True
+    min_view_m: float = 20.0
+
+
+def _draw_agents(ax: Axes, batch: BatchLike, row: int) -> list[np.ndarray]:
+    """Draw every agent's history (the target's bold); the points the view must show."""
     a_xy = _np(batch["agent_xy"][row])  # (A, H, 2)
     a_valid = _np(batch["agent_valid"][row]).astype(bool)
     a_mask = _np(batch["agent_mask"][row]).astype(bool)
@@ -162,7 +162,6 @@ def plot_sample(
             color=TARGET_COLOUR if is_target else OTHER_AGENT_COLOUR,
             zorder=7 if is_target else 4,
         )
-
     focus = [a_xy[0][a_valid[0]]]
     if bool(_np(batch["has_future"])[row]):
         fut = _np(batch["target_future_xy"][row])
@@ -171,16 +170,14 @@ def plot_sample(
         if len(fut):
             ax.scatter(fut[-1, 0], fut[-1, 1], marker="*", s=160, color=GT_COLOUR, zorder=9)
         focus.append(fut)
+    return focus
 
-    if prediction is not None:
-        goals = _np(prediction.goals)[row]  # (K, 2)
-        conf = _np(prediction.goal_confidence)[row]  # (K,)
-        traj = _np(prediction.trajectories)[row]  # (K, T, 2)
-        focus += [goals, traj.reshape(-1, 2)]
+
+def _view(ax: Axes, focus: list[np.ndarray], style: PlotStyle) -> tuple[float, float, float, float]:
+    """Set a square view around the points of interest; its extent (the density grid's)."""
     pts = np.concatenate([f for f in focus if len(f)], axis=0)
-    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
-    # square view around the points of interest; the density grid covers exactly the view
-    centre, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, min_view_m / 2)
+    lo, hi = pts.min(axis=0) - style.margin_m, pts.max(axis=0) + style.margin_m
+    centre, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, style.min_view_m / 2)
     extent = (
         float(centre[0] - half),
         float(centre[0] + half),
@@ -189,36 +186,70 @@ def plot_sample(
     )
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
-    if prediction is not None:
-        if show_density and getattr(prediction, "mixture", None) is not None:
-            dens = _density_grid(prediction, row, extent, grid_size)
-            draw_density(ax, dens, extent)
-        for i in range(traj.shape[0]):
-            ax.plot(
-                traj[i, :, 0],
-                traj[i, :, 1],
-                color=PRED_COLOUR,
-                lw=1.3,
-                alpha=0.9,
-                zorder=8,
-                label="predicted paths" if i == 0 else None,
-            )
-        ax.scatter(
-            goals[:, 0],
-            goals[:, 1],
-            s=30 + 400 * np.clip(conf, 0, 1),
-            facecolors="none",
-            edgecolors="#000000",
-            linewidths=1.4,
-            zorder=10,
-            label="goals (size = confidence)",
+    return extent
+
+
+def _draw_prediction(ax: Axes, goals: np.ndarray, conf: np.ndarray, traj: np.ndarray) -> None:
+    """Draw the K predicted paths and goals (marker size = confidence)."""
+    for i in range(traj.shape[0]):
+        ax.plot(
+            traj[i, :, 0],
+            traj[i, :, 1],
+            color=PRED_COLOUR,
+            lw=1.3,
+            alpha=0.9,
+            zorder=8,
+            label="predicted paths" if i == 0 else None,
         )
+    ax.scatter(
+        goals[:, 0],
+        goals[:, 1],
+        s=30 + 400 * np.clip(conf, 0, 1),
+        facecolors="none",
+        edgecolors="#000000",
+        linewidths=1.4,
+        zorder=10,
+        label="goals (size = confidence)",
+    )
+
+
+def plot_sample(
+    ax: Axes,
+    batch: BatchLike,
+    prediction: Prediction | None,
+    row: int = 0,
+    style: PlotStyle = PlotStyle(),
+) -> None:
+    """Draw one batch row and its prediction on ``ax`` (target frame, metres).
+
+    Args:
+        ax: A matplotlib Axes.
+        batch: BatchLike (gneva_data/batch.py layout).
+        prediction: Has ``goals`` (B, K, 2), ``goal_confidence`` (B, K), ``trajectories``
+            (B, K, T, 2) and ``mixture`` (``log_prob(x (B, N, 2)) -> (B, N)``); None draws
+            only the scene.
+        row: BatchLike row to draw.
+        style: Density grid, margins, title, legend (:class:`PlotStyle`).
+    """
+    _draw_map(ax, batch, row)
+    focus = _draw_agents(ax, batch, row)
+    if prediction is not None:
+        goals = _np(prediction.goals)[row]  # (K, 2)
+        conf = _np(prediction.goal_confidence)[row]  # (K,)
+        traj = _np(prediction.trajectories)[row]  # (K, T, 2)
+        focus += [goals, traj.reshape(-1, 2)]
+    extent = _view(ax, focus, style)
+    if prediction is not None:
+        if style.show_density and getattr(prediction, "mixture", None) is not None:
+            dens = _density_grid(prediction, row, extent, style.grid_size)
+            draw_density(ax, dens, extent)
+        _draw_prediction(ax, goals, conf, traj)
     ax.set_aspect("equal")
     ax.set_xlabel("x target frame [m]")
     ax.set_ylabel("y target frame [m]")
-    if title:
-        ax.set_title(title, fontsize=8)
-    if legend:
+    if style.title:
+        ax.set_title(style.title, fontsize=8)
+    if style.legend:
         ax.legend(loc="upper left", fontsize=6, framealpha=0.8)
 
 
@@ -251,14 +282,15 @@ def crop_sample_map(sample: Sample, radius_m: float) -> Sample:
     )
 
 
-def find_sample_index(dataset: Any, sample_id: str) -> int:
+def find_sample_index(dataset: SampleSource, sample_id: str) -> int:
     """Dataset index of ``sample_id``; :class:`GnevaError` naming how to list ids otherwise."""
     index_of = getattr(dataset, "index_of", None)
     if callable(index_of):
         try:
             return int(index_of([sample_id])[0])
         except KeyError:
-            ids = [str(dataset.sample_id(i)) for i in range(min(len(dataset), 3))]
+            id_of = getattr(dataset, "sample_id")  # noqa: B009 (a GnevaDataset's, not Sample's)
+            ids = [str(id_of(i)) for i in range(min(len(dataset), 3))]
     else:
         ids = [dataset[i].sample_id for i in range(len(dataset))]
         if sample_id in ids:
@@ -300,7 +332,7 @@ def png_path(out: str | Path, sample_id: str) -> Path:
     return path
 
 
-def _min_fde(prediction: Any, batch: BatchLike) -> float:
+def _min_fde(prediction: Prediction, batch: BatchLike) -> float:
     if not bool(_np(batch["has_future"])[0]):
         return float("nan")
     valid = _np(batch["target_future_valid"][0]).astype(bool)
@@ -322,31 +354,50 @@ def _min_fde(prediction: Any, batch: BatchLike) -> float:
 
 
 def _cut_predictions(
-    predictor: Callable[[BatchLike], Any], future_steps: int
-) -> Callable[[BatchLike], Any]:
+    predictor: Callable[[BatchLike], Prediction], future_steps: int
+) -> Callable[[BatchLike], Prediction]:
     """``predictor`` whose trajectories are cut to the first ``future_steps`` steps."""
 
-    def run(batch: BatchLike) -> Any:
+    def run(batch: BatchLike) -> Prediction:
         out = predictor(batch)
         return dataclasses.replace(out, trajectories=out.trajectories[:, :, :future_steps])
 
     return run
 
 
+@dataclass(frozen=True)
+class RenderOptions:
+    """What :func:`render_sample` draws and how the model predicts (one options value).
+
+    Attributes:
+        radius_panel: Map radii in metres (e.g. ``(0, 5, 10, 20)``): one subplot per radius,
+            map re-cropped with :func:`crop_sample_map` and the model re-run.
+        sampling: K goals (modes) drawn per sample, NMS radius and IoU threshold.
+        dpi: Figure resolution.
+        future_steps: Draw the first N predicted steps (a model of T = 30 on a dataset cut
+            to fewer steps); None: the model's T must be the samples'.
+        density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
+        road_weight: The road prior's off-road weight ε (1: off;
+            :mod:`gneva_model.evaluation.road_prior`).
+    """
+
+    radius_panel: Sequence[float] | None = None
+    sampling: GoalSampling = DEFAULT_SAMPLING
+    dpi: int = 130
+    future_steps: int | None = None
+    density_temperature: float = 1.0
+    road_weight: float = 1.0
+
+
 def render_sample(
     model: torch.nn.Module | None,
-    dataset: Any,
+    dataset: SampleSource,
     sample_id: str,
     out_png: str | Path,
+    options: RenderOptions = RenderOptions(),
     *,
-    radius_panel: Sequence[float] | None = None,
-    predictor: Callable[[BatchLike], Any] | None = None,
-    collate_fn: Callable[[list[Any]], BatchLike] | None = None,
-    sampling: GoalSampling = DEFAULT_SAMPLING,
-    dpi: int = 130,
-    future_steps: int | None = None,
-    density_temperature: float = 1.0,
-    road_weight: float = 1.0,
+    predictor: Callable[[BatchLike], Prediction] | None = None,
+    collate_fn: Callable[[list[Sample]], BatchLike] | None = None,
 ) -> Path:
     """Render one sample (and optionally the map-radius sensitivity panel) to a PNG.
 
@@ -355,21 +406,15 @@ def render_sample(
         dataset: ``GnevaDataset`` whose items are :class:`Sample` s.
         sample_id: Id of the sample to draw.
         out_png: Output file, or a folder (see :func:`png_path`).
-        radius_panel: Map radii in metres (e.g. ``[0, 5, 10, 20]``): one subplot per radius,
-            map re-cropped with :func:`crop_sample_map` and the model re-run.
+        options: Panels, goal sampling, resolution, future cut, density options
+            (:class:`RenderOptions`).
         predictor: ``batch -> prediction`` (default: :func:`gneva_model.evaluation.predict.predict`).
         collate_fn: Defaults to :func:`gneva_data.dataset.collate`.
-        sampling: K goals (modes) drawn per sample, NMS radius and IoU threshold.
-        dpi: Figure resolution.
-        future_steps: Draw the first N predicted steps (a model of T = 30 on a dataset cut
-            to fewer steps); None: the model's T must be the samples'.
-        density_temperature: Post-hoc density calibration τ (1: the paper's predictive).
-        road_weight: The road prior's off-road weight ε (1: off;
-            :mod:`gneva_model.evaluation.road_prior`).
 
     Returns:
         The file written (:func:`png_path` of ``out_png``).
     """
+    o = options
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -380,11 +425,17 @@ def render_sample(
         from gneva_model.evaluation.evaluate import gneva_predictor
 
         model.eval()
-        predictor = gneva_predictor(
-            model, sampling, density_temperature=density_temperature, road_weight=road_weight
+        predictor = cast(
+            "Callable[[BatchLike], Prediction]",
+            gneva_predictor(
+                model,
+                o.sampling,
+                density_temperature=o.density_temperature,
+                road_weight=o.road_weight,
+            ),
         )
-    if future_steps is not None:
-        predictor = _cut_predictions(predictor, future_steps)
+    if o.future_steps is not None:
+        predictor = _cut_predictions(predictor, o.future_steps)
     if collate_fn is None:
         from gneva_model.evaluation.evaluate import default_collate
 
@@ -394,9 +445,9 @@ def render_sample(
         raise GnevaError(f"render_sample: dataset items must be Samples, found {type(sample)}")
 
     variants: list[tuple[str, Sample]]
-    if radius_panel:
+    if o.radius_panel:
         variants = [
-            (f"map radius {r:g} m", crop_sample_map(sample, float(r))) for r in radius_panel
+            (f"map radius {r:g} m", crop_sample_map(sample, float(r))) for r in o.radius_panel
         ]
     else:
         variants = [(f"map radius {sample.map_radius_m:g} m", sample)]
@@ -409,11 +460,10 @@ def render_sample(
         pred = predictor(batch)
         fde = _min_fde(pred, batch)
         fde_txt = "n/a" if not np.isfinite(fde) else f"{fde:.2f} m"
-        plot_sample(
-            ax, batch, pred, 0, title=f"{label}, minFDE{sampling.k} {fde_txt}", legend=ax is axes[0]
-        )
+        title = f"{label}, minFDE{o.sampling.k} {fde_txt}"
+        plot_sample(ax, batch, pred, 0, PlotStyle(title=title, legend=ax is axes[0]))
     fig.suptitle(sample_id, fontsize=9)
     fig.tight_layout()
     target.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(target, dpi=dpi)
+    fig.savefig(target, dpi=o.dpi)
     return target

@@ -106,7 +106,7 @@ def test_export_with_run_matches_viz_geometry(
     from matplotlib.figure import Figure
 
     from gneva_data.dataset import collate
-    from gneva_model.export.viz import _density_grid, plot_sample
+    from gneva_model.export.viz import PlotStyle, _density_grid, plot_sample
 
     report = export_foxglove(av2_cache, tmp_path / "p.mcap", run=tiny_run, grid_size=40)
     assert report.with_predictions
@@ -161,7 +161,7 @@ def test_export_with_run_matches_viz_geometry(
     ax = fig.subplots()
     # (the view does not depend on the map; viz's MAP_STYLE has no colours for the AV2 codes)
     no_map = {**batch, "map_mask": torch.zeros_like(batch["map_mask"])}
-    plot_sample(ax, no_map, pred, 0, legend=False)
+    plot_sample(ax, no_map, pred, 0, PlotStyle(legend=False))
     extent = (*ax.get_xlim(), *ax.get_ylim())
     dens = np.frombuffer(grid.data, "<f4").reshape(40, 40)  # type: ignore[attr-defined]
     viz = _density_grid(pred, 0, extent, 40)

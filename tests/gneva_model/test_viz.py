@@ -16,7 +16,12 @@ from gneva_data.errors import GnevaError
 from gneva_data.sample import Sample
 from gneva_data.testing import random_sample
 from gneva_data.types import MAP_ATTR_NAMES, MapElementType
-from gneva_model.export.viz import crop_sample_map, find_sample_index, render_sample
+from gneva_model.export.viz import (
+    RenderOptions,
+    crop_sample_map,
+    find_sample_index,
+    render_sample,
+)
 
 K = 6
 
@@ -125,7 +130,7 @@ def test_radius_panel_has_one_subplot_per_radius(tmp_path: Path) -> None:
         ds,
         ds[0].sample_id,
         tmp_path / "panel.png",
-        radius_panel=[0, 5, 10, 20],
+        RenderOptions(radius_panel=[0, 5, 10, 20]),
         predictor=counting,
     )
     img = _image_checks(out)
@@ -144,7 +149,9 @@ def test_render_real_untrained_model(tmp_path: Path) -> None:
     torch.manual_seed(0)
     model = GNeVA(GnevaConfig(hidden_size=32, history_steps=10))
     ds = [lane_sample(3)]
-    out = render_sample(model, ds, ds[0].sample_id, tmp_path / "model.png", radius_panel=[0, 20])
+    out = render_sample(
+        model, ds, ds[0].sample_id, tmp_path / "model.png", RenderOptions(radius_panel=[0, 20])
+    )
     _image_checks(out)
 
 
