@@ -316,6 +316,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     from gneva_model.evaluation import evaluate as ev
     from gneva_model.export.submission import iter_predictions, write_submission
 
+    predictor: ev.Predictor
     if model is not None:
         predictor = ev.gneva_predictor(
             model,

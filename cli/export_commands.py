@@ -2,16 +2,50 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 from gneva_cli.errors import reports_errors
-from gneva_cli.options import CACHE, K
+from gneva_cli.options import CACHE, K, as_value
+
+if TYPE_CHECKING:
+    from gneva_model.export.foxglove_export import ExportOptions
 
 
 @click.group("export")
 def export() -> None:
     """Export cache samples for other tools (Foxglove)."""
+
+
+@dataclass(frozen=True)
+class FoxgloveCall:
+    """One ``gneva export foxglove`` call, parsed: where, what (one options value), checks."""
+
+    cache: Path
+    out: Path
+    options: ExportOptions
+    no_validate: bool
+
+
+def _foxglove_options(params: dict[str, Any]) -> FoxgloveCall:
+    """The :class:`FoxgloveCall` of ``gneva export foxglove``'s click parameters."""
+    from gneva_model.config import GoalSampling, fixed_sampling
+    from gneva_model.export.foxglove_export import ExportOptions
+
+    p = params
+    k = p["k"]
+    options = ExportOptions(
+        split=p["split"],
+        run=p["run"],
+        history_steps=p["history_steps"],
+        limit=p["limit"],
+        sample_ids=list(p["sample_ids"]) or None,
+        sampling=fixed_sampling(p["nms_radius_m"], p["nms_iou"], k) or GoalSampling(k=k),
+        period_s=p["period_s"],
+    )
+    return FoxgloveCall(p["cache"], p["out"], options, p["no_validate"])
 
 
 @export.command("foxglove")
@@ -30,44 +64,21 @@ def export() -> None:
 )
 @click.option("--no-validate", is_flag=True, help="Skip reading the file back and validating.")
 @reports_errors
-def foxglove(
-    cache: Path,
-    split: str | None,
-    run: Path | None,
-    out: Path,
-    limit: int | None,
-    sample_ids: tuple[str, ...],
-    history_steps: int | None,
-    k: int,
-    nms_radius_m: float | None,
-    nms_iou: float | None,
-    period_s: float,
-    no_validate: bool,
-) -> None:
+@as_value(_foxglove_options)
+def foxglove(call: FoxgloveCall) -> None:
     """One foxglove.SceneUpdate per sample (+ FrameTransform world→target, + density Grid).
 
     Open OUT in Foxglove (Open local file), add a 3D panel (display frame: world or target)
     and scrub the timeline: one sample per PERIOD_S seconds.
     """
-    from gneva_model.config import GoalSampling, fixed_sampling
     from gneva_model.export.foxglove_export import export_foxglove, validate_foxglove_mcap
 
-    report = export_foxglove(
-        cache,
-        out,
-        split=split,
-        run=run,
-        history_steps=history_steps,
-        limit=limit,
-        sample_ids=list(sample_ids) or None,
-        sampling=fixed_sampling(nms_radius_m, nms_iou, k) or GoalSampling(k=k),
-        period_s=period_s,
-    )
+    report = export_foxglove(call.cache, call.out, call.options)
     what = "with predictions" if report.with_predictions else "scenes only"
     click.echo(f"wrote {report.path}: {report.samples} samples ({what})")
     for topic, count in sorted(report.messages_by_topic.items()):
         click.echo(f"  {topic}: {count} messages")
-    if no_validate:
+    if call.no_validate:
         return
     check = validate_foxglove_mcap(report.path)
     for schema, count in sorted(check.messages_by_schema.items()):

@@ -111,7 +111,7 @@ def gneva_predictor(
     density_temperature: float = 1.0,
     density_dof: float | None = None,
     road_weight: float = 1.0,
-) -> Predictor:
+) -> Callable[[BatchLike], Prediction]:
     """Predictor that runs :func:`gneva_model.evaluation.predict.predict` on the model's device.
 
     ``sampling``: K, r and γ of the goal sampling (:class:`gneva_model.config.GoalSampling`;

@@ -27,18 +27,25 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from gneva_data._io import commit_tmp, tmp_path_for
+from gneva_data.batch import BatchLike
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.sample import FrameTransform, Sample
 from gneva_data.types import AgentType, MapElementType
 from gneva_model.config import DEFAULT_SAMPLING, GoalSampling
+from gneva_model.evaluation.batches import as_numpy
+from gneva_model.evaluation.predict import Prediction
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 WORLD_FRAME = "world"
 TARGET_FRAME = "target"
@@ -216,7 +223,7 @@ def build_scene(
 
 
 # ---------------------------------------------------------------------------- messages
-def _foxglove() -> Any:
+def _foxglove() -> ModuleType:
     try:
         import foxglove
         import foxglove.messages
@@ -227,117 +234,124 @@ def _foxglove() -> Any:
     return foxglove
 
 
-def _quat_yaw(m: Any, yaw: float) -> Any:
+def _quat_yaw(m: ModuleType, yaw: float) -> object:
     return m.Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
 
 
-def _pose(m: Any, x: float, y: float, z: float = 0.0, yaw: float = 0.0) -> Any:
+def _pose(m: ModuleType, x: float, y: float, z: float = 0.0, yaw: float = 0.0) -> object:
     return m.Pose(
         position=m.Vector3(x=float(x), y=float(y), z=float(z)), orientation=_quat_yaw(m, yaw)
     )
 
 
-def _colour(m: Any, rgba: RGBA) -> Any:
+def _colour(m: ModuleType, rgba: RGBA) -> object:
     return m.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
-def _pts(m: Any, xy: np.ndarray, z: float = 0.0) -> list[Any]:
+def _pts(m: ModuleType, xy: np.ndarray, z: float = 0.0) -> list[object]:
     return [m.Point3(x=float(x), y=float(y), z=z) for x, y in np.asarray(xy, np.float64)]
 
 
-def _timestamp(m: Any, ns: int) -> Any:
+def _timestamp(m: ModuleType, ns: int) -> object:
     return m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-def scene_messages(scene: Scene, log_time_ns: int) -> dict[str, Any]:
-    """The foxglove messages of one scene: topic → message (``/density`` only with a grid)."""
-    m = _foxglove().messages
-    ts = _timestamp(m, log_time_ns)
-    tf = scene.frame
-    meta = [m.KeyValuePair(key="sample_id", value=scene.sample_id)]
+@dataclass
+class _SceneMessages:
+    """Builds the foxglove messages of one scene (``m``: the ``foxglove.messages`` module)."""
 
-    def entity(eid: str, **kw: Any) -> Any:
-        return m.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id=eid, metadata=meta, **kw)
+    m: ModuleType
+    scene: Scene
+    ts: object
+    meta: list[object]
 
-    line_list, line_strip = m.LinePrimitiveLineType.LineList, m.LinePrimitiveLineType.LineStrip
-    lines = []
-    for kind, polylines in scene.map_lines.items():
-        colour, thickness = MAP_STYLE.get(kind, MAP_STYLE[MapElementType.OTHER])
-        segs = [
-            np.repeat(p, 2, axis=0)[1:-1] if len(p) > 1 else np.repeat(p, 2, 0) for p in polylines
-        ]
-        lines.append(
-            m.LinePrimitive(
-                type=line_list,
-                pose=_pose(m, 0, 0),
-                thickness=thickness,
-                points=_pts(m, np.concatenate(segs)),
-                color=_colour(m, colour),
-            )
+    def entity(self, eid: str, **primitives: list[object]) -> object:
+        """A world-frame scene entity of the sample with these primitives (``lines=[...]``)."""
+        return self.m.SceneEntity(
+            timestamp=self.ts, frame_id=WORLD_FRAME, id=eid, metadata=self.meta, **primitives
         )
-    entities = [entity("map", lines=lines)]
-    for ag in scene.agents:
+
+    def line(self, points: np.ndarray, z: float, thickness: float, colour: RGBA) -> object:
+        """A line strip through ``points`` (N, 2) at height ``z``."""
+        m = self.m
+        return m.LinePrimitive(
+            type=m.LinePrimitiveLineType.LineStrip,
+            pose=_pose(m, 0, 0),
+            thickness=thickness,
+            points=_pts(m, points, z),
+            color=_colour(m, colour),
+        )
+
+    def text(self, x: float, y: float, z: float, size: float, colour: RGBA, text: str) -> object:
+        """A billboard text at (x, y, z)."""
+        m = self.m
+        return m.TextPrimitive(
+            pose=_pose(m, x, y, z),
+            billboard=True,
+            font_size=size,
+            scale_invariant=True,
+            color=_colour(m, colour),
+            text=text,
+        )
+
+    def map_entity(self) -> object:
+        """The map: one line list per element kind."""
+        m = self.m
+        lines = []
+        for kind, polylines in self.scene.map_lines.items():
+            colour, thickness = MAP_STYLE.get(kind, MAP_STYLE[MapElementType.OTHER])
+            segs = [
+                np.repeat(p, 2, axis=0)[1:-1] if len(p) > 1 else np.repeat(p, 2, 0)
+                for p in polylines
+            ]
+            lines.append(
+                m.LinePrimitive(
+                    type=m.LinePrimitiveLineType.LineList,
+                    pose=_pose(m, 0, 0),
+                    thickness=thickness,
+                    points=_pts(m, np.concatenate(segs)),
+                    color=_colour(m, colour),
+                )
+            )
+        return self.entity("map", lines=lines)
+
+    def agent_entity(self, ag: AgentBox) -> object:
+        """An agent: its box, label and history."""
+        m = self.m
         colour = TARGET_COLOUR if ag.is_target else OTHER_COLOUR
         length, width, height = ag.size
         x, y = (float(v) for v in ag.xy)
-        entities.append(
-            entity(
-                f"{'target' if ag.is_target else 'agent'}/{ag.track_id}",
-                cubes=[
-                    m.CubePrimitive(
-                        pose=_pose(m, x, y, height / 2, ag.yaw),
-                        size=m.Vector3(x=length, y=width, z=height),
-                        color=_colour(m, colour),
-                    )
-                ],
-                texts=[
-                    m.TextPrimitive(
-                        pose=_pose(m, x, y, height + 0.5),
-                        billboard=True,
-                        font_size=14.0,
-                        scale_invariant=True,
-                        color=_colour(m, (0.1, 0.1, 0.1, 1.0)),
-                        text=f"{ag.track_id} ({ag.agent_type.value})",
-                    )
-                ],
-                lines=[
-                    m.LinePrimitive(
-                        type=line_strip,
-                        pose=_pose(m, 0, 0),
-                        thickness=0.25 if ag.is_target else 0.12,
-                        points=_pts(m, ag.history, 0.05),
-                        color=_colour(m, colour),
-                    )
-                ],
-            )
+        box = m.CubePrimitive(
+            pose=_pose(m, x, y, height / 2, ag.yaw),
+            size=m.Vector3(x=length, y=width, z=height),
+            color=_colour(m, colour),
         )
-    if scene.ground_truth is not None and len(scene.ground_truth):
-        gx, gy = (float(v) for v in scene.ground_truth[-1])
-        entities.append(
-            entity(
-                "ground_truth",
-                lines=[
-                    m.LinePrimitive(
-                        type=line_strip,
-                        pose=_pose(m, 0, 0),
-                        thickness=0.25,
-                        points=_pts(m, scene.ground_truth, 0.1),
-                        color=_colour(m, GT_COLOUR),
-                    )
-                ],
-                spheres=[
-                    m.SpherePrimitive(
-                        pose=_pose(m, gx, gy, 0.1),
-                        size=m.Vector3(x=1.0, y=1.0, z=1.0),
-                        color=_colour(m, GT_COLOUR),
-                    )
-                ],
-            )
+        label = f"{ag.track_id} ({ag.agent_type.value})"
+        return self.entity(
+            f"{'target' if ag.is_target else 'agent'}/{ag.track_id}",
+            cubes=[box],
+            texts=[self.text(x, y, height + 0.5, 14.0, (0.1, 0.1, 0.1, 1.0), label)],
+            lines=[self.line(ag.history, 0.05, 0.25 if ag.is_target else 0.12, colour)],
         )
-    if scene.goals is not None and scene.paths is not None and scene.confidences is not None:
-        conf = scene.confidences
+
+    def ground_truth_entity(self, truth: np.ndarray) -> object:
+        """The ground-truth future and its goal."""
+        m = self.m
+        gx, gy = (float(v) for v in truth[-1])
+        goal = m.SpherePrimitive(
+            pose=_pose(m, gx, gy, 0.1),
+            size=m.Vector3(x=1.0, y=1.0, z=1.0),
+            color=_colour(m, GT_COLOUR),
+        )
+        return self.entity(
+            "ground_truth", lines=[self.line(truth, 0.1, 0.25, GT_COLOUR)], spheres=[goal]
+        )
+
+    def prediction_entity(self, goals: np.ndarray, paths: np.ndarray, conf: np.ndarray) -> object:
+        """The K goals (size = confidence), their confidences and paths."""
+        m = self.m
         spheres, texts = [], []
-        for (x, y), p in zip(scene.goals.tolist(), conf.tolist()):
+        for (x, y), p in zip(goals.tolist(), conf.tolist()):
             d = 0.5 + 2.5 * float(np.clip(p, 0, 1))
             spheres.append(
                 m.SpherePrimitive(
@@ -346,41 +360,59 @@ def scene_messages(scene: Scene, log_time_ns: int) -> dict[str, Any]:
                     color=_colour(m, GOAL_COLOUR),
                 )
             )
-            texts.append(
-                m.TextPrimitive(
-                    pose=_pose(m, x, y, 1.0),
-                    billboard=True,
-                    font_size=12.0,
-                    scale_invariant=True,
-                    color=_colour(m, PRED_COLOUR),
-                    text=f"p={p:.2f}",
-                )
-            )
-        pmeta = meta + [
+            texts.append(self.text(x, y, 1.0, 12.0, PRED_COLOUR, f"p={p:.2f}"))
+        pmeta = self.meta + [
             m.KeyValuePair(key=f"goal_{i}_confidence", value=f"{p:.6f}")
             for i, p in enumerate(conf.tolist())
         ]
-        entities.append(
-            m.SceneEntity(
-                timestamp=ts,
-                frame_id=WORLD_FRAME,
-                id="prediction",
-                metadata=pmeta,
-                lines=[
-                    m.LinePrimitive(
-                        type=line_strip,
-                        pose=_pose(m, 0, 0),
-                        thickness=0.15,
-                        points=_pts(m, path, 0.12),
-                        color=_colour(m, PRED_COLOUR),
-                    )
-                    for path in scene.paths
-                ],
-                spheres=spheres,
-                texts=texts,
-            )
+        return m.SceneEntity(
+            timestamp=self.ts,
+            frame_id=WORLD_FRAME,
+            id="prediction",
+            metadata=pmeta,
+            lines=[self.line(path, 0.12, 0.15, PRED_COLOUR) for path in paths],
+            spheres=spheres,
+            texts=texts,
         )
-    out: dict[str, Any] = {
+
+    def density_grid(
+        self, density: np.ndarray, extent: tuple[float, float, float, float]
+    ) -> object:
+        """The goal density as a target-frame grid (cell centres at the sample points)."""
+        m = self.m
+        x0, x1, y0, y1 = extent
+        n_rows, n_cols = density.shape
+        dx, dy = (x1 - x0) / max(n_cols - 1, 1), (y1 - y0) / max(n_rows - 1, 1)
+        # cell centres at the sample points: the grid's corner is half a cell before x0, y0
+        return m.Grid(
+            timestamp=self.ts,
+            frame_id=TARGET_FRAME,
+            pose=_pose(m, x0 - dx / 2, y0 - dy / 2, 0.02),
+            column_count=n_cols,
+            cell_size=m.Vector2(x=dx, y=dy),
+            row_stride=4 * n_cols,
+            cell_stride=4,
+            fields=[
+                m.PackedElementField(
+                    name="density", offset=0, type=m.PackedElementFieldNumericType.Float32
+                )
+            ],
+            data=density.astype("<f4").tobytes(),
+        )
+
+
+def scene_messages(scene: Scene, log_time_ns: int) -> dict[str, object]:
+    """The foxglove messages of one scene: topic → message (``/density`` only with a grid)."""
+    m = _foxglove().messages
+    ts = _timestamp(m, log_time_ns)
+    tf = scene.frame
+    build = _SceneMessages(m, scene, ts, [m.KeyValuePair(key="sample_id", value=scene.sample_id)])
+    entities = [build.map_entity(), *(build.agent_entity(ag) for ag in scene.agents)]
+    if scene.ground_truth is not None and len(scene.ground_truth):
+        entities.append(build.ground_truth_entity(scene.ground_truth))
+    if scene.goals is not None and scene.paths is not None and scene.confidences is not None:
+        entities.append(build.prediction_entity(scene.goals, scene.paths, scene.confidences))
+    out: dict[str, object] = {
         TOPIC_TF: m.FrameTransform(
             timestamp=ts,
             parent_frame_id=WORLD_FRAME,
@@ -394,25 +426,7 @@ def scene_messages(scene: Scene, log_time_ns: int) -> dict[str, Any]:
         ),
     }
     if scene.density is not None and scene.density_extent is not None:
-        x0, x1, y0, y1 = scene.density_extent
-        n_rows, n_cols = scene.density.shape
-        dx, dy = (x1 - x0) / max(n_cols - 1, 1), (y1 - y0) / max(n_rows - 1, 1)
-        # cell centres at the sample points: the grid's corner is half a cell before x0, y0
-        out[TOPIC_DENSITY] = m.Grid(
-            timestamp=ts,
-            frame_id=TARGET_FRAME,
-            pose=_pose(m, x0 - dx / 2, y0 - dy / 2, 0.02),
-            column_count=n_cols,
-            cell_size=m.Vector2(x=dx, y=dy),
-            row_stride=4 * n_cols,
-            cell_stride=4,
-            fields=[
-                m.PackedElementField(
-                    name="density", offset=0, type=m.PackedElementFieldNumericType.Float32
-                )
-            ],
-            data=scene.density.astype("<f4").tobytes(),
-        )
+        out[TOPIC_DENSITY] = build.density_grid(scene.density, scene.density_extent)
     return out
 
 
@@ -429,8 +443,8 @@ class ExportReport:
 
 def _predicted_scenes(
     samples: Sequence[Sample],
-    predictor: Callable[[Mapping[str, Any]], Any] | None,
-    collate_fn: Callable[[list[Any]], Mapping[str, Any]],
+    predictor: Callable[[BatchLike], Prediction] | None,
+    collate_fn: Callable[[list[Sample]], BatchLike],
     grid_size: int,
 ) -> Iterator[Scene]:
     if predictor is None:
@@ -443,9 +457,7 @@ def _predicted_scenes(
     with torch.no_grad():
         pred = predictor(batch)
 
-    def np_(x: Any) -> np.ndarray:
-        return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
-
+    np_ = as_numpy
     goals, conf, valid = np_(pred.goals), np_(pred.goal_confidence), np_(pred.goal_valid)
     paths = np_(pred.trajectories)
     mixture = getattr(pred, "mixture", None)
@@ -478,25 +490,11 @@ def _predicted_scenes(
         )
 
 
-def export_foxglove(
-    cache: str | Path,
-    out: str | Path,
-    *,
-    split: str | None = None,
-    run: str | Path | None = None,
-    history_steps: int | None = None,
-    limit: int | None = None,
-    sample_ids: Sequence[str] | None = None,
-    sampling: GoalSampling = DEFAULT_SAMPLING,
-    batch_size: int = 1,
-    grid_size: int = DEFAULT_GRID_SIZE,
-    period_s: float = DEFAULT_PERIOD_S,
-) -> ExportReport:
-    """Write the samples of ``cache`` (``split``; the first ``limit``) as Foxglove scenes.
+@dataclass(frozen=True)
+class ExportOptions:
+    """What :func:`export_foxglove` exports and how (one options value).
 
-    Args:
-        cache: Cache root written by ``gneva prep``.
-        out: The ``.mcap`` file (written to a temporary name, then renamed).
+    Attributes:
         split: A named split or train / val / test (see :class:`gneva_data.dataset.GnevaDataset`).
         run: A run directory: add its K goals, confidences, paths and (GNeVA) the density.
         history_steps: Cut histories (default: the run's training history length).
@@ -509,27 +507,53 @@ def export_foxglove(
             reorder near-tied NMS candidates.
         grid_size: Density grid cells per side.
         period_s: Log time between two samples.
+    """
+
+    split: str | None = None
+    run: str | Path | None = None
+    history_steps: int | None = None
+    limit: int | None = None
+    sample_ids: Sequence[str] | None = None
+    sampling: GoalSampling = DEFAULT_SAMPLING
+    batch_size: int = 1
+    grid_size: int = DEFAULT_GRID_SIZE
+    period_s: float = DEFAULT_PERIOD_S
+
+
+def export_foxglove(
+    cache: str | Path, out: str | Path, options: ExportOptions = ExportOptions()
+) -> ExportReport:
+    """Write the samples of ``cache`` (``options.split``; the first ``limit``) as Foxglove scenes.
+
+    Args:
+        cache: Cache root written by ``gneva prep``.
+        out: The ``.mcap`` file (written to a temporary name, then renamed).
+        options: Split, run, selection, sampling, batching, grid and period
+            (:class:`ExportOptions`).
 
     Raises:
         GnevaError: foxglove-sdk missing, bad option, empty selection.
     """
     from gneva_data.dataset import GnevaDataset
 
+    o = options
+    split, limit, history_steps, batch_size = o.split, o.limit, o.history_steps, o.batch_size
+    grid_size, period_s = o.grid_size, o.period_s
     fg = _foxglove()
     if limit is not None and limit < 1:
         raise ConfigError(f"limit must be >= 1, found {limit}")
     if period_s <= 0 or grid_size < 2 or batch_size < 1:
         raise ConfigError("period_s must be > 0, grid_size >= 2, batch_size >= 1")
     predictor = None
-    if run is not None:
+    if o.run is not None:
         from gneva_model.evaluation.evaluate import gneva_predictor
         from gneva_model.training.checkpoint import load_run
 
-        model, config = load_run(run)
-        predictor = gneva_predictor(model, sampling)
+        model, config = load_run(o.run)
+        predictor = gneva_predictor(model, o.sampling)
         if history_steps is None:
             history_steps = config.history_steps
-    dataset = GnevaDataset(cache, split, sample_ids=sample_ids, history_steps=history_steps)
+    dataset = GnevaDataset(cache, split, sample_ids=o.sample_ids, history_steps=history_steps)
     n = len(dataset) if limit is None else min(limit, len(dataset))
     if n == 0:
         raise ConfigError(f"no samples to export in {cache} (split {split!r})")
@@ -675,79 +699,68 @@ def validate_foxglove_mcap(path: str | Path) -> ValidationReport:
 
 
 # ---------------------------------------------------------------------------- preview
-def render_export_sample(
-    path: str | Path, index: int, out_png: str | Path, *, dpi: int = 130
-) -> Path:
-    """Draw sample ``index`` (0-based, in log-time order) of an export, as decoded from the file.
+def _rgba(c: Any) -> RGBA:
+    return (c.r, c.g, c.b, c.a)
 
-    Drawn in its target frame (the frame ``gneva viz`` draws in): a check of what Foxglove shows.
 
-    Raises:
-        GnevaError: no sample ``index`` in the file.
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import LineCollection
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Polygon
+@dataclass
+class _DecodedScene:
+    """The decoded messages of one sample of an export, drawn in its target frame."""
 
-    from gneva_model.export.viz import draw_density
+    tf: FrameTransform
+    entities: dict[str, Any]
 
-    by_time: dict[int, dict[str, Any]] = {}
-    for _name, topic, t, msg in decode_foxglove_mcap(path):
-        by_time.setdefault(t, {})[topic] = msg
-    times = sorted(by_time)
-    if not 0 <= index < len(times):
-        raise GnevaError(f"{path}: no sample {index} (the file has {len(times)})")
-    msgs = by_time[times[index]]
-    tf_msg = msgs[TOPIC_TF]
-    q = tf_msg.rotation
-    tf = FrameTransform(
-        np.array([tf_msg.translation.x, tf_msg.translation.y]), 2 * math.atan2(q.z, q.w)
-    )
+    def xy(self, points: Iterable[Any]) -> np.ndarray:
+        """World-frame protobuf points → (N, 2) target frame."""
+        return self.tf.points_to_target(np.array([(p.x, p.y) for p in points]).reshape(-1, 2))
 
-    def xy(points: Any) -> np.ndarray:
-        return tf.points_to_target(np.array([(p.x, p.y) for p in points]).reshape(-1, 2))
+    def draw(self, ax: Axes) -> list[np.ndarray]:
+        """Draw map, agents, ground truth and prediction; the points the view must show."""
+        from matplotlib.collections import LineCollection
 
-    def rgba(c: Any) -> RGBA:
-        return (c.r, c.g, c.b, c.a)
-
-    fig = Figure(figsize=(5.4, 5.4))
-    FigureCanvasAgg(fig)
-    ax = fig.subplots()
-    entities = {e.id: e for e in msgs[TOPIC_SCENE].entities}
-    for line in entities["map"].lines:
-        pts = xy(line.points)
-        ax.add_collection(
-            LineCollection(list(pts.reshape(-1, 2, 2)), colors=[rgba(line.color)], linewidths=0.9)
-        )
-    focus = []
-    for eid, e in entities.items():
-        if eid.startswith(("agent/", "target/")):
-            cube = e.cubes[0]
-            c = xy([cube.pose.position])[0]
-            yaw = 2 * math.atan2(cube.pose.orientation.z, cube.pose.orientation.w)
-            yaw -= tf.heading_rad
-            dx, dy = cube.size.x / 2, cube.size.y / 2
-            corners = np.array([(dx, dy), (-dx, dy), (-dx, -dy), (dx, -dy)])
-            rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-            ax.add_patch(
-                Polygon(corners @ rot.T + c, closed=True, color=rgba(cube.color), zorder=5)
+        for line in self.entities["map"].lines:
+            pts = self.xy(line.points)
+            ax.add_collection(
+                LineCollection(
+                    list(pts.reshape(-1, 2, 2)), colors=[_rgba(line.color)], linewidths=0.9
+                )
             )
-            hist = xy(e.lines[0].points)
-            ax.plot(hist[:, 0], hist[:, 1], color=rgba(e.lines[0].color), lw=1.2, zorder=4)
-            if eid.startswith("target/"):
-                focus.append(hist)
-    if "ground_truth" in entities:
-        gt = xy(entities["ground_truth"].lines[0].points)
-        ax.plot(gt[:, 0], gt[:, 1], color=GT_COLOUR, lw=2.2, zorder=8, label="ground truth")
-        focus.append(gt)
-    if "prediction" in entities:
-        e = entities["prediction"]
+        focus = []
+        for eid, e in self.entities.items():
+            if eid.startswith(("agent/", "target/")):
+                hist = self._draw_agent(ax, e)
+                if eid.startswith("target/"):
+                    focus.append(hist)
+        if "ground_truth" in self.entities:
+            gt = self.xy(self.entities["ground_truth"].lines[0].points)
+            ax.plot(gt[:, 0], gt[:, 1], color=GT_COLOUR, lw=2.2, zorder=8, label="ground truth")
+            focus.append(gt)
+        if "prediction" in self.entities:
+            focus.extend(self._draw_prediction(ax, self.entities["prediction"]))
+        return focus
+
+    def _draw_agent(self, ax: Axes, e: Any) -> np.ndarray:
+        from matplotlib.patches import Polygon
+
+        cube = e.cubes[0]
+        c = self.xy([cube.pose.position])[0]
+        yaw = 2 * math.atan2(cube.pose.orientation.z, cube.pose.orientation.w)
+        yaw -= self.tf.heading_rad
+        dx, dy = cube.size.x / 2, cube.size.y / 2
+        corners = np.array([(dx, dy), (-dx, dy), (-dx, -dy), (dx, -dy)])
+        rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+        ax.add_patch(Polygon(corners @ rot.T + c, closed=True, color=_rgba(cube.color), zorder=5))
+        hist = self.xy(e.lines[0].points)
+        ax.plot(hist[:, 0], hist[:, 1], color=_rgba(e.lines[0].color), lw=1.2, zorder=4)
+        return hist
+
+    def _draw_prediction(self, ax: Axes, e: Any) -> list[np.ndarray]:
+        paths = []
         for line in e.lines:
-            p = xy(line.points)
+            p = self.xy(line.points)
             ax.plot(p[:, 0], p[:, 1], color=PRED_COLOUR, lw=1.3, zorder=8)
-            focus.append(p)
-        goals = xy([s.pose.position for s in e.spheres])
+            paths.append(p)
+        goals = self.xy([s.pose.position for s in e.spheres])
         sizes = np.array([s.size.x for s in e.spheres])
         ax.scatter(
             goals[:, 0],
@@ -757,8 +770,15 @@ def render_export_sample(
             edgecolors="k",
             zorder=10,
         )
-    if TOPIC_DENSITY in msgs:
-        g = msgs[TOPIC_DENSITY]
+        return paths
+
+
+def _decoded_view(ax: Axes, grid: Any | None, focus: list[np.ndarray]) -> None:
+    """The view: the density grid's extent (drawn), else a square around ``focus``."""
+    from gneva_model.export.viz import draw_density
+
+    if grid is not None:
+        g = grid
         dens = np.frombuffer(g.data, "<f4").reshape(-1, g.column_count)
         x0 = g.pose.position.x + g.cell_size.x / 2
         y0 = g.pose.position.y + g.cell_size.y / 2
@@ -774,10 +794,43 @@ def render_export_sample(
         c = (lo + hi) / 2
         ax.set_xlim(c[0] - half, c[0] + half)
         ax.set_ylim(c[1] - half, c[1] + half)
+
+
+def render_export_sample(
+    path: str | Path, index: int, out_png: str | Path, *, dpi: int = 130
+) -> Path:
+    """Draw sample ``index`` (0-based, in log-time order) of an export, as decoded from the file.
+
+    Drawn in its target frame (the frame ``gneva viz`` draws in): a check of what Foxglove shows.
+
+    Raises:
+        GnevaError: no sample ``index`` in the file.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    by_time: dict[int, dict[str, object]] = {}
+    for _name, topic, t, msg in decode_foxglove_mcap(path):
+        by_time.setdefault(t, {})[topic] = msg
+    times = sorted(by_time)
+    if not 0 <= index < len(times):
+        raise GnevaError(f"{path}: no sample {index} (the file has {len(times)})")
+    msgs: dict[str, Any] = by_time[times[index]]
+    tf_msg = msgs[TOPIC_TF]
+    q = tf_msg.rotation
+    tf = FrameTransform(
+        np.array([tf_msg.translation.x, tf_msg.translation.y]), 2 * math.atan2(q.z, q.w)
+    )
+    fig = Figure(figsize=(5.4, 5.4))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    scene = _DecodedScene(tf, {e.id: e for e in msgs[TOPIC_SCENE].entities})
+    focus = scene.draw(ax)
+    _decoded_view(ax, msgs.get(TOPIC_DENSITY), focus)
     ax.set_aspect("equal")
     ax.set_xlabel("x target frame [m]")
     ax.set_ylabel("y target frame [m]")
-    sample_id = entities["map"].metadata[0].value
+    sample_id = scene.entities["map"].metadata[0].value
     ax.set_title(f"decoded from {Path(path).name}: {sample_id}", fontsize=7)
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)

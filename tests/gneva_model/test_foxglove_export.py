@@ -28,6 +28,7 @@ from gneva_model.export.foxglove_export import (
     TOPIC_DENSITY,
     TOPIC_SCENE,
     TOPIC_TF,
+    ExportOptions,
     decode_foxglove_mcap,
     export_foxglove,
     validate_foxglove_mcap,
@@ -108,7 +109,9 @@ def test_export_with_run_matches_viz_geometry(
     from gneva_data.dataset import collate
     from gneva_model.export.viz import PlotStyle, _density_grid, plot_sample
 
-    report = export_foxglove(av2_cache, tmp_path / "p.mcap", run=tiny_run, grid_size=40)
+    report = export_foxglove(
+        av2_cache, tmp_path / "p.mcap", ExportOptions(run=tiny_run, grid_size=40)
+    )
     assert report.with_predictions
     assert report.messages_by_topic == {TOPIC_TF: 4, TOPIC_SCENE: 4, TOPIC_DENSITY: 4}
     check = validate_foxglove_mcap(report.path)
@@ -179,7 +182,7 @@ def _same_point_sets(a: np.ndarray, b: np.ndarray, tol: float = 1e-3) -> bool:
 
 def test_map_lines_are_grouped_by_type(tmp_path: Path, av2_cache: Path) -> None:
     ds = GnevaDataset(av2_cache)
-    report = export_foxglove(av2_cache, tmp_path / "m.mcap", limit=1)
+    report = export_foxglove(av2_cache, tmp_path / "m.mcap", ExportOptions(limit=1))
     (msgs,) = _by_time(report.path).values()
     entity = next(e for e in msgs[TOPIC_SCENE].entities if e.id == "map")  # type: ignore[attr-defined]
     sample = ds[0]
@@ -194,7 +197,7 @@ def test_validation_catches_a_bad_message(tmp_path: Path, av2_cache: Path) -> No
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
-    good = export_foxglove(av2_cache, tmp_path / "g.mcap", limit=2).path
+    good = export_foxglove(av2_cache, tmp_path / "g.mcap", ExportOptions(limit=2)).path
     bad = tmp_path / "bad.mcap"
     with good.open("rb") as src, bad.open("wb") as dst:
         reader = make_reader(src)
@@ -225,7 +228,7 @@ def test_cli_export_prints_counts_and_validation(tmp_path: Path, av2_cache: Path
     assert "2 samples" in res.output and "foxglove.SceneUpdate: 2 messages decoded" in res.output
     assert "validation:" in res.output and out.is_file()
     with pytest.raises(ConfigError, match="limit"):
-        export_foxglove(av2_cache, tmp_path / "x.mcap", limit=0)
+        export_foxglove(av2_cache, tmp_path / "x.mcap", ExportOptions(limit=0))
 
 
 def test_render_export_sample_draws_the_decoded_scene(
@@ -233,7 +236,9 @@ def test_render_export_sample_draws_the_decoded_scene(
 ) -> None:
     from gneva_model.export.foxglove_export import render_export_sample
 
-    mcap = export_foxglove(av2_cache, tmp_path / "r.mcap", run=tiny_run, grid_size=16).path
+    mcap = export_foxglove(
+        av2_cache, tmp_path / "r.mcap", ExportOptions(run=tiny_run, grid_size=16)
+    ).path
     png = render_export_sample(mcap, 1, tmp_path / "r.png")
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(Exception, match="no sample 9"):
