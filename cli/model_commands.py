@@ -17,6 +17,7 @@ from gneva_data.progress import Reporter
 from gneva_model.heads import DEFAULT_HEAD, HEAD_NAMES, heads_help
 
 if TYPE_CHECKING:
+    from gneva_model.config import GnevaConfig, TrainConfig
     from gneva_model.experiments.protocols import ProtocolOptions
 
 CONFIG_SECTIONS = ("model", "train")
@@ -195,8 +196,8 @@ def _print_config(ctx: click.Context, _param: click.Parameter, value: bool) -> N
     ctx.exit()
 
 
-@click.command("train")
-@options(
+#: The options of ``gneva train``, in ``--help`` order (parsed by :func:`_train_options`).
+_TRAIN_OPTIONS = options(
     click.option(
         "--print-config",
         is_flag=True,
@@ -256,33 +257,66 @@ def _print_config(ctx: click.Context, _param: click.Parameter, value: bool) -> N
     ),
     NO_PROGRESS_BARS,
 )
+
+
+@dataclass(frozen=True)
+class TrainCall:
+    """One ``gneva train`` call, parsed: the data, the run, the two configs, the controls."""
+
+    cache: Path
+    split: str
+    val_split: str | None
+    out: Path
+    model_config: GnevaConfig
+    train_config: TrainConfig
+    resume: bool
+    max_steps: int | None
+    allow_eval_rows: bool
+    progress: Reporter
+
+
+def _train_options(params: dict[str, Any]) -> TrainCall:
+    """The :class:`TrainCall` of ``gneva train``'s click parameters (config file + overrides).
+
+    Raises:
+        ConfigError: An unreadable or bad config file, a bad option value.
+    """
+    from gneva_model.config import GnevaConfig, TrainConfig
+
+    p = dict(params)
+    named = {n: p.pop(n) for n in ("cache", "split", "val_split", "out", "config_file")}
+    named.update({n: p.pop(n) for n in ("resume", "max_steps", "allow_eval_rows", "progress")})
+    config_file = named["config_file"]
+    sections = apply_overrides(
+        read_config_file(config_file) if config_file else {"model": {}, "train": {}}, p
+    )
+    return TrainCall(
+        cache=named["cache"],
+        split=named["split"],
+        val_split=named["val_split"],
+        out=named["out"],
+        model_config=GnevaConfig.from_dict(sections["model"]),
+        train_config=TrainConfig.from_dict(sections["train"]),
+        resume=named["resume"],
+        max_steps=named["max_steps"],
+        allow_eval_rows=named["allow_eval_rows"],
+        progress=named["progress"],
+    )
+
+
+@click.command("train")
+@_TRAIN_OPTIONS
 @reports_errors
-def train_cmd(
-    cache: Path,
-    split: str,
-    val_split: str | None,
-    out: Path,
-    config_file: Path | None,
-    resume: bool,
-    max_steps: int | None,
-    allow_eval_rows: bool,
-    progress: Reporter,
-    **overrides: Any,
-) -> None:
+@as_value(_train_options)
+def train_cmd(call: TrainCall) -> None:
     """Train GNeVA (stage 1: spatial goal model; stage 2: trajectory network) on a cache split.
 
     Under torchrun (e.g. ``torchrun --standalone --nproc_per_node=2 -m gneva_cli.main train
     ...``) the processes train together with DistributedDataParallel; rank 0 writes the run.
     """
-    from gneva_model.config import GnevaConfig, TrainConfig
     from gneva_model.training.train import dist_from_env, train
 
-    sections = apply_overrides(
-        read_config_file(config_file) if config_file else {"model": {}, "train": {}}, overrides
-    )
-    train_dict, model_dict = sections["train"], sections["model"]
-    model_config = GnevaConfig.from_dict(model_dict)
-    train_config = TrainConfig.from_dict(train_dict)
+    cache, out, resume, train_config = call.cache, call.out, call.resume, call.train_config
     if not cache.is_dir():
         raise ConfigError(f"{cache}: cache folder not found")
     if resume and not (out / "config.json").is_file():
@@ -300,16 +334,16 @@ def train_cmd(
     run = train(
         cache,
         out,
-        split=split,
-        val_split=val_split,
-        model_config=model_config,
+        split=call.split,
+        val_split=call.val_split,
+        model_config=call.model_config,
         train_config=train_config,
         resume=resume,
-        progress=progress,
-        max_steps=max_steps,
-        allow_eval_rows=allow_eval_rows,
+        progress=call.progress,
+        max_steps=call.max_steps,
+        allow_eval_rows=call.allow_eval_rows,
     )
-    if dist_from_env().is_main and not progress.quiet:
+    if dist_from_env().is_main and not call.progress.quiet:
         click.echo(f"run: {run}")
 
 

@@ -33,14 +33,20 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, cast
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from gneva_data.batch import BatchLike
-from gneva_model.evaluation.batches import ModelOutput, default_collate, last_valid_future
+from gneva_data.sample import Sample
+from gneva_model.evaluation.batches import (
+    ModelOutput,
+    SampleSource,
+    default_collate,
+    last_valid_future,
+)
 from gneva_model.evaluation.batches import as_numpy as _np
 from gneva_model.evaluation.roads import (  # re-exported: the road columns' inputs
     CENTERLINE_LANE_HALF_WIDTH_M as CENTERLINE_LANE_HALF_WIDTH_M,
@@ -54,6 +60,9 @@ from gneva_model.evaluation.roads import road_region as road_region
 from gneva_model.evaluation.roads import road_regions as road_regions
 from gneva_model.heads import head_of
 from gneva_model.nn.distributions import StudentTMixture, posterior_predictive
+
+if TYPE_CHECKING:
+    from torch.utils.data import Dataset
 
 #: HDR levels α of the coverage columns.
 HDR_LEVELS: tuple[float, ...] = (0.5, 0.8, 0.95)
@@ -370,8 +379,8 @@ class TemperatureTry(NamedTuple):
 
 @torch.no_grad()
 def fit_density_temperature(
-    model: Any,
-    dataset: Any,
+    model: torch.nn.Module,
+    dataset: SampleSource,
     grid: Sequence[float] = DEFAULT_TEMPERATURE_GRID,
     batch_size: int = 64,
     max_samples: int | None = 1000,
@@ -411,8 +420,8 @@ def fit_density_temperature(
         raise GnevaError(f"fit_density_temperature: the grid must hold τ > 0, found {list(grid)}")
     device = next(model.parameters()).device
     n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
-    loader = torch.utils.data.DataLoader(
-        torch.utils.data.Subset(dataset, range(n)),
+    loader: torch.utils.data.DataLoader[Sample] = torch.utils.data.DataLoader(
+        torch.utils.data.Subset(cast("Dataset[Sample]", dataset), range(n)),
         batch_size=batch_size,
         shuffle=False,
         collate_fn=default_collate(dataset),

@@ -22,13 +22,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from gneva_model.evaluation.batches import default_collate, last_valid_future
+from gneva_model.evaluation.batches import SampleSource, default_collate, last_valid_future
 from gneva_model.evaluation.roads import RoadRegion, road_regions
 from gneva_model.nn.distributions import StudentTMixture, posterior_predictive
 
@@ -168,7 +168,7 @@ class RoadWeightTry(NamedTuple):
 @torch.no_grad()
 def fit_road_weight(
     model: torch.nn.Module,
-    dataset: Any,
+    dataset: SampleSource,
     grid: Sequence[float] = ROAD_WEIGHT_GRID,
     *,
     batch_size: int = 64,

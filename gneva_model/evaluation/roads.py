@@ -85,7 +85,11 @@ class RoadRegion:
 
 
 def _sample_polylines(
-    points: np.ndarray, point_valid: np.ndarray, types: np.ndarray, attrs: np.ndarray, mask: Any
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    types: np.ndarray,
+    attrs: np.ndarray,
+    mask: np.ndarray,
 ) -> list[tuple[np.ndarray, int, bool]]:
     """Undo collate's cut: join consecutive pieces of one polyline → [(xy, type code, is_lane)].
 

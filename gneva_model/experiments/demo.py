@@ -14,13 +14,17 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
+
+if TYPE_CHECKING:
+    from gneva_data.dataset import GnevaDataset
+    from gneva_data.synth.geometry import SynthRoute as Route
 
 #: Synthetic intersection location written by :func:`gneva_data.synth.write_interaction`.
 INTERSECTION = "SY_SYN_Intersection_IX"
@@ -101,7 +105,7 @@ class DemoReport:
         return float(sum(self.stage_seconds.values()))
 
 
-def _route_points(location_scene: str = "intersection") -> list[Any]:
+def _route_points(location_scene: str = "intersection") -> list[Route]:
     from gneva_data.synth import INTERACTION_PLACEMENT, build_scene
 
     ox, oy, rot = INTERACTION_PLACEMENT[location_scene]
@@ -109,7 +113,7 @@ def _route_points(location_scene: str = "intersection") -> list[Any]:
 
 
 def classify_manoeuvre(
-    routes: list[Any], approach: str, xy_world: np.ndarray, *, margin_m: float = COMMIT_MARGIN_M
+    routes: list[Route], approach: str, xy_world: np.ndarray, *, margin_m: float = COMMIT_MARGIN_M
 ) -> np.ndarray:
     """Manoeuvre of each world point (N, 2) coming from ``approach``.
 
@@ -403,7 +407,7 @@ def _train_run(
 
 
 def _evaluate_run(
-    model: torch.nn.Module, val_ds: Any, out: Path, progress: bool | Reporter
+    model: torch.nn.Module, val_ds: GnevaDataset, out: Path, progress: bool | Reporter
 ) -> tuple[Path, str]:
     """Metrics of the model on the val split per label: (out/eval.json, the markdown tables).
 
@@ -443,7 +447,7 @@ def _render_figure(
     model: torch.nn.Module,
     exit_mass: ExitMassReport,
     fresh_cache: Path,
-    val_ds: Any,
+    val_ds: GnevaDataset,
     figure: Path,
 ) -> str:
     """Draw the demo figure; returns the sample drawn.

@@ -31,17 +31,21 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_model.config import GnevaConfig, GoalSampling
+from gneva_model.evaluation.batches import SampleSource
 from gneva_model.evaluation.tuning import InferenceSettings
 from gneva_model.heads import HEAD_NAMES, get_head
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
 from gneva_model.nn.model import GoalEncoder
+
+if TYPE_CHECKING:
+    from gneva_data.dataset import GnevaDataset
 
 PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
 #: Metrics shown in the protocol tables (K = 6; the ``protocol`` set of METRIC_TEMPLATES).
@@ -315,7 +319,7 @@ def config_mismatches(run_dir: Path, expected: dict[str, Any]) -> list[str]:
     return out
 
 
-def check_no_overlap(train_ids: set[str] | None, eval_dataset: Any, *, what: str) -> None:
+def check_no_overlap(train_ids: set[str] | None, eval_dataset: GnevaDataset, *, what: str) -> None:
     """Refuse to score ``eval_dataset`` when a training sample shares its independent unit.
 
     The unit is the recording / case / sequence *without its split*
@@ -842,10 +846,10 @@ def _evaluate_protocol(
 
 def _score_run(
     rec: RunRecord,
-    model: Any,
+    model: GoalEncoder,
     settings: InferenceSettings,
     trained: set[str] | None,
-    dataset: Any,
+    dataset: SampleSource,
     name: str,
     options: ProtocolOptions,
     log: Callable[[str], None],

@@ -10,17 +10,17 @@ Only models with a density (finite gtLevel) are drawn; one panel per model, one 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from gneva_model.evaluation.density_metrics import AREA_MEAN, GT_LEVEL, HDR_LEVELS
+from gneva_model.evaluation.evaluate import EvalResult
 
 RELIABILITY_PNG = "reliability.png"
 SHARPNESS_PNG = "sharpness.png"
 
 
-def _groups(result: Any) -> dict[str, np.ndarray]:
+def _groups(result: EvalResult) -> dict[str, np.ndarray]:
     keys = np.asarray(result.group_keys, dtype=object)
     n = len(result.sample_ids)
     out = {"all": np.ones(n, bool)}
@@ -30,7 +30,7 @@ def _groups(result: Any) -> dict[str, np.ndarray]:
     return out
 
 
-def _density_models(result: Any) -> list[str]:
+def _density_models(result: EvalResult) -> list[str]:
     return [
         m
         for m, cols in result.per_sample.items()
@@ -38,7 +38,7 @@ def _density_models(result: Any) -> list[str]:
     ]
 
 
-def write_density_plots(result: Any, folder: Path) -> list[Path]:
+def write_density_plots(result: EvalResult, folder: Path) -> list[Path]:
     """Write ``reliability.png`` and ``sharpness.png`` into ``folder``; returns the paths.
 
     Raises:

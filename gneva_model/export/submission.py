@@ -16,18 +16,24 @@ have history frames 1..10, so the future is 11..40 and ``timestamp_ms = 100 × f
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import polars as pl
 import torch
 
 from gneva_data._io import atomic_path
+from gneva_data.batch import BatchLike
 from gneva_data.errors import GnevaError
 from gneva_data.progress import Reporter, as_reporter
+from gneva_data.sample import Sample
+from gneva_model.evaluation.batches import ModelOutput, Predictor, SampleSource, as_numpy
+
+if TYPE_CHECKING:
+    from torch.utils.data import Dataset
 from gneva_data.types import AgentType
 
 #: Fixed leading columns of the submission layout.
@@ -73,10 +79,7 @@ class SampleKey:
         return cls(location=parts[2], case_id=parts[3], track_id=parts[4])
 
 
-def _np(x: Any) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        return x.detach().cpu().numpy()
-    return np.asarray(x)
+_np = as_numpy
 
 
 def _case_id_text(case_id: str) -> str:
@@ -87,8 +90,8 @@ def _case_id_text(case_id: str) -> str:
 
 
 def prediction_frame(
-    batch: dict[str, Any],
-    prediction: Any,
+    batch: BatchLike,
+    prediction: ModelOutput,
     *,
     last_history_frame: int = INTERACTION_LAST_HISTORY_FRAME,
 ) -> pl.DataFrame:
@@ -135,7 +138,7 @@ def prediction_frame(
 
 
 def write_submission(
-    predictions: Iterable[tuple[dict[str, Any], Any]],
+    predictions: Iterable[tuple[BatchLike, ModelOutput]],
     out_dir: Path,
     *,
     last_history_frame: int = INTERACTION_LAST_HISTORY_FRAME,
@@ -170,18 +173,18 @@ def write_submission(
 
 
 def iter_predictions(
-    predictor: Any,
-    dataset: Any,
+    predictor: Predictor,
+    dataset: SampleSource,
     *,
     batch_size: int = 64,
-    collate_fn: Any | None = None,
+    collate_fn: Callable[[list[Sample]], BatchLike] | None = None,
     progress: bool | Reporter = False,
-) -> Iterable[tuple[dict[str, Any], Any]]:
+) -> Iterator[tuple[BatchLike, ModelOutput]]:
     """(batch, predictor(batch)) over a dataset in order, for :func:`write_submission`."""
     from gneva_model.evaluation.evaluate import default_collate
 
-    loader = torch.utils.data.DataLoader(
-        dataset,
+    loader: torch.utils.data.DataLoader[Sample] = torch.utils.data.DataLoader(
+        cast("Dataset[Sample]", dataset),
         batch_size=batch_size,
         shuffle=False,
         collate_fn=collate_fn if collate_fn is not None else default_collate(dataset),

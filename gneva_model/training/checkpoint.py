@@ -73,7 +73,7 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
     return state
 
 
-def write_json_atomic(obj: Any, path: Path) -> None:
+def write_json_atomic(obj: object, path: Path) -> None:
     """Write ``obj`` as JSON to ``path`` atomically, indented by 2 (the run directory's format)."""
     _io.write_json_atomic(obj, path, indent=2)
 

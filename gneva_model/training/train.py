@@ -47,6 +47,7 @@ from gneva_data.batch import BatchLike, batch_to
 from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.progress import ProgressMode, Reporter, as_reporter
+from gneva_data.sample import Sample
 from gneva_model.config import GnevaConfig, TrainConfig
 from gneva_model.heads import head_of
 from gneva_model.nn.model import GNeVA, GoalRegressor, SpatialLossFn, build_model, head_loss
@@ -135,7 +136,7 @@ class MapDataset(Protocol):
 
     def __len__(self) -> int: ...
 
-    def __getitem__(self, i: int) -> Any: ...
+    def __getitem__(self, i: int) -> Sample: ...
 
 
 _T = TypeVar("_T")
@@ -412,7 +413,7 @@ def fit(
     dataset: MapDataset,
     out: Path,
     *,
-    collate_fn: Callable[[list[Any]], BatchLike],
+    collate_fn: Callable[[list[Sample]], BatchLike],
     val_dataset: MapDataset | None = None,
     data_info: dict[str, Any] | None = None,
     model_config: GnevaConfig | None = None,
@@ -450,9 +451,7 @@ def fit(
         own_group = True
     det_before = torch.are_deterministic_algorithms_enabled()
     try:
-        return _fit(
-            dataset,
-            out,
+        request = _FitRequest(
             info=info,
             collate_fn=collate_fn,
             val_dataset=val_dataset,
@@ -464,6 +463,7 @@ def fit(
             max_steps=max_steps,
             loss_fn=spatial_loss_fn,
         )
+        return _fit(dataset, out, request)
     finally:
         torch.use_deterministic_algorithms(det_before)
         if own_group:
@@ -523,7 +523,7 @@ class _Context:
     model: GNeVA | GoalRegressor
     dataset: MapDataset
     val_dataset: MapDataset | None
-    collate_fn: Callable[[list[Any]], BatchLike]
+    collate_fn: Callable[[list[Sample]], BatchLike]
     tc: TrainConfig
     info: DistInfo
     device: torch.device
@@ -545,108 +545,182 @@ class _Context:
         return math.ceil(per_rank / self.tc.batch_size)
 
 
-def _fit(
-    dataset: MapDataset,
-    out: Path,
-    *,
-    info: DistInfo,
-    collate_fn: Callable[[list[Any]], BatchLike],
-    val_dataset: MapDataset | None,
-    data_info: dict[str, Any],
-    model_config: GnevaConfig,
-    train_config: TrainConfig,
-    resume: bool,
-    progress: bool | Reporter,
-    max_steps: int | None,
-    loss_fn: SpatialLossFn | None,
-) -> Path:
-    t_start = time.monotonic()
-    if max_steps is not None and max_steps < 0:
-        raise ConfigError(f"max_steps must be >= 0, found {max_steps}")
+@dataclass(frozen=True)
+class _FitRequest:
+    """What :func:`fit` hands its loop (the arguments of :func:`fit`, defaults filled in)."""
+
+    info: DistInfo
+    collate_fn: Callable[[list[Sample]], BatchLike]
+    val_dataset: MapDataset | None
+    data_info: dict[str, Any]
+    model_config: GnevaConfig
+    train_config: TrainConfig
+    resume: bool
+    progress: bool | Reporter
+    max_steps: int | None
+    loss_fn: SpatialLossFn | None
+
+
+def _configs(out: Path, req: _FitRequest) -> tuple[_FitRequest, bool]:
+    """The request with the stored configs of a run to resume; whether it resumes.
+
+    Raises:
+        ConfigError: A run folder without ``resume``, a bad config, nothing to train.
+    """
     config_file = out / CONFIG_NAME
-    resuming = resume and config_file.is_file()
+    resuming = req.resume and config_file.is_file()
     if resuming:
         stored = read_run_config(out)
-        model_config = GnevaConfig.from_dict(stored["model"])
-        train_config = TrainConfig.from_dict(stored.get("train", {}))
-        data_info = stored.get("data", data_info)
+        req = dataclasses.replace(
+            req,
+            model_config=GnevaConfig.from_dict(stored["model"]),
+            train_config=TrainConfig.from_dict(stored.get("train", {})),
+            data_info=stored.get("data", req.data_info),
+        )
     elif config_file.is_file():
         raise ConfigError(f"{out}: run directory already exists (use --resume or a new --out)")
     else:
         check_new_run_dir(out)
-    if info.enabled:  # every rank has looked at the run dir before rank 0 writes into it
+    if req.info.enabled:  # every rank has looked at the run dir before rank 0 writes into it
         dist.barrier()
-    model_config.validate()
-    tc = train_config.validate()
+    req.model_config.validate()
+    tc = req.train_config.validate()
     if tc.trains_nothing and not resuming:
         raise ConfigError(
             "train config: nothing to train (epochs=0 and trajectory_epochs=0, no "
             "spatial_steps / trajectory_steps / max_minutes): set epochs, trajectory_epochs, "
             "the steps or max_minutes"
         )
+    return dataclasses.replace(req, train_config=tc), resuming
+
+
+def _context(dataset: MapDataset, out: Path, req: _FitRequest, resuming: bool) -> _Context:
+    """Build the model (seeded) and the loop's context; write config.json of a new run."""
+    info, tc, model_config = req.info, req.train_config, req.model_config
     device = resolve_device(tc.device, info)
     if len(dataset) == 0:
-        raise ConfigError(f"training split {data_info.get('split')!r} has no samples")
-
+        raise ConfigError(f"training split {req.data_info.get('split')!r} has no samples")
     if device.type == "cpu":
         torch.use_deterministic_algorithms(True, warn_only=True)
     torch.manual_seed(tc.seed)
     if model_config.history_steps is None:
-        first = collate_fn([dataset[0]])
+        first = req.collate_fn([dataset[0]])
         model_config = GnevaConfig.from_dict(
             {**model_config.to_dict(), "history_steps": int(first["agent_xy"].shape[2])}
         )
     model = build_model(model_config).to(device)
-    reporter = as_reporter(progress) if info.is_main else Reporter(ProgressMode.QUIET)
+    reporter = as_reporter(req.progress) if info.is_main else Reporter(ProgressMode.QUIET)
     config = {
         "model": model_config.to_dict(),
         "train": tc.to_dict(),
-        "data": {**data_info, "history_steps": model_config.history_steps},
+        "data": {**req.data_info, "history_steps": model_config.history_steps},
     }
     if info.is_main:
         out.mkdir(parents=True, exist_ok=True)
         if not resuming:
-            write_json_atomic(config, config_file)
-    ctx = _Context(
+            write_json_atomic(config, out / CONFIG_NAME)
+    return _Context(
         model=model,
         dataset=dataset,
-        val_dataset=val_dataset,
-        collate_fn=collate_fn,
+        val_dataset=req.val_dataset,
+        collate_fn=req.collate_fn,
         tc=tc,
         info=info,
         device=device,
         out=out,
         logger=_Logger(out / METRICS_NAME, info.is_main, TrainLog(reporter, out)),
         progress=reporter,
-        max_steps=max_steps,
-        loss_fn=loss_fn or _default_spatial_loss(model),
+        max_steps=req.max_steps,
+        loss_fn=req.loss_fn or _default_spatial_loss(model),
         base_state={"format": CHECKPOINT_FORMAT, "config_json": json.dumps(config)},
     )
 
+
+def _resume_states(ctx: _Context) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """(stage-1 state, stage-2 state) to continue from: the latest checkpoint of the run."""
+    out, info = ctx.out, ctx.info
+    spatial_state: dict[str, Any] | None = None
+    traj_state: dict[str, Any] | None = None
+    tpath, spath = checkpoint_path(out, TRAJECTORY_LAST), checkpoint_path(out, SPATIAL_LAST)
+    if tpath.is_file():
+        traj_state = load_checkpoint(tpath, map_location=ctx.device)
+    elif spath.is_file():
+        spatial_state = load_checkpoint(spath, map_location=ctx.device)
+    if info.is_main:  # what was logged after the checkpoint is logged again: drop it
+        state = traj_state or spatial_state
+        _trim_metrics(out / METRICS_NAME, int(state["global_step"]) if state else 0)
+    return spatial_state, traj_state
+
+
+def _budget(ctx: _Context, resuming: bool, t_start: float) -> BudgetPlan | None:
+    """The ``max_minutes`` plan: read back on resume, else probed and planned (rank 0)."""
+    if ctx.tc.max_minutes is None:
+        return None
+    budget_file = ctx.out / BUDGET_NAME
+    if resuming and budget_file.is_file():
+        return BudgetPlan.from_json(json.loads(budget_file.read_text()))
+    plan = plan_budget(ctx, t_start).to_json() if ctx.info.is_main else None
+    budget = BudgetPlan.from_json(broadcast_from_main(ctx.info, plan))  # type: ignore[arg-type]
+    ctx.logger.log({"event": "budget", **budget.to_json()})
+    if ctx.info.is_main:
+        write_json_atomic(budget.to_json(), budget_file)
+    return budget
+
+
+def _stage2_plan(
+    ctx: _Context, budget: BudgetPlan | None, refit: bool, t_start: float
+) -> tuple[int | None, float | None]:
+    """(stage-2 steps, deadline): the schedule's, or the budget's re-fitted to the time left."""
+    if budget is None:
+        return ctx.tc.trajectory_steps, None
+    if not refit:
+        return budget.trajectory_steps, None
+    # re-fit stage 2 to the time actually left, at the speed stage 1 really ran
+    # (rank 0's clock and measurements; every rank gets the same steps)
+    left = t_start + budget.trajectory_deadline_s - time.monotonic()
+    fitted = refit_trajectory_steps(budget, ctx.schedule.get(STAGE_SPATIAL, {}), left, ctx)
+    traj_steps = int(broadcast_from_main(ctx.info, fitted["trajectory_steps"]))
+    budget = dataclasses.replace(budget, trajectory_steps=traj_steps)
+    ctx.logger.log({"event": "budget_stage2", **fitted, "trajectory_steps": traj_steps})
+    if ctx.info.is_main:
+        write_json_atomic(budget.to_json(), ctx.out / BUDGET_NAME)
+    return traj_steps, t_start + budget.trajectory_deadline_s
+
+
+def _finish(ctx: _Context, done: bool) -> None:
+    """Write the final checkpoint (rank 0) and check that every rank ran the same steps."""
+    info = ctx.info
+    if done and info.is_main:
+        save_checkpoint(
+            checkpoint_path(ctx.out, FINAL),
+            {**ctx.base_state, "model": ctx.model.state_dict(), "global_step": ctx.global_step},
+        )
+        ctx.logger.log({"event": "finished", "global_step": ctx.global_step})
+    if info.enabled:
+        # every stop was rank 0's decision: the ranks must have run the same steps
+        steps: list[int] = [0] * info.world_size
+        dist.all_gather_object(steps, ctx.global_step)
+        if len(set(steps)) > 1:
+            raise GnevaError(f"ranks ended at different steps {steps} (a bug in gneva)")
+        if info.is_main:
+            ctx.logger.log({"event": "ranks_agree", "global_step": ctx.global_step, "ranks": steps})
+        dist.barrier()
+
+
+def _fit(dataset: MapDataset, out: Path, req: _FitRequest) -> Path:
+    t_start = time.monotonic()
+    if req.max_steps is not None and req.max_steps < 0:
+        raise ConfigError(f"max_steps must be >= 0, found {req.max_steps}")
+    req, resuming = _configs(out, req)
+    ctx = _context(dataset, out, req, resuming)
+    tc = ctx.tc
     spatial_state: dict[str, Any] | None = None
     traj_state: dict[str, Any] | None = None
     if resuming:
         if checkpoint_path(out, FINAL).is_file():
             return out
-        tpath, spath = checkpoint_path(out, TRAJECTORY_LAST), checkpoint_path(out, SPATIAL_LAST)
-        if tpath.is_file():
-            traj_state = load_checkpoint(tpath, map_location=device)
-        elif spath.is_file():
-            spatial_state = load_checkpoint(spath, map_location=device)
-        if info.is_main:  # what was logged after the checkpoint is logged again: drop it
-            state = traj_state or spatial_state
-            _trim_metrics(out / METRICS_NAME, int(state["global_step"]) if state else 0)
-    budget: BudgetPlan | None = None
-    budget_file = out / BUDGET_NAME
-    if tc.max_minutes is not None:
-        if resuming and budget_file.is_file():
-            budget = BudgetPlan.from_json(json.loads(budget_file.read_text()))
-        else:
-            plan = plan_budget(ctx, t_start).to_json() if info.is_main else None
-            budget = BudgetPlan.from_json(broadcast_from_main(info, plan))  # type: ignore[arg-type]
-            ctx.logger.log({"event": "budget", **budget.to_json()})
-            if info.is_main:
-                write_json_atomic(budget.to_json(), budget_file)
+        spatial_state, traj_state = _resume_states(ctx)
+    budget = _budget(ctx, resuming, t_start)
     resumed_plan = resuming and budget is not None
     ctx.schedule = _read_schedule(out) if resuming else {}
     ctx.mode = "budget" if budget is not None else "steps" if tc.spatial_steps else "epochs"
@@ -665,39 +739,12 @@ def _fit(
             return out
     else:
         ctx.global_step = int(traj_state["global_step"])
-    traj_steps: int | None = tc.trajectory_steps
-    traj_deadline: float | None = None
-    if budget is not None:
-        traj_steps = budget.trajectory_steps
-        if not resumed_plan and traj_state is None:
-            # re-fit stage 2 to the time actually left, at the speed stage 1 really ran
-            # (rank 0's clock and measurements; every rank gets the same steps)
-            left = t_start + budget.trajectory_deadline_s - time.monotonic()
-            refit = refit_trajectory_steps(budget, ctx.schedule.get(STAGE_SPATIAL, {}), left, ctx)
-            traj_steps = int(broadcast_from_main(info, refit["trajectory_steps"]))
-            budget = dataclasses.replace(budget, trajectory_steps=traj_steps)
-            ctx.logger.log({"event": "budget_stage2", **refit, "trajectory_steps": traj_steps})
-            if info.is_main:
-                write_json_atomic(budget.to_json(), budget_file)
-            traj_deadline = t_start + budget.trajectory_deadline_s
+    refit = not resumed_plan and traj_state is None
+    traj_steps, traj_deadline = _stage2_plan(ctx, budget, refit, t_start)
     done = _run_stage(
         ctx, STAGE_TRAJECTORY, tc.stage2_epochs, traj_state, traj_steps, traj_deadline
     )
-    if done and info.is_main:
-        save_checkpoint(
-            checkpoint_path(out, FINAL),
-            {**ctx.base_state, "model": model.state_dict(), "global_step": ctx.global_step},
-        )
-        ctx.logger.log({"event": "finished", "global_step": ctx.global_step})
-    if info.enabled:
-        # every stop was rank 0's decision: the ranks must have run the same steps
-        steps: list[int] = [0] * info.world_size
-        dist.all_gather_object(steps, ctx.global_step)
-        if len(set(steps)) > 1:
-            raise GnevaError(f"ranks ended at different steps {steps} (a bug in gneva)")
-        if info.is_main:
-            ctx.logger.log({"event": "ranks_agree", "global_step": ctx.global_step, "ranks": steps})
-        dist.barrier()
+    _finish(ctx, done)
     return out
 
 
