@@ -35,17 +35,12 @@ def demo(
     out: Path, minutes: float, seed: int, vehicles: int, hidden_size: int, progress: Reporter
 ) -> None:
     """Generate a synthetic INTERACTION-format dataset, then prep → split → train → eval → viz."""
-    from gneva_model.experiments.demo import run_demo
+    from gneva_model.experiments.demo import DemoOptions, run_demo
 
-    report = run_demo(
-        out,
-        minutes=minutes,
-        seed=seed,
-        num_vehicles=vehicles,
-        hidden_size=hidden_size,
-        progress=progress,
-        echo=click.echo,
+    options = DemoOptions(
+        minutes=minutes, seed=seed, num_vehicles=vehicles, hidden_size=hidden_size
     )
+    report = run_demo(out, options, progress=progress, echo=click.echo)
     click.echo("\n## Metrics on the synthetic val split (GNeVA vs constant-velocity baselines)\n")
     click.echo(report.eval_markdown)
     if report.exit_mass is not None:

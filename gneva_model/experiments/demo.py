@@ -241,35 +241,49 @@ def _prep_case_files(raw: Path, cache: Path, progress: bool | Reporter) -> Any:
     )
 
 
-def run_demo(
-    out: Path,
-    *,
-    minutes: float = 8.0,
-    seed: int = 0,
-    num_vehicles: int = 120,
-    hidden_size: int = 64,
-    batch_size: int = 64,
-    progress: bool | Reporter = True,
-    echo: Callable[[str], None] = print,
-    epochs: tuple[int, int] | None = None,
-) -> DemoReport:
-    """Generate data, then prep → split → train → eval → viz into ``out``.
+@dataclass(frozen=True)
+class DemoOptions:
+    """What the demo generates and trains (one options value).
 
-    Args:
-        out: Output folder (raw/, cache/, run/, eval.json, eval.md, figure.png, demo.json).
+    Attributes:
         minutes: Wall-time budget of the whole demo; training gets what the other steps leave.
         seed: Seed of the generator and of training.
         num_vehicles: Vehicles per synthetic location.
         hidden_size: Model width (the paper's 128 is slower to train on a CPU).
         batch_size: Training batch size.
-        progress: Show progress bars.
-        echo: Where status lines go.
         epochs: (spatial, trajectory) epochs instead of the time budget: a run whose result
             does not depend on how busy the machine is (tests).
+    """
+
+    minutes: float = 8.0
+    seed: int = 0
+    num_vehicles: int = 120
+    hidden_size: int = 64
+    batch_size: int = 64
+    epochs: tuple[int, int] | None = None
+
+
+def run_demo(
+    out: Path,
+    options: DemoOptions = DemoOptions(),
+    *,
+    progress: bool | Reporter = True,
+    echo: Callable[[str], None] = print,
+) -> DemoReport:
+    """Generate data, then prep → split → train → eval → viz into ``out``.
+
+    Args:
+        out: Output folder (raw/, cache/, run/, eval.json, eval.md, figure.png, demo.json).
+        options: Budget, seed, data size and model (:class:`DemoOptions`).
+        progress: Show progress bars.
+        echo: Where status lines go.
     """
     from gneva_data.dataset import GnevaDataset
     from gneva_data.synth import write_interaction
     from gneva_model.training.checkpoint import load_run
+
+    o = options
+    minutes, seed, num_vehicles = o.minutes, o.seed, o.num_vehicles
 
     if minutes <= 0:
         raise ConfigError(f"--minutes must be > 0, found {minutes}")
@@ -284,7 +298,7 @@ def run_demo(
     with clock.stage("prep + split"):
         _prep_and_split(raw, cache, progress, echo)
     with clock.stage("train"):
-        _train_run(cache, run, minutes, clock, hidden_size, batch_size, seed, epochs, progress)
+        _train_run(cache, run, o, clock, progress)
     with clock.stage("eval"):
         model, _ = load_run(run)
         val_ds = GnevaDataset(cache, "val")
@@ -353,20 +367,18 @@ def _prep_and_split(
 def _train_run(
     cache: Path,
     run: Path,
-    minutes: float,
+    options: DemoOptions,
     clock: _StageClock,
-    hidden_size: int,
-    batch_size: int,
-    seed: int,
-    epochs: tuple[int, int] | None,
     progress: bool | Reporter,
 ) -> None:
-    """Train the demo model into ``run`` (``epochs``, else what the demo's budget leaves).
+    """Train the demo model into ``run`` (``options.epochs``, else what the budget leaves).
 
-    The budget: ``minutes`` less the time spent so far (``clock``) and a reserve for the
-    later stages, at least 30 s. A finished run already in ``run`` is reused; an unfinished
-    one is removed first.
+    The budget: ``options.minutes`` less the time spent so far (``clock``) and a reserve for
+    the later stages, at least 30 s. A finished run already in ``run`` is reused; an
+    unfinished one is removed first.
     """
+    minutes, hidden_size, batch_size = options.minutes, options.hidden_size, options.batch_size
+    seed, epochs = options.seed, options.epochs
     from gneva_data.dataset import GnevaDataset
     from gneva_model.config import GnevaConfig, TrainConfig
     from gneva_model.training.train import train

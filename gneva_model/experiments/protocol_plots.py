@@ -8,11 +8,14 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gneva_data.errors import ConfigError
 from gneva_model.heads import HEAD_NAMES
 from gneva_model.metrics import MATRIX_METRIC
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: Colours of the two heads (GNeVA, comparator) and the K-variant baseline.
 COLOURS = {"gneva": "tab:blue", "regression": "tab:orange", "constant_velocity_k6": "tab:gray"}
@@ -36,6 +39,18 @@ def _row_head(row: str) -> str | None:
         if row.endswith(f"__{head}"):
             return head
     return None
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    """Write ``fig`` (tight layout, 120 dpi) to ``path`` and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def plot_matrix(payload: dict[str, Any], path: Path, metric: str = MATRIX_METRIC) -> Path:
@@ -109,12 +124,7 @@ def plot_matrix(payload: dict[str, Any], path: Path, metric: str = MATRIX_METRIC
         "paired 95 % bootstrap interval (recordings)",
         fontsize=9,
     )
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _steps(payload: dict[str, Any]) -> int:
@@ -192,9 +202,4 @@ def plot_learning_curves(
         ax.set_ylabel(metric)
         ax.legend(fontsize=6)
         ax.set_title(f"{metric} vs training steps (grey: CV-K6)")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from gneva_model.experiments.demo import _route_points, classify_manoeuvre, run_demo
+from gneva_model.experiments.demo import DemoOptions, _route_points, classify_manoeuvre, run_demo
 
 
 @pytest.fixture(scope="module")
@@ -38,15 +38,13 @@ MANOEUVRE_MASS_TOLERANCE = 0.15
 
 @pytest.mark.slow
 def test_demo_runs_end_to_end(tmp_path: Path) -> None:
-    report = run_demo(
-        tmp_path / "demo",
+    options = DemoOptions(
         minutes=4.0,
         num_vehicles=60,
         hidden_size=32,
         epochs=(30, 12),  # fixed steps: the result must not depend on the machine's load
-        progress=False,
-        echo=lambda _: None,
     )
+    report = run_demo(tmp_path / "demo", options, progress=False, echo=lambda _: None)
     assert report.figure.stat().st_size > 10_000
     result = json.loads(report.metrics_json.read_text())
     assert {"gneva", "constant_velocity", "constant_velocity_k6"} <= set(result["models"])
