@@ -66,8 +66,8 @@ MUTATIONS: tuple[Mutation, ...] = (
     Mutation(
         "evaluate_ignores_nms_radius_and_iou",
         "gneva_model/evaluation/evaluate.py",
-        "            GoalSampling(k=k, radius_m=radius_m, iou=iou_threshold),\n",
-        "            GoalSampling(k=k),\n",
+        "            model_or_none,\n            s.sampling,\n",
+        "            model_or_none,\n            GoalSampling(k=s.k),\n",
         (
             "tests/gneva_model/test_evaluate.py",
             "tests/gneva_model/test_predict.py",
@@ -107,8 +107,8 @@ MUTATIONS: tuple[Mutation, ...] = (
     Mutation(
         "evaluate_does_not_refuse_nonfinite",
         "gneva_model/evaluation/evaluate.py",
-        "if not allow_nonfinite and any(nonfinite.values()):",
-        "if False:",
+        "    if not s.allow_nonfinite:\n        scores.check_finite()",
+        "    if False:\n        scores.check_finite()",
         ("tests/gneva_model/test_evaluate.py",),
     ),
 )
