@@ -262,7 +262,7 @@ def _load_model(opts: EvalOptions) -> tuple[Any, RunConfig | None, set[str] | No
     if opts.run is None:
         raise click.UsageError("--run is required unless --baselines-only is given")
     from gneva_model.training.checkpoint import load_run
-    from gneva_model.training.train import read_selection
+    from gneva_model.training.selection import read_selection
 
     model, config = load_run(opts.run, map_location=opts.device)
     return model, config, read_selection(opts.run)

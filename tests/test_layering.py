@@ -106,7 +106,7 @@ def test_the_check_sees_imports() -> None:
     assert not {m for m in heads if m.startswith("gneva_model")}
     # the circle check follows imports inside functions (the circle it once missed)
     graph = _module_graph()
-    assert "gneva_model.training.train" in graph["gneva_model.evaluation.evaluate"]
+    assert "gneva_model.training.selection" in graph["gneva_model.evaluation.evaluate"]
     assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 

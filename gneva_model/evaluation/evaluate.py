@@ -749,7 +749,7 @@ def cross_scenario_matrix(
     Returns:
         (markdown table, {run name: {column: value}}, warnings as ``run, column: text``).
     """
-    from gneva_model.training.train import read_selection
+    from gneva_model.training.selection import read_selection
 
     allowed = metric_names(settings.k)
     if metric not in allowed:

@@ -23,7 +23,6 @@ import functools
 import json
 import math
 import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -40,168 +39,20 @@ from gneva_data.errors import ConfigError, GnevaError
 from gneva_model.config import GnevaConfig, GoalSampling
 from gneva_model.evaluation.batches import SampleSource
 from gneva_model.evaluation.tuning import InferenceSettings
+from gneva_model.experiments.protocol_plan import PROTOCOLS as PROTOCOLS  # re-exported
+from gneva_model.experiments.protocol_plan import SPLIT_PREFIX as SPLIT_PREFIX
+from gneva_model.experiments.protocol_plan import TABLE_METRICS as TABLE_METRICS
+from gneva_model.experiments.protocol_plan import TUNING_FRACTION, ProtocolPlan, TrainSet
+from gneva_model.experiments.protocol_plan import EvalSet as EvalSet
+from gneva_model.experiments.protocol_plan import plan_protocol as plan_protocol
+from gneva_model.experiments.protocol_report import machine_description as machine_description
+from gneva_model.experiments.protocol_report import ood_drops, results_markdown
 from gneva_model.heads import HEAD_NAMES, get_head
-from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
+from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, metric_names
 from gneva_model.nn.model import GoalEncoder
 
 if TYPE_CHECKING:
     from gneva_data.dataset import GnevaDataset
-
-PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
-#: Metrics shown in the protocol tables (K = 6; the ``protocol`` set of METRIC_TEMPLATES).
-TABLE_METRICS = metric_names(6, PROTOCOL_SET)
-#: Prefix of the named splits the protocols write into the cache.
-SPLIT_PREFIX = "proto_"
-#: Share of each training set's recordings (groups: recording / case / sequence, chosen by
-#: :func:`gneva_data.splits.sample_fraction` of the group id) carved out as its tuning split.
-TUNING_FRACTION = 0.15
-
-
-@dataclass(frozen=True)
-class EvalSet:
-    """A named evaluation split (``val`` rows only).
-
-    Attributes:
-        name: Column name in the tables (e.g. ``roundabout_val``).
-        split: Split name in the cache.
-        select: :func:`gneva_data.splits.write_split` keyword arguments.
-    """
-
-    name: str
-    split: str
-    select: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class TrainSet:
-    """A named training selection (``train`` rows only) and the eval sets its runs are scored on.
-
-    Attributes:
-        name: Row name (e.g. ``intersection``, ``minus_DR_USA_Roundabout_SR``).
-        split: Split name in the cache.
-        select: :func:`gneva_data.splits.write_split` keyword arguments.
-        eval_sets: Names of the :class:`EvalSet` s its runs are evaluated on.
-        in_distribution: Eval set that shares its data (for the OOD drop), if any.
-        tune_split: Split of the *tuning* rows carved out of this set's training recordings
-            (never trained on, never scored): every inference setting of every model is chosen
-            there (:data:`TUNING_FRACTION`). ``None``: no tuning split (everything trains).
-        tune_select: :func:`gneva_data.splits.write_split` keyword arguments of ``tune_split``.
-    """
-
-    name: str
-    split: str
-    select: dict[str, Any]
-    eval_sets: tuple[str, ...]
-    in_distribution: str | None = None
-    tune_split: str | None = None
-    tune_select: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class ProtocolPlan:
-    """Train and eval sets of one protocol on one cache."""
-
-    protocol: str
-    train_sets: list[TrainSet]
-    eval_sets: list[EvalSet]
-
-
-def _with_tuning(ts: TrainSet, fraction: float) -> TrainSet:
-    """``ts`` trained on its groups' first ``1 - fraction`` and tuned on the rest."""
-    if fraction <= 0:
-        return ts
-    cut = 1.0 - fraction
-    stem = ts.split.removeprefix(SPLIT_PREFIX).removesuffix("_train")
-    return dataclasses.replace(
-        ts,
-        split=f"{SPLIT_PREFIX}{stem}_fit",
-        select={**ts.select, "from_split": "train", "hash_range": (0.0, cut)},
-        tune_split=f"{SPLIT_PREFIX}{stem}_tune",
-        tune_select={**ts.select, "from_split": "train", "hash_range": (cut, 1.0)},
-    )
-
-
-def plan_protocol(
-    protocol: str, cache: Path, tuning_fraction: float = TUNING_FRACTION
-) -> ProtocolPlan:
-    """The train / eval sets of ``protocol`` for the locations and labels present in ``cache``.
-
-    With ``tuning_fraction > 0`` every training set is split by recording (group) into the rows
-    it trains on (``proto_*_fit``) and a tuning split (``proto_*_tune``) that is never trained
-    on nor scored (:class:`TrainSet`).
-
-    Raises:
-        ConfigError: Unknown protocol, or the cache lacks what the protocol needs (``train`` /
-            ``val`` rows, two labels, two locations).
-    """
-    if protocol not in PROTOCOLS:
-        raise ConfigError(f"unknown protocol {protocol!r} (expected one of {PROTOCOLS})")
-    if not 0.0 <= tuning_fraction < 1.0:
-        raise ConfigError(f"tuning fraction must be in [0, 1), found {tuning_fraction}")
-    plan = _plan(protocol, Path(cache))
-    plan.train_sets = [_with_tuning(t, tuning_fraction) for t in plan.train_sets]
-    return plan
-
-
-def _plan(protocol: str, cache: Path) -> ProtocolPlan:
-    from gneva_data.cache.layout import read_index
-
-    index = read_index(Path(cache))
-    splits = set(index["split"].unique().to_list())
-    if not {"train", "val"} <= splits:
-        raise ConfigError(
-            f"{cache}: protocol {protocol!r} needs train and val rows, found splits "
-            f"{sorted(splits)} (prep the official validation recordings: gneva prep --val-list)"
-        )
-    val = index.filter(index["split"] == "val")
-    train = index.filter(index["split"] == "train")
-    p = SPLIT_PREFIX
-    if protocol == "in-distribution":
-        ev = EvalSet("val", "val", {})
-        ts = TrainSet("train", "train", {}, ("val",), in_distribution="val")
-        return ProtocolPlan(protocol, [ts], [ev])
-    if protocol == "cross-scenario":
-        labels = sorted(set(train["scenario_label"].unique()) & set(val["scenario_label"].unique()))
-        if len(labels) < 2:
-            raise ConfigError(
-                f"{cache}: cross-scenario needs two scenario labels with train and val rows, "
-                f"found {labels}"
-            )
-        evs = [
-            EvalSet(f"{lab}_val", f"{p}{lab}_val", {"scenario": lab, "from_split": "val"})
-            for lab in labels
-        ]
-        names = tuple(e.name for e in evs)
-        tss = [
-            TrainSet(
-                lab,
-                f"{p}{lab}_train",
-                {"scenario": lab, "from_split": "train"},
-                names,
-                in_distribution=f"{lab}_val",
-            )
-            for lab in labels
-        ]
-        return ProtocolPlan(protocol, tss, evs)
-    locations = sorted(set(train["location"].unique()) & set(val["location"].unique()))
-    if len(locations) < 2:
-        raise ConfigError(
-            f"{cache}: lolo needs two locations with train and val rows, found {locations}"
-        )
-    evs = [
-        EvalSet(f"{loc}_val", f"{p}{loc}_val", {"locations": [loc], "from_split": "val"})
-        for loc in locations
-    ]
-    tss = [
-        TrainSet(
-            f"minus_{loc}",
-            f"{p}minus_{loc}_train",
-            {"exclude_locations": [loc], "from_split": "train"},
-            (f"{loc}_val",),
-        )
-        for loc in locations
-    ]
-    return ProtocolPlan(protocol, tss, evs)
 
 
 @dataclass
@@ -752,8 +603,6 @@ def _scores(
     The cache is used when its sidecar records the same ``settings`` (metric columns added to
     the code later are then missing: the tables show "—"; ``rescore`` recomputes).
     """
-    from gneva_model.metrics import metric_names
-
     names = sorted(metric_names(6))
     path, meta = out / EVAL_DIR / f"{key}.parquet", out / EVAL_DIR / f"{key}.json"
     want = {"settings": settings, "metrics": names}
@@ -787,7 +636,7 @@ def _evaluate_protocol(
     from gneva_data.splits import unit_key
     from gneva_model.evaluation.evaluate import CV, EvalSettings, cv_k_name, evaluate, open_dataset
     from gneva_model.training.checkpoint import load_run
-    from gneva_model.training.train import read_selection
+    from gneva_model.training.selection import read_selection
 
     torch.set_num_threads(1)
     datasets = {es.name: open_dataset(cache, es.split) for es in plan.eval_sets}
@@ -977,140 +826,3 @@ def _aggregate(
                     }
                 )
     return ProtocolEvaluation(counts, mean_rows, std_rows, seed_rows, comparisons, drops, tuning)
-
-
-def ood_drops(
-    plan: ProtocolPlan, results: dict[str, dict[str, dict[str, Any]]], heads: Sequence[str]
-) -> dict[str, dict[str, float]]:
-    """Relative minFDE6 drop ``(OOD − ID) / ID`` per head and eval set (cross-scenario)."""
-    if plan.protocol != "cross-scenario":
-        return {}
-    drops: dict[str, dict[str, float]] = {}
-    for head in heads:
-        for es in plan.eval_sets:
-            own = next((t for t in plan.train_sets if t.in_distribution == es.name), None)
-            others = [t for t in plan.train_sets if t is not own]
-            if own is None or not others:
-                continue
-            row = results.get(es.name, {})
-            idv = row.get(f"{own.name}__{head}", {}).get(MATRIX_METRIC)
-            for other in others:
-                oodv = row.get(f"{other.name}__{head}", {}).get(MATRIX_METRIC)
-                if idv and oodv is not None:
-                    drops.setdefault(head, {})[f"{other.name}→{es.name}"] = (oodv - idv) / idv
-    return drops
-
-
-def machine_description() -> str:
-    """A one-line description of this machine (CPU count, torch, Python)."""
-    import torch
-
-    return (
-        f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU cores, "
-        f"torch {torch.__version__}, Python {platform.python_version()}, "
-        f"{'CUDA ' + str(torch.cuda.get_device_name(0)) if torch.cuda.is_available() else 'no GPU'}"
-    )
-
-
-def _f(v: Any) -> str:
-    return "—" if v is None or v != v else f"{v:.3f}"
-
-
-def _pm(mean: Any, std: Any) -> str:
-    if std is None or std != std:
-        return _f(mean)
-    return f"{_f(mean)} ± {std:.3f}"
-
-
-def _ci(iv: dict[str, Any], pct: bool = False) -> str:
-    fmt = (lambda v: f"{v:+.1%}") if pct else (lambda v: f"{v:+.3f}")
-    mark = " *" if iv["excludes_zero"] else ""
-    return f"{fmt(iv['estimate'])} [{fmt(iv['low'])}, {fmt(iv['high'])}]{mark}"
-
-
-def _budget_text(s: dict[str, Any]) -> str:
-    if s.get("spatial_steps") is not None:
-        return f"equal steps: {s['spatial_steps']} + {s['trajectory_steps']} (stage 1 + stage 2)"
-    return f"`--max-minutes {s.get('max_minutes')}`"
-
-
-def results_markdown(payload: dict[str, Any]) -> str:
-    """The protocol's results as markdown tables (one per eval set), plus runs and commands."""
-    s = payload["settings"]
-    seeds = s.get("seeds", [s.get("seed", 0)])
-    lines = [
-        f"## Protocol `{payload['protocol']}`",
-        "",
-        f"Machine: {payload['machine']}. Cache: `{payload['cache']}`. Every run: "
-        f"{_budget_text(s)}, hidden {s['hidden_size']}, batch {s['batch_size']}, seeds "
-        f"{', '.join(map(str, seeds))}, one torch thread, {s['parallel']} runs at a time. "
-        f"Inference: {s.get('inference', '')}. Total wall time "
-        f"{payload['total_wall_s'] / 60:.1f} min. Model rows are means ± standard deviation "
-        "over seeds.",
-        "",
-    ]
-    std = payload.get("results_std", {})
-    for es in payload["eval_sets"]:
-        rows = payload["results"].get(es["name"], {})
-        if not rows:
-            continue
-        cv_fde = rows.get("constant_velocity_k6", {}).get(MATRIX_METRIC)
-        lines += [
-            f"### {es['name']} (n = {es['n']})",
-            "",
-            "| model | " + " | ".join(TABLE_METRICS) + f" | {MATRIX_METRIC} / CV-K6 |",
-            "|---|" + "---:|" * (len(TABLE_METRICS) + 1),
-        ]
-        for name, m in rows.items():
-            ratio = m.get(MATRIX_METRIC) / cv_fde if cv_fde else None
-            sd = std.get(es["name"], {}).get(name, {})
-            cells = [_pm(m.get(k), sd.get(k)) for k in TABLE_METRICS]
-            lines.append(f"| {name} | " + " | ".join(cells) + f" | {_f(ratio)} |")
-        lines.append("")
-    if payload.get("comparisons"):
-        lines += [
-            "### GNeVA − comparator (seed-averaged per scene; paired bootstrap 95 % interval "
-            "over scenes grouped by recording; * = excludes 0)",
-            "",
-            "| trained on | evaluated on | metric | GNeVA − comparator [95 % CI] | recordings |",
-            "|---|---|---|---:|---:|",
-        ]
-        for c in payload["comparisons"]:
-            lines.append(
-                f"| {c['train_set']} | {c['eval_set']} | {c['metric']} | {_ci(c)} | {c['groups']} |"
-            )
-        lines.append("")
-    if payload.get("ood_drop"):
-        lines += [f"### Relative OOD drop of {MATRIX_METRIC}, (OOD − ID) / ID", ""]
-        lines += ["| model | " + " | ".join(next(iter(payload["ood_drop"].values()))) + " |"]
-        lines += ["|---|" + "---:|" * len(next(iter(payload["ood_drop"].values())))]
-        for head, d in payload["ood_drop"].items():
-            lines.append(f"| {head} | " + " | ".join(f"{v:+.1%}" for v in d.values()) + " |")
-        lines.append("")
-    if payload.get("ood_drop_intervals"):
-        lines += [
-            "| direction | GNeVA drop | comparator drop | GNeVA − comparator [95 % CI] |",
-            "|---|---:|---:|---:|",
-        ]
-        for d in payload["ood_drop_intervals"]:
-            lines.append(
-                f"| {d['direction']} | {_ci(d['gneva'], True)} | {_ci(d['regression'], True)} | "
-                f"{_ci(d['gneva_minus_regression'], True)} |"
-            )
-        lines.append("")
-    lines += [
-        "### Runs",
-        "",
-        "| run | train n | stage-1 steps | stage-2 steps | wall s | inference (tuned) | command |",
-        "|---|---:|---:|---:|---:|---|---|",
-    ]
-    for r in payload["runs"]:
-        inf = r.get("inference") or {}
-        inf_text = ", ".join(f"{k} {v}" for k, v in inf.items() if v is not None)
-        lines.append(
-            f"| {r['name']} | {r['num_train']} | {r['steps'].get('spatial', 0)} | "
-            f"{r['steps'].get('trajectory', 0)} | {r['wall_s']:.0f} | {inf_text} | "
-            f"`{r['command']}` |"
-        )
-    lines.append("")
-    return "\n".join(lines)

@@ -24,35 +24,30 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol
 
 import numpy as np
 import polars as pl
 import torch
 import torch.distributed as dist
-import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from gneva_data._io import atomic_path, is_tmp_path, write_text_atomic
+from gneva_data._io import write_text_atomic
 from gneva_data.batch import BatchLike, batch_to
-from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.progress import ProgressMode, Reporter, as_reporter
 from gneva_data.sample import Sample
 from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.heads import head_of
-from gneva_model.nn.model import GNeVA, GoalRegressor, SpatialLossFn, build_model, head_loss
+from gneva_model.nn.model import GNeVA, GoalRegressor, SpatialLossFn, build_model
 from gneva_model.training.checkpoint import (
-    CHECKPOINT_DIR,
     CHECKPOINT_FORMAT,
     CONFIG_NAME,
     FINAL,
@@ -67,68 +62,23 @@ from gneva_model.training.checkpoint import (
     set_rng_state,
     write_json_atomic,
 )
+from gneva_model.training.distributed import DistInfo as DistInfo  # re-exported
+from gneva_model.training.distributed import _main_flag, broadcast_from_main, resolve_device
+from gneva_model.training.distributed import dist_from_env as dist_from_env  # re-exported
+from gneva_model.training.losses import _default_spatial_loss as _default_spatial_loss
+from gneva_model.training.losses import decay_param_groups as decay_param_groups
+from gneva_model.training.losses import goal_from_future as goal_from_future
+from gneva_model.training.losses import spatial_objective as spatial_objective
+from gneva_model.training.losses import trajectory_loss as trajectory_loss
 from gneva_model.training.schedule import Horizon, build_scheduler, effective_warmup_steps
+from gneva_model.training.selection import EVAL_SPLIT_VALUES as EVAL_SPLIT_VALUES
+from gneva_model.training.selection import RUN_FILE_NAMES as RUN_FILE_NAMES
+from gneva_model.training.selection import SELECTION_NAME as SELECTION_NAME
+from gneva_model.training.selection import check_new_run_dir as check_new_run_dir
+from gneva_model.training.selection import read_selection as read_selection
+from gneva_model.training.selection import write_selection as write_selection
 from gneva_model.training.tensorboard import TensorBoardScalars  # no-op without the extra
 from gneva_model.training.train_log import TrainLog
-
-#: Index ``split`` values that are evaluation data (refused in a training selection by default).
-EVAL_SPLIT_VALUES = ("val", "test")
-#: The run file listing the training selection's sample ids (Parquet, one ``sample_id`` column).
-SELECTION_NAME = "train_selection.parquet"
-
-
-def write_selection(run: Path, sample_ids: np.ndarray) -> Path:
-    """Write the training selection's sample ids to ``run/SELECTION_NAME`` (atomically)."""
-    path = run / SELECTION_NAME
-    frame = pl.DataFrame({"sample_id": pl.Series(sample_ids, dtype=pl.String)})
-    with atomic_path(path) as tmp:
-        write_parquet_sealed(frame, tmp)  # checksummed: a damaged file is an error when read
-    return path
-
-
-#: What a run directory may hold before its config.json exists (an earlier attempt that
-#: stopped early), besides TensorBoard's ``events.out.tfevents.*``: anything else makes
-#: :func:`check_new_run_dir` refuse the folder. ("budget.json" is :data:`BUDGET_NAME`.)
-RUN_FILE_NAMES = frozenset(
-    {CONFIG_NAME, METRICS_NAME, CHECKPOINT_DIR, SELECTION_NAME, "budget.json", "schedule.json"}
-)
-_TENSORBOARD_PREFIX = "events.out.tfevents."
-
-
-def check_new_run_dir(out: Path) -> None:
-    """Refuse to start a run in a non-empty folder that is not a gneva run (the user's files).
-
-    Raises:
-        ConfigError: ``out`` is a file, or a folder with entries other than run files
-            (:data:`RUN_FILE_NAMES`, temporary files of an interrupted write).
-    """
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise ConfigError(f"{out}: --out is a file, not a run directory")
-    foreign = sorted(
-        p.name
-        for p in out.iterdir()
-        if p.name not in RUN_FILE_NAMES
-        and not p.name.startswith(_TENSORBOARD_PREFIX)
-        and not is_tmp_path(p)
-    )
-    if foreign:
-        shown = ", ".join(foreign[:5]) + (
-            f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
-        )
-        raise ConfigError(
-            f"{out}: not empty and not a gneva run (it holds {shown}); train into a new or "
-            "empty folder (--out)"
-        )
-
-
-def read_selection(run: Path) -> set[str] | None:
-    """The sample ids a run was trained on, or None for a run without the file."""
-    path = Path(run) / SELECTION_NAME
-    if not path.is_file():
-        return None
-    return set(read_parquet_safely(path, columns=["sample_id"])["sample_id"].to_list())
 
 
 class MapDataset(Protocol):
@@ -139,173 +89,10 @@ class MapDataset(Protocol):
     def __getitem__(self, i: int) -> Sample: ...
 
 
-_T = TypeVar("_T")
-
 STAGE_SPATIAL = "spatial"
 STAGE_TRAJECTORY = "trajectory"
 #: Added to the seed of stage-2 shuffles so both stages do not see the same order.
 _STAGE_SEED_OFFSET = {STAGE_SPATIAL: 0, STAGE_TRAJECTORY: 1_000_003}
-
-
-# --------------------------------------------------------------------------- environment
-@dataclass(frozen=True)
-class DistInfo:
-    """Process-group coordinates (``world_size == 1`` when not distributed)."""
-
-    rank: int = 0
-    world_size: int = 1
-    local_rank: int = 0
-
-    @property
-    def enabled(self) -> bool:
-        """Whether this is a distributed run (more than one process)."""
-        return self.world_size > 1
-
-    @property
-    def is_main(self) -> bool:
-        """Whether this is rank 0 (the process that logs and writes checkpoints)."""
-        return self.rank == 0
-
-
-def dist_from_env() -> DistInfo:
-    """Read ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK`` as set by torchrun."""
-    if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
-        return DistInfo()
-    try:
-        return DistInfo(
-            rank=int(os.environ["RANK"]),
-            world_size=int(os.environ["WORLD_SIZE"]),
-            local_rank=int(os.environ.get("LOCAL_RANK", os.environ["RANK"])),
-        )
-    except ValueError as exc:
-        raise ConfigError(
-            f"torchrun environment: RANK/WORLD_SIZE/LOCAL_RANK not integers ({exc})"
-        ) from exc
-
-
-def resolve_device(name: str, info: DistInfo) -> torch.device:
-    """``cpu`` or ``cuda[:LOCAL_RANK]``; :class:`ConfigError` if CUDA is asked for but absent."""
-    if name == "cpu":
-        return torch.device("cpu")
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise ConfigError("device 'cuda' requested but torch.cuda.is_available() is False")
-        return torch.device("cuda", info.local_rank % torch.cuda.device_count())
-    raise ConfigError(f"device must be 'cpu' or 'cuda', found {name!r}")
-
-
-def broadcast_from_main(info: DistInfo, value: _T) -> _T:
-    """Rank 0's ``value`` on every rank (``value`` itself when not distributed).
-
-    Budget runs decide on rank 0's clock only (the plan, every deadline stop, every re-fit) and
-    send the decision to all ranks, so that every rank runs the same steps (ranks that stopped
-    on their own clocks would disagree and hang in the next collective).
-    """
-    if not info.enabled:
-        return value
-    box = [value]
-    dist.broadcast_object_list(box, src=0)
-    return box[0]
-
-
-def _main_flag(info: DistInfo, device: torch.device, flag: bool) -> bool:
-    """Rank 0's ``flag`` on every rank (one tiny broadcast; ``flag`` when not distributed)."""
-    if not info.enabled:
-        return flag
-    where = device if dist.get_backend() == "nccl" else torch.device("cpu")
-    t = torch.tensor([1 if flag else 0], dtype=torch.int32, device=where)
-    dist.broadcast(t, src=0)
-    return bool(t.item())
-
-
-# --------------------------------------------------------------------------- losses
-def goal_from_future(batch: BatchLike) -> tuple[Tensor, Tensor]:
-    """Ground-truth goal = last valid future point.
-
-    Returns:
-        goal (B, 2) target frame (0 where none), has_goal (B,) bool.
-    """
-    valid: Tensor = batch["target_future_valid"].bool()
-    if "has_future" in batch:
-        valid = valid & batch["has_future"].bool().unsqueeze(-1)
-    t = valid.shape[1]
-    steps = torch.arange(t, device=valid.device).expand_as(valid)
-    last = torch.where(valid, steps, torch.full_like(steps, -1)).amax(dim=1)
-    has = last >= 0
-    xy: Tensor = batch["target_future_xy"]
-    goal = xy[torch.arange(xy.shape[0], device=xy.device), last.clamp_min(0)]
-    return torch.where(has.unsqueeze(-1), goal, torch.zeros_like(goal)), has
-
-
-def trajectory_loss(
-    pred_xy: Tensor, batch: BatchLike, delta_m: float
-) -> tuple[Tensor, dict[str, float]]:
-    """Huber loss (summed over x, y; mean over valid future steps) and ADE for logging.
-
-    Args:
-        pred_xy: (B, T, 2) predicted trajectory, target frame.
-        batch: BatchLike with ``target_future_xy`` (B, T, 2) and ``target_future_valid`` (B, T).
-        delta_m: Huber transition, metres.
-    """
-    gt: Tensor = batch["target_future_xy"]
-    mask = batch["target_future_valid"].bool()
-    if "has_future" in batch:
-        mask = mask & batch["has_future"].bool().unsqueeze(-1)
-    w = mask.to(pred_xy.dtype)
-    n = w.sum().clamp_min(1.0)
-    huber = F.huber_loss(pred_xy, gt, reduction="none", delta=delta_m).sum(-1)
-    loss = (huber * w).sum() / n
-    ade = ((pred_xy - gt).norm(dim=-1) * w).sum() / n
-    return loss, {"loss": float(loss.detach()), "ade_m": float(ade.detach())}
-
-
-def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
-    """The stage-1 loss of ``model``'s head (``HeadSpec.loss`` of the head registry).
-
-    GNeVA: ``spatial_loss`` (−ELBO + CE) with the model config's density options; the
-    point-estimate comparator: :func:`gneva_model.nn.model.regression_loss`.
-    """
-    cfg = getattr(model, "config", None)
-    return head_loss(head_of(model), cfg if isinstance(cfg, GnevaConfig) else GnevaConfig())
-
-
-def spatial_objective(
-    model: GNeVA | GoalRegressor, batch: BatchLike, goal: Tensor, has: Tensor
-) -> tuple[Tensor, dict[str, float]]:
-    """Stage-1 loss of ``model`` on ``batch`` (whichever head it has)."""
-    loss_fn = _default_spatial_loss(model)
-    return loss_fn(goal, model(batch), getattr(model, "prior", None), has)
-
-
-def decay_param_groups(
-    model: nn.Module, params: list[nn.Parameter], weight_decay: float
-) -> list[dict[str, Any]]:
-    """AdamW parameter groups: weight decay only on the weights of linear layers.
-
-    Decayed: the ``weight`` of every ``nn.Linear`` and the attention input projections
-    (``in_proj_weight`` of ``nn.MultiheadAttention``, a linear map stored as one matrix).
-    Not decayed: biases, LayerNorm parameters, embeddings, the Normal-Wishart prior's
-    parameters (η0, log β0, V0, ν0) and the mixture logits π — decaying those would pull the
-    prior and the mixture weights towards arbitrary values, not regularise a mapping
-    (docs/design.md "Training").
-
-    Args:
-        model: The whole model (to find which module owns each parameter).
-        params: The parameters this stage trains.
-        weight_decay: AdamW weight decay of the decayed group.
-    """
-    decayed: set[int] = set()
-    for module in model.modules():
-        if isinstance(module, nn.Linear):
-            decayed.add(id(module.weight))
-        elif isinstance(module, nn.MultiheadAttention) and module.in_proj_weight is not None:
-            decayed.add(id(module.in_proj_weight))
-    decay = [p for p in params if id(p) in decayed]
-    no_decay = [p for p in params if id(p) not in decayed]
-    return [
-        {"params": decay, "weight_decay": weight_decay},
-        {"params": no_decay, "weight_decay": 0.0},
-    ]
 
 
 # --------------------------------------------------------------------------- public entry
