@@ -314,7 +314,7 @@ def train_cmd(call: TrainCall) -> None:
     Under torchrun (e.g. ``torchrun --standalone --nproc_per_node=2 -m gneva_cli.main train
     ...``) the processes train together with DistributedDataParallel; rank 0 writes the run.
     """
-    from gneva_model.training.train import dist_from_env, train
+    from gneva_model.training.train import TrainOptions, dist_from_env, train
 
     cache, out, resume, train_config = call.cache, call.out, call.resume, call.train_config
     if not cache.is_dir():
@@ -331,16 +331,19 @@ def train_cmd(call: TrainCall) -> None:
             "network",
             param_hint="--epochs",
         )
-    run = train(
-        cache,
-        out,
-        split=call.split,
-        val_split=call.val_split,
+    options = TrainOptions(
         model_config=call.model_config,
         train_config=train_config,
         resume=resume,
         progress=call.progress,
         max_steps=call.max_steps,
+    )
+    run = train(
+        cache,
+        out,
+        options,
+        split=call.split,
+        val_split=call.val_split,
         allow_eval_rows=call.allow_eval_rows,
     )
     if dist_from_env().is_main and not call.progress.quiet:

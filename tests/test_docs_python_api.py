@@ -33,19 +33,24 @@ def test_blocks_compile(path: Path) -> None:
 def cache_and_run(tmp_path_factory: pytest.TempPathFactory, interaction_root: Path) -> tuple:
     from gneva_data.cache.prep import prep
     from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.training.train import train
+    from gneva_model.training.train import TrainOptions, train
 
     root = tmp_path_factory.mktemp("api")
     cache, run = root / "cache", root / "run"
     prep("interaction", interaction_root, cache, splits=("val",), workers=1, progress=False)
-    train(  # a tiny run on the val rows (only the snippets' mechanics are tested)
+    # a tiny run on the val rows (only the snippets' mechanics are tested)
+    train(
         cache,
         run,
+        TrainOptions(
+            model_config=GnevaConfig(
+                hidden_size=16, num_heads=2, subgraph_layers=1, context_layers=1
+            ),
+            train_config=TrainConfig(batch_size=16, spatial_steps=2, trajectory_steps=2),
+            progress=False,
+        ),
         split="val",
         allow_eval_rows=True,
-        model_config=GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=1, context_layers=1),
-        train_config=TrainConfig(batch_size=16, spatial_steps=2, trajectory_steps=2),
-        progress=False,
     )
     return cache, run
 

@@ -381,7 +381,7 @@ def _train_run(
     seed, epochs = options.seed, options.epochs
     from gneva_data.dataset import GnevaDataset
     from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.training.train import train
+    from gneva_model.training.train import TrainOptions, train
 
     train_ds = GnevaDataset(cache, "train")
     model_config = GnevaConfig(hidden_size=hidden_size)
@@ -411,10 +411,8 @@ def _train_run(
     train(
         cache,
         run,
+        TrainOptions(model_config=model_config, train_config=train_config, progress=progress),
         split="train",
-        model_config=model_config,
-        train_config=train_config,
-        progress=progress,
     )
 
 

@@ -96,28 +96,14 @@ _STAGE_SEED_OFFSET = {STAGE_SPATIAL: 0, STAGE_TRAJECTORY: 1_000_003}
 
 
 # --------------------------------------------------------------------------- public entry
-def train(
-    cache: Path,
-    out: Path,
-    *,
-    split: str = "train",
-    val_split: str | None = None,
-    model_config: GnevaConfig | None = None,
-    train_config: TrainConfig | None = None,
-    resume: bool = False,
-    progress: bool | Reporter = True,
-    max_steps: int | None = None,
-    allow_eval_rows: bool = False,
-) -> Path:
-    """Train GNeVA on a cache split and return the run directory.
+@dataclass(frozen=True)
+class TrainOptions:
+    """How a run trains: what :func:`train` and :func:`fit` share (one options value).
 
-    Args:
-        cache: Cache root written by ``gneva prep``.
-        out: Run directory to create (or to continue with ``resume``).
-        split: Split name of the training samples (``train`` or a ``gneva split`` name).
-        val_split: Optional split evaluated at the end of every epoch (logged only).
-        model_config: Network sizes (ignored on resume: the run's config.json wins).
-        train_config: Schedule (ignored on resume: the run's config.json wins).
+    Attributes:
+        model_config: Network sizes (None: the defaults; ignored on resume: the run's
+            config.json wins).
+        train_config: Schedule (None: the defaults; ignored on resume).
         resume: Continue from the run's latest checkpoint.
         progress: How progress is shown (rank 0 only): a
             :class:`~gneva_data.progress.Reporter` (bars, plain lines: the plan, a line per
@@ -125,6 +111,32 @@ def train(
             otherwise) or False (quiet); :mod:`gneva_model.training.train_log`.
         max_steps: Stop after this many optimiser steps in total (both stages), writing a
             resumable checkpoint; the schedule still spans the configured epochs.
+    """
+
+    model_config: GnevaConfig | None = None
+    train_config: TrainConfig | None = None
+    resume: bool = False
+    progress: bool | Reporter = True
+    max_steps: int | None = None
+
+
+def train(
+    cache: Path,
+    out: Path,
+    options: TrainOptions = TrainOptions(),
+    *,
+    split: str = "train",
+    val_split: str | None = None,
+    allow_eval_rows: bool = False,
+) -> Path:
+    """Train GNeVA on a cache split and return the run directory.
+
+    Args:
+        cache: Cache root written by ``gneva prep``.
+        out: Run directory to create (or to continue with ``resume``).
+        options: Configs, resume, progress, step limit (:class:`TrainOptions`).
+        split: Split name of the training samples (``train`` or a ``gneva split`` name).
+        val_split: Optional split evaluated at the end of every epoch (logged only).
         allow_eval_rows: Train even if the selection holds ``val`` / ``test`` rows (refused
             by default: a run trained on them cannot be judged on them). The selection's
             sample ids are written to ``RUN/train_selection.parquet`` (and their count and
@@ -137,9 +149,9 @@ def train(
     """
     from gneva_data.dataset import GnevaDataset
 
-    mc = model_config or GnevaConfig()
+    mc = options.model_config or GnevaConfig()
     # a run to continue; resume=True on a folder without one starts (and is checked) afresh
-    resuming = resume and (Path(out) / CONFIG_NAME).is_file()
+    resuming = options.resume and (Path(out) / CONFIG_NAME).is_file()
     if resuming:
         mc = GnevaConfig.from_dict(read_run_config(Path(out))["model"])
     else:
@@ -155,7 +167,7 @@ def train(
         if not resuming and data_t != mc.future_steps:
             # T comes from the data (INTERACTION / Argoverse 1: 30, Argoverse 2: 60)
             mc = dataclasses.replace(mc, future_steps=data_t)
-            model_config = mc
+            options = dataclasses.replace(options, model_config=mc)
         if int(with_future["future_steps"].max()) > mc.future_steps:  # type: ignore[arg-type]
             data_kwargs["future_steps"] = mc.future_steps  # one T per batch: cut the longer
             dataset = GnevaDataset(cache, split=split, **data_kwargs)
@@ -180,6 +192,7 @@ def train(
     return fit(
         dataset,
         out,
+        options,
         collate_fn=dataset.collate_fn,
         val_dataset=val_dataset,
         data_info={
@@ -188,26 +201,17 @@ def train(
             "val_split": val_split,
             "selection": selection,
         },
-        model_config=model_config,
-        train_config=train_config,
-        resume=resume,
-        progress=progress,
-        max_steps=max_steps,
     )
 
 
 def fit(
     dataset: MapDataset,
     out: Path,
+    options: TrainOptions = TrainOptions(),
     *,
     collate_fn: Callable[[list[Sample]], BatchLike],
     val_dataset: MapDataset | None = None,
     data_info: dict[str, Any] | None = None,
-    model_config: GnevaConfig | None = None,
-    train_config: TrainConfig | None = None,
-    resume: bool = False,
-    progress: bool | Reporter = True,
-    max_steps: int | None = None,
     spatial_loss_fn: SpatialLossFn | None = None,
 ) -> Path:
     """The training loop of :func:`train` on any map-style dataset and collate function.
@@ -215,24 +219,18 @@ def fit(
     Args:
         dataset: Training samples (``len`` and integer indexing; items go to ``collate_fn``).
         out: Run directory.
+        options: Configs, resume, progress, step limit, as in :func:`train`
+            (:class:`TrainOptions`).
         collate_fn: Samples → batch (:mod:`gneva_data.batch` layout).
         val_dataset: Optional validation samples.
         data_info: Stored under ``"data"`` in config.json.
-        model_config: Network sizes, as in :func:`train`.
-        train_config: Schedule, as in :func:`train`.
-        resume: Continue from the run's latest checkpoint.
-        progress: How progress is shown (rank 0 only): a
-            :class:`~gneva_data.progress.Reporter` (bars, plain lines: the plan, a line per
-            interval, each epoch, a summary; or quiet), True (bars on a terminal, lines
-            otherwise) or False (quiet); :mod:`gneva_model.training.train_log`.
-        max_steps: Stop after this many optimiser steps in total, as in :func:`train`.
         spatial_loss_fn: Stage-1 loss (default :func:`gneva_model.nn.distributions.spatial_loss`).
     """
     out = Path(out)
     info = dist_from_env()
     own_group = False
     if info.enabled and not dist.is_initialized():
-        tc = train_config or TrainConfig()
+        tc = options.train_config or TrainConfig()
         backend = "nccl" if tc.device == "cuda" and torch.cuda.is_available() else "gloo"
         dist.init_process_group(backend=backend, rank=info.rank, world_size=info.world_size)
         own_group = True
@@ -243,11 +241,11 @@ def fit(
             collate_fn=collate_fn,
             val_dataset=val_dataset,
             data_info=data_info or {},
-            model_config=model_config or GnevaConfig(),
-            train_config=train_config or TrainConfig(),
-            resume=resume,
-            progress=progress,
-            max_steps=max_steps,
+            model_config=options.model_config or GnevaConfig(),
+            train_config=options.train_config or TrainConfig(),
+            resume=options.resume,
+            progress=options.progress,
+            max_steps=options.max_steps,
             loss_fn=spatial_loss_fn,
         )
         return _fit(dataset, out, request)

@@ -310,16 +310,18 @@ def test_eval_warns_about_a_recording_the_run_was_trained_on(
 def test_eval_a_trained_run(val_cache: Path, tmp_path: Path) -> None:
     """End to end with gneva_model.training.train (one short epoch) and load_run."""
     from gneva_model.config import GnevaConfig, TrainConfig
-    from gneva_model.training.train import train
+    from gneva_model.training.train import TrainOptions, train
 
     run = train(
         val_cache,
         tmp_path / "run",
+        TrainOptions(
+            model_config=GnevaConfig(hidden_size=16, subgraph_layers=1, context_layers=1),
+            train_config=TrainConfig(epochs=1, batch_size=64),
+            progress=False,
+        ),
         split="small_val",
-        model_config=GnevaConfig(hidden_size=16, subgraph_layers=1, context_layers=1),
-        train_config=TrainConfig(epochs=1, batch_size=64),
-        progress=False,
-        allow_eval_rows=True,  # a pipeline test on val rows (the eval below warns about it)
+        allow_eval_rows=True,
     )
     out = tmp_path / "m.json"
     res = CliRunner().invoke(

@@ -34,7 +34,7 @@ from gneva_model.export.foxglove_export import (
     validate_foxglove_mcap,
 )
 from gneva_model.training.checkpoint import load_run
-from gneva_model.training.train import train
+from gneva_model.training.train import TrainOptions, train
 from tests.helpers import prep_real
 
 pytest.importorskip("foxglove", reason="the optional foxglove-sdk package (gneva[foxglove])")
@@ -57,10 +57,8 @@ def tiny_run(av2_cache: Path) -> Path:
     return train(
         av2_cache,
         av2_cache.parent / "run",
+        TrainOptions(model_config=TINY, train_config=tc, progress=False),
         split="train",
-        model_config=TINY,
-        train_config=tc,
-        progress=False,
     )
 
 

@@ -16,7 +16,7 @@ from gneva_model.training.tensorboard import (
     scalars_of,
     tensorboard_available,
 )
-from gneva_model.training.train import train
+from gneva_model.training.train import TrainOptions, train
 from tests.helpers import random_samples, write_cache
 
 TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)
@@ -66,10 +66,8 @@ def test_event_file_holds_every_logged_scalar(tmp_path: Path) -> None:
     run = train(
         cache,
         tmp_path / "run",
+        TrainOptions(model_config=TINY, train_config=TrainConfig(**tc), progress=False),
         val_split="train",
-        model_config=TINY,
-        train_config=TrainConfig(**tc),  # type: ignore[arg-type]
-        progress=False,
     )
     events = sorted(run.glob("events.out.tfevents.*"))
     assert len(events) == 1  # beside metrics.jsonl

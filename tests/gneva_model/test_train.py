@@ -24,7 +24,7 @@ from gneva_model.training.checkpoint import (
     load_checkpoint,
     load_run,
 )
-from gneva_model.training.train import fit, train
+from gneva_model.training.train import TrainOptions, fit, train
 from tests.helpers import random_samples, write_cache
 
 TINY = GnevaConfig(hidden_size=16, num_heads=2, subgraph_layers=2, context_layers=1)
@@ -37,15 +37,14 @@ def _samples(n: int, seed: int = 0, **kwargs: int) -> list[Sample]:
 
 
 def _fit(samples: list[Sample], out: Path, tc: TrainConfig, **kwargs: object) -> Path:
+    options = {k: kwargs.pop(k) for k in ("resume", "max_steps") if k in kwargs}
     return fit(
         samples,
         out,
+        TrainOptions(model_config=TINY, train_config=tc, progress=False, **options),  # type: ignore[arg-type]
         collate_fn=collate,
-        model_config=TINY,
-        train_config=tc,
-        progress=False,
-        **kwargs,
-    )  # type: ignore[arg-type]
+        **kwargs,  # type: ignore[arg-type]
+    )
 
 
 def _tc(**kwargs: object) -> TrainConfig:
@@ -177,10 +176,10 @@ def test_train_on_cache_with_val_split(tmp_path: Path) -> None:
     run = train(
         cache,
         tmp_path / "run",
+        TrainOptions(
+            model_config=TINY, train_config=_tc(epochs=1, trajectory_epochs=1), progress=False
+        ),
         val_split="train",
-        model_config=TINY,
-        train_config=_tc(epochs=1, trajectory_epochs=1),
-        progress=False,
     )
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     epochs = [x for x in lines if x["event"] == "epoch"]
@@ -198,10 +197,8 @@ def test_empty_split_is_config_error(tmp_path: Path) -> None:
         train(
             cache,
             tmp_path / "run",
+            TrainOptions(model_config=TINY, train_config=_tc(), progress=False),
             split="val",
-            model_config=TINY,
-            train_config=_tc(),
-            progress=False,
         )
 
 
@@ -257,10 +254,8 @@ def test_overfit_32_interaction_samples(tmp_path: Path, interaction_root: Path) 
     run = fit(
         samples,
         tmp_path / "run",
+        TrainOptions(model_config=config, train_config=tc, progress=False),
         collate_fn=collate,
-        model_config=config,
-        train_config=tc,
-        progress=False,
     )
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     spatial = [x["loss"] for x in lines if x["event"] == "step" and x["stage"] == "spatial"]
@@ -378,10 +373,8 @@ def test_regression_run_trains_loads_and_is_named_in_eval(tmp_path: Path) -> Non
     run = fit(
         samples,
         tmp_path / "run",
+        TrainOptions(model_config=cfg, train_config=_tc(), progress=False),
         collate_fn=collate,
-        model_config=cfg,
-        train_config=_tc(),
-        progress=False,
     )  # type: ignore[arg-type]
     model, config = load_run(run)
     assert isinstance(model, GoalRegressor) and config.model.head == "regression"
@@ -414,9 +407,9 @@ def test_train_refuses_eval_rows_and_records_the_selection(tmp_path: Path) -> No
         "progress": False,
     }
     with pytest.raises(ConfigError, match="--allow-eval-rows"):
-        train(cache, tmp_path / "bad", split="val", **kw)  # type: ignore[arg-type]
+        train(cache, tmp_path / "bad", TrainOptions(**kw), split="val")  # type: ignore[arg-type]
     assert not (tmp_path / "bad").exists()
-    run = train(cache, tmp_path / "ok", split="train", **kw)  # type: ignore[arg-type]
+    run = train(cache, tmp_path / "ok", TrainOptions(**kw), split="train")  # type: ignore[arg-type]
     ids = read_selection(run)
     assert ids == {s.sample_id for s in samples[:6]}
     config = json.loads((run / "config.json").read_text())
@@ -428,7 +421,9 @@ def test_train_refuses_eval_rows_and_records_the_selection(tmp_path: Path) -> No
         model, samples[6:], EvalSettings(batch_size=4, trained_ids=ids), progress=False
     )
     assert held_out.num_seen_in_training == 0 and not held_out.warnings
-    forced = train(cache, tmp_path / "forced", split="val", allow_eval_rows=True, **kw)  # type: ignore[arg-type]
+    forced = train(
+        cache, tmp_path / "forced", TrainOptions(**kw), split="val", allow_eval_rows=True
+    )  # type: ignore[arg-type]
     assert (
         json.loads((forced / "config.json").read_text())["data"]["selection"]["eval_rows"]["val"]
         == 3
@@ -453,11 +448,11 @@ def test_train_takes_future_steps_from_the_data_and_validates_on_another_split(
     run = train(
         cache,
         tmp_path / "run",
+        TrainOptions(
+            model_config=TINY, train_config=_tc(epochs=1, trajectory_epochs=1), progress=False
+        ),
         split="train",
         val_split="val",
-        model_config=TINY,
-        train_config=_tc(epochs=1, trajectory_epochs=1),
-        progress=False,
     )
     config = json.loads((run / "config.json").read_text())
     assert config["model"]["future_steps"] == 60
@@ -655,10 +650,8 @@ def test_the_deadline_stops_a_budget_run_that_gets_slower(
     run = fit(
         _samples(24),
         tmp_path / "run",
+        TrainOptions(model_config=TINY, train_config=tc, progress=False),
         collate_fn=clock.collate,
-        model_config=TINY,
-        train_config=tc,
-        progress=False,
     )  # type: ignore[arg-type]
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert lines[-1]["event"] == "finished"
@@ -685,7 +678,7 @@ def test_library_refusals_without_a_run_to_resume(tmp_path: Path) -> None:
     }
     # resume=True on a folder without a run is a fresh start: the eval-row refusal holds
     with pytest.raises(ConfigError, match="--allow-eval-rows"):
-        train(cache, tmp_path / "fresh", split="val", resume=True, **kw)  # type: ignore[arg-type]
+        train(cache, tmp_path / "fresh", TrainOptions(resume=True, **kw), split="val")  # type: ignore[arg-type]
     assert not (tmp_path / "fresh").exists()
     # a folder of the user's own files is not a run directory
     mine = tmp_path / "mine"
@@ -693,14 +686,14 @@ def test_library_refusals_without_a_run_to_resume(tmp_path: Path) -> None:
     (mine / "notes.txt").write_text("keep")
     for resume in (False, True):
         with pytest.raises(ConfigError, match=r"not a gneva run \(it holds notes.txt\)"):
-            train(cache, mine, split="train", resume=resume, **kw)  # type: ignore[arg-type]
+            train(cache, mine, TrainOptions(resume=resume, **kw), split="train")  # type: ignore[arg-type]
     assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
     # nothing to train: refused, not a silent empty run
     nothing = {**kw, "train_config": _tc(epochs=0, trajectory_epochs=0)}
     with pytest.raises(ConfigError, match="nothing to train"):
-        train(cache, tmp_path / "none", split="train", **nothing)  # type: ignore[arg-type]
+        train(cache, tmp_path / "none", TrainOptions(**nothing), split="train")  # type: ignore[arg-type]
     assert not (tmp_path / "none" / "config.json").exists()
     # ... but stage 2 alone trains
     stage2 = {**kw, "train_config": _tc(epochs=0, trajectory_epochs=1)}
-    run = train(cache, tmp_path / "s2", split="train", **stage2)  # type: ignore[arg-type]
+    run = train(cache, tmp_path / "s2", TrainOptions(**stage2), split="train")  # type: ignore[arg-type]
     assert checkpoint_path(run, FINAL).is_file()
