@@ -5,13 +5,14 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
 from gneva_cli.errors import reports_errors
 from gneva_cli.horizons import FUTURE_STEPS_HELP, echo_notices, horizons
-from gneva_cli.options import BATCH_SIZE, CACHE, NO_PROGRESS, K, options, shown
+from gneva_cli.options import BATCH_SIZE, CACHE, NO_PROGRESS, K, as_value, options, shown
 
 from gneva_data.errors import GnevaError
 from gneva_data.types import ScenarioLabel
@@ -27,6 +28,8 @@ from gneva_model.config import (
 from gneva_model.metrics import MATRIX_METRIC, METRIC_SET_NAMES
 
 if TYPE_CHECKING:
+    from gneva_data.dataset import GnevaDataset
+    from gneva_model.export.viz import RenderOptions
     from gneva_model.training.run_config import RunConfig
 
 SUBMISSION_FUTURE_STEPS = 30  # INTERACTION / Argoverse 1: 3 s at 10 Hz
@@ -61,8 +64,8 @@ def _write_text(path: Path, text: str) -> None:
     path.write_text(text)
 
 
-@click.command("eval")
-@options(
+#: The options of ``gneva eval``, in ``--help`` order (parsed by :func:`_eval_options`).
+_EVAL_OPTIONS = options(
     click.option(
         "--run", "run", type=click.Path(path_type=Path), help="Run directory (gneva train)."
     ),
@@ -154,43 +157,6 @@ def _write_text(path: Path, text: str) -> None:
     ),
     shown("--metric", default=MATRIX_METRIC, help="Matrix cell metric."),
 )
-@reports_errors
-def eval_cmd(**params: Any) -> None:
-    """Evaluate a run (and the CV baselines) on a cache split; print markdown tables."""
-    opts = _eval_options(params)
-    if opts.is_matrix:
-        _eval_matrix(opts)
-        return
-    from gneva_model.evaluation import evaluate as ev
-
-    model, config, trained_ids = _load_model(opts)
-    whole = ev.open_dataset(opts.cache, opts.split, scenario=opts.scenario)
-    h = horizons(
-        whole.index,
-        config,
-        history_option=opts.history_steps,
-        future_option=opts.future_steps,
-        cache=opts.cache,
-    )
-    echo_notices(h)
-    dataset = ev.open_dataset(
-        opts.cache,
-        opts.split,
-        scenario=opts.scenario,
-        history_steps=h.history_steps,
-        future_steps=h.future_steps,
-    )
-    opts = dataclasses.replace(opts, future_steps=h.future_steps)
-    with_future = int(dataset.index["has_future"].sum())
-    if with_future == 0 and opts.submission is None:
-        raise GnevaError(
-            f"split {opts.split!r} of {opts.cache} has no ground-truth futures (a test split?): "
-            "nothing to evaluate; use --submission DIR to write predictions"
-        )
-    if with_future > 0:
-        _eval_tables(opts, model, dataset, trained_ids)
-    if opts.submission is not None:
-        _eval_submission(opts, model, dataset, opts.submission)
 
 
 def _eval_options(params: dict[str, Any]) -> EvalOptions:
@@ -204,6 +170,66 @@ def _eval_options(params: dict[str, Any]) -> EvalOptions:
     return EvalOptions(**params, runs=runs, matrix_splits=matrix_splits)
 
 
+@click.command("eval")
+@_EVAL_OPTIONS
+@reports_errors
+@as_value(_eval_options)
+def eval_cmd(opts: EvalOptions) -> None:
+    """Evaluate a run (and the CV baselines) on a cache split; print markdown tables."""
+    if opts.is_matrix:
+        _eval_matrix(opts)
+        return
+    model, config, trained_ids = _load_model(opts)
+    dataset, opts = _eval_dataset(opts, config)
+    with_future = int(dataset.index["has_future"].sum())
+    if with_future == 0 and opts.submission is None:
+        raise GnevaError(
+            f"split {opts.split!r} of {opts.cache} has no ground-truth futures (a test split?): "
+            "nothing to evaluate; use --submission DIR to write predictions"
+        )
+    if with_future > 0:
+        _eval_tables(opts, model, dataset, trained_ids)
+    if opts.submission is not None:
+        _eval_submission(opts, model, dataset, opts.submission)
+
+
+def _eval_dataset(opts: EvalOptions, config: RunConfig | None) -> tuple[GnevaDataset, EvalOptions]:
+    """The split (and scenario) cut to the run's horizons, and ``opts`` with the future cut.
+
+    The split is opened once for its index; a second time only when it must be cut or
+    filtered (``--scenario``, a history or future cut).
+    """
+    import polars as pl
+
+    from gneva_model.evaluation import evaluate as ev
+
+    whole = ev.open_dataset(opts.cache, opts.split)
+    ids = None
+    rows = whole.index
+    if opts.scenario is not None:
+        where = f"split {opts.split!r} of {opts.cache}"
+        ids = ev.scenario_ids(whole.index, opts.scenario, where=where)
+        rows = whole.index.filter(pl.col("sample_id").is_in(ids))
+    h = horizons(
+        rows,
+        config,
+        history_option=opts.history_steps,
+        future_option=opts.future_steps,
+        cache=opts.cache,
+    )
+    echo_notices(h)
+    dataset = whole
+    if ids is not None or h.history_steps is not None or h.future_steps is not None:
+        dataset = ev.open_dataset(
+            opts.cache,
+            opts.split,
+            sample_ids=ids,
+            history_steps=h.history_steps,
+            future_steps=h.future_steps,
+        )
+    return dataset, dataclasses.replace(opts, future_steps=h.future_steps)
+
+
 def _eval_matrix(opts: EvalOptions) -> None:
     """``gneva eval --runs ... --matrix-splits ...``: print (and write) the matrix."""
     from gneva_model.evaluation import evaluate as ev
@@ -214,8 +240,7 @@ def _eval_matrix(opts: EvalOptions) -> None:
         opts.cache,
         opts.matrix_splits,
         metric=opts.metric,
-        sampling=opts.sampling,
-        batch_size=opts.batch_size,
+        settings=ev.EvalSettings(batch_size=opts.batch_size, sampling=opts.sampling),
         history_steps=opts.history_steps,
         progress=opts.progress,
     )
@@ -237,7 +262,7 @@ def _load_model(opts: EvalOptions) -> tuple[Any, RunConfig | None, set[str] | No
     if opts.run is None:
         raise click.UsageError("--run is required unless --baselines-only is given")
     from gneva_model.training.checkpoint import load_run
-    from gneva_model.training.train import read_selection
+    from gneva_model.training.selection import read_selection
 
     model, config = load_run(opts.run, map_location=opts.device)
     return model, config, read_selection(opts.run)
@@ -247,17 +272,11 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
     """Evaluate the model and the baselines; print the tables, write --out / --markdown."""
     from gneva_model.evaluation import evaluate as ev
 
-    sampling = opts.sampling
-    result = ev.evaluate(
-        model,
-        dataset,
+    settings = ev.EvalSettings(
         batch_size=opts.batch_size,
         by=opts.by,
         metrics=opts.metrics,
-        k=sampling.k,
-        radius_m=sampling.radius_m,
-        iou_threshold=sampling.iou,
-        progress=opts.progress,
+        sampling=opts.sampling,
         split=opts.split_label,
         trained_ids=trained_ids,
         allow_nonfinite=opts.allow_nonfinite,
@@ -266,6 +285,7 @@ def _eval_tables(opts: EvalOptions, model: Any, dataset: Any, trained_ids: set[s
         density_dof=opts.density_dof,
         road_weight=opts.road_weight,
     )
+    result = ev.evaluate(model, dataset, settings, progress=opts.progress)
     if opts.plots is not None:
         from gneva_model.export.density_plots import write_density_plots
 
@@ -296,6 +316,7 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     from gneva_model.evaluation import evaluate as ev
     from gneva_model.export.submission import iter_predictions, write_submission
 
+    predictor: ev.Predictor
     if model is not None:
         predictor = ev.gneva_predictor(
             model,
@@ -312,6 +333,52 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     )
     for p in paths:
         click.echo(f"wrote {p}")
+
+
+@dataclass(frozen=True)
+class VizCall:
+    """One ``gneva viz`` call, parsed (its options; the drawing options as one value).
+
+    Attributes:
+        run: Run directory.
+        cache: Cache folder.
+        sample_id: The sample drawn.
+        out: Output image or folder.
+        history_steps: ``--history-steps`` (None: the run's training history).
+        future_steps: ``--future-steps`` (None: the run's T when the samples are longer).
+        render: The drawing options (panels, goal sampling, density options).
+    """
+
+    run: Path
+    cache: Path
+    sample_id: str
+    out: str
+    history_steps: int | None
+    future_steps: int | None
+    render: RenderOptions
+
+
+def _viz_options(params: dict[str, Any]) -> VizCall:
+    """The :class:`VizCall` of ``gneva viz``'s click parameters."""
+    from gneva_model.export.viz import RenderOptions
+
+    p = params
+    radii = None if p["radius_panel"] is None else _floats(p["radius_panel"], "--radius-panel")
+    render = RenderOptions(
+        radius_panel=radii,
+        sampling=GoalSampling(k=p["k"], radius_m=p["nms_radius_m"], iou=p["nms_iou"]),
+        density_temperature=p["density_temperature"],
+        road_weight=p["road_weight"],
+    )
+    return VizCall(
+        p["run"],
+        p["cache"],
+        p["sample_id"],
+        p["out"],
+        p["history_steps"],
+        p["future_steps"],
+        render,
+    )
 
 
 @click.command("viz")
@@ -365,20 +432,8 @@ def _eval_submission(opts: EvalOptions, model: Any, dataset: Any, folder: Path) 
     help="NMS goal sampling: IoU threshold γ.",
 )
 @reports_errors
-def viz(
-    run: Path,
-    cache: Path,
-    sample_id: str,
-    out: str,
-    radius_panel: str | None,
-    history_steps: int | None,
-    future_steps: int | None,
-    k: int,
-    density_temperature: float,
-    road_weight: float,
-    nms_radius_m: float,
-    nms_iou: float,
-) -> None:
+@as_value(_viz_options)
+def viz(call: VizCall) -> None:
     """Draw one sample: map, agents, ground truth, goal density, goals and trajectories."""
     import polars as pl
 
@@ -386,31 +441,21 @@ def viz(
     from gneva_model.export.viz import png_path, render_sample
     from gneva_model.training.checkpoint import load_run
 
-    png_path(out, sample_id)  # a bad extension fails before the model is loaded
-    model, config = load_run(run)
-    whole = GnevaDataset(cache)
-    rows = whole.index.filter(pl.col("sample_id") == sample_id)
+    png_path(call.out, call.sample_id)  # a bad extension fails before the model is loaded
+    model, config = load_run(call.run)
+    whole = GnevaDataset(call.cache)
+    rows = whole.index.filter(pl.col("sample_id") == call.sample_id)
     h = horizons(
         rows if rows.height else whole.index,
         config,
-        history_option=history_steps,
-        future_option=future_steps,
-        cache=cache,
+        history_option=call.history_steps,
+        future_option=call.future_steps,
+        cache=call.cache,
     )
     echo_notices(h)
-    dataset = GnevaDataset(cache, history_steps=h.history_steps, future_steps=h.future_steps)
-    radii = None if radius_panel is None else _floats(radius_panel, "--radius-panel")
-    path = render_sample(
-        model,
-        dataset,
-        sample_id,
-        out,
-        radius_panel=radii,
-        sampling=GoalSampling(k=k, radius_m=nms_radius_m, iou=nms_iou),
-        future_steps=h.future_steps,
-        density_temperature=density_temperature,
-        road_weight=road_weight,
-    )
+    dataset = GnevaDataset(call.cache, history_steps=h.history_steps, future_steps=h.future_steps)
+    render = dataclasses.replace(call.render, future_steps=h.future_steps)
+    path = render_sample(model, dataset, call.sample_id, call.out, render)
     click.echo(f"wrote {path}")
 
 

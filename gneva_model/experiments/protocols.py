@@ -23,7 +23,6 @@ import functools
 import json
 import math
 import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -31,172 +30,29 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_model.config import GnevaConfig, GoalSampling
+from gneva_model.evaluation.batches import SampleSource
 from gneva_model.evaluation.tuning import InferenceSettings
+from gneva_model.experiments.protocol_plan import PROTOCOLS as PROTOCOLS  # re-exported
+from gneva_model.experiments.protocol_plan import SPLIT_PREFIX as SPLIT_PREFIX
+from gneva_model.experiments.protocol_plan import TABLE_METRICS as TABLE_METRICS
+from gneva_model.experiments.protocol_plan import TUNING_FRACTION, ProtocolPlan, TrainSet
+from gneva_model.experiments.protocol_plan import EvalSet as EvalSet
+from gneva_model.experiments.protocol_plan import plan_protocol as plan_protocol
+from gneva_model.experiments.protocol_report import machine_description as machine_description
+from gneva_model.experiments.protocol_report import ood_drops, results_markdown
 from gneva_model.heads import HEAD_NAMES, get_head
-from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, PROTOCOL_SET, metric_names
+from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, metric_names
+from gneva_model.nn.model import GoalEncoder
 
-PROTOCOLS = ("in-distribution", "cross-scenario", "lolo")
-#: Metrics shown in the protocol tables (K = 6; the ``protocol`` set of METRIC_TEMPLATES).
-TABLE_METRICS = metric_names(6, PROTOCOL_SET)
-#: Prefix of the named splits the protocols write into the cache.
-SPLIT_PREFIX = "proto_"
-#: Share of each training set's recordings (groups: recording / case / sequence, chosen by
-#: :func:`gneva_data.splits.sample_fraction` of the group id) carved out as its tuning split.
-TUNING_FRACTION = 0.15
-
-
-@dataclass(frozen=True)
-class EvalSet:
-    """A named evaluation split (``val`` rows only).
-
-    Attributes:
-        name: Column name in the tables (e.g. ``roundabout_val``).
-        split: Split name in the cache.
-        select: :func:`gneva_data.splits.write_split` keyword arguments.
-    """
-
-    name: str
-    split: str
-    select: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class TrainSet:
-    """A named training selection (``train`` rows only) and the eval sets its runs are scored on.
-
-    Attributes:
-        name: Row name (e.g. ``intersection``, ``minus_DR_USA_Roundabout_SR``).
-        split: Split name in the cache.
-        select: :func:`gneva_data.splits.write_split` keyword arguments.
-        eval_sets: Names of the :class:`EvalSet` s its runs are evaluated on.
-        in_distribution: Eval set that shares its data (for the OOD drop), if any.
-        tune_split: Split of the *tuning* rows carved out of this set's training recordings
-            (never trained on, never scored): every inference setting of every model is chosen
-            there (:data:`TUNING_FRACTION`). ``None``: no tuning split (everything trains).
-        tune_select: :func:`gneva_data.splits.write_split` keyword arguments of ``tune_split``.
-    """
-
-    name: str
-    split: str
-    select: dict[str, Any]
-    eval_sets: tuple[str, ...]
-    in_distribution: str | None = None
-    tune_split: str | None = None
-    tune_select: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class ProtocolPlan:
-    """Train and eval sets of one protocol on one cache."""
-
-    protocol: str
-    train_sets: list[TrainSet]
-    eval_sets: list[EvalSet]
-
-
-def _with_tuning(ts: TrainSet, fraction: float) -> TrainSet:
-    """``ts`` trained on its groups' first ``1 - fraction`` and tuned on the rest."""
-    if fraction <= 0:
-        return ts
-    cut = 1.0 - fraction
-    stem = ts.split.removeprefix(SPLIT_PREFIX).removesuffix("_train")
-    return dataclasses.replace(
-        ts,
-        split=f"{SPLIT_PREFIX}{stem}_fit",
-        select={**ts.select, "from_split": "train", "hash_range": (0.0, cut)},
-        tune_split=f"{SPLIT_PREFIX}{stem}_tune",
-        tune_select={**ts.select, "from_split": "train", "hash_range": (cut, 1.0)},
-    )
-
-
-def plan_protocol(
-    protocol: str, cache: Path, tuning_fraction: float = TUNING_FRACTION
-) -> ProtocolPlan:
-    """The train / eval sets of ``protocol`` for the locations and labels present in ``cache``.
-
-    With ``tuning_fraction > 0`` every training set is split by recording (group) into the rows
-    it trains on (``proto_*_fit``) and a tuning split (``proto_*_tune``) that is never trained
-    on nor scored (:class:`TrainSet`).
-
-    Raises:
-        ConfigError: Unknown protocol, or the cache lacks what the protocol needs (``train`` /
-            ``val`` rows, two labels, two locations).
-    """
-    if protocol not in PROTOCOLS:
-        raise ConfigError(f"unknown protocol {protocol!r} (expected one of {PROTOCOLS})")
-    if not 0.0 <= tuning_fraction < 1.0:
-        raise ConfigError(f"tuning fraction must be in [0, 1), found {tuning_fraction}")
-    plan = _plan(protocol, Path(cache))
-    plan.train_sets = [_with_tuning(t, tuning_fraction) for t in plan.train_sets]
-    return plan
-
-
-def _plan(protocol: str, cache: Path) -> ProtocolPlan:
-    from gneva_data.cache.layout import read_index
-
-    index = read_index(Path(cache))
-    splits = set(index["split"].unique().to_list())
-    if not {"train", "val"} <= splits:
-        raise ConfigError(
-            f"{cache}: protocol {protocol!r} needs train and val rows, found splits "
-            f"{sorted(splits)} (prep the official validation recordings: gneva prep --val-list)"
-        )
-    val = index.filter(index["split"] == "val")
-    train = index.filter(index["split"] == "train")
-    p = SPLIT_PREFIX
-    if protocol == "in-distribution":
-        ev = EvalSet("val", "val", {})
-        ts = TrainSet("train", "train", {}, ("val",), in_distribution="val")
-        return ProtocolPlan(protocol, [ts], [ev])
-    if protocol == "cross-scenario":
-        labels = sorted(set(train["scenario_label"].unique()) & set(val["scenario_label"].unique()))
-        if len(labels) < 2:
-            raise ConfigError(
-                f"{cache}: cross-scenario needs two scenario labels with train and val rows, "
-                f"found {labels}"
-            )
-        evs = [
-            EvalSet(f"{lab}_val", f"{p}{lab}_val", {"scenario": lab, "from_split": "val"})
-            for lab in labels
-        ]
-        names = tuple(e.name for e in evs)
-        tss = [
-            TrainSet(
-                lab,
-                f"{p}{lab}_train",
-                {"scenario": lab, "from_split": "train"},
-                names,
-                in_distribution=f"{lab}_val",
-            )
-            for lab in labels
-        ]
-        return ProtocolPlan(protocol, tss, evs)
-    locations = sorted(set(train["location"].unique()) & set(val["location"].unique()))
-    if len(locations) < 2:
-        raise ConfigError(
-            f"{cache}: lolo needs two locations with train and val rows, found {locations}"
-        )
-    evs = [
-        EvalSet(f"{loc}_val", f"{p}{loc}_val", {"locations": [loc], "from_split": "val"})
-        for loc in locations
-    ]
-    tss = [
-        TrainSet(
-            f"minus_{loc}",
-            f"{p}minus_{loc}_train",
-            {"exclude_locations": [loc], "from_split": "train"},
-            (f"{loc}_val",),
-        )
-        for loc in locations
-    ]
-    return ProtocolPlan(protocol, tss, evs)
+if TYPE_CHECKING:
+    from gneva_data.dataset import GnevaDataset
 
 
 @dataclass
@@ -314,7 +170,7 @@ def config_mismatches(run_dir: Path, expected: dict[str, Any]) -> list[str]:
     return out
 
 
-def check_no_overlap(train_ids: set[str] | None, eval_dataset: Any, *, what: str) -> None:
+def check_no_overlap(train_ids: set[str] | None, eval_dataset: GnevaDataset, *, what: str) -> None:
     """Refuse to score ``eval_dataset`` when a training sample shares its independent unit.
 
     The unit is the recording / case / sequence *without its split*
@@ -423,33 +279,11 @@ def _read_run_facts(rec: RunRecord) -> None:
         rec.num_train = int(json.loads(cfg.read_text())["data"]["selection"]["num_samples"])
 
 
-def run_protocol(
-    protocol: str,
-    cache: Path,
-    out: Path,
-    *,
-    heads: Sequence[str] = HEAD_NAMES,
-    seeds: Sequence[int] = (0,),
-    training: TrainingSettings | None = None,
-    parallel: int = 2,
-    sampling: GoalSampling | None = None,
-    eval_batch_size: int = 64,
-    only: Sequence[str] | None = None,
-    tuning_fraction: float = TUNING_FRACTION,
-    train_only: bool = False,
-    rescore: bool = False,
-    density: bool = True,
-    road_prior: bool = True,
-    log: Callable[[str], None] = print,
-    status_interval_s: float = 60.0,
-) -> dict[str, Any]:
-    """Run one protocol end to end and write ``OUT/results.{md,json}``.
+@dataclass(frozen=True)
+class ProtocolOptions:
+    """How :func:`run_protocol` trains and scores (``gneva protocol``'s options, one value).
 
-    Args:
-        protocol: One of :data:`PROTOCOLS`.
-        cache: A cache with ``train`` and ``val`` rows.
-        out: Output folder (runs under ``OUT/runs``); finished runs are reused when their
-            config matches ``training`` / head / seed / split, refused otherwise.
+    Attributes:
         heads: Model heads to train per training set.
         seeds: Training seeds; every (training set, head) is trained once per seed.
         training: What every run shares (:class:`TrainingSettings`).
@@ -467,28 +301,47 @@ def run_protocol(
             twice the evaluation time); False: the accuracy columns only.
         road_prior: Tune GNeVA's road prior ε per run (:mod:`gneva_model.evaluation.road_prior`);
             False: ε = 1.
-        log: Receives one progress line per training / evaluation step, and the status
-            lines of the running trainings.
         status_interval_s: Seconds between two status lines of the running trainings.
-
-    Returns:
-        The results dict written to ``results.json`` (``{}`` with ``train_only``).
     """
-    from gneva_data.splits import write_split
-    from gneva_model.training.checkpoint import FINAL, checkpoint_path
 
-    ts_settings = training or TrainingSettings()
-    cache, out = Path(cache), Path(out)
-    plan = plan_protocol(protocol, cache, tuning_fraction)
-    if only:
-        unknown = sorted(set(only) - {t.name for t in plan.train_sets})
-        if unknown:
-            raise ConfigError(
-                f"protocol {protocol}: unknown training set(s) {unknown} "
-                f"(expected some of {[t.name for t in plan.train_sets]})"
-            )
-        plan.train_sets = [t for t in plan.train_sets if t.name in only]
-    t_start = time.monotonic()
+    heads: Sequence[str] = HEAD_NAMES
+    seeds: Sequence[int] = (0,)
+    training: TrainingSettings = field(default_factory=TrainingSettings)
+    parallel: int = 2
+    sampling: GoalSampling | None = None
+    eval_batch_size: int = 64
+    only: Sequence[str] | None = None
+    tuning_fraction: float = TUNING_FRACTION
+    train_only: bool = False
+    rescore: bool = False
+    density: bool = True
+    road_prior: bool = True
+    status_interval_s: float = 60.0
+
+    @property
+    def fixed(self) -> InferenceSettings | None:
+        """The fixed NMS settings of every run (None: tuned per run)."""
+        s = self.sampling
+        return None if s is None else InferenceSettings(s.radius_m, s.iou)
+
+
+def _restrict(plan: ProtocolPlan, only: Sequence[str] | None, protocol: str) -> None:
+    """Keep only the training sets named in ``only`` (all when None or empty)."""
+    if not only:
+        return
+    unknown = sorted(set(only) - {t.name for t in plan.train_sets})
+    if unknown:
+        raise ConfigError(
+            f"protocol {protocol}: unknown training set(s) {unknown} "
+            f"(expected some of {[t.name for t in plan.train_sets]})"
+        )
+    plan.train_sets = [t for t in plan.train_sets if t.name in only]
+
+
+def _write_plan_splits(cache: Path, plan: ProtocolPlan) -> None:
+    """Write the named splits of the plan (training, tuning and eval sets) into the cache."""
+    from gneva_data.splits import write_split
+
     for ts in plan.train_sets:
         if ts.split != "train":
             write_split(cache, ts.split, **ts.select)
@@ -498,41 +351,62 @@ def run_protocol(
         if es.split != "val":
             write_split(cache, es.split, **es.select)
 
+
+def _plan_run(
+    cache: Path, out: Path, ts: TrainSet, head: str, seed: int, options: ProtocolOptions
+) -> tuple[RunRecord, list[str] | None]:
+    """The record of one run and its training command (None: a finished run is reused).
+
+    Raises:
+        GnevaError: The run folder holds a run of other settings, or an unfinished one.
+    """
+    from gneva_model.training.checkpoint import FINAL, checkpoint_path
+
+    name = f"{ts.name}__{head}__s{seed}"
+    run_dir = out / "runs" / name
+    cmd = _train_command(cache, ts.split, run_dir, head, seed, options.training)
+    shown = ["OMP_NUM_THREADS=1", "gneva", *cmd[3:]]
+    rec = RunRecord(
+        name=name,
+        train_set=ts.name,
+        head=head,
+        run_dir=str(run_dir),
+        command=shlex.join(shown),
+        seed=seed,
+    )
+    if (run_dir / "config.json").is_file():
+        bad = config_mismatches(run_dir, options.training.expected(head, seed, ts.split))
+        if bad:
+            raise GnevaError(
+                f"{run_dir}: this run was made with other settings than the "
+                f"protocol's ({'; '.join(bad)}); remove it or use another --out"
+            )
+    if checkpoint_path(run_dir, FINAL).is_file():
+        return rec, None
+    if run_dir.exists():
+        raise GnevaError(
+            f"{run_dir}: an unfinished run is in the way (remove it, or finish it "
+            f"with gneva train --resume --out {run_dir} ...)"
+        )
+    return rec, cmd
+
+
+def _train_runs(
+    plan: ProtocolPlan, cache: Path, out: Path, options: ProtocolOptions, log: Callable[[str], None]
+) -> list[RunRecord]:
+    """Train every (training set, head, seed) run not finished yet; their records."""
     records: list[RunRecord] = []
     jobs: list[tuple[RunRecord, list[str]]] = []
     for ts in plan.train_sets:
-        for head in heads:
-            for seed in seeds:
-                name = f"{ts.name}__{head}__s{seed}"
-                run_dir = out / "runs" / name
-                cmd = _train_command(cache, ts.split, run_dir, head, seed, ts_settings)
-                shown = ["OMP_NUM_THREADS=1", "gneva", *cmd[3:]]
-                rec = RunRecord(
-                    name=name,
-                    train_set=ts.name,
-                    head=head,
-                    run_dir=str(run_dir),
-                    command=shlex.join(shown),
-                    seed=seed,
-                )
+        for head in options.heads:
+            for seed in options.seeds:
+                rec, cmd = _plan_run(cache, out, ts, head, seed, options)
                 records.append(rec)
-                if (run_dir / "config.json").is_file():
-                    bad = config_mismatches(run_dir, ts_settings.expected(head, seed, ts.split))
-                    if bad:
-                        raise GnevaError(
-                            f"{run_dir}: this run was made with other settings than the "
-                            f"protocol's ({'; '.join(bad)}); remove it or use another --out"
-                        )
-                if checkpoint_path(run_dir, FINAL).is_file():
+                if cmd is None:
                     log(f"train {rec.name}: finished run found (config matches), reused")
-                    continue
-                if run_dir.exists():
-                    raise GnevaError(
-                        f"{run_dir}: an unfinished run is in the way (remove it, or finish it "
-                        f"with gneva train --resume --out {run_dir} ...)"
-                    )
-                jobs.append((rec, cmd))
-    _run_trainings(jobs, parallel, log, status_interval_s)
+                else:
+                    jobs.append((rec, cmd))
+    _run_trainings(jobs, options.parallel, log, options.status_interval_s)
     failed = [r for r in records if r.returncode not in (None, 0)]
     if failed:
         raise GnevaError(
@@ -540,33 +414,30 @@ def run_protocol(
         )
     for rec in records:
         _read_run_facts(rec)
-    if train_only:
-        log(f"trained {len(records)} runs ({(time.monotonic() - t_start) / 60:.1f} min)")
-        return {}
-    fixed = None if sampling is None else InferenceSettings(sampling.radius_m, sampling.iou)
-    evaluation = _evaluate_protocol(
-        plan,
-        cache,
-        out,
-        records,
-        fixed=fixed,
-        batch_size=eval_batch_size,
-        log=log,
-        rescore=rescore,
-        density=density,
-        road_prior=road_prior,
-    )
-    total_s = time.monotonic() - t_start
-    payload = {
+    return records
+
+
+def _payload(
+    protocol: str,
+    cache: Path,
+    plan: ProtocolPlan,
+    records: list[RunRecord],
+    evaluation: ProtocolEvaluation,
+    options: ProtocolOptions,
+    total_s: float,
+) -> dict[str, Any]:
+    """The results dict of ``results.json``."""
+    fixed = options.fixed
+    return {
         "protocol": protocol,
         "cache": str(cache),
         "machine": machine_description(),
         "settings": {
-            "heads": list(heads),
-            "seeds": list(seeds),
-            **dataclasses.asdict(ts_settings),
-            "parallel": parallel,
-            "tuning_fraction": tuning_fraction,
+            "heads": list(options.heads),
+            "seeds": list(options.seeds),
+            **dataclasses.asdict(options.training),
+            "parallel": options.parallel,
+            "tuning_fraction": options.tuning_fraction,
             "inference": "fixed" if fixed else "tuned on each training set's tuning split",
             **({"fixed_inference": fixed.to_json()} if fixed else {}),
         },
@@ -579,10 +450,46 @@ def run_protocol(
         "results_std": evaluation.std_rows,
         "results_per_seed": evaluation.seed_rows,
         "comparisons": evaluation.comparisons,
-        "ood_drop": ood_drops(plan, evaluation.mean_rows, heads),
+        "ood_drop": ood_drops(plan, evaluation.mean_rows, options.heads),
         "ood_drop_intervals": evaluation.drop_intervals,
         "total_wall_s": round(total_s, 1),
     }
+
+
+def run_protocol(
+    protocol: str,
+    cache: Path,
+    out: Path,
+    options: ProtocolOptions = ProtocolOptions(),
+    *,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run one protocol end to end and write ``OUT/results.{md,json}``.
+
+    Args:
+        protocol: One of :data:`PROTOCOLS`.
+        cache: A cache with ``train`` and ``val`` rows.
+        out: Output folder (runs under ``OUT/runs``); finished runs are reused when their
+            config matches ``options.training`` / head / seed / split, refused otherwise.
+        options: Heads, seeds, training, tuning and scoring (:class:`ProtocolOptions`).
+        log: Receives one progress line per training / evaluation step, and the status
+            lines of the running trainings.
+
+    Returns:
+        The results dict written to ``results.json`` (``{}`` with ``options.train_only``).
+    """
+    cache, out = Path(cache), Path(out)
+    plan = plan_protocol(protocol, cache, options.tuning_fraction)
+    _restrict(plan, options.only, protocol)
+    t_start = time.monotonic()
+    _write_plan_splits(cache, plan)
+    records = _train_runs(plan, cache, out, options, log)
+    if options.train_only:
+        log(f"trained {len(records)} runs ({(time.monotonic() - t_start) / 60:.1f} min)")
+        return {}
+    evaluation = _evaluate_protocol(plan, cache, out, records, options, log)
+    total_s = time.monotonic() - t_start
+    payload = _payload(protocol, cache, plan, records, evaluation, options, total_s)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=True) + "\n")
     (out / "results.md").write_text(results_markdown(payload))
@@ -629,20 +536,24 @@ def _run_settings(
     ts: TrainSet,
     cache: Path,
     out: Path,
-    model: Any,
-    fixed: InferenceSettings | None,
-    batch_size: int,
+    model: GoalEncoder,
+    options: ProtocolOptions,
     log: Callable[[str], None],
-    density: bool = True,
-    road_prior: bool = True,
 ) -> tuple[InferenceSettings, dict[str, Any] | None]:
     """The run's inference settings: fixed, or tuned on ``ts``'s tuning split (cached).
 
-    With ``density`` GNeVA's density temperature τ is fitted there too (else τ = 1); with
-    ``road_prior`` its road prior ε (else ε = 1).
+    With ``options.density`` GNeVA's density temperature τ is fitted there too (else τ = 1);
+    with ``options.road_prior`` its road prior ε (else ε = 1).
     """
+    fixed, batch_size = options.fixed, options.eval_batch_size
+    density, road_prior = options.density, options.road_prior
     from gneva_model.evaluation.evaluate import open_dataset
-    from gneva_model.evaluation.tuning import TuningResult, comparator_temperature_grid, tune
+    from gneva_model.evaluation.tuning import (
+        TuneOptions,
+        TuningResult,
+        comparator_temperature_grid,
+        tune,
+    )
 
     has_density = get_head(rec.head).has_density
     if fixed is not None:
@@ -667,15 +578,14 @@ def _run_settings(
         result = cached
     else:
         log(f"tune {rec.name} on {ts.tune_split}")
-        result = tune(
-            model,
-            open_dataset(cache, ts.tune_split),
+        tune_options = TuneOptions(
             has_density=has_density,
             batch_size=batch_size,
             split=ts.tune_split,
             fit_density=density,
             fit_road=road_prior,
         )
+        result = tune(model, open_dataset(cache, ts.tune_split), tune_options)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(result.to_json(), indent=1) + "\n")
     return result.settings, result.to_json()
@@ -693,8 +603,6 @@ def _scores(
     The cache is used when its sidecar records the same ``settings`` (metric columns added to
     the code later are then missing: the tables show "—"; ``rescore`` recomputes).
     """
-    from gneva_model.metrics import metric_names
-
     names = sorted(metric_names(6))
     path, meta = out / EVAL_DIR / f"{key}.parquet", out / EVAL_DIR / f"{key}.json"
     want = {"settings": settings, "metrics": names}
@@ -718,21 +626,17 @@ def _evaluate_protocol(
     cache: Path,
     out: Path,
     records: list[RunRecord],
-    *,
-    fixed: InferenceSettings | None,
-    batch_size: int,
+    options: ProtocolOptions,
     log: Callable[[str], None],
-    rescore: bool = False,
-    density: bool = True,
-    road_prior: bool = True,
 ) -> ProtocolEvaluation:
     """Tune, score every run on its eval sets, aggregate seeds, compute the intervals."""
+    batch_size, density, rescore = options.eval_batch_size, options.density, options.rescore
     import torch
 
     from gneva_data.splits import unit_key
-    from gneva_model.evaluation.evaluate import CV, cv_k_name, evaluate, open_dataset
+    from gneva_model.evaluation.evaluate import CV, EvalSettings, cv_k_name, evaluate, open_dataset
     from gneva_model.training.checkpoint import load_run
-    from gneva_model.training.train import read_selection
+    from gneva_model.training.selection import read_selection
 
     torch.set_num_threads(1)
     datasets = {es.name: open_dataset(cache, es.split) for es in plan.eval_sets}
@@ -755,9 +659,8 @@ def _evaluate_protocol(
             res = evaluate(
                 None,
                 datasets[name],
-                batch_size=batch_size,
+                EvalSettings(batch_size=batch_size, metrics="all" if density else ACCURACY_SET),
                 progress=False,
-                metrics="all" if density else ACCURACY_SET,
             )
             return res.sample_ids, {
                 f"{m}|{k}": v for m in (CV, cv_k_name(6)) for k, v in res.per_sample[m].items()
@@ -774,9 +677,7 @@ def _evaluate_protocol(
     for rec in records:
         ts = next(t for t in plan.train_sets if t.name == rec.train_set)
         model, _ = load_run(rec.run_dir)
-        settings, tried = _run_settings(
-            rec, ts, cache, out, model, fixed, batch_size, log, density, road_prior
-        )
+        settings, tried = _run_settings(rec, ts, cache, out, model, options, log)
         if tried is not None:
             tuning[rec.name] = tried
         rec.inference = settings.to_json()
@@ -784,16 +685,7 @@ def _evaluate_protocol(
         for name in ts.eval_sets:
             check_no_overlap(trained, datasets[name], what=f"{rec.name} on {name}")
             compute = functools.partial(
-                _score_run,
-                rec,
-                model,
-                settings,
-                trained,
-                datasets[name],
-                name,
-                batch_size,
-                log,
-                density,
+                _score_run, rec, model, settings, trained, datasets[name], name, options, log
             )
             seed_scores.setdefault(name, {})[rec.name] = _scores(
                 out, f"{rec.name}__{name}", settings.to_json(), compute, rescore
@@ -803,17 +695,16 @@ def _evaluate_protocol(
 
 def _score_run(
     rec: RunRecord,
-    model: Any,
+    model: GoalEncoder,
     settings: InferenceSettings,
     trained: set[str] | None,
-    dataset: Any,
+    dataset: SampleSource,
     name: str,
-    batch_size: int,
+    options: ProtocolOptions,
     log: Callable[[str], None],
-    density: bool = True,
 ) -> tuple[list[str], dict[str, np.ndarray]]:
     """Per-scene scores of one run on one eval set with its inference settings."""
-    from gneva_model.evaluation.evaluate import evaluate, gneva_predictor
+    from gneva_model.evaluation.evaluate import EvalSettings, evaluate, gneva_predictor
     from gneva_model.evaluation.tuning import tempered
 
     log(f"eval {rec.name} on {name} ({settings.to_json()})")
@@ -826,13 +717,15 @@ def _score_run(
     res = evaluate(
         None,
         dataset,
-        batch_size=batch_size,
-        metrics="all" if density else ACCURACY_SET,
+        EvalSettings(
+            batch_size=options.eval_batch_size,
+            metrics="all" if options.density else ACCURACY_SET,
+            name=rec.name,
+            trained_ids=trained,
+        ),
         predictor=tempered(pred, settings.confidence_temperature),
         progress=False,
         baselines={},
-        name=rec.name,
-        trained_ids=trained,
     )
     if res.num_seen_in_training:
         raise GnevaError(f"{rec.name}: {res.warnings[0]} ({name})")
@@ -933,140 +826,3 @@ def _aggregate(
                     }
                 )
     return ProtocolEvaluation(counts, mean_rows, std_rows, seed_rows, comparisons, drops, tuning)
-
-
-def ood_drops(
-    plan: ProtocolPlan, results: dict[str, dict[str, dict[str, Any]]], heads: Sequence[str]
-) -> dict[str, dict[str, float]]:
-    """Relative minFDE6 drop ``(OOD − ID) / ID`` per head and eval set (cross-scenario)."""
-    if plan.protocol != "cross-scenario":
-        return {}
-    drops: dict[str, dict[str, float]] = {}
-    for head in heads:
-        for es in plan.eval_sets:
-            own = next((t for t in plan.train_sets if t.in_distribution == es.name), None)
-            others = [t for t in plan.train_sets if t is not own]
-            if own is None or not others:
-                continue
-            row = results.get(es.name, {})
-            idv = row.get(f"{own.name}__{head}", {}).get(MATRIX_METRIC)
-            for other in others:
-                oodv = row.get(f"{other.name}__{head}", {}).get(MATRIX_METRIC)
-                if idv and oodv is not None:
-                    drops.setdefault(head, {})[f"{other.name}→{es.name}"] = (oodv - idv) / idv
-    return drops
-
-
-def machine_description() -> str:
-    """A one-line description of this machine (CPU count, torch, Python)."""
-    import torch
-
-    return (
-        f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU cores, "
-        f"torch {torch.__version__}, Python {platform.python_version()}, "
-        f"{'CUDA ' + str(torch.cuda.get_device_name(0)) if torch.cuda.is_available() else 'no GPU'}"
-    )
-
-
-def _f(v: Any) -> str:
-    return "—" if v is None or v != v else f"{v:.3f}"
-
-
-def _pm(mean: Any, std: Any) -> str:
-    if std is None or std != std:
-        return _f(mean)
-    return f"{_f(mean)} ± {std:.3f}"
-
-
-def _ci(iv: dict[str, Any], pct: bool = False) -> str:
-    fmt = (lambda v: f"{v:+.1%}") if pct else (lambda v: f"{v:+.3f}")
-    mark = " *" if iv["excludes_zero"] else ""
-    return f"{fmt(iv['estimate'])} [{fmt(iv['low'])}, {fmt(iv['high'])}]{mark}"
-
-
-def _budget_text(s: dict[str, Any]) -> str:
-    if s.get("spatial_steps") is not None:
-        return f"equal steps: {s['spatial_steps']} + {s['trajectory_steps']} (stage 1 + stage 2)"
-    return f"`--max-minutes {s.get('max_minutes')}`"
-
-
-def results_markdown(payload: dict[str, Any]) -> str:
-    """The protocol's results as markdown tables (one per eval set), plus runs and commands."""
-    s = payload["settings"]
-    seeds = s.get("seeds", [s.get("seed", 0)])
-    lines = [
-        f"## Protocol `{payload['protocol']}`",
-        "",
-        f"Machine: {payload['machine']}. Cache: `{payload['cache']}`. Every run: "
-        f"{_budget_text(s)}, hidden {s['hidden_size']}, batch {s['batch_size']}, seeds "
-        f"{', '.join(map(str, seeds))}, one torch thread, {s['parallel']} runs at a time. "
-        f"Inference: {s.get('inference', '')}. Total wall time "
-        f"{payload['total_wall_s'] / 60:.1f} min. Model rows are means ± standard deviation "
-        "over seeds.",
-        "",
-    ]
-    std = payload.get("results_std", {})
-    for es in payload["eval_sets"]:
-        rows = payload["results"].get(es["name"], {})
-        if not rows:
-            continue
-        cv_fde = rows.get("constant_velocity_k6", {}).get(MATRIX_METRIC)
-        lines += [
-            f"### {es['name']} (n = {es['n']})",
-            "",
-            "| model | " + " | ".join(TABLE_METRICS) + f" | {MATRIX_METRIC} / CV-K6 |",
-            "|---|" + "---:|" * (len(TABLE_METRICS) + 1),
-        ]
-        for name, m in rows.items():
-            ratio = m.get(MATRIX_METRIC) / cv_fde if cv_fde else None
-            sd = std.get(es["name"], {}).get(name, {})
-            cells = [_pm(m.get(k), sd.get(k)) for k in TABLE_METRICS]
-            lines.append(f"| {name} | " + " | ".join(cells) + f" | {_f(ratio)} |")
-        lines.append("")
-    if payload.get("comparisons"):
-        lines += [
-            "### GNeVA − comparator (seed-averaged per scene; paired bootstrap 95 % interval "
-            "over scenes grouped by recording; * = excludes 0)",
-            "",
-            "| trained on | evaluated on | metric | GNeVA − comparator [95 % CI] | recordings |",
-            "|---|---|---|---:|---:|",
-        ]
-        for c in payload["comparisons"]:
-            lines.append(
-                f"| {c['train_set']} | {c['eval_set']} | {c['metric']} | {_ci(c)} | {c['groups']} |"
-            )
-        lines.append("")
-    if payload.get("ood_drop"):
-        lines += [f"### Relative OOD drop of {MATRIX_METRIC}, (OOD − ID) / ID", ""]
-        lines += ["| model | " + " | ".join(next(iter(payload["ood_drop"].values()))) + " |"]
-        lines += ["|---|" + "---:|" * len(next(iter(payload["ood_drop"].values())))]
-        for head, d in payload["ood_drop"].items():
-            lines.append(f"| {head} | " + " | ".join(f"{v:+.1%}" for v in d.values()) + " |")
-        lines.append("")
-    if payload.get("ood_drop_intervals"):
-        lines += [
-            "| direction | GNeVA drop | comparator drop | GNeVA − comparator [95 % CI] |",
-            "|---|---:|---:|---:|",
-        ]
-        for d in payload["ood_drop_intervals"]:
-            lines.append(
-                f"| {d['direction']} | {_ci(d['gneva'], True)} | {_ci(d['regression'], True)} | "
-                f"{_ci(d['gneva_minus_regression'], True)} |"
-            )
-        lines.append("")
-    lines += [
-        "### Runs",
-        "",
-        "| run | train n | stage-1 steps | stage-2 steps | wall s | inference (tuned) | command |",
-        "|---|---:|---:|---:|---:|---|---|",
-    ]
-    for r in payload["runs"]:
-        inf = r.get("inference") or {}
-        inf_text = ", ".join(f"{k} {v}" for k, v in inf.items() if v is not None)
-        lines.append(
-            f"| {r['name']} | {r['num_train']} | {r['steps'].get('spatial', 0)} | "
-            f"{r['steps'].get('trajectory', 0)} | {r['wall_s']:.0f} | {inf_text} | "
-            f"`{r['command']}` |"
-        )
-    lines.append("")
-    return "\n".join(lines)

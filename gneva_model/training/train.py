@@ -24,34 +24,30 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol
 
 import numpy as np
 import polars as pl
 import torch
 import torch.distributed as dist
-import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from gneva_data._io import atomic_path, is_tmp_path, write_text_atomic
+from gneva_data._io import write_text_atomic
 from gneva_data.batch import BatchLike, batch_to
-from gneva_data.cache.layout import read_parquet_safely, write_parquet_sealed
 from gneva_data.errors import ConfigError, GnevaError
 from gneva_data.progress import ProgressMode, Reporter, as_reporter
+from gneva_data.sample import Sample
 from gneva_model.config import GnevaConfig, TrainConfig
-from gneva_model.heads import SpatialLossFn, head_of
-from gneva_model.nn.model import GNeVA, GoalRegressor, build_model
+from gneva_model.nn.model import GNeVA, GoalRegressor, SpatialLossFn, build_model
 from gneva_model.training.checkpoint import (
-    CHECKPOINT_DIR,
     CHECKPOINT_FORMAT,
     CONFIG_NAME,
     FINAL,
@@ -66,68 +62,23 @@ from gneva_model.training.checkpoint import (
     set_rng_state,
     write_json_atomic,
 )
+from gneva_model.training.distributed import DistInfo as DistInfo  # re-exported
+from gneva_model.training.distributed import _main_flag, broadcast_from_main, resolve_device
+from gneva_model.training.distributed import dist_from_env as dist_from_env  # re-exported
+from gneva_model.training.losses import _default_spatial_loss as _default_spatial_loss
+from gneva_model.training.losses import decay_param_groups as decay_param_groups
+from gneva_model.training.losses import goal_from_future as goal_from_future
+from gneva_model.training.losses import spatial_objective as spatial_objective
+from gneva_model.training.losses import trajectory_loss as trajectory_loss
 from gneva_model.training.schedule import Horizon, build_scheduler, effective_warmup_steps
+from gneva_model.training.selection import EVAL_SPLIT_VALUES as EVAL_SPLIT_VALUES
+from gneva_model.training.selection import RUN_FILE_NAMES as RUN_FILE_NAMES
+from gneva_model.training.selection import SELECTION_NAME as SELECTION_NAME
+from gneva_model.training.selection import check_new_run_dir as check_new_run_dir
+from gneva_model.training.selection import read_selection as read_selection
+from gneva_model.training.selection import write_selection as write_selection
 from gneva_model.training.tensorboard import TensorBoardScalars  # no-op without the extra
 from gneva_model.training.train_log import TrainLog
-
-#: Index ``split`` values that are evaluation data (refused in a training selection by default).
-EVAL_SPLIT_VALUES = ("val", "test")
-#: The run file listing the training selection's sample ids (Parquet, one ``sample_id`` column).
-SELECTION_NAME = "train_selection.parquet"
-
-
-def write_selection(run: Path, sample_ids: np.ndarray) -> Path:
-    """Write the training selection's sample ids to ``run/SELECTION_NAME`` (atomically)."""
-    path = run / SELECTION_NAME
-    frame = pl.DataFrame({"sample_id": pl.Series(sample_ids, dtype=pl.String)})
-    with atomic_path(path) as tmp:
-        write_parquet_sealed(frame, tmp)  # checksummed: a damaged file is an error when read
-    return path
-
-
-#: What a run directory may hold before its config.json exists (an earlier attempt that
-#: stopped early), besides TensorBoard's ``events.out.tfevents.*``: anything else makes
-#: :func:`check_new_run_dir` refuse the folder. ("budget.json" is :data:`BUDGET_NAME`.)
-RUN_FILE_NAMES = frozenset(
-    {CONFIG_NAME, METRICS_NAME, CHECKPOINT_DIR, SELECTION_NAME, "budget.json", "schedule.json"}
-)
-_TENSORBOARD_PREFIX = "events.out.tfevents."
-
-
-def check_new_run_dir(out: Path) -> None:
-    """Refuse to start a run in a non-empty folder that is not a gneva run (the user's files).
-
-    Raises:
-        ConfigError: ``out`` is a file, or a folder with entries other than run files
-            (:data:`RUN_FILE_NAMES`, temporary files of an interrupted write).
-    """
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise ConfigError(f"{out}: --out is a file, not a run directory")
-    foreign = sorted(
-        p.name
-        for p in out.iterdir()
-        if p.name not in RUN_FILE_NAMES
-        and not p.name.startswith(_TENSORBOARD_PREFIX)
-        and not is_tmp_path(p)
-    )
-    if foreign:
-        shown = ", ".join(foreign[:5]) + (
-            f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
-        )
-        raise ConfigError(
-            f"{out}: not empty and not a gneva run (it holds {shown}); train into a new or "
-            "empty folder (--out)"
-        )
-
-
-def read_selection(run: Path) -> set[str] | None:
-    """The sample ids a run was trained on, or None for a run without the file."""
-    path = Path(run) / SELECTION_NAME
-    if not path.is_file():
-        return None
-    return set(read_parquet_safely(path, columns=["sample_id"])["sample_id"].to_list())
 
 
 class MapDataset(Protocol):
@@ -135,10 +86,8 @@ class MapDataset(Protocol):
 
     def __len__(self) -> int: ...
 
-    def __getitem__(self, i: int) -> Any: ...
+    def __getitem__(self, i: int) -> Sample: ...
 
-
-_T = TypeVar("_T")
 
 STAGE_SPATIAL = "spatial"
 STAGE_TRAJECTORY = "trajectory"
@@ -146,190 +95,15 @@ STAGE_TRAJECTORY = "trajectory"
 _STAGE_SEED_OFFSET = {STAGE_SPATIAL: 0, STAGE_TRAJECTORY: 1_000_003}
 
 
-# --------------------------------------------------------------------------- environment
-@dataclass(frozen=True)
-class DistInfo:
-    """Process-group coordinates (``world_size == 1`` when not distributed)."""
-
-    rank: int = 0
-    world_size: int = 1
-    local_rank: int = 0
-
-    @property
-    def enabled(self) -> bool:
-        """Whether this is a distributed run (more than one process)."""
-        return self.world_size > 1
-
-    @property
-    def is_main(self) -> bool:
-        """Whether this is rank 0 (the process that logs and writes checkpoints)."""
-        return self.rank == 0
-
-
-def dist_from_env() -> DistInfo:
-    """Read ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK`` as set by torchrun."""
-    if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
-        return DistInfo()
-    try:
-        return DistInfo(
-            rank=int(os.environ["RANK"]),
-            world_size=int(os.environ["WORLD_SIZE"]),
-            local_rank=int(os.environ.get("LOCAL_RANK", os.environ["RANK"])),
-        )
-    except ValueError as exc:
-        raise ConfigError(
-            f"torchrun environment: RANK/WORLD_SIZE/LOCAL_RANK not integers ({exc})"
-        ) from exc
-
-
-def resolve_device(name: str, info: DistInfo) -> torch.device:
-    """``cpu`` or ``cuda[:LOCAL_RANK]``; :class:`ConfigError` if CUDA is asked for but absent."""
-    if name == "cpu":
-        return torch.device("cpu")
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise ConfigError("device 'cuda' requested but torch.cuda.is_available() is False")
-        return torch.device("cuda", info.local_rank % torch.cuda.device_count())
-    raise ConfigError(f"device must be 'cpu' or 'cuda', found {name!r}")
-
-
-def broadcast_from_main(info: DistInfo, value: _T) -> _T:
-    """Rank 0's ``value`` on every rank (``value`` itself when not distributed).
-
-    Budget runs decide on rank 0's clock only (the plan, every deadline stop, every re-fit) and
-    send the decision to all ranks, so that every rank runs the same steps (ranks that stopped
-    on their own clocks would disagree and hang in the next collective).
-    """
-    if not info.enabled:
-        return value
-    box = [value]
-    dist.broadcast_object_list(box, src=0)
-    return box[0]
-
-
-def _main_flag(info: DistInfo, device: torch.device, flag: bool) -> bool:
-    """Rank 0's ``flag`` on every rank (one tiny broadcast; ``flag`` when not distributed)."""
-    if not info.enabled:
-        return flag
-    where = device if dist.get_backend() == "nccl" else torch.device("cpu")
-    t = torch.tensor([1 if flag else 0], dtype=torch.int32, device=where)
-    dist.broadcast(t, src=0)
-    return bool(t.item())
-
-
-# --------------------------------------------------------------------------- losses
-def goal_from_future(batch: BatchLike) -> tuple[Tensor, Tensor]:
-    """Ground-truth goal = last valid future point.
-
-    Returns:
-        goal (B, 2) target frame (0 where none), has_goal (B,) bool.
-    """
-    valid: Tensor = batch["target_future_valid"].bool()
-    if "has_future" in batch:
-        valid = valid & batch["has_future"].bool().unsqueeze(-1)
-    t = valid.shape[1]
-    steps = torch.arange(t, device=valid.device).expand_as(valid)
-    last = torch.where(valid, steps, torch.full_like(steps, -1)).amax(dim=1)
-    has = last >= 0
-    xy: Tensor = batch["target_future_xy"]
-    goal = xy[torch.arange(xy.shape[0], device=xy.device), last.clamp_min(0)]
-    return torch.where(has.unsqueeze(-1), goal, torch.zeros_like(goal)), has
-
-
-def trajectory_loss(
-    pred_xy: Tensor, batch: BatchLike, delta_m: float
-) -> tuple[Tensor, dict[str, float]]:
-    """Huber loss (summed over x, y; mean over valid future steps) and ADE for logging.
-
-    Args:
-        pred_xy: (B, T, 2) predicted trajectory, target frame.
-        batch: BatchLike with ``target_future_xy`` (B, T, 2) and ``target_future_valid`` (B, T).
-        delta_m: Huber transition, metres.
-    """
-    gt: Tensor = batch["target_future_xy"]
-    mask = batch["target_future_valid"].bool()
-    if "has_future" in batch:
-        mask = mask & batch["has_future"].bool().unsqueeze(-1)
-    w = mask.to(pred_xy.dtype)
-    n = w.sum().clamp_min(1.0)
-    huber = F.huber_loss(pred_xy, gt, reduction="none", delta=delta_m).sum(-1)
-    loss = (huber * w).sum() / n
-    ade = ((pred_xy - gt).norm(dim=-1) * w).sum() / n
-    return loss, {"loss": float(loss.detach()), "ade_m": float(ade.detach())}
-
-
-def _default_spatial_loss(model: nn.Module | None = None) -> SpatialLossFn:
-    """The stage-1 loss of ``model``'s head (``HeadSpec.loss`` of the head registry).
-
-    GNeVA: ``spatial_loss`` (−ELBO + CE) with the model config's density options; the
-    point-estimate comparator: :func:`gneva_model.nn.model.regression_loss`.
-    """
-    cfg = getattr(model, "config", None)
-    return head_of(model).loss_for(cfg if isinstance(cfg, GnevaConfig) else GnevaConfig())
-
-
-def spatial_objective(
-    model: GNeVA | GoalRegressor, batch: BatchLike, goal: Tensor, has: Tensor
-) -> tuple[Tensor, dict[str, float]]:
-    """Stage-1 loss of ``model`` on ``batch`` (whichever head it has)."""
-    loss_fn = _default_spatial_loss(model)
-    return loss_fn(goal, model(batch), getattr(model, "prior", None), has)
-
-
-def decay_param_groups(
-    model: nn.Module, params: list[nn.Parameter], weight_decay: float
-) -> list[dict[str, Any]]:
-    """AdamW parameter groups: weight decay only on the weights of linear layers.
-
-    Decayed: the ``weight`` of every ``nn.Linear`` and the attention input projections
-    (``in_proj_weight`` of ``nn.MultiheadAttention``, a linear map stored as one matrix).
-    Not decayed: biases, LayerNorm parameters, embeddings, the Normal-Wishart prior's
-    parameters (η0, log β0, V0, ν0) and the mixture logits π — decaying those would pull the
-    prior and the mixture weights towards arbitrary values, not regularise a mapping
-    (docs/design.md "Training").
-
-    Args:
-        model: The whole model (to find which module owns each parameter).
-        params: The parameters this stage trains.
-        weight_decay: AdamW weight decay of the decayed group.
-    """
-    decayed: set[int] = set()
-    for module in model.modules():
-        if isinstance(module, nn.Linear):
-            decayed.add(id(module.weight))
-        elif isinstance(module, nn.MultiheadAttention) and module.in_proj_weight is not None:
-            decayed.add(id(module.in_proj_weight))
-    decay = [p for p in params if id(p) in decayed]
-    no_decay = [p for p in params if id(p) not in decayed]
-    return [
-        {"params": decay, "weight_decay": weight_decay},
-        {"params": no_decay, "weight_decay": 0.0},
-    ]
-
-
 # --------------------------------------------------------------------------- public entry
-def train(
-    cache: Path,
-    out: Path,
-    *,
-    split: str = "train",
-    val_split: str | None = None,
-    model_config: GnevaConfig | None = None,
-    train_config: TrainConfig | None = None,
-    resume: bool = False,
-    progress: bool | Reporter = True,
-    max_steps: int | None = None,
-    allow_eval_rows: bool = False,
-) -> Path:
-    """Train GNeVA on a cache split and return the run directory.
+@dataclass(frozen=True)
+class TrainOptions:
+    """How a run trains: what :func:`train` and :func:`fit` share (one options value).
 
-    Args:
-        cache: Cache root written by ``gneva prep``.
-        out: Run directory to create (or to continue with ``resume``).
-        split: Split name of the training samples (``train`` or a ``gneva split`` name).
-        val_split: Optional split evaluated at the end of every epoch (logged only).
-        model_config: Network sizes (ignored on resume: the run's config.json wins).
-        train_config: Schedule (ignored on resume: the run's config.json wins).
+    Attributes:
+        model_config: Network sizes (None: the defaults; ignored on resume: the run's
+            config.json wins).
+        train_config: Schedule (None: the defaults; ignored on resume).
         resume: Continue from the run's latest checkpoint.
         progress: How progress is shown (rank 0 only): a
             :class:`~gneva_data.progress.Reporter` (bars, plain lines: the plan, a line per
@@ -337,6 +111,32 @@ def train(
             otherwise) or False (quiet); :mod:`gneva_model.training.train_log`.
         max_steps: Stop after this many optimiser steps in total (both stages), writing a
             resumable checkpoint; the schedule still spans the configured epochs.
+    """
+
+    model_config: GnevaConfig | None = None
+    train_config: TrainConfig | None = None
+    resume: bool = False
+    progress: bool | Reporter = True
+    max_steps: int | None = None
+
+
+def train(
+    cache: Path,
+    out: Path,
+    options: TrainOptions = TrainOptions(),
+    *,
+    split: str = "train",
+    val_split: str | None = None,
+    allow_eval_rows: bool = False,
+) -> Path:
+    """Train GNeVA on a cache split and return the run directory.
+
+    Args:
+        cache: Cache root written by ``gneva prep``.
+        out: Run directory to create (or to continue with ``resume``).
+        options: Configs, resume, progress, step limit (:class:`TrainOptions`).
+        split: Split name of the training samples (``train`` or a ``gneva split`` name).
+        val_split: Optional split evaluated at the end of every epoch (logged only).
         allow_eval_rows: Train even if the selection holds ``val`` / ``test`` rows (refused
             by default: a run trained on them cannot be judged on them). The selection's
             sample ids are written to ``RUN/train_selection.parquet`` (and their count and
@@ -349,9 +149,9 @@ def train(
     """
     from gneva_data.dataset import GnevaDataset
 
-    mc = model_config or GnevaConfig()
+    mc = options.model_config or GnevaConfig()
     # a run to continue; resume=True on a folder without one starts (and is checked) afresh
-    resuming = resume and (Path(out) / CONFIG_NAME).is_file()
+    resuming = options.resume and (Path(out) / CONFIG_NAME).is_file()
     if resuming:
         mc = GnevaConfig.from_dict(read_run_config(Path(out))["model"])
     else:
@@ -367,7 +167,7 @@ def train(
         if not resuming and data_t != mc.future_steps:
             # T comes from the data (INTERACTION / Argoverse 1: 30, Argoverse 2: 60)
             mc = dataclasses.replace(mc, future_steps=data_t)
-            model_config = mc
+            options = dataclasses.replace(options, model_config=mc)
         if int(with_future["future_steps"].max()) > mc.future_steps:  # type: ignore[arg-type]
             data_kwargs["future_steps"] = mc.future_steps  # one T per batch: cut the longer
             dataset = GnevaDataset(cache, split=split, **data_kwargs)
@@ -392,6 +192,7 @@ def train(
     return fit(
         dataset,
         out,
+        options,
         collate_fn=dataset.collate_fn,
         val_dataset=val_dataset,
         data_info={
@@ -400,26 +201,17 @@ def train(
             "val_split": val_split,
             "selection": selection,
         },
-        model_config=model_config,
-        train_config=train_config,
-        resume=resume,
-        progress=progress,
-        max_steps=max_steps,
     )
 
 
 def fit(
     dataset: MapDataset,
     out: Path,
+    options: TrainOptions = TrainOptions(),
     *,
-    collate_fn: Callable[[list[Any]], BatchLike],
+    collate_fn: Callable[[list[Sample]], BatchLike],
     val_dataset: MapDataset | None = None,
     data_info: dict[str, Any] | None = None,
-    model_config: GnevaConfig | None = None,
-    train_config: TrainConfig | None = None,
-    resume: bool = False,
-    progress: bool | Reporter = True,
-    max_steps: int | None = None,
     spatial_loss_fn: SpatialLossFn | None = None,
 ) -> Path:
     """The training loop of :func:`train` on any map-style dataset and collate function.
@@ -427,43 +219,36 @@ def fit(
     Args:
         dataset: Training samples (``len`` and integer indexing; items go to ``collate_fn``).
         out: Run directory.
+        options: Configs, resume, progress, step limit, as in :func:`train`
+            (:class:`TrainOptions`).
         collate_fn: Samples → batch (:mod:`gneva_data.batch` layout).
         val_dataset: Optional validation samples.
         data_info: Stored under ``"data"`` in config.json.
-        model_config: Network sizes, as in :func:`train`.
-        train_config: Schedule, as in :func:`train`.
-        resume: Continue from the run's latest checkpoint.
-        progress: How progress is shown (rank 0 only): a
-            :class:`~gneva_data.progress.Reporter` (bars, plain lines: the plan, a line per
-            interval, each epoch, a summary; or quiet), True (bars on a terminal, lines
-            otherwise) or False (quiet); :mod:`gneva_model.training.train_log`.
-        max_steps: Stop after this many optimiser steps in total, as in :func:`train`.
         spatial_loss_fn: Stage-1 loss (default :func:`gneva_model.nn.distributions.spatial_loss`).
     """
     out = Path(out)
     info = dist_from_env()
     own_group = False
     if info.enabled and not dist.is_initialized():
-        tc = train_config or TrainConfig()
+        tc = options.train_config or TrainConfig()
         backend = "nccl" if tc.device == "cuda" and torch.cuda.is_available() else "gloo"
         dist.init_process_group(backend=backend, rank=info.rank, world_size=info.world_size)
         own_group = True
     det_before = torch.are_deterministic_algorithms_enabled()
     try:
-        return _fit(
-            dataset,
-            out,
+        request = _FitRequest(
             info=info,
             collate_fn=collate_fn,
             val_dataset=val_dataset,
             data_info=data_info or {},
-            model_config=model_config or GnevaConfig(),
-            train_config=train_config or TrainConfig(),
-            resume=resume,
-            progress=progress,
-            max_steps=max_steps,
+            model_config=options.model_config or GnevaConfig(),
+            train_config=options.train_config or TrainConfig(),
+            resume=options.resume,
+            progress=options.progress,
+            max_steps=options.max_steps,
             loss_fn=spatial_loss_fn,
         )
+        return _fit(dataset, out, request)
     finally:
         torch.use_deterministic_algorithms(det_before)
         if own_group:
@@ -523,7 +308,7 @@ class _Context:
     model: GNeVA | GoalRegressor
     dataset: MapDataset
     val_dataset: MapDataset | None
-    collate_fn: Callable[[list[Any]], BatchLike]
+    collate_fn: Callable[[list[Sample]], BatchLike]
     tc: TrainConfig
     info: DistInfo
     device: torch.device
@@ -545,108 +330,182 @@ class _Context:
         return math.ceil(per_rank / self.tc.batch_size)
 
 
-def _fit(
-    dataset: MapDataset,
-    out: Path,
-    *,
-    info: DistInfo,
-    collate_fn: Callable[[list[Any]], BatchLike],
-    val_dataset: MapDataset | None,
-    data_info: dict[str, Any],
-    model_config: GnevaConfig,
-    train_config: TrainConfig,
-    resume: bool,
-    progress: bool | Reporter,
-    max_steps: int | None,
-    loss_fn: SpatialLossFn | None,
-) -> Path:
-    t_start = time.monotonic()
-    if max_steps is not None and max_steps < 0:
-        raise ConfigError(f"max_steps must be >= 0, found {max_steps}")
+@dataclass(frozen=True)
+class _FitRequest:
+    """What :func:`fit` hands its loop (the arguments of :func:`fit`, defaults filled in)."""
+
+    info: DistInfo
+    collate_fn: Callable[[list[Sample]], BatchLike]
+    val_dataset: MapDataset | None
+    data_info: dict[str, Any]
+    model_config: GnevaConfig
+    train_config: TrainConfig
+    resume: bool
+    progress: bool | Reporter
+    max_steps: int | None
+    loss_fn: SpatialLossFn | None
+
+
+def _configs(out: Path, req: _FitRequest) -> tuple[_FitRequest, bool]:
+    """The request with the stored configs of a run to resume; whether it resumes.
+
+    Raises:
+        ConfigError: A run folder without ``resume``, a bad config, nothing to train.
+    """
     config_file = out / CONFIG_NAME
-    resuming = resume and config_file.is_file()
+    resuming = req.resume and config_file.is_file()
     if resuming:
         stored = read_run_config(out)
-        model_config = GnevaConfig.from_dict(stored["model"])
-        train_config = TrainConfig.from_dict(stored.get("train", {}))
-        data_info = stored.get("data", data_info)
+        req = dataclasses.replace(
+            req,
+            model_config=GnevaConfig.from_dict(stored["model"]),
+            train_config=TrainConfig.from_dict(stored.get("train", {})),
+            data_info=stored.get("data", req.data_info),
+        )
     elif config_file.is_file():
         raise ConfigError(f"{out}: run directory already exists (use --resume or a new --out)")
     else:
         check_new_run_dir(out)
-    if info.enabled:  # every rank has looked at the run dir before rank 0 writes into it
+    if req.info.enabled:  # every rank has looked at the run dir before rank 0 writes into it
         dist.barrier()
-    model_config.validate()
-    tc = train_config.validate()
+    req.model_config.validate()
+    tc = req.train_config.validate()
     if tc.trains_nothing and not resuming:
         raise ConfigError(
             "train config: nothing to train (epochs=0 and trajectory_epochs=0, no "
             "spatial_steps / trajectory_steps / max_minutes): set epochs, trajectory_epochs, "
             "the steps or max_minutes"
         )
+    return dataclasses.replace(req, train_config=tc), resuming
+
+
+def _context(dataset: MapDataset, out: Path, req: _FitRequest, resuming: bool) -> _Context:
+    """Build the model (seeded) and the loop's context; write config.json of a new run."""
+    info, tc, model_config = req.info, req.train_config, req.model_config
     device = resolve_device(tc.device, info)
     if len(dataset) == 0:
-        raise ConfigError(f"training split {data_info.get('split')!r} has no samples")
-
+        raise ConfigError(f"training split {req.data_info.get('split')!r} has no samples")
     if device.type == "cpu":
         torch.use_deterministic_algorithms(True, warn_only=True)
     torch.manual_seed(tc.seed)
     if model_config.history_steps is None:
-        first = collate_fn([dataset[0]])
+        first = req.collate_fn([dataset[0]])
         model_config = GnevaConfig.from_dict(
             {**model_config.to_dict(), "history_steps": int(first["agent_xy"].shape[2])}
         )
     model = build_model(model_config).to(device)
-    reporter = as_reporter(progress) if info.is_main else Reporter(ProgressMode.QUIET)
+    reporter = as_reporter(req.progress) if info.is_main else Reporter(ProgressMode.QUIET)
     config = {
         "model": model_config.to_dict(),
         "train": tc.to_dict(),
-        "data": {**data_info, "history_steps": model_config.history_steps},
+        "data": {**req.data_info, "history_steps": model_config.history_steps},
     }
     if info.is_main:
         out.mkdir(parents=True, exist_ok=True)
         if not resuming:
-            write_json_atomic(config, config_file)
-    ctx = _Context(
+            write_json_atomic(config, out / CONFIG_NAME)
+    return _Context(
         model=model,
         dataset=dataset,
-        val_dataset=val_dataset,
-        collate_fn=collate_fn,
+        val_dataset=req.val_dataset,
+        collate_fn=req.collate_fn,
         tc=tc,
         info=info,
         device=device,
         out=out,
         logger=_Logger(out / METRICS_NAME, info.is_main, TrainLog(reporter, out)),
         progress=reporter,
-        max_steps=max_steps,
-        loss_fn=loss_fn or _default_spatial_loss(model),
+        max_steps=req.max_steps,
+        loss_fn=req.loss_fn or _default_spatial_loss(model),
         base_state={"format": CHECKPOINT_FORMAT, "config_json": json.dumps(config)},
     )
 
+
+def _resume_states(ctx: _Context) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """(stage-1 state, stage-2 state) to continue from: the latest checkpoint of the run."""
+    out, info = ctx.out, ctx.info
+    spatial_state: dict[str, Any] | None = None
+    traj_state: dict[str, Any] | None = None
+    tpath, spath = checkpoint_path(out, TRAJECTORY_LAST), checkpoint_path(out, SPATIAL_LAST)
+    if tpath.is_file():
+        traj_state = load_checkpoint(tpath, map_location=ctx.device)
+    elif spath.is_file():
+        spatial_state = load_checkpoint(spath, map_location=ctx.device)
+    if info.is_main:  # what was logged after the checkpoint is logged again: drop it
+        state = traj_state or spatial_state
+        _trim_metrics(out / METRICS_NAME, int(state["global_step"]) if state else 0)
+    return spatial_state, traj_state
+
+
+def _budget(ctx: _Context, resuming: bool, t_start: float) -> BudgetPlan | None:
+    """The ``max_minutes`` plan: read back on resume, else probed and planned (rank 0)."""
+    if ctx.tc.max_minutes is None:
+        return None
+    budget_file = ctx.out / BUDGET_NAME
+    if resuming and budget_file.is_file():
+        return BudgetPlan.from_json(json.loads(budget_file.read_text()))
+    plan = plan_budget(ctx, t_start).to_json() if ctx.info.is_main else None
+    budget = BudgetPlan.from_json(broadcast_from_main(ctx.info, plan))  # type: ignore[arg-type]
+    ctx.logger.log({"event": "budget", **budget.to_json()})
+    if ctx.info.is_main:
+        write_json_atomic(budget.to_json(), budget_file)
+    return budget
+
+
+def _stage2_plan(
+    ctx: _Context, budget: BudgetPlan | None, refit: bool, t_start: float
+) -> tuple[int | None, float | None]:
+    """(stage-2 steps, deadline): the schedule's, or the budget's re-fitted to the time left."""
+    if budget is None:
+        return ctx.tc.trajectory_steps, None
+    if not refit:
+        return budget.trajectory_steps, None
+    # re-fit stage 2 to the time actually left, at the speed stage 1 really ran
+    # (rank 0's clock and measurements; every rank gets the same steps)
+    left = t_start + budget.trajectory_deadline_s - time.monotonic()
+    fitted = refit_trajectory_steps(budget, ctx.schedule.get(STAGE_SPATIAL, {}), left, ctx)
+    traj_steps = int(broadcast_from_main(ctx.info, fitted["trajectory_steps"]))
+    budget = dataclasses.replace(budget, trajectory_steps=traj_steps)
+    ctx.logger.log({"event": "budget_stage2", **fitted, "trajectory_steps": traj_steps})
+    if ctx.info.is_main:
+        write_json_atomic(budget.to_json(), ctx.out / BUDGET_NAME)
+    return traj_steps, t_start + budget.trajectory_deadline_s
+
+
+def _finish(ctx: _Context, done: bool) -> None:
+    """Write the final checkpoint (rank 0) and check that every rank ran the same steps."""
+    info = ctx.info
+    if done and info.is_main:
+        save_checkpoint(
+            checkpoint_path(ctx.out, FINAL),
+            {**ctx.base_state, "model": ctx.model.state_dict(), "global_step": ctx.global_step},
+        )
+        ctx.logger.log({"event": "finished", "global_step": ctx.global_step})
+    if info.enabled:
+        # every stop was rank 0's decision: the ranks must have run the same steps
+        steps: list[int] = [0] * info.world_size
+        dist.all_gather_object(steps, ctx.global_step)
+        if len(set(steps)) > 1:
+            raise GnevaError(f"ranks ended at different steps {steps} (a bug in gneva)")
+        if info.is_main:
+            ctx.logger.log({"event": "ranks_agree", "global_step": ctx.global_step, "ranks": steps})
+        dist.barrier()
+
+
+def _fit(dataset: MapDataset, out: Path, req: _FitRequest) -> Path:
+    t_start = time.monotonic()
+    if req.max_steps is not None and req.max_steps < 0:
+        raise ConfigError(f"max_steps must be >= 0, found {req.max_steps}")
+    req, resuming = _configs(out, req)
+    ctx = _context(dataset, out, req, resuming)
+    tc = ctx.tc
     spatial_state: dict[str, Any] | None = None
     traj_state: dict[str, Any] | None = None
     if resuming:
         if checkpoint_path(out, FINAL).is_file():
             return out
-        tpath, spath = checkpoint_path(out, TRAJECTORY_LAST), checkpoint_path(out, SPATIAL_LAST)
-        if tpath.is_file():
-            traj_state = load_checkpoint(tpath, map_location=device)
-        elif spath.is_file():
-            spatial_state = load_checkpoint(spath, map_location=device)
-        if info.is_main:  # what was logged after the checkpoint is logged again: drop it
-            state = traj_state or spatial_state
-            _trim_metrics(out / METRICS_NAME, int(state["global_step"]) if state else 0)
-    budget: BudgetPlan | None = None
-    budget_file = out / BUDGET_NAME
-    if tc.max_minutes is not None:
-        if resuming and budget_file.is_file():
-            budget = BudgetPlan.from_json(json.loads(budget_file.read_text()))
-        else:
-            plan = plan_budget(ctx, t_start).to_json() if info.is_main else None
-            budget = BudgetPlan.from_json(broadcast_from_main(info, plan))  # type: ignore[arg-type]
-            ctx.logger.log({"event": "budget", **budget.to_json()})
-            if info.is_main:
-                write_json_atomic(budget.to_json(), budget_file)
+        spatial_state, traj_state = _resume_states(ctx)
+    budget = _budget(ctx, resuming, t_start)
     resumed_plan = resuming and budget is not None
     ctx.schedule = _read_schedule(out) if resuming else {}
     ctx.mode = "budget" if budget is not None else "steps" if tc.spatial_steps else "epochs"
@@ -665,39 +524,12 @@ def _fit(
             return out
     else:
         ctx.global_step = int(traj_state["global_step"])
-    traj_steps: int | None = tc.trajectory_steps
-    traj_deadline: float | None = None
-    if budget is not None:
-        traj_steps = budget.trajectory_steps
-        if not resumed_plan and traj_state is None:
-            # re-fit stage 2 to the time actually left, at the speed stage 1 really ran
-            # (rank 0's clock and measurements; every rank gets the same steps)
-            left = t_start + budget.trajectory_deadline_s - time.monotonic()
-            refit = refit_trajectory_steps(budget, ctx.schedule.get(STAGE_SPATIAL, {}), left, ctx)
-            traj_steps = int(broadcast_from_main(info, refit["trajectory_steps"]))
-            budget = dataclasses.replace(budget, trajectory_steps=traj_steps)
-            ctx.logger.log({"event": "budget_stage2", **refit, "trajectory_steps": traj_steps})
-            if info.is_main:
-                write_json_atomic(budget.to_json(), budget_file)
-            traj_deadline = t_start + budget.trajectory_deadline_s
+    refit = not resumed_plan and traj_state is None
+    traj_steps, traj_deadline = _stage2_plan(ctx, budget, refit, t_start)
     done = _run_stage(
         ctx, STAGE_TRAJECTORY, tc.stage2_epochs, traj_state, traj_steps, traj_deadline
     )
-    if done and info.is_main:
-        save_checkpoint(
-            checkpoint_path(out, FINAL),
-            {**ctx.base_state, "model": model.state_dict(), "global_step": ctx.global_step},
-        )
-        ctx.logger.log({"event": "finished", "global_step": ctx.global_step})
-    if info.enabled:
-        # every stop was rank 0's decision: the ranks must have run the same steps
-        steps: list[int] = [0] * info.world_size
-        dist.all_gather_object(steps, ctx.global_step)
-        if len(set(steps)) > 1:
-            raise GnevaError(f"ranks ended at different steps {steps} (a bug in gneva)")
-        if info.is_main:
-            ctx.logger.log({"event": "ranks_agree", "global_step": ctx.global_step, "ranks": steps})
-        dist.barrier()
+    _finish(ctx, done)
     return out
 
 
