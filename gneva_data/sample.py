@@ -36,6 +36,11 @@ ENUM_FIELDS: dict[str, type[CodedEnum]] = {
 _F32, _F64, _I32, _I64, _U8, _BOOL = (
     np.dtype(t) for t in (np.float32, np.float64, np.int32, np.int64, np.uint8, np.bool_)
 )
+_N_MAP_ATTRS, _N_AGENT_TYPES, _N_MAP_TYPES = (
+    len(MAP_ATTR_NAMES),
+    len(AgentType),
+    len(MapElementType),
+)
 
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -219,67 +224,74 @@ class Sample:
         return self
 
     def _valid_fast(self) -> bool:
-        """True when every check of :meth:`_validate_by_field` passes (False: look closer)."""
-        if not all(isinstance(getattr(self, n), enum) for n, enum in ENUM_FIELDS.items()):
+        """True when every check of :meth:`_validate_by_field` passes (False: look closer).
+
+        A False is never wrong, only slower (the field-by-field checks decide), so the numeric
+        checks may be conservative: finiteness is checked on sums (a NaN or infinity anywhere
+        makes the sum non-finite; a sum that overflows only sends the sample to the slow path).
+        """
+        if not (
+            isinstance(self.dataset, DatasetName)
+            and isinstance(self.split, Split)
+            and isinstance(self.scenario_label, ScenarioLabel)
+        ):
             return False
-        xy, valid = self.agent_xy, self.agent_valid
+        xy, valid, vel, heading = (
+            self.agent_xy,
+            self.agent_valid,
+            self.agent_vel,
+            self.agent_heading,
+        )
         a, h, two = xy.shape
         if a < 1 or two != 2:
             return False
-        fut = (
-            self.target_future_xy,
-            self.target_future_vel,
-            self.target_future_heading,
-            self.target_future_valid,
-        )
         mp, off = self.map_points, self.map_offsets
         npts, p = mp.shape[0], off.shape[0] - 1
-        specs: list[tuple[object, np.dtype, tuple[int, ...]]] = [
+        fxy, fvel = self.target_future_xy, self.target_future_vel
+        fyaw, fval = self.target_future_heading, self.target_future_valid
+        t = 0 if fxy is None else fxy.shape[0]
+        specs: tuple[tuple[object, np.dtype, tuple[int, ...]], ...] = (
             (xy, _F32, (a, h, 2)),
-            (self.agent_vel, _F32, (a, h, 2)),
-            (self.agent_heading, _F32, (a, h)),
+            (vel, _F32, (a, h, 2)),
+            (heading, _F32, (a, h)),
             (valid, _BOOL, (a, h)),
             (self.agent_type, _U8, (a,)),
             (self.agent_size, _F32, (a, 2)),
             (mp, _F32, (npts, 2)),
             (off, _I32, (p + 1,)),
             (self.map_type, _U8, (p,)),
-            (self.map_attrs, _F32, (p, len(MAP_ATTR_NAMES))),
+            (self.map_attrs, _F32, (p, _N_MAP_ATTRS)),
             (self.map_element_id, _I64, (p,)),
             (self.origin_xy, _F64, (2,)),
-            (self.timestamps_s, _F64, (h + self.future_steps,)),
-        ]
-        if fut[0] is not None:
-            t = fut[0].shape[0]
-            specs += [
-                (fut[0], _F32, (t, 2)),
-                (fut[1], _F32, (t, 2)),
-                (fut[2], _F32, (t,)),
-                (fut[3], _BOOL, (t,)),
-            ]
-        elif any(f is not None for f in fut):
+            (self.timestamps_s, _F64, (h + t,)),
+        )
+        if fxy is not None:
+            specs += ((fxy, _F32, (t, 2)), (fvel, _F32, (t, 2)), (fyaw, _F32, (t,)))
+            specs += ((fval, _BOOL, (t,)),)
+        elif fvel is not None or fyaw is not None or fval is not None:
             return False
         for arr, dt, shape in specs:
-            if not isinstance(arr, np.ndarray) or arr.dtype != dt or arr.shape != shape:
+            if type(arr) is not np.ndarray or arr.dtype != dt or arr.shape != shape:
                 return False
-        if not isinstance(self.agent_track_id, np.ndarray) or self.agent_track_id.shape != (a,):
+        ids = self.agent_track_id
+        if not isinstance(ids, np.ndarray) or ids.shape != (a,):
             return False
-        vel, heading = self.agent_vel, self.agent_heading
-        finite = [xy, vel, heading, mp, self.origin_xy]
-        if fut[0] is not None:
-            finite += [f for f in fut[:3] if f is not None]
-        if not all(np.isfinite(x).all() for x in finite) or not math.isfinite(self.heading_rad):
+        total = float(xy.sum()) + float(vel.sum()) + float(heading.sum()) + float(mp.sum())
+        total += float(self.origin_xy.sum()) + self.heading_rad
+        if fxy is not None and fvel is not None and fyaw is not None:
+            total += float(fxy.sum()) + float(fvel.sum()) + float(fyaw.sum())
+        if not math.isfinite(total):
             return False
         unobserved = ~valid
-        if xy[unobserved].any() or vel[unobserved].any() or heading[unobserved].any():
+        if heading[unobserved].any() or xy[unobserved].any() or vel[unobserved].any():
             return False
-        if not valid[0, -1] or np.abs(xy[0, -1]).max() > 1e-3:
+        if not valid[0, -1] or abs(float(xy[0, -1, 0])) > 1e-3 or abs(float(xy[0, -1, 1])) > 1e-3:
             return False
-        if int(self.agent_type.max(initial=0)) >= len(AgentType):
+        if int(self.agent_type.max(initial=0)) >= _N_AGENT_TYPES:
             return False
-        if p < 0 or off[0] != 0 or off[-1] != npts or (p > 0 and np.any(np.diff(off) < 1)):
+        if p < 0 or off[0] != 0 or off[-1] != npts or (p > 0 and (np.diff(off) < 1).any()):
             return False
-        if int(self.map_type.max(initial=0)) >= len(MapElementType):
+        if int(self.map_type.max(initial=0)) >= _N_MAP_TYPES:
             return False
         return bool(self.map_radius_m >= 0)
 

@@ -8,13 +8,14 @@ crops the map. This is the one place where that logic lives, for every dataset.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from gneva_data.errors import SampleError
 from gneva_data.maps.vector_map import MapIndex
-from gneva_data.sample import FrameTransform, Sample
+from gneva_data.sample import FrameTransform, Sample, wrap_angle
 from gneva_data.types import MAP_ATTR_NAMES, DatasetName, ScenarioLabel, Split
 
 #: Below this speed (m/s) a heading "from motion" is not trusted and the last one is held.
@@ -281,6 +282,171 @@ def build_sample(sc: Scenario, target_row: int, index: MapIndex | None, radius_m
 
 
 def build_samples(sc: Scenario, index: MapIndex | None, radius_m: float) -> list[Sample]:
-    """One Sample per target of ``sc`` (after filling kinematics; futures of the targets only)."""
+    """One Sample per target of ``sc`` (after filling kinematics; futures of the targets only).
+
+    The same samples, bit for bit, as :func:`build_sample` for each target in turn (checked in
+    tests/gneva_data/test_scenario.py), computed for all targets at once: the frame transforms
+    of the history and the future run as one batched ``matmul`` (the same ``(steps, 2) @ (2,
+    2)`` product per agent and target as :class:`FrameTransform`), only the map crop is
+    transformed per target. The first target not observed at the last history step rejects
+    the scenario, as with :func:`build_sample`.
+    """
     complete_kinematics(sc, future_rows=sc.target_rows)
-    return [build_sample(sc, int(r), index, radius_m) for r in sc.target_rows]
+    targets = np.asarray(sc.target_rows, dtype=np.int64).reshape(-1)
+    if targets.size == 0:
+        return []
+    try:
+        dataset, split = DatasetName(sc.dataset), Split(sc.split)
+    except ValueError as e:  # "'dev' is not a valid Split"
+        raise SampleError(f"{sc.source}: scenario {sc.scenario_id}: {e}") from None
+    h = sc.history_steps
+    unseen = np.flatnonzero(~sc.valid[targets, h - 1])
+    if unseen.size:
+        raise SampleError(
+            f"{sc.source}: scenario {sc.scenario_id}: target {sc.track_ids[targets[unseen[0]]]} "
+            f"is not observed at the last history step {h}"
+        )
+    batch = _TargetBatch.of(sc, targets)
+    hist = _history_in_target_frames(sc, batch)
+    fut = _future_in_target_frames(sc, batch) if sc.future_steps > 0 else None
+    track_ids = np.asarray(sc.track_ids[batch.rows]).astype(str)  # same rows: same width
+    agent_type = sc.agent_type[batch.rows].astype(np.uint8)
+    agent_size = sc.size[batch.rows].astype(np.float32)
+    timestamps = sc.timestamps_s.astype(np.float64)
+    out: list[Sample] = []
+    for i, target in enumerate(targets.tolist()):
+        origin, rot = batch.origins[i].copy(), batch.rotations[i]
+        m_points, m_offsets, m_type, m_attrs, m_ids = _map_in_target_frame(
+            index, radius_m, origin, rot
+        )
+        track_id = str(sc.track_ids[target])
+        out.append(
+            Sample(
+                sample_id=sample_id_for(
+                    sc.dataset, sc.split, sc.location, sc.scenario_id, track_id
+                ),
+                dataset=dataset,
+                split=split,
+                location=sc.location,
+                scenario_id=sc.scenario_id,
+                scenario_label=sc.scenario_label,
+                agent_xy=hist[0][i],
+                agent_vel=hist[1][i],
+                agent_heading=hist[2][i],
+                agent_valid=hist[3][i],
+                agent_type=agent_type[i],
+                agent_size=agent_size[i],
+                agent_track_id=track_ids[i],
+                target_future_xy=None if fut is None else fut[0][i],
+                target_future_vel=None if fut is None else fut[1][i],
+                target_future_heading=None if fut is None else fut[2][i],
+                target_future_valid=None if fut is None else fut[3][i],
+                map_points=m_points,
+                map_offsets=m_offsets,
+                map_type=m_type,
+                map_attrs=m_attrs,
+                map_element_id=m_ids,
+                origin_xy=origin,
+                heading_rad=float(batch.headings[i]),
+                map_radius_m=float(radius_m),
+                timestamps_s=timestamps.copy(),
+            )
+        )
+    return out
+
+
+@dataclass(frozen=True)
+class _TargetBatch:
+    """The agents and frames of all targets of one scenario (N targets, M agents each).
+
+    Attributes:
+        rows: (N, M) int64 scenario rows of each sample's agents: the target, then every
+            other agent observed in the history, in scenario order (as :func:`build_sample`).
+        origins: (N, 2) float64 world position of each target at step H.
+        headings: (N,) float64 world yaw of each target at step H.
+        rotations: (N, 2, 2) float64 world → target rotation (:class:`FrameTransform`'s).
+    """
+
+    rows: np.ndarray
+    origins: np.ndarray
+    headings: np.ndarray
+    rotations: np.ndarray
+
+    @classmethod
+    def of(cls, sc: Scenario, targets: np.ndarray) -> _TargetBatch:
+        """The batch of ``targets`` (each observed at the last history step)."""
+        h = sc.history_steps
+        observed = np.flatnonzero(sc.valid[:, :h].any(axis=1))
+        first = np.searchsorted(observed, targets)  # each target is observed (at H)
+        rest = np.arange(observed.size - 1)[None, :]
+        order = np.concatenate([first[:, None], rest + (rest >= first[:, None])], axis=1)
+        headings = sc.heading[targets, h - 1].astype(np.float64)
+        rotations = np.empty((targets.size, 2, 2), dtype=np.float64)
+        for i, yaw in enumerate(headings.tolist()):  # as FrameTransform: math.cos / math.sin
+            c, s = math.cos(yaw), math.sin(yaw)
+            rotations[i] = ((c, -s), (s, c))
+        return cls(
+            rows=observed[order].astype(np.int64),
+            origins=sc.xy[targets, h - 1].astype(np.float64),
+            headings=headings,
+            rotations=rotations,
+        )
+
+
+def _history_in_target_frames(
+    sc: Scenario, b: _TargetBatch
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(N, M, H, 2) xy, vel, (N, M, H) heading float32 and valid of every sample's history."""
+    h = sc.history_steps
+    valid = sc.valid[:, :h][b.rows]
+    rot = b.rotations[:, None]  # (N, 1, 2, 2): the same (H, 2) @ (2, 2) per agent
+    xy = (np.asarray(sc.xy[:, :h], dtype=np.float64)[b.rows] - b.origins[:, None, None]) @ rot
+    xy = np.where(valid[..., None], xy, 0.0)
+    xy[:, 0, -1] = 0.0  # exact origin (removes rounding noise)
+    vel = np.asarray(sc.vel[:, :h], dtype=np.float64)[b.rows] @ rot
+    vel = np.where(valid[..., None], vel, 0.0)
+    yaw = wrap_angle(
+        np.asarray(sc.heading[:, :h], dtype=np.float64)[b.rows] - b.headings[:, None, None]
+    )
+    yaw = np.where(valid, yaw, 0.0)
+    return xy.astype(np.float32), vel.astype(np.float32), yaw.astype(np.float32), valid
+
+
+def _future_in_target_frames(
+    sc: Scenario, b: _TargetBatch
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(N, T, 2) xy, vel, (N, T) heading float32 and valid of every target's future."""
+    h, targets = sc.history_steps, b.rows[:, 0]
+    fv = sc.valid[targets, h:]
+    xy = (np.asarray(sc.xy[targets, h:], dtype=np.float64) - b.origins[:, None]) @ b.rotations
+    vel = np.asarray(sc.vel[targets, h:], dtype=np.float64) @ b.rotations
+    yaw = wrap_angle(np.asarray(sc.heading[targets, h:], dtype=np.float64) - b.headings[:, None])
+    return (
+        np.where(fv[..., None], xy, 0.0).astype(np.float32),
+        np.where(fv[..., None], vel, 0.0).astype(np.float32),
+        np.where(fv, yaw, 0.0).astype(np.float32),
+        fv,
+    )
+
+
+def _map_in_target_frame(
+    index: MapIndex | None, radius_m: float, origin: np.ndarray, rot: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Points (float32, target frame), offsets, types, attrs, ids of the crop around ``origin``."""
+    if index is None or radius_m <= 0:
+        return (
+            np.zeros((0, 2), np.float32),
+            np.zeros(1, np.int32),
+            np.zeros(0, np.uint8),
+            np.zeros((0, len(MAP_ATTR_NAMES)), np.float32),
+            np.zeros(0, np.int64),
+        )
+    crop = index.crop(origin, radius_m)  # the caller's own arrays: no second copy below
+    points = ((np.asarray(crop.points_xy, dtype=np.float64) - origin) @ rot).astype(np.float32)
+    return (
+        points,
+        crop.offsets.astype(np.int32, copy=False),
+        crop.types.astype(np.uint8, copy=False),
+        crop.attrs.astype(np.float32, copy=False),
+        crop.polyline_ids.astype(np.int64, copy=False),
+    )

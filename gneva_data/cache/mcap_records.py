@@ -52,6 +52,16 @@ _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_t
 #: Bytes of a record's opcode + length, and of a message record's fixed fields after them.
 _RECORD_HEAD_BYTES = 9
 _MSG_FIXED_BYTES = 22
+#: A zstd chunk record up to its compressed bytes: opcode, length, start, end, uncompressed
+#: size, crc, compression (u32-prefixed "zstd"), u64 length of the compressed records.
+_CHUNK_RECORD_HEAD = struct.Struct("<BQQQQII4sQ")
+_CHUNK_BODY_FIXED_BYTES = _CHUNK_RECORD_HEAD.size - _RECORD_HEAD_BYTES
+#: The message index of a chunk with one message: opcode, length, channel, u32 bytes, pair.
+_MSG_INDEX_ONE = struct.Struct("<BQHIQQ")
+#: A chunk index record of one channel and a zstd chunk (opcode and length included): start,
+#: end, chunk offset, chunk length, message index offsets (u32 bytes, channel, offset),
+#: message index length, compression, compressed and uncompressed size.
+_CHUNK_INDEX_RECORD = struct.Struct("<BQQQQQIHQQI4sQQ")
 
 
 def _record(opcode: int, body: bytes) -> bytes:
@@ -152,38 +162,38 @@ class McapFileWriter:
             return
         data = b"".join(self._parts)
         packed = self._cctx.compress(data)
-        body_head = struct.pack(
-            "<QQQI", self._chunk_start, self._chunk_end, len(data), zlib.crc32(data)
+        start, end, size = self._chunk_start, self._chunk_end, len(data)
+        length = _CHUNK_BODY_FIXED_BYTES + len(packed)
+        chunk_head = _CHUNK_RECORD_HEAD.pack(
+            OP_CHUNK, length, start, end, size, zlib.crc32(data), 4, b"zstd", len(packed)
         )
-        tail = _prefixed("zstd") + _U64.pack(len(packed))
-        length = len(body_head) + len(tail) + len(packed)
-        chunk_head = struct.pack("<BQ", OP_CHUNK, length) + body_head + tail
         n = len(self._index) // 2
-        msg_index = struct.pack(
-            f"<BQHI{2 * n}Q", OP_MESSAGE_INDEX, 6 + 16 * n, self._CHANNEL_ID, 16 * n, *self._index
+        index_struct = _MSG_INDEX_ONE if n == 1 else struct.Struct(f"<BQHI{2 * n}Q")
+        msg_index = index_struct.pack(
+            OP_MESSAGE_INDEX, 6 + 16 * n, self._CHANNEL_ID, 16 * n, *self._index
         )
-        self._f.write(chunk_head)
-        self._f.write(packed)
-        self._f.write(msg_index)
+        self._f.write(b"".join((chunk_head, packed, msg_index)))
         chunk_offset = self._pos
         chunk_length = len(chunk_head) + len(packed)
         self._pos += chunk_length + len(msg_index)
-        body = (
-            struct.pack(
-                "<QQQQIHQQ",
-                self._chunk_start,
-                self._chunk_end,
+        self._chunk_indexes.append(
+            _CHUNK_INDEX_RECORD.pack(
+                OP_CHUNK_INDEX,
+                _CHUNK_INDEX_RECORD.size - _RECORD_HEAD_BYTES,
+                start,
+                end,
                 chunk_offset,
                 chunk_length,
                 10,
                 self._CHANNEL_ID,
                 chunk_offset + chunk_length,
                 len(msg_index),
+                4,
+                b"zstd",
+                len(packed),
+                size,
             )
-            + tail[:-8]
-            + struct.pack("<QQ", len(packed), len(data))
         )
-        self._chunk_indexes.append(_record(OP_CHUNK_INDEX, body))
         self._chunks += 1
         self._parts, self._index, self._chunk_size = [], [], 0
         self._chunk_start = self._chunk_end = 0

@@ -64,6 +64,8 @@ TOPIC = "/gneva/sample"
 #: s, bytes per sample) is measured by bench/bench_random_access.py --chunk-sweep and
 #: tabulated in docs/cache_format.md ("Chunking and random access").
 MCAP_CHUNK_BYTES = 0
+#: Write buffer of an MCAP shard file (bytes).
+_WRITE_BUFFER_BYTES = 1 << 20
 #: Rows per Parquet row group (16: 1.2k random reads/s, 64: 0.5k; MCAP is the fast format).
 PARQUET_ROW_GROUP_ROWS = 16
 #: Decompressed Parquet row groups kept per reader.
@@ -156,7 +158,8 @@ class McapShardWriter(ShardWriter):
 
     def __init__(self, path: Path, chunk_bytes: int = MCAP_CHUNK_BYTES) -> None:
         super().__init__(path)
-        self._file = open(self.path, "wb")
+        # one sample per chunk gives ~8 KiB records: a large buffer writes them in few syscalls
+        self._file = open(self.path, "wb", buffering=_WRITE_BUFFER_BYTES)
         try:
             self._writer = McapFileWriter(
                 self._file,

@@ -67,6 +67,28 @@ def _target_not_valid(s: Sample) -> Sample:
     return s
 
 
+def _at_valid(name: str, *values: float) -> Callable[[Sample], Sample]:
+    """Put ``values`` into the first observed cells (not the target at H) of field ``name``."""
+
+    def breaker(s: Sample) -> Sample:
+        arr = getattr(s, name)
+        cells = np.argwhere(s.agent_valid)
+        cells = cells[~((cells[:, 0] == 0) & (cells[:, 1] == s.history_steps - 1))]
+        for (a, t), v in zip(cells, values, strict=False):
+            arr[a, t] = v
+        return s
+
+    return breaker
+
+
+def _at_future(name: str, value: float) -> Callable[[Sample], Sample]:
+    def breaker(s: Sample) -> Sample:
+        getattr(s, name)[0] = value
+        return s
+
+    return breaker
+
+
 def _empty_polyline(s: Sample) -> Sample:
     s.map_offsets[2] = s.map_offsets[1]
     return s
@@ -134,6 +156,12 @@ BROKEN = [
     ),
     pytest.param(_set("heading_rad", lambda s: float("nan")), "heading_rad", id="nan_heading_rad"),
     pytest.param(_empty_polyline, "map_offsets", id="empty_polyline"),
+    # one bad value among valid ones (the fast pass checks finiteness on sums)
+    pytest.param(_at_valid("agent_xy", np.nan), "agent_xy", id="one_nan_xy"),
+    pytest.param(_at_valid("agent_vel", np.inf, -np.inf), "agent_vel", id="inf_and_minus_inf_vel"),
+    pytest.param(_at_valid("agent_heading", -np.inf), "agent_heading", id="one_minus_inf_heading"),
+    pytest.param(_at_future("target_future_xy", np.inf), "target_future_xy", id="one_inf_future"),
+    pytest.param(_at_future("target_future_vel", np.nan), "target_future_vel", id="nan_future_vel"),
     pytest.param(_set("agent_xy", lambda s: s.agent_xy[0]), "agent_xy", id="agent_xy_2d"),
 ]
 

@@ -224,3 +224,69 @@ def test_map_crop_in_sample(y: float, radius: float, expected: list[int]) -> Non
         assert smp.num_polylines == len(expected)
         assert smp.polyline(0).shape == (21, 2)
         np.testing.assert_allclose(smp.polyline(0)[:, 1], 0.0 - y, atol=1e-4)
+
+
+# ------------------------------------------------------------------ build_samples = build_sample
+def _per_target(sc: Scenario, index: MapIndex | None, radius: float) -> list:
+    """What build_samples must equal: complete_kinematics, then build_sample per target."""
+    complete_kinematics(sc, future_rows=sc.target_rows)
+    return [build_sample(sc, int(r), index, radius) for r in sc.target_rows]
+
+
+def _assert_same_samples(batched: list, single: list) -> None:
+    from gneva_data.cache.codec import encode_sample
+
+    assert len(batched) == len(single)
+    for b, s in zip(batched, single, strict=True):
+        assert b.equals(s), b.sample_id
+        assert encode_sample(b) == encode_sample(s), b.sample_id  # bit for bit, dtypes too
+
+
+def test_build_samples_equals_build_sample_on_a_real_case_file(interaction_root) -> None:
+    """Every target of the first 25 cases of a real case file, map crops at r = 50 m."""
+    import copy
+    import itertools
+
+    from gneva_data.sources import get_adapter
+
+    adapter = get_adapter("interaction", interaction_root)
+    item = next(it for it in adapter.discover(("train",)) if it.kind == "case_file")
+    n = 0
+    read = (sc for sc in adapter.read(item) if isinstance(sc, Scenario))  # not Rejected
+    for sc in itertools.islice(read, 25):
+        index = adapter.map_index(sc.location)
+        twin = copy.deepcopy(sc)
+        _assert_same_samples(build_samples(sc, index, 50.0), _per_target(twin, index, 50.0))
+        n += len(sc.target_rows)
+    assert n > 25  # several targets per case: the batched path was exercised
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), history_only=st.booleans())
+def test_build_samples_equals_build_sample_random(seed: int, history_only: bool) -> None:
+    """Random scenes: gaps, agents seen only in the future, several targets in any order."""
+    rng = np.random.default_rng(seed)
+    a, h = int(rng.integers(1, 7)), int(rng.integers(2, 6))
+    s = h if history_only else h + int(rng.integers(1, 6))
+    xy = rng.normal(0.0, 30.0, (a, s, 2)) + rng.normal(0.0, 1e3, (1, 1, 2))
+    valid = rng.random((a, s)) < 0.8
+    seen = np.flatnonzero(valid[:, h - 1])
+    if seen.size == 0:
+        valid[0, h - 1], seen = True, np.array([0])
+    targets = rng.permutation(seen)[: int(rng.integers(1, seen.size + 1))]
+    sc = _scenario(xy, valid, h, targets=tuple(int(t) for t in targets))
+    sc.heading = np.where(rng.random((a, s)) < 0.5, rng.uniform(-4, 4, (a, s)), np.nan)
+    index = MapIndex(_one_lane_map())
+    radius = float(rng.choice([0.0, 30.0, 120.0]))
+    twin = Scenario(**{k: getattr(sc, k) for k in sc.__dataclass_fields__})
+    twin.vel, twin.heading = sc.vel.copy(), sc.heading.copy()
+    _assert_same_samples(build_samples(sc, index, radius), _per_target(twin, index, radius))
+
+
+def test_build_samples_rejects_the_first_unobserved_target() -> None:
+    s, h = 10, 5
+    valid = np.ones((3, s), bool)
+    valid[2, h - 1] = False
+    sc = _scenario(np.stack([_line((i, 0), (1, 0), s) for i in range(3)]), valid, h, (0, 2, 1))
+    with pytest.raises(SampleError, match="target t2 is not observed"):
+        build_samples(sc, None, 0.0)
