@@ -67,9 +67,11 @@ def build_interaction_raw(work: Path, copies: int) -> Path:
         (raw / split).mkdir()
         for f in sorted((SHARED / "interaction" / split).glob("*.csv")):
             df = pl.read_csv(f, infer_schema_length=0)
-            case = df["case_id"].cast(pl.Float64)
-            step = float(case.max()) + 1.0  # type: ignore[arg-type]
-            parts = [df.with_columns((case + k * step).alias("case_id")) for k in range(copies)]
+            # copy k holds cases k * n + 1 .. k * n + n: dense ids, as in the real files
+            # (trajdata's INTERACTION loader reads case ids 1 .. the last one)
+            case = df["case_id"].cast(pl.Float64).rank("dense").cast(pl.Float64)
+            n = float(case.max())  # type: ignore[arg-type]
+            parts = [df.with_columns((case + k * n).alias("case_id")) for k in range(copies)]
             pl.concat(parts).write_csv(raw / split / f.name)
     return raw
 

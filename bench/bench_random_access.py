@@ -130,6 +130,26 @@ for mode in ("random", "sequential"):
     out[mode] = {"per_s": float(np.median(walls)), "cpu_per_s": float(np.median(cpus))}
 size = sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(cache) for f in fs)
 out["bytes_per_sample"] = size / max(n, 1)
+import pathlib
+out["files_read"] = sorted(str(p.relative_to(raw)) for p in pathlib.Path(raw).glob("**/*.csv"))
+out["maps_cached"] = len(list(pathlib.Path(raw).glob("**/*.osm")))  # what its loader globs
+print(json.dumps(out))
+"""
+
+# Loads each .osm in argv with lanelet2 as trajdata's INTERACTION loader does (strict
+# ``lanelet2.io.load``, UTM projector at (0, 0)); prints {path: "" or the first error}.
+_LANELET2_CHECK = r"""
+import json, sys
+import lanelet2
+proj = lanelet2.projection.UtmProjector(lanelet2.io.Origin(0.0, 0.0))
+out = {}
+for path in sys.argv[1:]:
+    try:
+        lanelet2.io.load(path, proj)
+        out[path] = ""
+    except RuntimeError as e:
+        lines = [x.strip(" \t-") for x in str(e).splitlines() if x.strip()]
+        out[path] = "; ".join(lines[1:3] or lines[:1])
 print(json.dumps(out))
 """
 
@@ -170,7 +190,7 @@ def read_rates(
 
 def build_case_raw(work: Path, copies: int) -> Path:
     """The shared INTERACTION case files repeated ``copies`` times (bench_data's builder)."""
-    raw = work / f"raw_interaction_x{copies}"
+    raw = work / f"case_files_x{copies}"  # dense case ids (raw_interaction_x*: older ones)
     if not (raw / "train").is_dir():
         sys.path.insert(0, str(HERE))
         from bench_data import build_interaction_raw
@@ -182,6 +202,62 @@ def build_case_raw(work: Path, copies: int) -> Path:
         shutil.copytree(target, maps)
         shutil.move(str(built), raw)
     return raw
+
+
+def case_file_locations(raw: Path) -> dict[str, list[Path]]:
+    """The case files of ``raw`` (``<split>/<LOCATION>_<split>.csv``) by location."""
+    out: dict[str, list[Path]] = {}
+    for f in sorted(raw.glob("*/*.csv")):
+        out.setdefault(f.stem.rsplit("_", 1)[0], []).append(f)
+    return out
+
+
+def gneva_files_read(raw: Path) -> list[str]:
+    """What gneva's INTERACTION adapter reads for the case files: them, and one map each.
+
+    Its ``map_format="auto"`` takes ``maps/<LOCATION>.osm_xy`` where present, else ``.osm``.
+    """
+    files = []
+    for loc, csvs in case_file_locations(raw).items():
+        files += [str(f.relative_to(raw)) for f in csvs]
+        xy = raw / "maps" / f"{loc}.osm_xy"
+        files.append(str((xy if xy.is_file() else xy.with_suffix(".osm")).relative_to(raw)))
+    return sorted(files)
+
+
+def build_peer_raw(raw: Path, work: Path, peers_python: str) -> tuple[Path, dict[str, Any]]:
+    """trajdata's data dir: the same case files and the ``.osm`` maps Lanelet2 loads (links).
+
+    trajdata's INTERACTION loader caches every ``**/*.osm`` under its data dir with Lanelet2
+    and then needs the map of each location it knows (all 18 of the dataset's), so one map it
+    cannot parse stops it: ``TC_BGR_Intersection_VA.osm`` of the shared maps (a location
+    trajdata 1.4.0 does not know, not used by the case files) is refused ("Lanelet has not
+    exactly one left border"). Each map is loaded once with Lanelet2 first, as trajdata
+    does; a refused map is left out (and reported), and so are the case files of its
+    location (gneva still reads them: compare the sample counts).
+
+    Returns:
+        The folder, and ``{"left_out": {file: reason}}``.
+    """
+    peer = work / "trajdata_raw"
+    shutil.rmtree(peer, ignore_errors=True)
+    maps = sorted((raw / "maps").glob("*.osm"))
+    check = _child([peers_python, "-c", _LANELET2_CHECK, *(str(m) for m in maps)], "lanelet2")
+    left_out = {str(m.relative_to(raw)): check[str(m)] for m in maps if check.get(str(m))}
+    keep = [m for m in maps if not check.get(str(m))]
+    for loc, csvs in case_file_locations(raw).items():
+        if raw / "maps" / f"{loc}.osm" in keep:
+            keep += csvs
+        else:
+            left_out.update({str(f.relative_to(raw)): f"no usable maps/{loc}.osm" for f in csvs})
+    for src in keep:
+        dst = peer / src.relative_to(raw)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(src, dst)
+        except OSError:  # another file system, or no right to link: a copy
+            shutil.copyfile(src, dst)
+    return peer, {"left_out": left_out}
 
 
 def prep_cli(code: Path, raw: Path, out: Path) -> dict[str, float]:
@@ -264,6 +340,10 @@ def main() -> None:
         default="/tmp/peers/bin/python",
         help="a Python with trajdata (default /tmp/peers/bin/python; skipped when absent)",
     )
+    parser.add_argument(
+        "--peer-reads", type=int, default=300, help="trajdata reads per timed pass (~125/s)"
+    )
+    parser.add_argument("--peer-repeats", type=int, default=3, help="trajdata passes per mode")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
@@ -367,12 +447,16 @@ def main() -> None:
     if not has_trajdata:
         print("\ntrajdata not installed: ratios skipped")
         results["trajdata"] = "not installed"
+    results["gneva_files_read"] = gneva_files_read(raw)
     if has_trajdata:
         tcache = work / "trajdata_cache"
         shutil.rmtree(tcache, ignore_errors=True)
-        argv = [args.peers_python, "-c", _TRAJDATA_CHILD, str(raw), str(tcache)]
+        peer_raw, peer_info = build_peer_raw(raw, work, args.peers_python)
+        results["trajdata_left_out"] = peer_info["left_out"]
+        argv = [args.peers_python, "-c", _TRAJDATA_CHILD, str(peer_raw), str(tcache)]
+        argv += [str(args.peer_reads), str(args.peer_repeats), str(args.seed)]
         try:
-            t = _child([*argv, str(args.reads), str(args.repeats), str(args.seed)], "trajdata")
+            t = _child(argv, "trajdata")
         except SystemExit as e:  # report why, keep the other figures
             print(f"\ntrajdata could not be measured: {e}")
             results["trajdata_error"] = str(e)[-2000:]
@@ -394,9 +478,19 @@ def main() -> None:
                        "trajdata": t["bytes_per_sample"], "ratio": g_bytes / t["bytes_per_sample"]})  # fmt: skip
         results["ratios"] = ratios
         print(
-            f"\n## gneva (after) / trajdata, same files, same run (trajdata: {t['samples']} samples)"
+            f"\n## gneva (after) / trajdata, same files, same run (gneva: "
+            f"{results['prep']['after']['samples'] if args.prep else '?'} samples, trajdata: "
+            f"{t['samples']} samples; trajdata {args.peer_reads} reads x {args.peer_repeats} "
+            "passes per mode)"
         )
         print_table(ratios, ["figure", "gneva", "trajdata", "ratio"], {"ratio": "{:.2f}"})
+        print(f"gneva read ({raw}): {', '.join(results['gneva_files_read'])}")
+        print(
+            f"trajdata read ({peer_raw}): {', '.join(t['files_read'])}, and cached all "
+            f"{t['maps_cached']} maps/*.osm there (its loader caches every map it finds)"
+        )
+        for name, why in peer_info["left_out"].items():
+            print(f"left out for trajdata: {name} ({why})")
     if args.prep:
         print("\n## gneva prep (whole CLI process, one worker), medians")
         print_table([{"code": k, **v} for k, v in results["prep"].items()],

@@ -72,9 +72,10 @@ from gneva_data.cache.rerun import (
     stale_reason,
     write_plan,
 )
-from gneva_data.cache.shards import ShardFormat, open_shard_writer
+from gneva_data.cache.shards import ShardFormat, ShardWriter, open_shard_writer
 from gneva_data.errors import CacheError, ConfigError, InputError, SampleError, os_error_naming
 from gneva_data.progress import Counter, Reporter, as_reporter
+from gneva_data.sample import Sample
 from gneva_data.scenario import build_samples
 from gneva_data.sources import canonical_dataset, get_adapter
 from gneva_data.sources import items_per_unit as default_items_per_unit
@@ -345,18 +346,10 @@ def _run_unit_once(
     discarded and the caller re-runs the unit with that input in ``skip`` (so no orphan
     sample is ever left in a shard).
     """
-    layout = CacheLayout(ctx.out)
-    shard_name = _shard_file_name(unit, ctx.fmt)
-    final = layout.shard_path(shard_name)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = layout.tmp_path_for(final)
-    _remove(tmp)
-    writer = open_shard_writer(tmp, ctx.fmt)
-    rows: list[dict[str, Any]] = []
+    out = _UnitOutput.open(unit, ctx)
     inputs: list[InputEntry] = []
     sources: list[SourceEntry] = []
     closed = False
-    coverage = Coverage()
     announce = getattr(adapter, "prefetch_inputs", None)
     if callable(announce):  # lets the adapter parse many small files at once
         with contextlib.suppress(OSError, InputError):  # the one-file readers decide
@@ -367,88 +360,25 @@ def _run_unit_once(
             sources.append(source)
             if source.error and item.key not in skip:
                 skip[item.key] = f"{item.path}: cannot be read: {source.error}"
-            entry = InputEntry(
-                key=item.key,
-                split=item.split,
-                status=InputStatus.WRITTEN,
-                samples=0,
-                reason="",
-                rejected_scenarios=(),
-                split_policy=str(item.split_policy),
-            )
-            if item.key in skip:
-                inputs.append(replace(entry, status=InputStatus.REJECTED, reason=skip[item.key]))
-                continue
-            n_before = len(rows)
-            rejected: list[KeyReason] = []
-            try:
-                for kind, obj in _read_item(adapter, item, ctx.map_radius_m):
-                    if kind == "rejected":
-                        rejected.append(obj)
-                    elif kind == "coverage":
-                        coverage.add(*obj)
-                    else:
-                        try:
-                            pos = writer.write(obj)
-                        except BaseException as exc:  # e.g. a full disk: name the shard
-                            raise _WriteFailed(os_error_naming(exc, tmp)) from exc
-                        group = item.group_id(obj.dataset, obj.location, obj.scenario_id)
-                        rows.append(
-                            index_row(
-                                obj,
-                                shard_name,
-                                pos,
-                                payload_bytes=writer.last_payload_bytes,
-                                group_id=group,
-                            )
-                        )
-            except (InputError, OSError) as exc:
-                reason = str(exc)
-                if isinstance(exc, OSError):  # unreadable after all (a vanished map, ...)
-                    where = exc.filename if exc.filename is not None else item.path
-                    reason = f"{where}: cannot be read: {exc.strerror or exc}"
-                if len(rows) > n_before:
-                    writer.close()
-                    closed = True
-                    _remove(tmp)
-                    return None, {item.key: reason}
-                entry = replace(entry, status=InputStatus.REJECTED, reason=reason)
-            else:
-                samples = len(rows) - n_before
-                entry = replace(entry, samples=samples, rejected_scenarios=tuple(rejected))
-                if samples == 0:
-                    entry = replace(
-                        entry,
-                        status=InputStatus.REJECTED,
-                        reason=f"no usable scenario in this input ({len(rejected)} rejected)",
-                    )
+            entry, failed = _write_item(adapter, item, ctx, out, skip.get(item.key))
+            if failed is not None:  # samples of this input are in the shard: start over
+                out.writer.close()
+                closed = True
+                _remove(out.tmp)
+                return None, {item.key: failed}
             inputs.append(entry)
         try:
-            writer.close()
+            out.writer.close()
         except BaseException as exc:
-            raise _WriteFailed(os_error_naming(exc, tmp)) from exc
+            raise _WriteFailed(os_error_naming(exc, out.tmp)) from exc
         closed = True
     except _WriteFailed as failed:
         raise failed.error from failed.__cause__
     finally:
         if not closed:
             with contextlib.suppress(Exception):
-                writer.close()
-            _remove(tmp)
-    shard_entry: ShardEntry | None = None
-    if rows:
-        nbytes, sha = file_digest(tmp)
-        commit_tmp(tmp, final)
-        shard_entry = ShardEntry(
-            name=shard_name,
-            format=ShardFormat(ctx.fmt).value,
-            samples=len(rows),
-            bytes=nbytes,
-            sha256=sha,
-        )
-    else:
-        _remove(tmp)
-        _remove(final)
+                out.writer.close()
+            _remove(out.tmp)
     sidecar = UnitSidecar(
         sidecar_version=SIDECAR_VERSION,
         fingerprint=ctx.fingerprint,
@@ -457,13 +387,135 @@ def _run_unit_once(
         unit_index=unit.index,
         units_total=ctx.units_total,
         items=tuple(it.key for it in unit.items),
-        shard=shard_entry,
-        index_rows=tuple(rows),
+        shard=out.commit(ctx.fmt),
+        index_rows=tuple(out.rows),
         inputs=tuple(inputs),
         sources=tuple(sources),
-        map_coverage=coverage.to_json(),
+        map_coverage=out.coverage.to_json(),
     )
     return sidecar, {}
+
+
+@dataclass
+class _UnitOutput:
+    """The shard a unit is writing (under its temporary name), its index rows and coverage.
+
+    Attributes:
+        shard_name: The shard's file name (``<unit>.<format>``).
+        final, tmp: Its final path and the temporary path it is written to.
+        writer: The open shard writer (on ``tmp``).
+        rows: Index rows of the samples written so far.
+        coverage: Map coverage counts of the scenarios read so far.
+    """
+
+    shard_name: str
+    final: Path
+    tmp: Path
+    writer: ShardWriter
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    coverage: Coverage = field(default_factory=Coverage)
+
+    @classmethod
+    def open(cls, unit: WorkUnit, ctx: _UnitContext) -> _UnitOutput:
+        """A new, empty shard for ``unit`` at its temporary path (a stale one is replaced)."""
+        layout = CacheLayout(ctx.out)
+        shard_name = _shard_file_name(unit, ctx.fmt)
+        final = layout.shard_path(shard_name)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = layout.tmp_path_for(final)
+        _remove(tmp)
+        return cls(shard_name, final, tmp, open_shard_writer(tmp, ctx.fmt))
+
+    def add(self, item: InputItem, sample: Sample) -> None:
+        """Write ``sample`` (read from ``item``) and record its index row.
+
+        Raises:
+            _WriteFailed: the writer failed (e.g. a full disk), naming the shard.
+        """
+        try:
+            pos = self.writer.write(sample)
+        except BaseException as exc:
+            raise _WriteFailed(os_error_naming(exc, self.tmp)) from exc
+        group = item.group_id(sample.dataset, sample.location, sample.scenario_id)
+        self.rows.append(
+            index_row(
+                sample,
+                self.shard_name,
+                pos,
+                payload_bytes=self.writer.last_payload_bytes,
+                group_id=group,
+            )
+        )
+
+    def commit(self, fmt: ShardFormat) -> ShardEntry | None:
+        """Rename the closed shard to its final name; None (and no file) when it is empty."""
+        if not self.rows:
+            _remove(self.tmp)
+            _remove(self.final)
+            return None
+        nbytes, sha = file_digest(self.tmp)
+        commit_tmp(self.tmp, self.final)
+        return ShardEntry(
+            name=self.shard_name,
+            format=ShardFormat(fmt).value,
+            samples=len(self.rows),
+            bytes=nbytes,
+            sha256=sha,
+        )
+
+
+def _write_item(
+    adapter: SourceAdapter,
+    item: InputItem,
+    ctx: _UnitContext,
+    out: _UnitOutput,
+    skip_reason: str | None,
+) -> tuple[InputEntry, str | None]:
+    """Read one input item into ``out``; its input entry, and why the unit must start over.
+
+    ``skip_reason``: the item is not read, its entry is rejected with that reason. When the
+    input fails (:class:`InputError`, :class:`OSError`) after some of its samples were
+    written, the second value is the reason (the caller discards the shard and re-runs the
+    unit without the input); before any, the entry is rejected.
+    """
+    entry = InputEntry(
+        key=item.key,
+        split=item.split,
+        status=InputStatus.WRITTEN,
+        samples=0,
+        reason="",
+        rejected_scenarios=(),
+        split_policy=str(item.split_policy),
+    )
+    if skip_reason is not None:
+        return replace(entry, status=InputStatus.REJECTED, reason=skip_reason), None
+    n_before = len(out.rows)
+    rejected: list[KeyReason] = []
+    try:
+        for kind, obj in _read_item(adapter, item, ctx.map_radius_m):
+            if kind == "sample":
+                out.add(item, obj)
+            elif kind == "rejected":
+                rejected.append(obj)
+            else:
+                out.coverage.add(*obj)
+    except (InputError, OSError) as exc:
+        reason = str(exc)
+        if isinstance(exc, OSError):  # unreadable after all (a vanished map, ...)
+            where = exc.filename if exc.filename is not None else item.path
+            reason = f"{where}: cannot be read: {exc.strerror or exc}"
+        if len(out.rows) > n_before:
+            return entry, reason
+        return replace(entry, status=InputStatus.REJECTED, reason=reason), None
+    samples = len(out.rows) - n_before
+    entry = replace(entry, samples=samples, rejected_scenarios=tuple(rejected))
+    if samples == 0:
+        entry = replace(
+            entry,
+            status=InputStatus.REJECTED,
+            reason=f"no usable scenario in this input ({len(rejected)} rejected)",
+        )
+    return entry, None
 
 
 class _WriteFailed(Exception):
@@ -864,16 +916,13 @@ def merge(out: Path) -> PrepReport:
         return _merge_locked(out, t0)
 
 
-def _merge_locked(out: Path, t0: float) -> PrepReport:
-    layout = CacheLayout(out)
-    opts_path = units_dir(out) / "options.json"
-    data = _read_json(opts_path)
-    if data is None:
-        raise CacheError(
-            f"{out}: no prep state found ({opts_path} missing); run `gneva prep` first"
-        )
-    options = RecordedOptions.from_json(data, source=opts_path)
-    fp = options_fingerprint(options)
+def _complete_sidecars(out: Path, fp: str, opts_path: Path) -> tuple[dict[int, UnitSidecar], int]:
+    """The sidecars of the current plan's units by unit index, and the number of units.
+
+    Raises:
+        CacheError: an edited (unsealed) sidecar, one of other options, none at all, or
+            units that are not complete.
+    """
     sidecars: dict[int, UnitSidecar] = {}
     total: int | None = None
     plan = read_plan(out)
@@ -907,6 +956,19 @@ def _merge_locked(out: Path, t0: float) -> PrepReport:
             f"{' …' if len(missing) > 20 else ''}); run the missing `gneva prep --shard` jobs "
             "(they resume) before merging"
         )
+    return sidecars, total
+
+
+def _merge_locked(out: Path, t0: float) -> PrepReport:
+    layout = CacheLayout(out)
+    opts_path = units_dir(out) / "options.json"
+    data = _read_json(opts_path)
+    if data is None:
+        raise CacheError(
+            f"{out}: no prep state found ({opts_path} missing); run `gneva prep` first"
+        )
+    options = RecordedOptions.from_json(data, source=opts_path)
+    sidecars, total = _complete_sidecars(out, options_fingerprint(options), opts_path)
     rows: list[dict[str, Any]] = []
     inputs: list[InputEntry] = []
     sources: list[SourceEntry] = []
