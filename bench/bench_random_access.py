@@ -103,12 +103,17 @@ _TRAJDATA_CHILD = r"""
 import json, sys, time, os
 import numpy as np
 raw, cache, reads, repeats, seed = sys.argv[1], sys.argv[2], *map(int, sys.argv[3:6])
+# trajdata 1.4.0 uses aliases NumPy 2.0 removed (np.string_ in its data index): the same types
+for old, new in (("string_", "bytes_"), ("unicode_", "str_"), ("float_", "float64"),
+                 ("complex_", "complex128"), ("NaN", "nan"), ("Inf", "inf")):
+    if old not in np.__dict__:
+        setattr(np, old, getattr(np, new))
 from trajdata import UnifiedDataset
 t0 = time.perf_counter()
 ds = UnifiedDataset(
     desired_data=["interaction_multi-train", "interaction_multi-val"],
     data_dirs={"interaction_multi": raw},
-    cache_location=cache, centric="agent", history_sec=(1.0, 1.0), future_sec=(3.0, 3.0),
+    cache_location=cache, centric="agent", history_sec=(0.9, 0.9), future_sec=(3.0, 3.0),
     incl_vector_map=True, vector_map_params={"incl_road_lanes": True, "incl_road_areas": False,
     "incl_ped_crosswalks": False, "incl_ped_walkways": False, "collate": False},
     num_workers=0, verbose=False,
