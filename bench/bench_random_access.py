@@ -291,6 +291,7 @@ def rechunk(src: Path, dst: Path, chunk_bytes: int) -> float:
     Same payloads at the same positions (the index stays valid; the manifest's shard
     checksums do not, so the copy is for reading benchmarks only).
     """
+    from gneva_data.cache import shards
     from gneva_data.cache.codec import (
         MESSAGE_ENCODING,
         SCHEMA_ENCODING,
@@ -312,6 +313,7 @@ def rechunk(src: Path, dst: Path, chunk_bytes: int) -> float:
                 library="gneva",
                 schema=(SCHEMA_NAME, SCHEMA_ENCODING, schema_json()),
                 channel=(TOPIC, MESSAGE_ENCODING, {"schema_version": str(SCHEMA_VERSION)}),
+                level=getattr(shards, "MCAP_ZSTD_LEVEL", 3),  # what this checkout's prep writes
             )
             for p in range(len(r)):
                 w.add(p, r.read_payload(p))

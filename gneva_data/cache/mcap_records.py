@@ -89,7 +89,7 @@ class McapFileWriter:
     ``register_schema``, one ``register_channel`` and ``add_message(channel, log_time=t,
     publish_time=t, sequence=t)`` for ``t = 0, 1, ...`` (checked in
     tests/gneva_data/cache/test_shards.py): schema and channel records in the first chunk,
-    zstd level 3 chunks closed when they exceed ``chunk_bytes``, a message index after each
+    zstd chunks (level 3 by default) closed when they exceed ``chunk_bytes``, a message index after each
     chunk, and a summary with the schema, channel, statistics, chunk indexes and summary
     offsets. It costs about a third of the library writer's time per message: one reused
     zstd compressor instead of one per chunk, records packed with ``struct`` instead of
@@ -101,6 +101,8 @@ class McapFileWriter:
         library: The header's library string.
         schema: ``(name, encoding, data)``.
         channel: ``(topic, message_encoding, metadata)``.
+        level: zstd level of the chunks (3, the default, is what the ``mcap`` writer uses;
+            gneva's shards use :data:`gneva_data.cache.shards.MCAP_ZSTD_LEVEL`).
     """
 
     _CHANNEL_ID = 1
@@ -114,10 +116,11 @@ class McapFileWriter:
         library: str,
         schema: tuple[str, str, bytes],
         channel: tuple[str, str, dict[str, str]],
+        level: int = 3,
     ) -> None:
         self._f = f
         self._chunk_bytes = int(chunk_bytes)
-        self._cctx = zstandard.ZstdCompressor(level=3)  # what zstandard.compress() uses
+        self._cctx = zstandard.ZstdCompressor(level=level)  # 3: what zstandard.compress() uses
         self._schema = Schema(
             id=self._SCHEMA_ID, name=schema[0], encoding=schema[1], data=schema[2]
         )

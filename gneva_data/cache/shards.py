@@ -64,6 +64,10 @@ TOPIC = "/gneva/sample"
 #: s, bytes per sample) is measured by bench/bench_random_access.py --chunk-sweep and
 #: tabulated in docs/cache_format.md ("Chunking and random access").
 MCAP_CHUNK_BYTES = 0
+#: zstd level of MCAP shard chunks. 2, not the ``mcap`` writer's 3: on one-sample chunks of
+#: the shared case files it compresses ~1.5x faster for ~1 % more bytes (8,475 vs 8,394
+#: compressed payload bytes per sample; docs/cache_format.md). Any level reads the same.
+MCAP_ZSTD_LEVEL = 2
 #: Write buffer of an MCAP shard file (bytes).
 _WRITE_BUFFER_BYTES = 1 << 20
 #: Rows per Parquet row group (16: 1.2k random reads/s, 64: 0.5k; MCAP is the fast format).
@@ -171,6 +175,7 @@ class McapShardWriter(ShardWriter):
                     MESSAGE_ENCODING,
                     {"schema_version": str(SCHEMA_VERSION)},
                 ),
+                level=MCAP_ZSTD_LEVEL,
             )
         except BaseException:
             self._file.close()

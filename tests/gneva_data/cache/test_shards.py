@@ -285,6 +285,44 @@ def test_fast_mcap_writer_writes_what_the_mcap_library_writes(
     assert got == list(enumerate(payloads))
 
 
+def test_shard_chunks_use_the_shard_zstd_level(tmp_path: Path, samples: list[Sample]) -> None:
+    """A shard is McapFileWriter's file at MCAP_ZSTD_LEVEL (not the library's 3), read the same."""
+    import io
+
+    from mcap.reader import make_reader
+
+    from gneva_data.cache.codec import (
+        MESSAGE_ENCODING,
+        SCHEMA_ENCODING,
+        SCHEMA_NAME,
+        SCHEMA_VERSION,
+        schema_json,
+    )
+
+    path = _write(tmp_path / "s.mcap", samples[:30], ShardFormat.MCAP)
+    payloads = [encode_sample(s) for s in samples[:30]]
+    files = {}
+    for level in (shards.MCAP_ZSTD_LEVEL, 3):
+        out = io.BytesIO()
+        w = shards.McapFileWriter(
+            out,
+            chunk_bytes=shards.MCAP_CHUNK_BYTES,
+            library="gneva",
+            schema=(SCHEMA_NAME, SCHEMA_ENCODING, schema_json()),
+            channel=(shards.TOPIC, MESSAGE_ENCODING, {"schema_version": str(SCHEMA_VERSION)}),
+            level=level,
+        )
+        for i, payload in enumerate(payloads):
+            w.add(i, payload)
+        w.finish()
+        files[level] = out.getvalue()
+    assert path.read_bytes() == files[shards.MCAP_ZSTD_LEVEL]
+    assert shards.MCAP_ZSTD_LEVEL == 3 or files[3] != files[shards.MCAP_ZSTD_LEVEL]
+    with open(path, "rb") as f:
+        got = [m.data for _, _, m in make_reader(f).iter_messages()]
+    assert got == payloads
+
+
 # ------------------------------------------------------------------ chunk cache (issue 21)
 def _damage_chunk_in_place(path: Path, reader: ShardReader, k: int) -> None:
     """Flip a byte inside chunk ``k``'s zstd frame, writing the file in place (same inode)."""
