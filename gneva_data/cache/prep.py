@@ -565,9 +565,11 @@ def run_unit(adapter: SourceAdapter, unit: WorkUnit, ctx: _UnitContext) -> UnitS
     # costs ~5 % of prep time), written as it was serialised.
     path = sidecar_path(ctx.out, unit.name)
     blob = json.dumps(sidecar.to_json(), sort_keys=True, default=_json_default, allow_nan=True)
-    # its own sha256: a changed sidecar is redone
-    sealed = UnitSidecar.from_json(seal_sidecar(json.loads(blob)), source=path)
-    write_text_atomic(json.dumps(sealed.to_json(), sort_keys=True, allow_nan=True) + "\n", path)
+    sealed_json = seal_sidecar(json.loads(blob))  # its own sha256: a changed sidecar is redone
+    sealed = UnitSidecar.from_json(sealed_json, source=path)  # what a resume reads
+    # the sealed JSON itself (records' to_json() gives back exactly the JSON they were read
+    # from, docs/cache_format.md, so this is the text of sealed.to_json())
+    write_text_atomic(json.dumps(sealed_json, sort_keys=True, allow_nan=True) + "\n", path)
     return UnitSummary.of(sealed)
 
 
@@ -916,13 +918,16 @@ def merge(out: Path) -> PrepReport:
         return _merge_locked(out, t0)
 
 
-def _complete_sidecars(out: Path, fp: str, opts_path: Path) -> tuple[dict[int, UnitSidecar], int]:
-    """The sidecars of the current plan's units by unit index, and the number of units.
-
-    Raises:
-        CacheError: an edited (unsealed) sidecar, one of other options, none at all, or
-            units that are not complete.
-    """
+def _merge_locked(out: Path, t0: float) -> PrepReport:
+    layout = CacheLayout(out)
+    opts_path = units_dir(out) / "options.json"
+    data = _read_json(opts_path)
+    if data is None:
+        raise CacheError(
+            f"{out}: no prep state found ({opts_path} missing); run `gneva prep` first"
+        )
+    options = RecordedOptions.from_json(data, source=opts_path)
+    fp = options_fingerprint(options)
     sidecars: dict[int, UnitSidecar] = {}
     total: int | None = None
     plan = read_plan(out)
@@ -956,19 +961,6 @@ def _complete_sidecars(out: Path, fp: str, opts_path: Path) -> tuple[dict[int, U
             f"{' …' if len(missing) > 20 else ''}); run the missing `gneva prep --shard` jobs "
             "(they resume) before merging"
         )
-    return sidecars, total
-
-
-def _merge_locked(out: Path, t0: float) -> PrepReport:
-    layout = CacheLayout(out)
-    opts_path = units_dir(out) / "options.json"
-    data = _read_json(opts_path)
-    if data is None:
-        raise CacheError(
-            f"{out}: no prep state found ({opts_path} missing); run `gneva prep` first"
-        )
-    options = RecordedOptions.from_json(data, source=opts_path)
-    sidecars, total = _complete_sidecars(out, options_fingerprint(options), opts_path)
     rows: list[dict[str, Any]] = []
     inputs: list[InputEntry] = []
     sources: list[SourceEntry] = []
