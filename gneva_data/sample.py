@@ -289,7 +289,7 @@ class Sample:
             return False
         if int(self.agent_type.max(initial=0)) >= _N_AGENT_TYPES:
             return False
-        if p < 0 or off[0] != 0 or off[-1] != npts or (p > 0 and (np.diff(off) < 1).any()):
+        if p < 0 or off[0] != 0 or off[-1] != npts or (p > 0 and (off[1:] <= off[:-1]).any()):
             return False
         if int(self.map_type.max(initial=0)) >= _N_MAP_TYPES:
             return False

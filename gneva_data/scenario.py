@@ -91,12 +91,14 @@ def _ffill_bfill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
 def _where_valid(valid: np.ndarray, values: np.ndarray) -> np.ndarray:
     """``np.where(valid, np.nan_to_num(values), 0.0)``, fast when the valid values are finite.
 
-    nan_to_num is skipped when the values at valid cells are all finite (the usual case;
-    other cells become 0 either way).
+    ``valid`` (A, S) masks the cells of ``values`` (A, S) or (A, S, k) (all k components of a
+    cell). nan_to_num is skipped when the values at valid cells are all finite (the usual
+    case; other cells become 0 either way).
     """
+    mask = valid if values.ndim == valid.ndim else valid[..., None]
     if np.isfinite(values[valid]).all():
-        return np.where(valid, values, 0.0)
-    return np.where(valid, np.nan_to_num(values), 0.0)
+        return np.where(mask, values, 0.0)
+    return np.where(mask, np.nan_to_num(values), 0.0)
 
 
 def _complete_steps(
@@ -128,7 +130,7 @@ def _complete_steps(
         head[no_back] = d[no_back]
         fd[np.isnan(fd)] = 0.0
         vel = np.where(need_vel[..., None], fd, vel)
-    vel = _where_valid(np.broadcast_to(valid[..., None], vel.shape), vel)
+    vel = _where_valid(valid, vel)
     need_heading = np.isnan(heading) & valid
     if need_heading.any():
         vx, vy = vel[..., 0], vel[..., 1]
