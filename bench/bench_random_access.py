@@ -18,7 +18,14 @@ Measures, on one thread, in fresh child processes:
   checkout, samples/s;
 * with ``--peers-python PY`` (a Python with trajdata, the ``peers`` extra, in its own venv):
   trajdata's ``UnifiedDataset`` on the same case files in the same run (its prep, random and
-  sequential ``__getitem__``, its cache bytes per sample) and the ratios gneva / trajdata.
+  sequential ``__getitem__`` over ``--peer-reads`` x ``--peer-repeats`` reads, its cache bytes
+  per sample) and the ratios gneva / trajdata. trajdata reads a data dir of links to the same
+  case files and to the ``.osm`` maps Lanelet2 loads (:func:`build_peer_raw`: it caches every
+  map it finds and the shared TC_BGR_Intersection_VA.osm is refused); the output names the
+  files each side read and what was left out. Agent-centric with 0.9 s history (10 steps
+  with the current one, gneva's H) and 3 s future, trajdata makes a sample of every agent
+  with a full history and future (more than the case files' 4,820 targets): per-sample
+  figures compare.
 
     OMP_NUM_THREADS=1 nice -n 15 python bench/bench_random_access.py --work /tmp/gneva-ra \\
         --before /tmp/perf-before --corpus /work/caches/corpus --chunk-sweep 0,16384,65536 \\
