@@ -160,6 +160,14 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         "GNeVA density option: q(z) in training, elbo (the paper) or nearest (one-hot on the "
         "closest component mean) [elbo].",
     ),
+    ConfigOverride(
+        "--goal-means",
+        "model",
+        "goal_means",
+        click.Choice(["context", "lanes"]),
+        "GNeVA density option: component means from the context (the paper) or anchored on "
+        "lane points of the map crop plus an offset [context].",
+    ),
 )
 _OVERRIDES = {o.param: o for o in CONFIG_OVERRIDES}
 
@@ -249,6 +257,7 @@ _TRAIN_OPTIONS = options(
         "num_components",
         "kl_weight",
         "assignment",
+        "goal_means",
     ),
     click.option(
         "--allow-eval-rows",
@@ -396,6 +405,13 @@ _PROTOCOL_OPTIONS = options(
         default=None,
         help="GNeVA runs: q(z) in training (gneva train --assignment) [default: the model's].",
     ),
+    click.option(
+        "--goal-means",
+        type=click.Choice(["context", "lanes"]),
+        default=None,
+        help="GNeVA runs: where the component means come from (gneva train --goal-means) "
+        "[default: the model's].",
+    ),
     BATCH_SIZE,
     shown("--seeds", default="0", help="Comma-separated training seeds (one run per seed)."),
     shown(
@@ -489,6 +505,7 @@ def _protocol_options(params: dict[str, Any]) -> ProtocolCall:
         trajectory_steps=None if steps is None else steps[1],
         kl_weight=GnevaConfig.kl_weight if p["kl_weight"] is None else p["kl_weight"],
         assignment=GnevaConfig.assignment if p["assignment"] is None else p["assignment"],
+        goal_means=GnevaConfig.goal_means if p["goal_means"] is None else p["goal_means"],
     )
     progress: Reporter = p["progress"]
     options = ProtocolOptions(

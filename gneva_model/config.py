@@ -132,6 +132,10 @@ def fixed_sampling(
 HEADS = HEAD_NAMES
 #: How q(z) is chosen in GNeVA's training (:func:`gneva_model.nn.distributions.assignment_log_q`).
 ASSIGNMENTS = ("elbo", "nearest")
+#: Where GNeVA's component means η_c come from (``GnevaConfig.goal_means``; docs/design.md
+#: "Density options"): ``context`` (the paper: an MLP of the context feature) or ``lanes``
+#: (a soft pointer to a lane point of the scene's map crop plus a small offset).
+GOAL_MEANS = ("context", "lanes")
 
 
 @dataclass
@@ -166,6 +170,9 @@ class GnevaConfig(_ConfigSection):
         assignment: q(z) in training: ``elbo`` (the paper's optimal responsibilities) or
             ``nearest`` (one-hot on the component mean closest to the goal; see
             :func:`gneva_model.nn.distributions.assignment_log_q`).
+        goal_means: Where the component means η_c come from: ``context`` (the paper:
+            η_c = goal_scale_m · MLP(context)) or ``lanes`` (η_c = a soft pointer into the lane
+            centerline points of the map crop + a small offset; :class:`gneva_model.nn.model.LaneAnchors`).
     """
 
     num_components: int = 6
@@ -187,6 +194,7 @@ class GnevaConfig(_ConfigSection):
     head: str = "gneva"
     kl_weight: float = 1.0
     assignment: str = "elbo"
+    goal_means: str = "context"
 
     SECTION: ClassVar[str] = "model"
 
@@ -232,6 +240,10 @@ class GnevaConfig(_ConfigSection):
         if self.assignment not in ASSIGNMENTS:
             raise ConfigError(
                 f"model config: assignment must be one of {ASSIGNMENTS}, found {self.assignment!r}"
+            )
+        if self.goal_means not in GOAL_MEANS:
+            raise ConfigError(
+                f"model config: goal_means must be one of {GOAL_MEANS}, found {self.goal_means!r}"
             )
         return self
 

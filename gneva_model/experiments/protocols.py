@@ -84,7 +84,8 @@ class TrainingSettings:
         spatial_steps, trajectory_steps: Equal-steps mode: optimiser steps of each stage
             (``None``: the wall-clock budget decides). Comparisons use steps: machine load then
             changes wall time, not the result.
-        kl_weight, assignment: GNeVA's density options (``GnevaConfig``; GNeVA runs only).
+        kl_weight, assignment, goal_means: GNeVA's density options (``GnevaConfig``; GNeVA
+            runs only).
     """
 
     hidden_size: int = 64
@@ -94,6 +95,7 @@ class TrainingSettings:
     trajectory_steps: int | None = None
     kl_weight: float = GnevaConfig.kl_weight
     assignment: str = GnevaConfig.assignment
+    goal_means: str = GnevaConfig.goal_means
 
     def expected(self, head: str, seed: int, split: str) -> dict[str, Any]:
         """``section.key → value`` that a run's config.json must hold."""
@@ -108,12 +110,22 @@ class TrainingSettings:
             "data.split": split,
         }
         if head == "gneva":
-            want.update({"model.kl_weight": self.kl_weight, "model.assignment": self.assignment})
+            want.update(
+                {
+                    "model.kl_weight": self.kl_weight,
+                    "model.assignment": self.assignment,
+                    "model.goal_means": self.goal_means,
+                }
+            )
         return want
 
 
 #: Values of config keys that runs written before the key existed were trained with.
-_LEGACY_CONFIG: dict[str, Any] = {"model.kl_weight": 1.0, "model.assignment": "elbo"}
+_LEGACY_CONFIG: dict[str, Any] = {
+    "model.kl_weight": 1.0,
+    "model.assignment": "elbo",
+    "model.goal_means": "context",
+}
 
 
 def _train_command(
@@ -150,7 +162,14 @@ def _train_command(
         "--batch-size",
         str(ts.batch_size),
         *(
-            ["--kl-weight", repr(ts.kl_weight), "--assignment", ts.assignment]
+            [
+                "--kl-weight",
+                repr(ts.kl_weight),
+                "--assignment",
+                ts.assignment,
+                "--goal-means",
+                ts.goal_means,
+            ]
             if head == "gneva"
             else []
         ),

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gneva_data.batch import BatchLike
+from gneva_data.types import MapElementType
 from gneva_model.config import GnevaConfig
 from gneva_model.heads import HeadSpec, get_head
 from gneva_model.nn.layers import MLP, AttentionStack, PolylineSubgraph
@@ -35,6 +36,15 @@ AGENT_VECTOR_DIM = 10
 MAP_VECTOR_DIM = 4
 #: Scale of the step-index feature: step offset from the last history step / 10.
 STEP_SCALE = 10.0
+#: ``goal_means = "lanes"``: the offset from a component's lane anchor is predicted in units of
+#: this many metres (small: the anchor, not the offset, carries the mean at initialisation).
+ANCHOR_OFFSET_SCALE_M = 2.0
+#: Map codes whose points can anchor a component mean (lane centerlines of every kind).
+_ANCHOR_MAP_CODES = (
+    MapElementType.LANE_CENTERLINE.code,
+    MapElementType.BIKE_LANE_CENTERLINE.code,
+    MapElementType.BUS_LANE_CENTERLINE.code,
+)
 
 
 def cholesky_2x2(diag_raw: Tensor, off: Tensor, eps: float) -> Tensor:
@@ -334,6 +344,11 @@ class GoalEncoder(nn.Module):
             inter (B, F): interaction attention over [target; others observed at step H],
             target row.
         """
+        ctx, inter, _ = self.encode_with_map(batch)
+        return ctx, inter
+
+    def encode_with_map(self, batch: BatchLike) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`encode` plus the (B, P, F) map subgraph features it attended over."""
         agents, agent_seen = self.encode_agents(batch)
         map_feat, map_valid = self.encode_map(batch)
         b, a, _ = agents.shape
@@ -355,7 +370,7 @@ class GoalEncoder(nn.Module):
         inter_valid = at_h | is_target
         inter_tokens = (agents + self.interaction_role(role)) * inter_valid.unsqueeze(-1)
         inter = self.interaction_attention.forward_token(inter_tokens, inter_valid, 0)
-        return ctx, inter
+        return ctx, inter, map_feat
 
     def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
         """Trajectories to the goals: (B, F) context, (B, K, 2) goals → (B, K, T, 2).
@@ -364,6 +379,74 @@ class GoalEncoder(nn.Module):
         """
         out: Tensor = self.trajectory_net(context, goals)
         return out
+
+
+class LaneAnchors(nn.Module):
+    """C soft pointers into the map crop's lane points (``GnevaConfig.goal_means = "lanes"``).
+
+    For component c the anchor is a convex combination of the scene's lane-centerline points,
+    ``a_c = Σ_n softmax_n(s_cn) x_n``, with score ``s_cn = q_c · m_p(n) / √F + r_c · φ(x_n) / √d``:
+    ``q_c``, ``r_c`` are linear in the context feature, ``m_p`` is the map subgraph feature of
+    the piece holding point n (type, attributes, shape) and ``φ`` an MLP of the point's
+    position. A peaked pointer puts the anchor on one lane point; the component mean is then
+    ``η_c = a_c + ANCHOR_OFFSET_SCALE_M · MLP(context)_c`` (docs/design.md "Density options").
+    A scene without lane centerlines uses all its map points; a scene without any gets a = 0.
+
+    Args:
+        hidden_dim: F, the context / map feature width.
+        num_components: C.
+        point_dim: d, width of the point-position embedding φ.
+    """
+
+    def __init__(self, hidden_dim: int, num_components: int, point_dim: int = 32) -> None:
+        super().__init__()
+        self.num_components = num_components
+        self.point_dim = point_dim
+        self.piece_query = nn.Linear(hidden_dim, num_components * hidden_dim)
+        self.point_query = nn.Linear(hidden_dim, num_components * point_dim)
+        self.point_embedding = MLP(D, point_dim, point_dim)
+
+    def forward(
+        self, context: Tensor, map_feat: Tensor, batch: BatchLike, scale_m: float
+    ) -> tuple[Tensor, Tensor]:
+        """Anchors and pointer weights.
+
+        Args:
+            context: (B, F) context feature of the target.
+            map_feat: (B, P, F) map subgraph features.
+            batch: Batch with ``map_points`` (B, P, L, 2), ``map_point_valid``, ``map_mask``,
+                ``map_type`` (target frame, metres).
+            scale_m: Positions are divided by this before φ.
+
+        Returns:
+            anchors (B, C, 2) target frame, metres; weights (B, C, P·L) (each row sums to 1 over
+            the scene's candidate points, 0 everywhere for a scene without map points).
+        """
+        pts: Tensor = batch["map_points"]
+        b = pts.shape[0]
+        c, f, d = self.num_components, map_feat.shape[-1], self.point_dim
+        valid = batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)
+        codes = torch.tensor(_ANCHOR_MAP_CODES, device=pts.device)
+        lane = valid & torch.isin(batch["map_type"], codes).unsqueeze(-1)
+        has_lane = lane.flatten(1).any(dim=1)
+        cand = torch.where(has_lane[:, None, None], lane, valid).flatten(1)  # (B, N)
+        xy = torch.where(valid.unsqueeze(-1), pts, torch.zeros_like(pts))
+        s_piece = torch.einsum(
+            "bcf,bpf->bcp", self.piece_query(context).view(b, c, f), map_feat
+        ) / math.sqrt(f)
+        flat_xy = xy.flatten(1, 2)  # (B, N, 2)
+        # φ on the candidate points only (packed: most of the padded (P, L) grid is empty)
+        phi = flat_xy.new_zeros(b, flat_xy.shape[1], d)
+        phi[cand] = self.point_embedding(flat_xy[cand] / scale_m)
+        s_point = torch.einsum(
+            "bcd,bnd->bcn", self.point_query(context).view(b, c, d), phi
+        ) / math.sqrt(d)
+        score = s_piece.repeat_interleave(pts.shape[2], dim=-1) + s_point  # (B, C, N)
+        # a finite fill (not -inf): a scene without candidates must not give NaN
+        score = score.masked_fill(~cand.unsqueeze(1), -1e9)
+        weights = torch.softmax(score, dim=-1) * cand.any(dim=1)[:, None, None].to(pts.dtype)
+        anchors = torch.einsum("bcn,bnd->bcd", weights, flat_xy)
+        return anchors, weights
 
 
 class GNeVA(GoalEncoder):
@@ -386,6 +469,7 @@ class GNeVA(GoalEncoder):
         self.z_head = MLP(f, c, f)
         self.prior = NormalWishartPrior(c, cfg.eps, cfg.prior_beta0_init)
         self.trajectory_net = TrajectoryNetwork(f, cfg.future_steps, 2 * f)
+        self.lane_anchors = LaneAnchors(f, c) if cfg.goal_means == "lanes" else None
 
     def forward(self, batch: BatchLike) -> SpatialOutput:
         """Posterior goal-distribution parameters and context feature for a batch.
@@ -398,9 +482,15 @@ class GNeVA(GoalEncoder):
         """
         cfg = self.config
         c, eps = cfg.num_components, cfg.eps
-        ctx, inter = self.encode(batch)
-        b = ctx.shape[0]
-        eta = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
+        if self.lane_anchors is None:
+            ctx, inter = self.encode(batch)
+            b = ctx.shape[0]
+            eta = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
+        else:
+            ctx, inter, map_feat = self.encode_with_map(batch)
+            b = ctx.shape[0]
+            anchors, _ = self.lane_anchors(ctx + inter, map_feat, batch, cfg.goal_scale_m)
+            eta = anchors + ANCHOR_OFFSET_SCALE_M * self.eta_head(ctx).view(b, c, D)
         beta = F.softplus(self.beta_head(ctx)) + eps
         v_raw = self.V_head(inter).view(b, c, 3)
         v_tril = cholesky_2x2(v_raw[..., :2], v_raw[..., 2], eps)
