@@ -321,3 +321,139 @@ def test_training_uses_the_configured_density_options() -> None:
     paper, _ = spatial_loss(goal, model(batch), model.prior, has)
     assert torch.isclose(loss, expected)
     assert not torch.isclose(loss, paper)
+
+
+# ------------------------------------------------------------------ lane-anchored means
+LANES = GnevaConfig(hidden_size=32, num_heads=4, future_steps=30, goal_means="lanes")
+
+
+def _lane_points(batch: dict, i: int, lanes_only: bool = True) -> torch.Tensor:
+    """(N, 2) the candidate anchor points of scene i (centerlines; all points without any)."""
+    from gneva_model.nn.model import _ANCHOR_MAP_CODES
+
+    valid = batch["map_point_valid"][i] & batch["map_mask"][i].unsqueeze(-1)
+    lane = valid & torch.isin(batch["map_type"][i], torch.tensor(_ANCHOR_MAP_CODES)).unsqueeze(-1)
+    use = lane if (lanes_only and bool(lane.any())) else valid
+    return batch["map_points"][i][use]
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        pytest.param({}, id="random"),
+        pytest.param({"num_polylines": 0}, id="empty-map"),
+        pytest.param({"num_agents": 1, "num_polylines": 3}, id="few-pieces"),
+    ],
+)
+def test_lane_means_forward_shapes_and_constraints(kwargs: dict) -> None:
+    batch = _batch(3, 5, **kwargs)
+    _check_output(_model(LANES)(batch), 5, LANES.num_components, LANES.hidden_size)
+
+
+def test_lane_anchors_are_convex_combinations_of_the_centerline_points() -> None:
+    """docs/design.md "Density options": a_c = Σ_n w_cn x_n over the scene's lane-centerline
+    points (all its map points when it has none), w ≥ 0 summing to 1; 0 without a map."""
+    from gneva_model.nn.model import _ANCHOR_MAP_CODES
+
+    batch = _batch(11, 12, num_polylines=6)
+    batch["map_mask"][-1] = False  # a scene without a map
+    model = _model(LANES)
+    ctx, inter, map_feat = model.encode_with_map(batch)
+    assert model.lane_anchors is not None
+    anchors, weights = model.lane_anchors(ctx + inter, map_feat, batch, LANES.goal_scale_m)
+    flat_valid = (batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)).flatten(1)
+    seen_lane_only = seen_fallback = 0
+    for i in range(12):
+        if not bool(flat_valid[i].any()):
+            assert torch.all(anchors[i] == 0) and torch.all(weights[i] == 0)
+            continue
+        pts = _lane_points(batch, i)
+        has_lane = pts.shape[0] < int(flat_valid[i].sum())
+        seen_lane_only += has_lane
+        seen_fallback += not has_lane
+        assert torch.allclose(weights[i].sum(-1), torch.ones(LANES.num_components), atol=1e-5)
+        # the weight mass sits on the candidate points only
+        on = (weights[i] > 0).any(0)
+        cand = torch.zeros_like(on)
+        valid_i = batch["map_point_valid"][i] & batch["map_mask"][i].unsqueeze(-1)
+        codes = torch.tensor(_ANCHOR_MAP_CODES)
+        lane_i = valid_i & torch.isin(batch["map_type"][i], codes).unsqueeze(-1)
+        cand[:] = (lane_i if has_lane else valid_i).flatten()
+        assert not torch.any(on & ~cand)
+        lo, hi = pts.min(0).values - 1e-4, pts.max(0).values + 1e-4
+        assert torch.all(anchors[i] >= lo) and torch.all(anchors[i] <= hi)
+    assert seen_lane_only and seen_fallback  # both branches were exercised
+
+
+def test_lane_means_are_the_anchors_plus_a_bounded_offset() -> None:
+    """With the offset head's last layer at zero η is exactly the anchor (no context term)."""
+    batch = _batch(5, 4, num_polylines=8)
+    model = _model(LANES)
+    last = model.eta_head.net[-1]
+    torch.nn.init.zeros_(last.weight)
+    torch.nn.init.zeros_(last.bias)
+    ctx, inter, map_feat = model.encode_with_map(batch)
+    assert model.lane_anchors is not None
+    anchors, _ = model.lane_anchors(ctx + inter, map_feat, batch, LANES.goal_scale_m)
+    assert torch.allclose(model(batch).eta, anchors)
+    # and the paper's head is untouched by the option
+    assert _model(SMALL).lane_anchors is None
+
+
+def test_lane_means_move_with_the_lanes() -> None:
+    """Shifting every map point by a vector shifts the anchors towards it (they live on the map)."""
+    batch = _batch(9, 4, num_polylines=10)
+    moved = dict(batch)
+    moved["map_points"] = batch["map_points"] + torch.tensor([300.0, -200.0])
+    model = _model(LANES)
+    a, b = model(batch).eta, model(moved).eta
+    has_map = (batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)).flatten(1).any(1)
+    shift = (b - a)[has_map].mean(dim=(0, 1))
+    assert shift[0] > 250 and shift[1] < -150
+
+
+@pytest.mark.parametrize("num_polylines", [8, 0], ids=["map", "no-map"])
+def test_lane_means_gradients_reach_every_spatial_parameter(num_polylines: int) -> None:
+    model = _model(LANES)
+    model.train()
+    for p in model.trajectory_parameters():
+        p.requires_grad_(False)
+    batch = _batch(1, 8, num_polylines=num_polylines)
+    goal, has = goal_from_future(batch)
+    loss, _ = spatial_loss(goal, model(batch), model.prior, has)
+    loss.backward()
+    for name, p in model.named_parameters():
+        if name.startswith("trajectory_net."):
+            continue
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+        if num_polylines and name.startswith("lane_anchors."):
+            assert p.grad.abs().sum() > 0, name
+
+
+def test_lane_pointer_learns_to_point_at_the_goal() -> None:
+    """A few optimiser steps on one batch bring the nearest lane-anchored mean onto the goals."""
+    torch.manual_seed(0)
+    model = GNeVA(LANES)
+    batch = _batch(4, 6, num_polylines=12)
+    goal, has = goal_from_future(batch)
+    opt = torch.optim.Adam(model.spatial_parameters(), lr=1e-2)
+
+    def err() -> float:
+        with torch.no_grad():
+            eta = model(batch).eta
+        return float((eta - goal.unsqueeze(1)).norm(dim=-1).min(1).values[has].mean())
+
+    before = err()
+    for _ in range(40):
+        opt.zero_grad()
+        loss, _ = spatial_loss(goal, model(batch), model.prior, has)
+        loss.backward()
+        opt.step()
+    assert err() < 0.3 * before  # measured: 2.74 m → 0.29 m
+
+
+def test_unknown_goal_means_is_refused() -> None:
+    from gneva_model.config import ConfigError
+
+    with pytest.raises(ConfigError, match="goal_means must be one of"):
+        GnevaConfig(goal_means="lane").validate()

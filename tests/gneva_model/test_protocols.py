@@ -227,6 +227,45 @@ def test_config_mismatches_names_every_difference(tmp_path: Path) -> None:
     ]
 
 
+def test_a_lane_means_protocol_refuses_a_paper_run_and_trains_with_the_option(
+    tmp_path: Path,
+) -> None:
+    """goal_means is part of what a reused run must match (a run without the key is the
+    paper's ``context``), and the protocol's train command passes it on."""
+    from gneva_model.experiments.protocols import (
+        TrainingSettings,
+        _train_command,
+        config_mismatches,
+    )
+
+    lanes = TrainingSettings(
+        max_minutes=None, spatial_steps=560, trajectory_steps=160, goal_means="lanes"
+    )
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = {
+        "model": {"head": "gneva", "hidden_size": 64},
+        "train": {
+            "batch_size": 64,
+            "seed": 0,
+            "max_minutes": None,
+            "spatial_steps": 560,
+            "trajectory_steps": 160,
+        },
+        "data": {"split": "s"},
+    }
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert config_mismatches(run, lanes.expected("gneva", 0, "s")) == [
+        "model.goal_means: run has 'context', protocol wants 'lanes'"
+    ]
+    cfg["model"]["goal_means"] = "lanes"
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert config_mismatches(run, lanes.expected("gneva", 0, "s")) == []
+    cmd = _train_command(tmp_path, "s", run, "gneva", 0, lanes)
+    assert cmd[cmd.index("--goal-means") + 1] == "lanes"
+    assert "--goal-means" not in _train_command(tmp_path, "s", run, "regression", 0, lanes)
+
+
 @pytest.mark.parametrize(("density", "road_prior"), [(True, True), (False, False)])
 def test_evaluation_passes_the_density_and_road_prior_choices_to_the_tuning(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path, density: bool, road_prior: bool
