@@ -36,9 +36,11 @@ AGENT_VECTOR_DIM = 10
 MAP_VECTOR_DIM = 4
 #: Scale of the step-index feature: step offset from the last history step / 10.
 STEP_SCALE = 10.0
-#: ``goal_means = "lanes"``: the offset from a component's lane anchor is predicted in units of
-#: this many metres (small: the anchor, not the offset, carries the mean at initialisation).
+#: ``goal_means = "lanes"``: a component mean may lie at most this far (per axis) from its
+#: point on the lanes (half a lane width: the offset cannot undo the snap).
 ANCHOR_OFFSET_SCALE_M = 2.0
+#: ``goal_means = "lanes"``: softness of the snap onto the nearest lane segment, metres.
+ANCHOR_SNAP_SCALE_M = 1.0
 #: Map codes whose points can anchor a component mean (lane centerlines of every kind).
 _ANCHOR_MAP_CODES = (
     MapElementType.LANE_CENTERLINE.code,
@@ -344,11 +346,6 @@ class GoalEncoder(nn.Module):
             inter (B, F): interaction attention over [target; others observed at step H],
             target row.
         """
-        ctx, inter, _ = self.encode_with_map(batch)
-        return ctx, inter
-
-    def encode_with_map(self, batch: BatchLike) -> tuple[Tensor, Tensor, Tensor]:
-        """:meth:`encode` plus the (B, P, F) map subgraph features it attended over."""
         agents, agent_seen = self.encode_agents(batch)
         map_feat, map_valid = self.encode_map(batch)
         b, a, _ = agents.shape
@@ -370,7 +367,7 @@ class GoalEncoder(nn.Module):
         inter_valid = at_h | is_target
         inter_tokens = (agents + self.interaction_role(role)) * inter_valid.unsqueeze(-1)
         inter = self.interaction_attention.forward_token(inter_tokens, inter_valid, 0)
-        return ctx, inter, map_feat
+        return ctx, inter
 
     def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
         """Trajectories to the goals: (B, F) context, (B, K, 2) goals → (B, K, T, 2).
@@ -381,72 +378,101 @@ class GoalEncoder(nn.Module):
         return out
 
 
-class LaneAnchors(nn.Module):
-    """C soft pointers into the map crop's lane points (``GnevaConfig.goal_means = "lanes"``).
+def snap_to_lanes(
+    mu: Tensor, seg_start: Tensor, seg_end: Tensor, seg_valid: Tensor, scale_m: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Soft projection of points onto the nearest lane segments.
 
-    For component c the anchor is a convex combination of the scene's lane-centerline points,
-    ``a_c = Σ_n softmax_n(s_cn) x_n``, with score ``s_cn = q_c · m_p(n) / √F + r_c · φ(x_n) / √d``:
-    ``q_c``, ``r_c`` are linear in the context feature, ``m_p`` is the map subgraph feature of
-    the piece holding point n (type, attributes, shape) and ``φ`` an MLP of the point's
-    position. A peaked pointer puts the anchor on one lane point; the component mean is then
-    ``η_c = a_c + ANCHOR_OFFSET_SCALE_M · MLP(context)_c`` (docs/design.md "Density options").
-    A scene without lane centerlines uses all its map points; a scene without any gets a = 0.
+    Each point μ_c is projected onto every segment [p0, p1] (the closest point of the segment);
+    the anchor is the average of these projections weighted by
+    ``softmax_s(−d_s² / (2 scale²))`` over the valid segments, d_s = |μ_c − proj_s(μ_c)|.
+    It moves continuously with μ along a lane (derivative 1 along the segment) and not across
+    it, and is a convex combination of segment points (it lies in the convex hull of the
+    lanes). With no valid segment the anchor is 0 and the weights are 0.
 
     Args:
-        hidden_dim: F, the context / map feature width.
+        mu: (B, C, 2) points (target frame, metres).
+        seg_start: (B, S, 2) first end point of each segment.
+        seg_end: (B, S, 2) second end point.
+        seg_valid: (B, S) bool, segments that take part.
+        scale_m: () softness of the nearest-segment choice, metres.
+
+    Returns:
+        anchors (B, C, 2); weights (B, C, S) (each row sums to 1 over the valid segments).
+    """
+    d = seg_end - seg_start  # (B, S, 2)
+    len2 = (d * d).sum(-1).clamp_min(1e-9)  # (B, S)
+    rel = mu.unsqueeze(2) - seg_start.unsqueeze(1)  # (B, C, S, 2)
+    t = ((rel * d.unsqueeze(1)).sum(-1) / len2.unsqueeze(1)).clamp(0.0, 1.0)  # (B, C, S)
+    proj = seg_start.unsqueeze(1) + t.unsqueeze(-1) * d.unsqueeze(1)  # (B, C, S, 2)
+    dist2 = (mu.unsqueeze(2) - proj).pow(2).sum(-1)
+    # a finite fill (not −inf): a scene without segments must not give NaN
+    logits = (-dist2 / (2 * scale_m**2)).masked_fill(~seg_valid.unsqueeze(1), -1e9)
+    has = seg_valid.any(dim=1).to(mu.dtype)[:, None, None]
+    weights = torch.softmax(logits, dim=-1) * has
+    anchors = (weights.unsqueeze(-1) * proj).sum(dim=2)
+    return anchors, weights
+
+
+class LaneAnchors(nn.Module):
+    """Component means snapped onto the map crop's lanes (``GnevaConfig.goal_means = "lanes"``).
+
+    The paper's head gives μ_c = goal_scale_m · MLP(context)_c; the mean is its soft projection
+    onto the lane-centerline segments of the crop (:func:`snap_to_lanes`; all map segments
+    where the crop has no centerline) plus a bounded offset,
+    ``η_c = snap(μ_c) + ANCHOR_OFFSET_SCALE_M · tanh(MLP(context)_c)`` (docs/design.md
+    "Density options"), with softness ``ANCHOR_SNAP_SCALE_M``. The snap is straight-through:
+    its value is the point on the lane, its gradient the identity, so μ_c learns as in the
+    paper's head (a projection's gradient slides μ along its lane, never across to another).
+
+    Args:
+        hidden_dim: F, the context feature width.
         num_components: C.
-        point_dim: d, width of the point-position embedding φ.
     """
 
-    def __init__(self, hidden_dim: int, num_components: int, point_dim: int = 32) -> None:
+    def __init__(self, hidden_dim: int, num_components: int) -> None:
         super().__init__()
         self.num_components = num_components
-        self.point_dim = point_dim
-        self.piece_query = nn.Linear(hidden_dim, num_components * hidden_dim)
-        self.point_query = nn.Linear(hidden_dim, num_components * point_dim)
-        self.point_embedding = MLP(D, point_dim, point_dim)
+        self.offset_head = MLP(hidden_dim, num_components * D, hidden_dim)
 
-    def forward(
-        self, context: Tensor, map_feat: Tensor, batch: BatchLike, scale_m: float
-    ) -> tuple[Tensor, Tensor]:
-        """Anchors and pointer weights.
+    def forward(self, mu: Tensor, context: Tensor, batch: BatchLike) -> tuple[Tensor, Tensor]:
+        """Lane-anchored means.
 
         Args:
-            context: (B, F) context feature of the target.
-            map_feat: (B, P, F) map subgraph features.
+            mu: (B, C, 2) the context head's means (target frame, metres).
+            context: (B, F) context feature (for the offset).
             batch: Batch with ``map_points`` (B, P, L, 2), ``map_point_valid``, ``map_mask``,
-                ``map_type`` (target frame, metres).
-            scale_m: Positions are divided by this before φ.
+                ``map_type``.
 
         Returns:
-            anchors (B, C, 2) target frame, metres; weights (B, C, P·L) (each row sums to 1 over
-            the scene's candidate points, 0 everywhere for a scene without map points).
+            eta (B, C, 2) the component means; anchors (B, C, 2) their points on the lanes.
         """
         pts: Tensor = batch["map_points"]
         b = pts.shape[0]
-        c, f, d = self.num_components, map_feat.shape[-1], self.point_dim
         valid = batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)
+        seg = valid[..., :-1] & valid[..., 1:]  # (B, P, L - 1)
         codes = torch.tensor(_ANCHOR_MAP_CODES, device=pts.device)
-        lane = valid & torch.isin(batch["map_type"], codes).unsqueeze(-1)
+        lane = seg & torch.isin(batch["map_type"], codes).unsqueeze(-1)
         has_lane = lane.flatten(1).any(dim=1)
-        cand = torch.where(has_lane[:, None, None], lane, valid).flatten(1)  # (B, N)
+        use = torch.where(has_lane[:, None, None], lane, seg).flatten(1)  # (B, S)
         xy = torch.where(valid.unsqueeze(-1), pts, torch.zeros_like(pts))
-        s_piece = torch.einsum(
-            "bcf,bpf->bcp", self.piece_query(context).view(b, c, f), map_feat
-        ) / math.sqrt(f)
-        flat_xy = xy.flatten(1, 2)  # (B, N, 2)
-        # φ on the candidate points only (packed: most of the padded (P, L) grid is empty)
-        phi = flat_xy.new_zeros(b, flat_xy.shape[1], d)
-        phi[cand] = self.point_embedding(flat_xy[cand] / scale_m)
-        s_point = torch.einsum(
-            "bcd,bnd->bcn", self.point_query(context).view(b, c, d), phi
-        ) / math.sqrt(d)
-        score = s_piece.repeat_interleave(pts.shape[2], dim=-1) + s_point  # (B, C, N)
-        # a finite fill (not -inf): a scene without candidates must not give NaN
-        score = score.masked_fill(~cand.unsqueeze(1), -1e9)
-        weights = torch.softmax(score, dim=-1) * cand.any(dim=1)[:, None, None].to(pts.dtype)
-        anchors = torch.einsum("bcn,bnd->bcd", weights, flat_xy)
-        return anchors, weights
+        start, end = xy[:, :, :-1].flatten(1, 2), xy[:, :, 1:].flatten(1, 2)
+        # keep the used segments only (most of the padded (P, L - 1) grid is not a lane)
+        keep = max(int(use.sum(dim=1).max()), 1)
+        order = torch.argsort((~use).to(torch.int8), dim=1, stable=True)[:, :keep]
+        take = order.unsqueeze(-1).expand(-1, -1, D)
+        snapped, _ = snap_to_lanes(
+            mu,
+            torch.gather(start, 1, take),
+            torch.gather(end, 1, take),
+            torch.gather(use, 1, order),
+            torch.tensor(ANCHOR_SNAP_SCALE_M, dtype=mu.dtype, device=mu.device),
+        )
+        # straight-through: the value is the snapped point, the gradient reaches μ as in the
+        # paper's head (a pure projection would let μ slide along its lane but never across)
+        anchors = mu + (snapped - mu).detach()
+        offset = torch.tanh(self.offset_head(context).view(b, self.num_components, D))
+        return anchors + ANCHOR_OFFSET_SCALE_M * offset, anchors
 
 
 class GNeVA(GoalEncoder):
@@ -487,10 +513,10 @@ class GNeVA(GoalEncoder):
             b = ctx.shape[0]
             eta = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
         else:
-            ctx, inter, map_feat = self.encode_with_map(batch)
+            ctx, inter = self.encode(batch)
             b = ctx.shape[0]
-            anchors, _ = self.lane_anchors(ctx + inter, map_feat, batch, cfg.goal_scale_m)
-            eta = anchors + ANCHOR_OFFSET_SCALE_M * self.eta_head(ctx).view(b, c, D)
+            mu = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
+            eta, _ = self.lane_anchors(mu, ctx, batch)
         beta = F.softplus(self.beta_head(ctx)) + eps
         v_raw = self.V_head(inter).view(b, c, 3)
         v_tril = cholesky_2x2(v_raw[..., :2], v_raw[..., 2], eps)

@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gneva_data.batch import AGENT_KEYS, MAP_KEYS
 from gneva_data.dataset import collate
@@ -327,14 +329,82 @@ def test_training_uses_the_configured_density_options() -> None:
 LANES = GnevaConfig(hidden_size=32, num_heads=4, future_steps=30, goal_means="lanes")
 
 
-def _lane_points(batch: dict, i: int, lanes_only: bool = True) -> torch.Tensor:
-    """(N, 2) the candidate anchor points of scene i (centerlines; all points without any)."""
-    from gneva_model.nn.model import _ANCHOR_MAP_CODES
+def _segments(*lanes: tuple[tuple[float, float], tuple[float, float]], n: int = 5) -> tuple:
+    """(1, S, 2) start / end points of straight lanes, each cut into n segments."""
+    starts, ends = [], []
+    for (x0, y0), (x1, y1) in lanes:
+        xs, ys = torch.linspace(x0, x1, n + 1), torch.linspace(y0, y1, n + 1)
+        pts = torch.stack([xs, ys], dim=-1)
+        starts.append(pts[:-1])
+        ends.append(pts[1:])
+    return torch.cat(starts)[None], torch.cat(ends)[None]
 
-    valid = batch["map_point_valid"][i] & batch["map_mask"][i].unsqueeze(-1)
-    lane = valid & torch.isin(batch["map_type"][i], torch.tensor(_ANCHOR_MAP_CODES)).unsqueeze(-1)
-    use = lane if (lanes_only and bool(lane.any())) else valid
-    return batch["map_points"][i][use]
+
+@pytest.mark.parametrize(
+    ("mu", "expected", "lane_ok"),
+    [
+        pytest.param((20.0, 3.0), (20.0, 0.0), (True, True), id="nearer-the-first-lane"),
+        pytest.param((20.0, 7.0), (20.0, 10.0), (True, True), id="nearer-the-second-lane"),
+        pytest.param((60.0, -1.0), (50.0, 0.0), (True, True), id="past-the-end"),
+        pytest.param((20.0, 3.0), (20.0, 10.0), (False, True), id="first-lane-masked"),
+        pytest.param((20.0, 3.0), (0.0, 0.0), (False, False), id="no-lane"),
+    ],
+)
+def test_snap_to_lanes_projects_onto_the_nearest_valid_lane(
+    mu: tuple, expected: tuple, lane_ok: tuple
+) -> None:
+    """docs/design.md "Density options": the anchor is the soft projection onto the nearest
+    valid segment (a lane along y = 0 and one along y = 10, x from 0 to 50 m)."""
+    from gneva_model.nn.model import snap_to_lanes
+
+    start, end = _segments(((0.0, 0.0), (50.0, 0.0)), ((0.0, 10.0), (50.0, 10.0)))
+    valid = torch.tensor([lane_ok[0]] * 5 + [lane_ok[1]] * 5)[None]
+    anchors, weights = snap_to_lanes(torch.tensor([[mu]]), start, end, valid, torch.tensor(1.0))
+    assert torch.allclose(anchors[0, 0], torch.tensor(expected), atol=1e-3)
+    assert torch.all(weights[~valid.unsqueeze(1).expand_as(weights)] == 0)
+    assert float(weights.sum()) == pytest.approx(float(any(lane_ok)), abs=1e-5)
+
+
+def test_snap_slides_along_a_lane_and_not_across_it() -> None:
+    """d anchor / d μ is the lane direction's projector: 1 along the lane, 0 across it."""
+    from gneva_model.nn.model import snap_to_lanes
+
+    start, end = _segments(((0.0, 0.0), (30.0, 30.0)))  # a diagonal lane
+    mu = torch.tensor([[[10.0, 14.0]]], requires_grad=True)
+    jac = torch.stack(
+        [
+            torch.autograd.grad(
+                snap_to_lanes(
+                    mu, start, end, torch.ones(1, 5, dtype=torch.bool), torch.tensor(1.0)
+                )[0][0, 0, i],
+                mu,
+            )[0][0, 0]
+            for i in range(2)
+        ]
+    )
+    along, across = torch.tensor([1.0, 1.0]) / 2**0.5, torch.tensor([1.0, -1.0]) / 2**0.5
+    assert torch.allclose(jac @ along, along, atol=1e-4)
+    assert torch.allclose(jac @ across, torch.zeros(2), atol=1e-4)
+
+
+@given(
+    mu=st.lists(st.floats(-80, 80), min_size=2, max_size=2),
+    seed=st.integers(0, 10**6),
+    scale=st.floats(0.2, 20.0),
+)
+@settings(max_examples=60, deadline=None)
+def test_snapped_points_lie_in_the_lanes_bounding_box(mu: list, seed: int, scale: float) -> None:
+    from gneva_model.nn.model import snap_to_lanes
+
+    g = torch.Generator().manual_seed(seed)
+    start = torch.randn(1, 7, 2, generator=g) * 20
+    end = start + torch.randn(1, 7, 2, generator=g) * 5
+    valid = torch.rand(1, 7, generator=g) > 0.3
+    valid[0, 0] = True
+    a, _ = snap_to_lanes(torch.tensor([[mu]]), start, end, valid, torch.tensor(scale))
+    pts = torch.cat([start[valid], end[valid]])
+    assert torch.all(a[0, 0] >= pts.min(0).values - 1e-4)
+    assert torch.all(a[0, 0] <= pts.max(0).values + 1e-4)
 
 
 @pytest.mark.parametrize(
@@ -350,66 +420,37 @@ def test_lane_means_forward_shapes_and_constraints(kwargs: dict) -> None:
     _check_output(_model(LANES)(batch), 5, LANES.num_components, LANES.hidden_size)
 
 
-def test_lane_anchors_are_convex_combinations_of_the_centerline_points() -> None:
-    """docs/design.md "Density options": a_c = Σ_n w_cn x_n over the scene's lane-centerline
-    points (all its map points when it has none), w ≥ 0 summing to 1; 0 without a map."""
-    from gneva_model.nn.model import _ANCHOR_MAP_CODES
+def test_lane_means_sit_on_the_centerlines_plus_a_bounded_offset() -> None:
+    """η_c = snap(μ_c) + 2 m · tanh(·): the snapped point lies among the scene's centerline
+    points (all its map points when it has none; 0 without a map), η within 2 m of it."""
+    from gneva_model.nn.model import _ANCHOR_MAP_CODES, ANCHOR_OFFSET_SCALE_M
 
     batch = _batch(11, 12, num_polylines=6)
     batch["map_mask"][-1] = False  # a scene without a map
     model = _model(LANES)
-    ctx, inter, map_feat = model.encode_with_map(batch)
+    ctx, _ = model.encode(batch)
+    mu = LANES.goal_scale_m * model.eta_head(ctx).view(12, LANES.num_components, 2)
     assert model.lane_anchors is not None
-    anchors, weights = model.lane_anchors(ctx + inter, map_feat, batch, LANES.goal_scale_m)
-    flat_valid = (batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)).flatten(1)
-    seen_lane_only = seen_fallback = 0
+    eta, anchors = model.lane_anchors(mu, ctx, batch)
+    assert torch.allclose(model(batch).eta, eta)
+    assert torch.all((eta - anchors).abs() <= ANCHOR_OFFSET_SCALE_M)
+    valid = batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)
+    seg = valid[..., :-1] & valid[..., 1:]
+    lane = seg & torch.isin(batch["map_type"], torch.tensor(_ANCHOR_MAP_CODES)).unsqueeze(-1)
+    branches = set()
     for i in range(12):
-        if not bool(flat_valid[i].any()):
-            assert torch.all(anchors[i] == 0) and torch.all(weights[i] == 0)
+        if not bool(seg[i].any()):
+            assert torch.all(anchors[i] == 0)
+            branches.add("none")
             continue
-        pts = _lane_points(batch, i)
-        has_lane = pts.shape[0] < int(flat_valid[i].sum())
-        seen_lane_only += has_lane
-        seen_fallback += not has_lane
-        assert torch.allclose(weights[i].sum(-1), torch.ones(LANES.num_components), atol=1e-5)
-        # the weight mass sits on the candidate points only
-        on = (weights[i] > 0).any(0)
-        cand = torch.zeros_like(on)
-        valid_i = batch["map_point_valid"][i] & batch["map_mask"][i].unsqueeze(-1)
-        codes = torch.tensor(_ANCHOR_MAP_CODES)
-        lane_i = valid_i & torch.isin(batch["map_type"][i], codes).unsqueeze(-1)
-        cand[:] = (lane_i if has_lane else valid_i).flatten()
-        assert not torch.any(on & ~cand)
-        lo, hi = pts.min(0).values - 1e-4, pts.max(0).values + 1e-4
-        assert torch.all(anchors[i] >= lo) and torch.all(anchors[i] <= hi)
-    assert seen_lane_only and seen_fallback  # both branches were exercised
-
-
-def test_lane_means_are_the_anchors_plus_a_bounded_offset() -> None:
-    """With the offset head's last layer at zero η is exactly the anchor (no context term)."""
-    batch = _batch(5, 4, num_polylines=8)
-    model = _model(LANES)
-    last = model.eta_head.net[-1]
-    torch.nn.init.zeros_(last.weight)
-    torch.nn.init.zeros_(last.bias)
-    ctx, inter, map_feat = model.encode_with_map(batch)
-    assert model.lane_anchors is not None
-    anchors, _ = model.lane_anchors(ctx + inter, map_feat, batch, LANES.goal_scale_m)
-    assert torch.allclose(model(batch).eta, anchors)
-    # and the paper's head is untouched by the option
+        use = lane[i] if bool(lane[i].any()) else seg[i]
+        branches.add("lane" if bool(lane[i].any()) else "fallback")
+        pts = torch.cat([batch["map_points"][i][:, :-1][use], batch["map_points"][i][:, 1:][use]])
+        assert torch.all(anchors[i] >= pts.min(0).values - 1e-4)
+        assert torch.all(anchors[i] <= pts.max(0).values + 1e-4)
+    assert branches == {"none", "lane", "fallback"}  # every branch was exercised
+    # the paper's head is untouched by the option
     assert _model(SMALL).lane_anchors is None
-
-
-def test_lane_means_move_with_the_lanes() -> None:
-    """Shifting every map point by a vector shifts the anchors towards it (they live on the map)."""
-    batch = _batch(9, 4, num_polylines=10)
-    moved = dict(batch)
-    moved["map_points"] = batch["map_points"] + torch.tensor([300.0, -200.0])
-    model = _model(LANES)
-    a, b = model(batch).eta, model(moved).eta
-    has_map = (batch["map_point_valid"] & batch["map_mask"].unsqueeze(-1)).flatten(1).any(1)
-    shift = (b - a)[has_map].mean(dim=(0, 1))
-    assert shift[0] > 250 and shift[1] < -150
 
 
 @pytest.mark.parametrize("num_polylines", [8, 0], ids=["map", "no-map"])
@@ -426,16 +467,21 @@ def test_lane_means_gradients_reach_every_spatial_parameter(num_polylines: int) 
         if name.startswith("trajectory_net."):
             continue
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
-        if num_polylines and name.startswith("lane_anchors."):
+        if name.startswith(("lane_anchors.", "eta_head.")):
             assert p.grad.abs().sum() > 0, name
 
 
-def test_lane_pointer_learns_to_point_at_the_goal() -> None:
-    """A few optimiser steps on one batch bring the nearest lane-anchored mean onto the goals."""
+def test_lane_means_learn_to_reach_the_goals() -> None:
+    """A few optimiser steps on one batch bring the nearest lane-anchored mean onto goals that
+    lie on a lane (a map point of each scene; the random samples' own goals are off the map)."""
     torch.manual_seed(0)
     model = GNeVA(LANES)
     batch = _batch(4, 6, num_polylines=12)
+    batch["map_type"][:] = 0  # every piece a lane centerline
     goal, has = goal_from_future(batch)
+    for i in range(6):
+        pts = batch["map_points"][i][batch["map_point_valid"][i] & batch["map_mask"][i, :, None]]
+        goal[i] = pts[len(pts) // 2]
     opt = torch.optim.Adam(model.spatial_parameters(), lr=1e-2)
 
     def err() -> float:
@@ -449,7 +495,7 @@ def test_lane_pointer_learns_to_point_at_the_goal() -> None:
         loss, _ = spatial_loss(goal, model(batch), model.prior, has)
         loss.backward()
         opt.step()
-    assert err() < 0.3 * before  # measured: 2.74 m → 0.29 m
+    assert err() < 0.4 * before  # measured: 14.6 m → 4.9 m (the paper's head: → 4.9 m)
 
 
 def test_unknown_goal_means_is_refused() -> None:
