@@ -423,7 +423,12 @@ def test_lane_means_forward_shapes_and_constraints(kwargs: dict) -> None:
 def test_lane_means_sit_on_the_centerlines_plus_a_bounded_offset() -> None:
     """η_c = snap(μ_c) + 2 m · tanh(·): the snapped point lies among the scene's centerline
     points (all its map points when it has none; 0 without a map), η within 2 m of it."""
-    from gneva_model.nn.model import _ANCHOR_MAP_CODES, ANCHOR_OFFSET_SCALE_M
+    from gneva_model.nn.model import (
+        _ANCHOR_MAP_CODES,
+        ANCHOR_OFFSET_SCALE_M,
+        ANCHOR_SNAP_SCALE_M,
+        snap_to_lanes,
+    )
 
     batch = _batch(11, 12, num_polylines=6)
     batch["map_mask"][-1] = False  # a scene without a map
@@ -445,12 +450,39 @@ def test_lane_means_sit_on_the_centerlines_plus_a_bounded_offset() -> None:
             continue
         use = lane[i] if bool(lane[i].any()) else seg[i]
         branches.add("lane" if bool(lane[i].any()) else "fallback")
-        pts = torch.cat([batch["map_points"][i][:, :-1][use], batch["map_points"][i][:, 1:][use]])
+        start, end = batch["map_points"][i][:, :-1][use], batch["map_points"][i][:, 1:][use]
+        pts = torch.cat([start, end])
         assert torch.all(anchors[i] >= pts.min(0).values - 1e-4)
         assert torch.all(anchors[i] <= pts.max(0).values + 1e-4)
+        # exactly the snap onto those segments (and no others)
+        want, _ = snap_to_lanes(
+            mu[i : i + 1],
+            start[None],
+            end[None],
+            torch.ones(1, len(start), dtype=torch.bool),
+            torch.tensor(ANCHOR_SNAP_SCALE_M),
+        )
+        assert torch.allclose(anchors[i], want[0], atol=1e-4)
     assert branches == {"none", "lane", "fallback"}  # every branch was exercised
     # the paper's head is untouched by the option
     assert _model(SMALL).lane_anchors is None
+
+
+def test_the_snap_is_straight_through() -> None:
+    """Value on the lanes, gradient of the paper's head: d η / d μ = I (docs/design.md)."""
+    batch = _batch(2, 3, num_polylines=6)
+    batch["map_type"][:] = 0
+    model = _model(LANES)
+    assert model.lane_anchors is not None
+    mu = (torch.randn(3, LANES.num_components, 2) * 10).requires_grad_(True)
+    ctx = torch.randn(3, LANES.hidden_size)
+    for axis in range(2):
+        eta, anchors = model.lane_anchors(mu, ctx, batch)
+        (grad,) = torch.autograd.grad(eta[..., axis].sum(), mu)
+        expected = torch.zeros_like(mu)
+        expected[..., axis] = 1.0
+        assert torch.allclose(grad, expected)
+    assert not torch.allclose(anchors, mu)  # and the value did move onto the lanes
 
 
 @pytest.mark.parametrize("num_polylines", [8, 0], ids=["map", "no-map"])
