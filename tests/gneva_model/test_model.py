@@ -168,15 +168,19 @@ def _grads(model: GNeVA) -> dict[str, torch.Tensor | None]:
     return {n: p.grad for n, p in model.named_parameters()}
 
 
-def test_stage1_gradients_reach_all_spatial_parameters() -> None:
-    model = _model()
-    model.train()
+def _spatial_backward(model: GNeVA, batch: dict) -> None:
+    """Backpropagate the stage-1 loss of ``batch`` with the trajectory network frozen."""
     for p in model.trajectory_parameters():
         p.requires_grad_(False)
-    batch = _batch(1, 8)
     goal, has = goal_from_future(batch)
     loss, _ = spatial_loss(goal, model(batch), model.prior, has)
     loss.backward()
+
+
+def test_stage1_gradients_reach_all_spatial_parameters() -> None:
+    model = _model()
+    model.train()
+    _spatial_backward(model, _batch(1, 8))
     for name, grad in _grads(model).items():
         if name.startswith("trajectory_net."):
             assert grad is None, name
@@ -208,12 +212,7 @@ def test_every_spatial_parameter_is_in_the_graph_without_a_map() -> None:
     """DistributedDataParallel needs every trainable parameter in each step's graph, also for
     a batch with no map: unused map parameters get zero (not missing) gradients."""
     model = _model()
-    for p in model.trajectory_parameters():
-        p.requires_grad_(False)
-    batch = _batch(2, 3, num_polylines=0)
-    goal, has = goal_from_future(batch)
-    loss, _ = spatial_loss(goal, model(batch), model.prior, has)
-    loss.backward()
+    _spatial_backward(model, _batch(2, 3, num_polylines=0))
     for name, p in model.named_parameters():
         if name.startswith("trajectory_net."):
             continue
@@ -489,12 +488,7 @@ def test_the_snap_is_straight_through() -> None:
 def test_lane_means_gradients_reach_every_spatial_parameter(num_polylines: int) -> None:
     model = _model(LANES)
     model.train()
-    for p in model.trajectory_parameters():
-        p.requires_grad_(False)
-    batch = _batch(1, 8, num_polylines=num_polylines)
-    goal, has = goal_from_future(batch)
-    loss, _ = spatial_loss(goal, model(batch), model.prior, has)
-    loss.backward()
+    _spatial_backward(model, _batch(1, 8, num_polylines=num_polylines))
     for name, p in model.named_parameters():
         if name.startswith("trajectory_net."):
             continue

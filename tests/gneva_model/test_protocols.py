@@ -198,25 +198,31 @@ def test_check_no_overlap_passes_held_out_recordings(cache: Path) -> None:
     check_no_overlap(train_ids, open_dataset(cache, "val"), what="run on val")
 
 
-def test_config_mismatches_names_every_difference(tmp_path: Path) -> None:
-    """A reused run must have been trained the way the protocol says (else it is refused)."""
-    from gneva_model.experiments.protocols import TrainingSettings, config_mismatches
-
-    ts = TrainingSettings(hidden_size=64, max_minutes=None, spatial_steps=560, trajectory_steps=160)
+def _write_run_config(tmp_path: Path, seed: int, split: str) -> tuple[Path, dict]:
+    """A run folder whose config.json is a 560 + 160-step hidden-64 GNeVA run (no goal_means key)."""
     run = tmp_path / "run"
     run.mkdir()
     cfg = {
         "model": {"head": "gneva", "hidden_size": 64},
         "train": {
             "batch_size": 64,
-            "seed": 1,
+            "seed": seed,
             "max_minutes": None,
             "spatial_steps": 560,
             "trajectory_steps": 160,
         },
-        "data": {"split": "proto_train_fit"},
+        "data": {"split": split},
     }
     (run / "config.json").write_text(json.dumps(cfg))
+    return run, cfg
+
+
+def test_config_mismatches_names_every_difference(tmp_path: Path) -> None:
+    """A reused run must have been trained the way the protocol says (else it is refused)."""
+    from gneva_model.experiments.protocols import TrainingSettings, config_mismatches
+
+    ts = TrainingSettings(hidden_size=64, max_minutes=None, spatial_steps=560, trajectory_steps=160)
+    run, cfg = _write_run_config(tmp_path, seed=1, split="proto_train_fit")
     assert config_mismatches(run, ts.expected("gneva", 1, "proto_train_fit")) == []
     bad = config_mismatches(run, ts.expected("regression", 2, "proto_other_fit"))
     assert [b.split(":")[0] for b in bad] == ["model.head", "train.seed", "data.split"]
@@ -241,20 +247,7 @@ def test_a_lane_means_protocol_refuses_a_paper_run_and_trains_with_the_option(
     lanes = TrainingSettings(
         max_minutes=None, spatial_steps=560, trajectory_steps=160, goal_means="lanes"
     )
-    run = tmp_path / "run"
-    run.mkdir()
-    cfg = {
-        "model": {"head": "gneva", "hidden_size": 64},
-        "train": {
-            "batch_size": 64,
-            "seed": 0,
-            "max_minutes": None,
-            "spatial_steps": 560,
-            "trajectory_steps": 160,
-        },
-        "data": {"split": "s"},
-    }
-    (run / "config.json").write_text(json.dumps(cfg))
+    run, cfg = _write_run_config(tmp_path, seed=0, split="s")
     assert config_mismatches(run, lanes.expected("gneva", 0, "s")) == [
         "model.goal_means: run has 'context', protocol wants 'lanes'"
     ]
