@@ -173,20 +173,30 @@ _numpy = as_numpy
 
 
 def tempered(predictor: Predictor, temperature: float) -> Predictor:
-    """A predictor whose confidences are :func:`temper_confidence` of ``predictor``'s."""
-    from gneva_model.evaluation.evaluate import SimpleOutput
+    """A predictor whose confidences are :func:`temper_confidence` of ``predictor``'s.
 
+    Everything else of the output is kept (a :class:`~gneva_model.evaluation.predict.Prediction`
+    keeps its goals, their validity and its density, so the density columns are still scored).
+
+    Raises:
+        TypeError: The output is not a dataclass (its other fields could not be kept).
+    """
     if temperature == 1.0:
         return predictor
 
     def run(batch: BatchLike) -> ModelOutput:
         out = predictor(batch)
-        nll = getattr(out, "goal_nll", None)
-        return SimpleOutput(
-            trajectories=_numpy(out.trajectories),
-            goal_confidence=temper_confidence(_numpy(out.goal_confidence), temperature),
-            goal_nll=None if nll is None else _numpy(nll),
-        )
+        if not dataclasses.is_dataclass(out) or isinstance(out, type):
+            raise TypeError(
+                f"tempered: the predictor must return a dataclass output, found {type(out).__name__}"
+            )
+        conf = out.goal_confidence
+        new = temper_confidence(_numpy(conf), temperature)
+        if isinstance(conf, torch.Tensor):
+            return dataclasses.replace(
+                out, goal_confidence=torch.as_tensor(new, dtype=conf.dtype, device=conf.device)
+            )
+        return dataclasses.replace(out, goal_confidence=new)
 
     return run
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 import torch
@@ -164,3 +166,62 @@ def test_settings_without_a_density_temperature_load_as_the_models_own() -> None
         {"nms_radius_m": 1.5, "nms_iou": 0.25, "confidence_temperature": 0.7}
     )
     assert s.density_temperature == 1.0
+
+
+def test_tempered_keeps_the_goals_their_validity_and_the_density() -> None:
+    """The protocol scores runs through ``tempered``: the density columns need the mixture and
+    the goals (a version that rebuilt a plain output made every density column NaN)."""
+    from gneva_model.config import GnevaConfig
+    from gneva_model.evaluation.evaluate import gneva_predictor
+    from gneva_model.evaluation.tuning import tempered
+    from gneva_model.nn.model import build_model
+
+    torch.manual_seed(0)
+    model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T)).eval()
+    batch = stack_collate(make_dataset(4, 5))
+    pred = gneva_predictor(model)
+    own, hot = pred(batch), tempered(pred, 0.5)(batch)
+    assert type(hot) is type(own) and hot.mixture is not None
+    torch.testing.assert_close(hot.mixture.loc, own.mixture.loc)
+    torch.testing.assert_close(hot.goals, own.goals)
+    assert torch.equal(hot.goal_valid, own.goal_valid)
+    torch.testing.assert_close(hot.trajectories, own.trajectories)
+    want = temper_confidence(own.goal_confidence.numpy(), 0.5)
+    assert isinstance(hot.goal_confidence, torch.Tensor)
+    np.testing.assert_allclose(hot.goal_confidence.numpy(), want, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(want, own.goal_confidence.numpy())
+    with pytest.raises(TypeError, match="dataclass"):
+        tempered(lambda b: {"goal_confidence": np.ones((1, 6)) / 6}, 0.5)(batch)  # type: ignore[arg-type,return-value]
+
+
+def test_a_tempered_gneva_is_scored_on_every_density_column() -> None:
+    """Tempering the confidences changes no density column (and leaves none undefined)."""
+    from gneva_model.config import GnevaConfig
+    from gneva_model.evaluation.evaluate import EvalSettings, evaluate, gneva_predictor
+    from gneva_model.evaluation.tuning import tempered
+    from gneva_model.metrics import metric_names
+    from gneva_model.nn.model import build_model
+
+    torch.manual_seed(0)
+    model = build_model(GnevaConfig(hidden_size=16, history_steps=H, future_steps=T)).eval()
+    data = make_dataset(6, 5)
+
+    def score(temperature: float) -> Any:
+        return evaluate(
+            None,
+            data,
+            EvalSettings(batch_size=5, metrics="all", name="gneva"),
+            predictor=tempered(gneva_predictor(model), temperature),
+            baselines={},
+            collate_fn=stack_collate,
+            progress=False,
+        )
+
+    own, hot = score(1.0), score(0.5)
+    assert hot.models["gneva"]["all"]["count"] == 5
+    for m in metric_names(6, "density"):
+        assert np.isfinite(hot.models["gneva"]["all"][m]), m
+        if m in own.per_sample["gneva"]:
+            np.testing.assert_allclose(
+                hot.per_sample["gneva"][m], own.per_sample["gneva"][m], err_msg=m
+            )
