@@ -752,12 +752,27 @@ def _score_run(
 
 
 def _means(frame: pl.DataFrame) -> dict[str, float]:
+    """Column means over the finite per-scene values of one run's scores.
+
+    The group statistics (calErr, area80_med: NaN per scene) are computed over the scenes as
+    ``gneva eval`` does (:func:`~gneva_model.evaluation.density_metrics.group_statistic`).
+    """
+    from gneva_model.evaluation.density_metrics import group_statistic
+
+    per = {
+        c: frame[c].cast(pl.Float64).fill_null(math.nan).to_numpy()
+        for c in frame.columns
+        if c != "sample_id"
+    }
+    everyone = np.ones(frame.height, bool)
     out = {}
-    for c in frame.columns:
-        if c != "sample_id":
-            v = frame[c].drop_nulls().to_numpy()
-            v = v[np.isfinite(v)]
-            out[c] = float(v.mean()) if v.size else math.nan
+    for c, arr in per.items():
+        stat = group_statistic(c, per, everyone)
+        if stat is not None:
+            out[c] = stat
+            continue
+        v = arr[np.isfinite(arr)]
+        out[c] = float(v.mean()) if v.size else math.nan
     return out
 
 

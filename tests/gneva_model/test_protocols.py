@@ -300,3 +300,31 @@ def test_evaluation_passes_the_density_and_road_prior_choices_to_the_tuning(
         options = proto.ProtocolOptions(eval_batch_size=4, density=density, road_prior=road_prior)
         proto._evaluate_protocol(plan, tmp_path, tmp_path, [rec], options, lambda _: None)
     assert seen == {"density": density, "road_prior": road_prior}
+
+
+def test_protocol_means_fill_the_group_statistics_like_gneva_eval() -> None:
+    """calErr and area80_med are NaN per scene; the protocol's tables compute them over the
+    scenes (they showed "—" before), the other columns are means of the finite values."""
+    import polars as pl
+
+    from gneva_model.experiments.protocols import _means
+
+    nan = float("nan")
+    frame = pl.DataFrame(
+        {
+            "sample_id": ["a", "b", "c", "d"],
+            "cov50": [1.0, 0.0, 1.0, 0.0],
+            "cov80": [1.0, 1.0, 1.0, 0.0],
+            "cov95": [1.0, 1.0, 1.0, 1.0],
+            "calErr": [nan] * 4,
+            "area80_mean": [1.0, 2.0, 3.0, 100.0],
+            "area80_med": [nan] * 4,
+            "minFDE6": [1.0, 2.0, nan, float("inf")],
+        }
+    )
+    m = _means(frame)
+    assert m["calErr"] == pytest.approx((0.0 + 0.05 + 0.05) / 3)
+    assert m["area80_med"] == pytest.approx(2.5)
+    assert m["area80_mean"] == pytest.approx(26.5)
+    assert m["cov80"] == pytest.approx(0.75)
+    assert m["minFDE6"] == pytest.approx(1.5)
