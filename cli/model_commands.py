@@ -168,6 +168,14 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         "GNeVA density option: component means from the context (the paper) or anchored on "
         "lane points of the map crop plus an offset [context].",
     ),
+    ConfigOverride(
+        "--goal-anchor",
+        "model",
+        "goal_anchor",
+        click.Choice(["origin", "velocity"]),
+        "Both heads: goals measured from the target's position (the paper) or from its "
+        "constant-velocity goal [origin].",
+    ),
 )
 _OVERRIDES = {o.param: o for o in CONFIG_OVERRIDES}
 
@@ -258,6 +266,7 @@ _TRAIN_OPTIONS = options(
         "kl_weight",
         "assignment",
         "goal_means",
+        "goal_anchor",
     ),
     click.option(
         "--allow-eval-rows",
@@ -412,6 +421,13 @@ _PROTOCOL_OPTIONS = options(
         help="GNeVA runs: where the component means come from (gneva train --goal-means) "
         "[default: the model's].",
     ),
+    click.option(
+        "--goal-anchor",
+        type=click.Choice(["origin", "velocity"]),
+        default=None,
+        help="Every head: goals measured from the target's position or from its constant-"
+        "velocity goal (gneva train --goal-anchor) [default: the model's].",
+    ),
     BATCH_SIZE,
     shown("--seeds", default="0", help="Comma-separated training seeds (one run per seed)."),
     shown(
@@ -506,6 +522,7 @@ def _protocol_options(params: dict[str, Any]) -> ProtocolCall:
         kl_weight=GnevaConfig.kl_weight if p["kl_weight"] is None else p["kl_weight"],
         assignment=GnevaConfig.assignment if p["assignment"] is None else p["assignment"],
         goal_means=GnevaConfig.goal_means if p["goal_means"] is None else p["goal_means"],
+        goal_anchor=GnevaConfig.goal_anchor if p["goal_anchor"] is None else p["goal_anchor"],
     )
     progress: Reporter = p["progress"]
     options = ProtocolOptions(

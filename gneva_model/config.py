@@ -136,6 +136,10 @@ ASSIGNMENTS = ("elbo", "nearest")
 #: "Density options"): ``context`` (the paper: an MLP of the context feature) or ``lanes``
 #: (a soft pointer to a lane point of the scene's map crop plus a small offset).
 GOAL_MEANS = ("context", "lanes")
+#: Where the goal heads' outputs are measured from (``GnevaConfig.goal_anchor``; docs/design.md
+#: "Density options"): ``origin`` (the paper: the target's position) or ``velocity`` (the
+#: constant-velocity goal x_H + v_H · T·dt, so the head predicts the deviation from it).
+GOAL_ANCHORS = ("origin", "velocity")
 
 
 @dataclass
@@ -173,6 +177,11 @@ class GnevaConfig(_ConfigSection):
         goal_means: Where the component means η_c come from: ``context`` (the paper:
             η_c = goal_scale_m · MLP(context)) or ``lanes`` (η_c = a soft pointer into the lane
             centerline points of the map crop + a small offset; :class:`gneva_model.nn.model.LaneAnchors`).
+        goal_anchor: What both goal heads' outputs are added to: ``origin`` (the paper: the
+            target's last position, the frame's origin) or ``velocity`` (the constant-velocity
+            goal x_H + v_H · T · 0.1 s of the target's last observed state; GNeVA's prior mean
+            η0 moves with it). Without it a goal tens of metres ahead must come out of the MLP,
+            which extrapolates badly to speeds rare in training (docs/results.md).
     """
 
     num_components: int = 6
@@ -195,6 +204,7 @@ class GnevaConfig(_ConfigSection):
     kl_weight: float = 1.0
     assignment: str = "elbo"
     goal_means: str = "context"
+    goal_anchor: str = "origin"
 
     SECTION: ClassVar[str] = "model"
 
@@ -244,6 +254,11 @@ class GnevaConfig(_ConfigSection):
         if self.goal_means not in GOAL_MEANS:
             raise ConfigError(
                 f"model config: goal_means must be one of {GOAL_MEANS}, found {self.goal_means!r}"
+            )
+        if self.goal_anchor not in GOAL_ANCHORS:
+            raise ConfigError(
+                f"model config: goal_anchor must be one of {GOAL_ANCHORS}, found "
+                f"{self.goal_anchor!r}"
             )
         return self
 

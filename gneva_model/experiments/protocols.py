@@ -86,6 +86,8 @@ class TrainingSettings:
             changes wall time, not the result.
         kl_weight, assignment, goal_means: GNeVA's density options (``GnevaConfig``; GNeVA
             runs only).
+        goal_anchor: Where both heads' goals are measured from (``GnevaConfig.goal_anchor``;
+            every head, so the comparator gets the same option).
     """
 
     hidden_size: int = 64
@@ -96,6 +98,7 @@ class TrainingSettings:
     kl_weight: float = GnevaConfig.kl_weight
     assignment: str = GnevaConfig.assignment
     goal_means: str = GnevaConfig.goal_means
+    goal_anchor: str = GnevaConfig.goal_anchor
 
     def expected(self, head: str, seed: int, split: str) -> dict[str, Any]:
         """``section.key → value`` that a run's config.json must hold."""
@@ -108,6 +111,7 @@ class TrainingSettings:
             "train.spatial_steps": self.spatial_steps,
             "train.trajectory_steps": self.trajectory_steps,
             "data.split": split,
+            "model.goal_anchor": self.goal_anchor,
         }
         if head == "gneva":
             want.update(
@@ -125,6 +129,7 @@ _LEGACY_CONFIG: dict[str, Any] = {
     "model.kl_weight": 1.0,
     "model.assignment": "elbo",
     "model.goal_means": "context",
+    "model.goal_anchor": "origin",
 }
 
 
@@ -173,6 +178,8 @@ def _train_command(
             if head == "gneva"
             else []
         ),
+        "--goal-anchor",
+        ts.goal_anchor,
         "--no-progress",
     ]
 

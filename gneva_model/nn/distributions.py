@@ -184,7 +184,7 @@ def kl_normal_wishart(
         beta: (B, C) posterior β_c.
         V_tril: (B, C, 2, 2) lower Cholesky factors of the posterior V_c.
         nu: (B, C) posterior degrees of freedom ν_c.
-        eta0: (2,) prior mean η0, metres.
+        eta0: (2,) prior mean η0, metres (or (B, 1, 2): η0 + the head's anchor).
         beta0: () prior β0.
         V0_tril: (2, 2) lower Cholesky factor of the prior V0.
         nu0: () prior degrees of freedom ν0.
@@ -274,8 +274,11 @@ def elbo_terms(
     log_q = assignment_log_q(goal, out, log_pi, e_log_n, assignment)
     resp = log_q.exp()
     expected_ll = (resp * e_log_n).sum(-1)
+    # the prior mean moves with the head's anchor (GnevaConfig.goal_anchor; None: the origin)
+    anchor: Tensor | None = getattr(out, "anchor", None)
+    eta0 = prior.eta0 if anchor is None else prior.eta0 + anchor.unsqueeze(1)
     kl_nw = kl_normal_wishart(
-        out.eta, out.beta, out.V_tril, out.nu, prior.eta0, prior.beta0, prior.V0_tril, prior.nu0
+        out.eta, out.beta, out.V_tril, out.nu, eta0, prior.beta0, prior.V0_tril, prior.nu0
     ).sum(-1)
     kl_z = kl_categorical(log_q, log_pi)
     return ElboTerms(

@@ -36,6 +36,8 @@ AGENT_VECTOR_DIM = 10
 MAP_VECTOR_DIM = 4
 #: Scale of the step-index feature: step offset from the last history step / 10.
 STEP_SCALE = 10.0
+#: Step of the unified sample (s): every adapter writes 10 Hz (docs/design.md "Unified sample").
+SAMPLE_STEP_S = 0.1
 #: ``goal_means = "lanes"``: a component mean may lie at most this far (per axis) from its
 #: point on the lanes (half a lane width: the offset cannot undo the snap).
 ANCHOR_OFFSET_SCALE_M = 2.0
@@ -106,6 +108,8 @@ class SpatialOutput:
         nu: (B, C) ν_c > D − 1.
         z_logits: (B, C) z-proxy logits p̃(z | x, s).
         context: (B, F) context feature (context branch + interaction branch).
+        anchor: (B, 2) the point the means were measured from (``GnevaConfig.goal_anchor``),
+            added to the prior mean η0 in the KL; None: the origin (the paper).
     """
 
     eta: Tensor
@@ -114,6 +118,7 @@ class SpatialOutput:
     nu: Tensor
     z_logits: Tensor
     context: Tensor
+    anchor: Tensor | None = None
 
 
 class NormalWishartPrior(nn.Module):
@@ -369,6 +374,20 @@ class GoalEncoder(nn.Module):
         inter = self.interaction_attention.forward_token(inter_tokens, inter_valid, 0)
         return ctx, inter
 
+    def goal_anchor(self, batch: BatchLike) -> Tensor | None:
+        """(B, 2) the point the goal head's outputs are added to, target frame, metres.
+
+        ``GnevaConfig.goal_anchor``: None for ``origin`` (the paper); for ``velocity`` the
+        constant-velocity goal x_H + v_H · T · dt of the target's last step (zero velocity where
+        that step is not observed), T = ``future_steps``, dt = :data:`SAMPLE_STEP_S`.
+        """
+        if self.config.goal_anchor == "origin":
+            return None
+        seen = batch["agent_valid"][:, 0, -1].unsqueeze(-1)
+        xy = batch["agent_xy"][:, 0, -1]
+        vel = torch.where(seen, batch["agent_vel"][:, 0, -1], torch.zeros_like(xy))
+        return xy + vel * (self.config.future_steps * SAMPLE_STEP_S)
+
     def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
         """Trajectories to the goals: (B, F) context, (B, K, 2) goals → (B, K, T, 2).
 
@@ -508,15 +527,14 @@ class GNeVA(GoalEncoder):
         """
         cfg = self.config
         c, eps = cfg.num_components, cfg.eps
-        if self.lane_anchors is None:
-            ctx, inter = self.encode(batch)
-            b = ctx.shape[0]
-            eta = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
-        else:
-            ctx, inter = self.encode(batch)
-            b = ctx.shape[0]
-            mu = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
-            eta, _ = self.lane_anchors(mu, ctx, batch)
+        ctx, inter = self.encode(batch)
+        b = ctx.shape[0]
+        anchor = self.goal_anchor(batch)
+        eta = cfg.goal_scale_m * self.eta_head(ctx).view(b, c, D)
+        if anchor is not None:
+            eta = eta + anchor.unsqueeze(1)
+        if self.lane_anchors is not None:
+            eta, _ = self.lane_anchors(eta, ctx, batch)
         beta = F.softplus(self.beta_head(ctx)) + eps
         v_raw = self.V_head(inter).view(b, c, 3)
         v_tril = cholesky_2x2(v_raw[..., :2], v_raw[..., 2], eps)
@@ -529,6 +547,7 @@ class GNeVA(GoalEncoder):
             nu=nu,
             z_logits=self.z_head(context),
             context=context,
+            anchor=anchor,
         )
 
 
@@ -576,6 +595,9 @@ class GoalRegressor(GoalEncoder):
         context = ctx + inter
         b = context.shape[0]
         goals = self.config.goal_scale_m * self.goal_head(context).view(b, -1, D)
+        anchor = self.goal_anchor(batch)
+        if anchor is not None:
+            goals = goals + anchor.unsqueeze(1)
         return RegressionOutput(goals=goals, logits=self.confidence_head(context), context=context)
 
 
