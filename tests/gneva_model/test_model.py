@@ -529,3 +529,82 @@ def test_unknown_goal_means_is_refused() -> None:
 
     with pytest.raises(ConfigError, match="goal_means must be one of"):
         GnevaConfig(goal_means="lane").validate()
+
+
+# ------------------------------------------------------------------ constant-velocity anchor
+VELOCITY = GnevaConfig(hidden_size=32, num_heads=4, future_steps=30, goal_anchor="velocity")
+
+
+def _cv_goal(batch: dict, future_steps: int = 30) -> torch.Tensor:
+    """x_H + v_H · T · 0.1 s of the target, computed here independently of the model."""
+    xy, vel = batch["agent_xy"][:, 0, -1], batch["agent_vel"][:, 0, -1]
+    vel = vel * batch["agent_valid"][:, 0, -1:].to(vel.dtype)
+    return xy + vel * (0.1 * future_steps)
+
+
+def _zero_goal_heads(model: torch.nn.Module) -> None:
+    """Make the goal MLPs output 0 (their last layer zeroed): what is left is the anchor."""
+    for name in ("eta_head", "goal_head"):
+        head = getattr(model, name, None)
+        if head is not None:
+            last = [m for m in head.modules() if isinstance(m, torch.nn.Linear)][-1]
+            torch.nn.init.zeros_(last.weight)
+            torch.nn.init.zeros_(last.bias)
+
+
+@pytest.mark.parametrize("head", ["gneva", "regression"])
+@pytest.mark.parametrize("anchor", ["origin", "velocity"])
+def test_goals_are_measured_from_the_anchor(head: str, anchor: str) -> None:
+    from gneva_model.nn.model import build_model
+
+    torch.manual_seed(0)
+    model = build_model(GnevaConfig.from_dict({**SMALL.to_dict(), "head": head, "goal_anchor": anchor}))
+    _zero_goal_heads(model)
+    batch = _batch(3, 6)
+    # a history whose velocities differ per step: the anchor must use the last one
+    batch["agent_vel"][:, 0] = torch.randn_like(batch["agent_vel"][:, 0]) * 5.0
+    batch["agent_valid"][1, 0, -1] = False  # unobserved last step: zero velocity
+    out = model(batch)
+    goals = out.eta if head == "gneva" else out.goals
+    want = _cv_goal(batch) if anchor == "velocity" else torch.zeros(6, 2)
+    assert want.abs().max() > 1.0 or anchor == "origin"
+    torch.testing.assert_close(goals, want.unsqueeze(1).expand_as(goals))
+
+
+def test_the_anchored_prior_moves_with_the_anchor() -> None:
+    """KL(q(η + a) ‖ NW(η0 + a)) = KL(q(η) ‖ NW(η0)): the anchor is a change of origin."""
+    from dataclasses import replace
+
+    from gneva_model.nn.distributions import elbo_terms
+
+    torch.manual_seed(0)
+    model = _model(VELOCITY)
+    batch = _batch(4, 5)
+    batch["agent_vel"][:, 0, -1] = torch.tensor([[8.0, 1.0]]).expand(5, 2)
+    goal, _ = goal_from_future(batch)
+    out = model(batch)
+    assert out.anchor is not None and out.anchor.abs().max() > 10.0
+    a = out.anchor.unsqueeze(1)
+    shifted = elbo_terms(goal, out, model.prior)
+    at_origin = elbo_terms(goal - out.anchor, replace(out, eta=out.eta - a, anchor=None), model.prior)
+    torch.testing.assert_close(shifted.kl_nw, at_origin.kl_nw)
+    torch.testing.assert_close(shifted.elbo, at_origin.elbo)
+
+
+def test_the_anchor_reaches_fast_goals_from_initialisation() -> None:
+    """At 12 m/s the untrained anchored head starts ~36 m closer to a constant-velocity goal."""
+    batch = _batch(5, 8)
+    batch["agent_vel"][:, 0, -1] = torch.tensor([[12.0, 0.0]]).expand(8, 2)
+    goal = _cv_goal(batch)
+    errs = {}
+    for cfg in (SMALL, VELOCITY):
+        out = _model(cfg)(batch)
+        errs[cfg.goal_anchor] = float((out.eta - goal[:, None]).norm(dim=-1).min(-1).values.mean())
+    assert errs["velocity"] + 20.0 < errs["origin"]
+
+
+def test_unknown_goal_anchor_is_refused() -> None:
+    from gneva_model.config import ConfigError
+
+    with pytest.raises(ConfigError, match="goal_anchor must be one of"):
+        GnevaConfig(goal_anchor="cv").validate()

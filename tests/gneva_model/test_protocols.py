@@ -259,6 +259,29 @@ def test_a_lane_means_protocol_refuses_a_paper_run_and_trains_with_the_option(
     assert "--goal-means" not in _train_command(tmp_path, "s", run, "regression", 0, lanes)
 
 
+@pytest.mark.parametrize("head", ["gneva", "regression"])
+def test_a_velocity_anchor_protocol_gives_every_head_the_option(tmp_path: Path, head: str) -> None:
+    """goal_anchor applies to both heads (the comparator gets the same option): a run without
+    the key is an ``origin`` run and is refused, and every head's train command passes it."""
+    from gneva_model.experiments.protocols import (
+        TrainingSettings,
+        _train_command,
+        config_mismatches,
+    )
+
+    ts = TrainingSettings(
+        max_minutes=None, spatial_steps=560, trajectory_steps=160, goal_anchor="velocity"
+    )
+    run, cfg = _write_run_config(tmp_path, seed=0, split="s")
+    cfg["model"]["head"] = head
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert config_mismatches(run, ts.expected(head, 0, "s")) == [
+        "model.goal_anchor: run has 'origin', protocol wants 'velocity'"
+    ]
+    cmd = _train_command(tmp_path, "s", run, head, 0, ts)
+    assert cmd[cmd.index("--goal-anchor") + 1] == "velocity"
+
+
 @pytest.mark.parametrize(("density", "road_prior"), [(True, True), (False, False)])
 def test_evaluation_passes_the_density_and_road_prior_choices_to_the_tuning(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path, density: bool, road_prior: bool
