@@ -36,7 +36,7 @@ AGENT_VECTOR_DIM = 10
 MAP_VECTOR_DIM = 4
 #: Scale of the step-index feature: step offset from the last history step / 10.
 STEP_SCALE = 10.0
-#: Step of the unified sample (s): every adapter writes 10 Hz (docs/design.md "Unified sample").
+#: Step of the unified sample (s): every dataset is 10 Hz (datasets.md; the CV baselines assume it too).
 SAMPLE_STEP_S = 0.1
 #: ``goal_means = "lanes"``: a component mean may lie at most this far (per axis) from its
 #: point on the lanes (half a lane width: the offset cannot undo the snap).
