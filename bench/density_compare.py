@@ -6,6 +6,7 @@ results (``OUT/evals/RUN__tuning.json``); nothing is re-run.
 Usage:
     python bench/density_compare.py table RUN EVALSET LABEL=OUT [LABEL=OUT ...]
     python bench/density_compare.py figure RUN CACHE PNG BEFORE_OUT OPTION_OUT
+    python bench/density_compare.py speed RUN EVALSET CACHE LABEL=OUT [LABEL=OUT ...]
 
 ``table`` prints one markdown row per OUT (accuracy, coverages, calErr, area, road columns,
 modes2 split by whether the scene offers two lane places), calErr per location, and for every
@@ -14,10 +15,14 @@ OUT after the first the relative difference of the accuracy columns with a paire
 scenes (one per location type among those that offer two lane places and where the option shows
 two modes; the middle one of each sorted list, not a hand pick) for the first OUT's model with
 its own density (τ = ε = 1), with its tuned τ and ε, and for the second OUT's model with its own.
+``speed`` splits the scenes by the target's last observed speed (:data:`SPEED_BINS`, m/s) and
+prints per bin the coverages, the 80 % area, GNeVA's minFDE6 and the K = 6 constant-velocity
+baseline's (from the same folder's ``baselines__EVALSET``).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -28,6 +33,8 @@ import polars as pl
 LEVELS = {"cov50": 0.5, "cov80": 0.8, "cov95": 0.95}
 ACCURACY = ("minFDE6", "MR6_argoverse", "MR6_interaction")
 FIGURE_LOCATIONS = ("Roundabout_EP", "Intersection_EP0", "Intersection_MA")
+#: Upper edges (m/s) of the speed bins of ``speed`` (the last bin is open).
+SPEED_BINS = (1.0, 3.0, 6.0, 9.0)
 
 
 def load_scores(out: Path, run: str, evalset: str) -> pl.DataFrame:
@@ -148,9 +155,54 @@ def figure(run: str, cache: Path, png: Path, before: Path, option: Path) -> None
     print("wrote", png)
 
 
+def target_speeds(cache: Path, sample_ids: list[str]) -> np.ndarray:
+    """(N,) the target's speed at its last observed history step (m/s), in ``sample_ids`` order."""
+    from gneva_data.dataset import GnevaDataset
+
+    ds = GnevaDataset(cache, sample_ids=sample_ids)
+    out = np.empty(len(ds))
+    for i in range(len(ds)):
+        s = ds[i]
+        last = np.flatnonzero(s.agent_valid[0])[-1]
+        out[i] = float(np.hypot(*s.agent_vel[0, last]))
+    return out
+
+
+def speed(run: str, evalset: str, cache: Path, outs: list[tuple[str, Path]]) -> None:
+    edges = [-np.inf, *SPEED_BINS, np.inf]
+    names = [f"{max(lo, 0):g}–{hi:g}" for lo, hi in itertools.pairwise(edges)]
+    names[-1] = f"> {SPEED_BINS[-1]:g}"
+    print(
+        "| model | speed (m/s) | n | cov50 / 80 / 95 | area80 med (m²) | minFDE6 | CV-k6 minFDE6 |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for label, out in outs:
+        df = load_scores(out, run, evalset)
+        base = pl.read_parquet(out / "evals" / f"baselines__{evalset}.parquet")
+        df = df.join(
+            base.select("sample_id", pl.col("constant_velocity_k6|minFDE6").alias("cv6")),
+            on="sample_id",
+        )
+        v = target_speeds(cache, df["sample_id"].to_list())
+        which = np.digitize(v, SPEED_BINS, right=True)
+        for b, name in enumerate(names):
+            sub = df.filter(pl.Series(which == b))
+            if not len(sub):
+                continue
+            cov = " / ".join(f"{sub[c].mean():.3f}" for c in LEVELS)
+            area = float(np.median(sub["area80_mean"].to_numpy()))
+            print(
+                f"| {label} | {name} | {len(sub)} | {cov} | {area:.1f} | "
+                f"{sub['minFDE6'].mean():.3f} | {sub['cv6'].mean():.3f} |"
+            )
+
+
 def main(argv: list[str]) -> None:
     if len(argv) >= 4 and argv[0] == "table":
         table(argv[1], argv[2], [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in argv[3:]])
+    elif len(argv) >= 5 and argv[0] == "speed":
+        outs = [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in argv[4:]]
+        speed(argv[1], argv[2], Path(argv[3]), outs)
     elif len(argv) == 6 and argv[0] == "figure":
         figure(argv[1], Path(argv[2]), Path(argv[3]), Path(argv[4]), Path(argv[5]))
     else:
