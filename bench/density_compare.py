@@ -7,6 +7,7 @@ Usage:
     python bench/density_compare.py table RUN EVALSET LABEL=OUT [LABEL=OUT ...]
     python bench/density_compare.py figure RUN CACHE PNG BEFORE_OUT OPTION_OUT
     python bench/density_compare.py speed RUN EVALSET CACHE LABEL=OUT [LABEL=OUT ...]
+    python bench/density_compare.py speed-figure RUN EVALSET CACHE PNG LABEL=OUT [LABEL=OUT ...]
 
 ``table`` prints one markdown row per OUT (accuracy, coverages, calErr, area, road columns,
 modes2 split by whether the scene offers two lane places), calErr per location, and for every
@@ -17,7 +18,9 @@ two modes; the middle one of each sorted list, not a hand pick) for the first OU
 its own density (τ = ε = 1), with its tuned τ and ε, and for the second OUT's model with its own.
 ``speed`` splits the scenes by the target's last observed speed (:data:`SPEED_BINS`, m/s) and
 prints per bin the coverages, the 80 % area, GNeVA's minFDE6 and the K = 6 constant-velocity
-baseline's (from the same folder's ``baselines__EVALSET``).
+baseline's (from the same folder's ``baselines__EVALSET``). ``speed-figure`` draws, for each
+of the three fastest bins, the scene of median speed in that bin (by rule, not a hand pick), one
+column per OUT's model with its tuned settings.
 """
 
 from __future__ import annotations
@@ -197,12 +200,64 @@ def speed(run: str, evalset: str, cache: Path, outs: list[tuple[str, Path]]) -> 
             )
 
 
+def speed_figure(
+    run: str, evalset: str, cache: Path, png: Path, outs: list[tuple[str, Path]]
+) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from gneva_data.dataset import GnevaDataset
+    from gneva_model.evaluation.evaluate import default_collate, gneva_predictor
+    from gneva_model.evaluation.tuning import TuningResult
+    from gneva_model.export.viz import PlotStyle, plot_sample
+    from gneva_model.training.checkpoint import load_run
+
+    ids = load_scores(outs[0][1], run, evalset).sort("sample_id")["sample_id"].to_list()
+    v = target_speeds(cache, ids)
+    which = np.digitize(v, SPEED_BINS, right=True)
+    picks = []
+    for b in range(len(SPEED_BINS) - 2, len(SPEED_BINS) + 1):
+        pos = np.flatnonzero(which == b)
+        if pos.size:
+            order = pos[np.argsort(v[pos], kind="stable")]
+            picks.append(ids[int(order[len(order) // 2])])
+    ds = GnevaDataset(cache, sample_ids=picks)
+    collate = default_collate(ds)
+    fig = Figure(figsize=(5.0 * len(outs), 5.0 * len(picks)))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(picks), len(outs), squeeze=False)
+    for j, (label, out) in enumerate(outs):
+        model, _ = load_run(out / "runs" / run)
+        model.eval()
+        path = out / "evals" / f"{run}__tuning.json"
+        st = TuningResult.from_json(json.loads(path.read_text())).settings
+        pred = gneva_predictor(
+            model,
+            st.sampling(),
+            density_temperature=st.density_temperature,
+            road_weight=st.road_weight,
+        )
+        for i, sid in enumerate(picks):
+            batch = collate([ds[i]])
+            speed_i = v[ids.index(sid)]
+            title = f"{label}, τ = {st.density_temperature:g}, ε = {st.road_weight:g}"
+            style = PlotStyle(title=f"{title}\n{sid} ({speed_i:.1f} m/s)", legend=(i == j == 0))
+            plot_sample(axes[i][j], batch, pred(batch), 0, style)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    print("scenes:", ", ".join(picks))
+    print("wrote", png)
+
+
 def main(argv: list[str]) -> None:
     if len(argv) >= 4 and argv[0] == "table":
         table(argv[1], argv[2], [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in argv[3:]])
     elif len(argv) >= 5 and argv[0] == "speed":
         outs = [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in argv[4:]]
         speed(argv[1], argv[2], Path(argv[3]), outs)
+    elif len(argv) >= 6 and argv[0] == "speed-figure":
+        outs = [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in argv[5:]]
+        speed_figure(argv[1], argv[2], Path(argv[3]), Path(argv[4]), outs)
     elif len(argv) == 6 and argv[0] == "figure":
         figure(argv[1], Path(argv[2]), Path(argv[3]), Path(argv[4]), Path(argv[5]))
     else:
