@@ -263,6 +263,18 @@ class GnevaConfig(_ConfigSection):
         return self
 
 
+#: What a run's saved ``model`` section means for a key it lacks: the value every run had before
+#: the key existed (the paper's), whatever today's default is. Reading a run applies these
+#: (:class:`gneva_model.training.run_config.RunConfig`), so a changed default never changes an
+#: old run's model.
+LEGACY_MODEL_KEYS: dict[str, Any] = {
+    "kl_weight": 1.0,
+    "assignment": "elbo",
+    "goal_means": "context",
+    "goal_anchor": "origin",
+}
+
+
 DEVICES = ("cpu", "cuda")
 #: Groupings of the evaluation tables (besides "all").
 GROUP_BY = ("label", "location")

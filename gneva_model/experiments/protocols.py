@@ -36,7 +36,7 @@ import numpy as np
 import polars as pl
 
 from gneva_data.errors import ConfigError, GnevaError
-from gneva_model.config import GnevaConfig, GoalSampling
+from gneva_model.config import LEGACY_MODEL_KEYS, GnevaConfig, GoalSampling
 from gneva_model.evaluation.batches import SampleSource
 from gneva_model.evaluation.tuning import InferenceSettings
 from gneva_model.experiments.protocol_plan import PROTOCOLS as PROTOCOLS  # re-exported
@@ -125,12 +125,7 @@ class TrainingSettings:
 
 
 #: Values of config keys that runs written before the key existed were trained with.
-_LEGACY_CONFIG: dict[str, Any] = {
-    "model.kl_weight": 1.0,
-    "model.assignment": "elbo",
-    "model.goal_means": "context",
-    "model.goal_anchor": "origin",
-}
+_LEGACY_CONFIG: dict[str, Any] = {f"model.{k}": v for k, v in LEGACY_MODEL_KEYS.items()}
 
 
 def _train_command(

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from gneva_data.errors import ConfigError
-from gneva_model.config import GnevaConfig, TrainConfig
+from gneva_model.config import LEGACY_MODEL_KEYS, GnevaConfig, TrainConfig
 
 #: The run directory's config file.
 CONFIG_NAME = "config.json"
@@ -69,7 +69,7 @@ class RunConfig:
             raise ConfigError(f"{source}: expected a JSON object with a 'model' section")
         train = obj.get("train")
         return cls(
-            model=GnevaConfig.from_dict(obj["model"]),
+            model=GnevaConfig.from_dict({**LEGACY_MODEL_KEYS, **obj["model"]}),
             train=None if train is None else TrainConfig.from_dict(train),
             data=dict(obj.get("data") or {}),
             effective_schedule=obj.get("effective_schedule"),

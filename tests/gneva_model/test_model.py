@@ -558,7 +558,9 @@ def test_goals_are_measured_from_the_anchor(head: str, anchor: str) -> None:
     from gneva_model.nn.model import build_model
 
     torch.manual_seed(0)
-    model = build_model(GnevaConfig.from_dict({**SMALL.to_dict(), "head": head, "goal_anchor": anchor}))
+    model = build_model(
+        GnevaConfig.from_dict({**SMALL.to_dict(), "head": head, "goal_anchor": anchor})
+    )
     _zero_goal_heads(model)
     batch = _batch(3, 6)
     # a history whose velocities differ per step: the anchor must use the last one
@@ -586,7 +588,9 @@ def test_the_anchored_prior_moves_with_the_anchor() -> None:
     assert out.anchor is not None and out.anchor.abs().max() > 10.0
     a = out.anchor.unsqueeze(1)
     shifted = elbo_terms(goal, out, model.prior)
-    at_origin = elbo_terms(goal - out.anchor, replace(out, eta=out.eta - a, anchor=None), model.prior)
+    at_origin = elbo_terms(
+        goal - out.anchor, replace(out, eta=out.eta - a, anchor=None), model.prior
+    )
     torch.testing.assert_close(shifted.kl_nw, at_origin.kl_nw)
     torch.testing.assert_close(shifted.elbo, at_origin.elbo)
 

@@ -65,3 +65,29 @@ def test_bad_files_are_refused(tmp_path: Path, obj: object, message: str) -> Non
 def test_a_folder_without_the_file_is_not_a_run(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="not a gneva run directory"):
         read_run(tmp_path)
+
+
+def test_a_run_without_the_density_keys_is_the_paper_model_whatever_the_defaults(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run saved before a key existed keeps the value it was trained with (LEGACY_MODEL_KEYS),
+    even when today's defaults are others (a config class with other defaults here); a saved
+    key wins."""
+    from dataclasses import dataclass
+
+    from gneva_model.config import LEGACY_MODEL_KEYS
+    from gneva_model.training import run_config
+
+    @dataclass
+    class OtherDefaults(GnevaConfig):
+        kl_weight: float = 0.1
+        assignment: str = "nearest"
+        goal_means: str = "lanes"
+        goal_anchor: str = "velocity"
+
+    monkeypatch.setattr(run_config, "GnevaConfig", OtherDefaults)
+    assert OtherDefaults().goal_anchor == "velocity"
+    old = read_run(_write(tmp_path / "old", {"model": {"hidden_size": 16}}))
+    assert {k: getattr(old.model, k) for k in LEGACY_MODEL_KEYS} == LEGACY_MODEL_KEYS
+    new = {"model": {"hidden_size": 16, "goal_anchor": "velocity"}}
+    assert read_run(_write(tmp_path / "new", new)).model.goal_anchor == "velocity"
