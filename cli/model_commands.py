@@ -150,7 +150,7 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         "model",
         "kl_weight",
         click.FloatRange(min=0),
-        "GNeVA density option: weight λ of the Normal-Wishart KL in the ELBO [1 = the paper].",
+        "GNeVA density option: weight λ of the Normal-Wishart KL in the ELBO [0.1; the paper: 1].",
     ),
     ConfigOverride(
         "--assignment",
@@ -174,7 +174,7 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         "goal_anchor",
         click.Choice(["origin", "velocity"]),
         "Both heads: goals measured from the target's position (the paper) or from its "
-        "constant-velocity goal [origin].",
+        "constant-velocity goal [velocity].",
     ),
 )
 _OVERRIDES = {o.param: o for o in CONFIG_OVERRIDES}

@@ -144,7 +144,13 @@ GOAL_ANCHORS = ("origin", "velocity")
 
 @dataclass
 class GnevaConfig(_ConfigSection):
-    """Sizes of the GNeVA network (paper defaults).
+    """Sizes of the GNeVA network (paper defaults) and its density options.
+
+    Two defaults are not the paper's: ``kl_weight = 0.1`` and ``goal_anchor = "velocity"``,
+    chosen on a tuning split of training recordings by the rule of docs/results.md "Choosing
+    the defaults" (the best goalNLL among the variants whose minFDE6 is within 2 % of the paper
+    objective's); ``kl_weight=1.0, goal_anchor="origin"`` is the paper's model
+    (:data:`LEGACY_MODEL_KEYS`, docs/configs/paper.json).
 
     Attributes:
         num_components: C, mixture components of the goal distribution.
@@ -201,10 +207,10 @@ class GnevaConfig(_ConfigSection):
     eps: float = 1e-4
     prior_beta0_init: float = 1e-3
     head: str = "gneva"
-    kl_weight: float = 1.0
+    kl_weight: float = 0.1
     assignment: str = "elbo"
     goal_means: str = "context"
-    goal_anchor: str = "origin"
+    goal_anchor: str = "velocity"
 
     SECTION: ClassVar[str] = "model"
 

@@ -65,8 +65,16 @@ def test_docs_config_files_are_valid(name: str) -> None:
 
 
 def test_paper_config_is_the_default_schedule() -> None:
+    """The paper's config is today's defaults but for the two density options chosen on a
+    tuning split (GnevaConfig's docstring), which it sets to the paper's values."""
+    from dataclasses import replace
+
+    from gneva_model.config import LEGACY_MODEL_KEYS
+
     sections = read_config_file(ROOT / "docs" / "configs" / "paper.json")
-    assert GnevaConfig.from_dict(sections["model"]) == GnevaConfig()
+    paper = GnevaConfig.from_dict(sections["model"])
+    assert paper == replace(GnevaConfig(), **LEGACY_MODEL_KEYS)
+    assert paper != GnevaConfig()
     assert TrainConfig.from_dict(sections["train"]) == TrainConfig()
 
 

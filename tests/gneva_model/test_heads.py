@@ -63,7 +63,9 @@ def test_each_head_builds_trains_and_predicts_as_its_spec_says(head: str) -> Non
 
 def test_the_gneva_loss_reads_the_density_options() -> None:
     spec = get_head("gneva")
-    assert spec.loss_for(GnevaConfig()) is spatial_loss  # the paper's options: the function itself
+    paper = GnevaConfig(kl_weight=1.0, assignment="elbo")
+    assert spec.loss_for(paper) is spatial_loss  # the paper's options: the function itself
+    assert spec.loss_for(GnevaConfig()).keywords == {"kl_weight": 0.1, "assignment": "elbo"}
     bound = spec.loss_for(GnevaConfig(kl_weight=0.5, assignment="nearest"))
     assert isinstance(bound, functools.partial) and bound.func is spatial_loss
     assert bound.keywords == {"kl_weight": 0.5, "assignment": "nearest"}

@@ -3,6 +3,8 @@ agents, padding / permutation invariance, gradient flow per training stage."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -325,7 +327,9 @@ def test_training_uses_the_configured_density_options() -> None:
 
 
 # ------------------------------------------------------------------ lane-anchored means
-LANES = GnevaConfig(hidden_size=32, num_heads=4, future_steps=30, goal_means="lanes")
+LANES = GnevaConfig(
+    hidden_size=32, num_heads=4, future_steps=30, goal_means="lanes", goal_anchor="origin"
+)
 
 
 def _segments(*lanes: tuple[tuple[float, float], tuple[float, float]], n: int = 5) -> tuple:
@@ -601,7 +605,7 @@ def test_the_anchor_reaches_fast_goals_from_initialisation() -> None:
     batch["agent_vel"][:, 0, -1] = torch.tensor([[12.0, 0.0]]).expand(8, 2)
     goal = _cv_goal(batch)
     errs = {}
-    for cfg in (SMALL, VELOCITY):
+    for cfg in (replace(SMALL, goal_anchor="origin"), VELOCITY):
         out = _model(cfg)(batch)
         errs[cfg.goal_anchor] = float((out.eta - goal[:, None]).norm(dim=-1).min(-1).values.mean())
     assert errs["velocity"] + 20.0 < errs["origin"]

@@ -199,7 +199,8 @@ def test_check_no_overlap_passes_held_out_recordings(cache: Path) -> None:
 
 
 def _write_run_config(tmp_path: Path, seed: int, split: str) -> tuple[Path, dict]:
-    """A run folder whose config.json is a 560 + 160-step hidden-64 GNeVA run (no goal_means key)."""
+    """A run folder whose config.json is a 560 + 160-step hidden-64 GNeVA run without the density
+    keys (so, by LEGACY_MODEL_KEYS, a paper run: λ = 1, elbo, context, origin)."""
     run = tmp_path / "run"
     run.mkdir()
     cfg = {
@@ -221,7 +222,14 @@ def test_config_mismatches_names_every_difference(tmp_path: Path) -> None:
     """A reused run must have been trained the way the protocol says (else it is refused)."""
     from gneva_model.experiments.protocols import TrainingSettings, config_mismatches
 
-    ts = TrainingSettings(hidden_size=64, max_minutes=None, spatial_steps=560, trajectory_steps=160)
+    ts = TrainingSettings(
+        hidden_size=64,
+        max_minutes=None,
+        spatial_steps=560,
+        trajectory_steps=160,
+        kl_weight=1.0,
+        goal_anchor="origin",
+    )
     run, cfg = _write_run_config(tmp_path, seed=1, split="proto_train_fit")
     assert config_mismatches(run, ts.expected("gneva", 1, "proto_train_fit")) == []
     bad = config_mismatches(run, ts.expected("regression", 2, "proto_other_fit"))
@@ -245,7 +253,12 @@ def test_a_lane_means_protocol_refuses_a_paper_run_and_trains_with_the_option(
     )
 
     lanes = TrainingSettings(
-        max_minutes=None, spatial_steps=560, trajectory_steps=160, goal_means="lanes"
+        max_minutes=None,
+        spatial_steps=560,
+        trajectory_steps=160,
+        goal_means="lanes",
+        kl_weight=1.0,
+        goal_anchor="origin",
     )
     run, cfg = _write_run_config(tmp_path, seed=0, split="s")
     assert config_mismatches(run, lanes.expected("gneva", 0, "s")) == [
@@ -270,7 +283,11 @@ def test_a_velocity_anchor_protocol_gives_every_head_the_option(tmp_path: Path, 
     )
 
     ts = TrainingSettings(
-        max_minutes=None, spatial_steps=560, trajectory_steps=160, goal_anchor="velocity"
+        max_minutes=None,
+        spatial_steps=560,
+        trajectory_steps=160,
+        kl_weight=1.0,
+        goal_anchor="velocity",
     )
     run, cfg = _write_run_config(tmp_path, seed=0, split="s")
     cfg["model"]["head"] = head
