@@ -29,6 +29,7 @@ import itertools
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -106,6 +107,13 @@ def table(run: str, evalset: str, outs: list[tuple[str, Path]]) -> None:
             print(f"{label} vs {labels[0]}: {m} {d:+.1%} [{lo:+.1%}, {hi:+.1%}]")
 
 
+def _save(fig: Any, png: Path, picks: list[str]) -> None:
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    print("scenes:", ", ".join(picks))
+    print("wrote", png)
+
+
 def figure(run: str, cache: Path, png: Path, before: Path, option: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -152,10 +160,7 @@ def figure(run: str, cache: Path, png: Path, before: Path, option: Path) -> None
             pred = gneva_predictor(model, st.sampling(), density_temperature=tau, road_weight=eps)
             style = PlotStyle(title=f"{label}\n{sid}", legend=(i == j == 0))
             plot_sample(axes[i][j], batch, pred(batch), 0, style)
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    print("scenes:", ", ".join(picks))
-    print("wrote", png)
+    _save(fig, png, picks)
 
 
 def target_speeds(cache: Path, sample_ids: list[str]) -> np.ndarray:
@@ -243,10 +248,7 @@ def speed_figure(
             title = f"{label}, τ = {st.density_temperature:g}, ε = {st.road_weight:g}"
             style = PlotStyle(title=f"{title}\n{sid} ({speed_i:.1f} m/s)", legend=(i == j == 0))
             plot_sample(axes[i][j], batch, pred(batch), 0, style)
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    print("scenes:", ", ".join(picks))
-    print("wrote", png)
+    _save(fig, png, picks)
 
 
 def main(argv: list[str]) -> None:
