@@ -4,7 +4,7 @@ Reads the protocols' cached per-scene scores (``OUT/evals/RUN__EVALSET.parquet``
 results (``OUT/evals/RUN__tuning.json``); nothing is re-run.
 
 Usage:
-    python bench/density_compare.py table RUN EVALSET LABEL=OUT [LABEL=OUT ...]
+    python bench/density_compare.py table RUN EVALSET LABEL=OUT [LABEL=OUT ...] [--n N]
     python bench/density_compare.py figure RUN CACHE PNG BEFORE_OUT OPTION_OUT
     python bench/density_compare.py speed RUN EVALSET CACHE LABEL=OUT [LABEL=OUT ...]
     python bench/density_compare.py speed-figure RUN EVALSET CACHE PNG LABEL=OUT [LABEL=OUT ...]
@@ -12,7 +12,8 @@ Usage:
 ``table`` prints one markdown row per OUT (accuracy, coverages, calErr, area, road columns,
 modes2 split by whether the scene offers two lane places), calErr per location, and for every
 OUT after the first the relative difference of the accuracy columns with a paired bootstrap
-95 % interval over recordings (2,000 resamples, seed 0). ``figure`` draws the same official val
+95 % interval over recordings (2,000 resamples, seed 0); ``--n N`` reads only N evenly spaced
+scenes of the sorted sample ids (the rule of the tuning subsets). ``figure`` draws the same official val
 scenes (one per location type among those that offer two lane places and where the option shows
 two modes; the middle one of each sorted list, not a hand pick) for the first OUT's model with
 its own density (τ = ε = 1), with its tuned τ and ε, and for the second OUT's model with its own.
@@ -82,8 +83,16 @@ def paired_bootstrap(
     return float(b.sum() / a.sum() - 1), float(lo), float(hi)
 
 
-def table(run: str, evalset: str, outs: list[tuple[str, Path]]) -> None:
-    frames = {label: load_scores(out, run, evalset) for label, out in outs}
+def evenly_spaced(df: pl.DataFrame, n: int | None) -> pl.DataFrame:
+    """``n`` evenly spaced rows of ``df`` sorted by sample id (all rows if ``n`` is None)."""
+    df = df.sort("sample_id")
+    if n is None or n >= len(df):
+        return df
+    return df[np.linspace(0, len(df) - 1, n).round().astype(int).tolist()]
+
+
+def table(run: str, evalset: str, outs: list[tuple[str, Path]], n: int | None = None) -> None:
+    frames = {label: evenly_spaced(load_scores(out, run, evalset), n) for label, out in outs}
     print(
         f"| model ({evalset}, n) | " + " | ".join(ACCURACY) + " | goalNLL | cov50 / 80 / 95 | "
         "calErr | area80 med (m²) | roadMass | roadGoals6 | roadGT | modes2 | "
@@ -252,8 +261,13 @@ def speed_figure(
 
 
 def main(argv: list[str]) -> None:
+    n = None
+    if "--n" in argv:
+        k = argv.index("--n")
+        n, argv = int(argv[k + 1]), argv[:k] + argv[k + 2 :]
     if len(argv) >= 4 and argv[0] == "table":
-        table(argv[1], argv[2], [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in argv[3:]])
+        outs = [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in argv[3:]]
+        table(argv[1], argv[2], outs, n)
     elif len(argv) >= 5 and argv[0] == "speed":
         outs = [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in argv[4:]]
         speed(argv[1], argv[2], Path(argv[3]), outs)

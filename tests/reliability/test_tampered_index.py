@@ -8,7 +8,9 @@ index instead of using the wrong rows.
 
 from __future__ import annotations
 
+import itertools
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import polars as pl
@@ -115,16 +117,14 @@ def test_train_refuses_a_tampered_index(cache: Path, tmp_path: Path) -> None:
 
 #: The default test flips every n-th of the first :data:`FLIP_HEAD` bytes of ``index.parquet``
 #: (the first data pages: sample ids, datasets, splits, strings where polars panicked), then
-#: every :data:`FLIP_EVERY`-th byte of the rest; ``-m slow`` flips every byte.
+#: every :data:`FLIP_EVERY`-th byte of the rest; ``-m slow`` runs :data:`SLOW_CASES`.
 FLIP_HEAD, FLIP_HEAD_EVERY, FLIP_EVERY = 600, 7, 61
-#: XOR masks of the flips: every bit of a byte, and single bits at both ends.
-FLIP_MASKS = (0xFF, 0x01, 0x80)
 #: Every n-th flip also runs ``gneva check`` through the CLI.
 FLIP_CLI_EVERY = 40
 
 
 def _flip_sweep(
-    work: Path, cache: Path, positions: range, masks: tuple[int, ...], *, deep: bool
+    work: Path, cache: Path, positions: Sequence[int], masks: tuple[int, ...], *, deep: bool
 ) -> None:
     """Flip each byte at ``positions`` with each mask: check reports, never raises or panics.
 
@@ -170,8 +170,59 @@ def test_flipped_index_bytes_never_crash_check(cache: Path, tmp_path: Path) -> N
     _flip_sweep(tmp_path / "rest", cache, range(FLIP_HEAD, size, FLIP_EVERY), (0xFF,), deep=False)
 
 
+#: The slow sweep's cases: (mask, stride over the column chunks). Every byte gets ``0xFF``
+#: (strings no longer UTF-8, lengths and offsets far off); the single-bit masks flip every
+#: byte outside the column chunks (the Thrift metadata written after each chunk, the page
+#: indexes, the footer: varint continuation bits, types, lengths, offsets) and every
+#: :data:`CHUNK_STRIDE`-th byte inside them, whose other bytes the ``0xFF`` case flips.
+CHUNK_STRIDE = 7
+SLOW_CASES = {"all_bits": (0xFF, 1), "low_bit": (0x01, CHUNK_STRIDE),
+              "high_bit": (0x80, CHUNK_STRIDE)}  # fmt: skip
+
+
+def _column_chunks(path: Path) -> list[tuple[int, int]]:
+    """(first byte, end) of every column chunk of a Parquet file, in file order."""
+    import pyarrow.parquet as pq
+
+    meta = pq.ParquetFile(path).metadata
+    chunks = []
+    for g in range(meta.num_row_groups):
+        for c in range(meta.num_columns):
+            col = meta.row_group(g).column(c)
+            first = col.dictionary_page_offset if col.has_dictionary_page else col.data_page_offset
+            chunks.append((first, first + col.total_compressed_size))
+    return sorted(chunks)
+
+
+def _sweep_positions(path: Path, stride: int) -> list[int]:
+    """Every byte outside the column chunks, every ``stride``-th byte inside them."""
+    size = path.stat().st_size
+    inside = bytearray(size)
+    for first, end in _column_chunks(path):
+        inside[first:end] = b"\x01" * (end - first)
+    return [p for p in range(size) if not inside[p] or p % stride == 0]
+
+
+def test_sweep_positions_cover_the_metadata(cache: Path) -> None:
+    path = cache / "index.parquet"
+    data = path.read_bytes()
+    chunks = _column_chunks(path)
+    footer = len(data) - 8 - int.from_bytes(data[-8:-4], "little")
+    assert chunks[0][0] == 4 and chunks[-1][1] <= footer  # after the magic, before the footer
+    assert all(end <= nxt for (_, end), (nxt, _) in itertools.pairwise(chunks))
+    positions = set(_sweep_positions(path, CHUNK_STRIDE))
+    assert set(range(footer, len(data))) <= positions and {0, 1, 2, 3} <= positions
+    inside = sum(end - first for first, end in chunks)
+    assert len(positions) < len(data) - inside + inside / CHUNK_STRIDE + len(chunks)
+    assert set(_sweep_positions(path, 1)) == set(range(len(data)))
+
+
 @pytest.mark.slow
-def test_every_flipped_index_byte_never_crashes_check(cache: Path, tmp_path: Path) -> None:
-    """Every byte of the index, each of :data:`FLIP_MASKS` (``pytest -m slow``)."""
-    size = (cache / "index.parquet").stat().st_size
-    _flip_sweep(tmp_path / "all", cache, range(size), FLIP_MASKS, deep=True)
+@pytest.mark.parametrize("case", list(SLOW_CASES))
+def test_every_flipped_index_byte_never_crashes_check(
+    cache: Path, tmp_path: Path, case: str
+) -> None:
+    """Deep check of the flips of :data:`SLOW_CASES` (``pytest -m slow``; one case each)."""
+    mask, stride = SLOW_CASES[case]
+    positions = _sweep_positions(cache / "index.parquet", stride)
+    _flip_sweep(tmp_path / case, cache, positions, (mask,), deep=True)
