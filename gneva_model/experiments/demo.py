@@ -389,10 +389,16 @@ def _train_run(
     budget_s = max(30.0, minutes * 60.0 - clock.elapsed_s - reserve_s)
     steps_per_epoch = math.ceil(len(train_ds) / batch_size)
     echo = clock.echo
-    echo(
-        f"[demo] training: {len(train_ds)} samples, budget {budget_s:.0f} s "
-        "(gneva train --max-minutes: step times measured, both stages fitted to the budget)"
-    )
+    if epochs:
+        echo(
+            f"[demo] training: {len(train_ds)} samples, fixed epochs {epochs[0]} + {epochs[1]} "
+            f"({(epochs[0] + epochs[1]) * steps_per_epoch} steps of batch {batch_size})"
+        )
+    else:
+        echo(
+            f"[demo] training: {len(train_ds)} samples, budget {budget_s:.0f} s "
+            "(gneva train --max-minutes: step times measured, both stages fitted to the budget)"
+        )
     train_config = TrainConfig(
         max_minutes=None if epochs else budget_s / 60.0,
         epochs=epochs[0] if epochs else 36,

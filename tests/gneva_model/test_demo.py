@@ -42,7 +42,10 @@ def test_demo_runs_end_to_end(tmp_path: Path) -> None:
         minutes=4.0,
         num_vehicles=60,
         hidden_size=32,
-        epochs=(30, 12),  # fixed steps: the result must not depend on the machine's load
+        # fixed steps: the result must not depend on the machine's load; 8 + 4 epochs (348
+        # steps, a third of 30 + 12) gave minFDE6 1.19 m against CV-k6 1.43 m and manoeuvre
+        # masses within 0.10 of the generator's (measured 2026-12-22; the margins of this test)
+        epochs=(8, 4),
     )
     report = run_demo(tmp_path / "demo", options, progress=False, echo=lambda _: None)
     assert report.figure.stat().st_size > 10_000
