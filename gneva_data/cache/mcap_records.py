@@ -51,6 +51,9 @@ _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, length, start, end, uncompress
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish
 #: Bytes of a record's opcode + length, and of a message record's fixed fields after them.
 _RECORD_HEAD_BYTES = 9
+#: Largest uncompressed chunk read (bytes): a larger stated size is a damaged chunk header
+#: (gneva writes chunks of a few MiB at most, the mcap library 1 MiB by default).
+MAX_CHUNK_UNCOMPRESSED_BYTES = 1 << 30
 _MSG_FIXED_BYTES = 22
 #: A zstd chunk record up to its compressed bytes: opcode, length, start, end, uncompressed
 #: size, crc, compression (u32-prefixed "zstd"), u64 length of the compressed records.
@@ -393,14 +396,36 @@ def chunk_messages(
     op, _, _, _, usize, crc = _CHUNK_HEAD.unpack_from(raw, 0)
     if op != OP_CHUNK:
         raise CorruptShardError(name, f"{_where(table, k)}: not a chunk record (opcode {op})")
+    if usize > MAX_CHUNK_UNCOMPRESSED_BYTES:
+        raise CorruptShardError(
+            name,
+            f"{_where(table, k)}: uncompressed size {usize} bytes "
+            f"(expected at most {MAX_CHUNK_UNCOMPRESSED_BYTES})",
+        )
     p = _CHUNK_HEAD.size
     (clen,) = _U32.unpack_from(raw, p)
+    if p + 4 + clen + 8 > len(raw):
+        raise CorruptShardError(
+            name, f"{_where(table, k)}: compression name of {clen} bytes overruns the chunk"
+        )
     compression = raw[p + 4 : p + 4 + clen]
     p += 4 + clen
     (dlen,) = _U64.unpack_from(raw, p)
-    data = memoryview(raw)[p + 8 : p + 8 + dlen]
+    if p + 8 + dlen != len(raw):
+        raise CorruptShardError(
+            name,
+            f"{_where(table, k)}: records of {dlen} bytes do not end where the chunk does "
+            f"({len(raw) - p - 8} bytes left)",
+        )
+    data = memoryview(raw)[p + 8 :]
     try:
         if compression == b"zstd":
+            declared = zstandard.frame_content_size(data)  # -1: not in the frame header
+            if declared not in (-1, usize):  # checked first: zstd allocates what it says
+                raise CorruptShardError(
+                    name,
+                    f"{_where(table, k)}: zstd frame of {declared} bytes, the chunk says {usize}",
+                )
             out = dctx.decompress(data, max_output_size=usize)
         elif compression == b"":
             out = bytes(data)
@@ -420,7 +445,13 @@ def chunk_messages(
     while i + _RECORD_HEAD_BYTES <= n:
         op = out[i]
         (length,) = _U64.unpack_from(out, i + 1)
+        if i + _RECORD_HEAD_BYTES + length > n:
+            break  # overruns: reported below
         if op == OP_MESSAGE:
+            if length < _MSG_FIXED_BYTES:
+                raise CorruptShardError(
+                    name, f"{_where(table, k)}: message record of {length} bytes (too short)"
+                )
             log_time = _MSG_HEAD.unpack_from(out, i)[4]
             body = i + _RECORD_HEAD_BYTES
             messages[log_time] = view[body + _MSG_FIXED_BYTES : body + length]

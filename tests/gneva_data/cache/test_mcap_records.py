@@ -11,6 +11,7 @@ bytes.
 from __future__ import annotations
 
 import io
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,12 @@ from gneva_data.cache.codec import (
     encode_sample,
     schema_json,
 )
-from gneva_data.cache.mcap_records import ChunkTable, read_chunk_messages, read_summary
+from gneva_data.cache.mcap_records import (
+    ChunkTable,
+    chunk_messages,
+    read_chunk_messages,
+    read_summary,
+)
 from gneva_data.errors import CorruptShardError
 from gneva_data.testing import random_sample
 
@@ -185,3 +191,50 @@ def test_a_damaged_chunk_is_a_corrupt_shard(tmp_path: Path) -> None:
     path.write_bytes(bytes(blob))
     with open(path, "rb") as f, pytest.raises(CorruptShardError, match="chunk 0 at byte"):
         read_chunk_messages(f, table, 0, zstandard.ZstdDecompressor(), "d.mcap")
+
+
+def _flip_every_bit(path: Path, name: str, first: int, end: int, *, zero_crc: bool) -> Counter:
+    """Flip every bit of bytes ``first:end`` of chunk 0: the same messages or a corrupt shard."""
+    with open(path, "rb") as f:
+        summary, start = read_summary(f, name)
+        table = ChunkTable.from_summary(summary, start, name)
+        good = read_chunk_messages(f, table, 0, zstandard.ZstdDecompressor(), name)
+    expected = {t: bytes(v) for t, v in good.items()}
+    offset, length = int(table.offset[0]), int(table.length[0])
+    chunk = bytearray(path.read_bytes()[offset : offset + length])
+    if zero_crc:  # the CRC is optional: with 0 nothing checks the records
+        chunk[33:37] = bytes(4)
+    outcomes: Counter = Counter()
+    for pos in range(first, min(end, length)):
+        for bit in range(8):
+            raw = bytearray(chunk)
+            raw[pos] ^= 1 << bit
+            try:
+                got = chunk_messages(bytes(raw), table, 0, zstandard.ZstdDecompressor(), name)
+            except CorruptShardError:
+                outcomes["corrupt"] += 1
+                continue
+            outcomes["same" if {t: bytes(v) for t, v in got.items()} == expected else "other"] += 1
+    return outcomes
+
+
+@pytest.mark.parametrize(
+    ("make", "zero_crc"),
+    [
+        pytest.param(lambda p: _gneva_shard(p, 3, 1 << 20), False, id="gneva-zstd"),
+        pytest.param(
+            lambda p: _library_file(p, 3, 1 << 20, CompressionType.NONE), True, id="none-no-crc"
+        ),
+    ],
+)
+def test_every_bit_flip_of_a_chunk_header_is_reported(
+    tmp_path: Path, make: object, zero_crc: bool
+) -> None:
+    """Lengths that overrun the chunk (compression name, records, a message) are a corrupt
+    shard, not a ``struct.error``; the header's times change nothing that is returned."""
+    path = make(tmp_path / "c.mcap")  # type: ignore[operator]
+    # opcode, length, times, sizes, CRC, compression name, records length, first records
+    outcomes = _flip_every_bit(path, "c.mcap", 0, 120, zero_crc=zero_crc)
+    assert outcomes["corrupt"] > 0 and outcomes["same"] > 0, outcomes
+    if not zero_crc:  # zstd + CRC: no flip returns other messages
+        assert outcomes["other"] == 0, outcomes
