@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,12 +27,23 @@ def av_raw(tmp_path_factory: pytest.TempPathFactory, argoverse1_root: Path) -> P
 
 @pytest.fixture(scope="module")
 def ray_cluster() -> Iterator[Any]:
+    """A local cluster whose workers run at the tests' priority.
+
+    Ray starts its workers at nice 15 (``RAY_worker_niceness``): beside the other pytest-xdist
+    worker they got a few percent of a core and the prep took 300 s instead of 10 s.
+    """
     ray = pytest.importorskip("ray", reason="the optional extra gneva[ray] is not installed")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    old = os.environ.get("RAY_worker_niceness")
+    os.environ["RAY_worker_niceness"] = "0"  # read by the raylet that ray.init starts
     try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
         yield ray
     finally:
         ray.shutdown()
+        if old is None:
+            del os.environ["RAY_worker_niceness"]
+        else:
+            os.environ["RAY_worker_niceness"] = old
 
 
 def _shard_bytes(cache: Path) -> dict[str, str]:
