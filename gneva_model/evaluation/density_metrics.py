@@ -266,6 +266,25 @@ def _goal_points(out: ModelOutput) -> tuple[np.ndarray, np.ndarray]:
     return g, v
 
 
+def scene_columns(batch: BatchLike, roads: Sequence[RoadRegion]) -> dict[str, np.ndarray]:
+    """The columns that depend on the scene only, not on a model: roadGT and options2.
+
+    ``{name: (B,) float64}`` (NaN: no ground-truth future); computed once per batch and shared
+    by every model's :func:`density_per_sample`.
+    """
+    goal, _, has = last_valid_future(batch)
+    has_np = _np(has).astype(bool)
+    gt_road = np.array([r.contains(g[None])[0] for r, g in zip(roads, _np(goal))])
+    goal_np = _np(goal).astype(np.float64)
+    options = np.array(
+        [lane_options(r.centerlines, g) >= 2 for r, g in zip(roads, goal_np)], np.float64
+    )
+    return {
+        ROAD_GT: np.where(has_np, gt_road, np.nan),
+        OPTIONS2: np.where(has_np, options, np.nan),
+    }
+
+
 def density_per_sample(
     out: ModelOutput,
     batch: BatchLike,
@@ -274,31 +293,27 @@ def density_per_sample(
     k: int = 6,
     num_draws: int = DEFAULT_DENSITY_DRAWS,
     seed: int = 0,
+    scene: dict[str, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-sample density columns of one model output: ``{name: (B,) float64}`` (NaN: undefined).
 
     The density columns (coverages, gtLevel, area80_mean, roadMass) need ``out.mixture``
     (GNeVA's :class:`~gneva_model.evaluation.predict.Prediction`); roadGoalsK and roadGT exist for every
     model. The group statistics calErr and area80_med are filled by :func:`group_statistic`.
+    ``scene``: this batch's :func:`scene_columns` (computed here when None).
     """
     goal, _, has = last_valid_future(batch)
     has_np = _np(has).astype(bool)
     b = len(roads)
     nan = np.full(b, np.nan)
-    gt_road = np.array([r.contains(g[None])[0] for r, g in zip(roads, _np(goal))])
     goals, gvalid = _goal_points(out)
     road_goals = np.full(b, np.nan)
     for i, r in enumerate(roads):
         if gvalid[i].any():
             road_goals[i] = float(np.mean(r.contains(goals[i][gvalid[i]])))
-    goal_np = _np(goal).astype(np.float64)
-    options = np.array(
-        [lane_options(r.centerlines, g) >= 2 for r, g in zip(roads, goal_np)], np.float64
-    )
     res: dict[str, np.ndarray] = {
-        ROAD_GT: np.where(has_np, gt_road, np.nan),
+        **(scene if scene is not None else scene_columns(batch, roads)),
         ROAD_GOALS.format(k=k): road_goals,
-        OPTIONS2: np.where(has_np, options, np.nan),
     }
     mixture = getattr(out, "mixture", None)
     if mixture is None:

@@ -38,6 +38,7 @@ from gneva_model.evaluation.density_metrics import (
     DEFAULT_DENSITY_DRAWS,
     density_per_sample,
     group_statistic,
+    scene_columns,
     wants_density,
 )
 from gneva_model.evaluation.roads import road_regions
@@ -487,6 +488,7 @@ class _Scores:
         if not has_future.any():
             return
         roads = road_regions(batch) if wants_density(self.names) else None
+        scene = scene_columns(batch, roads) if roads is not None else None
         self.keys.extend(k_ for k_, h in zip(_group_keys(batch, s.by), has_future) if h)
         self.ids.extend(i for i, h in zip(batch["sample_id"], has_future) if h)
         for name, pred_fn in self.models.items():
@@ -498,7 +500,13 @@ class _Scores:
             if roads is not None:
                 per.update(
                     density_per_sample(
-                        out, batch, roads, k=s.k, num_draws=s.density_draws, seed=2 * bi
+                        out,
+                        batch,
+                        roads,
+                        k=s.k,
+                        num_draws=s.density_draws,
+                        seed=2 * bi,
+                        scene=scene,
                     )
                 )
             for metric, arr in per.items():

@@ -236,6 +236,11 @@ def test_adherence_on_and_off_the_road(
         _point_mixture(center, 0.3), g, torch.ones(1, 2, dtype=torch.bool), torch.zeros(1, 2, 3, 2)
     )
     res = dm.density_per_sample(out, batch, roads, k=6, num_draws=2000)
+    # the scene's columns, computed once per batch for every model, are the same
+    scene = dm.scene_columns(batch, roads)
+    assert set(scene) == {dm.ROAD_GT, dm.OPTIONS2}
+    shared = dm.density_per_sample(out, batch, roads, k=6, num_draws=2000, scene=scene)
+    assert {n: v.tolist() for n, v in shared.items()} == {n: v.tolist() for n, v in res.items()}
     assert res[dm.ROAD_MASS][0] == pytest.approx(expect_mass, abs=0.01)
     assert res["roadGoals6"][0] == pytest.approx(expect_goals)
     assert res[dm.ROAD_GT][0] == 1.0
