@@ -606,7 +606,8 @@ def test_the_anchor_reaches_fast_goals_from_initialisation() -> None:
     goal = _cv_goal(batch)
     errs = {}
     for cfg in (replace(SMALL, goal_anchor="origin"), VELOCITY):
-        out = _model(cfg)(batch)
+        with torch.no_grad():
+            out = _model(cfg)(batch)
         errs[cfg.goal_anchor] = float((out.eta - goal[:, None]).norm(dim=-1).min(-1).values.mean())
     assert errs["velocity"] + 20.0 < errs["origin"]
 
