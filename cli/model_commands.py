@@ -14,6 +14,7 @@ from gneva_cli.options import BATCH_SIZE, NO_PROGRESS_BARS, as_value, options, s
 
 from gneva_data.errors import ConfigError
 from gneva_data.progress import Reporter
+from gneva_model.config import GOAL_ANCHORS
 from gneva_model.heads import DEFAULT_HEAD, HEAD_NAMES, heads_help
 
 if TYPE_CHECKING:
@@ -172,9 +173,10 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         "--goal-anchor",
         "model",
         "goal_anchor",
-        click.Choice(["origin", "velocity"]),
-        "Both heads: goals measured from the target's position (the paper) or from its "
-        "constant-velocity goal [velocity].",
+        click.Choice(list(GOAL_ANCHORS)),
+        "Both heads: goals measured from the target's position (the paper), from its "
+        "constant-velocity goal, or from that goal with the observed change of speed carried "
+        "on [velocity].",
     ),
 )
 _OVERRIDES = {o.param: o for o in CONFIG_OVERRIDES}
@@ -423,10 +425,11 @@ _PROTOCOL_OPTIONS = options(
     ),
     click.option(
         "--goal-anchor",
-        type=click.Choice(["origin", "velocity"]),
+        type=click.Choice(list(GOAL_ANCHORS)),
         default=None,
-        help="Every head: goals measured from the target's position or from its constant-"
-        "velocity goal (gneva train --goal-anchor) [default: the model's].",
+        help="Every head: goals measured from the target's position, its constant-velocity "
+        "goal or its constant-acceleration goal (gneva train --goal-anchor) [default: the "
+        "model's].",
     ),
     BATCH_SIZE,
     shown("--seeds", default="0", help="Comma-separated training seeds (one run per seed)."),

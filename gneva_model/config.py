@@ -137,9 +137,10 @@ ASSIGNMENTS = ("elbo", "nearest")
 #: (a soft pointer to a lane point of the scene's map crop plus a small offset).
 GOAL_MEANS = ("context", "lanes")
 #: Where the goal heads' outputs are measured from (``GnevaConfig.goal_anchor``; docs/design.md
-#: "Density options"): ``origin`` (the paper: the target's position) or ``velocity`` (the
-#: constant-velocity goal x_H + v_H · T·dt, so the head predicts the deviation from it).
-GOAL_ANCHORS = ("origin", "velocity")
+#: "Density options"): ``origin`` (the paper: the target's position), ``velocity`` (the
+#: constant-velocity goal x_H + v_H · T·dt, so the head predicts the deviation from it) or
+#: ``acceleration`` (the same along v_H, with the observed change of speed carried on, damped).
+GOAL_ANCHORS = ("origin", "velocity", "acceleration")
 
 
 @dataclass
@@ -186,8 +187,11 @@ class GnevaConfig(_ConfigSection):
         goal_anchor: What both goal heads' outputs are added to: ``origin`` (the paper: the
             target's last position, the frame's origin) or ``velocity`` (the constant-velocity
             goal x_H + v_H · T · 0.1 s of the target's last observed state; GNeVA's prior mean
-            η0 moves with it). Without it a goal tens of metres ahead must come out of the MLP,
-            which extrapolates badly to speeds rare in training (docs/results.md).
+            η0 moves with it) or ``acceleration`` (along v_H, the distance |v_H|·t + ½·κ·a·t²,
+            t = T · 0.1 s, a the observed change of speed over the history, clipped; see
+            :meth:`gneva_model.nn.model.GnevaModel.goal_anchor`). Without an anchor a goal tens
+            of metres ahead must come out of the MLP, which extrapolates badly to speeds rare in
+            training (docs/results.md).
     """
 
     num_components: int = 6

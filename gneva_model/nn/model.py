@@ -38,6 +38,11 @@ MAP_VECTOR_DIM = 4
 STEP_SCALE = 10.0
 #: Step of the unified sample (s): every dataset is 10 Hz (datasets.md; the CV baselines assume it too).
 SAMPLE_STEP_S = 0.1
+#: ``goal_anchor = "acceleration"``: κ, the share of the observed change of speed carried over
+#: the horizon, and the bound on that change (m/s²). Chosen on ``proto_train_fit`` rows (the
+#: anchor's median distance to the truth, docs/results.md "The acceleration anchor").
+ACCEL_ANCHOR_DAMPING = 0.5
+ACCEL_ANCHOR_CLIP_MPS2 = 3.0
 #: ``goal_means = "lanes"``: a component mean may lie at most this far (per axis) from its
 #: point on the lanes (half a lane width: the offset cannot undo the snap).
 ANCHOR_OFFSET_SCALE_M = 2.0
@@ -378,15 +383,34 @@ class GoalEncoder(nn.Module):
         """(B, 2) the point the goal head's outputs are added to, target frame, metres.
 
         ``GnevaConfig.goal_anchor``: None for ``origin`` (the paper); for ``velocity`` the
-        constant-velocity goal x_H + v_H · T · dt of the target's last step (zero velocity where
-        that step is not observed), T = ``future_steps``, dt = :data:`SAMPLE_STEP_S`.
+        constant-velocity goal x_H + v_H · t of the target's last step (zero velocity where
+        that step is not observed), t = ``future_steps`` · dt, dt = :data:`SAMPLE_STEP_S`; for
+        ``acceleration`` the point x_H + u · max(s·t + ½·κ·a·t², 0) along the last heading
+        u = v_H / s, s = |v_H|, a = (s − |v_f|) / ((H − 1 − f)·dt) the change of speed since
+        the first observed step f, clipped to ±:data:`ACCEL_ANCHOR_CLIP_MPS2`, κ =
+        :data:`ACCEL_ANCHOR_DAMPING` (a = 0 with one observed step; the anchor never goes
+        backwards along u).
         """
         if self.config.goal_anchor == "origin":
             return None
-        seen = batch["agent_valid"][:, 0, -1].unsqueeze(-1)
+        valid = batch["agent_valid"][:, 0]
+        seen = valid[:, -1].unsqueeze(-1)
         xy = batch["agent_xy"][:, 0, -1]
         vel = torch.where(seen, batch["agent_vel"][:, 0, -1], torch.zeros_like(xy))
-        return xy + vel * (self.config.future_steps * SAMPLE_STEP_S)
+        t = self.config.future_steps * SAMPLE_STEP_S
+        if self.config.goal_anchor == "velocity":
+            return xy + vel * t
+        speed_hist = batch["agent_vel"][:, 0].norm(dim=-1)  # (B, H)
+        first = valid.to(torch.int64).argmax(dim=1, keepdim=True)  # first observed step
+        span_s = (valid.shape[1] - 1 - first.squeeze(1)).to(xy.dtype) * SAMPLE_STEP_S
+        speed = vel.norm(dim=-1)
+        change = speed - speed_hist.gather(1, first).squeeze(1)
+        accel = torch.where(
+            (span_s > 0) & seen.squeeze(-1), change / span_s.clamp_min(SAMPLE_STEP_S), 0.0
+        ).clamp(-ACCEL_ANCHOR_CLIP_MPS2, ACCEL_ANCHOR_CLIP_MPS2)
+        dist = (speed * t + 0.5 * ACCEL_ANCHOR_DAMPING * accel * t * t).clamp_min(0.0)
+        heading = vel / speed.clamp_min(1e-6).unsqueeze(-1)
+        return xy + heading * dist.unsqueeze(-1)
 
     def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
         """Trajectories to the goals: (B, F) context, (B, K, 2) goals → (B, K, T, 2).

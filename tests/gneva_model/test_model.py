@@ -546,6 +546,26 @@ def _cv_goal(batch: dict, future_steps: int = 30) -> torch.Tensor:
     return xy + vel * (0.1 * future_steps)
 
 
+def _ca_goal(batch: dict, future_steps: int = 30) -> torch.Tensor:
+    """The ``acceleration`` anchor, one target at a time in plain Python (docs/design.md)."""
+    out = []
+    t = 0.1 * future_steps
+    for valid, vel, xy in zip(
+        batch["agent_valid"][:, 0], batch["agent_vel"][:, 0], batch["agent_xy"][:, 0, -1]
+    ):
+        steps = [h for h in range(len(valid)) if valid[h]]
+        if not valid[-1]:
+            out.append(xy.clone())
+            continue
+        s = float(vel[-1].norm())
+        span = (len(valid) - 1 - steps[0]) * 0.1
+        a = (s - float(vel[steps[0]].norm())) / span if span > 0 else 0.0
+        a = max(-3.0, min(3.0, a))
+        d = max(s * t + 0.5 * 0.5 * a * t * t, 0.0)
+        out.append(xy + vel[-1] / max(s, 1e-6) * d)
+    return torch.stack(out)
+
+
 def _zero_goal_heads(model: torch.nn.Module) -> None:
     """Make the goal MLPs output 0 (their last layer zeroed): what is left is the anchor."""
     for name in ("eta_head", "goal_head"):
@@ -557,7 +577,7 @@ def _zero_goal_heads(model: torch.nn.Module) -> None:
 
 
 @pytest.mark.parametrize("head", ["gneva", "regression"])
-@pytest.mark.parametrize("anchor", ["origin", "velocity"])
+@pytest.mark.parametrize("anchor", ["origin", "velocity", "acceleration"])
 def test_goals_are_measured_from_the_anchor(head: str, anchor: str) -> None:
     from gneva_model.nn.model import build_model
 
@@ -570,9 +590,21 @@ def test_goals_are_measured_from_the_anchor(head: str, anchor: str) -> None:
     # a history whose velocities differ per step: the anchor must use the last one
     batch["agent_vel"][:, 0] = torch.randn_like(batch["agent_vel"][:, 0]) * 5.0
     batch["agent_valid"][1, 0, -1] = False  # unobserved last step: zero velocity
+    # target 2 speeds up by 1 m/s² from its first observed step (the steps before are ignored)
+    h = batch["agent_vel"].shape[2]
+    ramp = 6.0 + 0.1 * torch.arange(h, dtype=torch.float32)
+    batch["agent_vel"][2, 0] = torch.stack([ramp * 0.6, ramp * 0.8], dim=-1)
+    batch["agent_vel"][2, 0, :3] = 20.0
+    batch["agent_valid"][2, 0, :3] = False
+    batch["agent_vel"][3, 0, -1] = batch["agent_vel"][3, 0, 0] * 0.2  # braking hard: clipped
     out = model(batch)
     goals = out.eta if head == "gneva" else out.goals
-    want = _cv_goal(batch) if anchor == "velocity" else torch.zeros(6, 2)
+    want = {
+        "origin": torch.zeros(6, 2),
+        "velocity": _cv_goal(batch),
+        "acceleration": _ca_goal(batch),
+    }
+    want = want[anchor]
     assert want.abs().max() > 1.0 or anchor == "origin"
     torch.testing.assert_close(goals, want.unsqueeze(1).expand_as(goals))
 
