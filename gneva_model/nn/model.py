@@ -400,17 +400,7 @@ class GoalEncoder(nn.Module):
         t = self.config.future_steps * SAMPLE_STEP_S
         if self.config.goal_anchor == "velocity":
             return xy + vel * t
-        speed_hist = batch["agent_vel"][:, 0].norm(dim=-1)  # (B, H)
-        first = valid.to(torch.int64).argmax(dim=1, keepdim=True)  # first observed step
-        span_s = (valid.shape[1] - 1 - first.squeeze(1)).to(xy.dtype) * SAMPLE_STEP_S
-        speed = vel.norm(dim=-1)
-        change = speed - speed_hist.gather(1, first).squeeze(1)
-        accel = torch.where(
-            (span_s > 0) & seen.squeeze(-1), change / span_s.clamp_min(SAMPLE_STEP_S), 0.0
-        ).clamp(-ACCEL_ANCHOR_CLIP_MPS2, ACCEL_ANCHOR_CLIP_MPS2)
-        dist = (speed * t + 0.5 * ACCEL_ANCHOR_DAMPING * accel * t * t).clamp_min(0.0)
-        heading = vel / speed.clamp_min(1e-6).unsqueeze(-1)
-        return xy + heading * dist.unsqueeze(-1)
+        return acceleration_anchor(batch["agent_xy"][:, 0], batch["agent_vel"][:, 0], valid, t)
 
     def trajectory(self, context: Tensor, goals: Tensor) -> Tensor:
         """Trajectories to the goals: (B, F) context, (B, K, 2) goals → (B, K, T, 2).
@@ -419,6 +409,43 @@ class GoalEncoder(nn.Module):
         """
         out: Tensor = self.trajectory_net(context, goals)
         return out
+
+
+def acceleration_anchor(
+    xy: Tensor,
+    vel: Tensor,
+    valid: Tensor,
+    horizon_s: float,
+    damping: float = ACCEL_ANCHOR_DAMPING,
+    clip_mps2: float = ACCEL_ANCHOR_CLIP_MPS2,
+) -> Tensor:
+    """The ``acceleration`` goal anchor (docs/design.md "Density options"), target frame, metres.
+
+    Args:
+        xy: (B, H, 2) the targets' observed positions.
+        vel: (B, H, 2) their velocities (m/s).
+        valid: (B, H) which history steps are observed.
+        horizon_s: t, the prediction horizon (s).
+        damping: κ, the share of the observed change of speed carried over the horizon.
+        clip_mps2: the bound on that change (m/s²).
+
+    Returns:
+        (B, 2) x_H + u · max(s·t + ½·κ·a·t², 0), u = v_H / s, s = |v_H|, a the change of speed
+        since the first observed step per second, clipped; x_H where step H is unobserved.
+    """
+    seen = valid[:, -1]
+    last_xy = xy[:, -1]
+    v_last = torch.where(seen.unsqueeze(-1), vel[:, -1], torch.zeros_like(last_xy))
+    first = valid.to(torch.int64).argmax(dim=1, keepdim=True)  # first observed step
+    span_s = (valid.shape[1] - 1 - first.squeeze(1)).to(last_xy.dtype) * SAMPLE_STEP_S
+    speed = v_last.norm(dim=-1)
+    change = speed - vel.norm(dim=-1).gather(1, first).squeeze(1)
+    accel = torch.where((span_s > 0) & seen, change / span_s.clamp_min(SAMPLE_STEP_S), 0.0).clamp(
+        -clip_mps2, clip_mps2
+    )
+    dist = (speed * horizon_s + 0.5 * damping * accel * horizon_s**2).clamp_min(0.0)
+    heading = v_last / speed.clamp_min(1e-6).unsqueeze(-1)
+    return last_xy + heading * dist.unsqueeze(-1)
 
 
 def snap_to_lanes(

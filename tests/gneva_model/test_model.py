@@ -649,3 +649,41 @@ def test_unknown_goal_anchor_is_refused() -> None:
 
     with pytest.raises(ConfigError, match="goal_anchor must be one of"):
         GnevaConfig(goal_anchor="cv").validate()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    speed=st.floats(0.5, 20.0),
+    heading=st.floats(-3.14, 3.14),
+    change=st.floats(-15.0, 15.0),
+    first=st.integers(0, 8),
+)
+def test_the_acceleration_anchor_is_the_velocity_one_moved_along_the_heading(
+    speed: float, heading: float, change: float, first: int
+) -> None:
+    """Without a change of speed it is the constant-velocity goal; otherwise it lies on the
+    heading's ray, ahead of the constant-velocity goal exactly when the car sped up, and never
+    further from it than the clip allows (½ · κ · 3 m/s² · t²)."""
+    from gneva_model.nn.model import acceleration_anchor
+
+    h, t = 10, 3.0
+    u = torch.tensor([np.cos(heading), np.sin(heading)], dtype=torch.float32)
+    speeds = torch.linspace(max(speed - change, 0.0), speed, h)
+    vel = (speeds[:, None] * u)[None]
+    xy = torch.zeros(1, h, 2)
+    valid = torch.ones(1, h, dtype=torch.bool)
+    valid[0, :first] = False
+    flat = acceleration_anchor(xy, torch.ones(1, h, 1) * vel[:, -1:], valid, t)
+    torch.testing.assert_close(flat[0], vel[0, -1] * t)
+    got = acceleration_anchor(xy, vel, valid, t)[0]
+    along = float(got @ u)
+    assert float((got - along * u).norm()) < 1e-3  # on the heading's ray
+    assert along >= -1e-4  # never backwards
+    offset = along - speed * t
+    assert abs(offset) <= 0.5 * 0.5 * 3.0 * t * t + 1e-3
+    sped_up = float(speeds[-1] - speeds[first]) > 1e-3
+    slowed = float(speeds[-1] - speeds[first]) < -1e-3
+    if not (sped_up or slowed):
+        torch.testing.assert_close(got, vel[0, -1] * t)
+        return
+    assert (offset > 1e-4) == sped_up and (offset < -1e-4 or along < 1e-4) == slowed
