@@ -185,6 +185,35 @@ def test_road_region_from_collated_pieces(
     np.testing.assert_array_equal(inside, expect)
 
 
+def test_road_test_matches_each_polygons_own_predicate() -> None:
+    """The union-based test answers what ``intersects`` of any polygon answers, for overlapping
+    polygons (an intersection's lanelets), points on a boundary and on a shared edge, and NaN."""
+    import shapely
+
+    rng = np.random.default_rng(3)
+    boxes = [shapely.box(x, y, x + w, y + h) for x, y, w, h in rng.uniform(0, 10, (12, 4))]
+    geoms = np.empty(len(boxes) + 1, dtype=object)
+    geoms[: len(boxes)] = boxes
+    geoms[-1] = shapely.box(20.0, 0.0, 22.0, 5.0)  # shares its left edge with nothing else
+    road = dm.RoadRegion(geoms, dm.RoadKind.LANE_POLYGONS)
+    pts = np.concatenate(
+        [
+            rng.uniform(-2, 24, (3000, 2)),
+            np.array([[20.0, 2.0], [22.0, 5.0], [21.0, 0.0]]),  # on the boundary
+            shapely.get_coordinates(shapely.get_exterior_ring(boxes[0])),  # its corners
+        ]
+    )
+    want = np.array(
+        [any(shapely.intersects(g, shapely.Point(p)) for g in geoms) for p in pts], float
+    )
+    got = road.contains(pts)
+    np.testing.assert_array_equal(got, want)
+    assert 0.1 < want.mean() < 0.9 and got[3000:3003].tolist() == [1.0, 1.0, 1.0]
+    with_nan = road.contains(np.array([[np.nan, 1.0], [21.0, 1.0]]))
+    assert np.isnan(with_nan[0]) and with_nan[1] == 1.0
+    np.testing.assert_array_equal(road.contains(pts), got)  # the cached union, second call
+
+
 def test_no_lane_gives_nan() -> None:
     s = random_sample(np.random.default_rng(1), num_polylines=0)
     (road,) = dm.road_regions(collate([s]))
