@@ -41,7 +41,8 @@ from gneva_model.evaluation.density_metrics import (
     scene_columns,
     wants_density,
 )
-from gneva_model.evaluation.roads import road_regions
+from gneva_model.evaluation.road_prior import RoadWeightedMixture
+from gneva_model.evaluation.roads import RoadRegion, road_regions
 from gneva_model.heads import head_of
 from gneva_model.metrics import ACCURACY_SET, MATRIX_METRIC, METRIC_SET_NAMES, metric_names
 
@@ -463,6 +464,20 @@ def _model_metrics(
     return per, bad
 
 
+def _batch_roads(batch: BatchLike, outs: Iterable[ModelOutput]) -> list[RoadRegion]:
+    """The batch's road regions: those a model's road prior already built, else new ones.
+
+    Regions depend on the batch's map alone, and a region caches its prepared union, so
+    sharing them saves building and preparing every region twice.
+    """
+    b = len(batch["sample_id"])
+    for out in outs:
+        mixture = getattr(out, "mixture", None)
+        if isinstance(mixture, RoadWeightedMixture) and len(mixture.roads) == b:
+            return list(mixture.roads)
+    return road_regions(batch)
+
+
 @dataclass
 class _Scores:
     """What :func:`evaluate` collects over the batches (per-sample values, ids, groups)."""
@@ -487,12 +502,12 @@ class _Scores:
         self.skipped += int((~has_future).sum())
         if not has_future.any():
             return
-        roads = road_regions(batch) if wants_density(self.names) else None
+        outs = {name: pred_fn(batch) for name, pred_fn in self.models.items()}
+        roads = _batch_roads(batch, outs.values()) if wants_density(self.names) else None
         scene = scene_columns(batch, roads) if roads is not None else None
         self.keys.extend(k_ for k_, h in zip(_group_keys(batch, s.by), has_future) if h)
         self.ids.extend(i for i, h in zip(batch["sample_id"], has_future) if h)
-        for name, pred_fn in self.models.items():
-            out = pred_fn(batch)
+        for name, out in outs.items():
             per, bad = _model_metrics(name, out, batch, has_future, s)
             self.nonfinite[name].extend(
                 i for i, b in zip(batch["sample_id"], bad & has_future) if b

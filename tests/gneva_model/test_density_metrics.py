@@ -413,3 +413,34 @@ def _line(a: tuple[float, float], b: tuple[float, float], n: int = 30) -> np.nda
 )
 def test_lane_options(lines: list[np.ndarray], goal: tuple[float, float], expected: int) -> None:
     assert dm.lane_options(lines, np.array(goal)) == expected
+
+
+def test_evaluate_reuses_the_road_priors_regions_with_the_same_scores(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With the road prior on, the density columns read the regions the prior built (one build
+    per batch instead of two) and score exactly what freshly built regions score."""
+    from gneva_model.config import GnevaConfig
+    from gneva_model.evaluation import evaluate as ev
+    from gneva_model.nn.model import GNeVA
+
+    samples = []
+    for i in range(4):
+        s = lane_sample()
+        fut = s.target_future_xy.copy()
+        fut[:, 1] += 0.5 * i  # truths at several offsets across the lane
+        samples.append(dataclasses.replace(s, target_future_xy=fut, sample_id=f"lane/{i}"))
+    torch.manual_seed(0)
+    model = GNeVA(GnevaConfig(hidden_size=16, history_steps=samples[0].agent_xy.shape[1]))
+    settings = ev.EvalSettings(batch_size=4, road_weight=0.1, density_draws=256)
+    built = []
+    real = ev.road_regions
+    monkeypatch.setattr(ev, "road_regions", lambda b: built.append(1) or real(b))
+    shared = ev.evaluate(model, samples, settings, progress=False, baselines={})
+    assert built == []  # the prior's regions were reused
+    monkeypatch.setattr(ev, "_batch_roads", lambda batch, outs: real(batch))
+    fresh = ev.evaluate(model, samples, settings, progress=False, baselines={})
+    name = next(iter(shared.per_sample))
+    assert {"roadMass", "roadGT", "cov80"} <= set(shared.per_sample[name])
+    for metric, values in shared.per_sample[name].items():
+        np.testing.assert_array_equal(values, fresh.per_sample[name][metric], err_msg=metric)
