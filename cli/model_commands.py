@@ -176,7 +176,7 @@ CONFIG_OVERRIDES: tuple[ConfigOverride, ...] = (
         click.Choice(list(GOAL_ANCHORS)),
         "Both heads: goals measured from the target's position (the paper), from its "
         "constant-velocity goal, or from that goal with the observed change of speed carried "
-        "on [acceleration].",
+        "on [velocity].",
     ),
 )
 _OVERRIDES = {o.param: o for o in CONFIG_OVERRIDES}

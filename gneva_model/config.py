@@ -147,7 +147,7 @@ GOAL_ANCHORS = ("origin", "velocity", "acceleration")
 class GnevaConfig(_ConfigSection):
     """Sizes of the GNeVA network (paper defaults) and its density options.
 
-    Two defaults are not the paper's: ``kl_weight = 0.1`` and ``goal_anchor = "acceleration"``,
+    Two defaults are not the paper's: ``kl_weight = 0.1`` and ``goal_anchor = "velocity"``,
     chosen on a tuning split of training recordings by the rule of docs/results.md "Choosing
     the defaults" (the best goalNLL among the variants whose minFDE6 is within 2 % of the paper
     objective's); ``kl_weight=1.0, goal_anchor="origin"`` is the paper's model
@@ -214,7 +214,7 @@ class GnevaConfig(_ConfigSection):
     kl_weight: float = 0.1
     assignment: str = "elbo"
     goal_means: str = "context"
-    goal_anchor: str = "acceleration"
+    goal_anchor: str = "velocity"
 
     SECTION: ClassVar[str] = "model"
 
